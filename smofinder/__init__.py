@@ -1,0 +1,11 @@
+"""SMoFinder: find similar passages in motion-capture libraries."""
+from .amc import Motion, read_amc
+from .asf import Bone, Skeleton, read_asf
+from .errors import FormatError, SkeletonMismatch
+from .features import FEATURE_KINDS, chain_weights, distance, feature_columns, feature_weights, features
+from .kinematics import global_rotations, positions
+from .index import Index, build_index, open_index
+from .query import Match
+from .segment import segment
+
+__version__ = "0.1.0"

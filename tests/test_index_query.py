@@ -1,0 +1,155 @@
+"""Building an index of the real CMU set and querying it."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import smofinder
+from smofinder.index import QueryError
+from smofinder.library import SkeletonFinder
+from smofinder.manifest import ManifestError
+
+
+def _classes(cmu: Path) -> dict[str, str]:
+    return dict(line.split("\t") for line in (cmu / "classes.tsv").read_text().splitlines()[1:])
+
+
+def test_index_holds_every_trial(cmu, cmu_index):
+    stats = cmu_index.stats()
+    assert stats["motions"] == 186 and stats["frames"] == 188758
+    assert stats["shards"] > 1 and stats["delta"] == 0.1 and stats["feature"] == "angles28"
+    raw = sum(p.stat().st_size for p in cmu.rglob("*.amc"))
+    assert stats["bytes"] < raw / 20
+    assert 8 < stats["frames"] / stats["landmarks"] < 30
+
+
+@pytest.mark.parametrize("trial, start, end", [("16/16_15", 100, 340), ("49/49_06", 120, 360),
+                                               ("05/05_03", 1, 240), ("14/14_02", 2000, 2480)])
+def test_clip_finds_its_own_motion_first(cmu, cmu_index, trial, start, end):
+    matches = cmu_index.query(cmu / f"{trial}.amc", start, end, k=10)
+    top = matches[0]
+    assert top.motion == Path(trial).name and top.path == str((cmu / f"{trial}.amc").resolve())
+    assert abs(top.start - start) <= 5 and abs(top.end - end) <= 5
+    assert top.distance < 0.05
+    assert [m.rank for m in matches] == list(range(1, len(matches) + 1))
+    assert all(a.distance <= b.distance for a, b in zip(matches, matches[1:]))
+
+
+def test_results_do_not_overlap_by_more_than_half(cmu, cmu_index):
+    matches = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=20)
+    for i, a in enumerate(matches):
+        for b in matches[i + 1:]:
+            if a.motion == b.motion:
+                overlap = min(a.end, b.end) - max(a.start, b.start) + 1
+                assert overlap <= min(a.n_frames, b.n_frames) / 2
+
+
+def test_walking_ranks_walks_above_jumps(cmu, cmu_index):
+    classes = _classes(cmu)
+    matches = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=10)
+    others = [classes.get(m.motion) for m in matches if m.motion != "16_15"]
+    assert others and others.count("walk") >= 0.8 * len(others)
+    assert "jump" not in others[:5]
+
+
+def test_cartwheel_finds_the_other_cartwheel(cmu, cmu_index):
+    matches = cmu_index.query(cmu / "49/49_06.amc", 120, 360, k=5, epsilon=0.4)
+    assert [m.motion for m in matches[:2]] == ["49_06", "49_07"]
+
+
+def test_clip_from_outside_the_index(cmu, cmu_index, tmp_path):
+    """A copy of a trial elsewhere, with its skeleton beside it, finds the original."""
+    shutil.copy(cmu / "16" / "16_15.amc", tmp_path / "16_99.amc")
+    shutil.copy(cmu / "16" / "16.asf", tmp_path / "16.asf")
+    matches = cmu_index.query(tmp_path / "16_99.amc", 101, 340)
+    assert matches[0].motion == "16_15" and matches[0].path == str((cmu / "16" / "16_15.amc").resolve())
+    assert abs(matches[0].start - 101) <= 5 and abs(matches[0].end - 340) <= 5
+
+
+def test_fastdtw_scoring_agrees_on_the_top(cmu, cmu_index):
+    exact = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=5)
+    fast = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=5, dtw="fastdtw")
+    assert fast[0].motion == exact[0].motion == "16_15"
+    assert fast[0].distance >= exact[0].distance - 1e-9
+
+
+def test_query_errors(cmu, cmu_index, tmp_path):
+    amc = cmu / "16" / "16_15.amc"
+    with pytest.raises(QueryError, match="outside"):
+        cmu_index.query(amc, 400, 999)
+    with pytest.raises(QueryError, match="reversed"):
+        cmu_index.query(amc, 300, 200)
+    with pytest.raises(QueryError, match="outside"):
+        cmu_index.query(amc, 0, 10)
+    lone = tmp_path / "lonely.amc"
+    shutil.copy(amc, lone)
+    with pytest.raises(smofinder.FormatError, match="missing skeleton"):
+        cmu_index.query(lone, 1, 100)
+    # a skeleton with other bones than the index's
+    text = (cmu / "16" / "16.asf").read_text().replace("lthumb", "lpinky")
+    (tmp_path / "odd.asf").write_text(text)
+    (tmp_path / "odd.amc").write_text((cmu / "16" / "16_15.amc").read_text().replace("lthumb", "lpinky"))
+    with pytest.raises(QueryError, match="do not match the index"):
+        cmu_index.query(tmp_path / "odd.amc", 1, 100, asf=tmp_path / "odd.asf")
+    with pytest.raises(ManifestError, match="no SMoFinder index"):
+        smofinder.open_index(tmp_path / "nothing-here")
+
+
+def test_build_skips_bad_files_and_reports_them(cmu, tmp_path):
+    lib = tmp_path / "lib"
+    (lib / "16").mkdir(parents=True)
+    for name in ("16.asf", "16_15.amc", "16_35.amc"):
+        shutil.copy(cmu / "16" / name, lib / "16" / name)
+    lines = (cmu / "16" / "16_01.amc").read_text().splitlines()
+    (lib / "16" / "16_01.amc").write_text("\n".join(lines[:200]) + "\nlfemur 1 2\n")  # bad last line
+    (lib / "16" / "16_02.amc").write_bytes(b"\x00\x01garbage" * 100)
+    (lib / "orphan").mkdir()
+    shutil.copy(cmu / "16" / "16_15.amc", lib / "orphan" / "x_01.amc")
+    (lib / "16" / "16_03.amc").write_text("")
+    shards = tmp_path / "shards"
+    report = smofinder.build_index(lib, shards, jobs=1)
+    assert report.motions == 2
+    joined = "\n".join(report.failures)
+    assert len(report.failures) == 4, joined
+    assert f"{lib / '16' / '16_01.amc'}:201: bone 'lfemur' has 2 values" in joined
+    assert "16_02.amc: binary data" in joined and "16_03.amc: empty file" in joined
+    assert "x_01.amc: missing skeleton" in joined
+    index = smofinder.open_index(shards)
+    assert sorted(m["name"] for m in index.motions()) == ["16_15", "16_35"]
+
+
+def test_hdm05_layout_pairs_skeletons_from_asf_dir(hdm05):
+    finder = SkeletonFinder(None, hdm05 / "asf")
+    for amc in sorted(hdm05.rglob("*.amc"))[::25]:
+        actor = amc.name.split("_")[1]
+        assert finder(amc).name == f"HDM_{actor}.asf"
+    # without --asf-dir, the skeletons below the library folder are found too
+    finder = SkeletonFinder(hdm05, None)
+    amc = next(hdm05.rglob("HDM_mm_*.amc"))
+    assert finder(amc).name == "HDM_mm.asf"
+
+
+def test_rebuilding_replaces_the_old_shards(cmu, tmp_path):
+    lib = tmp_path / "lib"
+    shutil.copytree(cmu / "09", lib / "09")
+    shards = tmp_path / "shards"
+    smofinder.build_index(lib, shards)
+    first = set(p.name for p in shards.glob("shard-*.h5"))
+    (lib / "09" / "09_01.amc").unlink()
+    smofinder.build_index(lib, shards)
+    second = set(p.name for p in shards.glob("shard-*.h5"))
+    assert not first & second
+    index = smofinder.open_index(shards)
+    assert index.stats()["generation"] == 2 and index.stats()["motions"] == 10
+
+
+def test_query_features_matches_query(cmu, cmu_index):
+    feats = cmu_index.clip_features(cmu / "02" / "02_01.amc", 50, 250)
+    assert feats.shape == (201, 28)
+    a = cmu_index.query_features(feats, k=5)
+    b = cmu_index.query(cmu / "02" / "02_01.amc", 50, 250, k=5)
+    assert [(m.motion, m.start, m.end) for m in a] == [(m.motion, m.start, m.end) for m in b]
+    np.testing.assert_allclose([m.distance for m in a], [m.distance for m in b])
