@@ -111,3 +111,61 @@ def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
     steps = np.diff(path, axis=0)
     weight = np.concatenate(([2.0], np.where((steps == 1).all(axis=1), 2.0, 1.0)))
     return float((weight * d).sum() / (len(a) + len(b)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _dtw_path(a, b, band):
+    n, m, dim = a.shape[0], b.shape[0], a.shape[1]
+    r = _band_radius(n, m, band)
+    slope = (m - 1) / (n - 1) if n > 1 else 0.0
+    d = np.full((n, m), np.inf)
+    acc = np.full((n, m), np.inf)
+    for i in range(n):
+        lo = max(0, int(math.ceil(i * slope - r)))
+        hi = min(m - 1, int(math.floor(i * slope + r)))
+        for j in range(lo, hi + 1):
+            s = 0.0
+            for k in range(dim):
+                diff = a[i, k] - b[j, k]
+                s += diff * diff
+            d[i, j] = math.sqrt(s)
+            if i == 0 and j == 0:
+                acc[0, 0] = 2.0 * d[0, 0]
+                continue
+            best = np.inf
+            if j > 0:
+                best = min(best, acc[i, j - 1] + d[i, j])
+            if i > 0:
+                best = min(best, acc[i - 1, j] + d[i, j])
+                if j > 0:
+                    best = min(best, acc[i - 1, j - 1] + 2.0 * d[i, j])
+            acc[i, j] = best
+    path = np.empty((n + m, 2), np.int64)
+    i, j, count = n - 1, m - 1, 0
+    while True:
+        path[count, 0], path[count, 1] = i, j
+        count += 1
+        if i == 0 and j == 0:
+            break
+        diag = acc[i - 1, j - 1] + 2.0 * d[i, j] if i > 0 and j > 0 else np.inf
+        up = acc[i - 1, j] + d[i, j] if i > 0 else np.inf
+        left = acc[i, j - 1] + d[i, j] if j > 0 else np.inf
+        if diag <= up and diag <= left:
+            i, j = i - 1, j - 1
+        elif up <= left:
+            i -= 1
+        else:
+            j -= 1
+    return path[:count][::-1].copy(), acc[n - 1, m - 1] / (n + m)
+
+
+def dtw_path(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> tuple[np.ndarray, float]:
+    """The warping path of :func:`dtw_exact` and its cost: ``path`` ``(L, 2)``
+    holds the matched ``(i, j)`` rows of ``a`` and ``b``, from ``(0, 0)`` to
+    ``(n - 1, m - 1)``."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0:
+        raise ValueError("dtw_path needs two non-empty sequences")
+    path, cost = _dtw_path(a, b, float(band))
+    return path, float(cost)

@@ -26,7 +26,7 @@ import numpy as np
 from .amc import Motion
 from .asf import Skeleton
 from .errors import SkeletonMismatch
-from .kinematics import global_rotations, positions
+from .kinematics import forward
 
 FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
 
@@ -47,8 +47,7 @@ def features(skeleton: Skeleton, motion: Motion, kind: str = "angles28") -> np.n
     columns as :func:`feature_columns`."""
     _check_kind(kind)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
-    g = global_rotations(skeleton, motion)
-    p = positions(skeleton, motion, rotations=g)
+    g, p = forward(skeleton, motion)
     if kind == "angles28":
         return _angles(skeleton, g, p)
     _require(skeleton, ("lfemur", "ltibia"), kind)

@@ -13,15 +13,18 @@ import os
 import time
 import uuid
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Callable
+
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from joblib import Parallel, delayed
 
-from .amc import read_amc
+from .amc import Motion, read_amc
 from .asf import Skeleton, read_asf
+from .dtw import dtw_path
 from .errors import FormatError, SkeletonMismatch
 from .features import feature_columns, feature_weights, features
 from .library import SkeletonFinder, find_amc_files, relative_name
@@ -212,7 +215,21 @@ class Index:
         self.jobs = jobs
         specs = [s.spec for s in self.shards]
         self.spec = specs[0] if specs else None
-        self._pool = Parallel(n_jobs=jobs, prefer="threads")
+        # Threads, not joblib: the compiled DTW and M-tree kernels release the
+        # GIL, and joblib's threading backend costs about 10 ms a call (measured).
+        self._pool = ThreadPoolExecutor(max_workers=jobs) if jobs > 1 else None
+
+    def close(self) -> None:
+        """Stop the query thread pool (the shards are plain memory)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> "Index":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     @property
     def delta(self) -> float:
@@ -289,6 +306,45 @@ class Index:
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude, pool=self._pool)
+
+    @cached_property
+    def _motions_by_id(self) -> dict[int, dict]:
+        return {m["id"]: m for m in self.motions()}
+
+    def motion(self, motion_id: int) -> dict:
+        """The :meth:`motions` entry of ``motion_id`` (``KeyError`` if no such motion is indexed)."""
+        return self._motions_by_id[motion_id]
+
+    def load_motion(self, motion_id: int) -> tuple[Skeleton, Motion]:
+        """Skeleton and motion of an indexed motion, read from the files it was
+        indexed from (:class:`QueryError` if they are gone or have changed since)."""
+        rec = self.motion(motion_id)
+        try:
+            data = Path(rec["path"]).read_bytes()
+        except OSError as e:
+            raise QueryError(f"{rec['path']}: cannot read the indexed motion ({e.strerror or e})") from None
+        if hashlib.sha256(data).hexdigest() != rec["sha256"]:
+            raise QueryError(f"{rec['path']} has changed since it was indexed; rebuild the index")
+        skeleton = load_skeleton(rec["skeleton"])
+        return skeleton, read_amc(rec["path"], skeleton, fps=rec["fps"])
+
+    def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,
+                  step: int = DEFAULTS.step) -> np.ndarray:
+        """For every frame of a clip (its features ``(n, D)``), the frame of the
+        passage ``start..end`` (file numbers) of ``motion_id`` that exact DTW,
+        on every ``step``-th frame, matches it with: ``(n,)`` file frame numbers."""
+        skeleton, motion = self.load_motion(motion_id)
+        first = motion.first_frame
+        if not first <= start <= end <= first + motion.n_frames - 1:
+            raise QueryError(f"frames {start}:{end} are outside motion {motion_id}'s frames "
+                             f"{first}..{first + motion.n_frames - 1}")
+        passage = features(skeleton, motion.slice(start - first, end - first + 1), self.feature)
+        sqrt_w = np.sqrt(self.spec.weights)
+        path, _ = dtw_path(clip_features[::step] * sqrt_w, passage[::step] * sqrt_w, DEFAULTS.band)
+        rows, inverse = np.unique(path[:, 0], return_inverse=True)
+        matched = np.bincount(inverse, weights=path[:, 1]) / np.bincount(inverse)
+        frames = np.interp(np.arange(len(clip_features)), rows * step, matched * step)
+        return start + np.minimum(np.rint(frames).astype(np.int64), end - start)
 
 
 def open_index(directory: str | Path = "shards", jobs: int = 2) -> Index:

@@ -9,14 +9,19 @@ C, fixed axes).  For every bone ``b``::
 
 with ``C_b`` the ASF ``axis`` rotation and ``M_b`` the frame's dof rotation.
 The root: ``G_root = C_root · M_root · C_rootᵀ`` and ``p_root`` = the AMC
-``tx ty tz``.  Everything is computed for all frames at once; the only loop
-is over the bones.
+``tx ty tz``.  The skeleton is flattened into tables once per call and one
+compiled loop (numba) runs over frames × joints: about 30 products of 3 × 3
+matrices per joint and frame, which numpy's stacked ``matmul`` does about
+ten times slower than straight compiled code.
 
 Joints are indexed as in :attr:`Skeleton.joint_names`: 0 is the root, joint
 ``i + 1`` is the end point of bone ``i`` (ASF ``:bonedata`` order).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numba
 import numpy as np
 
 from .amc import Motion
@@ -48,34 +53,113 @@ def euler_rotations(angles: np.ndarray, order: str) -> np.ndarray:
     return r
 
 
-def _rotation_channels(channels: tuple[str, ...], values: np.ndarray, scale: float) -> tuple[np.ndarray, str]:
-    cols = [i for i, ch in enumerate(channels) if ch in ("rx", "ry", "rz")]
-    order = "".join(channels[i][1].upper() for i in cols)
-    return values[:, cols] * scale, order
+@dataclass(frozen=True)
+class _Chain:
+    """A skeleton as flat tables indexed by joint (0 = root, ``i + 1`` = bone ``i``).
+
+    ``order`` (J,) the joints in topological order (root first), ``parent``
+    (J,) the parent joint (-1 for the root), ``c`` (J, 3, 3) the axis
+    rotation ``C``, ``axes`` (J, 3) the rotation channels' axes (0, 1, 2 for
+    X, Y, Z; -1 pads), ``offset`` (J, 3) length · direction."""
+
+    order: np.ndarray
+    parent: np.ndarray
+    c: np.ndarray
+    axes: np.ndarray
+    offset: np.ndarray
+
+
+def _chain(skeleton: Skeleton) -> _Chain:
+    parent, axes, offset = [-1], [_axes(skeleton.root_order)], [np.zeros(3)]
+    c = [euler_rotations(skeleton.root_orientation[None], skeleton.root_axis)[0]]
+    for bone in skeleton.bones:
+        up = skeleton.parent[bone.name]
+        parent.append(0 if up == "root" else 1 + skeleton.bone_index[up])
+        c.append(euler_rotations(bone.axis[None], bone.axis_order)[0])
+        axes.append(_axes(bone.dof))
+        offset.append(bone.length * np.asarray(bone.direction, dtype=np.float64))
+    order = np.array([0] + [1 + i for i in skeleton.topological_order], dtype=np.int64)
+    return _Chain(order, np.array(parent, dtype=np.int64), np.array(c), np.array(axes, dtype=np.int64), np.array(offset))
+
+
+def _axes(channels: tuple[str, ...]) -> list[int]:
+    ax = ["xyz".index(ch[1]) for ch in channels if ch in ("rx", "ry", "rz")]
+    return ax + [-1] * (3 - len(ax))
+
+
+def _angles(skeleton: Skeleton, motion: Motion) -> np.ndarray:
+    """Rotation channel values in radians, ``(n_frames, 1 + n_bones, 3)``, in dof order."""
+    scale = np.pi / 180.0 if motion.angle_unit == "deg" else 1.0
+    out = np.zeros((motion.n_frames, 1 + len(skeleton.bones), 3))
+    for j, (name, channels) in enumerate([("root", skeleton.root_order)] + [(b.name, b.dof) for b in skeleton.bones]):
+        cols = [i for i, ch in enumerate(channels) if ch in ("rx", "ry", "rz")]
+        if cols:
+            out[:, j, :len(cols)] = motion.values[name][:, cols] * scale
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _mul_into(a, b, out):
+    """out = a · b for 3 × 3 arrays (out must not alias a or b)."""
+    for i in range(3):
+        for k in range(3):
+            out[i, k] = a[i, 0] * b[0, k] + a[i, 1] * b[1, k] + a[i, 2] * b[2, k]
+
+
+@numba.njit(cache=True, nogil=True)
+def _forward(angles, order, parent, c, axes, offset, root_p, g, p):
+    """G and p of every joint for every frame (the formulas of the module docstring)."""
+    n_frames, n_rows = angles.shape[0], angles.shape[1]
+    m, e, tmp, local = np.empty((3, 3)), np.zeros((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    c_t = np.empty_like(c)
+    for r in range(n_rows):
+        c_t[r] = c[r].T
+    for t in range(n_frames):
+        for r in order:
+            m[:] = 0.0
+            m[0, 0] = m[1, 1] = m[2, 2] = 1.0
+            for k in range(3):  # M = R_C(c) · R_B(b) · R_A(a): left-multiply in dof order
+                ax = axes[r, k]
+                if ax < 0:
+                    break
+                co, si = np.cos(angles[t, r, k]), np.sin(angles[t, r, k])
+                j, l = (ax + 1) % 3, (ax + 2) % 3
+                e[:] = 0.0
+                e[ax, ax] = 1.0
+                e[j, j] = co
+                e[l, l] = co
+                e[j, l] = -si
+                e[l, j] = si
+                _mul_into(e, m, tmp)
+                m[:] = tmp
+            _mul_into(c[r], m, tmp)
+            _mul_into(tmp, c_t[r], local)  # C · M · Cᵀ
+            if parent[r] < 0:
+                g[t, r] = local
+                p[t, r] = root_p[t]
+            else:
+                _mul_into(g[t, parent[r]], local, g[t, r])
+                for i in range(3):
+                    p[t, r, i] = p[t, parent[r], i] + (g[t, r, i, 0] * offset[r, 0] + g[t, r, i, 1] * offset[r, 1]
+                                                       + g[t, r, i, 2] * offset[r, 2])
+
+
+def forward(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """World rotations ``(n_frames, 1 + n_bones, 3, 3)`` and points
+    ``(n_frames, 1 + n_bones, 3)`` of the root and every bone end, joint order
+    of :attr:`Skeleton.joint_names`, points in ASF length units."""
+    chain = _chain(skeleton)
+    n, joints = motion.n_frames, 1 + len(skeleton.bones)
+    g, p = np.empty((n, joints, 3, 3)), np.empty((n, joints, 3))
+    _forward(_angles(skeleton, motion), chain.order, chain.parent, chain.c, chain.axes,
+             chain.offset, root_translation(skeleton, motion), g, p)
+    return g, p
 
 
 def global_rotations(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     """World rotation ``G`` of the root and every bone: ``(n_frames, 1 + n_bones, 3, 3)``,
     joint order of :attr:`Skeleton.joint_names`."""
-    n = motion.n_frames
-    scale = np.pi / 180.0 if motion.angle_unit == "deg" else 1.0
-    out = np.empty((n, 1 + len(skeleton.bones), 3, 3))
-
-    c_root = euler_rotations(skeleton.root_orientation[None], skeleton.root_axis)[0]
-    angles, order = _rotation_channels(skeleton.root_order, motion.values["root"], scale)
-    out[:, 0] = c_root @ euler_rotations(angles, order) @ c_root.T
-
-    for i in skeleton.topological_order:
-        bone = skeleton.bones[i]
-        parent = skeleton.parent[bone.name]
-        g_parent = out[:, 0 if parent == "root" else 1 + skeleton.bone_index[parent]]
-        if bone.rotation_dof:
-            c = euler_rotations(bone.axis[None], bone.axis_order)[0]
-            angles, order = _rotation_channels(bone.dof, motion.values[bone.name], scale)
-            out[:, 1 + i] = g_parent @ (c @ euler_rotations(angles, order) @ c.T)
-        else:
-            out[:, 1 + i] = g_parent
-    return out
+    return forward(skeleton, motion)[0]
 
 
 def root_translation(skeleton: Skeleton, motion: Motion) -> np.ndarray:
@@ -87,17 +171,7 @@ def root_translation(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     return p
 
 
-def positions(skeleton: Skeleton, motion: Motion, rotations: np.ndarray | None = None) -> np.ndarray:
+def positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     """World points of the root and every bone's end: ``(n_frames, 1 + n_bones, 3)``,
-    in ASF length units, joint order of :attr:`Skeleton.joint_names`.
-
-    ``rotations`` may pass in :func:`global_rotations` already computed."""
-    g = global_rotations(skeleton, motion) if rotations is None else rotations
-    p = np.empty(g.shape[:2] + (3,))
-    p[:, 0] = root_translation(skeleton, motion)
-    for i in skeleton.topological_order:
-        bone = skeleton.bones[i]
-        parent = skeleton.parent[bone.name]
-        p_parent = p[:, 0 if parent == "root" else 1 + skeleton.bone_index[parent]]
-        p[:, 1 + i] = p_parent + bone.length * (g[:, 1 + i] @ bone.direction)
-    return p
+    in ASF length units, joint order of :attr:`Skeleton.joint_names`."""
+    return forward(skeleton, motion)[1]

@@ -24,10 +24,10 @@
 """
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from joblib import Parallel, delayed
 
 from .dtw import DTW_KINDS, dtw_batch, dtw_fast
 from .segment import segment
@@ -92,94 +92,44 @@ class Match:
 
 @dataclass
 class _Candidates:
-    """Candidate passages, one entry each: ``shard`` index, landmark rows
-    ``s``/``e`` in the shard, and ``bound`` = d(q_1, s) + d(q_m, e)."""
+    """Candidate passages of one shard, one entry each: ``motion`` row,
+    ``start``/``stop`` frames (0-based, stop exclusive) and ``bound`` =
+    d(q_1, s) + d(q_m, e)."""
 
-    shard: np.ndarray
-    s: np.ndarray
-    e: np.ndarray
+    motion: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
     bound: np.ndarray
 
+    def take(self, keep: np.ndarray) -> "_Candidates":
+        return _Candidates(self.motion[keep], self.start[keep], self.stop[keep], self.bound[keep])
 
-def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray, radius: float, n: int):
+
+def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray | None, radius: float, n: int):
+    """The landmarks near ``q_1`` and near ``q_m`` (``None``: the clip has one landmark)."""
     starts = shard.tree.knn_query(q1, n, max_radius=radius)
-    ends = starts if qm is q1 else shard.tree.knn_query(qm, n, max_radius=radius)
-    return starts, ends
+    return starts, starts if qm is None else shard.tree.knn_query(qm, n, max_radius=radius)
 
 
-def _pairs(shard: Shard, starts, ends, clip_len: int, cut: tuple[int, int], settings: QuerySettings, single: bool):
-    """Candidate (s, e) rows of one shard: same motion, s before e, length in range."""
-    s_rows, s_dist = starts
-    e_rows, e_dist = ends
-    if single:
-        return s_rows, s_rows, s_dist
-    out_s, out_e, out_b = [], [], []
+def _pairs(shard: Shard, starts, ends, clip_len: int, cut: tuple[int, int], settings: QuerySettings) -> _Candidates:
+    """Candidate passages of one shard: same motion, s before e, length within the stretch."""
+    (s_rows, s_dist), (e_rows, e_dist) = starts, ends
+    if ends is starts:  # one-landmark clip: single landmarks
+        return _Candidates(shard.motion[s_rows], _start(shard, s_rows, cut[0]), _stop(shard, s_rows, cut[1]), s_dist)
+    parts = []
     s_motion, e_motion = shard.motion[s_rows], shard.motion[e_rows]
     for mot in np.intersect1d(s_motion, e_motion):
         si, ei = np.flatnonzero(s_motion == mot), np.flatnonzero(e_motion == mot)
         s, e = s_rows[si][:, None], e_rows[ei][None, :]
-        length = _stop(shard, e, cut[1]) - _start(shard, s, cut[0])
+        start, stop = _start(shard, s, cut[0]), _stop(shard, e, cut[1])
+        length = stop - start
         ok = ((shard.frame[s] < shard.frame[e])
               & (length * settings.max_stretch >= clip_len) & (length <= clip_len * settings.max_stretch))
         a, b = np.nonzero(ok)
-        out_s.append(s_rows[si][a])
-        out_e.append(e_rows[ei][b])
-        out_b.append(s_dist[si][a] + e_dist[ei][b])
-    if not out_s:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    return np.concatenate(out_s), np.concatenate(out_e), np.concatenate(out_b)
-
-
-def _sample_rows(landmark_frames: np.ndarray, first_row: int, start: int, stop: int, step: int) -> np.ndarray:
-    """Rows of the landmarks that stand for frames ``start, start+step, … < stop``."""
-    t = np.arange(start, stop, step)
-    return first_row + np.searchsorted(landmark_frames, t, side="right") - 1
-
-
-def clip_sequence(scaled: np.ndarray, frames: np.ndarray, n_frames: int, step: int) -> np.ndarray:
-    """The clip as its landmarks expanded by their spans, every ``step``-th frame."""
-    return scaled[_sample_rows(frames, 0, 0, n_frames, step)]
-
-
-def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
-              settings: QuerySettings, exclude=None, pool: Parallel | None = None) -> list[Match]:
-    """The query path over ``shards`` for a clip's features ``(n_frames, D)``.
-
-    ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
-    leave-one-out evaluation)."""
-    clip_features = np.asarray(clip_features, dtype=np.float64)
-    n = len(clip_features)
-    if n == 0:
-        raise ValueError("the clip has no frames")
-    sqrt_w = np.sqrt(weights)
-    q_frames, q_spans = segment(clip_features, weights, delta)
-    q_scaled = clip_features[q_frames] * sqrt_w
-    single = len(q_frames) == 1
-    # How much of the first and last landmark's span a passage may cover (see 3.);
-    # a held-pose clip starts at its landmark and runs for up to the clip's length.
-    cut = (np.iinfo(np.int64).max, n) if single else (int(q_spans[0]), int(q_spans[-1]))
-    q1, qm = q_scaled[0], (q_scaled[0] if single else q_scaled[-1])
-    radius = settings.epsilon + delta
-    pool = pool or Parallel(n_jobs=min(settings.jobs, max(1, len(shards))), prefer="threads")
-
-    found = pool(delayed(_search)(sh, q1, qm, radius, settings.n_candidates) for sh in shards) if len(shards) > 1 \
-        else [_search(sh, q1, qm, radius, settings.n_candidates) for sh in shards]
-    parts = []
-    for i, (sh, (starts, ends)) in enumerate(zip(shards, found)):
-        s, e, b = _pairs(sh, starts, ends, n, cut, settings, single)
-        if exclude is not None and len(s):
-            keep = ~exclude(i, sh.motion[s])
-            s, e, b = s[keep], e[keep], b[keep]
-        parts.append(_Candidates(np.full(len(s), i), s, e, b))
-    cands = _Candidates(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("shard", "s", "e", "bound")))
-    if len(cands.s) == 0:
-        return []
-    keep = np.argsort(cands.bound, kind="stable")[: settings.max_candidates]
-    cands = _Candidates(cands.shard[keep].astype(np.int64), cands.s[keep], cands.e[keep], cands.bound[keep])
-
-    query_seq = clip_sequence(q_scaled, q_frames, n, settings.step)
-    costs = _score(shards, cands, query_seq, cut, settings, pool)
-    return _select(shards, cands, costs, cut, settings.k)
+        parts.append((np.full(len(a), mot), start[a, 0], stop[0, b], s_dist[si][a] + e_dist[ei][b]))
+    if not parts:
+        return _Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    return _Candidates(*(np.concatenate(col) for col in zip(*parts)))
 
 
 def _start(sh: Shard, s, first_span: int):
@@ -192,56 +142,103 @@ def _stop(sh: Shard, e, last_span: int):
     return sh.frame[e] + np.minimum(sh.span[e], last_span)
 
 
-def _passage(sh: Shard, s: int, e: int, cut: tuple[int, int]) -> tuple[int, int, int, int]:
-    """(motion row, first landmark row of the motion, start frame, stop frame)."""
-    mot = int(sh.motion[s])
-    return mot, int(sh.motions["lm_start"][mot]), int(_start(sh, s, cut[0])), int(_stop(sh, e, cut[1]))
+def clip_sequence(scaled: np.ndarray, frames: np.ndarray, n_frames: int, step: int) -> np.ndarray:
+    """The clip as its landmarks expanded by their spans, every ``step``-th frame."""
+    return scaled[np.searchsorted(frames, np.arange(0, n_frames, step), side="right") - 1]
 
 
-def _score(shards, cands: _Candidates, query_seq: np.ndarray, cut: tuple[int, int], settings: QuerySettings, pool) -> np.ndarray:
-    costs = np.empty(len(cands.s))
-    for i, sh in enumerate(shards):
-        idx = np.flatnonzero(cands.shard == i)
-        if not len(idx):
-            continue
-        rows = []
-        for c in idx:
-            mot, lm0, start, stop = _passage(sh, cands.s[c], cands.e[c], cut)
-            count = int(sh.motions["lm_count"][mot])
-            rows.append(_sample_rows(sh.frame[lm0:lm0 + count], lm0, start, stop, settings.step))
-        if settings.dtw == "fastdtw":
-            costs[idx] = [dtw_fast(query_seq, sh.scaled[r], settings.fastdtw_radius) for r in rows]
-            continue
-        chunks = np.array_split(np.arange(len(idx)), max(1, min(settings.jobs, len(idx) // 64)))
-        results = pool(delayed(_score_chunk)(query_seq, sh.scaled, [rows[j] for j in ch], settings.band)
-                       for ch in chunks) if len(chunks) > 1 else [_score_chunk(query_seq, sh.scaled, rows, settings.band)]
-        costs[idx] = np.concatenate(results)
-    return costs
+def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray,
+                 step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Landmark rows standing for frames ``start, start + step, … < stop`` of
+    each passage, all passages at once: ``(rows, offsets)``, passage ``c``
+    being ``rows[offsets[c]:offsets[c + 1]]``."""
+    counts = -(-(stop - start) // step)
+    offsets = np.concatenate(([0], np.cumsum(counts)))
+    owner = np.repeat(np.arange(len(counts)), counts)
+    frame = start[owner] + step * (np.arange(offsets[-1]) - offsets[owner])
+    rows = np.searchsorted(shard.order_key, shard.key(motion[owner], frame), side="right") - 1
+    return rows, offsets
 
 
-def _score_chunk(query_seq, frames, rows: list[np.ndarray], band: float) -> np.ndarray:
-    offsets = np.concatenate(([0], np.cumsum([len(r) for r in rows])))
-    flat = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-    return dtw_batch(query_seq, frames, flat, offsets, band)
+def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
+              settings: QuerySettings, exclude=None, pool: Executor | None = None) -> list[Match]:
+    """The query path over ``shards`` for a clip's features ``(n_frames, D)``.
+
+    ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
+    leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
+    batches (threads: the compiled kernels release the GIL)."""
+    clip_features = np.asarray(clip_features, dtype=np.float64)
+    n = len(clip_features)
+    if n == 0:
+        raise ValueError("the clip has no frames")
+    sqrt_w = np.sqrt(weights)
+    q_frames, q_spans = segment(clip_features, weights, delta)
+    q_scaled = clip_features[q_frames] * sqrt_w
+    single = len(q_frames) == 1
+    # How much of the first and last landmark's span a passage may cover (see 3.);
+    # a held-pose clip starts at its landmark and runs for up to the clip's length.
+    cut = (np.iinfo(np.int64).max, n) if single else (int(q_spans[0]), int(q_spans[-1]))
+    radius = settings.epsilon + delta
+    found = _map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1], radius,
+                                          settings.n_candidates), shards)
+    cands = []
+    for i, (sh, (starts, ends)) in enumerate(zip(shards, found)):
+        c = _pairs(sh, starts, ends, n, cut, settings)
+        if exclude is not None and len(c.motion):
+            c = c.take(~exclude(i, c.motion))
+        cands.append(c)
+    # the max_candidates with the smallest bound, over all shards
+    bounds = np.concatenate([c.bound for c in cands])
+    if not len(bounds):
+        return []
+    limit = np.sort(bounds)[min(settings.max_candidates, len(bounds)) - 1]
+    cands = [c.take(np.flatnonzero(c.bound <= limit)) for c in cands]
+
+    query_seq = clip_sequence(q_scaled, q_frames, n, settings.step)
+    costs = [_score(sh, c, query_seq, settings, pool) for sh, c in zip(shards, cands)]
+    return _select(shards, cands, costs, settings.k)
 
 
-def _select(shards, cands: _Candidates, costs: np.ndarray, cut: tuple[int, int], k: int) -> list[Match]:
+def _map(pool: Executor | None, fn, items: list) -> list:
+    if pool is None or len(items) < 2:
+        return [fn(x) for x in items]
+    return list(pool.map(fn, items))
+
+
+def _score(sh: Shard, c: _Candidates, query_seq: np.ndarray, settings: QuerySettings, pool) -> np.ndarray:
+    """DTW cost of every candidate passage of one shard."""
+    if not len(c.motion):
+        return np.zeros(0)
+    rows, offsets = passage_rows(sh, c.motion, c.start, c.stop, settings.step)
+    if settings.dtw == "fastdtw":
+        return np.array([dtw_fast(query_seq, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
+                         for i in range(len(c.motion))])
+    n_chunks = max(1, min(settings.jobs, len(c.motion) // 64))
+    bounds = np.linspace(0, len(c.motion), n_chunks + 1).astype(int)
+    chunks = [(rows[offsets[a]:offsets[b]], offsets[a:b + 1] - offsets[a]) for a, b in zip(bounds, bounds[1:])]
+    return np.concatenate(_map(pool, lambda ch: dtw_batch(query_seq, sh.scaled, ch[0], ch[1], settings.band), chunks))
+
+
+def _select(shards: list[Shard], cands: list[_Candidates], costs: list[np.ndarray], k: int) -> list[Match]:
     """The k best passages, no two of a motion overlapping by more than half the shorter."""
+    shard_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(costs)])
+    row_of = np.concatenate([np.arange(len(c)) for c in costs])
+    flat = np.concatenate(costs)
     taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
     matches: list[Match] = []
-    for c in np.argsort(costs, kind="stable"):
-        if not np.isfinite(costs[c]):
+    for j in np.argsort(flat, kind="stable"):
+        if not np.isfinite(flat[j]):
             break
-        sh = shards[cands.shard[c]]
-        mot, _, start, stop = _passage(sh, cands.s[c], cands.e[c], cut)
-        key = (int(cands.shard[c]), mot)
-        if any(min(stop, b) - max(start, a) > min(stop - start, b - a) / 2 for a, b in taken.get(key, [])):
+        i, r = int(shard_of[j]), int(row_of[j])
+        sh, c = shards[i], cands[i]
+        mot, start, stop = int(c.motion[r]), int(c.start[r]), int(c.stop[r])
+        if any(min(stop, b) - max(start, a) > min(stop - start, b - a) / 2 for a, b in taken.get((i, mot), [])):
             continue
-        taken.setdefault(key, []).append((start, stop))
+        taken.setdefault((i, mot), []).append((start, stop))
         first = int(sh.motions["first_frame"][mot])
         matches.append(Match(
             rank=len(matches) + 1, motion=str(sh.motions["name"][mot]), path=str(sh.motions["path"][mot]),
-            start=first + start, end=first + stop - 1, distance=float(costs[c]),
+            start=first + start, end=first + stop - 1, distance=float(flat[j]),
             fps=float(sh.motions["fps"][mot]), motion_id=int(sh.motions["id"][mot]),
         ))
         if len(matches) == k:

@@ -169,6 +169,12 @@ class Shard:
             raise ShardError(f"{self.path}: cannot read shard ({e})") from None
         self.scaled = self.features.astype(np.float64) * np.sqrt(self.spec.weights)
         self.tree = MTree.from_arrays(self.scaled, arrays)
+        self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
+
+    @staticmethod
+    def key(motion, frame):
+        """One sortable int64 per (motion row, frame): landmark rows by frame are a searchsorted away."""
+        return np.asarray(motion, dtype=np.int64) << 32 | np.asarray(frame, dtype=np.int64)
 
     @property
     def n_motions(self) -> int:

@@ -1,8 +1,13 @@
 """Slow, obvious reference implementations used to check the fast code.
 
-Plain scans, no code shared with the package.
+Plain scans and per-frame, per-bone loops written from SPEC §2–5 and the
+DTW definition, no code shared with the package: brute-force range and kNN
+search, forward kinematics, the angles28 feature, chain sizes, the weighted
+distance, greedy segmentation and O(nm) DTW.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -24,3 +29,108 @@ def brute_force_knn(points: np.ndarray, q: np.ndarray, k: int,
     fewer exist), as (indices int64, distances float64) sorted by distance, ties by index."""
     idx, dist = brute_force_range(points, q, max_radius)
     return idx[:k], dist[:k]
+
+
+def rot(axis: str, a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    if axis == "X":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    if axis == "Y":
+        return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def euler(angles, order: str) -> np.ndarray:
+    """R = R_C(c) · R_B(b) · R_A(a) for order ABC."""
+    r = np.eye(3)
+    for a, axis in zip(angles, order):
+        r = rot(axis, a) @ r
+    return r
+
+
+def pose(skeleton, motion, frame: int) -> tuple[dict, dict]:
+    """(G, p) of one frame: dicts joint name -> rotation (3, 3) / point (3,)."""
+    scale = math.pi / 180 if motion.angle_unit == "deg" else 1.0
+    root_vals = dict(zip(skeleton.root_order, motion.values["root"][frame]))
+    c_root = euler(skeleton.root_orientation, skeleton.root_axis)
+    m_root = euler([root_vals[ch] * scale for ch in skeleton.root_order if ch.startswith("r")],
+                   "".join(ch[1].upper() for ch in skeleton.root_order if ch.startswith("r")))
+    G = {"root": c_root @ m_root @ np.linalg.inv(c_root)}
+    p = {"root": np.array([root_vals.get("tx", 0.0), root_vals.get("ty", 0.0), root_vals.get("tz", 0.0)])}
+    pending = list(skeleton.bones)
+    while pending:
+        bone = pending.pop(0)
+        parent = skeleton.parent[bone.name]
+        if parent not in G:
+            pending.append(bone)
+            continue
+        c = euler(bone.axis, bone.axis_order)
+        rdofs = [(i, d) for i, d in enumerate(bone.dof) if d.startswith("r")]
+        vals = motion.values[bone.name][frame] if bone.dof else []
+        m = euler([vals[i] * scale for i, _ in rdofs], "".join(d[1].upper() for _, d in rdofs))
+        G[bone.name] = G[parent] @ c @ m @ np.linalg.inv(c)
+        p[bone.name] = p[parent] + bone.length * (G[bone.name] @ bone.direction)
+    return G, p
+
+
+def positions(skeleton, motion) -> np.ndarray:
+    out = np.zeros((motion.n_frames, 1 + len(skeleton.bones), 3))
+    for t in range(motion.n_frames):
+        _, p = pose(skeleton, motion, t)
+        out[t, 0] = p["root"]
+        for i, bone in enumerate(skeleton.bones):
+            out[t, 1 + i] = p[bone.name]
+    return out
+
+
+def angles28(skeleton, motion) -> np.ndarray:
+    bones = [b for b in skeleton.bones if b.name not in ("lhipjoint", "rhipjoint")]
+    out = np.zeros((motion.n_frames, len(bones)))
+    for t in range(motion.n_frames):
+        G, p = pose(skeleton, motion, t)
+        r = np.cross(p["lhipjoint"] - p["root"], p["rhipjoint"] - p["root"])
+        r = r / np.linalg.norm(r)
+        for j, bone in enumerate(bones):
+            u = G[bone.name] @ bone.direction
+            u = u / np.linalg.norm(u)
+            out[t, j] = math.acos(max(-1.0, min(1.0, float(r @ u))))
+    return out
+
+
+def chain_size(skeleton, name: str) -> int:
+    kids = [c for c, p in skeleton.parent.items() if p == name]
+    return 1 + max((chain_size(skeleton, k) for k in kids), default=0)
+
+
+def wdist(x, y, w) -> float:
+    return math.sqrt(sum(wi * (a - b) ** 2 for wi, a, b in zip(w, x, y)))
+
+
+def segment(feats, w, delta):
+    frames = [0]
+    for t in range(1, len(feats)):
+        if wdist(feats[t], feats[frames[-1]], w) >= delta:
+            frames.append(t)
+    spans = [b - a for a, b in zip(frames, frames[1:] + [len(feats)])]
+    return frames, spans
+
+
+def dtw(a, b) -> float:
+    """Plain O(nm) symmetric DTW (diagonal weight 2, first cell 2), / (n + m)."""
+    n, m = len(a), len(b)
+    D = np.full((n, m), np.inf)
+    for i in range(n):
+        for j in range(m):
+            d = float(np.linalg.norm(a[i] - b[j]))
+            if i == 0 and j == 0:
+                D[i, j] = 2 * d
+                continue
+            best = math.inf
+            if i > 0:
+                best = min(best, D[i - 1, j] + d)
+            if j > 0:
+                best = min(best, D[i, j - 1] + d)
+            if i > 0 and j > 0:
+                best = min(best, D[i - 1, j - 1] + 2 * d)
+            D[i, j] = best
+    return D[n - 1, m - 1] / (n + m)

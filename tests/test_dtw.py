@@ -1,11 +1,11 @@
-"""DTW kernels against the plain O(nm) reference of tests/naive_motion.py."""
+"""DTW kernels against the plain O(nm) reference of tests/naive.py."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from smofinder.dtw import dtw_batch, dtw_exact, dtw_fast
-from tests import naive_motion as naive
+from tests import naive
 
 
 def _walk(rng, n, d=5):

@@ -1,5 +1,5 @@
 """Forward kinematics, features, weights and segmentation against the SPEC,
-by hand on a tiny skeleton and against the per-frame loops of tests/naive_motion.py."""
+by hand on a tiny skeleton and against the per-frame loops of tests/naive.py."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from tests import naive_motion as naive
+from tests import naive
 
 TINY_ASF = """# a tiny skeleton with hand-checkable poses
 :units

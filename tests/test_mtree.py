@@ -63,16 +63,18 @@ def tree(name: str, capacity: int) -> MTree:
 def queries(points: np.ndarray, seed: int, count: int = 3) -> np.ndarray:
     """Data points themselves, perturbed data points, and points off the data."""
     rng = np.random.default_rng(seed)
-    rows = points[rng.choice(len(points), size=count, replace=False)]
+    third, d = count // 3, points.shape[1]
+    rows = points[rng.choice(len(points), size=2 * third, replace=False)]
     scale = points.std() + 1e-3
-    return np.concatenate([rows[: count // 3],
-                           rows[count // 3: 2 * count // 3] + rng.normal(scale=0.02 * scale, size=(count // 3, points.shape[1])),
-                           points.mean(axis=0) + rng.normal(scale=3 * scale, size=(count - 2 * (count // 3), points.shape[1]))])
+    return np.concatenate([rows[:third],
+                           rows[third:] + rng.normal(scale=0.02 * scale, size=(third, d)),
+                           points.mean(axis=0) + rng.normal(scale=3 * scale, size=(count - 2 * third, d))])
 
 
 # ---------------------------------------------------------------------- comparison
 
-def assert_sorted_answer(answer: tuple[np.ndarray, np.ndarray], points: np.ndarray, q: np.ndarray) -> None:
+def assert_sorted_answer(answer: tuple[np.ndarray, np.ndarray], points: np.ndarray,
+                         q: np.ndarray) -> None:
     idx, dist = answer
     assert idx.dtype == np.int64 and dist.dtype == np.float64
     assert idx.shape == dist.shape and idx.ndim == 1
@@ -325,23 +327,22 @@ def test_counts_distances_and_prunes_on_clustered_data():
 
 def test_parent_distances_skip_distance_computations():
     """The covering-radius rule alone would compute one distance per entry of every visited
-    node; the parent-distance rule must skip some of those without changing the answer."""
-    points = blobs(4000, 8, seed=16)
-    t = MTree.build(points, capacity=16)
+    node; the parent-distance rule must skip a good part of those without changing answers."""
+    points = random_walk(4000, 28, seed=16)
+    t = MTree.build(points, capacity=32)
     a = t.to_arrays()
-    q, radius = points[5] + 0.01, 0.5
-    visited, stack = 0, [0]
     entries_of_visited = 0
-    while stack:  # the nodes a range query must visit, found without parent distances
-        node = stack.pop()
-        visited += 1
-        lo = a["node_first"][node]
-        entries = np.arange(lo, lo + a["node_count"][node])
-        entries_of_visited += len(entries)
-        if not a["node_is_leaf"][node]:
-            d = np.linalg.norm(points[a["entry_object"][entries]] - q, axis=1)
-            stack.extend(a["entry_child"][entries][d - a["entry_radius"][entries] <= radius * (1 + TOL)])
     t.reset_counter()
-    assert_same_range(t.range_query(q, radius), points, q, radius)
-    assert visited > 10
+    for q in points[::400] + 0.01:
+        radius = np.sort(np.linalg.norm(points - q, axis=1))[20]
+        stack = [0]
+        while stack:  # the nodes a range query must visit, found without parent distances
+            node = stack.pop()
+            lo = a["node_first"][node]
+            entries = np.arange(lo, lo + a["node_count"][node])
+            entries_of_visited += len(entries)
+            if not a["node_is_leaf"][node]:
+                d = np.linalg.norm(points[a["entry_object"][entries]] - q, axis=1)
+                stack.extend(a["entry_child"][entries][d - a["entry_radius"][entries] <= radius * (1 + TOL)])
+        assert_same_range(t.range_query(q, radius), points, q, radius)
     assert t.n_distances < 0.8 * entries_of_visited
