@@ -153,3 +153,24 @@ def test_query_features_matches_query(cmu, cmu_index):
     b = cmu_index.query(cmu / "02" / "02_01.amc", 50, 250, k=5)
     assert [(m.motion, m.start, m.end) for m in a] == [(m.motion, m.start, m.end) for m in b]
     np.testing.assert_allclose([m.distance for m in a], [m.distance for m in b])
+
+
+def test_mtree_of_a_real_shard_equals_brute_force(cmu, cmu_index):
+    """The M-tree stored in a real shard answers as a scan of that shard does,
+    for clip landmarks of a motion that is not in the shard, with far fewer distances."""
+    from tests.naive import brute_force_knn, brute_force_range
+
+    shard = cmu_index.shards[0]
+    in_shard = set(shard.motions["name"])
+    other = next(m for m in cmu_index.motions() if m["name"] not in in_shard)
+    feats = cmu_index.clip_features(other["path"], 1, min(other["n_frames"], 400))
+    queries = feats[::40] * np.sqrt(cmu_index.spec.weights)
+    shard.tree.reset_counter()
+    for q in queries:
+        for k in (1, 10, 200):
+            got, want = shard.tree.knn_query(q, k, max_radius=0.3), brute_force_knn(shard.scaled, q, k, 0.3)
+            np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-12)
+        got, want = shard.tree.range_query(q, 0.2), brute_force_range(shard.scaled, q, 0.2)
+        assert got[0].tolist() == want[0].tolist()
+    per_query = shard.tree.n_distances / (4 * len(queries))
+    assert per_query < 0.5 * shard.n_landmarks
