@@ -3,17 +3,22 @@
 #   make demo DATA=folder/    the same on your own folder of ASF/AMC files
 #   make test                 virtualenv, install, unpack the shared data, run the tests
 #   make index DATA=data/cmu [SHARDS=shards/]
+#   make reindex DATA=data/cmu [SHARDS=shards/]   bring the index in line with the folder (what cron runs)
 #   make data                 unpack ../shared/data into data/ (instant the second time)
+#   make bench / bench-quick  the benchmarks (under 20 / 3 minutes); figures appended to bench/RESULTS.md
+#   make serve [SHARDS=shards/] [PORT=8000]   the web app on http://127.0.0.1:PORT/
+#   make browser              install Debian's chromium for the browser test (root, only when missing)
 
 PYTHON ?= python3
 VENV   ?= .venv
 SHARED ?= ../shared
 SHARDS ?= shards/
 JOBS   ?= 2
+PORT   ?= 8000
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: all venv data demo test index query stats bench clean
+.PHONY: all venv data demo test index reindex query stats bench bench-quick clean serve browser
 
 all: test
 
@@ -38,12 +43,39 @@ else
 	$(BIN)/smofinder demo --shards $(SHARDS)demo --jobs $(JOBS)
 endif
 
-test: $(STAMP) data
+# The browser test drives Debian's chromium; no test tool ever downloads a browser.
+browser:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing Debian's chromium for the browser test"; \
+	  { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; } \
+	  || echo "could not install chromium: the browser test will be skipped"; \
+	else echo "no chromium (and no root apt-get to install it): the browser test will be skipped"; fi
+
+test: $(STAMP) data browser
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 index: $(STAMP)
 	@test -n "$(DATA)" || { echo "usage: make index DATA=folder/ [SHARDS=shards/]"; exit 2; }
 	$(BIN)/smofinder index $(DATA) --shards $(SHARDS) --jobs $(JOBS) $(INDEX_ARGS)
+
+reindex: $(STAMP)
+	@test -n "$(DATA)" || { echo "usage: make reindex DATA=folder/ [SHARDS=shards/]"; exit 2; }
+	$(BIN)/smofinder reindex $(DATA) --shards $(SHARDS) --jobs $(JOBS) $(REINDEX_ARGS)
+
+serve: $(STAMP)
+	$(BIN)/smofinder serve --shards $(SHARDS) --port $(PORT)
+
+BENCH_STAMP = $(VENV)/.installed-bench
+$(BENCH_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP) data
+	$(BIN)/python -m bench.run $(BENCH)
+
+bench-quick: $(BENCH_STAMP) data
+	$(BIN)/python -m bench.run --quick $(BENCH)
 
 stats: $(STAMP)
 	$(BIN)/smofinder stats --shards $(SHARDS)

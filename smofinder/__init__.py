@@ -1,10 +1,12 @@
 """SMoFinder: find similar passages in motion-capture libraries."""
 from .amc import Motion, read_amc
 from .asf import Bone, Skeleton, read_asf
+from .bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh
 from .errors import FormatError, SkeletonMismatch
 from .features import FEATURE_KINDS, chain_weights, distance, feature_columns, feature_weights, features
 from .kinematics import global_rotations, positions
-from .index import Index, build_index, open_index
+from .index import Index, open_index
+from .lifecycle import build_index, ingest, reindex, verify_index
 from .query import Match
 from .segment import segment
 

@@ -1,7 +1,7 @@
 """Command-line interface: a thin layer over the library API.
 
-``smofinder index | query | stats | demo`` and ``smofinder-query`` (the same
-as ``smofinder query``).  Every command builds the library objects and calls
+``smofinder index | ingest | reindex | verify | query | stats | demo | render | serve`` and
+``smofinder-query`` (the same as ``smofinder query``).  Every command builds the library objects and calls
 them; bad input ends in a one-line ``Error: …`` and a non-zero exit status,
 never a traceback.
 """
@@ -15,14 +15,30 @@ import click
 
 from . import demo as demo_mod
 from .errors import FormatError, SkeletonMismatch
-from .index import DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, QueryError, build_index, open_index
+from .backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
+from .bvh import TPOSE_CHOICES, BVHOptions
+from .index import DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index
+from .lifecycle import DEFAULT_GRACE, BuildReport, SettingsMismatch, build_index, ingest, reindex, verify_index
+from .lock import LockBusy
 from .features import FEATURE_KINDS
 from .manifest import ManifestError
+from .library import SkeletonFinder
 from .query import DEFAULTS, Match
+from .render import ALIGNMENTS, RenderError, clip_of, render, render_matches
 from .shard import ShardError
 
-USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError)
+USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError, RenderError,
+               BackendError, SettingsMismatch)
 SHARDS_HELP = "Folder of the index (manifest.json and shard files)."
+UP_CHOICES = ("auto", "y", "z", "x", "-y", "-z", "-x")
+TPOSE_HELP = "BVH row 1: drop the T-pose that cgspeed conversions add (auto: when it is detected), keep it, or drop it."
+UP_HELP = "Up axis of BVH files (auto: from the motion, feet to neck); Z-up files are turned Y-up for the features."
+MAPPING_HELP = "Skeleton mapping (JSON or TOML: canonical bone = joint name) for BVH skeletons no shipped mapping fits."
+EXIT_BUSY = 75  # EX_TEMPFAIL: another writer holds the lock and --no-wait was given
+
+
+class _Busy(click.ClickException):
+    exit_code = EXIT_BUSY
 
 
 def _fail_cleanly(fn):
@@ -33,6 +49,8 @@ def _fail_cleanly(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
+        except LockBusy as e:
+            raise _Busy(str(e)) from None
         except USER_ERRORS as e:
             raise click.ClickException(str(e)) from None
     return wrapper
@@ -48,6 +66,16 @@ def _frames(ctx, param, value: str) -> tuple[int, int]:
     return start, end
 
 
+def _size(ctx, param, value: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT (e.g. 320x320)") from None
+    if not (64 <= w <= 4096 and 64 <= h <= 4096):
+        raise click.BadParameter(f"{value}: width and height must be within 64..4096 pixels")
+    return w, h
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="smofinder")
 def main() -> None:
@@ -57,52 +85,198 @@ def main() -> None:
     ask it with 'smofinder query' (or 'smofinder-query')."""
 
 
-@main.command("index")
-@click.argument("data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
-@click.option("--delta", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_DELTA, show_default=True,
-              help="Segmentation threshold δ: a frame closer than δ to its landmark is represented by it.")
-@click.option("--feature", type=click.Choice(FEATURE_KINDS), default=DEFAULT_FEATURE, show_default=True, help="Per-frame feature.")
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_FPS, show_default=True,
-              help="Frame rate of the AMC files (not stored in them).")
-@click.option("--asf-dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
-              help="Folder of skeletons for AMC files with no .asf beside them.")
-@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
-@_fail_cleanly
-def index_cmd(data_dir, shards, delta, feature, jobs, fps, asf_dir, quiet):
-    """Index every .amc file below DATA_DIR.
+def _backend_options(default: str):
+    """``--backend`` and ``--scheduler`` (also from the environment); the command gets ``backend`` and ``scheduler``."""
+    def decorate(fn):
+        fn = click.option("--scheduler", envvar=ENV_SCHEDULER, metavar="ADDRESS",
+                          help=f"Dask scheduler (tcp://host:8786); implies --backend dask.  [env: {ENV_SCHEDULER}]")(fn)
+        return click.option("--backend", type=click.Choice(BACKENDS), envvar=ENV_BACKEND,
+                            help=f"Where the parallel work runs (default: {default}; dask without --scheduler "
+                                 f"starts a local cluster of --jobs workers).  [env: {ENV_BACKEND}]")(fn)
+    return decorate
 
-    Each AMC file is paired with the .asf in its folder whose name begins the
-    AMC's name (16.asf for 16_01.amc), else with one in --asf-dir, else with
-    one anywhere below DATA_DIR.  Bad files are reported as file:line: reason
-    and skipped; the exit status is 1 if any was skipped.  The new index
-    replaces what --shards held, in one atomic step."""
+
+def _backend(name: str | None, scheduler: str | None, jobs: int, default: str) -> Backend:
+    """The backend the options ask for, closed when the command ends."""
+    ctx = click.get_current_context()
+    if scheduler and name not in (None, "dask") and \
+            ctx.get_parameter_source("scheduler") == click.core.ParameterSource.ENVIRONMENT:
+        scheduler = None  # a cluster named in the environment, not asked for by this command
+    backend = Backend(name or ("dask" if scheduler else default), jobs=jobs, scheduler=scheduler)
+    ctx.call_on_close(backend.close)
+    return backend
+
+
+def _writer_options(fn):
+    """The options of every command that writes an index."""
+    options = [
+        click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP),
+        click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."),
+        _backend_options("loky"),
+        click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_FPS, show_default=True,
+                     help="Frame rate of the AMC files (not stored in them)."),
+        click.option("--asf-dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
+                     help="Folder of skeletons for AMC files with no .asf beside them."),
+        click.option("--bvh-fps", type=click.FloatRange(min=0, min_open=True),
+                     help="Frame rate of the BVH files, replacing their Frame Time header (default: the header)."),
+        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), default="auto", show_default=True, help=TPOSE_HELP),
+        click.option("--up", type=click.Choice(UP_CHOICES), default="auto", show_default=True, help=UP_HELP),
+        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path), help=MAPPING_HELP),
+        click.option("--shard-landmarks", type=click.IntRange(min=1), default=DEFAULT_SHARD_LANDMARKS, show_default=True,
+                     help="Landmarks per shard at most."),
+        click.option("--wait/--no-wait", default=True, show_default=True,
+                     help=f"If another writer works on the index: wait for it, or exit at once (status {EXIT_BUSY})."),
+        click.option("--grace", type=click.FloatRange(min=0), default=DEFAULT_GRACE, show_default=True,
+                     help="Seconds a shard file that left the index is kept for readers still opening it."),
+        click.option("--quiet", "-q", is_flag=True, help="No progress bar (there is none when stderr is not a terminal)."),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
+def _write_index(run, *args, jobs, backend, scheduler, wait, quiet, label, bvh_fps, tpose, up, mapping,
+                 **options) -> BuildReport:
+    """Run a lifecycle ``run`` with a progress bar on stderr (a terminal only) and the backend asked for."""
+    options["bvh"] = BVHOptions(bvh_fps, tpose, up, str(mapping) if mapping else None)
     bar = None
 
     def progress(done, total):
         nonlocal bar
-        if quiet:
+        if quiet or not sys.stderr.isatty():
             return
         if bar is None:
-            bar = click.progressbar(length=total, label="indexing", file=sys.stderr)
+            bar = click.progressbar(length=total, label=label, file=sys.stderr)
             bar.__enter__()
         bar.update(1)
 
     try:
-        report = build_index(data_dir, shards, delta=delta, feature=feature, fps=fps, jobs=jobs,
-                             asf_dir=asf_dir, progress=progress)
+        report = run(*args, backend=_backend(backend, scheduler, jobs, "loky"), jobs=jobs, wait=None if wait else 0,
+                     progress=progress, on_wait=lambda message: click.echo(message, err=True), **options)
     finally:
         if bar is not None:
             bar.__exit__(None, None, None)
+    for problem in report.damaged:
+        click.echo(f"damaged: {problem}", err=True)
     for failure in report.failures:
         click.echo(f"skipped: {failure}", err=True)
+    return report
+
+
+def _changes(verb: str, report: BuildReport, shards: Path) -> str:
+    """The one-line summary of an ingest or reindex run."""
+    cleaned = f", {report.cleaned} old file(s) deleted" if report.cleaned else ""
+    index = (f"{report.motions} motions in {report.shards} shard(s) of {shards}, "
+             f"generation {report.generation}{cleaned}; {report.seconds:.1f} s")
+    if not report.changed:
+        failed = f", {len(report.failures)} failed" if report.failures else ""
+        return f"{verb}: no change ({report.checked} files checked, {report.unchanged} unchanged{failed}); {index}"
+    parts = [f"{report.added} added", f"{report.replaced} replaced", f"{report.removed} removed",
+             f"{len(report.failures)} failed", f"{report.unchanged} unchanged"]
+    if report.compacted:
+        parts.append(f"{report.compacted} shard(s) compacted")
+    if report.damaged:
+        parts.append(f"{len(report.damaged)} damaged shard(s) " + ("rebuilt" if verb == "reindex" else "left as they are"))
+    return f"{verb}: {', '.join(parts)}; {report.written} shard(s) written; {index}"
+
+
+@main.command("index")
+@click.argument("data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--delta", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_DELTA, show_default=True,
+              help="Segmentation threshold δ: a frame closer than δ to its landmark is represented by it.")
+@click.option("--feature", type=click.Choice(FEATURE_KINDS), default=DEFAULT_FEATURE, show_default=True, help="Per-frame feature.")
+@_writer_options
+@_fail_cleanly
+def index_cmd(data_dir, shards, delta, feature, quiet, **options):
+    """Index every .amc and .bvh file below DATA_DIR.
+
+    Each AMC file is paired with the .asf in its folder whose name begins the
+    AMC's name (16.asf for 16_01.amc), else with one in --asf-dir, else with
+    one anywhere below DATA_DIR; a BVH file holds its own skeleton, mapped
+    onto the canonical CMU bones (see --mapping).  Bad files are reported as file:line: reason
+    and skipped; the exit status is 1 if any was skipped.  The new index
+    replaces what --shards held, in one atomic step."""
+    report = _write_index(build_index, data_dir, shards, delta=delta, feature=feature, quiet=quiet,
+                          label="indexing", **options)
     ratio = report.frames / report.landmarks if report.landmarks else 0
     click.echo(f"indexed {report.motions} motions, {report.frames} frames -> {report.landmarks} landmarks "
                f"({ratio:.1f}x), {report.shards} shard(s), {report.bytes / 1e6:.2f} MB in {shards} "
                f"in {report.seconds:.1f} s" + (f"; {len(report.failures)} file(s) skipped" if report.failures else ""))
     if report.failures:
         sys.exit(1)
+
+
+_NEW_INDEX_OPTIONS = [
+    click.option("--delta", type=click.FloatRange(min=0, min_open=True),
+                 help=f"δ of a new index (default {DEFAULT_DELTA}); an existing index keeps its own."),
+    click.option("--feature", type=click.Choice(FEATURE_KINDS),
+                 help=f"Feature of a new index (default {DEFAULT_FEATURE}); an existing index keeps its own."),
+]
+
+
+def _new_index_options(fn):
+    for option in reversed(_NEW_INDEX_OPTIONS):
+        fn = option(fn)
+    return fn
+
+
+@main.command("ingest")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
+@_new_index_options
+@_writer_options
+@_fail_cleanly
+def ingest_cmd(paths, shards, **options):
+    """Add the .amc and .bvh files PATHS (files, or folders of them) to the index.
+
+    New files go into a new shard; a file indexed with the same content is
+    skipped; a changed file replaces its old version.  Queries see the new
+    motions as soon as the command returns.  The exit status is 1 if a file
+    could not be indexed."""
+    report = _write_index(ingest, paths, shards, label="ingesting", **options)
+    click.echo(_changes("ingest", report, shards))
+    if report.failures:
+        sys.exit(1)
+
+
+@main.command("reindex")
+@click.argument("data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@_new_index_options
+@_writer_options
+@_fail_cleanly
+def reindex_cmd(data_dir, shards, **options):
+    """Make the index match DATA_DIR (made for cron).
+
+    Ingests new and changed .amc and .bvh files, drops the motions of deleted ones,
+    rebuilds damaged shards from the files and compacts small shards; a run
+    with nothing to do parses nothing and writes nothing.  Prints one summary
+    line on stdout and the problems on stderr; the exit status is 1 if a file
+    could not be indexed, 75 if another writer holds the index and --no-wait
+    was given."""
+    report = _write_index(reindex, data_dir, shards, label="reindexing", **options)
+    click.echo(_changes("reindex", report, shards))
+    if report.failures:
+        sys.exit(1)
+
+
+@main.command("verify")
+@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
+@_fail_cleanly
+def verify_cmd(shards):
+    """Check every shard of the index against the checksum in its manifest.
+
+    Names each damaged shard (exit status 1); 'smofinder reindex' rebuilds
+    them from the source files.  The other shards stay usable meanwhile."""
+    result = verify_index(shards)
+    for name, problem in result.problems.items():
+        click.echo(f"ok       {name}" if problem is None else f"DAMAGED  {problem}")
+    if result.leftovers:
+        click.echo(f"{len(result.leftovers)} leftover file(s) of an interrupted writer ({', '.join(result.leftovers)}); "
+                   f"the next ingest or reindex deletes them")
+    bad = sum(1 for p in result.problems.values() if p)
+    if bad:
+        raise click.ClickException(f"{bad} of {len(result.problems)} shard(s) of {shards} damaged; queries answer from "
+                                   f"the others; 'smofinder reindex DATA_DIR --shards {shards}' rebuilds them")
+    click.echo(f"verified {len(result.problems)} shard(s) of {shards}, generation {result.generation}: all sound")
 
 
 def _query_options(fn):
@@ -112,13 +286,26 @@ def _query_options(fn):
         click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                      help="Skeleton of MOTION (default: the one it was indexed with, or the .asf beside it)."),
         click.option("--frames", "frames", required=True, callback=_frames, metavar="START:END",
-                     help="Clip of MOTION: the AMC file's own frame numbers, 1-based, inclusive."),
+                     help="Clip of MOTION: the file's own frame numbers (a BVH file's rows), 1-based, inclusive."),
+        click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+                     help="Frame rate of MOTION (default: as indexed; else 120 for AMC, the Frame Time header for BVH)."),
+        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), help=TPOSE_HELP + "  [default: as indexed, else auto]"),
+        click.option("--up", type=click.Choice(UP_CHOICES), help=UP_HELP + "  [default: as indexed, else auto]"),
+        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                     help=MAPPING_HELP + "  [default: as indexed]"),
         click.option("-k", type=click.IntRange(min=1), default=DEFAULTS.k, show_default=True, help="Number of passages to return."),
         click.option("--epsilon", type=click.FloatRange(min=0), default=DEFAULTS.epsilon, show_default=True,
                      help="How far (beyond δ) a landmark may be from the clip's first/last landmark to start/end a candidate."),
         click.option("--dtw", type=click.Choice(["exact", "fastdtw"]), default=DEFAULTS.dtw, show_default=True,
                      help="Scoring: exact banded DTW or FastDTW."),
         click.option("--json", "as_json", is_flag=True, help="Print the matches as a JSON list."),
+        click.option("--render", "render_out", type=click.Path(dir_okay=False, path_type=Path),
+                     help="Also draw the clip beside its top results: .gif or .mp4 (played in step) or .png (contact sheet)."),
+        click.option("--render-top", type=click.IntRange(min=1, max=20), default=4, show_default=True,
+                     help="How many results --render draws."),
+        click.option("--align", type=click.Choice(ALIGNMENTS), default="linear", show_default=True,
+                     help="--render timing: results stretched linearly to the clip, or following the DTW path."),
+        _backend_options("threading"),
     ]
     for option in reversed(options):
         fn = option(fn)
@@ -135,31 +322,51 @@ def _print_matches(matches: list[Match], as_json: bool) -> None:
     click.echo(f"{'rank':>4}  {'motion':<24} {'frames':>13} {'seconds':>15}  {'distance':>8}")
     for m in matches:
         t0, t1 = m.seconds
-        click.echo(f"{m.rank:>4}  {m.motion:<24} {f'{m.start}-{m.end}':>13} {f'{t0:.2f}-{t1:.2f}':>15}  {m.distance:8.4f}")
+        name = m.motion + (" (bvh)" if m.path.lower().endswith(".bvh") else "")
+        click.echo(f"{m.rank:>4}  {name:<24} {f'{m.start}-{m.end}':>13} {f'{t0:.2f}-{t1:.2f}':>15}  {m.distance:8.4f}")
 
 
-def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json):
-    index = open_index(shards)
-    matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw)
+def _open(shards: Path, backend: Backend | None = None):
+    """``open_index``, with a warning on stderr for each shard left out as damaged."""
+    index = open_index(shards, backend=backend)
+    for problem in index.damaged:
+        click.echo(f"warning: {problem}; its motions are left out (see 'smofinder verify')", err=True)
+    return index
+
+
+def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
+               backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None):
+    index = _open(shards, _backend(backend, scheduler, 2, "threading"))
+    given = (tpose, up, mapping) != (None, None, None)  # else: as indexed
+    bvh = BVHOptions(None, tpose or "auto", up or "auto", str(mapping) if mapping else None) if given else None
+    matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh)
     _print_matches(matches, as_json)
+    if render_out:
+        info = render_matches(index, motion, frames[0], frames[1], matches[:render_top], render_out, asf=asf, align=align)
+        click.echo(f"rendered the clip and {min(len(matches), render_top)} result(s) to {info.path} "
+                   f"({info.frames} frame(s), {info.size[0]}x{info.size[1]})", err=True)
 
 
 @main.command("query")
 @_query_options
 @_fail_cleanly
-def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json):
-    """Find the passages of the index that move like frames START:END of MOTION (an .amc file)."""
-    _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json)
+def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
+              **clip):
+    """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file)."""
+    _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
+               **clip)
 
 
 @click.command("smofinder-query", context_settings={"help_option_names": ["-h", "--help"]})
 @_query_options
 @_fail_cleanly
-def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json):
-    """Find the passages of the index that move like frames START:END of MOTION (an .amc file).
+def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
+               **clip):
+    """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file).
 
     Example: smofinder-query --shards shards data/cmu/16/16_15.amc --frames 100:340"""
-    _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json)
+    _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
+               **clip)
 
 
 @main.command("stats")
@@ -168,11 +375,13 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json):
 @_fail_cleanly
 def stats_cmd(shards, as_json):
     """Counts and sizes of an index."""
-    stats = open_index(shards).stats()
+    stats = _open(shards).stats()
     if as_json:
         click.echo(json.dumps(stats, indent=2))
     else:
         for key, value in stats.items():
+            if isinstance(value, dict):
+                value = ", ".join(f"{k} {v}" for k, v in value.items())
             click.echo(f"{key:>10}: {value}")
 
 
@@ -194,3 +403,56 @@ def demo_cmd(data_dir, shards, jobs):
         click.echo(f"skipped: {failure}", err=True)
     click.echo(f"query: {result.clip} frames {result.start}:{result.end}\n")
     _print_matches(result.matches, as_json=False)
+
+
+@main.command("render")
+@click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
+              help="Frames to draw: the AMC file's own numbers, 1-based, inclusive (default: all).")
+@click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Skeleton of MOTION (default: the .asf beside it).")
+@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output file: .gif, .mp4 (needs ffmpeg) or .png (a contact sheet of --poses poses).")
+@click.option("--size", default="320x320", show_default=True, callback=_size, metavar="WxH", help="Size of the picture in pixels.")
+@click.option("--fps", type=click.FloatRange(min=1, max=100), default=25, show_default=True, help="Frame rate of the animation.")
+@click.option("--poses", type=click.IntRange(min=1, max=50), default=6, show_default=True, help="Poses on a contact sheet.")
+@_fail_cleanly
+def render_cmd(motion, frames, asf, output, size, fps, poses):
+    """Draw frames of MOTION (an .amc file) as a stick figure."""
+    from .amc import read_amc
+    from .index import load_skeleton
+
+    skeleton = load_skeleton(asf or SkeletonFinder(None, None)(motion))
+    start, end = frames or (None, None)
+    clip = clip_of(skeleton, read_amc(motion, skeleton), start, end)
+    info = render([clip], output, fps=fps, size=size, poses=poses)
+    click.echo(f"rendered {clip.label} to {info.path} ({info.frames} frame(s), {info.size[0]}x{info.size[1]})")
+
+
+@main.command("serve")
+@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (keep it local unless you mean to share).")
+@click.option("--port", type=click.IntRange(min=0, max=65535), default=8000, show_default=True, help="Port (0: any free one).")
+@click.option("--library", type=click.Path(exists=True, file_okay=False, path_type=Path), default=".", show_default=True,
+              help="The page may build the index from this folder or any folder below it.")
+@click.option("--trials", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Table of trial descriptions (columns trial, description); default: every trials.tsv "
+                   "beside the indexed motions or up to three folders above them.")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes of a build.")
+@click.option("--max-upload-mb", type=click.FloatRange(min=0.01), default=64, show_default=True, help="Largest request body (uploads).")
+@_fail_cleanly
+def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):
+    """Serve the web app: browse, play and query the index in a browser."""
+    import logging
+
+    from .web import App, serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    app = App(shards, library, jobs=jobs, trials=trials)
+    stats = app.index_status()["stats"]
+    try:
+        serve(app, host, port, max_body=int(max_upload_mb * (1 << 20)),
+              ready=lambda url: click.echo(f"SMoFinder on {url} — index {shards}: "
+                                           f"{stats['motions'] if stats else 'none yet'} motions; Ctrl-C stops"))
+    except OSError as e:
+        raise click.ClickException(f"cannot listen on {host}:{port}: {e.strerror or e}") from None

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .index import BuildReport, build_index, open_index
-from .library import find_amc_files
+from .index import open_index
+from .lifecycle import BuildReport, build_index
+from .library import find_motion_files
 from .query import Match
 
 DEMO_CLIP = ("49/49_06.amc", 120, 360)  # two seconds of a cartwheel
@@ -49,10 +50,10 @@ def run_demo(data_dir: str | Path | None, shards: str | Path, jobs: int = 2, k: 
         clip, start, end = library / DEMO_CLIP[0], DEMO_CLIP[1], DEMO_CLIP[2]
     else:
         library = Path(data_dir)
-        amcs = find_amc_files(library)
-        if not amcs:
-            raise FileNotFoundError(f"no .amc files below {library}")
-        clip, start, end = amcs[0], 1, None
+        files = find_motion_files(library)
+        if not files:
+            raise FileNotFoundError(f"no .amc or .bvh files below {library}")
+        clip, start, end = files[0], 1, None
     report = build_index(library, shards, jobs=jobs)
     index = open_index(shards)
     if end is None:

@@ -16,6 +16,11 @@ Feature kinds (chosen by name):
 
 Each kind has weights (:func:`feature_weights`, summing to 1) so that the
 frame distance is ``d(x, y) = sqrt(Σ w (x − y)²)``.
+
+A BVH skeleton's features are those of the canonical CMU bones it maps to
+(:mod:`smofinder.mapping`): same columns, same weights, so motions of both
+formats and of different skeletons compare.  :func:`pose_features` computes
+any kind from bone directions and points computed elsewhere.
 """
 from __future__ import annotations
 
@@ -25,8 +30,10 @@ import numpy as np
 
 from .amc import Motion
 from .asf import Skeleton
+from .bvh import BVHMotion, BVHSkeleton
 from .errors import SkeletonMismatch
 from .kinematics import forward
+from .mapping import CMU, canonical_pose
 
 FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
 
@@ -42,38 +49,57 @@ def _check_kind(kind: str) -> None:
         raise ValueError(f"unknown feature kind {kind!r} (choose from {', '.join(FEATURE_KINDS)})")
 
 
-def features(skeleton: Skeleton, motion: Motion, kind: str = "angles28") -> np.ndarray:
+def features(skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion, kind: str = "angles28") -> np.ndarray:
     """Feature vectors of every frame: ``(n_frames, n_columns)`` float64,
     columns as :func:`feature_columns`."""
     _check_kind(kind)
+    if not isinstance(skeleton, Skeleton):
+        description, directions, points, sign = canonical_pose(skeleton, motion)
+        return pose_features(description, directions, points, kind, normal_sign=sign)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     g, p = forward(skeleton, motion)
+    return pose_features(skeleton, bone_directions(skeleton, g) if kind == "angles28" else None, p, kind)
+
+
+def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.ndarray,
+                  kind: str = "angles28", normal_sign: float = 1.0) -> np.ndarray:
+    """Features of a pose computed elsewhere.  ``skeleton`` describes the bones
+    (names, hierarchy, lengths); ``directions`` ``(n_frames, n_bones, 3)`` are
+    their unit world directions (a zero row gives the angle π/2; only
+    ``angles28`` needs them); ``points`` ``(n_frames, 1 + n_bones, 3)`` the
+    root and every bone end, y up; ``normal_sign`` -1 turns the body plane's
+    normal round (see :mod:`smofinder.mapping`)."""
+    _check_kind(kind)
+    _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
-        return _angles(skeleton, g, p)
+        return _angles(skeleton, directions, points, normal_sign)
     _require(skeleton, ("lfemur", "ltibia"), kind)
-    return _heading_positions(skeleton, p, relative=(kind == "posH93rel"))
+    return _heading_positions(skeleton, points, relative=(kind == "posH93rel"))
 
 
-def _angles(skeleton: Skeleton, g: np.ndarray, p: np.ndarray) -> np.ndarray:
+def bone_directions(skeleton: Skeleton, g: np.ndarray) -> np.ndarray:
+    """World directions ``u_b = G_b · direction_b`` (unit) of every bone,
+    ``(n_frames, n_bones, 3)``, from the rotations ``g`` of
+    :func:`~smofinder.kinematics.forward`; zero for a bone of zero length or
+    direction (with a warning naming the feature bones among them)."""
+    direction = np.array([b.direction for b in skeleton.bones], dtype=np.float64).reshape(-1, 3)
+    norm = np.linalg.norm(direction, axis=1)
+    degenerate = (norm == 0) | (np.array([b.length for b in skeleton.bones]) == 0)
+    bad = [b.name for b, d in zip(skeleton.bones, degenerate) if d and b.name in skeleton.feature_bones]
+    if bad:
+        warnings.warn(f"{skeleton.path}: bone(s) {', '.join(bad)} have zero length or direction; their angle is set to π/2")
+    unit = np.where(degenerate[:, None], 0.0, direction / np.where(norm == 0, 1.0, norm)[:, None])
+    return np.einsum("nbij,bj->nbi", g[:, 1:], unit)
+
+
+def _angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float) -> np.ndarray:
     root = p[:, 0]
     lhip = p[:, 1 + skeleton.bone_index["lhipjoint"]]
     rhip = p[:, 1 + skeleton.bone_index["rhipjoint"]]
     r = np.cross(lhip - root, rhip - root)
-    r /= np.linalg.norm(r, axis=1, keepdims=True)
-
-    names = skeleton.feature_bones
-    idx = np.array([skeleton.bone_index[n] for n in names])
-    direction = np.array([skeleton.bones[i].direction for i in idx])
-    norm = np.linalg.norm(direction, axis=1)
-    degenerate = (norm == 0) | (np.array([skeleton.bones[i].length for i in idx]) == 0)
-    if degenerate.any():
-        bad = ", ".join(n for n, d in zip(names, degenerate) if d)
-        warnings.warn(f"{skeleton.path}: bone(s) {bad} have zero length or direction; their angle is set to π/2")
-    unit = direction / np.where(norm == 0, 1.0, norm)[:, None]
-    u = np.einsum("nbij,bj->nbi", g[:, 1 + idx], unit)
-    theta = np.arccos(np.clip(np.einsum("nbi,ni->nb", u, r), -1.0, 1.0))
-    theta[:, degenerate] = np.pi / 2
-    return theta
+    r /= normal_sign * np.linalg.norm(r, axis=1, keepdims=True)
+    idx = np.array([skeleton.bone_index[n] for n in skeleton.feature_bones])
+    return np.arccos(np.clip(np.einsum("nbi,ni->nb", u[:, idx], r), -1.0, 1.0))
 
 
 def _heading_positions(skeleton: Skeleton, p: np.ndarray, relative: bool) -> np.ndarray:
@@ -93,17 +119,24 @@ def _heading_positions(skeleton: Skeleton, p: np.ndarray, relative: bool) -> np.
     return (local / scale).reshape(len(p), -1)
 
 
-def feature_columns(skeleton: Skeleton, kind: str = "angles28") -> tuple[str, ...]:
+def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:
+    """The skeleton whose bones the columns are: an ASF skeleton itself, the canonical CMU one for BVH."""
+    return skeleton if isinstance(skeleton, Skeleton) else CMU
+
+
+def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:
     """Column names: the feature bones for ``angles28``, ``joint.x`` … for the others."""
     _check_kind(kind)
+    skeleton = _topology(skeleton)
     if kind == "angles28":
         return skeleton.feature_bones
     return tuple(f"{j}.{c}" for j in skeleton.joint_names for c in "xyz")
 
 
-def feature_weights(skeleton: Skeleton, kind: str = "angles28") -> np.ndarray:
+def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> np.ndarray:
     """Chain-size weights of the feature columns, summing to 1 (SPEC §4, §3b)."""
     _check_kind(kind)
+    skeleton = _topology(skeleton)
     sizes = skeleton.chain_sizes
     if kind == "angles28":
         c = np.array([sizes[b] for b in skeleton.feature_bones], dtype=np.float64)
@@ -113,7 +146,7 @@ def feature_weights(skeleton: Skeleton, kind: str = "angles28") -> np.ndarray:
     return c / c.sum()
 
 
-def chain_weights(skeleton: Skeleton) -> np.ndarray:
+def chain_weights(skeleton: Skeleton | BVHSkeleton) -> np.ndarray:
     """Weights of the ``angles28`` columns (:attr:`Skeleton.feature_bones`), summing to 1."""
     return feature_weights(skeleton, "angles28")
 

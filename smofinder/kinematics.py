@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from . import bvh_kinematics
 from .amc import Motion
 from .asf import Skeleton
 
@@ -173,5 +174,8 @@ def root_translation(skeleton: Skeleton, motion: Motion) -> np.ndarray:
 
 def positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     """World points of the root and every bone's end: ``(n_frames, 1 + n_bones, 3)``,
-    in ASF length units, joint order of :attr:`Skeleton.joint_names`."""
+    in ASF length units, joint order of :attr:`Skeleton.joint_names`.  For a
+    BVH skeleton: every node's point, file units and axes (:mod:`smofinder.bvh_kinematics`)."""
+    if not isinstance(skeleton, Skeleton):
+        return bvh_kinematics.positions(skeleton, motion)
     return forward(skeleton, motion)[1]

@@ -9,6 +9,7 @@ An AMC file's skeleton is, in this order of preference:
 3. the same rule over every ``.asf`` below the library folder;
 4. the only ``.asf`` of the AMC's folder, if there is exactly one.
 
+A BVH file holds its own skeleton: its "skeleton file" is itself.
 Extensions are matched without regard to case.
 """
 from __future__ import annotations
@@ -26,14 +27,22 @@ def _files(folder: Path, ext: str, recursive: bool) -> list[Path]:
     return sorted(p for p in it if p.suffix.lower() == ext and p.is_file())
 
 
-def find_amc_files(root: str | Path) -> list[Path]:
-    """Every ``.amc`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
+MOTION_SUFFIXES = (".amc", ".bvh")
+
+
+def motion_format(path: str | Path) -> str:
+    """``"amc"`` or ``"bvh"``, from the file name (any other name is taken as AMC)."""
+    return "bvh" if Path(path).suffix.lower() == ".bvh" else "amc"
+
+
+def find_motion_files(root: str | Path) -> list[Path]:
+    """Every ``.amc`` and ``.bvh`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
     root = Path(root)
     if root.is_file():
         return [root]
     if not root.is_dir():
         raise FileNotFoundError(f"no such folder: {root}")
-    return _files(root, ".amc", recursive=True)
+    return sorted(p for p in root.rglob("*") if p.suffix.lower() in MOTION_SUFFIXES and p.is_file())
 
 
 def _longest_prefix(amc: Path, candidates: list[Path]) -> Path | None:
@@ -43,7 +52,8 @@ def _longest_prefix(amc: Path, candidates: list[Path]) -> Path | None:
 
 
 class SkeletonFinder:
-    """Pairs AMC files with their ASF skeleton (rules in the module docstring)."""
+    """Pairs AMC files with their ASF skeleton (rules in the module docstring);
+    a BVH file is its own skeleton file."""
 
     def __init__(self, root: str | Path | None = None, asf_dir: str | Path | None = None):
         self.asf_dir = _files(Path(asf_dir), ".asf", recursive=False) if asf_dir else []
@@ -54,6 +64,8 @@ class SkeletonFinder:
 
     def __call__(self, amc: str | Path) -> Path:
         amc = Path(amc)
+        if motion_format(amc) == "bvh":
+            return amc
         folder = self._folders.setdefault(amc.parent, _files(amc.parent, ".asf", recursive=False))
         found = (_longest_prefix(amc, folder) or _longest_prefix(amc, self.asf_dir)
                  or _longest_prefix(amc, self.tree) or (folder[0] if len(folder) == 1 else None))

@@ -9,11 +9,15 @@
       "next_motion_id": 186,         # motion ids are never reused
       "created": "2026-12-14T05:00:00+00:00",
       "shards": [{"file": "shard-1a2b3c4d5e6f.h5", "sha256": "…",
-                  "bytes": 123456, "motions": 186, "landmarks": 13628}]
+                  "bytes": 123456, "motions": 186, "landmarks": 13628}],
+      "retired": [{"file": "shard-0f1e2d3c4b5a.h5", "since": "2026-12-14T04:00:00+00:00"}]
     }
 
 It is replaced atomically (written to a temporary file, flushed, fsynced and
 renamed over the old one), so a reader sees the old index or the new one.
+``retired`` (absent in manifests of writers before it existed) lists the
+shard files that have left the index and are kept, for readers that may still
+be opening them, until a grace period after ``since`` has passed.
 """
 from __future__ import annotations
 
@@ -23,6 +27,8 @@ import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+from .faults import crash_point
 
 FORMAT = "smofinder-manifest"
 FORMAT_VERSION = 1
@@ -43,6 +49,12 @@ class ShardEntry:
 
 
 @dataclass
+class RetiredShard:
+    file: str
+    since: str  # ISO 8601 UTC time it left the index
+
+
+@dataclass
 class Manifest:
     feature: str
     delta: float
@@ -50,6 +62,7 @@ class Manifest:
     next_motion_id: int = 0
     shards: list[ShardEntry] = field(default_factory=list)
     created: str = ""
+    retired: list[RetiredShard] = field(default_factory=list)
 
 
 def file_sha256(path: str | Path) -> str:
@@ -74,6 +87,7 @@ def read_manifest(directory: str | Path) -> Manifest:
             feature=raw["feature"], delta=float(raw["delta"]), generation=int(raw["generation"]),
             next_motion_id=int(raw["next_motion_id"]), created=raw.get("created", ""),
             shards=[ShardEntry(**s) for s in raw["shards"]],
+            retired=[RetiredShard(**r) for r in raw.get("retired", [])],
         )
     except (ValueError, KeyError, TypeError) as e:
         raise ManifestError(f"{path}: damaged manifest ({e})") from None
@@ -90,7 +104,13 @@ def write_manifest(directory: str | Path, manifest: Manifest) -> None:
         f.write("\n")
         f.flush()
         os.fsync(f.fileno())
+    crash_point("manifest-temp")
     os.replace(tmp, directory / FILENAME)
+    fsync_dir(directory)
+
+
+def fsync_dir(directory: str | Path) -> None:
+    """Make the renames done in ``directory`` durable."""
     fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(fd)

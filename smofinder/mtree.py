@@ -2,7 +2,9 @@
 
 The tree indexes the rows of a float array ``points`` of shape ``(n, d)``.  Callers
 pre-scale features by ``sqrt(weights)``, so weighted L2 is plain L2 here.  Objects are
-row indices into ``points``; the tree never copies the points themselves.
+row indices into ``points``; the queries read float32 and float64 rows in place, with no
+copy (other float types and non-native byte orders are converted once, when the tree is
+made).
 
 Structure
 ---------
@@ -39,34 +41,54 @@ entry_parent_dist   float64  (E,)   distance to the parent node's routing object
 entry_child         int64    (E,)   child node id of a routing entry; -1 for leaf entries
 ==================  =======  =====  =====================================================
 
-An empty tree (n = 0) is a single leaf root with no entries.
+An empty tree (n = 0) is a single leaf root with no entries.  The queries run directly on
+these arrays.
 
 Bulk loading
 ------------
-The tree is built top-down by recursive clustering, breadth-first.  A set of at most
-``capacity`` points becomes a leaf.  A larger set of ``s`` points, which needs height
-``h = ceil(log_capacity s)``, is split into ``m = min(capacity, ceil(s / capacity**(h-1)))``
-clusters, so that leaves come out nearly full instead of as many tiny nodes:
+The tree is built top-down by recursive clustering, breadth-first, with cluster sizes
+bounded so that the tree stays balanced.  With capacity ``c`` and fill factor
+``g = _FILL``, a subtree of height ``h`` is given at most ``T(h)`` points, where
+``T(1) = c`` and ``T(h) = floor(g * c * T(h - 1))``.  A set of at most ``c`` points becomes a
+leaf.  A larger set of ``s`` points gets the smallest height ``h`` with ``s <= T(h)`` and is
+split into ``m = min(c, ceil(s / (g * T(h - 1))))`` clusters of at most ``T(h - 1)`` points
+each.  The bound leaves the clustering room (``m * T(h - 1) >= s / g``), and every cluster is
+strictly smaller than its set because ``s > T(h - 1)``, so the build terminates on any
+input.  The tree's height is at most the smallest ``H`` with ``n <= T(H)``, about
+``1 + log_{g c}(n / c)``: for ``c = 32``, 3 levels up to 18,432 points and 4 up to 442,368,
+i.e. ``ceil(log_c n)`` or one more up to 10**7 points; for ``c = 2``, a base-1.5 logarithm.
+Leaves come out about ``g`` full on average.  One split:
 
 1. seed ``m`` centres with k-means++ (D^2 sampling, seeded generator) on a random sample
-   of ``_SAMPLE_PER_CENTER * m`` points of the set, and assign every point to its nearest
-   centre;
-2. refine with ``_REFINE_ROUNDS`` rounds of Lloyd iteration (centres = cluster means;
-   empty clusters are dropped);
-3. if fewer than two clusters remain (all points identical), split the set into ``m``
-   equal contiguous chunks (in row order) instead;
+   of ``_SAMPLE_PER_CENTER * m`` points of the set (centres are repeated if the sample has
+   fewer than ``m`` distinct points);
+2. assign every point to its nearest centre; then, in each cluster with more than
+   ``T(h - 1)`` members, keep the ``T(h - 1)`` members with the largest regret (squared
+   distance to the second-nearest centre minus that to the nearest; ties by position) and
+   move the others, in order of decreasing regret, each to the nearest centre that still
+   has room;
+3. refine with ``_REFINE_ROUNDS`` rounds of Lloyd iteration (centres = cluster means, a
+   centre without members stays put; the assignment of step 2 each time) and drop empty
+   clusters;
 4. route each cluster by its member nearest to the cluster mean (routing objects must be
    data points).
 
-Every child set is therefore strictly smaller than its parent set, so the build terminates
-on any input.  Covering radii and parent distances are computed exactly, by differences in
-float64, from the final assignment.  All per-node work is vectorized with numpy.
+Identical points end up split among identical centres by the size bound alone, in row
+order.  Covering radii and parent distances are computed exactly, by differences in
+float64, from the final assignment.  Seeding, nearest-centre search, moves and cluster
+sums run compiled (numba), with squared distances by differences and no matrix products,
+so the build is deterministic for a given seed, also across BLAS builds and thread counts.
 
 Queries and pruning
 -------------------
-Query distances are computed in float64 by differences, ``sqrt(sum((x - q)**2))``.  For a
-query ``q`` with search radius ``t`` (the range radius, or the current k-th distance in
-kNN) and an entry ``e`` of a node whose routing object ``p`` has known ``d(q, p)``:
+Both queries are compiled with numba (``nogil``, cached on disk) and run on the flat arrays
+with stacks and heaps preallocated per query.  The squared distance of a point to ``q`` is
+summed in float64 over the differences ``x - q`` in the order numpy's pairwise summation
+uses for rows of fewer than 128 values (eight interleaved partial sums), so for C-ordered
+points and ``d < 128`` the distances are bit for bit those of
+``np.linalg.norm(points - q, axis=1)``.  For a query ``q`` with search radius ``t`` (the range
+radius, or the current k-th distance in kNN) and an entry ``e`` of a node whose routing
+object ``p`` has known ``d(q, p)``:
 
 * parent-distance rule: if ``|d(q, p) - d(e, p)| - r(e) > t`` then ``e`` (and its whole
   subtree) is skipped *without* computing ``d(q, e)``;
@@ -75,18 +97,32 @@ kNN) and an entry ``e`` of a node whose routing object ``p`` has known ``d(q, p)
   result only if ``d(q, e) <= t``.
 
 Both lower bounds are lowered by ``_REL_TOL`` times the sum of the distances they are
-made of before being compared, so rounding can never prune a true result; the final
-``d <= t`` test on a data object is exact, so answers equal a brute-force scan that uses
-the same distance formula.  kNN is best-first (priority queue on the lower bound
-``max(d(q, o) - r(o), 0)``), stops when the smallest bound exceeds the current k-th
-distance, and breaks distance ties by row index, exactly like a sorted brute-force scan.
+made of before being compared, so rounding can never prune a true result.  The square root
+is taken for every routing entry (both rules need ``d(q, e)``), but for a leaf entry only if
+its squared distance is at most ``t**2 * (1 + _REL_TOL)``, above which the rounded root is
+certainly greater than ``t``; the final ``d <= t`` test is made on the rounded root, so
+answers equal a brute-force scan that uses the same distance formula.
+
+The range query walks the tree depth-first from an array stack and heap-sorts its hits by
+(distance, index).  kNN is best-first: pending nodes wait in an array min-heap keyed by the
+lower bound ``max(d(q, o) - r(o), 0)`` of their subtree (ties by node id), the k best
+(distance, index) pairs in an array max-heap whose top is the current k-th distance
+(``max_radius`` until k points are found); the search stops when the smallest pending bound
+exceeds it.  Best-first rather than depth-first branch-and-bound because it expands only
+nodes whose bound is at most the *final* k-th distance, the fewest any search with these
+bounds can expand (depth-first also expands nodes below an intermediate, larger k-th
+distance), while a heap operation costs far less than the up to ``capacity`` distances of
+an expanded node.  Every node enters the heap or the stack at most once, so both are sized
+by the node count.  Distance ties are broken by row index, exactly like a sorted
+brute-force scan.
 """
 
 from __future__ import annotations
 
-import heapq
+import math
 from collections import deque
 
+import numba
 import numpy as np
 
 FORMAT_VERSION = 1
@@ -115,12 +151,12 @@ ARRAY_DTYPES: dict[str, np.dtype] = {
 
 # Pruning bounds are lowered by this fraction of the distances they are built from.
 _REL_TOL = 1e-9
+# Average fill of a cluster relative to its size bound (see "Bulk loading").
+_FILL = 0.75
 # k-means++ seeding looks at this many sampled points per requested centre.
 _SAMPLE_PER_CENTER = 16
 # Lloyd iterations after seeding.
 _REFINE_ROUNDS = 2
-# Upper bound on the number of float64 cells of one point-to-centre distance block.
-_BLOCK_CELLS = 1 << 22
 
 
 class MTree:
@@ -140,10 +176,9 @@ class MTree:
         self._entry_parent_dist = arrays["entry_parent_dist"]
         self._entry_child = arrays["entry_child"]
         self._height = _tree_height(self._node_count, self._entry_child)
-        # Python-int copies of the per-node arrays: cheaper to index in the query loops.
-        self._first: list[int] = self._node_first.tolist()
-        self._count: list[int] = self._node_count.tolist()
-        self._leaf: list[bool] = self._node_is_leaf.tolist()
+        # The arguments the compiled searches take after the points and the query.
+        self._flat = (self._node_first, self._node_count, self._node_is_leaf, self._entry_object,
+                      self._entry_radius, self._entry_parent_dist, self._entry_child)
         self.n_distances = 0
 
     # ------------------------------------------------------------------ construction
@@ -221,26 +256,9 @@ class MTree:
         radius = float(radius)
         if not radius >= 0:
             raise ValueError(f"radius must be >= 0, got {radius!r}")
-        found_idx: list[np.ndarray] = []
-        found_dist: list[np.ndarray] = []
-        stack = [(0, 0.0)]  # (node id, distance from q to the node's routing object)
-        while stack:
-            node, d_parent = stack.pop()
-            entries, dist = self._scan_node(node, q, d_parent, radius)
-            if self._leaf[node]:
-                hit = dist <= radius
-                found_idx.append(self._entry_object[entries][hit])
-                found_dist.append(dist[hit])
-            else:
-                visit = _covering_bound(dist, self._entry_radius[entries]) <= radius
-                stack.extend(zip(self._entry_child[entries][visit].tolist(),
-                                 dist[visit].tolist()))
-        if not found_idx:
-            return np.empty(0, np.int64), np.empty(0, np.float64)
-        idx = np.concatenate(found_idx)
-        dist = np.concatenate(found_dist)
-        order = np.lexsort((idx, dist))
-        return idx[order], dist[order]
+        idx, dist, computed = _range_search(self._points, q, radius, *self._flat, _REL_TOL)
+        self.n_distances += computed
+        return idx, dist
 
     def knn_query(self, q: np.ndarray, k: int,
                   max_radius: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
@@ -253,107 +271,261 @@ class MTree:
         q = self._check_query(q)
         if int(k) != k or k < 0:
             raise ValueError(f"k must be a non-negative integer, got {k!r}")
-        k = int(k)
         max_radius = float(max_radius)
         if not max_radius >= 0:
             raise ValueError(f"max_radius must be >= 0, got {max_radius!r}")
-        # best: max-heap of the current k best as (-distance, -index).
-        best: list[tuple[float, int]] = []
-        # pending: min-heap of (lower bound, node id, distance from q to its routing object).
-        pending: list[tuple[float, int, float]] = [(0.0, 0, 0.0)] if k > 0 else []
-
-        def kth_distance() -> float:
-            return -best[0][0] if len(best) == k else max_radius
-
-        while pending:
-            bound, node, d_parent = heapq.heappop(pending)
-            if bound > kth_distance():
-                break
-            entries, dist = self._scan_node(node, q, d_parent, kth_distance())
-            if self._leaf[node]:
-                near = dist <= kth_distance()
-                for d, obj in zip(dist[near].tolist(), self._entry_object[entries][near].tolist()):
-                    if len(best) < k:
-                        heapq.heappush(best, (-d, -obj))
-                    elif (d, obj) < (-best[0][0], -best[0][1]):
-                        heapq.heapreplace(best, (-d, -obj))
-            else:
-                lower = np.maximum(_covering_bound(dist, self._entry_radius[entries]), 0.0)
-                keep = lower <= kth_distance()
-                for item in zip(lower[keep].tolist(), self._entry_child[entries][keep].tolist(),
-                                dist[keep].tolist()):
-                    heapq.heappush(pending, item)
-        result = sorted((-nd, -ni) for nd, ni in best)
-        return (np.array([i for _, i in result], dtype=np.int64),
-                np.array([d for d, _ in result], dtype=np.float64))
+        k = min(int(k), self.size)
+        idx, dist, computed = _knn_search(self._points, q, k, max_radius, *self._flat, _REL_TOL)
+        self.n_distances += computed
+        return idx, dist
 
     # ------------------------------------------------------------------ internals
 
     def _check_query(self, q: np.ndarray) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64)
+        q = np.ascontiguousarray(q, dtype=np.float64)
         if q.shape != (self._points.shape[1],):
             raise ValueError(f"query must have shape ({self._points.shape[1]},), got {q.shape}")
         return q
 
-    def _scan_node(self, node: int, q: np.ndarray, d_parent: float,
-                   limit: float) -> tuple[np.ndarray | slice, np.ndarray]:
-        """Entries of ``node`` surviving the parent-distance rule for search radius ``limit``
-        (an index array or slice into the entry arrays), with their distances to q;
-        ``d_parent`` is d(q, routing object of ``node``), unused at the root."""
-        first = self._first[node]
-        entries: np.ndarray | slice = slice(first, first + self._count[node])
-        if node != 0:
-            parent_dist = self._entry_parent_dist[entries]
-            radius = self._entry_radius[entries]
-            lower = (np.abs(d_parent - parent_dist) - radius
-                     - _REL_TOL * (d_parent + parent_dist + radius))
-            entries = np.flatnonzero(lower <= limit) + first
-        rows = self._points[self._entry_object[entries]].astype(np.float64, copy=False)
-        self.n_distances += len(rows)
-        return entries, _dist_to(rows, q)
+
+# ---------------------------------------------------------------------- compiled queries
+#
+# The searches take the points, the query, the seven flat arrays (``MTree._flat``) and
+# ``_REL_TOL`` as ``tol``, and return (indices, distances, number of distances computed).
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sq_dist(points, row, q):
+    """Squared L2 distance in float64 from ``points[row]`` to ``q`` (d,), summed like numpy's
+    pairwise summation of fewer than 128 values: eight interleaved partial sums over the
+    first ``8 * (d // 8)`` terms, combined pairwise, then the remaining terms one by one."""
+    d = q.shape[0]
+    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = 0.0
+    for block in range(d // 8):
+        j = 8 * block
+        x0 = np.float64(points[row, j]) - q[j]
+        x1 = np.float64(points[row, j + 1]) - q[j + 1]
+        x2 = np.float64(points[row, j + 2]) - q[j + 2]
+        x3 = np.float64(points[row, j + 3]) - q[j + 3]
+        x4 = np.float64(points[row, j + 4]) - q[j + 4]
+        x5 = np.float64(points[row, j + 5]) - q[j + 5]
+        x6 = np.float64(points[row, j + 6]) - q[j + 6]
+        x7 = np.float64(points[row, j + 7]) - q[j + 7]
+        r0 += x0 * x0
+        r1 += x1 * x1
+        r2 += x2 * x2
+        r3 += x3 * x3
+        r4 += x4 * x4
+        r5 += x5 * x5
+        r6 += x6 * x6
+        r7 += x7 * x7
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(d - d % 8, d):
+        x = np.float64(points[row, j]) - q[j]
+        s += x * x
+    return s
 
 
-# ---------------------------------------------------------------------- distances
-
-def _dist_to(rows: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Exact-by-differences L2 distances (m,) from each row of ``rows`` (m, d) to ``y``
-    ((d,) or (m, d) row-wise)."""
-    diff = rows - y
-    return np.sqrt(np.square(diff).sum(axis=1))
-
-
-def _covering_bound(dist: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """Safe lower bound of d(q, x) over a subtree: d(q, o) - r(o), lowered by the tolerance."""
-    return dist - radius - _REL_TOL * (dist + radius)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sq_limit(t, tol):
+    """A squared distance above this has a rounded square root certainly > t (>= 0); no
+    limit for a tiny positive t, whose square would lose precision to underflow."""
+    if 0.0 < t < 1e-150:
+        return np.inf
+    return t * t * (1.0 + tol)
 
 
-def _nearest_center(x: np.ndarray, centers: np.ndarray) -> np.ndarray:
-    """Index (s,) of the nearest row of ``centers`` (m, d) for each row of ``x`` (s, d).
+@numba.njit(cache=True, nogil=True, inline="always")
+def _parent_bound(d_parent, parent_dist, radius, tol):
+    """Safe lower bound of d(q, x) over an entry's subtree from the parent distances alone."""
+    return abs(d_parent - parent_dist) - radius - tol * (d_parent + parent_dist + radius)
 
-    Uses the ||x||^2 - 2 x.c + ||c||^2 expansion: fast, and rounding only affects which of
-    two nearly equidistant centres is chosen, never correctness.
-    """
-    c_sq = np.einsum("ij,ij->i", centers, centers)
-    labels = np.empty(len(x), dtype=np.int64)
-    block = max(1, _BLOCK_CELLS // len(centers))
-    for start in range(0, len(x), block):
-        part = x[start:start + block]
-        labels[start:start + block] = np.argmin(c_sq - 2.0 * (part @ centers.T), axis=1)
-    return labels
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pair_less(d1, i1, d2, i2):
+    return d1 < d2 or (d1 == d2 and i1 < i2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _max_heap_up(dist, idx, pos):
+    """Restore the max-heap on (dist, idx) after the pair at ``pos`` grew or was appended."""
+    d, i = dist[pos], idx[pos]
+    while pos > 0:
+        up = (pos - 1) // 2
+        if not _pair_less(dist[up], idx[up], d, i):
+            break
+        dist[pos], idx[pos] = dist[up], idx[up]
+        pos = up
+    dist[pos], idx[pos] = d, i
+
+
+@numba.njit(cache=True, nogil=True)
+def _max_heap_down(dist, idx, pos, size):
+    """Restore the max-heap on (dist, idx)[:size] after the pair at ``pos`` shrank."""
+    d, i = dist[pos], idx[pos]
+    while True:
+        child = 2 * pos + 1
+        if child >= size:
+            break
+        if child + 1 < size and _pair_less(dist[child], idx[child], dist[child + 1], idx[child + 1]):
+            child += 1
+        if not _pair_less(d, i, dist[child], idx[child]):
+            break
+        dist[pos], idx[pos] = dist[child], idx[child]
+        pos = child
+    dist[pos], idx[pos] = d, i
+
+
+@numba.njit(cache=True, nogil=True)
+def _sort_max_heap(dist, idx, size):
+    """Turn the max-heap (dist, idx)[:size] into ascending (dist, idx) order in place."""
+    for end in range(size - 1, 0, -1):
+        dist[0], dist[end] = dist[end], dist[0]
+        idx[0], idx[end] = idx[end], idx[0]
+        _max_heap_down(dist, idx, 0, end)
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_heap_push(key, node, value, size, new_key, new_node, new_value):
+    """Push a triple on the min-heap on (key, node)[:size]; returns the new size."""
+    pos = size
+    while pos > 0:
+        up = (pos - 1) // 2
+        if key[up] < new_key or (key[up] == new_key and node[up] < new_node):
+            break
+        key[pos], node[pos], value[pos] = key[up], node[up], value[up]
+        pos = up
+    key[pos], node[pos], value[pos] = new_key, new_node, new_value
+    return size + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_heap_pop(key, node, value, size):
+    """Remove the top of the min-heap on (key, node)[:size] (read it first); returns the new size."""
+    size -= 1
+    k, nd, v = key[size], node[size], value[size]
+    pos = 0
+    while True:
+        child = 2 * pos + 1
+        if child >= size:
+            break
+        if child + 1 < size and (key[child + 1] < key[child]
+                                 or (key[child + 1] == key[child] and node[child + 1] < node[child])):
+            child += 1
+        if k < key[child] or (k == key[child] and nd < node[child]):
+            break
+        key[pos], node[pos], value[pos] = key[child], node[child], value[child]
+        pos = child
+    key[pos], node[pos], value[pos] = k, nd, v
+    return size
+
+
+@numba.njit(cache=True, nogil=True)
+def _range_search(points, q, radius, node_first, node_count, node_is_leaf, entry_object,
+                  entry_radius, entry_parent_dist, entry_child, tol):
+    n_nodes = node_first.shape[0]
+    stack_node = np.empty(n_nodes, np.int64)
+    stack_dist = np.empty(n_nodes, np.float64)  # d(q, routing object of the node)
+    found_idx = np.empty(points.shape[0], np.int64)
+    found_dist = np.empty(points.shape[0], np.float64)
+    r_sq = _sq_limit(radius, tol)
+    found, computed = 0, 0
+    stack_node[0], stack_dist[0], top = 0, 0.0, 1
+    while top > 0:
+        top -= 1
+        node, d_parent = stack_node[top], stack_dist[top]
+        leaf, has_parent = node_is_leaf[node], node != 0
+        for e in range(node_first[node], node_first[node] + node_count[node]):
+            if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
+                                            tol) > radius:
+                continue
+            d_sq = _sq_dist(points, entry_object[e], q)
+            computed += 1
+            if leaf:
+                if d_sq <= r_sq:
+                    d = math.sqrt(d_sq)
+                    if d <= radius:
+                        found_idx[found], found_dist[found] = entry_object[e], d
+                        found += 1
+            else:
+                d = math.sqrt(d_sq)
+                r = entry_radius[e]
+                if d - r - tol * (d + r) <= radius:
+                    stack_node[top], stack_dist[top] = entry_child[e], d
+                    top += 1
+    for pos in range(1, found):  # heapify, then sort
+        _max_heap_up(found_dist, found_idx, pos)
+    _sort_max_heap(found_dist, found_idx, found)
+    return found_idx[:found].copy(), found_dist[:found].copy(), computed
+
+
+@numba.njit(cache=True, nogil=True)
+def _knn_search(points, q, k, max_radius, node_first, node_count, node_is_leaf, entry_object,
+                entry_radius, entry_parent_dist, entry_child, tol):
+    n_nodes = node_first.shape[0]
+    best_idx = np.empty(k, np.int64)  # max-heap on (distance, index) of the best so far
+    best_dist = np.empty(k, np.float64)
+    pend_bound = np.empty(n_nodes, np.float64)  # min-heap on (lower bound, node id)
+    pend_node = np.empty(n_nodes, np.int64)
+    pend_dist = np.empty(n_nodes, np.float64)  # d(q, routing object of the node)
+    t = max_radius  # the current k-th distance, max_radius until k points are found
+    t_sq = _sq_limit(t, tol)
+    found, computed, pending = 0, 0, 0
+    if k > 0:
+        pending = _min_heap_push(pend_bound, pend_node, pend_dist, 0, 0.0, 0, 0.0)
+    while pending > 0:
+        if pend_bound[0] > t:
+            break
+        node, d_parent = pend_node[0], pend_dist[0]
+        pending = _min_heap_pop(pend_bound, pend_node, pend_dist, pending)
+        leaf, has_parent = node_is_leaf[node], node != 0
+        for e in range(node_first[node], node_first[node] + node_count[node]):
+            if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
+                                            tol) > t:
+                continue
+            obj = entry_object[e]
+            d_sq = _sq_dist(points, obj, q)
+            computed += 1
+            if leaf:
+                if d_sq > t_sq:
+                    continue
+                d = math.sqrt(d_sq)
+                if found < k:
+                    if d > t:
+                        continue
+                    best_dist[found], best_idx[found] = d, obj
+                    _max_heap_up(best_dist, best_idx, found)
+                    found += 1
+                    if found < k:
+                        continue
+                elif _pair_less(d, obj, best_dist[0], best_idx[0]):
+                    best_dist[0], best_idx[0] = d, obj
+                    _max_heap_down(best_dist, best_idx, 0, k)
+                else:
+                    continue
+                t = best_dist[0]
+                t_sq = _sq_limit(t, tol)
+            else:
+                d = math.sqrt(d_sq)
+                r = entry_radius[e]
+                lower = d - r - tol * (d + r)
+                if lower <= t:
+                    pending = _min_heap_push(pend_bound, pend_node, pend_dist, pending,
+                                             max(lower, 0.0), entry_child[e], d)
+    _sort_max_heap(best_dist, best_idx, found)
+    return best_idx[:found].copy(), best_dist[:found].copy(), computed
 
 
 # ---------------------------------------------------------------------- bulk loading
 
 def _bulk_load(x: np.ndarray, capacity: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Breadth-first recursive clustering of the rows of x (n, d) into flat arrays."""
-    node_first: list[int] = []
+    limits = _subtree_limits(len(x), capacity)
     node_count: list[int] = []
     node_is_leaf: list[bool] = []
+    node_parent: list[int] = []  # the routing object above each node, -1 for the root
     objects: list[np.ndarray] = []
     radii: list[np.ndarray] = []
-    parent_dists: list[np.ndarray] = []
     children: list[np.ndarray] = []
-    n_entries = 0
     n_nodes = 1
     # Node ids are handed out on enqueue, so queue order = node id order = layout order.
     queue: deque[tuple[np.ndarray, int]] = deque([(np.arange(len(x)), -1)])
@@ -365,57 +537,59 @@ def _bulk_load(x: np.ndarray, capacity: int, rng: np.random.Generator) -> dict[s
             radius = np.zeros(len(members))
             child = np.full(len(members), -1, dtype=np.int64)
         else:
-            groups, obj, radius = _split(x, members, capacity, rng)
+            # limits[level - 1] < s <= limits[level]: the clusters get at most limits[level - 1]
+            level = int(np.searchsorted(limits, len(members)))
+            groups, obj, radius = _split(x, members, limits[level - 1], capacity, rng)
             child = np.arange(n_nodes, n_nodes + len(groups), dtype=np.int64)
             n_nodes += len(groups)
             queue.extend(zip(groups, obj.tolist()))
-        if parent >= 0:
-            parent_dist = _dist_to(x[obj], x[parent])
-        else:
-            parent_dist = np.zeros(len(obj))
-        node_first.append(n_entries)
         node_count.append(len(obj))
         node_is_leaf.append(is_leaf)
+        node_parent.append(parent)
         objects.append(obj)
         radii.append(radius)
-        parent_dists.append(parent_dist)
         children.append(child)
-        n_entries += len(obj)
+    count = np.array(node_count, dtype=np.int64)
+    entry_object = np.concatenate(objects).astype(np.int64)
+    entry_parent = np.repeat(np.array(node_parent, dtype=np.int64), count)
+    below = int(count[0])  # the root's entries come first and have no parent object
+    parent_dist = np.zeros(len(entry_object))
+    parent_dist[below:] = _dist_to(x[entry_object[below:]], x[entry_parent[below:]])
     return {
         "meta": np.array([FORMAT_VERSION, capacity, len(x)], dtype=np.int64),
-        "node_first": np.array(node_first, dtype=np.int64),
-        "node_count": np.array(node_count, dtype=np.int64),
+        "node_first": np.cumsum(count) - count,
+        "node_count": count,
         "node_is_leaf": np.array(node_is_leaf, dtype=np.bool_),
-        "entry_object": np.concatenate(objects).astype(np.int64),
+        "entry_object": entry_object,
         "entry_radius": np.concatenate(radii).astype(np.float64),
-        "entry_parent_dist": np.concatenate(parent_dists).astype(np.float64),
+        "entry_parent_dist": parent_dist,
         "entry_child": np.concatenate(children).astype(np.int64),
     }
 
 
-def _n_clusters(size: int, capacity: int) -> int:
-    """Fan-out for a set of ``size`` > capacity points so that leaves come out nearly full."""
-    subtree = capacity  # largest set a subtree one level lower can hold
-    while subtree * capacity < size:
-        subtree *= capacity
-    return min(capacity, -(-size // subtree))
+def _subtree_limits(n: int, capacity: int) -> list[int]:
+    """[T(1), T(2), ...] up to the first T(h) >= n: T(1) = c, T(h) = floor(g c T(h - 1))."""
+    limits = [capacity]
+    while limits[-1] < n:
+        limits.append(int(_FILL * capacity * limits[-1]))
+    return limits
 
 
-def _split(x: np.ndarray, members: np.ndarray, capacity: int,
+def _split(x: np.ndarray, members: np.ndarray, limit: int, capacity: int,
            rng: np.random.Generator) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """Partition ``members`` (s,) into 2..capacity strictly smaller groups.
+    """Partition ``members`` (s > limit) into 2..capacity groups of at most ``limit`` points.
 
     Returns (member arrays of the groups, routing object per group (g,),
     exact covering radius per group (g,)).
     """
     pts = x[members]
-    m = _n_clusters(len(members), capacity)
-    means = pts[_seed_centers(pts, m, rng)]
-    labels = _compact(_nearest_center(pts, means))
+    m = min(capacity, math.ceil(len(members) / (_FILL * limit)))
+    centers = pts[_seed_centers(pts, m, rng)]
+    labels = _assign_bounded(pts, centers, limit)
     for _ in range(_REFINE_ROUNDS):
-        labels = _compact(_nearest_center(pts, _cluster_means(pts, labels)))
-    if labels.max() == 0:
-        labels = np.arange(len(pts)) * m // len(pts)
+        centers = _update_means(pts, labels, centers)
+        labels = _assign_bounded(pts, centers, limit)
+    labels = _compact(labels)
     centers = _medoids(pts, labels)
     order = np.argsort(labels, kind="stable")
     starts = np.concatenate(([0], np.cumsum(np.bincount(labels))[:-1]))
@@ -426,23 +600,119 @@ def _split(x: np.ndarray, members: np.ndarray, capacity: int,
 
 
 def _seed_centers(pts: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
-    """Up to m distinct positions into pts chosen by k-means++ (D^2) on a random sample."""
+    """m positions into pts (s, d) chosen by k-means++ (D^2) on a random sample."""
     if len(pts) > _SAMPLE_PER_CENTER * m:
         sample = np.sort(rng.choice(len(pts), size=_SAMPLE_PER_CENTER * m, replace=False))
     else:
         sample = np.arange(len(pts))
-    spts = pts[sample]
-    chosen = [int(rng.integers(len(sample)))]
-    d_sq = _dist_to(spts, spts[chosen[0]]) ** 2
-    while len(chosen) < m:
-        cumulative = np.cumsum(d_sq)
-        if cumulative[-1] <= 0:  # every sampled point coincides with a centre
-            break
-        pick = int(np.searchsorted(cumulative, rng.random() * cumulative[-1], side="right"))
-        pick = min(pick, len(sample) - 1)
-        chosen.append(pick)
-        d_sq = np.minimum(d_sq, _dist_to(spts, spts[pick]) ** 2)
-    return sample[np.unique(chosen)]
+    chosen = _kmeans_pp(pts[sample], int(rng.integers(len(sample))), rng.random(m - 1))
+    return sample[chosen]
+
+
+@numba.njit(cache=True, nogil=True)
+def _kmeans_pp(pts, first, uniforms):
+    """Positions into pts (s, d) of 1 + len(uniforms) k-means++ centres, starting at ``first``:
+    each next one is the first position whose running sum of squared distances to the
+    nearest chosen centre exceeds a uniform draw times the total.  If every point coincides
+    with a chosen centre, the chosen ones are repeated cyclically."""
+    s, d = pts.shape
+    chosen = np.empty(1 + uniforms.shape[0], np.int64)
+    chosen[0] = first
+    d_sq = np.full(s, np.inf)
+    for c in range(chosen.shape[0]):
+        if c > 0:
+            total = d_sq.sum()
+            if total <= 0.0:
+                for rest in range(c, chosen.shape[0]):
+                    chosen[rest] = chosen[rest - c]
+                break
+            target, running, pick = uniforms[c - 1] * total, 0.0, s - 1
+            for i in range(s):
+                running += d_sq[i]
+                if running > target:
+                    pick = i
+                    break
+            chosen[c] = pick
+        centre = chosen[c]
+        for i in range(s):
+            dist_sq = 0.0
+            for j in range(d):
+                diff = pts[i, j] - pts[centre, j]
+                dist_sq += diff * diff
+            d_sq[i] = min(d_sq[i], dist_sq)
+    return chosen
+
+
+def _assign_bounded(pts: np.ndarray, centers: np.ndarray, limit: int) -> np.ndarray:
+    """Label (s,) of each row of ``pts`` (s, d): its nearest row of ``centers`` (m, d), except
+    that no centre gets more than ``limit`` points (m * limit >= s); see "Bulk loading"."""
+    labels, regret = _nearest_two(pts, np.ascontiguousarray(centers.T))
+    counts = np.bincount(labels, minlength=len(centers))
+    if counts.max() <= limit:
+        return labels
+    # Rank the members of each cluster by decreasing regret (ties by position).
+    by_cluster = np.lexsort((-regret, labels))
+    rank = np.empty(len(pts), dtype=np.int64)
+    rank[by_cluster] = np.arange(len(pts)) - np.repeat(np.cumsum(counts) - counts, counts)
+    moved = np.flatnonzero(rank >= limit)
+    moved = moved[np.argsort(-regret[moved], kind="stable")]
+    _move_to_nearest_with_room(pts, centers, moved, labels, np.minimum(counts, limit), limit)
+    return labels
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_two(pts, centers_t):
+    """For each row of ``pts`` (s, d), the nearest of the m >= 2 centres given as the columns
+    of ``centers_t`` (d, m) (squared distances by differences; ties to the lowest), and its
+    regret: squared distance to the second-nearest centre minus that to the nearest."""
+    s, d = pts.shape
+    m = centers_t.shape[1]
+    labels = np.empty(s, np.int64)
+    regret = np.empty(s, np.float64)
+    dist_sq = np.empty(m, np.float64)
+    for i in range(s):
+        dist_sq[:] = 0.0
+        for j in range(d):  # centres innermost: independent sums, so the loop vectorizes
+            p = pts[i, j]
+            for c in range(m):
+                diff = p - centers_t[j, c]
+                dist_sq[c] += diff * diff
+        best, second, label = np.inf, np.inf, 0
+        for c in range(m):
+            if dist_sq[c] < best:
+                best, second, label = dist_sq[c], best, c
+            elif dist_sq[c] < second:
+                second = dist_sq[c]
+        labels[i] = label
+        regret[i] = second - best
+    return labels, regret
+
+
+@numba.njit(cache=True, nogil=True)
+def _move_to_nearest_with_room(pts, centers, moved, labels, counts, limit):
+    """Relabel each of ``moved`` (positions into ``pts``, in this order) to the nearest centre
+    (squared distance by differences, ties to the lowest) whose count is below ``limit``."""
+    m, d = centers.shape
+    for i in moved:
+        best, best_sq = -1, 0.0
+        for c in range(m):
+            if counts[c] >= limit:
+                continue
+            dist_sq = 0.0
+            for j in range(d):
+                diff = pts[i, j] - centers[c, j]
+                dist_sq += diff * diff
+            if best < 0 or dist_sq < best_sq:
+                best, best_sq = c, dist_sq
+        labels[i] = best
+        counts[best] += 1
+
+
+def _update_means(pts: np.ndarray, labels: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Lloyd update: the mean of each centre's points; centres without points stay."""
+    counts = np.bincount(labels, minlength=len(centers))
+    sums = _cluster_sums(pts, labels, len(centers))
+    return np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], centers)
 
 
 def _compact(labels: np.ndarray) -> np.ndarray:
@@ -451,20 +721,31 @@ def _compact(labels: np.ndarray) -> np.ndarray:
     return (np.cumsum(present) - 1)[labels]
 
 
-def _cluster_means(pts: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Mean (g, d) of each cluster for gap-free labels (s,)."""
-    g, d = labels.max() + 1, pts.shape[1]
-    cell = (labels[:, None] * d + np.arange(d)).ravel()  # (cluster, coordinate) of each value
-    sums = np.bincount(cell, weights=pts.ravel(), minlength=g * d).reshape(g, d)
-    return sums / np.bincount(labels)[:, None]
+@numba.njit(cache=True, nogil=True)
+def _cluster_sums(pts, labels, g):
+    """Sum (g, d) of the rows of ``pts`` (s, d) with each label (s,) in 0..g-1."""
+    sums = np.zeros((g, pts.shape[1]))
+    for i in range(pts.shape[0]):
+        for j in range(pts.shape[1]):
+            sums[labels[i], j] += pts[i, j]
+    return sums
 
 
 def _medoids(pts: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """For gap-free labels (s,), the position of the member nearest to each cluster's mean."""
-    dist = _dist_to(pts, _cluster_means(pts, labels)[labels])
+    counts = np.bincount(labels)
+    means = _cluster_sums(pts, labels, len(counts)) / counts[:, None]
+    dist = _dist_to(pts, means[labels])
     by_cluster_then_dist = np.lexsort((dist, labels))
-    starts = np.concatenate(([0], np.cumsum(np.bincount(labels))[:-1]))
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
     return by_cluster_then_dist[starts]
+
+
+def _dist_to(rows: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Exact-by-differences L2 distances (m,) from each row of ``rows`` (m, d) to ``y``
+    ((d,) or (m, d) row-wise)."""
+    diff = rows - y
+    return np.sqrt(np.square(diff).sum(axis=1))
 
 
 # ---------------------------------------------------------------------- loading helpers
@@ -473,6 +754,8 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     points = np.asarray(points)
     if points.ndim != 2 or not np.issubdtype(points.dtype, np.floating):
         raise ValueError(f"points must be a 2-D float array, got {points.dtype} {points.shape}")
+    if points.dtype not in (np.float32, np.float64) or not points.dtype.isnative:
+        points = points.astype(np.float64)  # the compiled queries read native float32/64
     return points
 
 

@@ -19,11 +19,18 @@
 4. Each candidate is scored by DTW of the clip and the passage, both as
    landmark sequences expanded by their spans and sampled every ``step``
    frames (exact banded DTW in a thread pool, or FastDTW).
+
+Motions at other frame rates than the clip's are matched in time, not in
+frames: lengths and spans of the clip count in each motion's frames (scaled
+by its ``fps`` over the clip's), and ``step`` counts frames at
+:data:`REFERENCE_FPS`, so every sequence is sampled at ``120 / step`` Hz
+(every ``step · fps / 120``-th frame of a motion at ``fps``).
 5. The ``k`` best passages, no two of one motion overlapping by more than
    half of the shorter, are returned as :class:`Match` es.
 """
 from __future__ import annotations
 
+import time
 from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 
@@ -32,6 +39,8 @@ import numpy as np
 from .dtw import DTW_KINDS, dtw_batch, dtw_fast
 from .segment import segment
 from .shard import Shard
+
+REFERENCE_FPS = 120.0  # the frame rate at which ``QuerySettings.step`` counts frames
 
 
 @dataclass(frozen=True)
@@ -65,8 +74,9 @@ DEFAULTS = QuerySettings()
 
 @dataclass
 class Match:
-    """One result passage: ``start``/``end`` are the AMC file's frame numbers
-    (1-based, inclusive); ``distance`` the normalized DTW cost."""
+    """One result passage: ``start``/``end`` are the motion file's frame
+    numbers (1-based, inclusive; a BVH file's rows); ``distance`` the
+    normalized DTW cost."""
 
     rank: int
     motion: str
@@ -111,25 +121,35 @@ def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray | None, radius: float, 
     return starts, starts if qm is None else shard.tree.knn_query(qm, n, max_radius=radius)
 
 
-def _pairs(shard: Shard, starts, ends, clip_len: int, cut: tuple[int, int], settings: QuerySettings) -> _Candidates:
-    """Candidate passages of one shard: same motion, s before e, length within the stretch."""
+def _pairs(shard: Shard, starts, ends, clip_len: int, cut: tuple[int, int], settings: QuerySettings,
+           clip_fps: float) -> _Candidates:
+    """Candidate passages of one shard: same motion, s before e, length within
+    the stretch (the clip's frames counted in each motion's frames)."""
     (s_rows, s_dist), (e_rows, e_dist) = starts, ends
+    rate = shard.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
     if ends is starts:  # one-landmark clip: single landmarks
-        return _Candidates(shard.motion[s_rows], _start(shard, s_rows, cut[0]), _stop(shard, s_rows, cut[1]), s_dist)
+        r = rate[shard.motion[s_rows]]
+        return _Candidates(shard.motion[s_rows], _start(shard, s_rows, cut[0]), _stop(shard, s_rows, _in_frames(cut[1], r)), s_dist)
     parts = []
     s_motion, e_motion = shard.motion[s_rows], shard.motion[e_rows]
     for mot in np.intersect1d(s_motion, e_motion):
         si, ei = np.flatnonzero(s_motion == mot), np.flatnonzero(e_motion == mot)
         s, e = s_rows[si][:, None], e_rows[ei][None, :]
-        start, stop = _start(shard, s, cut[0]), _stop(shard, e, cut[1])
+        r = rate[mot]
+        start, stop = _start(shard, s, _in_frames(cut[0], r)), _stop(shard, e, _in_frames(cut[1], r))
         length = stop - start
         ok = ((shard.frame[s] < shard.frame[e])
-              & (length * settings.max_stretch >= clip_len) & (length <= clip_len * settings.max_stretch))
+              & (length * settings.max_stretch >= clip_len * r) & (length <= clip_len * r * settings.max_stretch))
         a, b = np.nonzero(ok)
         parts.append((np.full(len(a), mot), start[a, 0], stop[0, b], s_dist[si][a] + e_dist[ei][b]))
     if not parts:
         return _Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
     return _Candidates(*(np.concatenate(col) for col in zip(*parts)))
+
+
+def _in_frames(clip_frames: int, rate):
+    """A number of the clip's frames in frames of motions at ``rate`` times its fps."""
+    return np.rint(clip_frames * rate).astype(np.int64)
 
 
 def _start(sh: Shard, s, first_span: int):
@@ -142,31 +162,39 @@ def _stop(sh: Shard, e, last_span: int):
     return sh.frame[e] + np.minimum(sh.span[e], last_span)
 
 
-def clip_sequence(scaled: np.ndarray, frames: np.ndarray, n_frames: int, step: int) -> np.ndarray:
-    """The clip as its landmarks expanded by their spans, every ``step``-th frame."""
+def clip_sequence(scaled: np.ndarray, frames: np.ndarray, n_frames: int, step: float) -> np.ndarray:
+    """The clip as its landmarks expanded by their spans, every ``step``-th
+    frame (``step`` need not be whole)."""
     return scaled[np.searchsorted(frames, np.arange(0, n_frames, step), side="right") - 1]
 
 
 def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray,
-                 step: int) -> tuple[np.ndarray, np.ndarray]:
-    """Landmark rows standing for frames ``start, start + step, … < stop`` of
+                 step: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Landmark rows standing for frames ``start, ⌊start + step⌋, … < stop`` of
     each passage, all passages at once: ``(rows, offsets)``, passage ``c``
-    being ``rows[offsets[c]:offsets[c + 1]]``."""
-    counts = -(-(stop - start) // step)
+    being ``rows[offsets[c]:offsets[c + 1]]``; ``step`` (one, or one per
+    passage) need not be whole."""
+    step = np.broadcast_to(np.asarray(step, dtype=np.float64), np.shape(start))
+    counts = np.ceil((stop - start) / step).astype(np.int64)
     offsets = np.concatenate(([0], np.cumsum(counts)))
     owner = np.repeat(np.arange(len(counts)), counts)
-    frame = start[owner] + step * (np.arange(offsets[-1]) - offsets[owner])
+    frame = start[owner] + np.floor(step[owner] * (np.arange(offsets[-1]) - offsets[owner])).astype(np.int64)
     rows = np.searchsorted(shard.order_key, shard.key(motion[owner], frame), side="right") - 1
     return rows, offsets
 
 
 def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
-              settings: QuerySettings, exclude=None, pool: Executor | None = None) -> list[Match]:
-    """The query path over ``shards`` for a clip's features ``(n_frames, D)``.
+              settings: QuerySettings, exclude=None, pool: Executor | None = None,
+              timings: dict | None = None, clip_fps: float = REFERENCE_FPS) -> list[Match]:
+    """The query path over ``shards`` for a clip's features ``(n_frames, D)``
+    at ``clip_fps`` frames per second.
 
     ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
     leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
-    batches (threads: the compiled kernels release the GIL)."""
+    batches (threads: the compiled kernels release the GIL); ``timings``, if
+    given, receives the seconds spent in ``search`` (clip landmarks and the
+    M-trees), ``candidates`` and ``dtw`` (scoring and selection)."""
+    clock = _Clock(timings)
     clip_features = np.asarray(clip_features, dtype=np.float64)
     n = len(clip_features)
     if n == 0:
@@ -179,11 +207,13 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     # a held-pose clip starts at its landmark and runs for up to the clip's length.
     cut = (np.iinfo(np.int64).max, n) if single else (int(q_spans[0]), int(q_spans[-1]))
     radius = settings.epsilon + delta
-    found = _map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1], radius,
-                                          settings.n_candidates), shards)
+    found = _nearest_overall(_map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1],
+                                                           radius, settings.n_candidates), shards),
+                             settings.n_candidates)
+    clock.lap("search")
     cands = []
     for i, (sh, (starts, ends)) in enumerate(zip(shards, found)):
-        c = _pairs(sh, starts, ends, n, cut, settings)
+        c = _pairs(sh, starts, ends, n, cut, settings, clip_fps)
         if exclude is not None and len(c.motion):
             c = c.take(~exclude(i, c.motion))
         cands.append(c)
@@ -193,10 +223,43 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         return []
     limit = np.sort(bounds)[min(settings.max_candidates, len(bounds)) - 1]
     cands = [c.take(np.flatnonzero(c.bound <= limit)) for c in cands]
+    clock.lap("candidates")
 
-    query_seq = clip_sequence(q_scaled, q_frames, n, settings.step)
+    query_seq = clip_sequence(q_scaled, q_frames, n, settings.step * clip_fps / REFERENCE_FPS)
     costs = [_score(sh, c, query_seq, settings, pool) for sh, c in zip(shards, cands)]
-    return _select(shards, cands, costs, settings.k)
+    matches = _select(shards, cands, costs, settings.k)
+    clock.lap("dtw")
+    return matches
+
+
+class _Clock:
+    """Adds the seconds since the last lap to ``timings[name]`` (nothing if timings is None)."""
+
+    def __init__(self, timings: dict | None):
+        self.timings, self.t = timings, time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        if self.timings is not None:
+            self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+        self.t = now
+
+
+def _nearest_overall(found: list, n: int) -> list:
+    """Of each shard's landmarks near q_1 (and near q_m), those among the ``n``
+    nearest over all shards (ties kept), so that the candidates, and the
+    answer, do not depend on how the index is split into shards."""
+    def cut(lists):
+        dist = np.concatenate([d for _, d in lists])
+        if len(dist) <= n:
+            return lists
+        limit = np.partition(dist, n - 1)[n - 1]
+        return [(rows[d <= limit], d[d <= limit]) for rows, d in lists]
+
+    starts = cut([s for s, _ in found])
+    if all(e is s for s, e in found):  # one-landmark clip
+        return [(s, s) for s in starts]
+    return list(zip(starts, cut([e for _, e in found])))
 
 
 def _map(pool: Executor | None, fn, items: list) -> list:
@@ -209,7 +272,8 @@ def _score(sh: Shard, c: _Candidates, query_seq: np.ndarray, settings: QuerySett
     """DTW cost of every candidate passage of one shard."""
     if not len(c.motion):
         return np.zeros(0)
-    rows, offsets = passage_rows(sh, c.motion, c.start, c.stop, settings.step)
+    step = settings.step * sh.motions["fps"][c.motion] / REFERENCE_FPS  # the same rate in seconds
+    rows, offsets = passage_rows(sh, c.motion, c.start, c.stop, step)
     if settings.dtw == "fastdtw":
         return np.array([dtw_fast(query_seq, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
                          for i in range(len(c.motion))])

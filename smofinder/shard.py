@@ -12,9 +12,15 @@ Root attributes
 ``/motions`` — one row per motion, every dataset ``(n_motions,)``
     ``id`` int64 (index-wide id), ``name`` str (e.g. ``16_01``), ``path`` str
     (source AMC, absolute), ``skeleton`` str (ASF path), ``sha256`` str (of
-    the AMC bytes), ``n_frames`` int64, ``first_frame`` int64 (file number of
+    the AMC bytes), ``skeleton_sha256`` str (of the ASF bytes; absent in
+    shards written before it existed, read as ``""``), ``n_frames`` int64, ``first_frame`` int64 (file number of
     row 0, 1 for CMU), ``fps`` float64, ``lm_start`` int64 (first row in
-    ``/landmarks``), ``lm_count`` int64.
+    ``/landmarks``), ``lm_count`` int64; ``format`` str (``amc`` or ``bvh``),
+    ``mapping`` str (of a BVH motion: the skeleton mapping, a shipped name or
+    a mapping file's path; ``""`` for AMC), ``up`` str (the file's up axis,
+    ``+y``, ``+z`` …) — these three absent in older shards, read as ``amc``,
+    ``""``, ``+y``.  For a BVH motion ``path`` and ``skeleton`` are both the
+    BVH file, ``first_frame`` is 2 when its T-pose row 1 was dropped.
 ``/landmarks`` — in motion order, so a motion's landmarks are one slice
     ``features`` float32 ``(n_landmarks, D)`` (unscaled feature vectors),
     ``motion`` int64 (row in ``/motions``), ``frame`` int64 (0-based frame of
@@ -22,26 +28,36 @@ Root attributes
 ``/mtree``
     the datasets of :meth:`MTree.to_arrays` over ``features · sqrt(weights)``
     (see :mod:`smofinder.mtree`).
+
+Shard files are immutable and uniquely named, so a :class:`Shard` pickles as
+a reference to its file: a worker process (loky, Dask) that receives one reads
+the file itself, once (:func:`shared_shard`).
 """
 from __future__ import annotations
 
 import datetime as _dt
 import os
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
+from typing import Sequence
 
 import h5py
 import numpy as np
 
+from .faults import crash_point
+from .manifest import file_sha256
 from .mtree import MTree
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 1
+SHARED_CACHE = 256  # shards a worker process keeps in memory
 MOTION_FIELDS = {
-    "id": np.int64, "name": str, "path": str, "skeleton": str, "sha256": str,
+    "id": np.int64, "name": str, "path": str, "skeleton": str, "sha256": str, "skeleton_sha256": str,
     "n_frames": np.int64, "first_frame": np.int64, "fps": np.float64,
-    "lm_start": np.int64, "lm_count": np.int64,
+    "lm_start": np.int64, "lm_count": np.int64, "format": str, "mapping": str, "up": str,
 }
+ADDED_FIELDS = {"skeleton_sha256": "", "format": "amc", "mapping": "", "up": "+y"}  # value in older shards
 
 
 class ShardError(RuntimeError):
@@ -63,6 +79,10 @@ class MotionRecord:
     features: np.ndarray
     frames: np.ndarray
     spans: np.ndarray
+    skeleton_sha256: str = ""
+    format: str = "amc"
+    mapping: str = ""
+    up: str = "+y"
 
 
 @dataclass(frozen=True)
@@ -82,10 +102,13 @@ class FeatureSpec:
 
 
 def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec,
-                first_id: int, capacity: int = 32) -> None:
-    """Write ``records`` as one shard at ``path``, atomically (temp file, fsync, rename)."""
+                ids: Sequence[int], capacity: int = 32) -> None:
+    """Write ``records`` (with motion ids ``ids``, one each) as one shard at
+    ``path``, atomically (temp file, fsync, rename)."""
     from . import __version__
 
+    if len(ids) != len(records):
+        raise ValueError(f"{len(ids)} motion ids for {len(records)} motions")
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     n_lm = [len(r.frames) for r in records]
@@ -107,7 +130,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
             m = f.create_group("motions")
             columns = {
-                "id": np.arange(first_id, first_id + len(records)),
+                "id": np.asarray(ids, dtype=np.int64),
                 "lm_start": lm_start, "lm_count": np.array(n_lm, dtype=np.int64),
             }
             for field, dtype in MOTION_FIELDS.items():
@@ -129,6 +152,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        crash_point("shard-temp")
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -141,34 +165,30 @@ class Shard:
     ``motions`` maps each ``/motions`` field to its array; ``features``
     ``(n_landmarks, D)`` float32, ``motion``, ``frame``, ``span``
     ``(n_landmarks,)``; ``tree`` the M-tree over ``scaled``
-    (= ``features · sqrt(weights)``)."""
+    (= ``features · sqrt(weights)``).  With ``sha256`` (the manifest's), the
+    file's checksum is checked first; any damage raises :class:`ShardError`
+    naming the file."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, sha256: str | None = None):
         self.path = str(path)
+        self.sha256 = sha256
+        if sha256 is not None:
+            check_checksum(self.path, sha256)
         try:
             with h5py.File(self.path, "r") as f:
-                if f.attrs.get("format") != FORMAT:
-                    raise ShardError(f"{self.path}: not a SMoFinder shard")
-                version = int(f.attrs.get("format_version", -1))
-                if version != FORMAT_VERSION:
-                    raise ShardError(f"{self.path}: shard format version {version}, this SMoFinder reads {FORMAT_VERSION}")
-                self.spec = FeatureSpec(
-                    feature=str(f.attrs["feature"]), delta=float(f.attrs["delta"]),
-                    feature_bones=tuple(str(s) for s in f.attrs["feature_bones"]),
-                    feature_columns=tuple(str(s) for s in f.attrs["feature_columns"]),
-                    weights=np.asarray(f.attrs["weights"], dtype=np.float64),
-                )
-                self.motions = {k: _read_column(f["motions"][k]) for k in MOTION_FIELDS}
+                _check_format(f, self.path)
+                self.spec = _read_spec(f)
+                self.motions = _read_motions(f)
                 lm = f["landmarks"]
                 self.features = lm["features"][...]
                 self.motion = lm["motion"][...]
                 self.frame = lm["frame"][...]
                 self.span = lm["span"][...]
                 arrays = {k: v[...] for k, v in f["mtree"].items()}
-        except (OSError, KeyError) as e:
-            raise ShardError(f"{self.path}: cannot read shard ({e})") from None
-        self.scaled = self.features.astype(np.float64) * np.sqrt(self.spec.weights)
-        self.tree = MTree.from_arrays(self.scaled, arrays)
+            self.scaled = self.features.astype(np.float64) * np.sqrt(self.spec.weights)
+            self.tree = MTree.from_arrays(self.scaled, arrays)
+        except (OSError, KeyError, ValueError, IndexError) as e:
+            raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
         self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
 
     @staticmethod
@@ -183,6 +203,81 @@ class Shard:
     @property
     def n_landmarks(self) -> int:
         return len(self.frame)
+
+    def records(self) -> list[MotionRecord]:
+        """The shard's motions as :class:`MotionRecord` s (to write them into another shard)."""
+        m = self.motions
+        out = []
+        for i in range(self.n_motions):
+            lo = int(m["lm_start"][i])
+            hi = lo + int(m["lm_count"][i])
+            out.append(MotionRecord(
+                name=m["name"][i], path=m["path"][i], skeleton=m["skeleton"][i], sha256=m["sha256"][i],
+                n_frames=int(m["n_frames"][i]), first_frame=int(m["first_frame"][i]), fps=float(m["fps"][i]),
+                features=self.features[lo:hi], frames=self.frame[lo:hi], spans=self.span[lo:hi],
+                skeleton_sha256=m["skeleton_sha256"][i], format=m["format"][i], mapping=m["mapping"][i],
+                up=m["up"][i]))
+        return out
+
+    def __reduce__(self):
+        return shared_shard, (self.path, self.sha256)
+
+
+@lru_cache(maxsize=SHARED_CACHE)
+def shared_shard(path: str, sha256: str | None) -> Shard:
+    """The :class:`Shard` at ``path``, read once per process (shard files never change)."""
+    return Shard(path, sha256)
+
+
+def check_checksum(path: str | Path, sha256: str) -> None:
+    """Raise :class:`ShardError` if the file at ``path`` is missing or its SHA-256 is not ``sha256``."""
+    try:
+        actual = file_sha256(path)
+    except OSError as e:
+        raise ShardError(f"{path}: shard file missing or unreadable ({e.strerror or e})") from None
+    if actual != sha256:
+        raise ShardError(f"{path}: damaged shard: its SHA-256 is {actual[:16]}…, the manifest says {sha256[:16]}…")
+
+
+def read_motion_table(path: str | Path, sha256: str | None = None) -> tuple[FeatureSpec, dict[str, np.ndarray]]:
+    """Only the feature spec and ``/motions`` table of a shard (checksum checked first, with ``sha256``)."""
+    if sha256 is not None:
+        check_checksum(path, sha256)
+    try:
+        with h5py.File(path, "r") as f:
+            _check_format(f, path)
+            return _read_spec(f), _read_motions(f)
+    except (OSError, KeyError, ValueError) as e:
+        raise ShardError(f"{path}: damaged shard, cannot read it ({e})") from None
+
+
+def _check_format(f: h5py.File, path: str | Path) -> None:
+    if f.attrs.get("format") != FORMAT:
+        raise ShardError(f"{path}: not a SMoFinder shard")
+    version = int(f.attrs.get("format_version", -1))
+    if version != FORMAT_VERSION:
+        raise ShardError(f"{path}: shard format version {version}, this SMoFinder reads {FORMAT_VERSION}")
+
+
+def _read_spec(f: h5py.File) -> FeatureSpec:
+    return FeatureSpec(
+        feature=str(f.attrs["feature"]), delta=float(f.attrs["delta"]),
+        feature_bones=tuple(str(s) for s in f.attrs["feature_bones"]),
+        feature_columns=tuple(str(s) for s in f.attrs["feature_columns"]),
+        weights=np.asarray(f.attrs["weights"], dtype=np.float64),
+    )
+
+
+def _read_motions(f: h5py.File) -> dict[str, np.ndarray]:
+    """The ``/motions`` columns; those of :data:`ADDED_FIELDS`, absent in older shards, read as their value there."""
+    m = f["motions"]
+    out = {}
+    for k in MOTION_FIELDS:
+        if k in ADDED_FIELDS and k not in m:
+            out[k] = np.full(len(m["id"]), ADDED_FIELDS[k], dtype=object)
+        else:
+            out[k] = _read_column(m[k])
+    return out
 
 
 def _read_column(ds: h5py.Dataset) -> np.ndarray:

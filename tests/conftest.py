@@ -29,6 +29,11 @@ def hdm05() -> Path:
 
 
 @pytest.fixture(scope="session")
+def bvh() -> Path:
+    return _need("bvh")
+
+
+@pytest.fixture(scope="session")
 def cmu_index(cmu, tmp_path_factory):
     """An index of the whole shared CMU set, built once per test session
     (small shards, so that the fan-out over shards is exercised)."""

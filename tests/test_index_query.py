@@ -137,13 +137,16 @@ def test_rebuilding_replaces_the_old_shards(cmu, tmp_path):
     shutil.copytree(cmu / "09", lib / "09")
     shards = tmp_path / "shards"
     smofinder.build_index(lib, shards)
-    first = set(p.name for p in shards.glob("shard-*.h5"))
+    first = {s.file for s in smofinder.open_index(shards).manifest.shards}
     (lib / "09" / "09_01.amc").unlink()
     smofinder.build_index(lib, shards)
-    second = set(p.name for p in shards.glob("shard-*.h5"))
-    assert not first & second
     index = smofinder.open_index(shards)
+    assert not first & {s.file for s in index.manifest.shards}
     assert index.stats()["generation"] == 2 and index.stats()["motions"] == 10
+    # the old files stay for readers until the grace period has passed, then a writer deletes them
+    assert {r.file for r in index.manifest.retired} == first and all((shards / f).exists() for f in first)
+    smofinder.build_index(lib, shards, grace=0)
+    assert not any((shards / f).exists() for f in first)
 
 
 def test_query_features_matches_query(cmu, cmu_index):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -134,6 +135,28 @@ def test_knn_query_matches_brute_force(name, capacity):
         assert_same_knn(t.knn_query(q, 5, max_radius=0.0), points, q, 5, 0.0)
 
 
+def test_compiled_queries_equal_brute_force_on_float32_walk():
+    """Motion-like float32 features, float64 queries off the indexed rows: the compiled
+    searches return exactly the brute-force indices and, since they sum squares in numpy's
+    order, bit-identical distances."""
+    walk = random_walk(6000, 28, seed=17, n_sequences=30).astype(np.float32)
+    held_out = np.zeros(len(walk), dtype=bool)
+    held_out[np.random.default_rng(18).choice(len(walk), size=12, replace=False)] = True
+    points = walk[~held_out]  # a float32 copy, C-ordered, as a shard holds it
+    t = MTree.build(points, capacity=32)
+    qs = walk[held_out].astype(np.float64) + np.random.default_rng(19).normal(scale=0.01, size=(12, 28))
+    t.reset_counter()
+    for q in qs:
+        for k, max_radius in ((1, 1.0), (10, 1.0), (200, 1.0), (200, np.inf)):
+            got, want = t.knn_query(q, k, max_radius), brute_force_knn(points, q, k, max_radius)
+            np.testing.assert_array_equal(got[0], want[0])
+            np.testing.assert_array_equal(got[1], want[1])
+        got, want = t.range_query(q, 1.0), brute_force_range(points, q, 1.0)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    assert t.n_distances < 0.5 * 5 * len(qs) * len(points)
+
+
 def test_radius_zero_finds_exactly_the_copies_of_a_data_point():
     points = with_duplicates(1000, 3, seed=5)
     t = MTree.build(points, capacity=4)
@@ -234,6 +257,19 @@ def test_structure_invariants(capacity):
     subtree_points(0, -1, 1)
     assert sorted(leaf_objects) == list(range(len(points)))
     assert t.height == height
+
+
+@pytest.mark.parametrize("capacity", (8, 32))
+@pytest.mark.parametrize("make", (random_walk, blobs, with_duplicates))
+def test_trees_are_balanced(make, capacity):
+    """Cluster sizes are bounded, so the height stays near log_capacity(n) on any data and
+    leaves are well filled."""
+    n = 8000
+    t = MTree.build(make(n, 12, seed=19), capacity=capacity)
+    a = t.to_arrays()
+    assert t.height <= math.ceil(math.log(n) / math.log(capacity)) + 1
+    assert (a["node_count"] <= capacity).all()
+    assert a["node_count"][a["node_is_leaf"]].mean() >= 0.6 * capacity
 
 
 def test_build_is_deterministic_and_seed_independent_in_answers():

@@ -1,0 +1,1 @@
+"""SMoFinder benchmarks: `python -m bench.run [--quick] [NAME ...]` (or `make bench`)."""

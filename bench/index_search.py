@@ -1,0 +1,139 @@
+"""Index search (issue 10, items 5 and 9): the M-tree against the alternatives.
+
+Points are CMU landmarks scaled by sqrt(w) (weighted L2 = plain L2).  10 % of
+the motions are held out: their landmarks are the queries.  Larger sets are
+grown from the other 90 % so that they do not flatter the index: every copy
+of a motion is time-warped (its landmark sequence resampled by a random
+factor in [0.7, 1.4]), gets per-landmark noise (σ = 5 % of each dimension's
+spread) and a per-copy style offset (a quarter of each dimension's spread
+times a standard normal), so that a query's neighbours are not all
+near-copies of one landmark.
+
+kNN (k = 10) and the range query of the query path (radius ε + δ = 0.3):
+M-tree (exact, distance computations counted), a brute-force numpy float32
+scan, scipy's cKDTree, FAISS ``IndexFlatL2`` (exact) and hnswlib (approximate,
+its recall against the exact kNN stated).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import smofinder
+from smofinder.mtree import MTree
+
+from .common import DATA, append_results, table
+
+RADIUS = 0.3
+
+
+def landmarks() -> tuple[list[np.ndarray], np.ndarray]:
+    """Scaled landmarks of each CMU motion (train) and of the held-out ones (queries)."""
+    import tempfile
+    shards = tempfile.mkdtemp(prefix="bench-search-")
+    smofinder.build_index(DATA / "cmu", shards, jobs=2)
+    index = smofinder.open_index(shards)
+    per_motion = []
+    for sh in index.shards:
+        for m in range(sh.n_motions):
+            a, n = sh.motions["lm_start"][m], sh.motions["lm_count"][m]
+            per_motion.append(sh.scaled[a:a + n].astype(np.float32))
+    index.close()
+    rng = np.random.default_rng(0)
+    held = set(rng.choice(len(per_motion), len(per_motion) // 10, replace=False).tolist())
+    train = [m for i, m in enumerate(per_motion) if i not in held]
+    queries = np.concatenate([m for i, m in enumerate(per_motion) if i in held])
+    return train, queries
+
+
+def grow(train: list[np.ndarray], size: int, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = np.concatenate(train)
+    spread = base.std(axis=0)
+    out, total = [base], len(base)
+    while total < size:
+        m = train[rng.integers(len(train))]
+        factor = rng.uniform(0.7, 1.4)
+        t = np.linspace(0, len(m) - 1, max(2, int(len(m) * factor)))
+        warped = np.array([np.interp(t, np.arange(len(m)), m[:, d]) for d in range(m.shape[1])]).T
+        copy = warped + rng.normal(size=m.shape[1]) * spread / 4 + rng.normal(size=warped.shape) * spread * 0.05
+        out.append(copy.astype(np.float32))
+        total += len(copy)
+    return np.concatenate(out)[:size]
+
+
+def _per_query(fn, queries) -> float:
+    t0 = time.perf_counter()
+    for q in queries:
+        fn(q)
+    return (time.perf_counter() - t0) / len(queries) * 1000
+
+
+def run(quick: bool = False) -> None:
+    import faiss
+    import hnswlib
+    from scipy.spatial import cKDTree
+
+    faiss.omp_set_num_threads(1)
+    train, all_queries = landmarks()
+    sizes = [len(np.concatenate(train)), 250_000] + ([] if quick else [2_500_000])
+    rows = []
+    for size in sizes:
+        x = grow(train, size)
+        queries = all_queries[:: max(1, len(all_queries) // (50 if size > 1e6 else 200))].astype(np.float64)
+        t0 = time.perf_counter()
+        tree = MTree.build(x, capacity=32)
+        build = {"M-tree": time.perf_counter() - t0}
+        t0 = time.perf_counter()
+        kd = cKDTree(x)
+        build["cKDTree"] = time.perf_counter() - t0
+        flat = faiss.IndexFlatL2(x.shape[1])
+        flat.add(x)
+        t0 = time.perf_counter()
+        hnsw = hnswlib.Index(space="l2", dim=x.shape[1])
+        hnsw.init_index(max_elements=len(x), M=16, ef_construction=100)
+        hnsw.add_items(x, num_threads=2)
+        hnsw.set_ef(64)
+        build["hnswlib"] = time.perf_counter() - t0
+
+        def brute_knn(q):
+            d = ((x - q.astype(np.float32)) ** 2).sum(1)
+            return np.argpartition(d, 10)[:10]
+
+        def brute_range(q):
+            d = ((x - q.astype(np.float32)) ** 2).sum(1)
+            return np.flatnonzero(d <= RADIUS ** 2)
+
+        tree.reset_counter()
+        t_knn = _per_query(lambda q: tree.knn_query(q, 10), queries)
+        knn_dist = tree.n_distances / len(queries)
+        tree.reset_counter()
+        hits = []
+        t_range = _per_query(lambda q: hits.append(len(tree.range_query(q, RADIUS)[0])), queries)
+        range_dist = tree.n_distances / len(queries)
+        truth = [set(tree.knn_query(q, 10)[0].tolist()) for q in queries]
+        labels, _ = hnsw.knn_query(queries.astype(np.float32), k=10)
+        recall = np.mean([len(truth[i] & set(labels[i].tolist())) / 10 for i in range(len(queries))])
+        q32 = queries.astype(np.float32)
+        rows += [
+            [f"{size:,}", "M-tree", f"{t_knn:.3f}", f"{knn_dist:,.0f} ({knn_dist / size:.2%})", f"{t_range:.3f}",
+             f"{range_dist:,.0f} ({range_dist / max(1, np.mean(hits)):.1f}x results)", f"{build['M-tree']:.1f}", "1 (exact)"],
+            [f"{size:,}", "numpy float32 scan", f"{_per_query(brute_knn, queries):.3f}", f"{size:,}",
+             f"{_per_query(brute_range, queries):.3f}", f"{size:,}", "-", "1 (exact)"],
+            [f"{size:,}", "scipy cKDTree", f"{_per_query(lambda q: kd.query(q, 10), queries):.3f}", "-",
+             f"{_per_query(lambda q: kd.query_ball_point(q, RADIUS), queries):.3f}", "-", f"{build['cKDTree']:.1f}", "1 (exact)"],
+            [f"{size:,}", "FAISS IndexFlatL2", f"{_per_query(lambda q: flat.search(q[None], 10), q32):.3f}", f"{size:,}",
+             f"{_per_query(lambda q: flat.range_search(q[None], RADIUS ** 2), q32):.3f}", f"{size:,}", "-", "1 (exact)"],
+            [f"{size:,}", "hnswlib (M 16, ef 64)", f"{_per_query(lambda q: hnsw.knn_query(q, k=10), q32):.3f}", "-",
+             "-", "-", f"{build['hnswlib']:.1f}", f"{recall:.3f}"],
+        ]
+        rows.append([f"{size:,}", f"(range results per query: {np.mean(hits):.1f})", "", "", "", "", "", ""])
+    body = (__doc__.split("\n\n", 1)[1].strip() + "\n\n" +
+            table(["landmarks", "index", "kNN ms", "kNN distances", "range ms", "range distances", "build s", "kNN recall"], rows))
+    append_results("Index search: M-tree against the alternatives", body, quick)
+
+
+if __name__ == "__main__":
+    import sys
+    run(quick="--quick" in sys.argv)

@@ -1,0 +1,58 @@
+"""Ingest speed and index size on the CMU set (issue 10, items 6–7).
+
+Ingest: ``smofinder index`` end to end (parse, kinematics, features,
+segmentation, shard write) with 1 and 2 workers, each in a fresh process;
+MB/s of AMC and frames/s; peak resident memory of the coordinating process
+and of the largest worker (``ru_maxrss`` of the process and its children).
+Size: frames / landmarks at each δ; shard bytes (with their M-trees) against
+raw AMC bytes and against all-frame float32 features.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+
+from .common import DATA, append_results, table
+
+_CHILD = r"""
+import json, resource, sys, smofinder
+report = smofinder.build_index(sys.argv[1], sys.argv[2], jobs=int(sys.argv[3]), delta=float(sys.argv[4]))
+own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks": report.landmarks,
+                  "bytes": report.bytes, "motions": report.motions, "rss_mb": own / 1024, "child_rss_mb": kids / 1024}))
+"""
+
+
+def build(jobs: int, delta: float) -> dict:
+    shards = tempfile.mkdtemp(prefix="bench-ingest-")
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(DATA / "cmu"), shards, str(jobs), str(delta)],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def run(quick: bool = False) -> None:
+    raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
+    build(2, 0.1)  # warm the numba cache and the OS file cache
+    rows = []
+    for jobs in (1, 2):
+        r = build(jobs, 0.1)
+        rows.append([jobs, f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}", f"{r['frames'] / r['seconds']:,.0f}",
+                     f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}"])
+    ingest = table(["workers", "seconds", "MB/s of AMC", "frames/s", "peak RSS MB (main)", "peak RSS MB (largest worker)"], rows)
+    sizes = []
+    for delta in ((0.1,) if quick else (0.05, 0.1, 0.2)):
+        r = build(2, delta)
+        all_frames = r["frames"] * 28 * 4
+        sizes.append([delta, r["landmarks"], f"{r['frames'] / r['landmarks']:.1f}", f"{r['bytes'] / 1e6:.2f}",
+                      f"1/{raw / r['bytes']:.0f}", f"1/{all_frames / r['bytes']:.1f}"])
+    size = table(["δ", "landmarks", "frames/landmark", "shard MB", "vs raw AMC", "vs all-frame float32 features"], sizes)
+    body = (f"CMU shared set: {r['motions']} motions, {r['frames']:,} frames, {raw / 1e6:.1f} MB of AMC.\n\n{ingest}\n\n{size}\n\n"
+            "The paper: 1112 MB of all-frame features -> 44.7 MB of landmarks (1/25) on 2,434 CMU motions.")
+    append_results("Ingest and size, CMU", body, quick)
+
+
+if __name__ == "__main__":
+    run(quick="--quick" in sys.argv)

@@ -1,0 +1,470 @@
+"""Reader for Biovision Hierarchy files (BVH).
+
+A BVH file has two parts:
+
+``HIERARCHY``
+    ``ROOT name { OFFSET x y z  CHANNELS n c1 … cn  JOINT … { … }  End Site { OFFSET … } }``:
+    every joint's offset from its parent (in the parent's frame, file units)
+    and the channels it reads from each frame, 0 to 6 of ``Xposition``,
+    ``Yposition``, ``Zposition``, ``Xrotation``, ``Yrotation``,
+    ``Zrotation`` in any order, on any joint.
+``MOTION``
+    ``Frames: N``, ``Frame Time: seconds``, then one row of numbers per
+    frame, the channels of every joint in hierarchy order.
+
+:func:`read_bvh` returns a :class:`BVHSkeleton` and a :class:`BVHMotion`.
+Keywords are matched without regard to case; tabs, blank lines and LF, CRLF
+or CR line ends are taken; the frame rows are parsed in one vectorized pass
+(a line-by-line pass runs only to name the line of a problem).  Problems
+raise :class:`FormatError` (a ``ValueError``) naming file, line and problem.
+
+Reading also settles three things the format leaves open:
+
+* **T-pose row**: the cgspeed conversions of the CMU database add a T-pose
+  as row 1.  ``tpose="auto"`` drops row 1 when its root rotation is exactly 0
+  and the pose (every point in the root's frame) jumps from row 1 to row 2
+  by more than a tenth of the body's size and more than three times the
+  95th percentile of the changes between the next 120 rows; ``"drop"``
+  always drops it, ``"keep"`` never does.  A dropped row only moves
+  ``first_frame`` to 2: frame numbers stay the file's own rows, 1-based.
+* **Frame rate**: ``1 / Frame Time``, rounded to a whole number when within
+  0.01 % of one (``.0083333`` → 120); ``fps`` replaces a wrong header.
+* **Skeleton mapping and up axis** (:mod:`smofinder.mapping`): which joints
+  carry the canonical CMU bones the features use, and which axis is up.
+  A skeleton no mapping fits still reads (its positions work); only its
+  features are refused.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import bvh_kinematics, mapping
+from .errors import FormatError
+
+CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+TPOSE_CHOICES = ("auto", "keep", "drop")
+_CHANNELS = {c.lower(): c for c in CHANNEL_NAMES}
+_TOKEN = re.compile(r"[{}]|[^\s{}]+")
+_MOTION = re.compile(rb"^[ \t]*MOTION\b", re.I | re.M)
+_FRAMES = re.compile(r"^frames\s*:?\s*(\S*)\s*$", re.I)
+_FRAME_TIME = re.compile(r"^frame\s*time\s*:?\s*(\S*)\s*$", re.I)
+TPOSE_WINDOW = 120  # rows after row 2 that the T-pose test compares with
+TPOSE_RATIO = 3.0  # the jump to row 2 against the 95th percentile of the next changes
+TPOSE_SIZE = 0.1  # the jump to row 2 against the body's size
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One node of the hierarchy: a ``ROOT``, a ``JOINT`` or an ``End Site``.
+
+    ``parent`` is the index of the parent node (-1 for the root); ``offset``
+    ``(3,)`` the node's place in its parent's frame, file units; ``channels``
+    the names it reads, in file order, from columns ``column …`` of a frame
+    row (``()`` for an End Site); ``line`` the 1-based line of its
+    declaration."""
+
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: tuple[str, ...]
+    column: int
+    line: int
+    end_site: bool = False
+
+
+@dataclass
+class BVHSkeleton:
+    """The ``HIERARCHY`` of a BVH file.
+
+    ``joints`` are the nodes in file order (parents before children), End
+    Sites included (named ``<parent>:end``), so that point ``i`` of
+    :func:`smofinder.positions` is ``joints[i]``.  ``up`` is the file's up
+    axis (``"+y"``, ``"+z"`` …).  ``mapping`` is the resolved
+    :class:`smofinder.mapping.SkeletonMap` of the canonical CMU bones, or
+    ``None`` with the reason in ``mapping_problem``."""
+
+    path: str
+    joints: list[Joint]
+    n_channels: int
+    up: str = "+y"
+    mapping: "mapping.SkeletonMap | None" = None
+    mapping_problem: str = ""
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Names of the points of :func:`smofinder.positions` (End Sites as ``<parent>:end``)."""
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def joint_parents(self) -> tuple[int, ...]:
+        """Index of each point's parent point (-1 for the root): the lines to draw."""
+        return tuple(j.parent for j in self.joints)
+
+    @property
+    def feature_bones(self) -> tuple[str, ...]:
+        """Columns of the ``angles28`` feature: those of the canonical CMU skeleton."""
+        return mapping.CMU.feature_bones
+
+
+@dataclass
+class BVHMotion:
+    """The ``MOTION`` of a BVH file.
+
+    ``values`` ``(n_frames, n_channels)`` are the numbers as written (degrees
+    and file units), columns as :attr:`Joint.column`.  Array row ``i`` is
+    file row ``first_frame + i`` (1-based; 2 when a T-pose row 1 was
+    dropped).  ``fps`` is the frame rate in Hz; ``frame_time`` the header's
+    seconds per frame as written."""
+
+    path: str
+    values: np.ndarray
+    fps: float
+    frame_time: float
+    first_frame: int = 1
+    tpose_dropped: bool = False
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.values)
+
+    def slice(self, start: int, stop: int) -> "BVHMotion":
+        """Rows ``start:stop`` (0-based) as a new :class:`BVHMotion`."""
+        return replace(self, values=self.values[start:stop], first_frame=self.first_frame + start)
+
+
+@dataclass(frozen=True)
+class BVHOptions:
+    """How BVH files are read: the keyword arguments of :func:`read_bvh`."""
+
+    fps: float | None = None
+    tpose: str = "auto"
+    up: str = "auto"
+    mapping_file: str | None = None
+
+
+def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto", up: str = "auto",
+             mapping_file: str | Path | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """Read a BVH file.
+
+    ``fps`` replaces the ``Frame Time`` header; ``tpose`` is ``auto``,
+    ``keep`` or ``drop`` (row 1, see the module docstring); ``up`` is
+    ``auto`` or an axis (``y``, ``z``, ``-z`` …); ``mapping_file`` a JSON or
+    TOML mapping of canonical bones to joints, tried before the shipped
+    mappings (see :mod:`smofinder.mapping`)."""
+    path = str(path)
+    if tpose not in TPOSE_CHOICES:
+        raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps}")
+    up_axis = None if up == "auto" else mapping.parse_up(up)
+    chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
+    skeleton, frames, frame_time, body_line, body = _parse(path, fps is not None)
+    values = _read_rows(body, body_line, skeleton.n_channels, frames, path)
+    motion = BVHMotion(path, values, float(fps) if fps is not None else _rate(frame_time), frame_time)
+    if tpose == "drop" or (tpose == "auto" and has_tpose_row(skeleton, motion)):
+        if motion.n_frames < 2:
+            raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
+        motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
+    try:
+        skeleton.mapping = mapping.choose(skeleton, chosen)
+        mapping.warn_substitutes(skeleton)
+    except mapping.MappingError as e:
+        skeleton.mapping_problem = str(e)
+    if up_axis is not None:
+        skeleton.up = up_axis
+    elif skeleton.mapping is not None:
+        skeleton.up = mapping.detect_up(skeleton, motion)
+    return skeleton, motion
+
+
+def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
+    """The hierarchy (no mapping resolved) and the frame rate of the
+    ``Frame Time`` header, without reading the frame rows."""
+    skeleton, _, frame_time, _, _ = _parse(str(path), False)
+    return skeleton, _rate(frame_time)
+
+
+def _parse(path: str, fps_given: bool) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
+    """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise FormatError(path, None, f"cannot read motion: {e.strerror or e}") from None
+    if not data.strip():
+        raise FormatError(path, None, "empty file")
+    if b"\0" in data[:4096]:
+        raise FormatError(path, None, "binary data, not a BVH text file")
+    if b"\n" not in data:
+        data = data.replace(b"\r", b"\n")  # CR-only line ends
+    m = _MOTION.search(data)
+    header = data[: m.start()] if m else data
+    joints, n_channels = _read_hierarchy(header.decode("latin-1").splitlines(), path, motion_found=m is not None)
+    line0 = header.count(b"\n") + 1  # line of MOTION
+    frames, frame_time, body_line, body = _read_motion_header(data[m.start():], line0, path, fps_given)
+    return BVHSkeleton(path, joints, n_channels), frames, frame_time, body_line, body
+
+
+def _rate(frame_time: float) -> float:
+    rate = 1.0 / frame_time
+    whole = round(rate)
+    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
+
+
+def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[list[Joint], int]:
+    """The nodes of the ``HIERARCHY`` part (``lines`` end before ``MOTION``)."""
+    tokens = [(tok, no) for no, line in enumerate(lines, 1) for tok in _TOKEN.findall(line)]
+    if not tokens or tokens[0][0].upper() != "HIERARCHY":
+        where = tokens[0][1] if tokens else None
+        raise FormatError(path, where, "not a BVH file: it does not start with HIERARCHY")
+    nodes: list[dict] = []  # the fields of each Joint, filled in as the file goes
+    stack: list[tuple[int, int]] = []  # (node index, line of its '{')
+    pending: tuple[str, int, bool] | None = None  # a declared node waiting for its '{'
+    column, i = 0, 1
+
+    def line_rest(start: int) -> tuple[list[str], int]:
+        """The tokens after ``start`` on the same line, and the index after them."""
+        no, j = tokens[start][1], start + 1
+        while j < len(tokens) and tokens[j][1] == no and tokens[j][0] not in "{}":
+            j += 1
+        return [t for t, _ in tokens[start + 1:j]], j
+
+    while i < len(tokens):
+        tok, no = tokens[i]
+        word = tok.upper()
+        if pending is not None and tok != "{":
+            raise FormatError(path, no, f"expected '{{' after {pending[0]!r} (line {pending[1]}), found {tok!r}")
+        if word in ("ROOT", "JOINT"):
+            names, i = line_rest(i)
+            if not names:
+                raise FormatError(path, no, f"{tok} without a name")
+            if word == "ROOT" and (stack or nodes):
+                raise FormatError(path, no, "a second ROOT (only one skeleton per file is supported)"
+                                  if not stack else "ROOT inside a joint")
+            if word == "JOINT" and not stack:
+                raise FormatError(path, no, "JOINT outside the ROOT's braces")
+            pending = (" ".join(names), no, False)
+            continue
+        if word == "END":
+            rest, i = line_rest(i)
+            if [t.upper() for t in rest] != ["SITE"]:
+                raise FormatError(path, no, f"expected 'End Site', found {' '.join([tok] + rest)!r}")
+            if not stack:
+                raise FormatError(path, no, "End Site outside the ROOT's braces")
+            pending = (f"{nodes[stack[-1][0]]['name']}:end", no, True)
+            continue
+        if tok == "{":
+            if pending is None:
+                raise FormatError(path, no, "'{' without a ROOT, JOINT or End Site before it")
+            name, decl, end_site = pending
+            parent = stack[-1][0] if stack else -1
+            if parent >= 0 and nodes[parent]["end_site"]:
+                raise FormatError(path, decl, "an End Site cannot have children")
+            nodes.append(dict(name=name, parent=parent, offset=None, channels=(), column=column, line=decl,
+                              end_site=end_site))
+            stack.append((len(nodes) - 1, no))
+            pending = None
+            i += 1
+            continue
+        if tok == "}":
+            if not stack:
+                raise FormatError(path, no, "unbalanced braces: '}' closes nothing")
+            node = nodes[stack[-1][0]]
+            if node["offset"] is None:
+                what = "End Site" if node["end_site"] else f"joint {node['name']!r}"
+                raise FormatError(path, node["line"], f"{what} has no OFFSET")
+            stack.pop()
+            i += 1
+            continue
+        if not stack:
+            raise FormatError(path, no, f"unexpected {tok!r} outside the ROOT's braces")
+        idx = stack[-1][0]
+        node = nodes[idx]
+        if word == "OFFSET":
+            values, i = line_rest(i)
+            if node["offset"] is not None:
+                raise FormatError(path, no, f"second OFFSET in {node['name']!r}")
+            node["offset"] = _numbers(values, 3, "OFFSET", path, no)
+            continue
+        if word == "CHANNELS":
+            values, i = line_rest(i)
+            if node["end_site"]:
+                raise FormatError(path, no, "an End Site has no CHANNELS")
+            if node["channels"]:
+                raise FormatError(path, no, f"second CHANNELS line in {node['name']!r}")
+            if idx + 1 < len(nodes):
+                raise FormatError(path, no, f"CHANNELS of {node['name']!r} after its child joints")
+            node["channels"], node["column"] = _channels(values, path, no), column
+            column += len(node["channels"])
+            continue
+        raise FormatError(path, no, f"unexpected {tok!r} in the hierarchy")
+    if pending is not None:
+        raise FormatError(path, pending[1], f"{pending[0]!r} has no '{{ … }}' block")
+    if stack:
+        raise FormatError(path, stack[-1][1], f"unbalanced braces: the '{{' of {nodes[stack[-1][0]]['name']!r} is never closed"
+                          + (" before MOTION" if motion_found else ""))
+    if not nodes:
+        raise FormatError(path, None, "no ROOT in the hierarchy")
+    if not motion_found:
+        raise FormatError(path, None, "no MOTION section")
+    seen: set[str] = set()
+    for node in nodes:
+        if node["name"] in seen:
+            raise FormatError(path, node["line"], f"joint name {node['name']!r} used twice")
+        seen.add(node["name"])
+    return [Joint(**node) for node in nodes], column
+
+
+def _numbers(tokens: list[str], n: int, what: str, path: str, line: int) -> np.ndarray:
+    if len(tokens) != n:
+        raise FormatError(path, line, f"{what} needs {n} numbers, found {len(tokens)}")
+    try:
+        values = np.array([float(t) for t in tokens])
+    except ValueError:
+        raise FormatError(path, line, f"{what}: not a number in {' '.join(tokens)!r}") from None
+    if not np.all(np.isfinite(values)):
+        raise FormatError(path, line, f"{what}: non-finite value in {' '.join(tokens)!r}")
+    return values
+
+
+def _channels(tokens: list[str], path: str, line: int) -> tuple[str, ...]:
+    if not tokens or not tokens[0].isdigit():
+        raise FormatError(path, line, "CHANNELS needs a count, then that many channel names")
+    count, names = int(tokens[0]), tokens[1:]
+    if count != len(names):
+        raise FormatError(path, line, f"CHANNELS says {count} but names {len(names)}")
+    if count > 6:
+        raise FormatError(path, line, f"CHANNELS {count}: at most 6 channels per joint")
+    out = []
+    for name in names:
+        canonical = _CHANNELS.get(name.lower())
+        if canonical is None:
+            raise FormatError(path, line, f"unknown channel {name!r} (want {', '.join(CHANNEL_NAMES)})")
+        if canonical in out:
+            raise FormatError(path, line, f"channel {canonical} listed twice")
+        out.append(canonical)
+    return tuple(out)
+
+
+def _read_motion_header(data: bytes, line0: int, path: str, fps_given: bool) -> tuple[tuple[int, int], float, int, bytes]:
+    """``((frames, line of Frames:), frame_time, line of the first row, bytes
+    from that row on)``; ``data`` starts at the ``MOTION`` line, line ``line0``."""
+    frames = frame_time = None
+    frames_line = 0
+    pos, no = 0, line0
+    while frames is None or frame_time is None:
+        end = data.find(b"\n", pos)
+        raw = data[pos:] if end < 0 else data[pos:end]
+        text = raw.decode("latin-1").strip()
+        if no == line0:
+            text = text[len("MOTION"):].strip()
+        if text:
+            m_frames, m_time = _FRAMES.match(text), _FRAME_TIME.match(text)
+            if m_frames and frames is None:
+                value = m_frames.group(1)
+                if not value.isdigit():
+                    raise FormatError(path, no, f"Frames: wants a whole number, found {value!r}")
+                frames, frames_line = int(value), no
+            elif m_time and frame_time is None:
+                try:
+                    frame_time = float(m_time.group(1))
+                except ValueError:
+                    raise FormatError(path, no, f"Frame Time: wants a number of seconds, found {m_time.group(1)!r}") from None
+                if not (np.isfinite(frame_time) and frame_time > 0) and not fps_given:
+                    raise FormatError(path, no, f"Frame Time: {m_time.group(1)} is not a positive number of seconds (give the rate with --fps)")
+            else:
+                want = "Frames:" if frames is None else "Frame Time:"
+                raise FormatError(path, no, f"expected {want} after MOTION, found {text[:40]!r}")
+        if end < 0:
+            if frames is None or frame_time is None:
+                raise FormatError(path, None, f"the MOTION section has no {'Frames:' if frames is None else 'Frame Time:'} line")
+            return (frames, frames_line), frame_time, no + 1, b""
+        pos, no = end + 1, no + 1
+    return (frames, frames_line), frame_time, no, data[pos:]
+
+
+def _read_rows(body: bytes, line0: int, n_channels: int, frames: tuple[int, int], path: str) -> np.ndarray:
+    """The frame rows ``(frames, n_channels)`` of ``body`` (its first line is
+    file line ``line0``); ``frames`` is the ``Frames:`` count and its line."""
+    frames, frames_line = frames
+    values = _rows_fast(body, n_channels)
+    if values is None:
+        values = _rows_by_line(body, line0, n_channels, path)
+    if len(values) < frames:
+        raise FormatError(path, frames_line, f"Frames: says {frames}, but the file holds only {len(values)} row(s) of values")
+    if len(values) > frames:
+        warnings.warn(f"{path}: {len(values) - frames} row(s) after the {frames} of Frames: are ignored")
+        values = values[:frames]
+    return values
+
+
+def _rows_fast(body: bytes, n_channels: int) -> np.ndarray | None:
+    """Every non-blank line holds ``n_channels`` finite numbers: all parsed at once, or None."""
+    c = np.frombuffer(body, dtype=np.uint8)
+    ws = c <= 32
+    starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
+    line = np.searchsorted(np.flatnonzero(c == 10), starts)
+    counts = np.bincount(line)
+    counts = counts[counts > 0]
+    if n_channels == 0 or not np.all(counts == n_channels):
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # older numpy warns instead of raising
+            numbers = np.fromstring(body, dtype=np.float64, sep=" ")
+    except ValueError:  # a token that is not a number
+        return None
+    if numbers.size != len(starts) or not np.all(np.isfinite(numbers)):
+        return None
+    return numbers.reshape(-1, n_channels)
+
+
+def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.ndarray:
+    """Line-by-line parse that names the line of the first problem."""
+    rows = []
+    for no, raw in enumerate(body.split(b"\n"), line0):
+        toks = raw.decode("latin-1").split()
+        if not toks:
+            continue
+        if len(toks) != n_channels:
+            raise FormatError(path, no, f"{len(toks)} values in frame row {len(rows) + 1}, expected {n_channels} (one per channel)")
+        try:
+            vals = [float(t) for t in toks]
+        except ValueError:
+            bad = next(t for t in toks if not _is_float(t))
+            raise FormatError(path, no, f"non-numeric value {bad!r} in frame row {len(rows) + 1}") from None
+        if not all(np.isfinite(vals)):
+            bad = next(t for t, v in zip(toks, vals) if not np.isfinite(v))
+            raise FormatError(path, no, f"non-finite value {bad!r} in frame row {len(rows) + 1}")
+        rows.append(vals)
+    return np.array(rows, dtype=np.float64).reshape(-1, n_channels)
+
+
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+def has_tpose_row(skeleton: BVHSkeleton, motion: BVHMotion) -> bool:
+    """Whether row 1 is an added T-pose: root rotation exactly 0 and a pose
+    jump to row 2 of more than :data:`TPOSE_SIZE` of the body's size and
+    :data:`TPOSE_RATIO` times the 95th percentile of the changes between the
+    next :data:`TPOSE_WINDOW` rows."""
+    if motion.n_frames < 3:
+        return False
+    root = skeleton.joints[0]
+    rot = [root.column + k for k, ch in enumerate(root.channels) if ch.endswith("rotation")]
+    if np.any(motion.values[0, rot] != 0):
+        return False
+    g, p = bvh_kinematics.forward(skeleton, motion.slice(0, 2 + TPOSE_WINDOW))
+    local = np.einsum("nji,npj->npi", g[:, 0], p - p[:, :1])  # points in the root's frame
+    step = np.linalg.norm(np.diff(local, axis=0), axis=2).max(axis=1)
+    size = np.ptp(local[1], axis=0).max()
+    return bool(step[0] > TPOSE_SIZE * size and step[0] > TPOSE_RATIO * np.percentile(step[1:], 95))

@@ -1,0 +1,108 @@
+"""Forward kinematics of a BVH skeleton driven by its motion.
+
+Every node ``j`` (joint or End Site) has a local rotation ``R_j``, its
+rotation channels composed in the order the file lists them
+(``Zrotation Yrotation Xrotation`` is ``R = Rz · Ry · Rx``, degrees), and a
+local translation ``t_j``: its ``OFFSET``, each component replaced by the
+frame's position channel where it has one (position channels give the
+joint's place in its parent's frame, as on a root).  Then::
+
+    G_j = G_parent · R_j          (G_root = R_root)
+    p_j = p_parent + G_parent · t_j   (p_root = t_root)
+
+in the file's own units and axes.  The skeleton is flattened into tables
+once per call and one compiled loop (numba) runs over frames × nodes, as for
+ASF skeletons (:mod:`smofinder.kinematics`).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+if TYPE_CHECKING:
+    from .bvh import BVHMotion, BVHSkeleton
+
+
+def _tables(skeleton: "BVHSkeleton") -> tuple[np.ndarray, ...]:
+    """Per node: ``parent`` (J,), ``offset`` (J, 3), ``rot_col`` / ``rot_axis``
+    (J, 3) the rotation channels' columns and axes in file order (-1 pads),
+    ``pos_col`` (J, 3) the column of each axis's position channel (-1: none)."""
+    n = len(skeleton.joints)
+    parent = np.array([j.parent for j in skeleton.joints], dtype=np.int64)
+    offset = np.array([j.offset for j in skeleton.joints], dtype=np.float64).reshape(n, 3)
+    rot_col, rot_axis, pos_col = (np.full((n, 3), -1, dtype=np.int64) for _ in range(3))
+    for i, joint in enumerate(skeleton.joints):
+        k = 0
+        for c, channel in enumerate(joint.channels):
+            axis = "XYZ".index(channel[0])
+            if channel.endswith("position"):
+                pos_col[i, axis] = joint.column + c
+            else:
+                rot_col[i, k], rot_axis[i, k] = joint.column + c, axis
+                k += 1
+    return parent, offset, rot_col, rot_axis, pos_col
+
+
+@numba.njit(cache=True, nogil=True)
+def _forward(values, parent, offset, rot_col, rot_axis, pos_col, g, p):
+    """G and p of every node for every frame (the formulas of the module docstring)."""
+    r, e, tmp, t = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    for f in range(values.shape[0]):
+        for j in range(parent.shape[0]):
+            r[:] = 0.0
+            r[0, 0] = r[1, 1] = r[2, 2] = 1.0
+            for k in range(3):  # R = R_first · R_second · R_third: right-multiply in file order
+                c = rot_col[j, k]
+                if c < 0:
+                    break
+                a = values[f, c] * (np.pi / 180.0)
+                co, si = np.cos(a), np.sin(a)
+                ax = rot_axis[j, k]
+                i1, i2 = (ax + 1) % 3, (ax + 2) % 3
+                e[:] = 0.0
+                e[ax, ax] = 1.0
+                e[i1, i1] = co
+                e[i2, i2] = co
+                e[i1, i2] = -si
+                e[i2, i1] = si
+                for a_ in range(3):
+                    for b_ in range(3):
+                        tmp[a_, b_] = r[a_, 0] * e[0, b_] + r[a_, 1] * e[1, b_] + r[a_, 2] * e[2, b_]
+                r[:] = tmp
+            for i in range(3):
+                t[i] = values[f, pos_col[j, i]] if pos_col[j, i] >= 0 else offset[j, i]
+            q = parent[j]
+            if q < 0:
+                g[f, j] = r
+                p[f, j] = t
+                continue
+            for a_ in range(3):
+                p[f, j, a_] = p[f, q, a_] + g[f, q, a_, 0] * t[0] + g[f, q, a_, 1] * t[1] + g[f, q, a_, 2] * t[2]
+                for b_ in range(3):
+                    g[f, j, a_, b_] = g[f, q, a_, 0] * r[0, b_] + g[f, q, a_, 1] * r[1, b_] + g[f, q, a_, 2] * r[2, b_]
+
+
+def forward(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray, np.ndarray]:
+    """World rotations ``(n_frames, n_nodes, 3, 3)`` and points
+    ``(n_frames, n_nodes, 3)`` of every node, in :attr:`BVHSkeleton.joints` order."""
+    n, nodes = motion.n_frames, len(skeleton.joints)
+    g, p = np.empty((n, nodes, 3, 3)), np.empty((n, nodes, 3))
+    _forward(np.ascontiguousarray(motion.values, dtype=np.float64), *_tables(skeleton), g, p)
+    return g, p
+
+
+def positions(skeleton: "BVHSkeleton", motion: "BVHMotion") -> np.ndarray:
+    """World points of every node ``(n_frames, n_nodes, 3)``, file units and
+    axes, in the order of :attr:`BVHSkeleton.joint_names`."""
+    return forward(skeleton, motion)[1]
+
+
+def rest_positions(skeleton: "BVHSkeleton") -> np.ndarray:
+    """Points of every node ``(n_nodes, 3)`` with all rotations 0 and every
+    joint at its ``OFFSET``."""
+    p = np.zeros((len(skeleton.joints), 3))
+    for j, joint in enumerate(skeleton.joints):
+        p[j] = joint.offset + (p[joint.parent] if joint.parent >= 0 else 0.0)
+    return p

@@ -1,0 +1,408 @@
+"""Mapping a BVH skeleton onto the canonical CMU bones that the features use.
+
+The features (SPEC §3–§3b) are defined on the 30 bones of the CMU / HDM05
+ASF skeleton (:data:`BONES`, in ASF ``:bonedata`` order, hierarchy
+:data:`PARENT`).  A *mapping* names, for ``root`` and for each canonical
+bone, the BVH joint the bone **starts** at, i.e. the joint whose rotation
+turns it (several bones may start at one joint: ``lhipjoint = "hip"`` when a
+rig has no hip-joint node).  A value may list alternatives; the first joint
+present in the file is taken.  A bone **ends** where its first canonical
+child (in :data:`BONES` order) starts; a bone with no mapped child ends at
+its joint's ``End Site``, or at its only child joint; ``ends`` may name the
+end joint instead.  A bone's world direction in a frame is the line from
+its start to its end.
+
+Substitutes (said once per skeleton layout, as a warning):
+
+* a bone of :data:`OPTIONAL` (toes, hands, fingers, thumbs) that the
+  skeleton lacks follows its parent bone: same direction, zero length at its
+  parent's end (its children start there);
+* a bone of zero length (start and end at one place, e.g. the thorax and
+  wrists of the cgspeed Motionbuilder-friendly files, or with no end at all)
+  points as its parent bone does at rest (all rotations 0), turned by the
+  rotation of its own joint.
+
+The body plane's normal ``r`` of ``angles28`` points backward in the CMU and
+HDM05 skeletons, whose hip joints sit below the root.  A rig whose hip joints
+sit above its root point (the cgspeed Daz-friendly files) would get the
+opposite normal and every angle θ as π − θ; its normal is turned round
+(``normal_sign`` −1, decided once from the rest pose: ``r`` against the
+facing ``(lhip − rhip) × (neck − root)``).
+
+A skeleton is refused (:class:`MappingError`, listing the bones) when a
+required bone has no joint, when a bone would end at a joint that is not
+below its start, or when
+a hip joint bone has zero length (the hips define the feature's body plane).
+
+A user's mapping file is tried first, then the shipped mappings
+(:data:`SHIPPED`, in this order): ``cgspeed-mb``
+(cgspeed Motionbuilder-friendly, as ``bvh/cmu``), ``cgspeed-3dsmax``
+(3dsMax-friendly), ``cgspeed-daz`` (Daz-friendly: no toes, one neck joint,
+no head end) and ``asf-names`` (joints named as the ASF bones, with a few
+merged bones).  A user's mapping file is JSON or TOML, a table of canonical
+bone → joint name (or list of names), with an optional ``ends`` table::
+
+    root = "Hips"
+    lhipjoint = "Hips"
+    lfemur = "LeftUpLeg"
+    …
+    [ends]
+    head = "HeadTop"
+"""
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .asf import Bone, Skeleton
+from .bvh_kinematics import forward, rest_positions
+from .errors import FormatError, SkeletonMismatch
+
+if TYPE_CHECKING:
+    from .bvh import BVHMotion, BVHSkeleton
+
+BONES = ("lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes",
+         "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+         "lclavicle", "lhumerus", "lradius", "lwrist", "lhand", "lfingers", "lthumb",
+         "rclavicle", "rhumerus", "rradius", "rwrist", "rhand", "rfingers", "rthumb")
+PARENT = {
+    "lhipjoint": "root", "lfemur": "lhipjoint", "ltibia": "lfemur", "lfoot": "ltibia", "ltoes": "lfoot",
+    "rhipjoint": "root", "rfemur": "rhipjoint", "rtibia": "rfemur", "rfoot": "rtibia", "rtoes": "rfoot",
+    "lowerback": "root", "upperback": "lowerback", "thorax": "upperback", "lowerneck": "thorax",
+    "upperneck": "lowerneck", "head": "upperneck",
+    "lclavicle": "thorax", "lhumerus": "lclavicle", "lradius": "lhumerus", "lwrist": "lradius",
+    "lhand": "lwrist", "lfingers": "lhand", "lthumb": "lwrist",
+    "rclavicle": "thorax", "rhumerus": "rclavicle", "rradius": "rhumerus", "rwrist": "rradius",
+    "rhand": "rwrist", "rfingers": "rhand", "rthumb": "rwrist",
+}
+OPTIONAL = ("ltoes", "rtoes", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb")
+UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+class MappingError(SkeletonMismatch):
+    """A BVH skeleton that a mapping does not fit; ``missing`` lists the bones without a joint."""
+
+    def __init__(self, message: str, missing: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.missing = missing
+
+
+def _description(path: str, name: str, vectors: np.ndarray) -> Skeleton:
+    """A canonical skeleton: the CMU bones with rest vectors ``(30, 3)`` (direction × length)."""
+    lengths = np.linalg.norm(vectors, axis=1)
+    bones = [Bone(b, v / (n if n > 0 else 1.0), float(n), np.zeros(3), "XYZ")
+             for b, v, n in zip(BONES, vectors, lengths)]
+    children: dict[str, list[str]] = {}
+    for b in BONES:
+        children.setdefault(PARENT[b], []).append(b)
+    return Skeleton(path=path, name=name, angle_unit="deg", length_unit=1.0, root_order=(), root_axis="XYZ",
+                    root_position=np.zeros(3), root_orientation=np.zeros(3), bones=bones,
+                    parent=dict(PARENT), children=children)
+
+
+CMU = _description("canonical CMU skeleton", "CMU", np.zeros((len(BONES), 3)))
+"""The canonical skeleton's names and hierarchy (no lengths): feature columns and weights."""
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """Canonical bone (and ``root``) → candidate joint names; ``ends``: bone →
+    candidate names of the joint it ends at.  ``name`` is the shipped name
+    or the mapping file's path."""
+
+    name: str
+    joints: dict[str, tuple[str, ...]]
+    ends: dict[str, tuple[str, ...]]
+
+
+def _sides(table: dict[str, str | tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
+    """Expand ``{l…: name with {L}/{Left}/{l} placeholders}`` to both sides."""
+    out = {}
+    for bone, names in table.items():
+        names = (names,) if isinstance(names, str) else names
+        if bone.startswith("l") and bone[1:] in {b[1:] for b in BONES if b.startswith("r")}:
+            for side, (s1, s2, s3) in (("l", ("L", "Left", "l")), ("r", ("R", "Right", "r"))):
+                out[side + bone[1:]] = tuple(n.format(L=s1, Left=s2, l=s3) for n in names)
+        else:
+            out[bone] = names
+    return out
+
+
+SHIPPED = {m.name: m for m in (
+    Mapping("cgspeed-mb", _sides({
+        "root": "Hips", "lhipjoint": "{L}HipJoint", "lfemur": "{Left}UpLeg", "ltibia": "{Left}Leg",
+        "lfoot": "{Left}Foot", "ltoes": "{Left}ToeBase", "lowerback": "LowerBack", "upperback": "Spine",
+        "thorax": "Spine1", "lowerneck": "Neck", "upperneck": "Neck1", "head": "Head",
+        "lclavicle": "{Left}Shoulder", "lhumerus": "{Left}Arm", "lradius": "{Left}ForeArm", "lwrist": "{Left}Hand",
+        "lhand": "{Left}FingerBase", "lfingers": "{Left}HandIndex1", "lthumb": "{L}Thumb"}), {}),
+    Mapping("cgspeed-3dsmax", _sides({
+        "root": "Hips", "lhipjoint": "{L}HipJoint", "lfemur": "{Left}Hip", "ltibia": "{Left}Knee",
+        "lfoot": "{Left}Ankle", "ltoes": "{Left}Toe", "lowerback": "lowerback", "upperback": "Chest",
+        "thorax": "Chest2", "lowerneck": "lowerneck", "upperneck": "Neck", "head": "Head",
+        "lclavicle": "{Left}Collar", "lhumerus": "{Left}Shoulder", "lradius": "{Left}Elbow", "lwrist": "{Left}Wrist",
+        "lhand": "{l}hand", "lfingers": "{L}Fingers", "lthumb": "{L}Thumb"}), {}),
+    Mapping("cgspeed-daz", _sides({
+        "root": "hip", "lhipjoint": "hip", "lfemur": "{l}Thigh", "ltibia": "{l}Shin", "lfoot": "{l}Foot",
+        "lowerback": "hip", "upperback": "abdomen", "thorax": "chest", "lowerneck": "neck", "upperneck": "neck",
+        "head": "head", "lclavicle": "{l}Collar", "lhumerus": "{l}Shldr", "lradius": "{l}ForeArm",
+        "lwrist": "{l}Hand", "lhand": "{l}Hand", "lfingers": "{l}Mid1", "lthumb": "{l}Thumb1"}), {}),
+    Mapping("asf-names", _sides({
+        "root": ("root", "hip", "Hips"), "lhipjoint": ("{l}hipjoint", "root", "hip", "Hips"),
+        "lfemur": "{l}femur", "ltibia": "{l}tibia", "lfoot": "{l}foot", "ltoes": "{l}toes",
+        "lowerback": "lowerback", "upperback": "upperback", "thorax": "thorax",
+        "lowerneck": ("lowerneck", "neck"), "upperneck": ("upperneck", "neck"), "head": "head",
+        "lclavicle": ("{l}clavicle", "{l}shoulderjoint"), "lhumerus": "{l}humerus", "lradius": "{l}radius",
+        "lwrist": ("{l}wrist", "{l}hand"), "lhand": "{l}hand", "lfingers": "{l}fingers", "lthumb": "{l}thumb"}), {}),
+)}
+
+
+def load_mapping(path: str | Path) -> Mapping:
+    """Read a user's mapping file (JSON, or TOML for ``.toml``; see the module docstring)."""
+    path = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise FormatError(path, None, f"cannot read mapping: {getattr(e, 'strerror', None) or e}") from None
+    try:
+        data = tomllib.loads(text) if path.lower().endswith(".toml") else json.loads(text)
+    except json.JSONDecodeError as e:
+        raise FormatError(path, e.lineno, f"not valid JSON: {e.msg}") from None
+    except tomllib.TOMLDecodeError as e:
+        m = re.search(r"line (\d+)", str(e))
+        raise FormatError(path, int(m.group(1)) if m else None, f"not valid TOML: {e}") from None
+    if not isinstance(data, dict):
+        raise FormatError(path, None, "a mapping is a table of canonical bone = joint name(s)")
+    ends = data.pop("ends", {})
+    known = ("root",) + BONES
+
+    def names(table: dict, what: str) -> dict[str, tuple[str, ...]]:
+        out = {}
+        for bone, value in table.items():
+            if bone not in known:
+                raise FormatError(path, None, f"unknown canonical bone {bone!r} in {what} (bones: {', '.join(known)})")
+            value = [value] if isinstance(value, str) else value
+            if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+                raise FormatError(path, None, f"{what} {bone!r}: want a joint name or a list of joint names")
+            out[bone] = tuple(value)
+        return out
+
+    if not isinstance(ends, dict):
+        raise FormatError(path, None, "'ends' must be a table of canonical bone = joint name(s)")
+    return Mapping(str(Path(path).resolve()), names(data, "the mapping"), names(ends, "ends"))
+
+
+@dataclass(frozen=True)
+class SkeletonMap:
+    """A mapping resolved on one skeleton.  Per canonical bone (:data:`BONES`
+    order): ``start`` joint index and ``end`` point index (-1: none),
+    ``kind`` (``"bone"``, ``"zero"`` for a zero-length bone, ``"missing"``)
+    and, for ``"zero"``, the substitute rest direction ``substitute``
+    ``(30, 3)`` (unit; 0 when even the parents have none).  ``root`` is the
+    root point's index; ``description`` the canonical skeleton with this
+    skeleton's rest lengths (for the leg length of ``posH93``);
+    ``normal_sign`` (±1) orients the body plane's normal as in CMU."""
+
+    name: str
+    root: int
+    start: tuple[int, ...]
+    end: tuple[int, ...]
+    kind: tuple[str, ...]
+    substitute: np.ndarray
+    description: Skeleton
+    normal_sign: float
+
+
+def _descendant(skeleton: "BVHSkeleton", node: int, of: int) -> bool:
+    while node >= 0:
+        if node == of:
+            return True
+        node = skeleton.joints[node].parent
+    return False
+
+
+def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
+    """Resolve ``mapping`` on ``skeleton`` (rules in the module docstring)."""
+    index = {j.name: i for i, j in enumerate(skeleton.joints) if not j.end_site}
+    points = {j.name: i for i, j in enumerate(skeleton.joints)}  # End Sites too, for ends
+
+    def find(names: tuple[str, ...], among: dict[str, int] = index) -> int:
+        return next((among[n] for n in names if n in among), -1)
+
+    root = find(mapping.joints.get("root", ()))
+    start = {b: find(mapping.joints.get(b, ())) for b in BONES}
+    missing = tuple(b for b in ("root",) + BONES
+                    if (root if b == "root" else start[b]) < 0 and b not in OPTIONAL)
+    if missing:
+        wanted = "; ".join(f"{b} ({' or '.join(mapping.joints[b])})" if b in mapping.joints else b for b in missing)
+        raise MappingError(f"no joint for {wanted}", missing)
+
+    children = {b: [c for c in BONES if PARENT[c] == b] for b in ("root",) + BONES}
+
+    def first_start(bone: str) -> int:
+        """Where the first child starts, looking through missing children."""
+        for c in children[bone]:
+            s = start[c] if start[c] >= 0 else first_start(c)
+            if s >= 0:
+                return s
+        return -1
+
+    end = {}
+    for b in BONES:
+        if start[b] < 0:
+            end[b] = -1
+            continue
+        if b in mapping.ends:
+            e = find(mapping.ends[b], points)
+            if e < 0:
+                raise MappingError(f"no joint {' or '.join(mapping.ends[b])} for the end of {b}", (b,))
+        else:
+            e = first_start(b)
+            if e < 0:
+                kids = [i for i, j in enumerate(skeleton.joints) if j.parent == start[b]]
+                sites = [i for i in kids if skeleton.joints[i].end_site]
+                e = sites[0] if len(sites) == 1 else kids[0] if len(kids) == 1 else -1
+        if e >= 0 and not _descendant(skeleton, e, start[b]):
+            raise MappingError(f"{b} would end at "
+                               f"{skeleton.joints[e].name!r}, which is not below {skeleton.joints[start[b]].name!r}", (b,))
+        end[b] = e
+
+    rest = rest_positions(skeleton)
+    eps = 1e-6 * max(1e-12, float(np.ptp(rest, axis=0).max()))
+    vectors = np.zeros((len(BONES), 3))
+    kind = []
+    for i, b in enumerate(BONES):
+        if start[b] < 0:
+            kind.append("missing")
+            continue
+        if end[b] >= 0:
+            vectors[i] = rest[end[b]] - rest[start[b]]
+        kind.append("bone" if np.linalg.norm(vectors[i]) > eps else "zero")
+    for hip in ("lhipjoint", "rhipjoint"):
+        if kind[BONES.index(hip)] != "bone":
+            raise MappingError(f"{hip} has zero length "
+                               "(the hip joints define the body plane of the features)", (hip,))
+    substitute = np.zeros((len(BONES), 3))
+    for i, b in enumerate(BONES):  # parents come first in BONES
+        if kind[i] == "zero" and PARENT[b] != "root":
+            p = BONES.index(PARENT[b])
+            d = vectors[p] if kind[p] == "bone" else substitute[p]
+            substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
+    at = {b: rest[end[b]] if end[b] >= 0 else rest[start[b]] for b in ("lhipjoint", "rhipjoint", "upperneck")}
+    lhip, rhip, neck = (at[b] - rest[root] for b in ("lhipjoint", "rhipjoint", "upperneck"))
+    normal_sign = -1.0 if np.cross(lhip, rhip) @ np.cross(lhip - rhip, neck) > 0 else 1.0
+    return SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
+                       tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), normal_sign)
+
+
+def choose(skeleton: "BVHSkeleton", user: Mapping | None = None) -> SkeletonMap:
+    """The first mapping that fits ``skeleton``: the ``user``'s, then the
+    shipped ones; else :class:`MappingError` naming the bones that the user's
+    mapping (or the closest shipped one) finds no joint for."""
+    failures = []
+    for m in ([user] if user else []) + list(SHIPPED.values()):
+        try:
+            return resolve(skeleton, m)
+        except MappingError as e:
+            failures.append((len(e.missing) or len(BONES), m, e))
+    if user:
+        _, m, closest = failures[0]
+        what = f"neither a shipped mapping nor the mapping file {m.name} fits ({closest})"
+    else:
+        _, m, closest = min(failures, key=lambda f: f[0])
+        what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}); "
+                "give a mapping file (--mapping, see the README)")
+    raise MappingError(f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}", closest.missing)
+
+
+_said: set[tuple] = set()
+
+
+def warn_substitutes(skeleton: "BVHSkeleton") -> None:
+    """Say once per skeleton layout which bones were substituted, and how."""
+    m = skeleton.mapping
+    missing = tuple(b for b, k in zip(BONES, m.kind) if k == "missing")
+    zero = tuple(b for b, k in zip(BONES, m.kind) if k == "zero")
+    key = (m.name, missing, zero)
+    if (not missing and not zero) or key in _said:
+        return
+    _said.add(key)
+    parts = []
+    if missing:
+        parts.append(f"no joint for {', '.join(missing)}: each follows its parent bone with zero length")
+    if zero:
+        parts.append(f"{', '.join(zero)} have zero length: each points as its parent bone does at rest, "
+                     "turned by its own joint's rotation")
+    warnings.warn(f"{skeleton.path} ({m.name} skeleton): " + "; ".join(parts)
+                  + " (said once for this skeleton layout)", stacklevel=3)
+
+
+def parse_up(up: str) -> str:
+    """``"z"``, ``"+Z"``, ``"-y"`` … as one of :data:`UP_AXES`."""
+    s = up.strip().lower()
+    s = s if s[:1] in "+-" else "+" + s
+    if s not in UP_AXES:
+        raise ValueError(f"up axis must be auto or one of x, y, z, -x, -y, -z, got {up!r}")
+    return s
+
+
+def _to_y_up(up: str) -> np.ndarray:
+    """The rotation that turns axis ``up`` into +y."""
+    x, y, z = np.eye(3)
+    images = {"+x": (y, -x, z), "-x": (-y, x, z), "+y": (x, y, z), "-y": (x, -y, -z),
+              "+z": (x, -z, y), "-z": (x, z, -y)}[up]
+    return np.array(images).T  # columns: where x, y and z go
+
+
+def _file_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray, np.ndarray]:
+    """Canonical bone directions ``(n, 30, 3)`` and points ``(n, 31, 3)`` in the file's axes."""
+    m = skeleton.mapping
+    g, p = forward(skeleton, motion)
+    n = len(p)
+    points = np.empty((n, 1 + len(BONES), 3))
+    u = np.zeros((n, len(BONES), 3))
+    points[:, 0] = p[:, m.root]
+    for i, b in enumerate(BONES):
+        parent = 0 if PARENT[b] == "root" else 1 + BONES.index(PARENT[b])
+        if m.kind[i] == "missing":
+            points[:, 1 + i] = points[:, parent]
+            u[:, i] = u[:, parent - 1] if parent else 0.0
+            continue
+        s, e = m.start[i], m.end[i]
+        points[:, 1 + i] = p[:, e] if e >= 0 else p[:, s]
+        if m.kind[i] == "bone":
+            d = p[:, e] - p[:, s]
+            norm = np.linalg.norm(d, axis=1, keepdims=True)
+            u[:, i] = d / np.where(norm > 0, norm, 1.0)
+        else:
+            u[:, i] = g[:, s] @ m.substitute[i]
+    return u, points
+
+
+def canonical_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[Skeleton, np.ndarray, np.ndarray, float]:
+    """``(description, directions (n, 30, 3), points (n, 31, 3), normal_sign)``
+    of the canonical CMU bones, turned so that y is up; raises
+    :class:`MappingError` for a skeleton no mapping fits."""
+    if skeleton.mapping is None:
+        raise MappingError(skeleton.mapping_problem or f"{skeleton.path}: no skeleton mapping")
+    u, points = _file_pose(skeleton, motion)
+    turn = _to_y_up(skeleton.up)
+    return skeleton.mapping.description, u @ turn.T, points @ turn.T, skeleton.mapping.normal_sign
+
+
+def detect_up(skeleton: "BVHSkeleton", motion: "BVHMotion", samples: int = 200) -> str:
+    """The axis from the ankles to the top of the neck, averaged over up to
+    ``samples`` frames spread over the motion: ``"+y"``, ``"+z"`` …"""
+    rows = np.unique(np.linspace(0, motion.n_frames - 1, min(samples, motion.n_frames)).astype(int))
+    sampled = type(motion)(motion.path, motion.values[rows], motion.fps, motion.frame_time)
+    _, points = _file_pose(skeleton, sampled)
+    col = {b: 1 + BONES.index(b) for b in ("upperneck", "ltibia", "rtibia")}
+    v = (points[:, col["upperneck"]] - (points[:, col["ltibia"]] + points[:, col["rtibia"]]) / 2).mean(axis=0)
+    axis = int(np.argmax(np.abs(v)))
+    return ("+" if v[axis] > 0 else "-") + "xyz"[axis]

@@ -1,0 +1,112 @@
+"""Crash safety: a real reindex process is SIGKILLed at named points (and
+once from outside, as it writes); the index still opens and answers as
+before (or, once the manifest is swapped, as after), nothing indexed before
+is lost, and the next run cleans up and finishes the job."""
+from __future__ import annotations
+
+import shutil
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+import smofinder
+from smofinder.cli import main
+from smofinder.lifecycle import leftovers
+from tests.snapshots import answers, contents, copy_trials, Run, run_cli
+from tests.test_lifecycle import SHARD, clips
+
+POINTS = [("shard-temp", "before"), ("shard-written", "before"), ("compaction", "before"),
+          ("before-manifest", "before"), ("manifest-temp", "before"), ("after-manifest", "after")]
+
+
+def cli(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def states(cmu, tmp_path_factory):
+    """A library folder in state 'after' (trials added, one changed, one deleted),
+    an index of it in state 'before', and what each state holds and answers."""
+    root = tmp_path_factory.mktemp("crash")
+    lib = root / "lib"
+    copy_trials(cmu, lib, "09")
+    copy_trials(cmu, lib, "10")
+    before = root / "before"
+    assert cli("reindex", lib, "--shards", before, *SHARD).exit_code == 0
+    copy_trials(cmu, lib, "64")
+    shutil.copy(cmu / "09" / "09_04.amc", lib / "09" / "09_03.amc")
+    (lib / "10" / "10_02.amc").unlink()
+    after = root / "after-fresh"
+    assert cli("index", lib, "--shards", after).exit_code == 0
+    expect = {name: (contents(d), answers(d, clips(cmu))) for name, d in (("before", before), ("after", after))}
+    return lib, before, expect
+
+
+def _check(shards: Path, cmu: Path, expect: tuple) -> None:
+    assert contents(shards) == expect[0]
+    assert answers(shards, clips(cmu)) == expect[1]
+    assert cli("verify", "--shards", shards).exit_code == 0
+
+
+def _recover(shards: Path, lib: Path, cmu: Path, expect: tuple) -> None:
+    """The next run finishes the job and leaves no leftovers; the one after has nothing to do."""
+    result = cli("reindex", lib, "--shards", shards, *SHARD)
+    assert result.exit_code == 0, result.output
+    _check(shards, cmu, expect)
+    assert leftovers(shards, smofinder.open_index(shards).manifest) == []
+    assert cli("reindex", lib, "--shards", shards, *SHARD).stdout.startswith("reindex: no change")
+
+
+@pytest.mark.parametrize("point, state", POINTS)
+def test_kill_at_a_named_point(cmu, states, tmp_path, point, state):
+    lib, before, expect = states
+    shards = tmp_path / "shards"
+    shutil.copytree(before, shards)
+    result = run_cli("reindex", lib, "--shards", shards, *SHARD, "--jobs", "1", env={"SMOFINDER_CRASH_AT": point})
+    assert result.returncode == -signal.SIGKILL, (result.stdout, result.stderr)
+    _check(shards, cmu, expect[state])
+    if point in ("shard-temp", "shard-written", "manifest-temp"):
+        assert leftovers(shards, smofinder.open_index(shards).manifest)
+    _recover(shards, lib, cmu, expect["after"])
+
+
+def test_kill_during_compaction_of_small_shards(cmu, tmp_path):
+    """Small shards from one-file ingests: reindex only compacts them; killed
+    after the first compacted shard, nothing is lost; the next run compacts."""
+    lib = tmp_path / "lib"
+    copy_trials(cmu, lib, "64")
+    shards = tmp_path / "shards"
+    for amc in sorted((lib / "64").glob("*.amc")):
+        assert cli("ingest", amc, "--shards", shards).exit_code == 0
+    assert len(smofinder.open_index(shards).manifest.shards) == 8
+    expect = (contents(shards), answers(shards, clips(cmu)[2:]))
+    args = ["reindex", lib, "--shards", shards, "--shard-landmarks", "100"]
+    result = run_cli(*args, env={"SMOFINDER_CRASH_AT": "compaction:2"})
+    assert result.returncode == -signal.SIGKILL, (result.stdout, result.stderr)
+    assert contents(shards) == expect[0] and answers(shards, clips(cmu)[2:]) == expect[1]
+    result = cli(*args)
+    assert result.exit_code == 0 and "8 shard(s) compacted; 3 shard(s) written" in result.stdout, result.output
+    assert contents(shards) == expect[0] and answers(shards, clips(cmu)[2:]) == expect[1]
+    assert cli(*args).stdout.startswith("reindex: no change")
+
+
+def test_kill_from_outside_while_writing(cmu, states, tmp_path):
+    """kill -9 from outside as soon as the writer's first new file appears."""
+    lib, before, expect = states
+    shards = tmp_path / "shards"
+    shutil.copytree(before, shards)
+    old = set(p.name for p in shards.iterdir())
+    proc = Run("reindex", lib, "--shards", shards, *SHARD)
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        if set(p.name for p in shards.iterdir()) - old:
+            proc.kill()
+            break
+        time.sleep(0.001)
+    assert proc.wait(60).returncode == -signal.SIGKILL
+    state = "after" if smofinder.open_index(shards).manifest.generation > 1 else "before"
+    _check(shards, cmu, expect[state])
+    _recover(shards, lib, cmu, expect["after"])

@@ -1,0 +1,65 @@
+"""The Dask backend, for real: a dask.distributed LocalCluster with worker
+processes runs reindex, ingest and the query fan-out, and gives exactly the
+results of the local backends."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from smofinder.backend import Backend
+from smofinder.cli import main
+from smofinder.shard import shared_shard
+from tests.snapshots import answers, contents, copy_trials
+from tests.test_lifecycle import SHARD, clips
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c, \
+            distributed.Client(c) as client:
+        yield c.scheduler_address, client
+
+
+def _task_names(stream) -> str:
+    return " ".join(t["key"] if isinstance(t["key"], str) else str(t["key"]) for t in stream.data)
+
+
+def test_reindex_and_ingest_on_a_cluster_equal_local(cmu, cluster, tmp_path):
+    address, client = cluster
+    lib = tmp_path / "lib"
+    copy_trials(cmu, lib, "09")
+    copy_trials(cmu, lib, "10")
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    assert CliRunner().invoke(main, ["reindex", str(lib), "--shards", str(local), *SHARD]).exit_code == 0
+    with distributed.get_task_stream(client) as stream:
+        result = CliRunner().invoke(main, ["reindex", str(lib), "--shards", str(remote), *SHARD,
+                                           "--backend", "dask", "--scheduler", address])
+    assert result.exit_code == 0, result.output
+    assert "_process_safely" in _task_names(stream)  # the motions were processed by the cluster's workers
+    assert contents(remote) == contents(local)
+    # the scheduler from the environment, as a cron job would have it
+    copy_trials(cmu, lib, "64")
+    for shards in (local, remote):
+        env = {"SMOFINDER_SCHEDULER": address} if shards == remote else {}
+        result = CliRunner().invoke(main, ["ingest", str(lib / "64"), "--shards", str(shards), *SHARD], env=env)
+        assert result.exit_code == 0 and "8 added" in result.stdout, result.output
+    assert contents(remote) == contents(local)
+
+
+def test_query_fan_out_on_a_cluster_equals_threads(cmu, cmu_index, cluster):
+    address, client = cluster
+    with Backend("dask", scheduler=address) as backend:
+        assert answers(cmu_index.directory, clips(cmu), backend=backend) == answers(cmu_index.directory, clips(cmu))
+    # the workers read the shards themselves, from the shared folder
+    cached = client.run(lambda: shared_shard.cache_info().currsize)
+    assert sum(cached.values()) >= len(cmu_index.shards)
+    with Backend("loky", jobs=2) as backend:
+        assert answers(cmu_index.directory, clips(cmu), backend=backend) == answers(cmu_index.directory, clips(cmu))
+    args = ["query", "--shards", str(cmu_index.directory), str(cmu / "16" / "16_15.amc"), "--frames", "100:340", "--json"]
+    on_cluster = CliRunner().invoke(main, [*args, "--scheduler", address])
+    assert on_cluster.exit_code == 0, on_cluster.output
+    assert json.loads(on_cluster.stdout) == json.loads(CliRunner().invoke(main, args).stdout)
