@@ -1,19 +1,19 @@
 """Run the benchmarks: ``python -m bench.run [--quick] [NAME ...]``.
 
 Each benchmark prints its figures and appends them, with machine, date and
-commit, to ``bench/RESULTS.md``.  Names: ingest, dtw, search, cmu, hdm05
-(default: all).  ``--quick`` runs smaller versions of each (for a smoke test).
+commit, to ``bench/RESULTS.md``.  Names: ingest, dtw, search, cmu, hdm05,
+parse (default: all).  ``--quick`` runs smaller versions of each (for a smoke test).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from . import cmu, dtw_kernels, index_search, ingest, quality_hdm05
+from . import cmu, dtw_kernels, index_search, ingest, parse_speed, quality_hdm05
 from .common import DATA
 
 BENCHMARKS = {"ingest": ingest.run, "dtw": dtw_kernels.run, "search": index_search.run,
-              "cmu": cmu.run, "hdm05": quality_hdm05.run}
+              "cmu": cmu.run, "hdm05": quality_hdm05.run, "parse": parse_speed.run}
 
 
 def main(argv: list[str]) -> int:

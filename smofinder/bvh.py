@@ -14,8 +14,9 @@ A BVH file has two parts:
 
 :func:`read_bvh` returns a :class:`BVHSkeleton` and a :class:`BVHMotion`.
 Keywords are matched without regard to case; tabs, blank lines and LF, CRLF
-or CR line ends are taken; the frame rows are parsed in one vectorized pass
-(a line-by-line pass runs only to name the line of a problem).  Problems
+or CR line ends are taken; the frame rows are tokenized with numpy and their
+numbers parsed by one compiled loop (the AMC reader's); a line-by-line pass
+runs only to name the line of a problem.  Problems
 raise :class:`FormatError` (a ``ValueError``) naming file, line and problem.
 
 Reading also settles three things the format leaves open:
@@ -44,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from . import bvh_kinematics, mapping
+from .amc import _parse_numbers
 from .errors import FormatError
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -403,22 +405,18 @@ def _read_rows(body: bytes, line0: int, n_channels: int, frames: tuple[int, int]
 
 
 def _rows_fast(body: bytes, n_channels: int) -> np.ndarray | None:
-    """Every non-blank line holds ``n_channels`` finite numbers: all parsed at once, or None."""
+    """Every non-blank line holds ``n_channels`` finite numbers: all parsed at
+    once (the AMC reader's compiled parser), or None."""
     c = np.frombuffer(body, dtype=np.uint8)
     ws = c <= 32
     starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
-    line = np.searchsorted(np.flatnonzero(c == 10), starts)
-    counts = np.bincount(line)
+    ends = np.flatnonzero(~ws & np.concatenate((ws[1:], [True]))) + 1
+    counts = np.bincount(np.searchsorted(np.flatnonzero(c == 10), starts))
     counts = counts[counts > 0]
     if n_channels == 0 or not np.all(counts == n_channels):
         return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # older numpy warns instead of raising
-            numbers = np.fromstring(body, dtype=np.float64, sep=" ")
-    except ValueError:  # a token that is not a number
-        return None
-    if numbers.size != len(starts) or not np.all(np.isfinite(numbers)):
+    numbers = np.empty(len(starts))
+    if _parse_numbers(c, starts, ends, numbers) >= 0 or not np.all(np.isfinite(numbers)):
         return None
     return numbers.reshape(-1, n_channels)
 

@@ -55,7 +55,7 @@ import json
 import re
 import tomllib
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -400,7 +400,7 @@ def detect_up(skeleton: "BVHSkeleton", motion: "BVHMotion", samples: int = 200) 
     """The axis from the ankles to the top of the neck, averaged over up to
     ``samples`` frames spread over the motion: ``"+y"``, ``"+z"`` …"""
     rows = np.unique(np.linspace(0, motion.n_frames - 1, min(samples, motion.n_frames)).astype(int))
-    sampled = type(motion)(motion.path, motion.values[rows], motion.fps, motion.frame_time)
+    sampled = replace(motion, values=motion.values[rows])
     _, points = _file_pose(skeleton, sampled)
     col = {b: 1 + BONES.index(b) for b in ("upperneck", "ltibia", "rtibia")}
     v = (points[:, col["upperneck"]] - (points[:, col["ltibia"]] + points[:, col["rtibia"]]) / 2).mean(axis=0)

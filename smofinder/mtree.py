@@ -110,8 +110,8 @@ lower bound ``max(d(q, o) - r(o), 0)`` of their subtree (ties by node id), the k
 (``max_radius`` until k points are found); the search stops when the smallest pending bound
 exceeds it.  Best-first rather than depth-first branch-and-bound because it expands only
 nodes whose bound is at most the *final* k-th distance, the fewest any search with these
-bounds can expand (depth-first also expands nodes below an intermediate, larger k-th
-distance), while a heap operation costs far less than the up to ``capacity`` distances of
+bounds can expand up to ties (depth-first also expands nodes below an intermediate, larger
+k-th distance), while a heap operation costs far less than the up to ``capacity`` distances of
 an expanded node.  Every node enters the heap or the stack at most once, so both are sized
 by the node count.  Distance ties are broken by row index, exactly like a sorted
 brute-force scan.
@@ -366,7 +366,8 @@ def _max_heap_down(dist, idx, pos, size):
         child = 2 * pos + 1
         if child >= size:
             break
-        if child + 1 < size and _pair_less(dist[child], idx[child], dist[child + 1], idx[child + 1]):
+        if child + 1 < size and _pair_less(dist[child], idx[child],
+                                           dist[child + 1], idx[child + 1]):
             child += 1
         if not _pair_less(d, i, dist[child], idx[child]):
             break
@@ -400,7 +401,8 @@ def _min_heap_push(key, node, value, size, new_key, new_node, new_value):
 
 @numba.njit(cache=True, nogil=True)
 def _min_heap_pop(key, node, value, size):
-    """Remove the top of the min-heap on (key, node)[:size] (read it first); returns the new size."""
+    """Remove the top of the min-heap on (key, node)[:size] (read it first); returns the new
+    size."""
     size -= 1
     k, nd, v = key[size], node[size], value[size]
     pos = 0
@@ -408,9 +410,10 @@ def _min_heap_pop(key, node, value, size):
         child = 2 * pos + 1
         if child >= size:
             break
-        if child + 1 < size and (key[child + 1] < key[child]
-                                 or (key[child + 1] == key[child] and node[child + 1] < node[child])):
-            child += 1
+        right = child + 1
+        if right < size and (key[right] < key[child]
+                             or (key[right] == key[child] and node[right] < node[child])):
+            child = right
         if k < key[child] or (k == key[child] and nd < node[child]):
             break
         key[pos], node[pos], value[pos] = key[child], node[child], value[child]

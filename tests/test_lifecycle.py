@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
+from click.testing import CliRunner, Result
 
 import smofinder
 from smofinder.cli import EXIT_BUSY, main
@@ -24,7 +24,7 @@ from tests.snapshots import answers, contents, copy_trials, Run, run_cli
 SHARD = ["--shard-landmarks", "300"]  # small shards: several per index, so compaction and fan-out happen
 
 
-def cli(*args) -> "click.testing.Result":
+def cli(*args) -> Result:
     return CliRunner().invoke(main, [str(a) for a in args])
 
 

@@ -144,7 +144,8 @@ def test_compiled_queries_equal_brute_force_on_float32_walk():
     held_out[np.random.default_rng(18).choice(len(walk), size=12, replace=False)] = True
     points = walk[~held_out]  # a float32 copy, C-ordered, as a shard holds it
     t = MTree.build(points, capacity=32)
-    qs = walk[held_out].astype(np.float64) + np.random.default_rng(19).normal(scale=0.01, size=(12, 28))
+    noise = np.random.default_rng(19).normal(scale=0.01, size=(12, 28))
+    qs = walk[held_out].astype(np.float64) + noise
     t.reset_counter()
     for q in qs:
         for k, max_radius in ((1, 1.0), (10, 1.0), (200, 1.0), (200, np.inf)):
