@@ -83,23 +83,33 @@ def run(quick: bool = False) -> None:
         ["exact reference", float(np.median(ref_ms)), float(np.percentile(ref_ms, 95))],
     ])
 
-    # --- labelled quality -----------------------------------------------------------------
-    labelled = _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True)
-    sizes = {}
+    # --- labelled quality, both features --------------------------------------------------
+    sizes: dict[str, int] = {}
     for t in trials:
         if t.label:
             sizes[t.label] = sizes.get(t.label, 0) + 1
-    precision = {"query path": [], "exact reference": []}
-    for i, a, b in labelled:
-        label, n = trials[i].label, min(10, sizes[trials[i].label] - 1)
-        if n < 1:
-            continue
-        clip = feats[i][a:b]
-        approx = [by_name[m.motion] for m in index.query_features(clip, k=40)]
-        exact = [m.motion for m in reference_search(library, clip, w, k=40)]
-        for name, ranked in (("query path", approx), ("exact reference", exact)):
-            others = list(dict.fromkeys(j for j in ranked if j != i))[:n]
-            precision[name].append(sum(trials[j].label == label for j in others) / n)
+    precision: dict[str, list[float]] = {}
+    for kind_q in ("angles28", "posH93"):
+        feats_q = feats if kind_q == kind else all_features(trials, kind_q)
+        w_q = weights(trials[0], kind_q)
+        lib_q = library if kind_q == kind else FrameLibrary.from_features([t.name for t in trials], feats_q, w_q)
+        if kind_q == kind:
+            index_q = index
+        else:
+            shards_q = tempfile.mkdtemp(prefix="bench-cmu-")
+            smofinder.build_index(DATA / "cmu", shards_q, jobs=2, feature=kind_q)
+            index_q = smofinder.open_index(shards_q)
+        for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):
+            label, n = trials[i].label, min(10, sizes[trials[i].label] - 1)
+            if n < 1:
+                continue
+            clip = feats_q[i][a:b]
+            approx = [by_name[m.motion] for m in index_q.query_features(clip, k=40)]
+            exact = [m.motion for m in reference_search(lib_q, clip, w_q, k=40)]
+            for name, ranked in ((f"query path, {kind_q}", approx), (f"exact reference, {kind_q}", exact)):
+                others = list(dict.fromkeys(j for j in ranked if j != i))[:n]
+                precision.setdefault(name, []).append(sum(trials[j].label == label for j in others) / n)
+    quality = table(["method", "precision"], [[k, float(np.mean(v))] for k, v in precision.items()])
     stats = index.stats()
     body = (f"Index: {stats['motions']} motions, {stats['landmarks']} landmarks, feature {kind}, δ {stats['delta']}; "
             f"{len(clips)} clips of 1–4 s (seed 1).\n\n"
@@ -108,9 +118,9 @@ def run(quick: bool = False) -> None:
             f"Warm query phases (median ms): landmark search {phase_ms[0]:.1f}, candidates {phase_ms[1]:.1f}, "
             f"DTW and selection {phase_ms[2]:.1f}. Exact reference / query path (p50): "
             f"**{np.median(ref_ms) / np.median(warm_ms):.0f}×**.\n\n"
-            f"Labelled clips (2–4 s, seed 2, {len(precision['query path'])} clips): precision over the distinct other "
-            f"trials returned: query path **{np.mean(precision['query path']):.3f}**, exact reference "
-            f"{np.mean(precision['exact reference']):.3f}.\n\nIndex build: {report.seconds:.1f} s.")
+            f"Labelled clips (2–4 s, seed 2, {len(next(iter(precision.values())))} clips): precision over the "
+            f"distinct other trials returned (the first min(10, class size − 1)):\n\n{quality}\n\n"
+            f"Index build: {report.seconds:.1f} s.")
     append_results("CMU: quality, approximation, speed", body, quick)
     index.close()
 
