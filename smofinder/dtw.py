@@ -12,8 +12,9 @@ lengths compare fairly.
 * :func:`dtw_fast` — FastDTW (package ``fastdtw``), the paper's choice; its
   path is re-scored with the same step weights and normalization.
 * :func:`dtw_batch` — exact DTW of one query against many passages given as
-  row indices into one array of frames; releases the GIL, so a thread pool
-  runs batches in parallel.
+  row indices into one array of frames, with the query-to-frame distances
+  computed once per distinct frame; releases the GIL, so a thread pool runs
+  batches in parallel.
 """
 from __future__ import annotations
 
@@ -35,9 +36,24 @@ def _band_radius(n: int, m: int, band: float) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _dtw_rows(a: np.ndarray, b: np.ndarray, rows: np.ndarray, band: float) -> float:
-    """Banded symmetric DTW of ``a`` against ``b[rows]``, normalized by n + m."""
-    n, m, dim = a.shape[0], rows.shape[0], a.shape[1]
+def _distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """L2 distances of every row of ``a`` to every ``b[rows]``: ``(n, len(rows))``."""
+    out = np.empty((a.shape[0], rows.shape[0]))
+    for i in range(a.shape[0]):
+        for j in range(rows.shape[0]):
+            s = 0.0
+            for k in range(a.shape[1]):
+                diff = a[i, k] - b[rows[j], k]
+                s += diff * diff
+            out[i, j] = math.sqrt(s)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
+    """Banded symmetric DTW of a query against a passage whose frame distances
+    are ``dist[i, cols[j]]``, normalized by n + m."""
+    n, m = dist.shape[0], cols.shape[0]
     if n == 0 or m == 0:
         return np.inf
     r = _band_radius(n, m, band)
@@ -50,12 +66,7 @@ def _dtw_rows(a: np.ndarray, b: np.ndarray, rows: np.ndarray, band: float) -> fl
         lo = max(0, int(math.ceil(centre - r)))
         hi = min(m - 1, int(math.floor(centre + r)))
         for j in range(lo, hi + 1):
-            s = 0.0
-            br = rows[j]
-            for k in range(dim):
-                diff = a[i, k] - b[br, k]
-                s += diff * diff
-            d = math.sqrt(s)
+            d = dist[i, cols[j]]
             if i == 0 and j == 0:
                 cur[j] = 2.0 * d
                 continue
@@ -77,22 +88,27 @@ def dtw_exact(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> float:
     """Exact banded DTW cost of ``a`` ``(n, D)`` and ``b`` ``(m, D)``."""
     a = np.ascontiguousarray(a, dtype=np.float64)
     b = np.ascontiguousarray(b, dtype=np.float64)
-    return float(_dtw_rows(a, b, np.arange(len(b)), float(band)))
+    cols = np.arange(len(b))
+    return float(_dtw_table(_distances(a, b, cols), cols, float(band)))
 
 
 @numba.njit(cache=True, nogil=True)
-def _dtw_batch(a, frames, rows, offsets, band, out):
+def _dtw_batch(a, frames, unique, cols, offsets, band, out):
+    dist = _distances(a, frames, unique)
     for c in range(offsets.shape[0] - 1):
-        out[c] = _dtw_rows(a, frames, rows[offsets[c]:offsets[c + 1]], band)
+        out[c] = _dtw_table(dist, cols[offsets[c]:offsets[c + 1]], band)
 
 
 def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.ndarray, band: float = 0.25) -> np.ndarray:
     """Exact DTW of ``a`` ``(n, D)`` against passages ``frames[rows[offsets[c]:offsets[c+1]]]``
-    for every candidate ``c``: ``(len(offsets) - 1,)`` costs."""
+    for every candidate ``c``: ``(len(offsets) - 1,)`` costs.
+
+    Passages of one query share most of their frames (landmarks), so the
+    distances of the query's frames to each distinct frame are computed once."""
     out = np.empty(len(offsets) - 1)
-    _dtw_batch(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(frames),
-               np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(offsets, dtype=np.int64),
-               float(band), out)
+    unique, cols = np.unique(np.asarray(rows, dtype=np.int64), return_inverse=True)
+    _dtw_batch(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(frames), unique,
+               cols.astype(np.int64).reshape(-1), np.ascontiguousarray(offsets, dtype=np.int64), float(band), out)
     return out
 
 
