@@ -116,6 +116,11 @@ class Skeleton:
     def bone(self, name: str) -> Bone:
         return self.bones[self.bone_index[name]]
 
+    @property
+    def leg_length(self) -> float:
+        """``length_lfemur + length_ltibia``: the unit of the ``posH93`` feature and of drawn figures."""
+        return self.bone("lfemur").length + self.bone("ltibia").length
+
 
 def _euler_order(tokens: list[str], path: str, line: int) -> str:
     order = "".join(tokens).upper()

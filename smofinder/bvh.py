@@ -112,6 +112,44 @@ class BVHSkeleton:
         """Columns of the ``angles28`` feature: those of the canonical CMU skeleton."""
         return mapping.CMU.feature_bones
 
+    @property
+    def up_rotation(self) -> np.ndarray:
+        """The rotation ``(3, 3)`` that turns this file's :attr:`up` axis into +y."""
+        return mapping.up_rotation(self.up)
+
+    @property
+    def node_sides(self) -> tuple[str, ...]:
+        """``"l"``, ``"r"`` or ``"c"`` per node, from the mapping (:func:`smofinder.mapping.node_sides`)."""
+        return mapping.node_sides(self)
+
+    @property
+    def body_nodes(self) -> np.ndarray:
+        """Indices of the mapped root and the nodes below it (every node without
+        a mapping), in file order: the figure, without nodes above the body."""
+        root = self.mapping.root if self.mapping is not None else 0
+        below = np.zeros(len(self.joints), dtype=bool)
+        below[root] = True
+        for i, joint in enumerate(self.joints):  # parents come before children
+            below[i] |= joint.parent >= 0 and below[joint.parent]
+        return np.flatnonzero(below)
+
+    @property
+    def hip_nodes(self) -> tuple[int, int] | None:
+        """The nodes where the left and right hip-joint bones end (``None`` without a mapping)."""
+        if self.mapping is None:
+            return None
+        end = dict(zip(mapping.BONES, self.mapping.end))
+        return end["lhipjoint"], end["rhipjoint"]
+
+    @property
+    def leg_length(self) -> float:
+        """Rest length of the left thigh and shin (the ``posH93`` unit); without
+        a mapping, half the rest pose's extent along :attr:`up`."""
+        if self.mapping is None:
+            rest = bvh_kinematics.rest_positions(self) @ self.up_rotation.T
+            return float(np.ptp(rest[:, 1])) / 2
+        return self.mapping.description.leg_length
+
 
 @dataclass
 class BVHMotion:

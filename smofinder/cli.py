@@ -17,12 +17,12 @@ from . import demo as demo_mod
 from .errors import FormatError, SkeletonMismatch
 from .backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
 from .bvh import TPOSE_CHOICES, BVHOptions
-from .index import DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index
+from .index import DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index, read_motion
 from .lifecycle import DEFAULT_GRACE, BuildReport, SettingsMismatch, build_index, ingest, reindex, verify_index
 from .lock import LockBusy
 from .features import FEATURE_KINDS
 from .manifest import ManifestError
-from .library import SkeletonFinder
+from .library import SkeletonFinder, motion_format
 from .query import DEFAULTS, Match
 from .render import ALIGNMENTS, RenderError, clip_of, render, render_matches
 from .shard import ShardError
@@ -342,7 +342,8 @@ def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
     matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh)
     _print_matches(matches, as_json)
     if render_out:
-        info = render_matches(index, motion, frames[0], frames[1], matches[:render_top], render_out, asf=asf, align=align)
+        info = render_matches(index, motion, frames[0], frames[1], matches[:render_top], render_out, asf=asf, align=align,
+                              fps=fps, bvh=bvh)
         click.echo(f"rendered the clip and {min(len(matches), render_top)} result(s) to {info.path} "
                    f"({info.frames} frame(s), {info.size[0]}x{info.size[1]})", err=True)
 
@@ -408,23 +409,25 @@ def demo_cmd(data_dir, shards, jobs):
 @main.command("render")
 @click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
-              help="Frames to draw: the AMC file's own numbers, 1-based, inclusive (default: all).")
+              help="Frames to draw: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Skeleton of MOTION (default: the .asf beside it).")
+              help="Skeleton of an AMC MOTION (default: the .asf beside it).")
+@click.option("--tpose", type=click.Choice(TPOSE_CHOICES), default="auto", show_default=True, help=TPOSE_HELP)
+@click.option("--up", type=click.Choice(UP_CHOICES), default="auto", show_default=True, help=UP_HELP)
+@click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path), help=MAPPING_HELP)
 @click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file: .gif, .mp4 (needs ffmpeg) or .png (a contact sheet of --poses poses).")
 @click.option("--size", default="320x320", show_default=True, callback=_size, metavar="WxH", help="Size of the picture in pixels.")
 @click.option("--fps", type=click.FloatRange(min=1, max=100), default=25, show_default=True, help="Frame rate of the animation.")
 @click.option("--poses", type=click.IntRange(min=1, max=50), default=6, show_default=True, help="Poses on a contact sheet.")
 @_fail_cleanly
-def render_cmd(motion, frames, asf, output, size, fps, poses):
-    """Draw frames of MOTION (an .amc file) as a stick figure."""
-    from .amc import read_amc
-    from .index import load_skeleton
-
-    skeleton = load_skeleton(asf or SkeletonFinder(None, None)(motion))
+def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses):
+    """Draw frames of MOTION (an .amc or .bvh file) as a stick figure."""
+    is_bvh = motion_format(motion) == "bvh"
+    skeleton, moves = read_motion(motion, None if is_bvh else asf or SkeletonFinder(None, None)(motion),
+                                  bvh=BVHOptions(None, tpose, up, str(mapping) if mapping else None))
     start, end = frames or (None, None)
-    clip = clip_of(skeleton, read_amc(motion, skeleton), start, end)
+    clip = clip_of(skeleton, moves, start, end)
     info = render([clip], output, fps=fps, size=size, poses=poses)
     click.echo(f"rendered {clip.label} to {info.path} ({info.frames} frame(s), {info.size[0]}x{info.size[1]})")
 

@@ -115,8 +115,7 @@ def _heading_positions(skeleton: Skeleton, p: np.ndarray, relative: bool) -> np.
     v = p - origin[:, None, :]
     frame = np.stack([a, np.broadcast_to(up, a.shape), side], axis=2)  # H, columns (n, 3, 3)
     local = np.einsum("nij,npi->npj", frame, v)  # Hᵀ v for every point
-    scale = skeleton.bone("lfemur").length + skeleton.bone("ltibia").length
-    return (local / scale).reshape(len(p), -1)
+    return (local / skeleton.leg_length).reshape(len(p), -1)
 
 
 def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:

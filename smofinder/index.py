@@ -310,21 +310,26 @@ class Index:
         return read_motion(rec["path"], rec["skeleton"], rec["fps"])
 
     def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,
-                  step: int = DEFAULTS.step) -> np.ndarray:
-        """For every frame of a clip (its features ``(n, D)``), the frame of the
-        passage ``start..end`` (file numbers) of ``motion_id`` that exact DTW,
-        on every ``step``-th frame, matches it with: ``(n,)`` file frame numbers."""
+                  step: int = DEFAULTS.step, clip_fps: float = REFERENCE_FPS) -> np.ndarray:
+        """For every frame of a clip (its features ``(n, D)`` at ``clip_fps``),
+        the frame of the passage ``start..end`` (file numbers) of ``motion_id``
+        that exact DTW matches it with: ``(n,)`` file frame numbers.  Both are
+        sampled in time, as the query samples them: every ``step`` frames at
+        :data:`~smofinder.query.REFERENCE_FPS` (every ``step · fps / 120``-th
+        frame of each), so motions of different frame rates match in seconds."""
         skeleton, motion = self.load_motion(motion_id)
         first = motion.first_frame
         if not first <= start <= end <= first + motion.n_frames - 1:
             raise QueryError(f"frames {start}:{end} are outside motion {motion_id}'s frames "
                              f"{first}..{first + motion.n_frames - 1}")
         passage = features(skeleton, motion.slice(start - first, end - first + 1), self.feature)
+        clip_rows = np.arange(0, len(clip_features), step * clip_fps / REFERENCE_FPS).astype(np.int64)
+        passage_rows = np.arange(0, len(passage), step * motion.fps / REFERENCE_FPS).astype(np.int64)
         sqrt_w = np.sqrt(self.spec.weights)
-        path, _ = dtw_path(clip_features[::step] * sqrt_w, passage[::step] * sqrt_w, DEFAULTS.band)
+        path, _ = dtw_path(clip_features[clip_rows] * sqrt_w, passage[passage_rows] * sqrt_w, DEFAULTS.band)
         rows, inverse = np.unique(path[:, 0], return_inverse=True)
-        matched = np.bincount(inverse, weights=path[:, 1]) / np.bincount(inverse)
-        frames = np.interp(np.arange(len(clip_features)), rows * step, matched * step)
+        matched = np.bincount(inverse, weights=passage_rows[path[:, 1]]) / np.bincount(inverse)
+        frames = np.interp(np.arange(len(clip_features)), clip_rows[rows], matched)
         return start + np.minimum(np.rint(frames).astype(np.int64), end - start)
 
 

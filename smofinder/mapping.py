@@ -84,6 +84,8 @@ PARENT = {
 }
 OPTIONAL = ("ltoes", "rtoes", "lhand", "rhand", "lfingers", "rfingers", "lthumb", "rthumb")
 UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+SIDE = {b: b[0] if b[0] in "lr" and {"l": "r", "r": "l"}[b[0]] + b[1:] in BONES else "c" for b in BONES}
+"""``"l"``, ``"r"`` or ``"c"`` per canonical bone (``lfemur`` left, ``lowerback`` centre)."""
 
 
 class MappingError(SkeletonMismatch):
@@ -343,6 +345,22 @@ def warn_substitutes(skeleton: "BVHSkeleton") -> None:
                   + " (said once for this skeleton layout)", stacklevel=3)
 
 
+def node_sides(skeleton: "BVHSkeleton") -> tuple[str, ...]:
+    """``"l"``, ``"r"`` or ``"c"`` per node: the side of the canonical bones
+    that start at it (``"c"`` when they are of both sides), else its parent's
+    (the root ``"c"``); all ``"c"`` for a skeleton no mapping fits."""
+    m = skeleton.mapping
+    starting: dict[int, set[str]] = {}
+    for bone, s in zip(BONES, m.start if m is not None else ()):
+        if s >= 0:
+            starting.setdefault(s, set()).add(SIDE[bone])
+    sides: list[str] = []
+    for i, joint in enumerate(skeleton.joints):
+        here = starting.get(i, set())
+        sides.append(next(iter(here)) if len(here) == 1 else "c" if here or joint.parent < 0 else sides[joint.parent])
+    return tuple(sides)
+
+
 def parse_up(up: str) -> str:
     """``"z"``, ``"+Z"``, ``"-y"`` … as one of :data:`UP_AXES`."""
     s = up.strip().lower()
@@ -352,8 +370,8 @@ def parse_up(up: str) -> str:
     return s
 
 
-def _to_y_up(up: str) -> np.ndarray:
-    """The rotation that turns axis ``up`` into +y."""
+def up_rotation(up: str) -> np.ndarray:
+    """The rotation ``(3, 3)`` that turns axis ``up`` (one of :data:`UP_AXES`) into +y."""
     x, y, z = np.eye(3)
     images = {"+x": (y, -x, z), "-x": (-y, x, z), "+y": (x, y, z), "-y": (x, -y, -z),
               "+z": (x, -z, y), "-z": (x, z, -y)}[up]
@@ -392,7 +410,7 @@ def canonical_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[Skelet
     if skeleton.mapping is None:
         raise MappingError(skeleton.mapping_problem or f"{skeleton.path}: no skeleton mapping")
     u, points = _file_pose(skeleton, motion)
-    turn = _to_y_up(skeleton.up)
+    turn = up_rotation(skeleton.up)
     return skeleton.mapping.description, u @ turn.T, points @ turn.T, skeleton.mapping.normal_sign
 
 

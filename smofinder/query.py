@@ -48,9 +48,9 @@ class QuerySettings:
     """Knobs of the query path (defaults in :data:`DEFAULTS`)."""
 
     k: int = 10
-    epsilon: float = 0.2
-    n_candidates: int = 200
-    max_candidates: int = 600
+    epsilon: float = 0.4
+    n_candidates: int = 1000
+    max_candidates: int = 2000
     max_stretch: float = 2.0
     step: int = 4
     dtw: str = "exact"

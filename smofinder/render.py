@@ -1,8 +1,11 @@
 """Stick figures from forward kinematics: animated GIF or MP4, and PNG contact sheets.
 
 A :class:`Clip` is a figure to draw: the world points of its joints for
-every frame (:func:`smofinder.positions`) and the skeleton's bones as joint
-pairs.  Clips are drawn in panels side by side, each with its own camera:
+every frame (:func:`smofinder.positions`, y up) and the skeleton's bones as
+joint pairs, from an ASF or a BVH skeleton (:func:`figure`: a Z-up BVH file
+is turned y-up; its points are measured in leg lengths, so that files in
+different units draw at one size).  Clips are drawn in panels side by side,
+each with its own camera:
 
 * **orthographic, upright**: world ``y`` (up) is screen up; the camera looks
   down on the figure by :data:`ELEVATION` so that the ground grid (at the
@@ -28,12 +31,12 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .amc import Motion, read_amc
+from .amc import Motion
 from .asf import Skeleton
+from .bvh import BVHMotion, BVHOptions, BVHSkeleton
 from .features import features
-from .index import Index, load_skeleton
+from .index import Index
 from .kinematics import positions
-from .library import SkeletonFinder
 from .query import Match
 
 ELEVATION = np.radians(12.0)
@@ -41,6 +44,7 @@ OBLIQUE = np.radians(25.0)
 MARGIN = 8
 LABEL_HEIGHT = 18
 LINE_WIDTH = 3
+GRID_STEP = 0.5  # floor grid spacing, in leg lengths (clip points' unit): about 45 cm
 # Palette indices of the drawing (P-mode images: exact colours, small GIFs).
 BACKGROUND, GRID, CENTRE, LEFT, RIGHT, TEXT = range(6)
 PALETTE = [(250, 250, 247), (205, 205, 198), (60, 60, 60), (40, 100, 205), (210, 60, 50), (25, 25, 25)]
@@ -68,12 +72,54 @@ def bone_sides(skeleton: Skeleton) -> list[str]:
     return [n[0] if n[0] in mirror and mirror[n[0]] + n[1:] in names else "c" for n in skeleton.bone_names]
 
 
+@dataclass(frozen=True)
+class Figure:
+    """How a skeleton is drawn: the points of :func:`smofinder.positions` it
+    keeps (``nodes``, named ``joints``), ``edges`` ``(n_bones, 2)`` as pairs of
+    kept points, ``sides`` one of ``l r c`` per edge, ``hips`` the kept points
+    of the left and right hip (for the facing), ``turn`` ``(3, 3)`` the
+    rotation that makes y up, ``unit`` the leg length (file units)."""
+
+    joints: tuple[str, ...]
+    nodes: np.ndarray
+    edges: np.ndarray
+    sides: list[str]
+    hips: tuple[int, int] | None
+    turn: np.ndarray
+    unit: float
+
+    def points(self, skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion) -> np.ndarray:
+        """World points ``(n_frames, len(nodes), 3)`` of the kept points, file units, y up."""
+        return positions(skeleton, motion)[:, self.nodes] @ self.turn.T
+
+
+def figure(skeleton: Skeleton | BVHSkeleton) -> Figure:
+    """The :class:`Figure` of an ASF skeleton (its root and bone ends, as they
+    are) or of a BVH one (its mapped root and every node below it, turned from
+    the file's up axis to y, sides and hips from its mapping)."""
+    if isinstance(skeleton, Skeleton):
+        idx = skeleton.bone_index
+        hips = (1 + idx["lhipjoint"], 1 + idx["rhipjoint"]) if "lhipjoint" in idx and "rhipjoint" in idx else None
+        unit = skeleton.leg_length if "lfemur" in idx and "ltibia" in idx else 1.0
+        return Figure(skeleton.joint_names, np.arange(1 + len(skeleton.bones)), skeleton_edges(skeleton),
+                      bone_sides(skeleton), hips, np.eye(3), unit)
+    nodes = skeleton.body_nodes
+    kept = np.full(len(skeleton.joints), -1, dtype=np.int64)
+    kept[nodes] = np.arange(len(nodes))
+    parents = np.asarray(skeleton.joint_parents, dtype=np.int64)[nodes[1:]]
+    edges = np.column_stack([kept[parents], np.arange(1, len(nodes))]).reshape(-1, 2)
+    sides = skeleton.node_sides
+    hips = tuple(int(kept[h]) for h in skeleton.hip_nodes) if skeleton.hip_nodes is not None else None
+    return Figure(tuple(skeleton.joint_names[i] for i in nodes), nodes, edges, [sides[i] for i in nodes[1:]],
+                  hips if hips is not None and min(hips) >= 0 else None, skeleton.up_rotation, skeleton.leg_length)
+
+
 @dataclass
 class Clip:
-    """A figure to draw: ``points`` ``(n_frames, n_joints, 3)`` world positions,
-    ``edges`` ``(n_bones, 2)`` joint pairs, ``sides`` one of ``l r c`` per edge,
-    ``hips`` the joints of the left and right hip (for the facing), a label
-    and ``first_frame`` (the file's number of row 0)."""
+    """A figure to draw: ``points`` ``(n_frames, n_joints, 3)`` world positions
+    (y up), ``edges`` ``(n_bones, 2)`` joint pairs, ``sides`` one of ``l r c``
+    per edge, ``hips`` the joints of the left and right hip (for the facing),
+    a label, ``first_frame`` (the file's number of row 0) and the ``joints``' names."""
 
     label: str
     points: np.ndarray
@@ -82,26 +128,27 @@ class Clip:
     fps: float
     first_frame: int = 1
     hips: tuple[int, int] | None = None
+    joints: tuple[str, ...] = ()
 
     @property
     def n_frames(self) -> int:
         return len(self.points)
 
 
-def clip_of(skeleton: Skeleton, motion: Motion, start: int | None = None, end: int | None = None,
-            label: str | None = None) -> Clip:
+def clip_of(skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion, start: int | None = None,
+            end: int | None = None, label: str | None = None) -> Clip:
     """The :class:`Clip` of frames ``start..end`` (the file's numbers, 1-based,
-    inclusive; default the whole motion) of ``motion``."""
+    inclusive; a BVH file's rows; default the whole motion) of ``motion``,
+    its points in leg lengths (:attr:`Figure.unit`)."""
     first, last = motion.first_frame, motion.first_frame + motion.n_frames - 1
     start = first if start is None else start
     end = last if end is None else end
     if not first <= start <= end <= last:
         raise RenderError(f"frames {start}:{end} are not a range within {Path(motion.path).name}'s frames {first}..{last}")
     part = motion.slice(start - first, end - first + 1)
-    idx = skeleton.bone_index
-    hips = (1 + idx["lhipjoint"], 1 + idx["rhipjoint"]) if "lhipjoint" in idx and "rhipjoint" in idx else None
-    return Clip(label if label is not None else f"{Path(motion.path).stem} {start}-{end}", positions(skeleton, part),
-                skeleton_edges(skeleton), bone_sides(skeleton), motion.fps, start, hips)
+    fig = figure(skeleton)
+    return Clip(label if label is not None else f"{Path(motion.path).stem} {start}-{end}",
+                fig.points(skeleton, part) / fig.unit, fig.edges, fig.sides, motion.fps, start, fig.hips, fig.joints)
 
 
 def ground_level(points: np.ndarray) -> float:
@@ -194,7 +241,7 @@ class Layout:
         """Floor grid lines of panel ``i`` at ``frame``: pixel end points ``(L, 2, 2)``."""
         cam = self.cameras[i]
         extent = max(cam.box[2] - cam.box[0], cam.box[3] - cam.box[1])
-        step = 10.0 ** np.floor(np.log10(extent / 3))
+        step = GRID_STEP
         cx, ground, cz = cam.track[frame]
         reach = 2 * extent
         ticks = np.arange(np.floor((-reach) / step), np.ceil(reach / step) + 1) * step
@@ -343,26 +390,28 @@ def render(clips: list[Clip], out: str | Path, frames: list[np.ndarray] | None =
     return animate(clips, out, frames, fps=fps, size=size)
 
 
-def render_matches(index: Index, amc: str | Path, start: int, end: int, matches: list[Match], out: str | Path,
-                   asf: str | Path | None = None, align: str = "linear", **options) -> RenderInfo:
-    """The clip ``start..end`` of ``amc`` beside its ``matches`` (from
-    :meth:`Index.query`), each labelled with motion, frames and distance.
+def render_matches(index: Index, path: str | Path, start: int, end: int, matches: list[Match], out: str | Path,
+                   asf: str | Path | None = None, align: str = "linear", *, fps: float | None = None,
+                   bvh: BVHOptions | None = None, **options) -> RenderInfo:
+    """The clip ``start..end`` of ``path`` (an AMC or BVH file, read as
+    :meth:`Index.read_clip` reads it with ``asf``, ``fps``, ``bvh``) beside its
+    ``matches`` (from :meth:`Index.query`), each labelled with motion, frames
+    and distance.
 
-    ``align="linear"`` stretches every result to the clip's length;
-    ``align="dtw"`` shows with each clip frame the result frame the DTW path
-    matches it with (:meth:`Index.alignment`).  ``options`` go to :func:`render`."""
+    ``align="linear"`` stretches every result to the clip's length (so, for
+    a result at another frame rate, in time too); ``align="dtw"`` shows with
+    each clip frame the result frame the DTW path matches it with
+    (:meth:`Index.alignment`, in time).  ``options`` go to :func:`render`."""
     if align not in ALIGNMENTS:
         raise RenderError(f"align must be one of {', '.join(ALIGNMENTS)}, got {align!r}")
-    asf = asf or index.skeleton_for(amc) or SkeletonFinder(None, None)(amc)
-    skeleton = load_skeleton(asf)
-    motion = read_amc(amc, skeleton)
-    clips = [clip_of(skeleton, motion, start, end, f"query {Path(amc).stem} {start}-{end}")]
+    skeleton, motion = index.read_clip(path, asf, fps, bvh)
+    clips = [clip_of(skeleton, motion, start, end, f"query {Path(path).stem} {start}-{end}")]
     frames = [np.arange(clips[0].n_frames)]
     clip_features = features(skeleton, motion.slice(start - motion.first_frame, end - motion.first_frame + 1), index.feature) \
         if align == "dtw" else None
     for m in matches:
         sk, mo = index.load_motion(m.motion_id)
         clips.append(clip_of(sk, mo, m.start, m.end, f"#{m.rank} {m.motion} {m.start}-{m.end} d={m.distance:.3f}"))
-        frames.append(index.alignment(clip_features, m.motion_id, m.start, m.end) - m.start if align == "dtw"
-                      else linear_frames(clips[-1].n_frames, clips[0].n_frames))
+        frames.append(index.alignment(clip_features, m.motion_id, m.start, m.end, clip_fps=motion.fps) - m.start
+                      if align == "dtw" else linear_frames(clips[-1].n_frames, clips[0].n_frames))
     return render(clips, out, frames, **options)

@@ -1,6 +1,6 @@
 """Slow, obvious reference implementations for BVH: a token-by-token reader
 and per-frame forward kinematics, written from the format's description with
-plain loops and no code shared with the package."""
+plain loops and no code shared with the package; and a Z-up copy of a take."""
 from __future__ import annotations
 
 import math
@@ -81,3 +81,12 @@ def pose(nodes: list[dict], row: list[float]) -> tuple[list[np.ndarray], list[np
 def positions(nodes: list[dict], rows: list[list[float]]) -> np.ndarray:
     """Points of every node in every frame ``(n_frames, n_nodes, 3)``."""
     return np.array([pose(nodes, row)[1] for row in rows])
+
+
+def z_up(text: str) -> str:
+    """The same take under a new root turned +90° about x: y up becomes z up."""
+    head, motion = text.split("MOTION")
+    body = head.replace("HIERARCHY\n", "HIERARCHY\nROOT Zup\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Yrotation Xrotation\n", 1)
+    body = body.replace("ROOT Hips", "JOINT Hips", 1) + "}\n"
+    lines = motion.split("\n")
+    return body + "MOTION" + "\n".join(lines[:3]) + "\n" + "\n".join("0 0 90 " + ln for ln in lines[3:] if ln.strip()) + "\n"

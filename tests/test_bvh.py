@@ -276,17 +276,8 @@ def test_mapping_file_errors(bvh, tmp_path):
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing
 
 
-def _z_up(text: str) -> str:
-    """The same take under a new root turned +90° about x: y up becomes z up."""
-    head, motion = text.split("MOTION")
-    body = head.replace("HIERARCHY\n", "HIERARCHY\nROOT Zup\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Yrotation Xrotation\n", 1)
-    body = body.replace("ROOT Hips", "JOINT Hips", 1) + "}\n"
-    lines = motion.split("\n")
-    return body + "MOTION" + "\n".join(lines[:3]) + "\n" + "\n".join("0 0 90 " + ln for ln in lines[3:] if ln.strip()) + "\n"
-
-
 def test_z_up_files_are_recognised_or_told(bvh, tmp_path):
-    (tmp_path / "z.bvh").write_text(_z_up((bvh / "cmu/09/09_01.bvh").read_text()))
+    (tmp_path / "z.bvh").write_text(naive_bvh.z_up((bvh / "cmu/09/09_01.bvh").read_text()))
     ref_sk, ref = smofinder.read_bvh(bvh / "cmu/09/09_01.bvh")
     sk, m = smofinder.read_bvh(tmp_path / "z.bvh", tpose="drop")  # its root rotation is not 0: told
     assert sk.up == "+z" and ref_sk.up == "+y" and sk.mapping.name == "cgspeed-mb"

@@ -168,6 +168,22 @@ def test_other_frame_rates_are_matched_in_time(amc_posh_index, bvh):
     assert smofinder.reindex(lib, shards).removed == 1  # reindex makes the index match the folder again
 
 
+def test_alignment_is_in_time_across_frame_rates(amc_posh_index, bvh):
+    """The DTW path of a 60 fps clip (iClone) and the 120 fps AMC take: clip
+    row r is AMC frame 2r - 1.  Sampled in time (every 2nd clip row, every
+    4th AMC frame) the path finds it (median error 0 frames); sampled as if
+    both were at 120 fps it is off by 2 frames in the median."""
+    lib, shards = amc_posh_index
+    index = smofinder.open_index(shards)
+    mid = next(m["id"] for m in index.motions() if m["name"] == "02_01")
+    feats = index.clip_features(bvh / "other/iclone-cmu/002_01.bvh", 31, 150,
+                                bvh=smofinder.BVHOptions(mapping_file=str(MAPPING_FILE)))
+    errors = {fps: np.abs(index.alignment(feats, mid, 61, 300, clip_fps=fps) - (2 * np.arange(31, 151) - 1))
+              for fps in (60.0, 120.0)}
+    assert np.median(errors[60.0]) == 0 and errors[60.0].max() <= 12, errors[60.0]
+    assert np.median(errors[120.0]) >= 2
+
+
 def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     lib = tmp_path / "lib"
     (lib / "amc").mkdir(parents=True)

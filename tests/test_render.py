@@ -12,6 +12,7 @@ from PIL import Image
 import smofinder
 from smofinder import render
 from smofinder.cli import main, query_main
+from tests import naive_bvh
 
 FIGURE_RGB = [render.PALETTE[c] for c in render.SIDE_COLOURS.values()]
 
@@ -124,6 +125,48 @@ def test_contact_sheet(cmu, cmu_index, tmp_path):
     for row in range(3):
         cells = rgb[row * 198 + render.LABEL_HEIGHT:(row + 1) * 198]
         _assert_figures_inside(cells, (160, 180), 5, 5)
+
+
+@pytest.mark.filterwarnings("ignore:.*(zero length|no joint for)")  # the substitutes, said once
+def test_a_z_up_bvh_take_is_drawn_upright(bvh, tmp_path):
+    """A Z-up BVH take (09_01 turned, its T-pose row dropped): every frame's
+    figure inside the panel, the head above the feet, no node above the body
+    (the added Zup root) drawn."""
+    (tmp_path / "z.bvh").write_text(naive_bvh.z_up((bvh / "cmu/09/09_01.bvh").read_text()))
+    sk, motion = smofinder.read_bvh(tmp_path / "z.bvh", tpose="drop")
+    assert sk.up == "+z"
+    clip = render.clip_of(sk, motion, 20, 140)
+    assert "Zup" not in clip.joints and len(clip.edges) == len(clip.joints) - 1 == len(clip.sides)
+    head, feet = clip.joints.index("Head"), [clip.joints.index(n) for n in ("LeftFoot", "RightFoot")]
+    assert clip.points[:, head, 1].mean() > clip.points[:, feet, 1].mean() + 1  # y up, in leg lengths
+    px = render.Layout([clip], (240, 260)).pixels(0, clip.points)
+    assert px[:, head, 1].mean() < px[:, feet, 1].mean() - 80, "the head is drawn above the feet"
+    info = render.render([clip], tmp_path / "z.gif", fps=25, size=(240, 260))
+    frames = _frames(info.path)
+    assert len(frames) == info.frames == int(121 / 120 * 25)
+    for rgb in frames:
+        _assert_figures_inside(rgb, (240, 260), 1, 1)
+    result = CliRunner().invoke(main, ["render", str(tmp_path / "z.bvh"), "--frames", "20:79", "--tpose", "drop",
+                                       "-o", str(tmp_path / "cli.gif"), "--size", "200x200"])
+    assert result.exit_code == 0, result.output
+    assert len(_frames(tmp_path / "cli.gif")) == int(60 / 120 * 25)
+
+
+@pytest.mark.filterwarnings("ignore:.*(zero length|no joint for)")  # the substitutes, said once
+def test_a_bvh_clip_beside_amc_results(bvh, cmu_index, tmp_path):
+    """A Daz-friendly BVH clip (centimetres) queried against the AMC index (ASF
+    units): both formats in one picture, drawn at one size (in leg lengths),
+    every figure inside its panel, in step along the DTW path."""
+    clip = bvh / "other/cgspeed-daz/05_01.bvh"
+    matches = cmu_index.query(clip, 101, 340, k=2)
+    info = render.render_matches(cmu_index, clip, 101, 340, matches, tmp_path / "mixed.gif", align="dtw", size=(200, 200))
+    frames = _frames(info.path)
+    assert len(frames) == int(240 / 120 * 25) and frames[0].shape == (200, 600, 3)
+    for rgb in frames[:: max(1, len(frames) // 6)]:
+        _assert_figures_inside(rgb, (200, 200), 3, 3)
+    heights = [np.ptp(np.nonzero(_figure_mask(frames[0][:, 200 * i:200 * (i + 1)]))[0]) for i in range(3)]
+    assert max(heights) < 1.5 * min(heights), heights
+    assert info.labels[0] == "query 05_01 101-340"
 
 
 @pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed (MP4 output needs it)")

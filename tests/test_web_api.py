@@ -4,12 +4,19 @@ from __future__ import annotations
 import http.client
 import shutil
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import smofinder
+from smofinder.query import DEFAULTS
 from smofinder.web import App
+from tests import naive_bvh
 from tests.web_helpers import call, running
+
+MAPPING_FILE = Path(__file__).parent / "data" / "iclone_cc_base.toml"
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +143,7 @@ def test_query_finds_the_other_cartwheel(server, ids):
     assert status == 200 and time.perf_counter() - t0 < 10
     assert [r["motion"] for r in res["results"][:2]] == ["49_06", "49_07"]
     assert res["results"][1]["description"] == "cartwheel" and res["results"][1]["motion_id"] == ids["49_07"]
-    assert res["query"] == {"name": "49_06", "start": 120, "end": 360, "k": 5, "epsilon": 0.2, "dtw": "exact"}
+    assert res["query"] == {"name": "49_06", "start": 120, "end": 360, "k": 5, "epsilon": DEFAULTS.epsilon, "dtw": "exact"}
 
 
 @pytest.mark.parametrize("change, fragment", [
@@ -207,6 +214,87 @@ def test_upload_errors(server, cmu):
     assert "must be a string" in _error(server, "POST", "/api/uploads", 400, {"amc": 5, "asf": asf})
     big = {"name": "big.amc", "amc": "0" * (5 << 20), "asf": asf}
     assert "limit" in _error(server, "POST", "/api/uploads", 413, big)
+    assert "or of a BVH file" in _error(server, "POST", "/api/uploads", 400, {"bvh": "x", "asf": asf})
+    assert "unknown field" in _error(server, "POST", "/api/uploads", 400, {"bvh": "x", "path": "/etc/passwd"})
+    message = _error(server, "POST", "/api/uploads", 400, {"name": "bad.bvh", "bvh": "HIERARCHY\nROOT A\n{\n"})
+    assert message.startswith("upload refused: bad") and "smofinder-uploads" not in message
+
+
+@pytest.fixture(scope="module")
+def mixed(cmu, bvh, tmp_path_factory):
+    """A server of a posH93 index of 02_01 as AMC (120 fps), as cgspeed BVH,
+    as a Z-up copy of that BVH, and as the 60 fps iClone take (with its mapping)."""
+    lib = tmp_path_factory.mktemp("mixed-lib")
+    (lib / "amc").mkdir()
+    for name in ("02.asf", "02_01.amc"):
+        shutil.copy(cmu / "02" / name, lib / "amc")
+    shutil.copy(bvh / "cmu/02/02_01.bvh", lib)
+    (lib / "z").mkdir()
+    (lib / "z/02_01z.bvh").write_text(naive_bvh.z_up((bvh / "cmu/02/02_01.bvh").read_text()))
+    shutil.copy(bvh / "other/iclone-cmu/002_01.bvh", lib)
+    shards = tmp_path_factory.mktemp("mixed-shards")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        report = smofinder.build_index(lib, shards, feature="posH93", jobs=2,
+                                       bvh=smofinder.BVHOptions(mapping_file=str(MAPPING_FILE)))
+    assert not report.failures, report.failures
+    app = App(shards, library_root=lib)
+    with running(app, max_body=4 << 20) as srv:
+        _, _, res = call(srv, "GET", "/api/motions")
+        yield srv, {(m["name"], m["format"]): m for m in res["motions"]}
+    app.close()
+
+
+@pytest.mark.filterwarnings("ignore:.*(zero length|no joint for)")  # the substitutes, said once
+def test_positions_of_an_indexed_z_up_bvh_motion(mixed, bvh):
+    srv, motions = mixed
+    assert {(k, m["fps"]) for k, m in motions.items()} == {
+        (("02_01", "amc"), 120), (("02_01", "bvh"), 120), (("02_01z", "bvh"), 120), (("002_01", "bvh"), 60)}
+    _, _, folders = call(srv, "GET", "/api/folders")
+    assert folders["folders"] == [".", "amc", "z"]  # BVH files make a library folder too
+    z = motions[("02_01z", "bvh")]
+    status, _, pos = call(srv, "GET", f"/api/motions/{z['id']}/positions?start=2&end=101")
+    assert status == 200 and pos["format"] == "bvh" and pos["step"] == 4 and pos["frames"] == list(range(2, 102, 4))
+    joints = pos["joints"]
+    assert "Zup" not in joints and joints[0] == "Hips" and len(pos["edges"]) == len(pos["sides"]) == len(joints) - 1
+    side = {joints[b]: s for (a, b), s in zip(pos["edges"], pos["sides"])}
+    assert side["LeftUpLeg"] == "l" and side["RightArm"] == "r" and side["Head"] == "c"
+    points = np.reshape(pos["positions"], (len(pos["frames"]), len(joints), 3))
+    sk, m = smofinder.read_bvh(bvh / "cmu/02/02_01.bvh")  # the same take, y up as written
+    expect = smofinder.positions(sk, m)[::4][:len(pos["frames"])]
+    assert np.allclose(points, expect, atol=2e-3)  # the Z-up copy, turned y-up again
+    head, foot = joints.index("Head"), joints.index("LeftFoot")
+    assert points[:, head, 1].mean() > points[:, foot, 1].mean() + 20 and pos["ground"] < points[:, foot, 1].min() + 1e-3
+
+
+@pytest.mark.filterwarnings("ignore:.*(zero length|no joint for)")  # the substitutes, said once
+def test_a_bvh_upload_finds_its_take(mixed, bvh):
+    srv, motions = mixed
+    text = (bvh / "cmu/02/02_01.bvh").read_text(encoding="latin-1")
+    status, _, up = call(srv, "POST", "/api/uploads", {"name": "walk.bvh", "bvh": text})
+    assert status == 201 and (up["name"], up["format"], up["n_frames"], up["first_frame"], up["fps"]) == \
+        ("walk", "bvh", 343, 2, 120)
+    status, _, pos = call(srv, "GET", f"/api/uploads/{up['id']}/positions?start=2&end=11&step=1")
+    assert status == 200 and pos["frames"] == list(range(2, 12)) and pos["format"] == "bvh"
+    status, _, res = call(srv, "POST", "/api/query", {"upload_id": up["id"], "start": 42, "end": 281, "k": 4})
+    assert status == 200 and res["query"]["name"] == "walk"
+    assert {r["motion"] for r in res["results"][:3]} == {"02_01", "02_01z"}
+
+
+@pytest.mark.filterwarnings("ignore:.*(zero length|no joint for)")  # the substitutes, said once
+def test_align_across_frame_rates(mixed):
+    """The 60 fps iClone clip against the 120 fps AMC take: clip row r is AMC
+    frame 2r - 1 (the same instant), and the DTW path says so."""
+    srv, motions = mixed
+    clip, amc = motions[("002_01", "bvh")], motions[("02_01", "amc")]
+    body = {"motion_id": clip["id"], "start": 31, "end": 150, "result": {"motion_id": amc["id"], "start": 61, "end": 300}}
+    status, _, res = call(srv, "POST", "/api/align", body)
+    assert status == 200
+    error = np.abs(np.array(res["result_frames"]) - (2 * np.arange(31, 151) - 1))
+    assert len(error) == 120 and np.median(error) <= 1 and error.max() <= 12, error
+    status, _, res = call(srv, "POST", "/api/query", {"motion_id": clip["id"], "start": 31, "end": 150, "k": 5})
+    found = [r for r in res["results"] if r["motion"] == "02_01"]
+    assert found and abs(found[0]["start"] - 61) <= 12 and abs(found[0]["end"] - 300) <= 12, found
 
 
 def _small_library(cmu, folder, trials=True):

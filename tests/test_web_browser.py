@@ -143,7 +143,7 @@ def test_build_an_index_from_the_page_then_upload_a_clip(browser, cmu, tmp_path)
         expect(page.locator("#motion-list li")).to_have_count(2)
         assert page.locator("#motion-list li .desc").first.inner_text().startswith("cartwheel")
 
-        page.set_input_files("#upload-amc", str(cmu / "49/49_07.amc"))
+        page.set_input_files("#upload-motion", str(cmu / "49/49_07.amc"))
         page.set_input_files("#upload-asf", str(cmu / "49/49.asf"))
         page.click("#upload-button")
         page.wait_for_selector("#query-view[data-motion='49_07'][data-frame]")

@@ -25,15 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..amc import Motion, read_amc
-from ..asf import Skeleton, read_asf
+from ..amc import Motion
+from ..asf import Skeleton
+from ..bvh import BVHMotion, BVHSkeleton
 from ..errors import FormatError, SkeletonMismatch
 from ..features import features
-from ..index import QueryError, open_index
+from ..index import QueryError, open_index, read_motion
 from ..manifest import ManifestError
 from ..query import DEFAULTS
-from ..render import bone_sides, ground_level, skeleton_edges, view_azimuth
-from ..kinematics import positions
+from ..render import Figure, figure, ground_level, view_azimuth
 from ..shard import ShardError
 from ..trials import find_trials
 from .builder import MODES, IndexBuilder
@@ -93,14 +93,23 @@ class Source:
 
     key: str
     name: str
-    skeleton: Skeleton
-    motion: Motion
+    skeleton: Skeleton | BVHSkeleton
+    motion: Motion | BVHMotion
     description: str = ""
+
+    @property
+    def format(self) -> str:
+        return "bvh" if isinstance(self.skeleton, BVHSkeleton) else "amc"
+
+    @cached_property
+    def figure(self) -> Figure:
+        """What is drawn of the skeleton, and how it is turned y-up."""
+        return figure(self.skeleton)
 
     @cached_property
     def points(self) -> np.ndarray:
-        """World positions of every frame (computed once)."""
-        return positions(self.skeleton, self.motion)
+        """World positions (y up, file units) of the figure's joints in every frame (computed once)."""
+        return self.figure.points(self.skeleton, self.motion)
 
     @property
     def last_frame(self) -> int:
@@ -115,27 +124,30 @@ class Source:
 
 
 class Uploads:
-    """Uploaded clips (an AMC with its ASF), kept in a private temporary folder,
-    at most :data:`MAX_UPLOADS` (the oldest is dropped)."""
+    """Uploaded clips (an AMC with its ASF, or a BVH file), kept in a private
+    temporary folder, at most :data:`MAX_UPLOADS` (the oldest is dropped)."""
 
     def __init__(self):
         self.folder = Path(tempfile.mkdtemp(prefix="smofinder-uploads-"))
         self._items: OrderedDict[str, Source] = OrderedDict()
         self._lock = threading.Lock()
 
-    def add(self, name: str, amc_text: str, asf_text: str) -> Source:
+    def add(self, name: str, motion_text: str, asf_text: str | None = None) -> Source:
+        """Store and read a clip: an AMC text with its ASF text, or (no
+        ``asf_text``) a BVH text, read as :func:`smofinder.read_bvh` reads a file
+        by default (T-pose row, up axis and shipped mapping found)."""
         token = secrets.token_hex(8)
         folder = self.folder / token
         folder.mkdir()
-        asf_path, amc_path = folder / "skeleton.asf", folder / "clip.amc"
-        asf_path.write_text(asf_text, encoding="utf-8")
-        amc_path.write_text(amc_text, encoding="utf-8")
+        asf_path, motion_path = folder / "skeleton.asf", folder / ("clip.bvh" if asf_text is None else "clip.amc")
+        motion_path.write_text(motion_text, encoding="utf-8")
+        if asf_text is not None:
+            asf_path.write_text(asf_text, encoding="utf-8")
         try:
-            skeleton = read_asf(asf_path)
-            motion = read_amc(amc_path, skeleton)
-        except (FormatError, SkeletonMismatch) as e:
+            skeleton, motion = read_motion(motion_path, None if asf_text is None else asf_path)
+        except (FormatError, SkeletonMismatch, ValueError) as e:
             shutil.rmtree(folder, ignore_errors=True)
-            message = str(e).replace(str(asf_path), "ASF").replace(str(amc_path), name)
+            message = str(e).replace(str(asf_path), "ASF").replace(str(motion_path), name)
             raise ApiError(400, f"upload refused: {message}") from None
         source = Source(token, name, skeleton, motion)
         with self._lock:
@@ -208,7 +220,7 @@ class App:
     # -- motions ----------------------------------------------------------
     def _entry(self, m: dict) -> dict:
         return {"id": m["id"], "name": m["name"], "description": self.descriptions.get(m["name"], ""),
-                "n_frames": m["n_frames"], "first_frame": m["first_frame"], "fps": m["fps"],
+                "format": m["format"], "n_frames": m["n_frames"], "first_frame": m["first_frame"], "fps": m["fps"],
                 "seconds": round(m["n_frames"] / m["fps"], 3)}
 
     def list_motions(self, q: str = "", limit: int = 200, offset: int = 0) -> dict:
@@ -258,37 +270,44 @@ class App:
         return self.uploads.get(body["upload_id"])
 
     def positions(self, source: Source, start: int | None, end: int | None, step: int | None) -> dict:
-        """Joint positions of frames ``start..end`` (file numbers) every ``step``-th
-        frame, with what a viewer needs to draw them."""
+        """Joint positions (y up, file units) of frames ``start..end`` (file
+        numbers) every ``step``-th frame, with what a viewer needs to draw them."""
         m = source.motion
         start = m.first_frame if start is None else start
         end = source.last_frame if end is None else end
         source.check_range(start, end)
         step = max(1, round(m.fps / 30)) if step is None else step
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
-        points = source.points
+        points, fig = source.points, source.figure
         part = points[rows]
-        sk = source.skeleton
-        hips = ((1 + sk.bone_index["lhipjoint"], 1 + sk.bone_index["rhipjoint"])
-                if "lhipjoint" in sk.bone_index and "rhipjoint" in sk.bone_index else None)
         return {
-            "name": source.name, "description": source.description, "fps": m.fps,
+            "name": source.name, "description": source.description, "format": source.format, "fps": m.fps,
             "first_frame": m.first_frame, "n_frames": m.n_frames, "start": start, "end": end, "step": step,
-            "frames": (rows + m.first_frame).tolist(), "joints": list(sk.joint_names),
-            "edges": skeleton_edges(sk).tolist(), "sides": bone_sides(sk),
-            "ground": ground_level(points), "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], hips),
+            "frames": (rows + m.first_frame).tolist(), "joints": list(fig.joints),
+            "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(points),
+            "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], fig.hips),
             "positions": np.round(part.reshape(-1), 3).tolist(),
         }
 
     # -- uploads ----------------------------------------------------------
     def upload(self, body: dict) -> dict:
-        name = os.path.basename(require_str(body.get("name", "upload.amc"), "name", 200)) or "upload.amc"
-        if "amc" not in body or "asf" not in body:
-            raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf')")
-        source = self.uploads.add(Path(name).stem, require_str(body["amc"], "amc", 1 << 30),
-                                  require_str(body["asf"], "asf", 1 << 30))
+        """Store a clip: ``{"name", "amc", "asf"}`` (an AMC file's text and its
+        ASF skeleton's) or ``{"name", "bvh"}`` (a BVH file's text)."""
+        _only(body, {"name", "amc", "asf", "bvh"})
+        is_bvh = "bvh" in body
+        if ("amc" in body or "asf" in body) if is_bvh else not {"amc", "asf"} <= body.keys():
+            raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf'), "
+                                "or of a BVH file ('bvh')")
+        default = "upload.bvh" if is_bvh else "upload.amc"
+        name = os.path.basename(require_str(body.get("name", default), "name", 200)) or default
+        if is_bvh:
+            source = self.uploads.add(Path(name).stem, require_str(body["bvh"], "bvh", 1 << 30))
+        else:
+            source = self.uploads.add(Path(name).stem, require_str(body["amc"], "amc", 1 << 30),
+                                      require_str(body["asf"], "asf", 1 << 30))
         m = source.motion
-        return {"id": source.key, "name": source.name, "n_frames": m.n_frames, "first_frame": m.first_frame, "fps": m.fps}
+        return {"id": source.key, "name": source.name, "format": source.format, "n_frames": m.n_frames,
+                "first_frame": m.first_frame, "fps": m.fps}
 
     # -- queries ----------------------------------------------------------
     def _clip(self, body: dict, index) -> tuple[Source, int, int, np.ndarray]:
@@ -317,7 +336,7 @@ class App:
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
             source, start, end, feats = self._clip(body, index)
-            matches = index.query_features(feats, k=k, epsilon=epsilon, dtw=dtw)
+            matches = index.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=source.motion.fps)
         results = []
         for m in matches:
             r = m.to_dict()
@@ -331,7 +350,7 @@ class App:
         """For every clip frame, the frame of a result passage DTW matches it with."""
         _only(body, {"motion_id", "upload_id", "start", "end", "result"})
         index = self._index()
-        _, start, end, feats = self._clip(body, index)
+        source, start, end, feats = self._clip(body, index)
         result = body.get("result")
         if not isinstance(result, dict):
             raise ApiError(400, "result must be an object with motion_id, start and end")
@@ -341,7 +360,7 @@ class App:
         r_start = require_int(result.get("start"), "result.start")
         r_end = require_int(result.get("end"), "result.end")
         target.check_range(r_start, r_end)
-        frames = index.alignment(feats, motion_id, r_start, r_end)
+        frames = index.alignment(feats, motion_id, r_start, r_end, clip_fps=source.motion.fps)
         return {"start": start, "end": end, "result": {"motion_id": motion_id, "start": r_start, "end": r_end},
                 "result_frames": frames.tolist()}
 
@@ -376,12 +395,12 @@ class App:
         return self.index_status()
 
     def folders(self, limit: int = 500) -> dict:
-        """Folders below the library root (three levels at most) that hold .amc files."""
+        """Folders below the library root (three levels at most) that hold .amc or .bvh files."""
         found = []
         for dirpath, dirnames, filenames in os.walk(self.root):
             rel = Path(dirpath).relative_to(self.root)
             dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and len(rel.parts) < 3)
-            if any(f.lower().endswith(".amc") for f in filenames):
+            if any(f.lower().endswith((".amc", ".bvh")) for f in filenames):
                 found.append(rel.as_posix())
             if len(found) >= limit:
                 break

@@ -13,7 +13,7 @@ GET         ``/api/motions?q=&limit=&offset=``  indexed motions, filtered by nam
 GET         ``/api/motions/ID``                 one indexed motion
 GET         ``/api/motions/ID/positions``       its joint positions (``start``, ``end``, ``step``)
 GET         ``/api/uploads/ID/positions``       the same for an uploaded clip
-POST        ``/api/uploads``                    upload an AMC with its ASF
+POST        ``/api/uploads``                    upload an AMC with its ASF, or a BVH file
 POST        ``/api/query``                      run a query
 POST        ``/api/align``                      DTW alignment of the clip and one result
 POST        ``/api/index``                      start building the index from a library folder

@@ -198,7 +198,7 @@ async function listMotions() {
       name.textContent = m.name;
       const desc = document.createElement("span");
       desc.className = "desc";
-      desc.textContent = `${m.description || ""} (${m.seconds.toFixed(1)} s)`;
+      desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : ""}${m.seconds.toFixed(1)} s)`;
       li.append(name, desc);
       li.addEventListener("click", () => openSource("motion", m.id));
       if (state.source && state.source.kind === "motion" && state.source.id === m.id) li.classList.add("selected");
@@ -434,14 +434,17 @@ function shiftResult(direction) {
 
 // --- uploads -----------------------------------------------------------------
 async function upload() {
-  const amc = $("upload-amc").files[0], asf = $("upload-asf").files[0];
-  if (!amc || !asf) {
-    setStatus("upload-status", "choose an AMC file and its ASF skeleton", true);
+  const file = $("upload-motion").files[0], asf = $("upload-asf").files[0];
+  const isBvh = !!file && file.name.toLowerCase().endsWith(".bvh");
+  if (!file || (!isBvh && !asf)) {
+    setStatus("upload-status", "choose a BVH file, or an AMC file and its ASF skeleton", true);
     return;
   }
   setStatus("upload-status", "uploading…");
   try {
-    const res = await api("/api/uploads", {name: amc.name, amc: await amc.text(), asf: await asf.text()});
+    const body = isBvh ? {name: file.name, bvh: await file.text()}
+                       : {name: file.name, amc: await file.text(), asf: await asf.text()};
+    const res = await api("/api/uploads", body);
     setStatus("upload-status", `${res.name}: ${res.n_frames} frames`);
     await openSource("upload", res.id);
   } catch (e) {
