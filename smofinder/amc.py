@@ -10,7 +10,7 @@ ASF ``dof`` line (the root: its ``order`` line).
 * a fast, vectorized path for the usual file whose frames all list the same
   bones in the same order: the bytes are tokenized with numpy, the layout of
   every frame and every bone name are checked against the first frame's, and
-  all numbers are parsed by one compiled loop (:func:`_parse_numbers`);
+  all numbers are parsed by one compiled loop (:func:`smofinder.textfile.parse_numbers`);
 * a line-by-line path for everything else (bones in a different order from
   frame to frame) and for finding the exact file line of any problem.
 
@@ -22,11 +22,11 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from .asf import Skeleton
 from .errors import FormatError
+from .textfile import parse_numbers, read_text_bytes
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -71,14 +71,7 @@ def _channels(skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
 def read_amc(path: str | Path, skeleton: Skeleton, fps: float = 120.0) -> Motion:
     """Read an AMC file of ``skeleton`` into a :class:`Motion`."""
     path = str(path)
-    try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read motion: {e.strerror or e}") from None
-    if not data.strip():
-        raise FormatError(path, None, "empty file")
-    if b"\0" in data[:4096]:
-        raise FormatError(path, None, "binary data, not an AMC text file")
+    data = read_text_bytes(path, "AMC")
     chans = _channels(skeleton)
     m = _FRAME_LINE.search(data)
     unit = None
@@ -147,7 +140,7 @@ def _read_fast(body: bytes, chans: dict[str, tuple[str, ...]]) -> tuple[int, dic
 
     # Parse every number at once.
     numbers = np.empty(int((~is_name).sum()))
-    if _parse_numbers(c, starts[~is_name], ends[~is_name], numbers) >= 0 or not np.all(np.isfinite(numbers)):
+    if parse_numbers(c, starts[~is_name], ends[~is_name], numbers) >= 0 or not np.all(np.isfinite(numbers)):
         return None
     n_values = 1 + sum(k for _, k in layout)
     table = numbers.reshape(n, n_values)
@@ -160,81 +153,6 @@ def _read_fast(body: bytes, chans: dict[str, tuple[str, ...]]) -> tuple[int, dic
         values[name] = table[:, col:col + k].copy()
         col += k
     return first_frame, values
-
-
-_POW10 = np.array([10.0 ** k for k in range(23)])
-
-
-def _parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np.ndarray) -> int:
-    """Parse the decimal numbers ``buf[starts[i]:ends[i]]`` (bytes) into ``out``.
-
-    Takes ``[+-]digits[.digits][(e|E)[+-]digits]``.  Returns -1, or the
-    index of the first token that is not such a number.  Every value equals
-    what ``float()`` gives: with up to 15 significant digits and a decimal
-    exponent within ±22 it is one exact integer times or divided by an exact
-    power of ten (one correctly rounded IEEE operation); the rare other
-    tokens are handed to ``float()``."""
-    hard = np.empty(len(starts), dtype=np.int64)
-    bad, n_hard = _parse_kernel(buf, starts, ends, out, hard, _POW10)
-    for i in hard[:n_hard]:
-        out[i] = float(bytes(buf[starts[i]:ends[i]]))
-    return bad
-
-
-@numba.njit(cache=True, nogil=True)
-def _parse_kernel(buf, starts, ends, out, hard, pow10):
-    n_hard = 0
-    for i in range(starts.shape[0]):
-        pos, end = starts[i], ends[i]
-        negative = buf[pos] == 45  # '-'
-        if buf[pos] == 45 or buf[pos] == 43:  # '-' or '+'
-            pos += 1
-        mantissa, digits, exp10, seen = 0, 0, 0, False
-        while pos < end and 48 <= buf[pos] <= 57:
-            if digits < 18:
-                mantissa = mantissa * 10 + (buf[pos] - 48)
-                digits += mantissa > 0
-            else:
-                exp10 += 1
-            seen = True
-            pos += 1
-        if pos < end and buf[pos] == 46:  # '.'
-            pos += 1
-            while pos < end and 48 <= buf[pos] <= 57:
-                if digits < 18:
-                    mantissa = mantissa * 10 + (buf[pos] - 48)
-                    digits += mantissa > 0
-                    exp10 -= 1
-                seen = True
-                pos += 1
-        if not seen:
-            return i, n_hard
-        if pos < end and (buf[pos] == 101 or buf[pos] == 69):  # 'e' or 'E'
-            pos += 1
-            sign = 1
-            if pos < end and (buf[pos] == 45 or buf[pos] == 43):
-                sign = -1 if buf[pos] == 45 else 1
-                pos += 1
-            if pos == end:
-                return i, n_hard
-            e = 0
-            while pos < end and 48 <= buf[pos] <= 57:
-                e = min(e * 10 + (buf[pos] - 48), 100000)
-                pos += 1
-            exp10 += sign * e
-        if pos != end:
-            return i, n_hard
-        if digits > 15 or exp10 > 22 or exp10 < -22:
-            hard[n_hard] = i
-            n_hard += 1
-            continue
-        value = float(mantissa)
-        if exp10 > 0:
-            value *= pow10[exp10]
-        elif exp10 < 0:
-            value /= pow10[-exp10]
-        out[i] = -value if negative else value
-    return -1, n_hard
 
 
 def _first_frame_layout(body: bytes, chans: dict[str, tuple[str, ...]]) -> list[tuple[str, int]] | None:

@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from . import bvh_kinematics, mapping
-from .amc import _parse_numbers
 from .errors import FormatError
+from .textfile import parse_numbers, read_text_bytes
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 TPOSE_CHOICES = ("auto", "keep", "drop")
@@ -231,14 +231,7 @@ def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
 
 def _parse(path: str, fps_given: bool) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
     """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read motion: {e.strerror or e}") from None
-    if not data.strip():
-        raise FormatError(path, None, "empty file")
-    if b"\0" in data[:4096]:
-        raise FormatError(path, None, "binary data, not a BVH text file")
+    data = read_text_bytes(path, "BVH")
     if b"\n" not in data:
         data = data.replace(b"\r", b"\n")  # CR-only line ends
     m = _MOTION.search(data)
@@ -454,7 +447,7 @@ def _rows_fast(body: bytes, n_channels: int) -> np.ndarray | None:
     if n_channels == 0 or not np.all(counts == n_channels):
         return None
     numbers = np.empty(len(starts))
-    if _parse_numbers(c, starts, ends, numbers) >= 0 or not np.all(np.isfinite(numbers)):
+    if parse_numbers(c, starts, ends, numbers) >= 0 or not np.all(np.isfinite(numbers)):
         return None
     return numbers.reshape(-1, n_channels)
 
