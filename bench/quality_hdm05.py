@@ -108,7 +108,7 @@ def run(quick: bool = False) -> None:
     for kind, delta in configs:
         feats, w = feats_of[kind], weights(clips[0], kind)
         rank, stats = query_path(clips, feats, kind, delta)
-        for cross in (False, True):
+        for cross in (False, True) if delta == 0.1 else (False,):
             with Timer() as t:
                 r = evaluate(rank, clips, queries, cross)
             rows.append(["query path", kind, delta, "cross-actor" if cross else "all", *r["overall"],
@@ -116,7 +116,7 @@ def run(quick: bool = False) -> None:
             if delta == 0.1 and not cross:
                 classes[f"query path {kind}"] = r["per_class"]
         if delta == 0.1:
-            fq = queries[::4]
+            fq = queries[::24]  # FastDTW (pure Python) costs seconds a query
             with Timer() as t:
                 r = evaluate(query_path(clips, feats, kind, delta, dtw="fastdtw")[0], clips, fq, False)
             rows.append(["query path, fastdtw", kind, delta, f"all ({len(fq)} queries)", *r["overall"],
