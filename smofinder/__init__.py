@@ -11,3 +11,10 @@ from .query import Match
 from .segment import segment
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "BVHMotion", "BVHOptions", "BVHSkeleton", "Bone", "FEATURE_KINDS", "FormatError", "Index", "Match", "Motion",
+    "Skeleton", "SkeletonMismatch", "build_index", "chain_weights", "distance", "feature_columns", "feature_weights",
+    "features", "global_rotations", "ingest", "open_index", "positions", "read_amc", "read_asf", "read_bvh",
+    "reindex", "segment", "verify_index",
+]

@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
+from .kinematics import axis_rotation_into, mul_into
+
 if TYPE_CHECKING:
     from .bvh import BVHMotion, BVHSkeleton
 
@@ -57,19 +59,8 @@ def _forward(values, parent, offset, rot_col, rot_axis, pos_col, g, p):
                 c = rot_col[j, k]
                 if c < 0:
                     break
-                a = values[f, c] * (np.pi / 180.0)
-                co, si = np.cos(a), np.sin(a)
-                ax = rot_axis[j, k]
-                i1, i2 = (ax + 1) % 3, (ax + 2) % 3
-                e[:] = 0.0
-                e[ax, ax] = 1.0
-                e[i1, i1] = co
-                e[i2, i2] = co
-                e[i1, i2] = -si
-                e[i2, i1] = si
-                for a_ in range(3):
-                    for b_ in range(3):
-                        tmp[a_, b_] = r[a_, 0] * e[0, b_] + r[a_, 1] * e[1, b_] + r[a_, 2] * e[2, b_]
+                axis_rotation_into(rot_axis[j, k], values[f, c] * (np.pi / 180.0), e)
+                mul_into(r, e, tmp)
                 r[:] = tmp
             for i in range(3):
                 t[i] = values[f, pos_col[j, i]] if pos_col[j, i] >= 0 else offset[j, i]

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import bvh_kinematics
 from .amc import Motion
 from .asf import Skeleton
 
@@ -100,11 +99,24 @@ def _angles(skeleton: Skeleton, motion: Motion) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _mul_into(a, b, out):
+def mul_into(a, b, out):
     """out = a · b for 3 × 3 arrays (out must not alias a or b)."""
     for i in range(3):
         for k in range(3):
             out[i, k] = a[i, 0] * b[0, k] + a[i, 1] * b[1, k] + a[i, 2] * b[2, k]
+
+
+@numba.njit(cache=True, nogil=True)
+def axis_rotation_into(axis, angle, out):
+    """out = the rotation by ``angle`` (radians) about X, Y or Z (``axis`` 0, 1, 2)."""
+    co, si = np.cos(angle), np.sin(angle)
+    j, l = (axis + 1) % 3, (axis + 2) % 3
+    out[:] = 0.0
+    out[axis, axis] = 1.0
+    out[j, j] = co
+    out[l, l] = co
+    out[j, l] = -si
+    out[l, j] = si
 
 
 @numba.njit(cache=True, nogil=True)
@@ -120,26 +132,18 @@ def _forward(angles, order, parent, c, axes, offset, root_p, g, p):
             m[:] = 0.0
             m[0, 0] = m[1, 1] = m[2, 2] = 1.0
             for k in range(3):  # M = R_C(c) · R_B(b) · R_A(a): left-multiply in dof order
-                ax = axes[r, k]
-                if ax < 0:
+                if axes[r, k] < 0:
                     break
-                co, si = np.cos(angles[t, r, k]), np.sin(angles[t, r, k])
-                j, l = (ax + 1) % 3, (ax + 2) % 3
-                e[:] = 0.0
-                e[ax, ax] = 1.0
-                e[j, j] = co
-                e[l, l] = co
-                e[j, l] = -si
-                e[l, j] = si
-                _mul_into(e, m, tmp)
+                axis_rotation_into(axes[r, k], angles[t, r, k], e)
+                mul_into(e, m, tmp)
                 m[:] = tmp
-            _mul_into(c[r], m, tmp)
-            _mul_into(tmp, c_t[r], local)  # C · M · Cᵀ
+            mul_into(c[r], m, tmp)
+            mul_into(tmp, c_t[r], local)  # C · M · Cᵀ
             if parent[r] < 0:
                 g[t, r] = local
                 p[t, r] = root_p[t]
             else:
-                _mul_into(g[t, parent[r]], local, g[t, r])
+                mul_into(g[t, parent[r]], local, g[t, r])
                 for i in range(3):
                     p[t, r, i] = p[t, parent[r], i] + (g[t, r, i, 0] * offset[r, 0] + g[t, r, i, 1] * offset[r, 1]
                                                        + g[t, r, i, 2] * offset[r, 2])
@@ -177,5 +181,7 @@ def positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     in ASF length units, joint order of :attr:`Skeleton.joint_names`.  For a
     BVH skeleton: every node's point, file units and axes (:mod:`smofinder.bvh_kinematics`)."""
     if not isinstance(skeleton, Skeleton):
+        from . import bvh_kinematics  # imported here: it builds on this module's kernels
+
         return bvh_kinematics.positions(skeleton, motion)
     return forward(skeleton, motion)[1]
