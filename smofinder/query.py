@@ -3,30 +3,31 @@
 1. The clip's frames are segmented with the index's δ into landmarks
    ``q_1 … q_m``.
 2. Every shard's M-tree is searched (in a thread pool) for the landmarks
-   within ``ε + δ`` of ``q_1`` and of ``q_m``, at most ``n_candidates``
-   nearest of each.
+   within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the ``n_candidates``
+   nearest over all shards go on (so the answer does not depend on how the
+   index is split into shards).
 3. A candidate passage is a start landmark ``s`` near ``q_1`` and an end
    landmark ``e`` near ``q_m`` of the same motion, ``s`` before ``e``, whose
    length is within a factor ``max_stretch`` of the clip's.  A one-landmark
    clip (a held pose) matches single landmarks, as a passage of up to the
-   clip's length from the landmark's frame.  Otherwise, the clip's first and last landmarks are
-   cut by the clip's ends, the motion's are not, so a passage covers no more
-   of ``s``'s span than the clip's first landmark lasts (it starts at
-   ``max(s, s + span_s − span_q1)``) and no more of ``e``'s span than the
-   clip's last landmark lasts (it stops at ``e + min(span_e, span_qm)``).
-   At most ``max_candidates`` go on, those with the smallest
-   ``d(q_1, s) + d(q_m, e)``.
+   clip's length from the landmark's frame.  Otherwise, the clip's first and
+   last landmarks are cut by the clip's ends, the motion's are not, so a
+   passage covers no more of ``s``'s span than the clip's first landmark
+   lasts (it starts at ``max(s, s + span_s − span_q1)``) and no more of
+   ``e``'s span than the clip's last landmark lasts (it stops at
+   ``e + min(span_e, span_qm)``).  At most ``max_candidates`` go on, those
+   with the smallest ``d(q_1, s) + d(q_m, e)``.
 4. Each candidate is scored by DTW of the clip and the passage, both as
    landmark sequences expanded by their spans and sampled every ``step``
    frames (exact banded DTW in a thread pool, or FastDTW).
+5. The ``k`` best passages, no two of one motion overlapping by more than
+   half of the shorter, are returned as :class:`Match` es.
 
 Motions at other frame rates than the clip's are matched in time, not in
 frames: lengths and spans of the clip count in each motion's frames (scaled
 by its ``fps`` over the clip's), and ``step`` counts frames at
 :data:`REFERENCE_FPS`, so every sequence is sampled at ``120 / step`` Hz
 (every ``step · fps / 120``-th frame of a motion at ``fps``).
-5. The ``k`` best passages, no two of one motion overlapping by more than
-   half of the shorter, are returned as :class:`Match` es.
 """
 from __future__ import annotations
 
