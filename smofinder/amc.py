@@ -26,7 +26,7 @@ import numpy as np
 
 from .asf import Skeleton
 from .errors import FormatError
-from .textfile import parse_numbers, read_text_bytes
+from .textfile import is_float, parse_numbers, read_text_bytes
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -217,7 +217,7 @@ def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tu
         try:
             vals = [float(t) for t in toks[1:]]
         except ValueError:
-            bad = next(t for t in toks[1:] if not _is_float(t))
+            bad = next(t for t in toks[1:] if not is_float(t))
             raise FormatError(path, no, f"non-numeric value {bad!r} for bone {name!r}") from None
         if not all(np.isfinite(vals)):
             raise FormatError(path, no, f"non-finite value for bone {name!r}: {' '.join(toks[1:])}")
@@ -227,10 +227,3 @@ def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tu
     values = {name: np.array(r, dtype=np.float64).reshape(-1, len(chans[name])) for name, r in rows.items()}
     return first_frame, values, unit
 
-
-def _is_float(token: str) -> bool:
-    try:
-        float(token)
-        return True
-    except ValueError:
-        return False

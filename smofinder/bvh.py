@@ -46,7 +46,7 @@ import numpy as np
 
 from . import bvh_kinematics, mapping
 from .errors import FormatError
-from .textfile import parse_numbers, read_text_bytes
+from .textfile import is_float, parse_numbers, read_text_bytes
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 TPOSE_CHOICES = ("auto", "keep", "drop")
@@ -464,7 +464,7 @@ def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.nda
         try:
             vals = [float(t) for t in toks]
         except ValueError:
-            bad = next(t for t in toks if not _is_float(t))
+            bad = next(t for t in toks if not is_float(t))
             raise FormatError(path, no, f"non-numeric value {bad!r} in frame row {len(rows) + 1}") from None
         if not all(np.isfinite(vals)):
             bad = next(t for t, v in zip(toks, vals) if not np.isfinite(v))
@@ -472,13 +472,6 @@ def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.nda
         rows.append(vals)
     return np.array(rows, dtype=np.float64).reshape(-1, n_channels)
 
-
-def _is_float(token: str) -> bool:
-    try:
-        float(token)
-        return True
-    except ValueError:
-        return False
 
 
 def has_tpose_row(skeleton: BVHSkeleton, motion: BVHMotion) -> bool:

@@ -131,20 +131,15 @@ def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def _dtw_path(a, b, band):
-    n, m, dim = a.shape[0], b.shape[0], a.shape[1]
+    n, m = a.shape[0], b.shape[0]
     r = _band_radius(n, m, band)
     slope = (m - 1) / (n - 1) if n > 1 else 0.0
-    d = np.full((n, m), np.inf)
+    d = _distances(a, b, np.arange(m))
     acc = np.full((n, m), np.inf)
     for i in range(n):
         lo = max(0, int(math.ceil(i * slope - r)))
         hi = min(m - 1, int(math.floor(i * slope + r)))
         for j in range(lo, hi + 1):
-            s = 0.0
-            for k in range(dim):
-                diff = a[i, k] - b[j, k]
-                s += diff * diff
-            d[i, j] = math.sqrt(s)
             if i == 0 and j == 0:
                 acc[0, 0] = 2.0 * d[0, 0]
                 continue

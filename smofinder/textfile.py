@@ -24,6 +24,15 @@ def read_text_bytes(path: str, kind: str) -> bytes:
     return data
 
 
+def is_float(token: str) -> bool:
+    """Whether ``float()`` takes ``token`` (for naming the bad value in an error)."""
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
 _POW10 = np.array([10.0 ** k for k in range(23)])
 
 
