@@ -41,8 +41,15 @@ entry_parent_dist   float64  (E,)   distance to the parent node's routing object
 entry_child         int64    (E,)   child node id of a routing entry; -1 for leaf entries
 ==================  =======  =====  =====================================================
 
-An empty tree (n = 0) is a single leaf root with no entries.  The queries run directly on
-these arrays.
+An empty tree (n = 0) is a single leaf root with no entries.  The queries run on these
+arrays plus, in memory only, tables derived from them and the points when a tree is built
+or loaded (never stored, so the stored format is unchanged): the *projection tables*, i.e.
+the mean ``mu`` and ``m = min(_N_AXES, d)`` orthonormal principal axes ``U`` (m, d) of a
+random sample of the points (seed 0), every entry's object projected, ``U (o - mu)``
+(float32, (E, m)), and per node the box [lo, hi] (float32, rounded outwards, (N, m)) of
+its subtree's projections; and a copy of the entries' objects in entry order, so that a
+node's points are contiguous rows.  Deriving them costs a few tens of milliseconds per
+100,000 points.
 
 Bulk loading
 ------------
@@ -75,7 +82,9 @@ Leaves come out about ``g`` full on average.  One split:
 
 Identical points end up split among identical centres by the size bound alone, in row
 order.  Covering radii and parent distances are computed exactly, by differences in
-float64, from the final assignment.  Seeding, nearest-centre search, moves and cluster
+float64, from the final assignment.  The projection axes are the first ``m`` principal
+axes of a random sample of ``_PCA_SAMPLE`` points (LAPACK's SVD, re-orthonormalized by QR;
+the one step whose last bits may differ across LAPACK builds, which changes no answer).  Seeding, nearest-centre search, moves and cluster
 sums run compiled (numba), with squared distances by differences and no matrix products,
 so the build is deterministic for a given seed, also across BLAS builds and thread counts.
 
@@ -92,28 +101,41 @@ object ``p`` has known ``d(q, p)``:
 
 * parent-distance rule: if ``|d(q, p) - d(e, p)| - r(e) > t`` then ``e`` (and its whole
   subtree) is skipped *without* computing ``d(q, e)``;
-* covering-radius rule: otherwise ``d(q, e)`` is computed (counted in ``n_distances``), and a
-  routing entry's subtree is visited only if ``d(q, e) - r(e) <= t``; a leaf object is a
-  result only if ``d(q, e) <= t``.
+* projection rule: the query is projected once, ``y = U (q - mu)``; since the axes are
+  orthonormal, ``|y - U (x - mu)| <= d(q, x)``, so a routing entry whose child's box
+  ``[node_proj_lo, node_proj_hi]`` is farther than ``t`` from ``y`` is skipped, and so is a
+  leaf entry whose ``entry_proj`` row is (the first ``_FIRST_AXES`` axes are summed first,
+  and often suffice);
+* covering-radius rule: the routing object's ``d(q, o)`` of a node is computed (counted in
+  ``n_distances``) only when the node is taken from the stack or heap, and the node is
+  expanded only if ``d(q, o) - r(o) <= t``; a leaf entry that passed the rules above gets
+  its ``d(q, e)`` computed (counted) and is a result only if ``d(q, e) <= t``.
 
-Both lower bounds are lowered by ``_REL_TOL`` times the sum of the distances they are
-made of before being compared, so rounding can never prune a true result.  The square root
-is taken for every routing entry (both rules need ``d(q, e)``), but for a leaf entry only if
-its squared distance is at most ``t**2 * (1 + _REL_TOL)``, above which the rounded root is
-certainly greater than ``t``; the final ``d <= t`` test is made on the rounded root, so
-answers equal a brute-force scan that uses the same distance formula.
+The parent-distance and covering-radius bounds are lowered by ``_REL_TOL`` times the sum of
+the distances they are made of before being compared; the projection bounds must exceed
+``t (1 + _REL_TOL)(1 + _PROJ_TOL) + _PROJ_TOL |q - mu|``, which covers the float32 storage of
+the tables (relative error 2**-24 of ``|x - mu| <= |q - mu| + t`` for any ``x`` within ``t``)
+and the float64 projections; so rounding can never prune a true result.  The square root
+is taken for a leaf entry only if its squared distance is at most ``t**2 * (1 + _REL_TOL)``,
+above which the rounded root is certainly greater than ``t``; the final ``d <= t`` test is
+made on the rounded root, so answers equal a brute-force scan that uses the same distance
+formula.  ``n_distances`` also counts the ``m`` projections of the query (each costs
+what a distance does); a bound test costs ``m`` (or ``_FIRST_AXES``) subtractions and is
+not counted.
 
 The range query walks the tree depth-first from an array stack and heap-sorts its hits by
 (distance, index).  kNN is best-first: pending nodes wait in an array min-heap keyed by the
 lower bound ``max(d(q, o) - r(o), 0)`` of their subtree (ties by node id), the k best
 (distance, index) pairs in an array max-heap whose top is the current k-th distance
 (``max_radius`` until k points are found); the search stops when the smallest pending bound
-exceeds it.  Best-first rather than depth-first branch-and-bound because it expands only
+exceeds it.  A node is pushed under the larger of its parent-distance and projection
+bounds; when it comes up, its routing object's distance is computed, and if the
+covering-radius bound ``d(q, o) - r(o)`` then exceeds the next pending bound the node is
+pushed back under it (so each node enters the heap at most twice).  Best-first rather than depth-first branch-and-bound because it expands only
 nodes whose bound is at most the *final* k-th distance, the fewest any search with these
 bounds can expand up to ties (depth-first also expands nodes below an intermediate, larger
 k-th distance), while a heap operation costs far less than the up to ``capacity`` distances of
-an expanded node.  Every node enters the heap or the stack at most once, so both are sized
-by the node count.  Distance ties are broken by row index, exactly like a sorted
+an expanded node.  The stack and heap are sized by the node count (twice it for the heap).  Distance ties are broken by row index, exactly like a sorted
 brute-force scan.
 """
 
@@ -138,6 +160,11 @@ ARRAY_NAMES: tuple[str, ...] = (
     "entry_child",
 )
 
+# The projection tables: derived from the points and the tree when a tree is made or
+# loaded (seed 0, so a loaded tree equals the built one), kept in memory, never stored.
+_PROJ_NAMES: tuple[str, ...] = ("proj_mean", "proj_basis", "entry_proj", "node_proj_lo",
+                                "node_proj_hi")
+
 ARRAY_DTYPES: dict[str, np.dtype] = {
     "meta": np.dtype(np.int64),
     "node_first": np.dtype(np.int64),
@@ -157,6 +184,15 @@ _FILL = 0.75
 _SAMPLE_PER_CENTER = 16
 # Lloyd iterations after seeding.
 _REFINE_ROUNDS = 2
+# Number of principal axes of the projection tables (at most the dimension).
+_N_AXES = 16
+# The entry bound first sums this many axes and stops if that already prunes.
+_FIRST_AXES = 8
+# The principal axes come from a random sample of at most this many points.
+_PCA_SAMPLE = 20_000
+# Relative slack of the projection bounds: covers their float32 storage (2**-24 relative)
+# and the rounding of the float64 projections.
+_PROJ_TOL = 1e-6
 
 
 class MTree:
@@ -175,10 +211,24 @@ class MTree:
         self._entry_radius = arrays["entry_radius"]
         self._entry_parent_dist = arrays["entry_parent_dist"]
         self._entry_child = arrays["entry_child"]
+        self._proj = {name: arrays[name] for name in _PROJ_NAMES}
         self._height = _tree_height(self._node_count, self._entry_child)
-        # The arguments the compiled searches take after the points and the query.
-        self._flat = (self._node_first, self._node_count, self._node_is_leaf, self._entry_object,
-                      self._entry_radius, self._entry_parent_dist, self._entry_child)
+        m = len(self._proj["proj_basis"]) // max(1, points.shape[1])
+        # In memory only: the entries' objects copied in entry order (same dtype, so the
+        # same distances), the routing entry above each node, and 2-D views of the
+        # projection tables, so that a node's entries are read from contiguous rows.
+        node_entry = np.full(len(self._node_first), -1, dtype=np.int64)
+        routing = np.flatnonzero(self._entry_child >= 0)
+        node_entry[self._entry_child[routing]] = routing
+        self._flat = (
+            np.ascontiguousarray(points[self._entry_object]),
+            self._proj["proj_mean"], self._proj["proj_basis"].reshape(m, points.shape[1]),
+            self._node_first, self._node_count, self._node_is_leaf, node_entry,
+            self._entry_object, self._entry_radius, self._entry_parent_dist, self._entry_child,
+            self._proj["entry_proj"].reshape(len(self._entry_object), m),
+            self._proj["node_proj_lo"].reshape(len(self._node_first), m),
+            self._proj["node_proj_hi"].reshape(len(self._node_first), m),
+        )
         self.n_distances = 0
 
     # ------------------------------------------------------------------ construction
@@ -197,11 +247,13 @@ class MTree:
         capacity = int(capacity)
         x = points.astype(np.float64, copy=False)
         arrays = _bulk_load(x, capacity, np.random.default_rng(seed))
+        arrays.update(_projection_arrays(x, arrays, np.random.default_rng(0)))
         return cls(points, arrays)
 
     @classmethod
     def from_arrays(cls, points: np.ndarray, arrays: dict[str, np.ndarray]) -> "MTree":
-        """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d)."""
+        """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d); the
+        projection tables are recomputed (as ``build`` made them)."""
         points = _check_points(points)
         missing = [name for name in ARRAY_NAMES if name not in arrays]
         if missing:
@@ -209,6 +261,8 @@ class MTree:
         a = {name: np.asarray(arrays[name]).astype(ARRAY_DTYPES[name]).ravel()
              for name in ARRAY_NAMES}
         _validate(a, len(points))
+        a.update(_projection_arrays(points.astype(np.float64, copy=False), a,
+                                    np.random.default_rng(0)))
         return cls(points, a)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -256,7 +310,7 @@ class MTree:
         radius = float(radius)
         if not radius >= 0:
             raise ValueError(f"radius must be >= 0, got {radius!r}")
-        idx, dist, computed = _range_search(self._points, q, radius, *self._flat, _REL_TOL)
+        idx, dist, computed = _range_search(q, radius, *self._flat, _REL_TOL, _PROJ_TOL)
         self.n_distances += computed
         return idx, dist
 
@@ -275,7 +329,7 @@ class MTree:
         if not max_radius >= 0:
             raise ValueError(f"max_radius must be >= 0, got {max_radius!r}")
         k = min(int(k), self.size)
-        idx, dist, computed = _knn_search(self._points, q, k, max_radius, *self._flat, _REL_TOL)
+        idx, dist, computed = _knn_search(q, k, max_radius, *self._flat, _REL_TOL, _PROJ_TOL)
         self.n_distances += computed
         return idx, dist
 
@@ -422,39 +476,113 @@ def _min_heap_pop(key, node, value, size):
     return size
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _entry_bound_sq(table, row, yq, limit_sq, first):
+    """Squared distance of the projection ``yq`` to the stored projection ``table[row]``;
+    if the first ``first`` axes already sum to more than ``limit_sq``, that partial sum."""
+    s = 0.0
+    for i in range(first):
+        diff = yq[i] - np.float64(table[row, i])
+        s += diff * diff
+    if s > limit_sq:
+        return s
+    for i in range(first, yq.shape[0]):
+        diff = yq[i] - np.float64(table[row, i])
+        s += diff * diff
+    return s
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _box_bound_sq(lo, hi, node, yq):
+    """Squared distance of the projection ``yq`` to the node's box [lo, hi]."""
+    s = 0.0
+    for i in range(yq.shape[0]):
+        gap = max(np.float64(lo[node, i]) - yq[i], yq[i] - np.float64(hi[node, i]), 0.0)
+        s += gap * gap
+    return s
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _proj_limit(t, tol, ptol, q_norm):
+    """A projection bound (not squared) above this proves the distances it bounds > t."""
+    return t * (1.0 + tol) * (1.0 + ptol) + ptol * q_norm
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _proj_lower(bound_sq, tol, ptol, q_norm):
+    """A safe lower bound of the distances whose projection bound is ``bound_sq`` (the
+    inverse of ``_proj_limit``: above ``t`` exactly when ``sqrt(bound_sq)`` exceeds it)."""
+    return max((math.sqrt(bound_sq) - ptol * q_norm) / ((1.0 + ptol) * (1.0 + tol)), 0.0)
+
+
 @numba.njit(cache=True, nogil=True)
-def _range_search(points, q, radius, node_first, node_count, node_is_leaf, entry_object,
-                  entry_radius, entry_parent_dist, entry_child, tol):
+def _project(mean, basis, q):
+    """The projection (m,) of q - mean on the axes, and ||q - mean||."""
+    m, d = basis.shape
+    yq = np.zeros(m, np.float64)
+    q_norm = 0.0
+    for j in range(d):
+        c = q[j] - mean[j]
+        q_norm += c * c
+        for i in range(m):
+            yq[i] += basis[i, j] * c
+    return yq, math.sqrt(q_norm)
+
+
+@numba.njit(cache=True, nogil=True)
+def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
+                  node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
+                  entry_proj, node_lo, node_hi, tol, ptol):
     n_nodes = node_first.shape[0]
+    n = ordered.shape[0]
     stack_node = np.empty(n_nodes, np.int64)
-    stack_dist = np.empty(n_nodes, np.float64)  # d(q, routing object of the node)
-    found_idx = np.empty(points.shape[0], np.int64)
-    found_dist = np.empty(points.shape[0], np.float64)
+    found_idx = np.empty(n, np.int64)
+    found_dist = np.empty(n, np.float64)
     r_sq = _sq_limit(radius, tol)
     found, computed = 0, 0
-    stack_node[0], stack_dist[0], top = 0, 0.0, 1
+    yq, q_norm = _project(mean, basis, q)
+    computed += yq.shape[0]  # one projection costs what one distance does
+    first = min(_FIRST_AXES, yq.shape[0])
+    p_lim = _proj_limit(radius, tol, ptol, q_norm)
+    p_lim_sq = p_lim * p_lim
+    stack_node[0], top = 0, 1
+    if node_count[0] == 0 or _box_bound_sq(node_lo, node_hi, 0, yq) > p_lim_sq:
+        top = 0
     while top > 0:
         top -= 1
-        node, d_parent = stack_node[top], stack_dist[top]
-        leaf, has_parent = node_is_leaf[node], node != 0
-        for e in range(node_first[node], node_first[node] + node_count[node]):
-            if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
-                                            tol) > radius:
-                continue
-            d_sq = _sq_dist(points, entry_object[e], q)
+        node = stack_node[top]
+        has_parent = node != 0
+        d_parent = 0.0
+        if has_parent:  # the routing object's distance, computed only now the node is visited
+            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q))
             computed += 1
-            if leaf:
+            r = entry_radius[node_entry[node]]
+            if d_parent - r - tol * (d_parent + r) > radius:
+                continue
+        start, stop = node_first[node], node_first[node] + node_count[node]
+        if node_is_leaf[node]:
+            for e in range(start, stop):
+                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > radius:
+                    continue
+                if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
+                    continue
+                d_sq = _sq_dist(ordered, e, q)
+                computed += 1
                 if d_sq <= r_sq:
                     d = math.sqrt(d_sq)
                     if d <= radius:
                         found_idx[found], found_dist[found] = entry_object[e], d
                         found += 1
-            else:
-                d = math.sqrt(d_sq)
-                r = entry_radius[e]
-                if d - r - tol * (d + r) <= radius:
-                    stack_node[top], stack_dist[top] = entry_child[e], d
-                    top += 1
+        else:
+            for e in range(start, stop):
+                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
+                                                tol) > radius:
+                    continue
+                child = entry_child[e]
+                if _box_bound_sq(node_lo, node_hi, child, yq) > p_lim_sq:
+                    continue
+                stack_node[top] = child
+                top += 1
     for pos in range(1, found):  # heapify, then sort
         _max_heap_up(found_dist, found_idx, pos)
     _sort_max_heap(found_dist, found_idx, found)
@@ -462,35 +590,62 @@ def _range_search(points, q, radius, node_first, node_count, node_is_leaf, entry
 
 
 @numba.njit(cache=True, nogil=True)
-def _knn_search(points, q, k, max_radius, node_first, node_count, node_is_leaf, entry_object,
-                entry_radius, entry_parent_dist, entry_child, tol):
+def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
+                node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
+                entry_proj, node_lo, node_hi, tol, ptol):
     n_nodes = node_first.shape[0]
     best_idx = np.empty(k, np.int64)  # max-heap on (distance, index) of the best so far
     best_dist = np.empty(k, np.float64)
-    pend_bound = np.empty(n_nodes, np.float64)  # min-heap on (lower bound, node id)
-    pend_node = np.empty(n_nodes, np.int64)
-    pend_dist = np.empty(n_nodes, np.float64)  # d(q, routing object of the node)
+    if k == 0:
+        return best_idx[:0].copy(), best_dist[:0].copy(), 0
+    # min-heap on (lower bound, node id); a node may be pushed twice (see below)
+    pend_bound = np.empty(2 * n_nodes, np.float64)
+    pend_node = np.empty(2 * n_nodes, np.int64)
+    pend_dist = np.empty(2 * n_nodes, np.float64)  # d(q, routing object of the node), -1 unknown
     t = max_radius  # the current k-th distance, max_radius until k points are found
     t_sq = _sq_limit(t, tol)
-    found, computed, pending = 0, 0, 0
-    if k > 0:
-        pending = _min_heap_push(pend_bound, pend_node, pend_dist, 0, 0.0, 0, 0.0)
+    found, computed = 0, 0
+    yq, q_norm = _project(mean, basis, q)
+    computed += yq.shape[0]  # one projection costs what one distance does
+    first = min(_FIRST_AXES, yq.shape[0])
+    p_lim = _proj_limit(t, tol, ptol, q_norm)
+    p_lim_sq = p_lim * p_lim
+    pending = _min_heap_push(pend_bound, pend_node, pend_dist, 0, 0.0, 0, 0.0)
+    if node_count[0] == 0 or _box_bound_sq(node_lo, node_hi, 0, yq) > p_lim_sq:
+        pending = 0
     while pending > 0:
         if pend_bound[0] > t:
             break
-        node, d_parent = pend_node[0], pend_dist[0]
+        node, d_parent, bound = pend_node[0], pend_dist[0], pend_bound[0]
         pending = _min_heap_pop(pend_bound, pend_node, pend_dist, pending)
-        leaf, has_parent = node_is_leaf[node], node != 0
-        for e in range(node_first[node], node_first[node] + node_count[node]):
-            if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
-                                            tol) > t:
-                continue
-            obj = entry_object[e]
-            d_sq = _sq_dist(points, obj, q)
+        has_parent = node != 0
+        if has_parent and d_parent < 0.0:
+            # The routing object's distance, computed only when the node comes up.  If the
+            # covering-radius bound it gives exceeds the next pending bound, the node goes
+            # back into the heap under it, so nodes are still expanded in bound order.
+            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q))
             computed += 1
-            if leaf:
+            r = entry_radius[node_entry[node]]
+            lower = d_parent - r - tol * (d_parent + r)
+            if lower > t:
+                continue
+            if lower > bound and pending > 0 and (
+                    lower > pend_bound[0] or (lower == pend_bound[0] and node > pend_node[0])):
+                pending = _min_heap_push(pend_bound, pend_node, pend_dist, pending, lower, node,
+                                         d_parent)
+                continue
+        start, stop = node_first[node], node_first[node] + node_count[node]
+        if node_is_leaf[node]:
+            for e in range(start, stop):
+                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > t:
+                    continue
+                if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
+                    continue
+                d_sq = _sq_dist(ordered, e, q)
+                computed += 1
                 if d_sq > t_sq:
                     continue
+                obj = entry_object[e]
                 d = math.sqrt(d_sq)
                 if found < k:
                     if d > t:
@@ -507,15 +662,79 @@ def _knn_search(points, q, k, max_radius, node_first, node_count, node_is_leaf, 
                     continue
                 t = best_dist[0]
                 t_sq = _sq_limit(t, tol)
-            else:
-                d = math.sqrt(d_sq)
-                r = entry_radius[e]
-                lower = d - r - tol * (d + r)
-                if lower <= t:
-                    pending = _min_heap_push(pend_bound, pend_node, pend_dist, pending,
-                                             max(lower, 0.0), entry_child[e], d)
+                p_lim = _proj_limit(t, tol, ptol, q_norm)
+                p_lim_sq = p_lim * p_lim
+        else:
+            for e in range(start, stop):
+                lower = 0.0
+                if has_parent:
+                    lower = _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e], tol)
+                    if lower > t:
+                        continue
+                child = entry_child[e]
+                box = _box_bound_sq(node_lo, node_hi, child, yq)
+                if box > p_lim_sq:
+                    continue
+                lower = max(lower, _proj_lower(box, tol, ptol, q_norm))
+                pending = _min_heap_push(pend_bound, pend_node, pend_dist, pending,
+                                         lower, child, -1.0)
     _sort_max_heap(best_dist, best_idx, found)
     return best_idx[:found].copy(), best_dist[:found].copy(), computed
+
+
+# ---------------------------------------------------------------------- projection tables
+
+def _projection_arrays(x: np.ndarray, a: dict[str, np.ndarray],
+                       rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The projection tables of the tree ``a`` over x (n, d): the mean and the first
+    ``_N_AXES`` principal axes of a random sample of x, every entry's object projected on
+    them (float32, rounded to nearest) and every node's box of its subtree's projections
+    (float32, rounded outwards)."""
+    n, dim = x.shape
+    m = min(_N_AXES, dim) if n else 0
+    mean = x.mean(axis=0) if n else np.zeros(dim)
+    basis = np.zeros((m, dim))
+    if m:
+        sample = x[np.sort(rng.choice(n, size=min(n, _PCA_SAMPLE), replace=False))] - mean
+        basis = np.linalg.svd(sample, full_matrices=False)[2][:m]
+        basis = np.linalg.qr(basis.T)[0].T  # re-orthonormalized, whatever LAPACK returned
+    proj, lo, hi = _project_tree(x, mean, basis, a["node_first"], a["node_count"],
+                                 a["node_is_leaf"], a["entry_object"], a["entry_child"])
+    lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+    lo32 = np.where(lo32 > lo, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+    hi32 = np.where(hi32 < hi, np.nextafter(hi32, np.float32(np.inf)), hi32)
+    return {"proj_mean": mean.astype(np.float64), "proj_basis": basis.astype(np.float64).ravel(),
+            "entry_proj": proj.astype(np.float32).ravel(),
+            "node_proj_lo": lo32.ravel(), "node_proj_hi": hi32.ravel()}
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_tree(x, mean, basis, node_first, node_count, node_is_leaf, entry_object,
+                  entry_child):
+    """Projections (E, m) of every entry's object, and per node the box (N, m) [lo, hi] of its
+    subtree's projections, all float64 (an empty node gets lo = inf, hi = -inf)."""
+    m, d = basis.shape
+    n_ent, n_nodes = entry_object.shape[0], node_first.shape[0]
+    proj = np.zeros((n_ent, m), np.float64)
+    for e in range(n_ent):
+        o = entry_object[e]
+        for j in range(d):
+            c = x[o, j] - mean[j]
+            for i in range(m):
+                proj[e, i] += basis[i, j] * c
+    lo = np.full((n_nodes, m), np.inf)
+    hi = np.full((n_nodes, m), -np.inf)
+    # Children have larger ids than their parents (breadth-first numbering).
+    for node in range(n_nodes - 1, -1, -1):
+        for e in range(node_first[node], node_first[node] + node_count[node]):
+            for i in range(m):
+                if node_is_leaf[node]:
+                    low = high = proj[e, i]
+                else:
+                    low, high = lo[entry_child[e], i], hi[entry_child[e], i]
+                lo[node, i] = min(lo[node, i], low)
+                hi[node, i] = max(hi[node, i], high)
+    return proj, lo, hi
 
 
 # ---------------------------------------------------------------------- bulk loading

@@ -383,3 +383,62 @@ def test_parent_distances_skip_distance_computations():
                 stack.extend(a["entry_child"][entries][d - a["entry_radius"][entries] <= radius * (1 + TOL)])
         assert_same_range(t.range_query(q, radius), points, q, radius)
     assert t.n_distances < 0.8 * entries_of_visited
+
+
+# ---------------------------------------------------------------------- projection tables
+
+def test_stored_arrays_are_the_core_eight_and_restore_the_same_tree():
+    """The projection tables are derived in memory, never stored: a shard holds the same
+    eight arrays as before, and a loaded tree answers (and counts) like the built one."""
+    points = random_walk(2000, 28, seed=20).astype(np.float32)
+    t = MTree.build(points, capacity=16)
+    assert set(t.to_arrays()) == set(ARRAY_NAMES) and len(ARRAY_NAMES) == 8
+    restored = MTree.from_arrays(points, t.to_arrays())
+    for q in queries(points.astype(np.float64), seed=21):
+        t.reset_counter()
+        restored.reset_counter()
+        for tree_ in (t, restored):
+            tree_.knn_query(q, 15)
+        assert t.n_distances == restored.n_distances
+        assert_same_knn(restored.knn_query(q, 15), points, q, 15)
+        assert_same_range(restored.range_query(q, 0.4), points, q, 0.4)
+
+
+@pytest.mark.parametrize("dtype", (np.float32, np.float64))
+def test_projection_bounds_are_safe_far_from_the_origin(dtype):
+    """Points far from the origin with small spreads (float32 rounding of the stored
+    projections is then largest relative to the distances) and queries on, near and
+    between data points: still exactly the brute-force answers, ties included."""
+    rng = np.random.default_rng(23)
+    base = 300.0 + rng.normal(scale=0.05, size=(3000, 12))
+    base[1000:1100] = base[0]  # exact duplicates: ties at every distance
+    points = base.astype(dtype)
+    t = MTree.build(points, capacity=8)
+    p64 = points.astype(np.float64)
+    for q in np.concatenate([p64[:3], p64[3:6] + 1e-4, (p64[6:9] + p64[9:12]) / 2]):
+        for k in (1, 7, 120):
+            assert_same_knn(t.knn_query(q, k), points, q, k)
+        kth = np.sort(np.linalg.norm(p64 - q, axis=1))[50]
+        assert_same_range(t.range_query(q, kth), points, q, kth)
+        assert_same_knn(t.knn_query(q, 500, max_radius=kth), points, q, 500, kth)
+
+
+def test_projection_tables_prune_most_distances():
+    """On motion-like data the projection boxes leave few distances to compute: kNN computes
+    a small fraction of n, the range query little more than its results."""
+    points = random_walk(20000, 28, seed=24)
+    t = MTree.build(points)
+    rng = np.random.default_rng(25)
+    qs = points[rng.choice(len(points), size=10, replace=False)] + rng.normal(scale=0.02, size=(10, 28))
+    t.reset_counter()
+    for q in qs:
+        assert_same_knn(t.knn_query(q, 10), points, q, 10)
+    assert t.n_distances / len(qs) < 0.02 * len(points)
+    t.reset_counter()
+    hits = 0
+    for q in qs:
+        radius = np.sort(np.linalg.norm(points - q, axis=1))[200]
+        answer = t.range_query(q, radius)
+        assert_same_range(answer, points, q, radius)
+        hits += len(answer[0])
+    assert t.n_distances < 3 * hits
