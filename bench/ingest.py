@@ -4,6 +4,10 @@ Ingest: ``smofinder index`` end to end (parse, kinematics, features,
 segmentation, shard write) with 1 and 2 workers, each in a fresh process;
 MB/s of AMC and frames/s; peak resident memory of the coordinating process
 and of the largest worker (``ru_maxrss`` of the process and its children).
+Then where one worker's time goes: the per-file stages of
+:func:`smofinder.index.process_motion` in one warm process (CPU seconds,
+each stage's best of three passes over the set), and the one-time start of
+a fresh process (importing SMoFinder, the first compiled call).
 Size: frames / landmarks at each δ; shard bytes (with their M-trees) against
 raw AMC bytes and against all-frame float32 features.
 """
@@ -13,6 +17,8 @@ import json
 import subprocess
 import sys
 import tempfile
+
+import smofinder
 
 from .common import DATA, append_results, table
 
@@ -33,6 +39,61 @@ def build(jobs: int, delta: float) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+_START = r"""
+import time
+t0 = time.perf_counter()
+import smofinder
+t1 = time.perf_counter()
+smofinder.segment([[0.0]], [1.0])  # the first call of a compiled kernel starts numba (and loads the cache)
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def stages(repeats: int = 3) -> list[list]:
+    """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process."""
+    import hashlib
+    import importlib
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from smofinder.index import load_skeleton
+    from smofinder.library import SkeletonFinder
+
+    features = importlib.import_module("smofinder.features")
+    segment = importlib.import_module("smofinder.segment").segment
+    find = SkeletonFinder(None, None)
+    files = [(f, load_skeleton(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
+    raw = sum(f.stat().st_size for f, _ in files)
+    best: dict[str, float] = {}
+    for _ in range(repeats):
+        spent = dict.fromkeys(("read file + sha256", "parse AMC (read_amc)", "kinematics + angles28", "segment"), 0.0)
+        for f, sk in files:
+            t0 = time.process_time()
+            data = Path(f).read_bytes()
+            hashlib.sha256(data).hexdigest()
+            t1 = time.process_time()
+            motion = smofinder.read_amc(f, sk, data=data)
+            t2 = time.process_time()
+            feats = features.features(sk, motion)
+            t3 = time.process_time()
+            frames, _ = segment(feats, features.feature_weights(sk), 0.1)
+            feats[frames].astype(np.float32)
+            t4 = time.process_time()
+            for key, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                spent[key] += dt
+        best = {k: min(best.get(k, float("inf")), v) for k, v in spent.items()}
+    rows = [[k, f"{v:.3f}", f"{raw / 1e6 / v:.0f}"] for k, v in best.items()]
+    total = sum(best.values())
+    rows.append(["all per-file stages", f"{total:.3f}", f"{raw / 1e6 / total:.0f}"])
+    out = subprocess.run([sys.executable, "-c", _START], capture_output=True, text=True, check=True)
+    imp, first = (float(x) for x in out.stdout.split())
+    rows += [["start: import smofinder (wall)", f"{imp:.3f}", "—"], ["start: first compiled call (wall)", f"{first:.3f}", "—"]]
+    return rows
+
+
 def run(quick: bool = False) -> None:
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1)  # warm the numba cache and the OS file cache
@@ -42,6 +103,8 @@ def run(quick: bool = False) -> None:
         rows.append([jobs, f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}", f"{r['frames'] / r['seconds']:,.0f}",
                      f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}"])
     ingest = table(["workers", "seconds", "MB/s of AMC", "frames/s", "peak RSS MB (main)", "peak RSS MB (largest worker)"], rows)
+    ingest += "\n\nPer-file stages in one warm process, and the start of a fresh one:\n\n" + \
+        table(["stage", "seconds", "MB/s of AMC"], stages(1 if quick else 3))
     sizes = []
     for delta in ((0.1,) if quick else (0.05, 0.1, 0.2)):
         r = build(2, delta)

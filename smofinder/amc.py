@@ -7,10 +7,10 @@ ASF ``dof`` line (the root: its ``order`` line).
 
 :func:`read_amc` has two paths that give the same result:
 
-* a fast, vectorized path for the usual file whose frames all list the same
-  bones in the same order: the bytes are tokenized with numpy, the layout of
-  every frame and every bone name are checked against the first frame's, and
-  all numbers are parsed by one compiled loop (:func:`smofinder.textfile.parse_numbers`);
+* a fast path for the usual file whose frames all list the same bones in the
+  same order: one compiled pass over the bytes checks every frame's layout
+  and bone names against the first frame's and parses the numbers straight
+  into one table (:func:`smofinder.textfile.scan_number`, exact as ``float()``);
 * a line-by-line path for everything else (bones in a different order from
   frame to frame) and for finding the exact file line of any problem.
 
@@ -22,11 +22,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from .asf import Skeleton
 from .errors import FormatError
-from .textfile import is_float, parse_numbers, read_text_bytes
+from .textfile import _POW10, TOKEN_HARD, TOKEN_OK, is_float, read_text_bytes, scan_number
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -68,17 +69,18 @@ def _channels(skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
     return chans
 
 
-def read_amc(path: str | Path, skeleton: Skeleton, fps: float = 120.0) -> Motion:
-    """Read an AMC file of ``skeleton`` into a :class:`Motion`."""
+def read_amc(path: str | Path, skeleton: Skeleton, fps: float = 120.0, data: bytes | None = None) -> Motion:
+    """Read an AMC file of ``skeleton`` into a :class:`Motion` (``data``: the
+    file's bytes, if the caller has read them already)."""
     path = str(path)
-    data = read_text_bytes(path, "AMC")
+    data = read_text_bytes(path, "AMC", data)
     chans = _channels(skeleton)
     m = _FRAME_LINE.search(data)
     unit = None
     if m is not None:
         header = data[: m.start()]
         unit = _header_unit(header.decode("latin-1").splitlines(), path)
-        values = _read_fast(data[m.start():], chans)
+        values = _read_fast(data, m, chans)
         if values is not None:
             first, values = values
             return Motion(path, values, unit or skeleton.angle_unit, first, fps)
@@ -103,56 +105,123 @@ def _header_unit(lines: list[str], path: str, offset: int = 0) -> str | None:
     return unit
 
 
-def _read_fast(body: bytes, chans: dict[str, tuple[str, ...]]) -> tuple[int, dict[str, np.ndarray]] | None:
-    """Parse frames that all repeat the first frame's layout, or return None."""
-    layout = _first_frame_layout(body, chans)
+def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ...]]) -> tuple[int, dict[str, np.ndarray]] | None:
+    """Parse the frames from ``first_line`` (the first frame-number line) on
+    if they all repeat the first frame's layout, or return None.
+
+    One compiled pass over the bytes (:func:`_frames_kernel`) checks every
+    token against the first frame's layout and parses the numbers straight
+    into a ``(frames, values)`` table; tokens outside the parser's exact
+    range are then parsed by ``float()``."""
+    at = first_line.start()
+    layout = _first_frame_layout(data[at:at + 65536], chans)
     if layout is None:
         return None
-    c = np.frombuffer(body, dtype=np.uint8)
-    ws = c <= 32
-    starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
-    ends = np.flatnonzero(~ws & np.concatenate((ws[1:], [True]))) + 1
-    lower = c[starts] | 0x20  # ASCII letters to lower case
-    is_name = ((lower >= ord("a")) & (lower <= ord("z"))) | (c[starts] == ord("_"))
-
-    pattern = [False]
-    for _, k in layout:
-        pattern += [True] + [False] * k
-    per_frame = len(pattern)
-    if len(starts) % per_frame:
-        return None
-    n = len(starts) // per_frame
-    if not np.array_equal(is_name.reshape(n, per_frame), np.broadcast_to(pattern, (n, per_frame))):
-        return None
-
-    # The names: same lengths and same bytes as the first frame's, in every frame.
+    c = np.frombuffer(data, dtype=np.uint8)[at:]  # no copy of the bytes
+    first_frame = int(first_line.group())
     names = [name.encode() for name, _ in layout]
-    lengths = np.array([len(b) for b in names])
-    name_starts = starts[is_name].reshape(n, len(names))
-    name_ends = ends[is_name].reshape(n, len(names))
-    if not np.array_equal(name_ends - name_starts, np.broadcast_to(lengths, name_starts.shape)):
+    name_len = np.array([len(b) for b in names], dtype=np.int64)
+    name_start = np.concatenate(([0], np.cumsum(name_len)[:-1])).astype(np.int64)
+    counts = np.array([k for _, k in layout], dtype=np.int64)
+    name_bytes = np.frombuffer(b"".join(names), dtype=np.uint8)
+    n_values = int(counts.sum())
+    # The fewest bytes a frame can take: its number, then every name and value
+    # with one separator each.
+    min_frame = 2 + int(name_len.sum()) + len(names) + 2 * n_values
+    table = np.empty((len(c) // min_frame + 1, n_values))
+    hard_start = np.empty(64, dtype=np.int64)
+    while True:
+        hard_end, hard_index = np.empty_like(hard_start), np.empty_like(hard_start)
+        status, n, n_hard = _frames_kernel(c, name_bytes, name_start, name_len, counts, float(first_frame),
+                                           table, hard_start, hard_end, hard_index, _POW10)
+        if status != _HARD_FULL:
+            break
+        hard_start = np.empty(len(c) // 2 + 1, dtype=np.int64)  # room for every token
+    if status != _OK:
         return None
-    column = np.repeat(np.arange(len(names)), lengths)
-    offset = np.concatenate([np.arange(k) for k in lengths])
-    expected = np.frombuffer(b"".join(names), dtype=np.uint8)
-    if not np.array_equal(c[name_starts[:, column] + offset], np.broadcast_to(expected, (n, len(expected)))):
-        return None
-
-    # Parse every number at once.
-    numbers = np.empty(int((~is_name).sum()))
-    if parse_numbers(c, starts[~is_name], ends[~is_name], numbers) >= 0 or not np.all(np.isfinite(numbers)):
-        return None
-    n_values = 1 + sum(k for _, k in layout)
-    table = numbers.reshape(n, n_values)
-    frames = table[:, 0]
-    first_frame = int(frames[0]) if frames[0] == int(frames[0]) else None
-    if first_frame is None or not np.array_equal(frames, first_frame + np.arange(n)):
-        return None
-    values, col = {}, 1
+    if n_hard:
+        flat = table.reshape(-1)
+        for k in range(n_hard):
+            flat[hard_index[k]] = float(data[at + hard_start[k]:at + hard_end[k]])
+        finite = np.all(np.isfinite(flat[hard_index[:n_hard]]))
+        del flat  # no view of the table may outlive its resize below
+        if not finite:
+            return None
+    table.resize((n, n_values), refcheck=False)  # give back the rows not needed (in place: no copy)
+    # Column blocks of one table (views, not copies): forward kinematics reads the table itself.
+    values, col = {}, 0
     for name, k in layout:
-        values[name] = table[:, col:col + k].copy()
+        values[name] = table[:, col:col + k]
         col += k
     return first_frame, values
+
+
+_OK, _MISMATCH, _HARD_FULL = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _skip_space(buf, pos):
+    n = buf.shape[0]
+    while pos < n and buf[pos] <= 32:
+        pos += 1
+    return pos
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _is_name(byte):
+    """Whether a token starting with ``byte`` is a name (an ASCII letter or ``_``) rather than a number."""
+    lower = byte | 0x20
+    return (97 <= lower <= 122) or byte == 95
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
+def _frames_kernel(buf, name_bytes, name_start, name_len, counts, first_frame, table,
+                   hard_start, hard_end, hard_index, pow10):
+    """Whitespace-separated tokens of ``buf``, frame after frame: the frame's
+    number (``first_frame`` + frame index), then per bone of the layout its
+    name and ``counts`` numbers, into row ``frame`` of ``table``.  Numbers
+    beyond the exact parser go to ``hard_*`` (start, end, flat index into
+    ``table``).  Returns ``(status, n_frames, n_hard)``: ``_MISMATCH`` for
+    any token that does not fit, ``_HARD_FULL`` if ``hard_*`` ran out of room."""
+    n = buf.shape[0]
+    n_values = table.shape[1]
+    frame, n_hard, pos = 0, 0, 0
+    while True:
+        pos = _skip_space(buf, pos)
+        if pos == n:
+            return _OK, frame, n_hard
+        if frame == table.shape[0] or _is_name(buf[pos]):
+            return _MISMATCH, frame, n_hard
+        status, value, pos = scan_number(buf, pos, pow10)
+        if status != TOKEN_OK or value != first_frame + frame:
+            return _MISMATCH, frame, n_hard
+        col = 0
+        for b in range(counts.shape[0]):
+            pos = _skip_space(buf, pos)
+            length, at = name_len[b], name_start[b]
+            if pos + length > n or (pos + length < n and buf[pos + length] > 32):
+                return _MISMATCH, frame, n_hard
+            for k in range(length):
+                if buf[pos + k] != name_bytes[at + k]:
+                    return _MISMATCH, frame, n_hard
+            pos += length
+            for _ in range(counts[b]):
+                pos = _skip_space(buf, pos)
+                if pos == n or _is_name(buf[pos]):
+                    return _MISMATCH, frame, n_hard
+                start = pos
+                status, value, pos = scan_number(buf, pos, pow10)
+                if status == TOKEN_OK:
+                    table[frame, col] = value
+                elif status == TOKEN_HARD:
+                    if n_hard == hard_start.shape[0]:
+                        return _HARD_FULL, frame, n_hard
+                    hard_start[n_hard], hard_end[n_hard], hard_index[n_hard] = start, pos, frame * n_values + col
+                    n_hard += 1
+                else:
+                    return _MISMATCH, frame, n_hard
+                col += 1
+        frame += 1
 
 
 def _first_frame_layout(body: bytes, chans: dict[str, tuple[str, ...]]) -> list[tuple[str, int]] | None:

@@ -32,7 +32,7 @@ from .amc import Motion
 from .asf import Skeleton
 from .bvh import BVHMotion, BVHSkeleton
 from .errors import SkeletonMismatch
-from .kinematics import forward
+from .kinematics import forward, plane_angles, unit_directions
 from .mapping import CMU, canonical_pose
 
 FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
@@ -57,8 +57,12 @@ def features(skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion, kind:
         description, directions, points, sign = canonical_pose(skeleton, motion)
         return pose_features(description, directions, points, kind, normal_sign=sign)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
+    if kind == "angles28":
+        angles, degenerate = plane_angles(skeleton, motion)
+        _warn_degenerate(skeleton, degenerate)
+        return angles
     g, p = forward(skeleton, motion)
-    return pose_features(skeleton, bone_directions(skeleton, g) if kind == "angles28" else None, p, kind)
+    return pose_features(skeleton, None, p, kind)
 
 
 def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.ndarray,
@@ -82,14 +86,14 @@ def bone_directions(skeleton: Skeleton, g: np.ndarray) -> np.ndarray:
     ``(n_frames, n_bones, 3)``, from the rotations ``g`` of
     :func:`~smofinder.kinematics.forward`; zero for a bone of zero length or
     direction (with a warning naming the feature bones among them)."""
-    direction = np.array([b.direction for b in skeleton.bones], dtype=np.float64).reshape(-1, 3)
-    norm = np.linalg.norm(direction, axis=1)
-    degenerate = (norm == 0) | (np.array([b.length for b in skeleton.bones]) == 0)
-    bad = [b.name for b, d in zip(skeleton.bones, degenerate) if d and b.name in skeleton.feature_bones]
+    unit, degenerate = unit_directions(skeleton)
+    _warn_degenerate(skeleton, [b.name for b, d in zip(skeleton.bones, degenerate) if d and b.name in skeleton.feature_bones])
+    return np.einsum("nbij,bj->nbi", g[:, 1:], unit)
+
+
+def _warn_degenerate(skeleton: Skeleton, bad) -> None:
     if bad:
         warnings.warn(f"{skeleton.path}: bone(s) {', '.join(bad)} have zero length or direction; their angle is set to π/2")
-    unit = np.where(degenerate[:, None], 0.0, direction / np.where(norm == 0, 1.0, norm)[:, None])
-    return np.einsum("nbij,bj->nbi", g[:, 1:], unit)
 
 
 def _angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float) -> np.ndarray:

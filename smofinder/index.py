@@ -52,15 +52,16 @@ def load_skeleton(path: str | Path) -> Skeleton | BVHSkeleton:
 
 
 def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFAULT_FPS,
-                bvh: BVHOptions | None = None) -> tuple[Skeleton | BVHSkeleton, Motion | BVHMotion]:
+                bvh: BVHOptions | None = None, data: bytes | None = None) -> tuple[Skeleton | BVHSkeleton, Motion | BVHMotion]:
     """Skeleton and motion of an AMC file (``skeleton``: its ASF file; read at
-    ``fps``) or of a BVH file (read with ``bvh``, default :class:`BVHOptions`)."""
+    ``fps``; ``data``: its bytes, if read already) or of a BVH file (read with
+    ``bvh``, default :class:`BVHOptions`)."""
     if motion_format(path) == "bvh":
         return read_bvh(path, **asdict(bvh or BVHOptions()))
     if skeleton is None:
         raise FormatError(path, None, "missing skeleton")
     sk = load_skeleton(skeleton)
-    return sk, read_amc(path, sk, fps=fps)
+    return sk, read_amc(path, sk, fps=fps, data=data)
 
 
 def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> float:
@@ -94,7 +95,7 @@ def process_motion(amc: str, asf: str, feature: str, delta: float, fps: float,
     ``amc`` is an AMC file with its skeleton ``asf`` read at ``fps``, or a BVH
     file (``asf`` the same file) read with ``bvh``."""
     data = Path(amc).read_bytes()
-    skeleton, motion = read_motion(amc, asf, fps, bvh)
+    skeleton, motion = read_motion(amc, asf, fps, bvh, data=data)
     spec = feature_spec(skeleton, feature, delta)
     feats = features(skeleton, motion, feature)
     frames, spans = segment(feats, spec.weights, delta)

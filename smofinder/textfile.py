@@ -10,13 +10,15 @@ import numpy as np
 from .errors import FormatError
 
 
-def read_text_bytes(path: str, kind: str) -> bytes:
-    """The bytes of a motion text file; :class:`FormatError` if it cannot be
-    read, is empty, or holds NUL bytes (a binary file)."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        raise FormatError(path, None, f"cannot read motion: {e.strerror or e}") from None
+def read_text_bytes(path: str, kind: str, data: bytes | None = None) -> bytes:
+    """The bytes of a motion text file (``data``: its bytes, read already);
+    :class:`FormatError` if it cannot be read, is empty, or holds NUL bytes
+    (a binary file)."""
+    if data is None:
+        try:
+            data = Path(path).read_bytes()
+        except OSError as e:
+            raise FormatError(path, None, f"cannot read motion: {e.strerror or e}") from None
     if not data.strip():
         raise FormatError(path, None, "empty file")
     if b"\0" in data[:4096]:
@@ -37,14 +39,12 @@ _POW10 = np.array([10.0 ** k for k in range(23)])
 
 
 def parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np.ndarray) -> int:
-    """Parse the decimal numbers ``buf[starts[i]:ends[i]]`` (bytes) into ``out``.
+    """Parse the decimal numbers ``buf[starts[i]:ends[i]]`` (bytes; each a
+    whole white-space-separated token: the bytes around it are ≤ 32) into ``out``.
 
     Takes ``[+-]digits[.digits][(e|E)[+-]digits]``.  Returns -1, or the
     index of the first token that is not such a number.  Every value equals
-    what ``float()`` gives: with up to 15 significant digits and a decimal
-    exponent within ±22 it is one exact integer times or divided by an exact
-    power of ten (one correctly rounded IEEE operation); the rare other
-    tokens are handed to ``float()``."""
+    what ``float()`` gives (see :func:`scan_number`)."""
     hard = np.empty(len(starts), dtype=np.int64)
     bad, n_hard = _parse_kernel(buf, starts, ends, out, hard, _POW10)
     for i in hard[:n_hard]:
@@ -52,57 +52,91 @@ def parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np
     return bad
 
 
-@numba.njit(cache=True, nogil=True)
+#: :func:`scan_number` results: a parsed value, a token to hand to ``float()``, not a number.
+TOKEN_OK, TOKEN_HARD, TOKEN_BAD = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
 def _parse_kernel(buf, starts, ends, out, hard, pow10):
     n_hard = 0
     for i in range(starts.shape[0]):
-        pos, end = starts[i], ends[i]
-        negative = buf[pos] == 45  # '-'
-        if buf[pos] == 45 or buf[pos] == 43:  # '-' or '+'
-            pos += 1
-        mantissa, digits, exp10, seen = 0, 0, 0, False
-        while pos < end and 48 <= buf[pos] <= 57:
-            if digits < 18:
-                mantissa = mantissa * 10 + (buf[pos] - 48)
-                digits += mantissa > 0
-            else:
-                exp10 += 1
-            seen = True
-            pos += 1
-        if pos < end and buf[pos] == 46:  # '.'
-            pos += 1
-            while pos < end and 48 <= buf[pos] <= 57:
-                if digits < 18:
-                    mantissa = mantissa * 10 + (buf[pos] - 48)
-                    digits += mantissa > 0
-                    exp10 -= 1
-                seen = True
-                pos += 1
-        if not seen:
+        status, value, end = scan_number(buf, starts[i], pow10)
+        if status == TOKEN_BAD or end != ends[i]:
             return i, n_hard
-        if pos < end and (buf[pos] == 101 or buf[pos] == 69):  # 'e' or 'E'
-            pos += 1
-            sign = 1
-            if pos < end and (buf[pos] == 45 or buf[pos] == 43):
-                sign = -1 if buf[pos] == 45 else 1
-                pos += 1
-            if pos == end:
-                return i, n_hard
-            e = 0
-            while pos < end and 48 <= buf[pos] <= 57:
-                e = min(e * 10 + (buf[pos] - 48), 100000)
-                pos += 1
-            exp10 += sign * e
-        if pos != end:
-            return i, n_hard
-        if digits > 15 or exp10 > 22 or exp10 < -22:
+        if status == TOKEN_HARD:
             hard[n_hard] = i
             n_hard += 1
             continue
-        value = float(mantissa)
-        if exp10 > 0:
-            value *= pow10[exp10]
-        elif exp10 < 0:
-            value /= pow10[-exp10]
-        out[i] = -value if negative else value
+        out[i] = value
     return -1, n_hard
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def scan_number(buf, pos, pow10):
+    """``(status, value, end)`` of the token that starts at ``buf[pos]`` (not
+    white space) and ends at ``end``, the next byte ≤ 32 or the end of ``buf``
+    (compiled code only).
+
+    ``status`` is :data:`TOKEN_OK` if the token is ``[+-]digits[.digits]
+    [(e|E)[+-]digits]`` with up to 15 significant digits and a decimal
+    exponent within ±22: then it is one exact integer times or divided by an
+    exact power of ten, one correctly rounded IEEE operation, so ``value``
+    is what ``float()`` gives.  :data:`TOKEN_HARD`: a valid number outside
+    that range (ask ``float()``); :data:`TOKEN_BAD`: not a number."""
+    n = buf.shape[0]
+    negative = buf[pos] == 45  # '-'
+    if buf[pos] == 45 or buf[pos] == 43:  # '-' or '+'
+        pos += 1
+    mantissa, digits, exp10, seen = 0, 0, 0, False
+    while pos < n:
+        d = np.int64(buf[pos]) - 48
+        if d < 0 or d > 9:
+            break
+        if digits < 18:
+            mantissa = mantissa * 10 + d
+            digits += mantissa > 0
+        else:
+            exp10 += 1
+        seen = True
+        pos += 1
+    if pos < n and buf[pos] == 46:  # '.'
+        pos += 1
+        while pos < n:
+            d = np.int64(buf[pos]) - 48
+            if d < 0 or d > 9:
+                break
+            if digits < 18:
+                mantissa = mantissa * 10 + d
+                digits += mantissa > 0
+                exp10 -= 1
+            seen = True
+            pos += 1
+    if pos < n and (buf[pos] == 101 or buf[pos] == 69) and seen:  # 'e' or 'E'
+        pos += 1
+        sign = 1
+        if pos < n and (buf[pos] == 45 or buf[pos] == 43):
+            sign = -1 if buf[pos] == 45 else 1
+            pos += 1
+        e, e_digits = 0, 0
+        while pos < n:
+            d = np.int64(buf[pos]) - 48
+            if d < 0 or d > 9:
+                break
+            e = min(e * 10 + d, 100000)
+            e_digits += 1
+            pos += 1
+        if e_digits == 0:
+            seen = False
+        exp10 += sign * e
+    if not seen or (pos < n and buf[pos] > 32):
+        while pos < n and buf[pos] > 32:
+            pos += 1
+        return TOKEN_BAD, 0.0, pos
+    if digits > 15 or exp10 > 22 or exp10 < -22:
+        return TOKEN_HARD, 0.0, pos
+    value = float(mantissa)
+    if exp10 > 0:
+        value *= pow10[exp10]
+    elif exp10 < 0:
+        value /= pow10[-exp10]
+    return TOKEN_OK, -value if negative else value, pos
