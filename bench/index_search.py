@@ -9,10 +9,13 @@ spread) and a per-copy style offset (a quarter of each dimension's spread
 times a standard normal), so that a query's neighbours are not all
 near-copies of one landmark.
 
-kNN (k = 10) and the range query of the query path (radius ε + δ = 0.3):
-M-tree (exact, distance computations counted), a brute-force numpy float32
-scan, scipy's cKDTree, FAISS ``IndexFlatL2`` (exact) and hnswlib (approximate,
-its recall against the exact kNN stated).
+kNN (k = 10), the range query of the query path (radius ε + δ = 0.5) and
+the query path's own search (the ``n_candidates`` = 600 nearest within ε +
+δ): M-tree (exact, distance computations counted), a brute-force numpy
+float32 scan, scipy's cKDTree, FAISS ``IndexFlatL2`` (exact) and hnswlib
+(approximate, its recall against the exact kNN stated).  At 2.5M landmarks
+the range query (which returns about 40 % of the points) is timed on 10
+queries, the rest on 50.
 """
 from __future__ import annotations
 
@@ -23,9 +26,13 @@ import numpy as np
 import smofinder
 from smofinder.mtree import MTree
 
+from smofinder.index import DEFAULT_DELTA
+from smofinder.query import DEFAULTS
+
 from .common import DATA, append_results, table
 
-RADIUS = 0.3
+RADIUS = DEFAULTS.epsilon + DEFAULT_DELTA  # the query path's
+NEAREST = DEFAULTS.n_candidates
 
 
 def landmarks() -> tuple[list[np.ndarray], np.ndarray]:
@@ -105,32 +112,52 @@ def run(quick: bool = False) -> None:
             d = ((x - q.astype(np.float32)) ** 2).sum(1)
             return np.flatnonzero(d <= RADIUS ** 2)
 
+        def brute_nearest(q):
+            d = ((x - q.astype(np.float32)) ** 2).sum(1)
+            near = np.argpartition(d, NEAREST)[:NEAREST]
+            return near[d[near] <= RADIUS ** 2]
+
+        def faiss_nearest(q):
+            d, i = flat.search(q[None], NEAREST)
+            return i[0][d[0] <= RADIUS ** 2]
+
+        few = queries[:10] if size > 1e6 else queries  # range queries return ~40 % of the points
+
         tree.reset_counter()
         t_knn = _per_query(lambda q: tree.knn_query(q, 10), queries)
         knn_dist = tree.n_distances / len(queries)
         tree.reset_counter()
         hits = []
-        t_range = _per_query(lambda q: hits.append(len(tree.range_query(q, RADIUS)[0])), queries)
-        range_dist = tree.n_distances / len(queries)
+        t_range = _per_query(lambda q: hits.append(len(tree.range_query(q, RADIUS)[0])), few)
+        range_dist = tree.n_distances / len(few)
+        tree.reset_counter()
+        t_near = _per_query(lambda q: tree.knn_query(q, NEAREST, max_radius=RADIUS), queries)
+        near_dist = tree.n_distances / len(queries)
         truth = [set(tree.knn_query(q, 10)[0].tolist()) for q in queries]
         labels, _ = hnsw.knn_query(queries.astype(np.float32), k=10)
         recall = np.mean([len(truth[i] & set(labels[i].tolist())) / 10 for i in range(len(queries))])
         q32 = queries.astype(np.float32)
         rows += [
             [f"{size:,}", "M-tree", f"{t_knn:.3f}", f"{knn_dist:,.0f} ({knn_dist / size:.2%})", f"{t_range:.3f}",
-             f"{range_dist:,.0f} ({range_dist / max(1, np.mean(hits)):.1f}x results)", f"{build['M-tree']:.1f}", "1 (exact)"],
+             f"{range_dist:,.0f} ({range_dist / max(1, np.mean(hits)):.2f}x results)", f"{t_near:.3f}",
+             f"{near_dist:,.0f} ({near_dist / size:.2%})", f"{build['M-tree']:.1f}", "1 (exact)"],
             [f"{size:,}", "numpy float32 scan", f"{_per_query(brute_knn, queries):.3f}", f"{size:,}",
-             f"{_per_query(brute_range, queries):.3f}", f"{size:,}", "-", "1 (exact)"],
+             f"{_per_query(brute_range, few):.3f}", f"{size:,}", f"{_per_query(brute_nearest, queries):.3f}",
+             f"{size:,}", "-", "1 (exact)"],
             [f"{size:,}", "scipy cKDTree", f"{_per_query(lambda q: kd.query(q, 10), queries):.3f}", "-",
-             f"{_per_query(lambda q: kd.query_ball_point(q, RADIUS), queries):.3f}", "-", f"{build['cKDTree']:.1f}", "1 (exact)"],
+             f"{_per_query(lambda q: kd.query_ball_point(q, RADIUS), few):.3f}", "-",
+             f"{_per_query(lambda q: kd.query(q, NEAREST, distance_upper_bound=RADIUS), queries):.3f}", "-",
+             f"{build['cKDTree']:.1f}", "1 (exact)"],
             [f"{size:,}", "FAISS IndexFlatL2", f"{_per_query(lambda q: flat.search(q[None], 10), q32):.3f}", f"{size:,}",
-             f"{_per_query(lambda q: flat.range_search(q[None], RADIUS ** 2), q32):.3f}", f"{size:,}", "-", "1 (exact)"],
+             f"{_per_query(lambda q: flat.range_search(q[None], RADIUS ** 2), few.astype(np.float32)):.3f}", f"{size:,}",
+             f"{_per_query(faiss_nearest, q32):.3f}", f"{size:,}", "-", "1 (exact)"],
             [f"{size:,}", "hnswlib (M 16, ef 64)", f"{_per_query(lambda q: hnsw.knn_query(q, k=10), q32):.3f}", "-",
-             "-", "-", f"{build['hnswlib']:.1f}", f"{recall:.3f}"],
+             "-", "-", "-", "-", f"{build['hnswlib']:.1f}", f"{recall:.3f}"],
         ]
-        rows.append([f"{size:,}", f"(range results per query: {np.mean(hits):.1f})", "", "", "", "", "", ""])
+        rows.append([f"{size:,}", f"(range results per query: {np.mean(hits):,.0f})", "", "", "", "", "", "", "", ""])
     body = (__doc__.split("\n\n", 1)[1].strip() + "\n\n" +
-            table(["landmarks", "index", "kNN ms", "kNN distances", "range ms", "range distances", "build s", "kNN recall"], rows))
+            table(["landmarks", "index", "kNN ms", "kNN distances", "range ms", "range distances",
+                   f"{NEAREST}-NN ≤ r ms", f"{NEAREST}-NN ≤ r distances", "build s", "kNN recall"], rows))
     append_results("Index search: M-tree against the alternatives", body, quick)
 
 

@@ -23,6 +23,7 @@ from .lock import LockBusy
 from .features import FEATURE_KINDS
 from .manifest import ManifestError
 from .library import SkeletonFinder, motion_format
+from .dtw import DTW_KINDS
 from .query import DEFAULTS, Match
 from .render import ALIGNMENTS, RenderError, clip_of, render, render_matches
 from .shard import ShardError
@@ -295,9 +296,10 @@ def _query_options(fn):
                      help=MAPPING_HELP + "  [default: as indexed]"),
         click.option("-k", type=click.IntRange(min=1), default=DEFAULTS.k, show_default=True, help="Number of passages to return."),
         click.option("--epsilon", type=click.FloatRange(min=0), default=DEFAULTS.epsilon, show_default=True,
-                     help="How far (beyond δ) a landmark may be from the clip's first/last landmark to start/end a candidate."),
-        click.option("--dtw", type=click.Choice(["exact", "fastdtw"]), default=DEFAULTS.dtw, show_default=True,
-                     help="Scoring: exact banded DTW or FastDTW."),
+                     help="How far (beyond δ) a landmark may be from the clip's first/last landmark to anchor a passage."),
+        click.option("--dtw", type=click.Choice(DTW_KINDS), default=DEFAULTS.dtw, show_default=True,
+                     help="Scoring: exact DTW with an open far end (finds each passage's best length), or "
+                          "passages of the clip's length by Sakoe-Chiba banded DTW or FastDTW."),
         click.option("--json", "as_json", is_flag=True, help="Print the matches as a JSON list."),
         click.option("--render", "render_out", type=click.Path(dir_okay=False, path_type=Path),
                      help="Also draw the clip beside its top results: .gif or .mp4 (played in step) or .png (contact sheet)."),

@@ -23,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-DTW_KINDS = ("exact", "fastdtw")
+DTW_KINDS = ("exact", "banded", "fastdtw")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -35,15 +35,18 @@ def _band_radius(n: int, m: int, band: float) -> float:
     return max(band * max(n, m), slope / 2.0 + 0.5, 1.0)
 
 
-@numba.njit(cache=True, nogil=True)
-def _distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """L2 distances of every row of ``a`` to every ``b[rows]``: ``(n, len(rows))``."""
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """L2 distances of every row of ``a`` to every ``b[rows]``: ``(n, len(rows))``
+    (each ``b`` row is read once; the sums are vectorized, so they may differ
+    from a left-to-right sum in the last bit)."""
     out = np.empty((a.shape[0], rows.shape[0]))
-    for i in range(a.shape[0]):
-        for j in range(rows.shape[0]):
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        for i in range(a.shape[0]):
             s = 0.0
             for k in range(a.shape[1]):
-                diff = a[i, k] - b[rows[j], k]
+                diff = a[i, k] - b[r, k]
                 s += diff * diff
             out[i, j] = math.sqrt(s)
     return out
@@ -89,12 +92,12 @@ def dtw_exact(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> float:
     a = np.ascontiguousarray(a, dtype=np.float64)
     b = np.ascontiguousarray(b, dtype=np.float64)
     cols = np.arange(len(b))
-    return float(_dtw_table(_distances(a, b, cols), cols, float(band)))
+    return float(_dtw_table(frame_distances(a, b, cols), cols, float(band)))
 
 
 @numba.njit(cache=True, nogil=True)
 def _dtw_batch(a, frames, unique, cols, offsets, band, out):
-    dist = _distances(a, frames, unique)
+    dist = frame_distances(a, frames, unique)
     for c in range(offsets.shape[0] - 1):
         out[c] = _dtw_table(dist, cols[offsets[c]:offsets[c + 1]], band)
 
@@ -110,6 +113,122 @@ def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.n
     _dtw_batch(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(frames), unique,
                cols.astype(np.int64).reshape(-1), np.ascontiguousarray(offsets, dtype=np.int64), float(band), out)
     return out
+
+
+BLOCK = 16  # table columns per block of DistanceTable.block_min
+
+
+@numba.njit(cache=True, nogil=True)
+def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
+    """Anchored DTW of a query (the rows of ``dist``) against a passage whose
+    frame distances are ``dist[i, cols[j]]``, starting at the passage's first
+    frame and ending at any ``j ≥ min_len − 1``: the best ``cost / (n + j + 1)``
+    and that ``j`` (``(inf, -1)`` if none, or if it cannot be below ``limit``).
+
+    Early abandoning: a path's cost splits into one term per row and one per
+    column (the step entering it: a diagonal step's weight 2 is 1 for its row
+    and 1 for its column), so once rows ``0 … r − 1`` are done no end ``j``
+    can cost less than ``(min_{j' ≤ j} (cum[j'] + G(j', j)) + row_floor[r]) /
+    (n + j + 1)``, where ``row_floor[r]`` bounds from below what rows ``r …
+    n − 1`` add and ``G(j', j)`` is the sum of ``col_floor`` (each column's
+    smallest distance) over columns ``j' + 1 … j``; before row 0 the bound is
+    ``(row_floor[0] + G(−1, j)) / (n + j + 1)``.  ``prev``/``cur``: scratch
+    rows of at least the passage's length."""
+    n, w = dist.shape[0], cols.shape[0]
+    if w < min_len or n == 0:
+        return np.inf, -1
+    for r in range(n + 1):
+        if limit < np.inf and (r % 4 == 0 or r == n):  # can any end still beat the limit?
+            best, hopeless = 0.0 if r == 0 else np.inf, True
+            for j in range(w):
+                best += col_floor[cols[j]]
+                if r > 0 and prev[j] < best:
+                    best = prev[j]
+                if j >= min_len - 1 and best + row_floor[r] < limit * (n + j + 1):
+                    hopeless = False
+                    break
+            if hopeless:
+                return np.inf, -1
+        if r == n:
+            break
+        if r == 0:
+            cur[0] = 2.0 * dist[0, cols[0]]
+            for j in range(1, w):
+                cur[j] = cur[j - 1] + dist[0, cols[j]]
+        else:
+            cur[0] = prev[0] + dist[r, cols[0]]
+            for j in range(1, w):
+                d = dist[r, cols[j]]
+                best = prev[j] + d
+                if cur[j - 1] + d < best:
+                    best = cur[j - 1] + d
+                if prev[j - 1] + 2.0 * d < best:
+                    best = prev[j - 1] + 2.0 * d
+                cur[j] = best
+        prev, cur = cur, prev
+    cost, end = np.inf, -1
+    for j in range(min_len - 1, w):
+        value = prev[j] / (n + j + 1)
+        if value < cost:
+            cost, end = value, j
+    if cost >= limit:
+        return np.inf, -1
+    return cost, end
+
+
+@numba.njit(cache=True, nogil=True)
+def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, cost, end):
+    n = dist.shape[0]
+    longest = 0
+    for c in range(offsets.shape[0] - 1):
+        longest = max(longest, offsets[c + 1] - offsets[c])
+    prev, cur, floor = np.empty(longest), np.empty(longest), np.zeros(n + 1)
+    for c in range(offsets.shape[0] - 1):
+        passage = cols[offsets[c]:offsets[c + 1]]
+        if limit < np.inf and passage.shape[0] > 0:
+            # each row's smallest distance over the blocks of columns the passage spans
+            lo, hi = passage.min() // BLOCK, passage.max() // BLOCK
+            for r in range(n - 1, -1, -1):
+                m = np.inf
+                for b in range(lo, hi + 1):
+                    m = min(m, block_min[r, b])
+                floor[r] = floor[r + 1] + m
+        cost[c], end[c] = _open_end(dist, passage, min_len[c], floor, col_floor, limit, prev, cur)
+
+
+class DistanceTable:
+    """Distances of a query's frames to a set of frames, ``dist`` ``(n, U)``,
+    with what early abandoning needs: ``col_floor``, each column's smallest
+    distance ``(U,)``, and ``block_min``, each row's smallest distance in each
+    block of :data:`BLOCK` columns ``(n, ⌈U / BLOCK⌉)``."""
+
+    def __init__(self, dist: np.ndarray):
+        self.dist = np.ascontiguousarray(dist, dtype=np.float64)
+        n, u = self.dist.shape
+        self.col_floor = self.dist.min(axis=0) if n else np.zeros(u)
+        self.block_min = (np.minimum.reduceat(self.dist, np.arange(0, u, BLOCK), axis=1) if n and u
+                          else np.zeros((n, 0)))
+
+    def open_end(self, cols: np.ndarray, offsets: np.ndarray, min_len: int | np.ndarray,
+                 limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Open-end DTW of passages whose frame ``j`` is column ``cols[offsets[c] + j]``
+        of the table, each anchored at its first frame and ending anywhere from
+        its ``min_len``-th frame on (``min_len``: one, or one per passage):
+        ``(cost, end)``, both ``(len(offsets) − 1,)``, ``end`` the index of the
+        passage's last matched frame.  Passages that cannot cost less than
+        ``limit`` are abandoned early (cost ``inf``, end −1); this changes no
+        cost below ``limit``.  No band: the passage's length bounds the warping."""
+        cost = np.empty(len(offsets) - 1)
+        end = np.empty(len(offsets) - 1, dtype=np.int64)
+        min_len = np.ascontiguousarray(np.broadcast_to(np.asarray(min_len, dtype=np.int64), cost.shape))
+        _open_end_batch(self.dist, self.block_min, np.ascontiguousarray(cols, dtype=np.int64),
+                        np.ascontiguousarray(offsets, dtype=np.int64), min_len, self.col_floor,
+                        float(limit), cost, end)
+        return cost, end
+
+    def fixed(self, cols: np.ndarray, offsets: np.ndarray, limit: float = np.inf) -> np.ndarray:
+        """Costs of DTW with both ends fixed (the whole passage), as :meth:`open_end`."""
+        return self.open_end(cols, offsets, np.diff(offsets), limit)[0]
 
 
 def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
@@ -134,7 +253,7 @@ def _dtw_path(a, b, band):
     n, m = a.shape[0], b.shape[0]
     r = _band_radius(n, m, band)
     slope = (m - 1) / (n - 1) if n > 1 else 0.0
-    d = _distances(a, b, np.arange(m))
+    d = frame_distances(a, b, np.arange(m))
     acc = np.full((n, m), np.inf)
     for i in range(n):
         lo = max(0, int(math.ceil(i * slope - r)))

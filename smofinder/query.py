@@ -1,4 +1,4 @@
-"""Approximate k nearest passages (SPEC §7).
+"""Approximate k nearest passages (SPEC §7, with open-ended anchors).
 
 1. The clip's frames are segmented with the index's δ into landmarks
    ``q_1 … q_m``.
@@ -6,22 +6,37 @@
    within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the ``n_candidates``
    nearest over all shards go on (so the answer does not depend on how the
    index is split into shards).
-3. A candidate passage is a start landmark ``s`` near ``q_1`` and an end
-   landmark ``e`` near ``q_m`` of the same motion, ``s`` before ``e``, whose
-   length is within a factor ``max_stretch`` of the clip's.  A one-landmark
-   clip (a held pose) matches single landmarks, as a passage of up to the
-   clip's length from the landmark's frame.  Otherwise, the clip's first and
-   last landmarks are cut by the clip's ends, the motion's are not, so a
-   passage covers no more of ``s``'s span than the clip's first landmark
-   lasts (it starts at ``max(s, s + span_s − span_q1)``) and no more of
-   ``e``'s span than the clip's last landmark lasts (it stops at
-   ``e + min(span_e, span_qm)``).  At most ``max_candidates`` go on, those
-   with the smallest ``d(q_1, s) + d(q_m, e)``.
-4. Each candidate is scored by DTW of the clip and the passage, both as
-   landmark sequences expanded by their spans and sampled every ``step``
-   frames (exact banded DTW in a thread pool, or FastDTW).
+3. Each landmark ``s`` near ``q_1`` *anchors* passages that start at it and
+   each landmark ``e`` near ``q_m`` passages that end at it.  The clip's first
+   and last landmarks are cut by the clip's ends, the motion's are not, so a
+   passage covers no more of ``s``'s span than the clip's first landmark lasts
+   (it starts at ``max(s, s + span_s − span_q1)``) and no more of ``e``'s span
+   than the clip's last landmark lasts (it stops at ``e + min(span_e,
+   span_qm)``).  A one-landmark clip (a held pose) has start anchors only, at
+   the landmarks' own frames.
+4. Scoring (``dtw="exact"``, the default): the clip's frames against the
+   passage's landmarks expanded by their spans, both every ``step`` frames,
+   by exact DTW **open at the far end**: from a start anchor, the passage may
+   end anywhere that keeps its length within ``max_stretch`` of the clip's;
+   the end with the smallest normalized cost is the anchor's passage (for an
+   end anchor the same backwards: the best start; the passage found is then
+   scored forwards).  This is the exact reference's DTW (no band, lengths
+   bounded by the stretch), run on landmarks and only from the anchors.
+   Anchors are scored nearest first, in growing batches in a thread pool;
+   once ``k`` results are known, a passage is abandoned as soon as row and
+   column lower bounds show it cannot beat the ``k``-th (which changes no
+   answer, see :func:`smofinder.dtw.open_end_dtw`).
+   ``dtw="banded"`` and ``dtw="fastdtw"`` instead score, from every anchor, the
+   passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
+   band or by FastDTW (the paper's choice).
 5. The ``k`` best passages, no two of one motion overlapping by more than
    half of the shorter, are returned as :class:`Match` es.
+
+Where this departs from SPEC §7 — passages from single anchors with an open
+far end instead of pairs of a landmark near ``q_1`` and one near ``q_m``, and
+the clip's own frames instead of its landmarks in DTW — it is because that
+measured closer to the exact reference (``bench/RESULTS.md``): the pairs rule
+cannot reach a passage whose best end is not near ``q_m``.
 
 Motions at other frame rates than the clip's are matched in time, not in
 frames: lengths and spans of the clip count in each motion's frames (scaled
@@ -31,17 +46,20 @@ by its ``fps`` over the clip's), and ``step`` counts frames at
 """
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 
+import numba
 import numpy as np
 
-from .dtw import DTW_KINDS, dtw_batch, dtw_fast
+from .dtw import DTW_KINDS, DistanceTable, dtw_batch, dtw_fast, frame_distances
 from .segment import segment
 from .shard import Shard
 
 REFERENCE_FPS = 120.0  # the frame rate at which ``QuerySettings.step`` counts frames
+_FIRST_BATCH, _LAST_BATCH = 16, 512  # anchors scored per batch: doubling from the first to the last
 
 
 @dataclass(frozen=True)
@@ -50,8 +68,7 @@ class QuerySettings:
 
     k: int = 10
     epsilon: float = 0.4
-    n_candidates: int = 1000
-    max_candidates: int = 2000
+    n_candidates: int = 600
     max_stretch: float = 2.0
     step: int = 4
     dtw: str = "exact"
@@ -64,6 +81,8 @@ class QuerySettings:
             raise ValueError(f"k must be at least 1, got {self.k}")
         if self.epsilon < 0:
             raise ValueError(f"epsilon must be >= 0, got {self.epsilon}")
+        if self.n_candidates < 1:
+            raise ValueError(f"n_candidates must be at least 1, got {self.n_candidates}")
         if self.dtw not in DTW_KINDS:
             raise ValueError(f"dtw must be one of {', '.join(DTW_KINDS)}, got {self.dtw!r}")
         if self.step < 1 or self.max_stretch < 1:
@@ -102,18 +121,34 @@ class Match:
 
 
 @dataclass
-class _Candidates:
-    """Candidate passages of one shard, one entry each: ``motion`` row,
-    ``start``/``stop`` frames (0-based, stop exclusive) and ``bound`` =
-    d(q_1, s) + d(q_m, e)."""
+class _Anchors:
+    """The anchors of one shard (see 3.), one entry each: ``motion`` row,
+    ``frame`` (a start anchor's first frame, an end anchor's stop frame;
+    0-based), ``forward`` (a start anchor), ``dist`` (to ``q_1`` or ``q_m``),
+    ``step`` (the motion's frames per sample); and, once scored, the passage
+    found: ``start``/``stop`` frames (stop exclusive) and ``cost`` (``inf``
+    while unscored or when abandoned)."""
 
     motion: np.ndarray
-    start: np.ndarray
-    stop: np.ndarray
-    bound: np.ndarray
+    frame: np.ndarray
+    forward: np.ndarray
+    dist: np.ndarray
+    step: np.ndarray
 
-    def take(self, keep: np.ndarray) -> "_Candidates":
-        return _Candidates(self.motion[keep], self.start[keep], self.stop[keep], self.bound[keep])
+    def __post_init__(self):
+        self.start = np.zeros(len(self.motion), np.int64)
+        self.stop = np.zeros(len(self.motion), np.int64)
+        self.cost = np.full(len(self.motion), np.inf)
+
+    def take(self, keep: np.ndarray) -> "_Anchors":
+        return _Anchors(self.motion[keep], self.frame[keep], self.forward[keep], self.dist[keep], self.step[keep])
+
+    def reach(self, sh: Shard, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The passages of up to ``frames`` frames away from each anchor, as ``(start, stop)``."""
+        n_frames = sh.motions["n_frames"][self.motion]
+        start = np.where(self.forward, self.frame, np.maximum(0, self.frame - frames))
+        stop = np.where(self.forward, np.minimum(n_frames, self.frame + frames), self.frame)
+        return start, stop
 
 
 def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray | None, radius: float, n: int):
@@ -122,30 +157,21 @@ def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray | None, radius: float, 
     return starts, starts if qm is None else shard.tree.knn_query(qm, n, max_radius=radius)
 
 
-def _pairs(shard: Shard, starts, ends, clip_len: int, cut: tuple[int, int], settings: QuerySettings,
-           clip_fps: float) -> _Candidates:
-    """Candidate passages of one shard: same motion, s before e, length within
-    the stretch (the clip's frames counted in each motion's frames)."""
-    (s_rows, s_dist), (e_rows, e_dist) = starts, ends
-    rate = shard.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
-    if ends is starts:  # one-landmark clip: single landmarks
-        r = rate[shard.motion[s_rows]]
-        return _Candidates(shard.motion[s_rows], _start(shard, s_rows, cut[0]), _stop(shard, s_rows, _in_frames(cut[1], r)), s_dist)
-    parts = []
-    s_motion, e_motion = shard.motion[s_rows], shard.motion[e_rows]
-    for mot in np.intersect1d(s_motion, e_motion):
-        si, ei = np.flatnonzero(s_motion == mot), np.flatnonzero(e_motion == mot)
-        s, e = s_rows[si][:, None], e_rows[ei][None, :]
-        r = rate[mot]
-        start, stop = _start(shard, s, _in_frames(cut[0], r)), _stop(shard, e, _in_frames(cut[1], r))
-        length = stop - start
-        ok = ((shard.frame[s] < shard.frame[e])
-              & (length * settings.max_stretch >= clip_len * r) & (length <= clip_len * r * settings.max_stretch))
-        a, b = np.nonzero(ok)
-        parts.append((np.full(len(a), mot), start[a, 0], stop[0, b], s_dist[si][a] + e_dist[ei][b]))
-    if not parts:
-        return _Candidates(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
-    return _Candidates(*(np.concatenate(col) for col in zip(*parts)))
+def _anchors(sh: Shard, found, cut: tuple[int, int], single: bool, settings: QuerySettings,
+             clip_fps: float) -> _Anchors:
+    """The start and end anchors of one shard (see 3.)."""
+    (s_rows, s_dist), (e_rows, e_dist) = found
+    rate = sh.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
+    s_mot, e_mot = sh.motion[s_rows], sh.motion[e_rows]
+    if single:
+        e_rows, e_mot, e_dist = e_rows[:0], e_mot[:0], e_dist[:0]
+        first = sh.frame[s_rows]
+    else:
+        first = _start(sh, s_rows, _in_frames(cut[0], rate[s_mot]))
+    motion = np.concatenate((s_mot, e_mot))
+    return _Anchors(motion, np.concatenate((first, _stop(sh, e_rows, _in_frames(cut[1], rate[e_mot])))),
+                    np.arange(len(motion)) < len(s_rows), np.concatenate((s_dist, e_dist)),
+                    settings.step * sh.motions["fps"][motion] / REFERENCE_FPS)
 
 
 def _in_frames(clip_frames: int, rate):
@@ -153,35 +179,108 @@ def _in_frames(clip_frames: int, rate):
     return np.rint(clip_frames * rate).astype(np.int64)
 
 
-def _start(sh: Shard, s, first_span: int):
+def _start(sh: Shard, s, first_span):
     """First frame (0-based) of passages starting at landmark row(s) ``s``."""
     return sh.frame[s] + np.maximum(0, sh.span[s] - first_span)
 
 
-def _stop(sh: Shard, e, last_span: int):
+def _stop(sh: Shard, e, last_span):
     """Frame after the last one of passages ending at landmark row(s) ``e``."""
     return sh.frame[e] + np.minimum(sh.span[e], last_span)
 
 
-def clip_sequence(scaled: np.ndarray, frames: np.ndarray, n_frames: int, step: float) -> np.ndarray:
-    """The clip as its landmarks expanded by their spans, every ``step``-th
-    frame (``step`` need not be whole)."""
-    return scaled[np.searchsorted(frames, np.arange(0, n_frames, step), side="right") - 1]
+def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
+    """The clip's frames ``(n, D)`` every ``step``-th (``step`` need not be whole)."""
+    return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk(frame, motion, first_row, origin, forward, step, offsets, rows):
+    """Landmark rows of every passage's samples, walking from each passage's
+    first (or, backwards, last) landmark row."""
+    for p in range(offsets.shape[0] - 1):
+        r, m = first_row[p], motion[first_row[p]]
+        for t in range(offsets[p + 1] - offsets[p]):
+            shift = int(math.floor(t * step[p]))
+            if forward[p]:
+                f = origin[p] + shift
+                while r + 1 < frame.shape[0] and motion[r + 1] == m and frame[r + 1] <= f:
+                    r += 1
+            else:
+                f = origin[p] - 1 - shift
+                while frame[r] > f:
+                    r -= 1
+            rows[offsets[p] + t] = r
 
 
 def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray,
-                 step: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                 step: float | np.ndarray, backward: bool | np.ndarray = False) -> tuple[np.ndarray, np.ndarray]:
     """Landmark rows standing for frames ``start, ⌊start + step⌋, … < stop`` of
-    each passage, all passages at once: ``(rows, offsets)``, passage ``c``
-    being ``rows[offsets[c]:offsets[c + 1]]``; ``step`` (one, or one per
-    passage) need not be whole."""
-    step = np.broadcast_to(np.asarray(step, dtype=np.float64), np.shape(start))
-    counts = np.ceil((stop - start) / step).astype(np.int64)
+    each passage (``backward``: frames ``stop − 1, ⌈stop − 1 − step⌉, … ≥
+    start``, last frame first), all passages at once: ``(rows, offsets)``,
+    passage ``c`` being ``rows[offsets[c]:offsets[c + 1]]``; ``step`` and
+    ``backward`` may be one per passage, and ``step`` need not be whole."""
+    motion, start, stop = (np.asarray(x, dtype=np.int64) for x in (motion, start, stop))
+    step = np.ascontiguousarray(np.broadcast_to(np.asarray(step, dtype=np.float64), motion.shape))
+    forward = np.ascontiguousarray(~np.broadcast_to(np.asarray(backward, dtype=bool), motion.shape))
+    counts = np.maximum(0, np.ceil((stop - start) / step).astype(np.int64))
     offsets = np.concatenate(([0], np.cumsum(counts)))
-    owner = np.repeat(np.arange(len(counts)), counts)
-    frame = start[owner] + np.floor(step[owner] * (np.arange(offsets[-1]) - offsets[owner])).astype(np.int64)
-    rows = np.searchsorted(shard.order_key, shard.key(motion[owner], frame), side="right") - 1
+    origin = np.where(forward, start, stop)
+    first_row = np.searchsorted(shard.order_key, shard.key(motion, np.where(forward, start, stop - 1)), side="right") - 1
+    rows = np.empty(offsets[-1], np.int64)
+    _walk(shard.frame, shard.motion, first_row, origin, forward, step, offsets, rows)
     return rows, offsets
+
+
+class _Scorer:
+    """Open-end DTW of the clip against one shard's anchors (see 4.): one
+    distance table for every landmark the anchors can reach, shared by all
+    batches."""
+
+    def __init__(self, sh: Shard, anchors: _Anchors, query: np.ndarray, settings: QuerySettings):
+        self.sh, self.a, self.query = sh, anchors, query
+        n = len(query)
+        self.min_len = max(1, math.ceil(n / settings.max_stretch))
+        self.max_len = max(self.min_len, math.floor(n * settings.max_stretch))
+        self.reach = anchors.reach(sh, np.floor(self.max_len * anchors.step).astype(np.int64))
+        start, stop = self.reach
+        lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
+        hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
+        covered = np.zeros(len(sh.frame) + 1, np.int64)  # the landmark rows of the passages' ranges
+        np.add.at(covered, lo, 1)
+        np.add.at(covered, hi + 1, -1)
+        covered = np.cumsum(covered[:-1]) > 0
+        self.column = np.cumsum(covered) - 1  # landmark row -> table column
+        self.table = DistanceTable(frame_distances(query, sh.scaled, np.flatnonzero(covered)))
+        if not anchors.forward.all():  # the reversed query's table, for end anchors
+            self.rev_table = DistanceTable(np.ascontiguousarray(self.table.dist[::-1]))
+
+    def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Score anchors ``js``: ``(js, start, stop, cost)`` of the best passage
+        of each that may beat ``limit`` (the others cannot).  Returns rather
+        than stores, so that it can run in another process."""
+        a, out = self.a, []
+        start, stop = self.reach[0][js], self.reach[1][js]
+        for fwd in (True, False):
+            sel = a.forward[js] == fwd
+            part = js[sel]
+            if not len(part):
+                continue
+            rows, offsets = passage_rows(self.sh, a.motion[part], start[sel], stop[sel], a.step[part], not fwd)
+            table = self.table if fwd else self.rev_table
+            cost, end = table.open_end(self.column[rows], offsets, self.min_len, limit)
+            ok = end >= 0
+            part, cost, end = part[ok], cost[ok], end[ok]
+            length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
+            if fwd:
+                first = a.frame[part]
+                last = np.minimum(self.sh.motions["n_frames"][a.motion[part]], a.frame[part] + length)
+            else:  # the best start found backwards; the passage is scored forwards
+                first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
+                rows, offsets = passage_rows(self.sh, a.motion[part], first, last, a.step[part])
+                cost = self.table.fixed(self.column[rows], offsets, limit)
+            out.append((part, first, last, cost))
+        return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
 
 
 def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
@@ -194,7 +293,8 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
     batches (threads: the compiled kernels release the GIL); ``timings``, if
     given, receives the seconds spent in ``search`` (clip landmarks and the
-    M-trees), ``candidates`` and ``dtw`` (scoring and selection)."""
+    M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
+    (scoring and selection)."""
     clock = _Clock(timings)
     clip_features = np.asarray(clip_features, dtype=np.float64)
     n = len(clip_features)
@@ -204,33 +304,71 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     q_frames, q_spans = segment(clip_features, weights, delta)
     q_scaled = clip_features[q_frames] * sqrt_w
     single = len(q_frames) == 1
-    # How much of the first and last landmark's span a passage may cover (see 3.);
-    # a held-pose clip starts at its landmark and runs for up to the clip's length.
-    cut = (np.iinfo(np.int64).max, n) if single else (int(q_spans[0]), int(q_spans[-1]))
+    # How much of the first and last landmark's span a passage may cover (see 3.)
+    cut = (int(q_spans[0]), int(q_spans[-1]))
     radius = settings.epsilon + delta
     found = _nearest_overall(_map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1],
                                                            radius, settings.n_candidates), shards),
                              settings.n_candidates)
     clock.lap("search")
-    cands = []
-    for i, (sh, (starts, ends)) in enumerate(zip(shards, found)):
-        c = _pairs(sh, starts, ends, n, cut, settings, clip_fps)
-        if exclude is not None and len(c.motion):
-            c = c.take(~exclude(i, c.motion))
-        cands.append(c)
-    # the max_candidates with the smallest bound, over all shards
-    bounds = np.concatenate([c.bound for c in cands])
-    if not len(bounds):
-        return []
-    limit = np.sort(bounds)[min(settings.max_candidates, len(bounds)) - 1]
-    cands = [c.take(np.flatnonzero(c.bound <= limit)) for c in cands]
-    clock.lap("candidates")
-
-    query_seq = clip_sequence(q_scaled, q_frames, n, settings.step * clip_fps / REFERENCE_FPS)
-    costs = [_score(sh, c, query_seq, settings, pool) for sh, c in zip(shards, cands)]
-    matches = _select(shards, cands, costs, settings.k)
+    anchors = []
+    for i, (sh, f) in enumerate(zip(shards, found)):
+        a = _anchors(sh, f, cut, single, settings, clip_fps)
+        if exclude is not None and len(a.motion):
+            a = a.take(~exclude(i, a.motion))
+        anchors.append(a)
+    query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
+    if settings.dtw == "exact":
+        scorers = _map(pool, lambda ia: _Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
+                       list(enumerate(anchors)))
+        clock.lap("candidates")
+        matches = _score_open_end(shards, anchors, scorers, settings, pool)
+    else:
+        clock.lap("candidates")
+        for sh, a in zip(shards, anchors):
+            _score_fixed(sh, a, query, settings, pool, _in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
+        matches = _select(shards, anchors, settings.k)
     clock.lap("dtw")
     return matches
+
+
+def _score_open_end(shards, anchors: list[_Anchors], scorers: list, settings: QuerySettings, pool) -> list[Match]:
+    """Score the anchors nearest first, in batches of doubling size; after
+    each batch the ``k``-th best cost so far is the limit for the next."""
+    shard_of = np.concatenate([np.full(len(a.motion), i) for i, a in enumerate(anchors)])
+    row_of = np.concatenate([np.arange(len(a.motion)) for a in anchors])
+    order = np.argsort(np.concatenate([a.dist for a in anchors]), kind="stable")
+    limit, done, size, matches = np.inf, 0, _FIRST_BATCH, []
+    while done < len(order):
+        batch = order[done:done + size]
+        done, size = done + len(batch), min(2 * size, _LAST_BATCH)
+        jobs = []
+        for i in np.unique(shard_of[batch]):
+            js = np.sort(row_of[batch[shard_of[batch] == i]])
+            jobs += [(i, part) for part in np.array_split(js, max(1, min(settings.jobs, len(js) // 32)))]
+        results = _map(pool, lambda job, limit=limit: scorers[job[0]].score(job[1], limit), jobs)
+        for (i, _), (js, start, stop, cost) in zip(jobs, results):
+            anchors[i].start[js], anchors[i].stop[js], anchors[i].cost[js] = start, stop, cost
+        matches = _select(shards, anchors, settings.k)
+        if len(matches) == settings.k:
+            limit = matches[-1].distance
+    return matches
+
+
+def _score_fixed(sh: Shard, a: _Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:
+    """``banded`` / ``fastdtw``: the passage of the clip's length from each anchor."""
+    if not len(a.motion):
+        return
+    a.start, a.stop = a.reach(sh, length)
+    rows, offsets = passage_rows(sh, a.motion, a.start, a.stop, a.step)
+    if settings.dtw == "fastdtw":
+        a.cost = np.array([dtw_fast(query, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
+                           for i in range(len(a.motion))])
+        return
+    n_chunks = max(1, min(settings.jobs, len(a.motion) // 64))
+    bounds = np.linspace(0, len(a.motion), n_chunks + 1).astype(int)
+    chunks = [(rows[offsets[lo]:offsets[hi]], offsets[lo:hi + 1] - offsets[lo]) for lo, hi in zip(bounds, bounds[1:])]
+    a.cost = np.concatenate(_map(pool, lambda ch: dtw_batch(query, sh.scaled, ch[0], ch[1], settings.band), chunks))
 
 
 class _Clock:
@@ -269,35 +407,20 @@ def _map(pool: Executor | None, fn, items: list) -> list:
     return list(pool.map(fn, items))
 
 
-def _score(sh: Shard, c: _Candidates, query_seq: np.ndarray, settings: QuerySettings, pool) -> np.ndarray:
-    """DTW cost of every candidate passage of one shard."""
-    if not len(c.motion):
-        return np.zeros(0)
-    step = settings.step * sh.motions["fps"][c.motion] / REFERENCE_FPS  # the same rate in seconds
-    rows, offsets = passage_rows(sh, c.motion, c.start, c.stop, step)
-    if settings.dtw == "fastdtw":
-        return np.array([dtw_fast(query_seq, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
-                         for i in range(len(c.motion))])
-    n_chunks = max(1, min(settings.jobs, len(c.motion) // 64))
-    bounds = np.linspace(0, len(c.motion), n_chunks + 1).astype(int)
-    chunks = [(rows[offsets[a]:offsets[b]], offsets[a:b + 1] - offsets[a]) for a, b in zip(bounds, bounds[1:])]
-    return np.concatenate(_map(pool, lambda ch: dtw_batch(query_seq, sh.scaled, ch[0], ch[1], settings.band), chunks))
-
-
-def _select(shards: list[Shard], cands: list[_Candidates], costs: list[np.ndarray], k: int) -> list[Match]:
+def _select(shards: list[Shard], anchors: list[_Anchors], k: int) -> list[Match]:
     """The k best passages, no two of a motion overlapping by more than half the shorter."""
-    shard_of = np.concatenate([np.full(len(c), i) for i, c in enumerate(costs)])
-    row_of = np.concatenate([np.arange(len(c)) for c in costs])
-    flat = np.concatenate(costs)
+    shard_of = np.concatenate([np.full(len(a.cost), i) for i, a in enumerate(anchors)])
+    row_of = np.concatenate([np.arange(len(a.cost)) for a in anchors])
+    flat = np.concatenate([a.cost for a in anchors])
     taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
     matches: list[Match] = []
     for j in np.argsort(flat, kind="stable"):
         if not np.isfinite(flat[j]):
             break
         i, r = int(shard_of[j]), int(row_of[j])
-        sh, c = shards[i], cands[i]
-        mot, start, stop = int(c.motion[r]), int(c.start[r]), int(c.stop[r])
-        if any(min(stop, b) - max(start, a) > min(stop - start, b - a) / 2 for a, b in taken.get((i, mot), [])):
+        sh, a = shards[i], anchors[i]
+        mot, start, stop = int(a.motion[r]), int(a.start[r]), int(a.stop[r])
+        if any(min(stop, y) - max(start, x) > min(stop - start, y - x) / 2 for x, y in taken.get((i, mot), [])):
             continue
         taken.setdefault((i, mot), []).append((start, stop))
         first = int(sh.motions["first_frame"][mot])

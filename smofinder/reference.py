@@ -9,16 +9,23 @@ another of the same motion by more than half.
 
 Because the normalized cost is a ratio, a plain open-begin DP (which
 minimizes the sum) would favour short passages; the reference instead runs
-one anchored DP per start sample (compiled, no band) and takes, for each
+one anchored open-end DP per start sample (no band) and takes, for each
 start, the end that minimizes ``cost / (n + m)`` among the allowed lengths:
-exact, ``O(starts · n · max_length)``.
+exact, ``O(starts · n · max_length)`` at worst.  It is made as fast as it
+can be without changing an answer, in the manner of the UCR suite: the
+distances come from one matrix product per motion, the DP is compiled
+(:class:`smofinder.dtw.DistanceTable`, the query path's kernel), and once
+``k`` passages are known every start is abandoned as soon as lower bounds
+show it cannot beat the ``k``-th.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
+
+from .dtw import DistanceTable
 
 
 @dataclass
@@ -51,69 +58,54 @@ class ReferenceMatch:
     distance: float
 
 
-@numba.njit(cache=True, nogil=True)
-def _best_per_start(dmat, min_len, max_len, cost, end):
-    """For every start column i of ``dmat`` (n, M): the best normalized cost of
-    an anchored warping path from (0, i) to (n - 1, j), j - i + 1 in
-    [min_len, max_len], and that j."""
-    n, m = dmat.shape
-    width = max_len
-    prev = np.empty(width)
-    cur = np.empty(width)
-    for i in range(m):
-        cost[i] = np.inf
-        end[i] = -1
-        w = min(width, m - i)
-        if w < min_len:
-            continue
-        # row 0: only horizontal steps after the first cell
-        prev[0] = 2.0 * dmat[0, i]
-        for c in range(1, w):
-            prev[c] = prev[c - 1] + dmat[0, i + c]
-        for r in range(1, n):
-            cur[0] = prev[0] + dmat[r, i]
-            for c in range(1, w):
-                d = dmat[r, i + c]
-                best = prev[c] + d
-                if cur[c - 1] + d < best:
-                    best = cur[c - 1] + d
-                if prev[c - 1] + 2.0 * d < best:
-                    best = prev[c - 1] + 2.0 * d
-                cur[c] = best
-            prev, cur = cur, prev
-        for c in range(min_len - 1, w):
-            value = prev[c] / (n + c + 1)
-            if value < cost[i]:
-                cost[i] = value
-                end[i] = i + c
-
-
 def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarray, k: int = 10,
                      max_stretch: float = 2.0, exclude: set[int] | None = None) -> list[ReferenceMatch]:
     """The exact top ``k`` passages of ``library`` for a clip's features ``(n_frames, D)``."""
     q = np.ascontiguousarray(clip[::library.step] * np.sqrt(weights))
     n = len(q)
-    min_len = max(1, int(np.ceil(n / max_stretch)))
-    max_len = max(min_len, int(np.floor(n * max_stretch)))
-    found = []
-    for i in range(len(library.names)):
-        if exclude and i in exclude:
-            continue
+    min_len = max(1, math.ceil(n / max_stretch))
+    max_len = max(min_len, math.floor(n * max_stretch))
+    motions = [i for i in range(len(library.names)) if not (exclude and i in exclude)
+               and library.offsets[i + 1] - library.offsets[i] >= min_len]
+    q_sq = (q * q).sum(1)[:, None]
+    tables = {}
+    for i in motions:
         x = library.samples[library.offsets[i]:library.offsets[i + 1]]
-        if len(x) < min_len:
-            continue
-        sq = (q * q).sum(1)[:, None] + (x * x).sum(1)[None, :] - 2.0 * q @ x.T
-        dmat = np.sqrt(np.maximum(sq, 0.0))
-        cost, end = np.empty(len(x)), np.empty(len(x), dtype=np.int64)
-        _best_per_start(dmat, min_len, max_len, cost, end)
-        ok = np.flatnonzero(np.isfinite(cost))
-        found.append((np.full(len(ok), i), ok, end[ok], cost[ok]))
+        tables[i] = DistanceTable(np.sqrt(np.maximum(q_sq + (x * x).sum(1)[None, :] - 2.0 * q @ x.T, 0.0)))
+    found: list[tuple[np.ndarray, ...]] = []
+    matches: list[ReferenceMatch] = []
+    # A first pass over each motion's most promising starts (nearest to the
+    # clip's first frame) finds a k-th cost to abandon against; the second
+    # pass scores every start.
+    for seeds in (_SEEDS, None):
+        for i in motions:
+            table = tables[i]
+            starts = np.arange(table.dist.shape[1] - min_len + 1)
+            if seeds is not None:
+                starts = starts[np.argsort(table.dist[0, starts], kind="stable")[:seeds]]
+            width = np.minimum(max_len, table.dist.shape[1] - starts)
+            offsets = np.concatenate(([0], np.cumsum(width)))
+            cols = np.arange(offsets[-1]) - np.repeat(offsets[:-1] - starts, width)
+            limit = matches[-1].distance if len(matches) == k else np.inf
+            cost, end = table.open_end(cols, offsets, min_len, limit)
+            ok = np.flatnonzero(np.isfinite(cost))
+            found.append((np.full(len(ok), i), starts[ok], starts[ok] + end[ok], cost[ok]))
+            matches = _select(found, library.step, k)
+            if len(matches) == k:  # what costs more than the k-th can never be chosen
+                found = [tuple(col[f[3] <= matches[-1].distance] for col in f) for f in found]
+    return matches
+
+
+_SEEDS = 4  # starts per motion in the first pass
+
+
+def _select(found: list[tuple[np.ndarray, ...]], step: int, k: int) -> list[ReferenceMatch]:
+    """The ``k`` best passages found, no two of a motion overlapping by more than half the shorter."""
     if not found:
         return []
     motion, start, stop, cost = (np.concatenate(col) for col in zip(*found))
     matches: list[ReferenceMatch] = []
     taken: dict[int, list[tuple[int, int]]] = {}
-    step = library.step
     for j in np.argsort(cost, kind="stable"):
         mot, a, b = int(motion[j]), int(start[j]) * step, (int(stop[j]) + 1) * step
         if any(min(b, y) - max(a, x) > min(b - a, y - x) / 2 for x, y in taken.get(mot, [])):

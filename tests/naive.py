@@ -134,3 +134,14 @@ def dtw(a, b) -> float:
                 best = min(best, D[i - 1, j - 1] + 2 * d)
             D[i, j] = best
     return D[n - 1, m - 1] / (n + m)
+
+
+def dtw_open_end(a, b, min_len: int) -> tuple[float, int]:
+    """The best ``dtw(a, b[:j + 1])`` over ``j >= min_len - 1``, and that ``j``
+    (one plain DTW per end: slow and obvious)."""
+    best = (math.inf, -1)
+    for j in range(min_len - 1, len(b)):
+        c = dtw(a, b[:j + 1])
+        if c < best[0]:
+            best = (c, j)
+    return best

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smofinder.dtw import dtw_batch, dtw_exact, dtw_fast
+from smofinder.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
 from tests import naive
 
 
@@ -61,3 +61,52 @@ def test_batch_equals_one_by_one():
     got = dtw_batch(q, frames, np.concatenate(rows), offsets, 0.25)
     want = [dtw_exact(q, frames[r].astype(np.float64), 0.25) for r in rows]
     np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def _passages(rng, frames: int, count: int, longest: int):
+    starts = rng.integers(0, frames - 2, size=count)
+    lengths = np.minimum(rng.integers(1, longest + 1, size=count), frames - starts)
+    rows = [np.arange(s, s + ln) for s, ln in zip(starts, lengths)]
+    return rows, np.concatenate(([0], np.cumsum(lengths)))
+
+
+def test_open_end_equals_the_best_of_every_end():
+    rng = np.random.default_rng(5)
+    frames, q = _walk(rng, 200), _walk(rng, 12)
+    rows, offsets = _passages(rng, 200, 25, 30)
+    table = DistanceTable(frame_distances(q, frames, np.arange(200)))
+    cost, end = table.open_end(np.concatenate(rows), offsets, 6)
+    for r, c, e in zip(rows, cost, end):
+        want = naive.dtw_open_end(q, frames[r], 6)
+        if len(r) < 6:
+            assert c == np.inf and e == -1
+        else:
+            assert c == pytest.approx(want[0], rel=1e-12) and e == want[1]
+    fixed = table.fixed(np.concatenate(rows), offsets)
+    np.testing.assert_allclose(fixed, [naive.dtw(q, frames[r]) for r in rows], rtol=1e-12)
+
+
+def test_abandoning_changes_no_cost_below_the_limit():
+    """Early abandoning (row and column lower bounds) drops only passages that
+    cannot cost less than the limit, and every other cost is unchanged."""
+    rng = np.random.default_rng(6)
+    frames, q = _walk(rng, 2000), _walk(rng, 40)
+    rows, offsets = _passages(rng, 2000, 300, 80)
+    cols = np.concatenate(rows)
+    table = DistanceTable(frame_distances(q, frames, np.arange(2000)))
+    full, full_end = table.open_end(cols, offsets, 20)
+    for limit in np.quantile(full[np.isfinite(full)], [0.05, 0.3, 0.9]):
+        cost, end = table.open_end(cols, offsets, 20, limit)
+        below = full < limit
+        np.testing.assert_array_equal(cost[below], full[below])
+        np.testing.assert_array_equal(end[below], full_end[below])
+        assert np.all(np.isinf(cost[~below])) and np.all(end[~below] == -1)
+        assert (~below).sum() > 0
+
+
+def test_frame_distances_are_l2():
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(9, 28)), rng.normal(size=(50, 28))
+    rows = rng.integers(0, 50, size=30)
+    want = np.linalg.norm(a[:, None, :] - b[rows][None, :, :], axis=2)
+    np.testing.assert_allclose(frame_distances(a, b, rows), want, rtol=1e-12)

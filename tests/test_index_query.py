@@ -26,13 +26,18 @@ def test_index_holds_every_trial(cmu, cmu_index):
     assert 8 < stats["frames"] / stats["landmarks"] < 30
 
 
+SELF_MATCH_FRAMES = 16  # 4 samples at 30 Hz, 0.13 s
+
+
 @pytest.mark.parametrize("trial, start, end", [("16/16_15", 100, 340), ("49/49_06", 120, 360),
                                                ("05/05_03", 1, 240), ("14/14_02", 2000, 2480)])
 def test_clip_finds_its_own_motion_first(cmu, cmu_index, trial, start, end):
     matches = cmu_index.query(cmu / f"{trial}.amc", start, end, k=10)
     top = matches[0]
     assert top.motion == Path(trial).name and top.path == str((cmu / f"{trial}.amc").resolve())
-    assert abs(top.start - start) <= 5 and abs(top.end - end) <= 5
+    # Within a few frames: on landmarks the open far end may run on (or start
+    # late) by a few 30 Hz samples where the pose is held (bench/RESULTS.md).
+    assert abs(top.start - start) <= SELF_MATCH_FRAMES and abs(top.end - end) <= SELF_MATCH_FRAMES
     assert top.distance < 0.05
     assert [m.rank for m in matches] == list(range(1, len(matches) + 1))
     assert all(a.distance <= b.distance for a, b in zip(matches, matches[1:]))
@@ -66,7 +71,7 @@ def test_clip_from_outside_the_index(cmu, cmu_index, tmp_path):
     shutil.copy(cmu / "16" / "16.asf", tmp_path / "16.asf")
     matches = cmu_index.query(tmp_path / "16_99.amc", 101, 340)
     assert matches[0].motion == "16_15" and matches[0].path == str((cmu / "16" / "16_15.amc").resolve())
-    assert abs(matches[0].start - 101) <= 5 and abs(matches[0].end - 340) <= 5
+    assert abs(matches[0].start - 101) <= SELF_MATCH_FRAMES and abs(matches[0].end - 340) <= SELF_MATCH_FRAMES
 
 
 def test_fastdtw_scoring_agrees_on_the_top(cmu, cmu_index):
@@ -177,3 +182,39 @@ def test_mtree_of_a_real_shard_equals_brute_force(cmu, cmu_index):
         assert got[0].tolist() == want[0].tolist()
     per_query = shard.tree.n_distances / (4 * len(queries))
     assert per_query < 0.5 * shard.n_landmarks
+
+
+def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
+    """Recall of the query path against the exact subsequence-DTW reference of
+    SPEC §7 (all frames of every motion) on seeded clips of real motions: a
+    reference result is found when a returned passage of the same motion
+    overlaps it by at least half of the shorter.  (bench/cmu.py measures the
+    same over 50 clips.)"""
+    from joblib import Parallel, delayed
+
+    from smofinder.index import load_skeleton
+    from smofinder.reference import FrameLibrary, reference_search
+
+    def feats(amc):
+        sk = load_skeleton(amc.parent / f"{amc.parent.name}.asf")
+        return smofinder.features(sk, smofinder.read_amc(amc, sk), "angles28")
+
+    amcs = sorted(cmu.glob("*/*.amc"))
+    library = FrameLibrary.from_features([a.stem for a in amcs], Parallel(n_jobs=2)(delayed(feats)(a) for a in amcs),
+                                         cmu_index.spec.weights)
+    rng = np.random.default_rng(11)
+    found, total = 0, 0
+    for i in rng.choice(len(amcs), size=6, replace=False):
+        f = feats(amcs[i])
+        length = min(int(rng.integers(120, 481)), len(f) - 1)
+        start = int(rng.integers(0, len(f) - length))
+        clip = f[start:start + length]
+        exact = reference_search(library, clip, cmu_index.spec.weights, k=10)
+        approx = cmu_index.query_features(clip, k=10)
+        for m in exact:
+            total += 1
+            found += any(x.motion == library.names[m.motion]
+                         and min(x.end, m.stop) - max(x.start - 1, m.start) >= min(x.n_frames, m.stop - m.start) / 2
+                         for x in approx)
+    print(f"recall@10 {found}/{total}")
+    assert found / total >= 0.8, (found, total)

@@ -32,6 +32,7 @@ from ..errors import FormatError, SkeletonMismatch
 from ..features import features
 from ..index import QueryError, open_index, read_motion
 from ..manifest import ManifestError
+from ..dtw import DTW_KINDS
 from ..query import DEFAULTS
 from ..render import Figure, figure, ground_level, view_azimuth
 from ..shard import ShardError
@@ -330,8 +331,8 @@ class App:
         k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
         epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
         dtw = body.get("dtw", DEFAULTS.dtw)
-        if dtw not in ("exact", "fastdtw"):
-            raise ApiError(400, f"dtw must be 'exact' or 'fastdtw', got {dtw!r}")
+        if dtw not in DTW_KINDS:
+            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {dtw!r}")
         t0 = time.perf_counter()
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
