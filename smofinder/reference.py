@@ -72,7 +72,7 @@ def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarra
     for i in motions:
         x = library.samples[library.offsets[i]:library.offsets[i + 1]]
         tables[i] = DistanceTable(np.sqrt(np.maximum(q_sq + (x * x).sum(1)[None, :] - 2.0 * q @ x.T, 0.0)))
-    found: list[tuple[np.ndarray, ...]] = []
+    chosen: dict[int, list[ReferenceMatch]] = {}  # each motion's own best, non-overlapping
     matches: list[ReferenceMatch] = []
     # A first pass over each motion's most promising starts (nearest to the
     # clip's first frame) finds a k-th cost to abandon against; the second
@@ -89,29 +89,26 @@ def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarra
             limit = matches[-1].distance if len(matches) == k else np.inf
             cost, end = table.open_end(cols, offsets, min_len, limit)
             ok = np.flatnonzero(np.isfinite(cost))
-            found.append((np.full(len(ok), i), starts[ok], starts[ok] + end[ok], cost[ok]))
-            matches = _select(found, library.step, k)
-            if len(matches) == k:  # what costs more than the k-th can never be chosen
-                found = [tuple(col[f[3] <= matches[-1].distance] for col in f) for f in found]
+            found = [ReferenceMatch(i, int(s) * library.step, (int(e) + 1) * library.step, float(c))
+                     for s, e, c in zip(starts[ok], starts[ok] + end[ok], cost[ok])]
+            chosen[i] = _non_overlapping(chosen.get(i, []) + found, k)
+            matches = sorted((m for ms in chosen.values() for m in ms), key=lambda m: m.distance)[:k]
     return matches
+
+
+def _non_overlapping(found: list[ReferenceMatch], k: int) -> list[ReferenceMatch]:
+    """Of one motion's passages, the best up to ``k`` (by cost, the earlier on
+    ties) that overlap no better one by more than half of the shorter.  The
+    overlap rule is within a motion, so the ``k`` best over all motions are
+    the ``k`` best of these lists merged."""
+    taken: list[ReferenceMatch] = []
+    for m in sorted(found, key=lambda m: (m.distance, m.start)):
+        if not any(min(m.stop, t.stop) - max(m.start, t.start) > min(m.stop - m.start, t.stop - t.start) / 2
+                   for t in taken):
+            taken.append(m)
+            if len(taken) == k:
+                break
+    return taken
 
 
 _SEEDS = 4  # starts per motion in the first pass
-
-
-def _select(found: list[tuple[np.ndarray, ...]], step: int, k: int) -> list[ReferenceMatch]:
-    """The ``k`` best passages found, no two of a motion overlapping by more than half the shorter."""
-    if not found:
-        return []
-    motion, start, stop, cost = (np.concatenate(col) for col in zip(*found))
-    matches: list[ReferenceMatch] = []
-    taken: dict[int, list[tuple[int, int]]] = {}
-    for j in np.argsort(cost, kind="stable"):
-        mot, a, b = int(motion[j]), int(start[j]) * step, (int(stop[j]) + 1) * step
-        if any(min(b, y) - max(a, x) > min(b - a, y - x) / 2 for x, y in taken.get(mot, [])):
-            continue
-        taken.setdefault(mot, []).append((a, b))
-        matches.append(ReferenceMatch(mot, a, b, float(cost[j])))
-        if len(matches) == k:
-            break
-    return matches

@@ -74,11 +74,16 @@ def test_clip_from_outside_the_index(cmu, cmu_index, tmp_path):
     assert abs(matches[0].start - 101) <= SELF_MATCH_FRAMES and abs(matches[0].end - 340) <= SELF_MATCH_FRAMES
 
 
-def test_fastdtw_scoring_agrees_on_the_top(cmu, cmu_index):
+@pytest.mark.parametrize("kind", ["banded", "fastdtw"])
+def test_clip_length_scoring_agrees_on_the_top(cmu, cmu_index, kind):
+    """Banded DTW and FastDTW score passages of the clip's length from each
+    anchor: the same motion comes first, at the clip's place, never cheaper
+    than the open-end exact DTW, which may choose any length."""
     exact = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=5)
-    fast = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=5, dtw="fastdtw")
-    assert fast[0].motion == exact[0].motion == "16_15"
-    assert fast[0].distance >= exact[0].distance - 1e-9
+    other = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=5, dtw=kind)
+    assert other[0].motion == exact[0].motion == "16_15"
+    assert abs(other[0].start - 100) <= SELF_MATCH_FRAMES and other[0].n_frames == 241
+    assert other[0].distance >= exact[0].distance - 1e-9
 
 
 def test_query_errors(cmu, cmu_index, tmp_path):
