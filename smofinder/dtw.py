@@ -118,6 +118,29 @@ def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.n
 BLOCK = 16  # table columns per block of DistanceTable.block_min
 
 
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _table(a, b, rows):
+    """:func:`frame_distances` with each column's minimum and each row's
+    minimum per block of :data:`BLOCK` columns, in one pass."""
+    n, u = a.shape[0], rows.shape[0]
+    out, col_min = np.empty((n, u)), np.empty(u)
+    block_min = np.full((n, (u + BLOCK - 1) // BLOCK), np.inf)
+    for j in range(u):
+        r, blk, m = rows[j], j // BLOCK, np.inf
+        for i in range(n):
+            s = 0.0
+            for k in range(a.shape[1]):
+                diff = a[i, k] - b[r, k]
+                s += diff * diff
+            d = math.sqrt(s)
+            out[i, j] = d
+            m = min(m, d)
+            if d < block_min[i, blk]:
+                block_min[i, blk] = d
+        col_min[j] = m
+    return out, col_min, block_min
+
+
 @numba.njit(cache=True, nogil=True)
 def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
     """Anchored DTW of a query (the rows of ``dist``) against a passage whose
@@ -202,12 +225,24 @@ class DistanceTable:
     distance ``(U,)``, and ``block_min``, each row's smallest distance in each
     block of :data:`BLOCK` columns ``(n, ⌈U / BLOCK⌉)``."""
 
-    def __init__(self, dist: np.ndarray):
+    def __init__(self, dist: np.ndarray, col_floor: np.ndarray | None = None, block_min: np.ndarray | None = None):
         self.dist = np.ascontiguousarray(dist, dtype=np.float64)
         n, u = self.dist.shape
-        self.col_floor = self.dist.min(axis=0) if n else np.zeros(u)
-        self.block_min = (np.minimum.reduceat(self.dist, np.arange(0, u, BLOCK), axis=1) if n and u
-                          else np.zeros((n, 0)))
+        if col_floor is None:
+            col_floor = self.dist.min(axis=0) if n else np.zeros(u)
+        if block_min is None:
+            block_min = np.minimum.reduceat(self.dist, np.arange(0, u, BLOCK), axis=1) if n and u else np.zeros((n, 0))
+        self.col_floor, self.block_min = col_floor, np.ascontiguousarray(block_min)
+
+    @classmethod
+    def between(cls, a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> "DistanceTable":
+        """The table of every row of ``a`` against every ``b[rows]``, floors
+        computed in the same compiled pass."""
+        return cls(*_table(np.ascontiguousarray(a, dtype=np.float64), b, np.asarray(rows, dtype=np.int64)))
+
+    def reversed(self) -> "DistanceTable":
+        """The table of the query's frames in reverse order (for DTW run backwards)."""
+        return DistanceTable(self.dist[::-1], self.col_floor, self.block_min[::-1])
 
     def open_end(self, cols: np.ndarray, offsets: np.ndarray, min_len: int | np.ndarray,
                  limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:

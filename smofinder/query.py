@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 
-from .dtw import DTW_KINDS, DistanceTable, dtw_batch, dtw_fast, frame_distances
+from .dtw import DTW_KINDS, DistanceTable, dtw_batch, dtw_fast
 from .segment import segment
 from .shard import Shard
 
@@ -251,9 +251,9 @@ class _Scorer:
         np.add.at(covered, hi + 1, -1)
         covered = np.cumsum(covered[:-1]) > 0
         self.column = np.cumsum(covered) - 1  # landmark row -> table column
-        self.table = DistanceTable(frame_distances(query, sh.scaled, np.flatnonzero(covered)))
+        self.table = DistanceTable.between(query, sh.scaled, np.flatnonzero(covered))
         if not anchors.forward.all():  # the reversed query's table, for end anchors
-            self.rev_table = DistanceTable(np.ascontiguousarray(self.table.dist[::-1]))
+            self.rev_table = self.table.reversed()
 
     def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Score anchors ``js``: ``(js, start, stop, cost)`` of the best passage
@@ -338,7 +338,7 @@ def _score_open_end(shards, anchors: list[_Anchors], scorers: list, settings: Qu
     shard_of = np.concatenate([np.full(len(a.motion), i) for i, a in enumerate(anchors)])
     row_of = np.concatenate([np.arange(len(a.motion)) for a in anchors])
     order = np.argsort(np.concatenate([a.dist for a in anchors]), kind="stable")
-    limit, done, size, matches = np.inf, 0, _FIRST_BATCH, []
+    limit, done, size = np.inf, 0, _FIRST_BATCH
     while done < len(order):
         batch = order[done:done + size]
         done, size = done + len(batch), min(2 * size, _LAST_BATCH)
@@ -349,10 +349,11 @@ def _score_open_end(shards, anchors: list[_Anchors], scorers: list, settings: Qu
         results = _map(pool, lambda job, limit=limit: scorers[job[0]].score(job[1], limit), jobs)
         for (i, _), (js, start, stop, cost) in zip(jobs, results):
             anchors[i].start[js], anchors[i].stop[js], anchors[i].cost[js] = start, stop, cost
-        matches = _select(shards, anchors, settings.k)
-        if len(matches) == settings.k:
-            limit = matches[-1].distance
-    return matches
+        if any(len(r[3]) for r in results):  # something below the limit: a new k-th?
+            chosen = _greedy(anchors, settings.k, limit)
+            if len(chosen) == settings.k:
+                limit = chosen[-1][2]
+    return _select(shards, anchors, settings.k)
 
 
 def _score_fixed(sh: Shard, a: _Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:
@@ -409,26 +410,39 @@ def _map(pool: Executor | None, fn, items: list) -> list:
 
 def _select(shards: list[Shard], anchors: list[_Anchors], k: int) -> list[Match]:
     """The k best passages, no two of a motion overlapping by more than half the shorter."""
-    shard_of = np.concatenate([np.full(len(a.cost), i) for i, a in enumerate(anchors)])
-    row_of = np.concatenate([np.arange(len(a.cost)) for a in anchors])
-    flat = np.concatenate([a.cost for a in anchors])
-    taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
-    matches: list[Match] = []
-    for j in np.argsort(flat, kind="stable"):
-        if not np.isfinite(flat[j]):
-            break
-        i, r = int(shard_of[j]), int(row_of[j])
+    matches = []
+    for i, r, cost in _greedy(anchors, k):
         sh, a = shards[i], anchors[i]
         mot, start, stop = int(a.motion[r]), int(a.start[r]), int(a.stop[r])
-        if any(min(stop, y) - max(start, x) > min(stop - start, y - x) / 2 for x, y in taken.get((i, mot), [])):
-            continue
-        taken.setdefault((i, mot), []).append((start, stop))
         first = int(sh.motions["first_frame"][mot])
         matches.append(Match(
             rank=len(matches) + 1, motion=str(sh.motions["name"][mot]), path=str(sh.motions["path"][mot]),
-            start=first + start, end=first + stop - 1, distance=float(flat[j]),
+            start=first + start, end=first + stop - 1, distance=cost,
             fps=float(sh.motions["fps"][mot]), motion_id=int(sh.motions["id"][mot]),
         ))
-        if len(matches) == k:
-            break
     return matches
+
+
+def _greedy(anchors: list[_Anchors], k: int, below: float = np.inf) -> list[tuple[int, int, float]]:
+    """``(shard, anchor, cost)`` of the k best scored passages, cheapest first,
+    skipping any that overlaps a cheaper one of its motion by more than half
+    of the shorter (of the passages costing less than ``below``: the others
+    cannot be among the k best, nor keep one of those out)."""
+    scored = [np.flatnonzero(a.cost < below) for a in anchors]
+    shard_of = np.concatenate([np.full(len(r), i) for i, r in enumerate(scored)]).tolist()
+    row_of = np.concatenate(scored).tolist()
+    cost = np.concatenate([a.cost[r] for a, r in zip(anchors, scored)])
+    motion = np.concatenate([a.motion[r] for a, r in zip(anchors, scored)]).tolist()
+    start = np.concatenate([a.start[r] for a, r in zip(anchors, scored)]).tolist()
+    stop = np.concatenate([a.stop[r] for a, r in zip(anchors, scored)]).tolist()
+    taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    chosen = []
+    for j in np.argsort(cost, kind="stable").tolist():
+        x, y, key = start[j], stop[j], (shard_of[j], motion[j])
+        if any(min(y, b) - max(x, a) > min(y - x, b - a) / 2 for a, b in taken.get(key, ())):
+            continue
+        taken.setdefault(key, []).append((x, y))
+        chosen.append((shard_of[j], row_of[j], float(cost[j])))
+        if len(chosen) == k:
+            break
+    return chosen
