@@ -3,9 +3,10 @@
 1. The clip's frames are segmented with the index's δ into landmarks
    ``q_1 … q_m``.
 2. Every shard's M-tree is searched (in a thread pool) for the landmarks
-   within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the ``n_candidates``
-   nearest over all shards go on (so the answer does not depend on how the
-   index is split into shards).
+   within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the nearest over all
+   shards go on (so the answer does not depend on how the index is split
+   into shards): ``n_candidates`` of them for up to 10 results, and
+   proportionally more for more (:attr:`QuerySettings.anchors`).
 3. Each landmark ``s`` near ``q_1`` *anchors* passages that start at it and
    each landmark ``e`` near ``q_m`` passages that end at it.  The clip's first
    and last landmarks are cut by the clip's ends, the motion's are not, so a
@@ -75,6 +76,12 @@ class QuerySettings:
     band: float = 0.25
     fastdtw_radius: int = 1
     jobs: int = 2
+
+    @property
+    def anchors(self) -> int:
+        """Landmarks kept near ``q_1`` and near ``q_m``: ``n_candidates`` per 10
+        results asked, never fewer than ``n_candidates``."""
+        return self.n_candidates * max(10, self.k) // 10
 
     def __post_init__(self):
         if self.k < 1:
@@ -308,8 +315,8 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     cut = (int(q_spans[0]), int(q_spans[-1]))
     radius = settings.epsilon + delta
     found = _nearest_overall(_map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1],
-                                                           radius, settings.n_candidates), shards),
-                             settings.n_candidates)
+                                                           radius, settings.anchors), shards),
+                             settings.anchors)
     clock.lap("search")
     anchors = []
     for i, (sh, f) in enumerate(zip(shards, found)):
