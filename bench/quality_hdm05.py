@@ -116,7 +116,7 @@ def run(quick: bool = False) -> None:
             if delta == 0.1 and not cross:
                 classes[f"query path {kind}"] = r["per_class"]
         if delta == 0.1:
-            fq = queries[::24]  # FastDTW (pure Python) costs seconds a query
+            fq = queries[::48 if quick else 24]  # FastDTW (pure Python) costs seconds a query
             with Timer() as t:
                 r = evaluate(query_path(clips, feats, kind, delta, dtw="fastdtw")[0], clips, fq, False)
             rows.append(["query path, fastdtw", kind, delta, f"all ({len(fq)} queries)", *r["overall"],
