@@ -21,6 +21,7 @@ import numpy as np
 
 import smofinder
 from smofinder.dtw import dtw_batch
+from smofinder.index import default_delta
 from smofinder.reference import FrameLibrary, reference_search
 
 from .common import DATA, Timer, append_results, hdm05, all_features, table, weights
@@ -103,19 +104,19 @@ def run(quick: bool = False) -> None:
     queries = list(range(0, len(clips), 6 if quick else 1))
     rows, classes = [], {}
     feats_of = {kind: all_features(clips, kind) for kind in ("angles28", "posH93")}
-    configs = [("angles28", 0.1), ("posH93", 0.1)] if quick else \
+    configs = [(kind, default_delta(kind)) for kind in ("angles28", "posH93")] if quick else \
         [("angles28", 0.05), ("angles28", 0.1), ("angles28", 0.2), ("posH93", 0.05), ("posH93", 0.1), ("posH93", 0.2)]
     for kind, delta in configs:
         feats, w = feats_of[kind], weights(clips[0], kind)
         rank, stats = query_path(clips, feats, kind, delta)
-        for cross in (False, True) if delta == 0.1 else (False,):
+        for cross in (False, True) if delta == default_delta(kind) else (False,):
             with Timer() as t:
                 r = evaluate(rank, clips, queries, cross)
             rows.append(["query path", kind, delta, "cross-actor" if cross else "all", *r["overall"],
                          f"{1000 * t.seconds / len(queries):.0f} ms", f"{stats['frames'] / stats['landmarks']:.1f}"])
-            if delta == 0.1 and not cross:
+            if delta == default_delta(kind) and not cross:
                 classes[f"query path {kind}"] = r["per_class"]
-        if delta == 0.1:
+        if delta == default_delta(kind):
             fq = queries[::48 if quick else 24]  # FastDTW (pure Python) costs seconds a query
             with Timer() as t:
                 r = evaluate(query_path(clips, feats, kind, delta, dtw="fastdtw")[0], clips, fq, False)

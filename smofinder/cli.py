@@ -17,7 +17,7 @@ from . import demo as demo_mod
 from .errors import FormatError, SkeletonMismatch
 from .backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
 from .bvh import TPOSE_CHOICES, BVHOptions
-from .index import DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index, read_motion
+from .index import FEATURE_DELTAS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index, read_motion
 from .lifecycle import DEFAULT_GRACE, BuildReport, SettingsMismatch, build_index, ingest, reindex, verify_index
 from .lock import LockBusy
 from .features import FEATURE_KINDS
@@ -27,6 +27,8 @@ from .dtw import DTW_KINDS
 from .query import DEFAULTS, Match
 from .render import ALIGNMENTS, RenderError, clip_of, render, render_matches
 from .shard import ShardError
+
+DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
 
 USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError, RenderError,
                BackendError, SettingsMismatch)
@@ -183,8 +185,9 @@ def _changes(verb: str, report: BuildReport, shards: Path) -> str:
 
 @main.command("index")
 @click.argument("data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--delta", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_DELTA, show_default=True,
-              help="Segmentation threshold δ: a frame closer than δ to its landmark is represented by it.")
+@click.option("--delta", type=click.FloatRange(min=0, min_open=True),
+              help="Segmentation threshold δ: a frame closer than δ to its landmark is represented by it  "
+                   f"[default: {DELTA_DEFAULTS}].")
 @click.option("--feature", type=click.Choice(FEATURE_KINDS), default=DEFAULT_FEATURE, show_default=True, help="Per-frame feature.")
 @_writer_options
 @_fail_cleanly
@@ -209,7 +212,7 @@ def index_cmd(data_dir, shards, delta, feature, quiet, **options):
 
 _NEW_INDEX_OPTIONS = [
     click.option("--delta", type=click.FloatRange(min=0, min_open=True),
-                 help=f"δ of a new index (default {DEFAULT_DELTA}); an existing index keeps its own."),
+                 help=f"δ of a new index (default {DELTA_DEFAULTS}); an existing index keeps its own."),
     click.option("--feature", type=click.Choice(FEATURE_KINDS),
                  help=f"Feature of a new index (default {DEFAULT_FEATURE}); an existing index keeps its own."),
 ]

@@ -29,10 +29,18 @@ from .query import DEFAULTS, REFERENCE_FPS, Match, QuerySettings, run_query
 from .segment import segment
 from .shard import FeatureSpec, MotionRecord, Shard, ShardError
 
-DEFAULT_DELTA = 0.1
+DEFAULT_DELTA = 0.1  # δ of angles28 (radians, weighted); see default_delta
+# δ by feature: posH93 counts in leg lengths, and 0.05 measured better there
+# on HDM05 and CMU alike (bench/RESULTS.md); posH93rel shares its units.
+FEATURE_DELTAS = {"angles28": DEFAULT_DELTA, "posH93": 0.05, "posH93rel": 0.05}
 DEFAULT_FEATURE = "angles28"
 DEFAULT_FPS = 120.0
 DEFAULT_SHARD_LANDMARKS = 100_000
+
+
+def default_delta(feature: str) -> float:
+    """The δ a new index of ``feature`` gets unless told otherwise."""
+    return FEATURE_DELTAS[feature]
 
 
 class QueryError(ValueError):

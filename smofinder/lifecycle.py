@@ -51,7 +51,7 @@ from .backend import Backend
 from .bvh import BVHOptions
 from .errors import FormatError
 from .faults import crash_point
-from .index import (DEFAULT_DELTA, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, _process_safely,
+from .index import (DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, _process_safely, default_delta,
                     feature_spec, load_entry, load_skeleton, motion_fps)
 from .library import SkeletonFinder, find_motion_files
 from .lock import writer_lock
@@ -229,10 +229,11 @@ def _clean(shards_dir: Path, old: Manifest | None) -> int:
 def _settings(mode: str, old: Manifest | None, opt: Options, shards_dir: Path) -> tuple[str, float]:
     """The feature and δ of the run: the existing index's, except for a full build."""
     if old is None or mode == "index":
-        delta = DEFAULT_DELTA if opt.delta is None else float(opt.delta)
+        feature = opt.feature or DEFAULT_FEATURE
+        delta = default_delta(feature) if opt.delta is None else float(opt.delta)
         if delta <= 0:
             raise ValueError(f"delta must be positive, got {delta}")
-        return opt.feature or DEFAULT_FEATURE, delta
+        return feature, delta
     for name, asked, have in (("feature", opt.feature, old.feature), ("delta", opt.delta, old.delta)):
         if asked is not None and asked != have:
             raise SettingsMismatch(f"the index in {shards_dir} has {name} {have}, not {asked}; {mode} keeps it "
