@@ -158,10 +158,20 @@ class _Anchors:
         return start, stop
 
 
-def _search(shard: Shard, q1: np.ndarray, qm: np.ndarray | None, radius: float, n: int):
-    """The landmarks near ``q_1`` and near ``q_m`` (``None``: the clip has one landmark)."""
-    starts = shard.tree.knn_query(q1, n, max_radius=radius)
-    return starts, starts if qm is None else shard.tree.knn_query(qm, n, max_radius=radius)
+def _search(shards: list[Shard], q: np.ndarray, radius: float, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each shard's landmarks among the ``n`` nearest to ``q`` within ``radius``
+    over all shards (ties kept), as ``(rows, distances)``, so that the
+    anchors, and the answer, do not depend on how the index is split into
+    shards.  The shards are searched one after another, each within the
+    ``n``-th distance found so far, which prunes the later ones."""
+    found, bound = [], radius
+    for sh in shards:
+        rows, dist = sh.tree.knn_query(q, n, max_radius=bound)
+        found.append((rows, dist))
+        everything = np.concatenate([d for _, d in found])
+        if len(everything) >= n:
+            bound = min(bound, float(np.partition(everything, n - 1)[n - 1]))
+    return [(rows[dist <= bound], dist[dist <= bound]) for rows, dist in found]
 
 
 def _anchors(sh: Shard, found, cut: tuple[int, int], single: bool, settings: QuerySettings,
@@ -253,12 +263,11 @@ class _Scorer:
         start, stop = self.reach
         lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
         hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
-        covered = np.zeros(len(sh.frame) + 1, np.int64)  # the landmark rows of the passages' ranges
-        np.add.at(covered, lo, 1)
-        np.add.at(covered, hi + 1, -1)
-        covered = np.cumsum(covered[:-1]) > 0
-        self.column = np.cumsum(covered) - 1  # landmark row -> table column
-        self.table = DistanceTable.between(query, sh.scaled, np.flatnonzero(covered))
+        rows = _union_of_ranges(lo, hi)  # the landmark rows of the passages, table column by column
+        self.table = DistanceTable.between(query, sh.scaled, rows)
+        self.first_row = int(rows[0]) if len(rows) else 0
+        self.column = np.empty(int(rows[-1]) - self.first_row + 1 if len(rows) else 0, np.int64)
+        self.column[rows - self.first_row] = np.arange(len(rows))  # landmark row - first_row -> column
         if not anchors.forward.all():  # the reversed query's table, for end anchors
             self.rev_table = self.table.reversed()
 
@@ -275,7 +284,7 @@ class _Scorer:
                 continue
             rows, offsets = passage_rows(self.sh, a.motion[part], start[sel], stop[sel], a.step[part], not fwd)
             table = self.table if fwd else self.rev_table
-            cost, end = table.open_end(self.column[rows], offsets, self.min_len, limit)
+            cost, end = table.open_end(self.column[rows - self.first_row], offsets, self.min_len, limit)
             ok = end >= 0
             part, cost, end = part[ok], cost[ok], end[ok]
             length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
@@ -285,9 +294,22 @@ class _Scorer:
             else:  # the best start found backwards; the passage is scored forwards
                 first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
                 rows, offsets = passage_rows(self.sh, a.motion[part], first, last, a.step[part])
-                cost = self.table.fixed(self.column[rows], offsets, limit)
+                cost = self.table.fixed(self.column[rows - self.first_row], offsets, limit)
             out.append((part, first, last, cost))
         return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
+
+
+def _union_of_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The sorted integers of the ranges ``lo[i] … hi[i]`` (inclusive), each once."""
+    if not len(lo):
+        return np.zeros(0, np.int64)
+    order = np.argsort(lo, kind="stable")
+    lo, hi = lo[order], np.maximum.accumulate(hi[order])
+    new = np.concatenate(([True], lo[1:] > hi[:-1] + 1))  # a range that starts a new run
+    starts = lo[new]
+    stops = np.concatenate((hi[np.flatnonzero(new)[1:] - 1], [hi[-1]])) + 1
+    counts = stops - starts
+    return np.repeat(starts - np.concatenate(([0], np.cumsum(counts)[:-1])), counts) + np.arange(counts.sum())
 
 
 def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
@@ -314,9 +336,9 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     # How much of the first and last landmark's span a passage may cover (see 3.)
     cut = (int(q_spans[0]), int(q_spans[-1]))
     radius = settings.epsilon + delta
-    found = _nearest_overall(_map(pool, lambda sh: _search(sh, q_scaled[0], None if single else q_scaled[-1],
-                                                           radius, settings.anchors), shards),
-                             settings.anchors)
+    points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+    near = _map(pool, lambda q: _search(shards, q, radius, settings.anchors), points)
+    found = [(s, s) for s in near[0]] if single else list(zip(*near))
     clock.lap("search")
     anchors = []
     for i, (sh, f) in enumerate(zip(shards, found)):
@@ -390,23 +412,6 @@ class _Clock:
         if self.timings is not None:
             self.timings[name] = self.timings.get(name, 0.0) + now - self.t
         self.t = now
-
-
-def _nearest_overall(found: list, n: int) -> list:
-    """Of each shard's landmarks near q_1 (and near q_m), those among the ``n``
-    nearest over all shards (ties kept), so that the candidates, and the
-    answer, do not depend on how the index is split into shards."""
-    def cut(lists):
-        dist = np.concatenate([d for _, d in lists])
-        if len(dist) <= n:
-            return lists
-        limit = np.partition(dist, n - 1)[n - 1]
-        return [(rows[d <= limit], d[d <= limit]) for rows, d in lists]
-
-    starts = cut([s for s, _ in found])
-    if all(e is s for s, e in found):  # one-landmark clip
-        return [(s, s) for s in starts]
-    return list(zip(starts, cut([e for _, e in found])))
 
 
 def _map(pool: Executor | None, fn, items: list) -> list:
