@@ -7,7 +7,8 @@ reduced to distinct clips; P@k counts relevant clips among the first k, AP
 averages the precision at each relevant clip over the class size − 1 (a
 relevant clip not returned counts as missed).
 
-Methods: the default query path over an index of the clips; the exact
+Methods: the default query path over an index of the clips (with FastDTW
+scoring too, on every 24th query, except in the quick run); the exact
 subsequence reference of SPEC §7 (``smofinder.reference``); and exact
 whole-clip DTW (every 4th frame, slanted 25 % band: the setting of the
 figures quoted in SPEC §3b).
@@ -116,8 +117,8 @@ def run(quick: bool = False) -> None:
                          f"{1000 * t.seconds / len(queries):.0f} ms", f"{stats['frames'] / stats['landmarks']:.1f}"])
             if delta == default_delta(kind) and not cross:
                 classes[f"query path {kind}"] = r["per_class"]
-        if delta == default_delta(kind):
-            fq = queries[::48 if quick else 24]  # FastDTW (pure Python) costs seconds a query
+        if delta == default_delta(kind) and not quick:  # FastDTW (pure Python) costs seconds a query
+            fq = queries[::24]
             with Timer() as t:
                 r = evaluate(query_path(clips, feats, kind, delta, dtw="fastdtw")[0], clips, fq, False)
             rows.append(["query path, fastdtw", kind, delta, f"all ({len(fq)} queries)", *r["overall"],
