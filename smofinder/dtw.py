@@ -118,22 +118,18 @@ def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.n
 BLOCK = 16  # table columns per block of DistanceTable.block_min
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True)
+@numba.njit(cache=True, nogil=True)
 def _table(a, b, rows):
     """:func:`frame_distances` with each column's minimum and each row's
-    minimum per block of :data:`BLOCK` columns, in one pass."""
-    n, u = a.shape[0], rows.shape[0]
-    out, col_min = np.empty((n, u)), np.empty(u)
+    minimum per block of :data:`BLOCK` columns."""
+    out = frame_distances(a, b, rows)
+    n, u = out.shape
+    col_min = np.empty(u)
     block_min = np.full((n, (u + BLOCK - 1) // BLOCK), np.inf)
     for j in range(u):
-        r, blk, m = rows[j], j // BLOCK, np.inf
+        blk, m = j // BLOCK, np.inf
         for i in range(n):
-            s = 0.0
-            for k in range(a.shape[1]):
-                diff = a[i, k] - b[r, k]
-                s += diff * diff
-            d = math.sqrt(s)
-            out[i, j] = d
+            d = out[i, j]
             m = min(m, d)
             if d < block_min[i, blk]:
                 block_min[i, blk] = d
@@ -236,8 +232,8 @@ class DistanceTable:
 
     @classmethod
     def between(cls, a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> "DistanceTable":
-        """The table of every row of ``a`` against every ``b[rows]``, floors
-        computed in the same compiled pass."""
+        """The table of every row of ``a`` against every ``b[rows]``, its floors
+        computed in compiled code too."""
         return cls(*_table(np.ascontiguousarray(a, dtype=np.float64), b, np.asarray(rows, dtype=np.int64)))
 
     def reversed(self) -> "DistanceTable":

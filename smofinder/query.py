@@ -271,6 +271,10 @@ class _Scorer:
         if not anchors.forward.all():  # the reversed query's table, for end anchors
             self.rev_table = self.table.reversed()
 
+    def _columns(self, rows: np.ndarray) -> np.ndarray:
+        """The table columns of landmark rows (rows within the anchors' reach)."""
+        return self.column[rows - self.first_row]
+
     def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Score anchors ``js``: ``(js, start, stop, cost)`` of the best passage
         of each that may beat ``limit`` (the others cannot).  Returns rather
@@ -284,7 +288,7 @@ class _Scorer:
                 continue
             rows, offsets = passage_rows(self.sh, a.motion[part], start[sel], stop[sel], a.step[part], not fwd)
             table = self.table if fwd else self.rev_table
-            cost, end = table.open_end(self.column[rows - self.first_row], offsets, self.min_len, limit)
+            cost, end = table.open_end(self._columns(rows), offsets, self.min_len, limit)
             ok = end >= 0
             part, cost, end = part[ok], cost[ok], end[ok]
             length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
@@ -294,7 +298,7 @@ class _Scorer:
             else:  # the best start found backwards; the passage is scored forwards
                 first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
                 rows, offsets = passage_rows(self.sh, a.motion[part], first, last, a.step[part])
-                cost = self.table.fixed(self.column[rows - self.first_row], offsets, limit)
+                cost = self.table.fixed(self._columns(rows), offsets, limit)
             out.append((part, first, last, cost))
         return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
 

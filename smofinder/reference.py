@@ -13,7 +13,7 @@ one anchored open-end DP per start sample (no band) and takes, for each
 start, the end that minimizes ``cost / (n + m)`` among the allowed lengths:
 exact, ``O(starts · n · max_length)`` at worst.  It is made as fast as it
 can be without changing an answer, in the manner of the UCR suite: the
-distances come from one matrix product per motion, the DP is compiled
+distances and the DP are compiled
 (:class:`smofinder.dtw.DistanceTable`, the query path's kernel), and once
 ``k`` passages are known every start is abandoned as soon as lower bounds
 show it cannot beat the ``k``-th.
@@ -67,11 +67,8 @@ def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarra
     max_len = max(min_len, math.floor(n * max_stretch))
     motions = [i for i in range(len(library.names)) if not (exclude and i in exclude)
                and library.offsets[i + 1] - library.offsets[i] >= min_len]
-    q_sq = (q * q).sum(1)[:, None]
-    tables = {}
-    for i in motions:
-        x = library.samples[library.offsets[i]:library.offsets[i + 1]]
-        tables[i] = DistanceTable(np.sqrt(np.maximum(q_sq + (x * x).sum(1)[None, :] - 2.0 * q @ x.T, 0.0)))
+    tables = {i: DistanceTable.between(q, library.samples, np.arange(library.offsets[i], library.offsets[i + 1]))
+              for i in motions}
     chosen: dict[int, list[ReferenceMatch]] = {}  # each motion's own best, non-overlapping
     matches: list[ReferenceMatch] = []
     # A first pass over each motion's most promising starts (nearest to the

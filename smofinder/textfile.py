@@ -72,6 +72,29 @@ def _parse_kernel(buf, starts, ends, out, hard, pow10):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _digit_run(buf, pos, mantissa, digits, exp10, fraction):
+    """Digits from ``pos`` into the first 18 significant digits of ``mantissa``
+    (``digits`` counts them; ``exp10`` follows the decimal point: −1 for each
+    kept digit of a ``fraction``, +1 for each dropped digit before the point):
+    ``(pos, mantissa, digits, exp10, any digit seen)``."""
+    n, seen = buf.shape[0], False
+    while pos < n:
+        d = np.int64(buf[pos]) - 48
+        if d < 0 or d > 9:
+            break
+        if digits < 18:
+            mantissa = mantissa * 10 + d
+            digits += mantissa > 0
+            if fraction:
+                exp10 -= 1
+        elif not fraction:
+            exp10 += 1
+        seen = True
+        pos += 1
+    return pos, mantissa, digits, exp10, seen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def scan_number(buf, pos, pow10):
     """``(status, value, end)`` of the token that starts at ``buf[pos]`` (not
     white space) and ends at ``end``, the next byte ≤ 32 or the end of ``buf``
@@ -87,30 +110,10 @@ def scan_number(buf, pos, pow10):
     negative = buf[pos] == 45  # '-'
     if buf[pos] == 45 or buf[pos] == 43:  # '-' or '+'
         pos += 1
-    mantissa, digits, exp10, seen = 0, 0, 0, False
-    while pos < n:
-        d = np.int64(buf[pos]) - 48
-        if d < 0 or d > 9:
-            break
-        if digits < 18:
-            mantissa = mantissa * 10 + d
-            digits += mantissa > 0
-        else:
-            exp10 += 1
-        seen = True
-        pos += 1
+    pos, mantissa, digits, exp10, seen = _digit_run(buf, pos, 0, 0, 0, False)
     if pos < n and buf[pos] == 46:  # '.'
-        pos += 1
-        while pos < n:
-            d = np.int64(buf[pos]) - 48
-            if d < 0 or d > 9:
-                break
-            if digits < 18:
-                mantissa = mantissa * 10 + d
-                digits += mantissa > 0
-                exp10 -= 1
-            seen = True
-            pos += 1
+        pos, mantissa, digits, exp10, more = _digit_run(buf, pos + 1, mantissa, digits, exp10, True)
+        seen = seen or more
     if pos < n and (buf[pos] == 101 or buf[pos] == 69) and seen:  # 'e' or 'E'
         pos += 1
         sign = 1
