@@ -164,13 +164,14 @@ def _search(shards: list[Shard], q: np.ndarray, radius: float, n: int) -> list[t
     anchors, and the answer, do not depend on how the index is split into
     shards.  The shards are searched one after another, each within the
     ``n``-th distance found so far, which prunes the later ones."""
-    found, bound = [], radius
+    found, bound, nearest = [], radius, np.zeros(0)  # nearest: the n smallest distances so far
     for sh in shards:
         rows, dist = sh.tree.knn_query(q, n, max_radius=bound)
         found.append((rows, dist))
-        everything = np.concatenate([d for _, d in found])
-        if len(everything) >= n:
-            bound = min(bound, float(np.partition(everything, n - 1)[n - 1]))
+        nearest = np.concatenate((nearest, dist))
+        if len(nearest) >= n:
+            nearest = np.partition(nearest, n - 1)[:n]
+            bound = min(bound, float(nearest.max()))
     return [(rows[dist <= bound], dist[dist <= bound]) for rows, dist in found]
 
 
@@ -180,11 +181,7 @@ def _anchors(sh: Shard, found, cut: tuple[int, int], single: bool, settings: Que
     (s_rows, s_dist), (e_rows, e_dist) = found
     rate = sh.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
     s_mot, e_mot = sh.motion[s_rows], sh.motion[e_rows]
-    if single:
-        e_rows, e_mot, e_dist = e_rows[:0], e_mot[:0], e_dist[:0]
-        first = sh.frame[s_rows]
-    else:
-        first = _start(sh, s_rows, _in_frames(cut[0], rate[s_mot]))
+    first = sh.frame[s_rows] if single else _start(sh, s_rows, _in_frames(cut[0], rate[s_mot]))
     motion = np.concatenate((s_mot, e_mot))
     return _Anchors(motion, np.concatenate((first, _stop(sh, e_rows, _in_frames(cut[1], rate[e_mot])))),
                     np.arange(len(motion)) < len(s_rows), np.concatenate((s_dist, e_dist)),
@@ -342,7 +339,9 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     radius = settings.epsilon + delta
     points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
     near = _map(pool, lambda q: _search(shards, q, radius, settings.anchors), points)
-    found = [(s, s) for s in near[0]] if single else list(zip(*near))
+    if single:  # one landmark: start anchors only
+        near.append([(rows[:0], dist[:0]) for rows, dist in near[0]])
+    found = list(zip(*near))
     clock.lap("search")
     anchors = []
     for i, (sh, f) in enumerate(zip(shards, found)):
