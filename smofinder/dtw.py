@@ -119,22 +119,21 @@ BLOCK = 16  # table columns per block of DistanceTable.block_min
 
 
 @numba.njit(cache=True, nogil=True)
-def _table(a, b, rows):
-    """:func:`frame_distances` with each column's minimum and each row's
+def _floors(dist):
+    """Each column's minimum of a distance table ``(n, U)``, and each row's
     minimum per block of :data:`BLOCK` columns."""
-    out = frame_distances(a, b, rows)
-    n, u = out.shape
+    n, u = dist.shape
     col_min = np.empty(u)
     block_min = np.full((n, (u + BLOCK - 1) // BLOCK), np.inf)
     for j in range(u):
         blk, m = j // BLOCK, np.inf
         for i in range(n):
-            d = out[i, j]
+            d = dist[i, j]
             m = min(m, d)
             if d < block_min[i, blk]:
                 block_min[i, blk] = d
         col_min[j] = m
-    return out, col_min, block_min
+    return col_min, block_min
 
 
 @numba.njit(cache=True, nogil=True)
@@ -221,24 +220,18 @@ class DistanceTable:
     distance ``(U,)``, and ``block_min``, each row's smallest distance in each
     block of :data:`BLOCK` columns ``(n, ⌈U / BLOCK⌉)``."""
 
-    def __init__(self, dist: np.ndarray, col_floor: np.ndarray | None = None, block_min: np.ndarray | None = None):
+    def __init__(self, dist: np.ndarray, floors: tuple[np.ndarray, np.ndarray] | None = None):
         self.dist = np.ascontiguousarray(dist, dtype=np.float64)
-        n, u = self.dist.shape
-        if col_floor is None:
-            col_floor = self.dist.min(axis=0) if n else np.zeros(u)
-        if block_min is None:
-            block_min = np.minimum.reduceat(self.dist, np.arange(0, u, BLOCK), axis=1) if n and u else np.zeros((n, 0))
-        self.col_floor, self.block_min = col_floor, np.ascontiguousarray(block_min)
+        self.col_floor, self.block_min = _floors(self.dist) if floors is None else floors
 
     @classmethod
     def between(cls, a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> "DistanceTable":
-        """The table of every row of ``a`` against every ``b[rows]``, its floors
-        computed in compiled code too."""
-        return cls(*_table(np.ascontiguousarray(a, dtype=np.float64), b, np.asarray(rows, dtype=np.int64)))
+        """The table of every row of ``a`` against every ``b[rows]``."""
+        return cls(frame_distances(np.ascontiguousarray(a, dtype=np.float64), b, np.asarray(rows, dtype=np.int64)))
 
     def reversed(self) -> "DistanceTable":
         """The table of the query's frames in reverse order (for DTW run backwards)."""
-        return DistanceTable(self.dist[::-1], self.col_floor, self.block_min[::-1])
+        return DistanceTable(self.dist[::-1], (self.col_floor, np.ascontiguousarray(self.block_min[::-1])))
 
     def open_end(self, cols: np.ndarray, offsets: np.ndarray, min_len: int | np.ndarray,
                  limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
