@@ -53,17 +53,16 @@ print(t1 - t0, t2 - t1)
 def stages(repeats: int = 3) -> list[list]:
     """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process."""
     import hashlib
-    import importlib
     import time
     from pathlib import Path
 
     import numpy as np
 
-    from smofinder.index import load_skeleton
+    from smofinder.features import feature_weights, features
+    from smofinder.index import DEFAULT_DELTA, load_skeleton
     from smofinder.library import SkeletonFinder
+    from smofinder.segment import segment
 
-    features = importlib.import_module("smofinder.features")
-    segment = importlib.import_module("smofinder.segment").segment
     find = SkeletonFinder(None, None)
     files = [(f, load_skeleton(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
     raw = sum(f.stat().st_size for f, _ in files)
@@ -77,9 +76,9 @@ def stages(repeats: int = 3) -> list[list]:
             t1 = time.process_time()
             motion = smofinder.read_amc(f, sk, data=data)
             t2 = time.process_time()
-            feats = features.features(sk, motion)
+            feats = features(sk, motion)
             t3 = time.process_time()
-            frames, _ = segment(feats, features.feature_weights(sk), 0.1)
+            frames, _ = segment(feats, feature_weights(sk), DEFAULT_DELTA)
             feats[frames].astype(np.float32)
             t4 = time.process_time()
             for key, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
