@@ -18,7 +18,7 @@ import tempfile
 import numpy as np
 
 import smofinder
-from smofinder.reference import FrameLibrary, reference_search
+from smofinder.query.reference import FrameLibrary, reference_search
 
 from .common import DATA, Timer, all_features, append_results, cmu, table, weights
 

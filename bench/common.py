@@ -13,7 +13,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 import smofinder
-from smofinder.index import load_skeleton
+from smofinder.load import load_skeleton
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("SMOFINDER_DATA", ROOT / "data"))

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 import smofinder
-from smofinder.dtw import DistanceTable, dtw_exact, dtw_fast
+from smofinder.query.dtw import DistanceTable, dtw_exact, dtw_fast
 
 from .common import DATA, append_results, table
 

@@ -24,14 +24,14 @@ import time
 import numpy as np
 
 import smofinder
-from smofinder.mtree import MTree
+from smofinder.index.mtree import MTree
 
-from smofinder.index import DEFAULT_DELTA
-from smofinder.query import DEFAULTS
+from smofinder.feature.kinds import FEATURE_DELTAS
+from smofinder.query.settings import DEFAULTS
 
 from .common import DATA, append_results, table
 
-RADIUS = DEFAULTS.epsilon + DEFAULT_DELTA  # the query path's
+RADIUS = DEFAULTS.epsilon + FEATURE_DELTAS["angles28"]  # the query path's
 NEAREST = DEFAULTS.n_candidates
 
 

@@ -5,7 +5,7 @@ segmentation, shard write) with 1 and 2 workers, each in a fresh process;
 MB/s of AMC and frames/s; peak resident memory of the coordinating process
 and of the largest worker (``ru_maxrss`` of the process and its children).
 Then where one worker's time goes: the per-file stages of
-:func:`smofinder.index.process_motion` in one warm process (CPU seconds,
+:func:`smofinder.pipeline.worker.process_motion` in one warm process (CPU seconds,
 each stage's best of three passes over the set), and the one-time start of
 a fresh process (importing SMoFinder, the first compiled call).
 Size: frames / landmarks at each δ; shard bytes (with their M-trees) against
@@ -58,10 +58,12 @@ def stages(repeats: int = 3) -> list[list]:
 
     import numpy as np
 
-    from smofinder.features import feature_weights, features
-    from smofinder.index import DEFAULT_DELTA, load_skeleton
-    from smofinder.library import SkeletonFinder
-    from smofinder.segment import segment
+    from smofinder.feature.kinds import features
+    from smofinder.feature.weights import feature_weights
+    from smofinder.feature.kinds import FEATURE_DELTAS
+    from smofinder.load import load_skeleton
+    from smofinder.formats.library import SkeletonFinder
+    from smofinder.feature.segment import segment
 
     find = SkeletonFinder(None, None)
     files = [(f, load_skeleton(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
@@ -78,7 +80,7 @@ def stages(repeats: int = 3) -> list[list]:
             t2 = time.process_time()
             feats = features(sk, motion)
             t3 = time.process_time()
-            frames, _ = segment(feats, feature_weights(sk), DEFAULT_DELTA)
+            frames, _ = segment(feats, feature_weights(sk), FEATURE_DELTAS["angles28"])
             feats[frames].astype(np.float32)
             t4 = time.process_time()
             for key, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):

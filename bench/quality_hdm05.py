@@ -9,7 +9,7 @@ relevant clip not returned counts as missed).
 
 Methods: the default query path over an index of the clips (with FastDTW
 scoring too, on every 24th query, except in the quick run); the exact
-subsequence reference of SPEC §7 (``smofinder.reference``); and exact
+subsequence reference of SPEC §7 (``smofinder.query.reference``); and exact
 whole-clip DTW (every 4th frame, slanted 25 % band: the setting of the
 figures quoted in SPEC §3b).
 """
@@ -21,9 +21,9 @@ from collections import defaultdict
 import numpy as np
 
 import smofinder
-from smofinder.dtw import dtw_batch
-from smofinder.index import default_delta
-from smofinder.reference import FrameLibrary, reference_search
+from smofinder.query.dtw import dtw_batch
+from smofinder.feature.kinds import default_delta
+from smofinder.query.reference import FrameLibrary, reference_search
 
 from .common import DATA, Timer, append_results, hdm05, all_features, table, weights
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 import smofinder
-from smofinder.manifest import Manifest, ShardEntry, file_sha256, write_manifest
-from smofinder.reference import FrameLibrary, reference_search
-from smofinder.shard import MotionRecord, write_shard
+from smofinder.index.manifest import Manifest, ShardEntry, file_sha256, write_manifest
+from smofinder.query.reference import FrameLibrary, reference_search
+from smofinder.index.shard import MotionRecord, write_shard
 
 from .cmu import _clips
 from .common import DATA, Timer, all_features, append_results, cmu, weights

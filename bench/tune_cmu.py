@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 import smofinder
-from smofinder.reference import FrameLibrary, reference_search
+from smofinder.query.reference import FrameLibrary, reference_search
 
 from .cmu import _clips, _overlap
 from .common import DATA, all_features, cmu, weights

@@ -1,20 +1,47 @@
-"""SMoFinder: find similar passages in motion-capture libraries."""
-from .amc import Motion, read_amc
-from .asf import Bone, Skeleton, read_asf
-from .bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh
-from .errors import FormatError, SkeletonMismatch
-from .features import FEATURE_KINDS, chain_weights, distance, feature_columns, feature_weights, features
-from .kinematics import global_rotations, positions
-from .index import Index, open_index
-from .lifecycle import build_index, ingest, reindex, verify_index
-from .query import Match
-from .segment import segment
+"""SMoFinder: find similar passages in motion-capture libraries.
 
-__version__ = "0.1.0"
+The public API, imported lazily: ``import smofinder`` loads none of numpy,
+h5py or numba until a name that needs them is first used, so that the
+command line's ``--help`` is instant.  The data flow, one subpackage a step:
+:mod:`smofinder.formats` (files → plain data) → :mod:`smofinder.kinematics`
+→ :mod:`smofinder.feature` (features, distance, landmarks) →
+:mod:`smofinder.index` (shards, M-tree) → :mod:`smofinder.query` →
+:mod:`smofinder.pipeline` (ingest, lifecycle) → :mod:`smofinder.service`
+(:class:`Index`) → :mod:`smofinder.cli` and :mod:`smofinder.web`.
+"""
+from __future__ import annotations
 
-__all__ = [
-    "BVHMotion", "BVHOptions", "BVHSkeleton", "Bone", "FEATURE_KINDS", "FormatError", "Index", "Match", "Motion",
-    "Skeleton", "SkeletonMismatch", "build_index", "chain_weights", "distance", "feature_columns", "feature_weights",
-    "features", "global_rotations", "ingest", "open_index", "positions", "read_amc", "read_asf", "read_bvh",
-    "reindex", "segment", "verify_index",
-]
+from importlib import import_module
+
+from smofinder.constants import VERSION as __version__
+
+_WHERE = {
+    "read_amc": "smofinder.formats.amc", "Motion": "smofinder.formats.amc",
+    "read_asf": "smofinder.formats.asf", "Bone": "smofinder.formats.asf", "Skeleton": "smofinder.formats.asf",
+    "BVHMotion": "smofinder.formats.bvh", "BVHOptions": "smofinder.formats.bvh", "BVHSkeleton": "smofinder.formats.bvh",
+    "read_bvh": "smofinder.load", "positions": "smofinder.load",
+    "FormatError": "smofinder.errors", "SkeletonMismatch": "smofinder.errors",
+    "global_rotations": "smofinder.kinematics.asf",
+    "features": "smofinder.feature.kinds",
+    "FEATURE_KINDS": "smofinder.feature.weights", "chain_weights": "smofinder.feature.weights",
+    "feature_columns": "smofinder.feature.weights", "feature_weights": "smofinder.feature.weights",
+    "distance": "smofinder.feature.distance", "segment": "smofinder.feature.segment",
+    "Index": "smofinder.service", "open_index": "smofinder.service",
+    "build_index": "smofinder.pipeline.lifecycle", "ingest": "smofinder.pipeline.lifecycle",
+    "reindex": "smofinder.pipeline.lifecycle", "verify_index": "smofinder.pipeline.lifecycle",
+    "Match": "smofinder.query.select",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        value = getattr(import_module(_WHERE[name]), name)
+        globals()[name] = value  # found once, then an ordinary attribute
+        return value
+    raise AttributeError(f"module 'smofinder' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

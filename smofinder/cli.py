@@ -13,20 +13,24 @@ from pathlib import Path
 
 import click
 
-from . import demo as demo_mod
-from .errors import FormatError, SkeletonMismatch
-from .backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
-from .bvh import TPOSE_CHOICES, BVHOptions
-from .index import FEATURE_DELTAS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, QueryError, open_index, read_motion
-from .lifecycle import DEFAULT_GRACE, BuildReport, SettingsMismatch, build_index, ingest, reindex, verify_index
-from .lock import LockBusy
-from .features import FEATURE_KINDS
-from .manifest import ManifestError
-from .library import SkeletonFinder, motion_format
-from .dtw import DTW_KINDS
-from .query import DEFAULTS, Match
-from .render import ALIGNMENTS, RenderError, clip_of, render, render_matches
-from .shard import ShardError
+from smofinder import demo as demo_mod
+from smofinder.constants import DEFAULT_FPS
+from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.feature.kinds import DEFAULT_FEATURE, FEATURE_DELTAS
+from smofinder.feature.weights import FEATURE_KINDS
+from smofinder.formats.bvh import TPOSE_CHOICES, BVHOptions
+from smofinder.formats.library import SkeletonFinder, motion_format
+from smofinder.index.manifest import ManifestError
+from smofinder.index.shard import ShardError
+from smofinder.load import read_motion
+from smofinder.pipeline.backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
+from smofinder.pipeline.lifecycle import (DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS, BuildReport, SettingsMismatch,
+                                          build_index, ingest, reindex, verify_index)
+from smofinder.pipeline.lock import LockBusy
+from smofinder.query.coordinator import DEFAULTS, Match
+from smofinder.query.dtw import DTW_KINDS
+from smofinder.render import ALIGNMENTS, RenderError, clip_of, render, render_matches
+from smofinder.service import QueryError, open_index
 
 DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
 
@@ -453,7 +457,7 @@ def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):
     """Serve the web app: browse, play and query the index in a browser."""
     import logging
 
-    from .web import App, serve
+    from smofinder.web import App, serve
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     app = App(shards, library, jobs=jobs, trials=trials)

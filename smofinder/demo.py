@@ -11,10 +11,10 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .index import open_index
-from .lifecycle import BuildReport, build_index
-from .library import find_motion_files
-from .query import Match
+from smofinder.service import open_index
+from smofinder.pipeline.lifecycle import BuildReport, build_index
+from smofinder.formats.library import find_motion_files
+from smofinder.query.select import Match
 
 DEMO_CLIP = ("49/49_06.amc", 120, 360)  # two seconds of a cartwheel
 

@@ -31,13 +31,16 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .amc import Motion
-from .asf import Skeleton
-from .bvh import BVHMotion, BVHOptions, BVHSkeleton
-from .features import features
-from .index import Index
-from .kinematics import positions
-from .query import Match
+from typing import TYPE_CHECKING
+
+from smofinder.formats.asf import Skeleton
+from smofinder.formats.bvh import BVHOptions
+from smofinder.kinematics import mapping
+from smofinder.load import AnyMotion, AnySkeleton, is_bvh, positions
+
+if TYPE_CHECKING:
+    from smofinder.query.select import Match
+    from smofinder.service import Index
 
 ELEVATION = np.radians(12.0)
 OBLIQUE = np.radians(25.0)
@@ -88,30 +91,32 @@ class Figure:
     turn: np.ndarray
     unit: float
 
-    def points(self, skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion) -> np.ndarray:
+    def points(self, skeleton: AnySkeleton, motion: AnyMotion) -> np.ndarray:
         """World points ``(n_frames, len(nodes), 3)`` of the kept points, file units, y up."""
         return positions(skeleton, motion)[:, self.nodes] @ self.turn.T
 
 
-def figure(skeleton: Skeleton | BVHSkeleton) -> Figure:
+def figure(skeleton: AnySkeleton) -> Figure:
     """The :class:`Figure` of an ASF skeleton (its root and bone ends, as they
     are) or of a BVH one (its mapped root and every node below it, turned from
     the file's up axis to y, sides and hips from its mapping)."""
-    if isinstance(skeleton, Skeleton):
+    if not is_bvh(skeleton):
         idx = skeleton.bone_index
         hips = (1 + idx["lhipjoint"], 1 + idx["rhipjoint"]) if "lhipjoint" in idx and "rhipjoint" in idx else None
         unit = skeleton.leg_length if "lfemur" in idx and "ltibia" in idx else 1.0
         return Figure(skeleton.joint_names, np.arange(1 + len(skeleton.bones)), skeleton_edges(skeleton),
                       bone_sides(skeleton), hips, np.eye(3), unit)
-    nodes = skeleton.body_nodes
+    nodes = mapping.body_nodes(skeleton)
     kept = np.full(len(skeleton.joints), -1, dtype=np.int64)
     kept[nodes] = np.arange(len(nodes))
     parents = np.asarray(skeleton.joint_parents, dtype=np.int64)[nodes[1:]]
     edges = np.column_stack([kept[parents], np.arange(1, len(nodes))]).reshape(-1, 2)
-    sides = skeleton.node_sides
-    hips = tuple(int(kept[h]) for h in skeleton.hip_nodes) if skeleton.hip_nodes is not None else None
+    sides = mapping.node_sides(skeleton)
+    hip = mapping.hip_nodes(skeleton)
+    hips = tuple(int(kept[h]) for h in hip) if hip is not None else None
     return Figure(tuple(skeleton.joint_names[i] for i in nodes), nodes, edges, [sides[i] for i in nodes[1:]],
-                  hips if hips is not None and min(hips) >= 0 else None, skeleton.up_rotation, skeleton.leg_length)
+                  hips if hips is not None and min(hips) >= 0 else None, mapping.up_rotation(skeleton.up),
+                  mapping.leg_length(skeleton))
 
 
 @dataclass
@@ -135,7 +140,7 @@ class Clip:
         return len(self.points)
 
 
-def clip_of(skeleton: Skeleton | BVHSkeleton, motion: Motion | BVHMotion, start: int | None = None,
+def clip_of(skeleton: AnySkeleton, motion: AnyMotion, start: int | None = None,
             end: int | None = None, label: str | None = None) -> Clip:
     """The :class:`Clip` of frames ``start..end`` (the file's numbers, 1-based,
     inclusive; a BVH file's rows; default the whole motion) of ``motion``,
@@ -407,8 +412,7 @@ def render_matches(index: Index, path: str | Path, start: int, end: int, matches
     skeleton, motion = index.read_clip(path, asf, fps, bvh)
     clips = [clip_of(skeleton, motion, start, end, f"query {Path(path).stem} {start}-{end}")]
     frames = [np.arange(clips[0].n_frames)]
-    clip_features = features(skeleton, motion.slice(start - motion.first_frame, end - motion.first_frame + 1), index.feature) \
-        if align == "dtw" else None
+    clip_features = index.clip_features(path, start, end, asf, fps=fps, bvh=bvh) if align == "dtw" else None
     for m in matches:
         sk, mo = index.load_motion(m.motion_id)
         clips.append(clip_of(sk, mo, m.start, m.end, f"#{m.rank} {m.motion} {m.start}-{m.end} d={m.distance:.3f}"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smofinder.dtw import dtw_exact, dtw_path
+from smofinder.query.dtw import dtw_exact, dtw_path
 
 
 @pytest.mark.parametrize("n, m", [(1, 1), (1, 9), (9, 1), (12, 12), (15, 31), (40, 22)])
@@ -53,7 +53,7 @@ def test_load_motion_refuses_unknown_and_changed_files(cmu, tmp_path):
     import shutil
 
     import smofinder
-    from smofinder.index import QueryError
+    from smofinder.service import QueryError
 
     lib = tmp_path / "lib"
     lib.mkdir()

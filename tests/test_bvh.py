@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import mapping
+from smofinder.kinematics import mapping
 from smofinder.errors import FormatError
-from smofinder.features import feature_columns, feature_weights
-from smofinder.mapping import MappingError
+from smofinder.feature.weights import feature_columns, feature_weights
+from smofinder.kinematics.mapping import MappingError
 from tests import naive_bvh
 
 READER_CASES = [
@@ -308,11 +308,11 @@ def test_tpose_and_fps_options(bvh):
 
 
 def test_header_only_reading(bvh):
-    sk, rate = smofinder.bvh.read_bvh_header(bvh / "other/iclone-cmu/002_01.bvh")
+    sk, rate = smofinder.formats.bvh.read_bvh_header(bvh / "other/iclone-cmu/002_01.bvh")
     assert rate == 60.0 and len(sk.joints) == len(smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh")[0].joints)
 
 def test_indexed_frame_rate(bvh, tmp_path):
-    from smofinder.index import motion_fps
+    from smofinder.load import motion_fps
 
     (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT A {\n")
     assert math.isnan(motion_fps(tmp_path / "bad.bvh", 120.0))  # processing the file then says why

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 import smofinder
 from smofinder.cli import main
-from smofinder.lifecycle import leftovers
+from smofinder.pipeline.lifecycle import leftovers
 from tests.snapshots import answers, contents, copy_trials, Run, run_cli
 from tests.test_lifecycle import SHARD, clips
 

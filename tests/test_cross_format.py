@@ -12,10 +12,10 @@ import pytest
 from click.testing import CliRunner
 
 import smofinder
-from smofinder import mapping
+from smofinder.kinematics import mapping
 from smofinder.cli import main
-from smofinder.kinematics import forward
-from smofinder.features import bone_directions
+from smofinder.kinematics.asf import forward
+from smofinder.feature.kinds import bone_directions
 
 LOWER_BODY = ("lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes")
 # the zero-length bones and the joint each starts at, which is where its parent bone ends
@@ -74,7 +74,7 @@ def test_every_take_agrees_with_its_amc(bvh, cmu):
         worst["direction"] = max(worst["direction"], direction)
         worst["position"] = max(worst["position"], position)
         # the substitute, from the BVH joints themselves
-        gb, _ = smofinder.bvh_kinematics.forward(bsk, bm)
+        gb, _ = smofinder.kinematics.bvh.forward(bsk, bm)
         names = bsk.joint_names
         for bone, joint in SUBSTITUTED.items():
             i = mapping.BONES.index(bone)
@@ -227,7 +227,7 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
 def test_passages_are_sampled_at_one_rate_in_seconds(mixed_index):
     """``passage_rows`` with a step per passage (frames at its motion's rate):
     a whole step samples as before, a fractional one every ⌊start + k·step⌋-th frame."""
-    from smofinder.query import passage_rows
+    from smofinder.query.scoring import passage_rows
 
     sh = mixed_index.shards[0]
     motion = np.array([0, 1, 1])
@@ -246,7 +246,7 @@ def test_passages_are_sampled_at_one_rate_in_seconds(mixed_index):
 def test_shards_without_the_format_columns_read_as_amc(mixed_index, tmp_path):
     import h5py
 
-    from smofinder.shard import Shard
+    from smofinder.index.shard import Shard
 
     copy = tmp_path / "old.h5"
     shutil.copy(mixed_index.shards[0].path, copy)

@@ -8,9 +8,9 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from smofinder.backend import Backend
+from smofinder.pipeline.backend import Backend
 from smofinder.cli import main
-from smofinder.shard import shared_shard
+from smofinder.index.shard import shared_shard
 from tests.snapshots import answers, contents, copy_trials
 from tests.test_lifecycle import SHARD, clips
 

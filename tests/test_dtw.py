@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smofinder.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
+from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
 from tests import naive
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.amc import _read_lines
+from smofinder.formats.amc import _read_lines
 from smofinder.errors import FormatError
 
 

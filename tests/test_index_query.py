@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.index import QueryError
-from smofinder.library import SkeletonFinder
-from smofinder.manifest import ManifestError
+from smofinder.service import QueryError
+from smofinder.formats.library import SkeletonFinder
+from smofinder.index.manifest import ManifestError
 
 
 def _classes(cmu: Path) -> dict[str, str]:
@@ -197,8 +197,8 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
     same over 50 clips.)"""
     from joblib import Parallel, delayed
 
-    from smofinder.index import load_skeleton
-    from smofinder.reference import FrameLibrary, reference_search
+    from smofinder.load import load_skeleton
+    from smofinder.query.reference import FrameLibrary, reference_search
 
     def feats(amc):
         sk = load_skeleton(amc.parent / f"{amc.parent.name}.asf")

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import amc as amc_module
-from smofinder.amc import _read_lines
+from smofinder.formats import amc as amc_module
+from smofinder.formats.amc import _read_lines
+from smofinder.kinematics.asf import forward
 
-features_module = importlib.import_module("smofinder.features")
-kinematics = importlib.import_module("smofinder.kinematics")
-segment_module = importlib.import_module("smofinder.segment")
+features_module = importlib.import_module("smofinder.feature.kinds")
+angles_module = importlib.import_module("smofinder.feature.angles")
+segment_module = importlib.import_module("smofinder.feature.segment")
 
 
 def _chans(sk):
@@ -146,7 +147,7 @@ def test_fast_path_reads_tokens_not_lines(cmu, tmp_path, monkeypatch):
 
 
 def _reference_angles(sk, motion):
-    g, p = kinematics.forward(sk, motion)
+    g, p = forward(sk, motion)
     return features_module.pose_features(sk, features_module.bone_directions(sk, g), p)
 
 
@@ -174,7 +175,7 @@ def test_bone_angle_tables_follow_replaced_bones(cmu):
     sk = smofinder.read_asf(cmu / "05" / "05.asf")
     m = smofinder.read_amc(cmu / "05" / "05_03.amc", sk).slice(0, 50)
     before = smofinder.features(sk, m)
-    assert kinematics._direction_tables(sk) is kinematics._direction_tables(sk)
+    assert angles_module._direction_tables(sk) is angles_module._direction_tables(sk)
     i = sk.bone_index["lhumerus"]
     b = sk.bones[i]
     sk.bones = list(sk.bones)
@@ -213,12 +214,12 @@ def test_segment_kernel_equals_numpy_windows(columns):
     # distances exactly at δ start a landmark
     f = np.zeros((6, columns))
     f[2:, 0] = 1.0
-    delta = float(features_module.distance(f[2], f[0], w))
+    delta = float(smofinder.distance(f[2], f[0], w))
     assert smofinder.segment(f, w, delta)[0].tolist() == [0, 2]
 
 
 def test_process_motion_reads_the_file_once(cmu, monkeypatch):
-    from smofinder import index
+    from smofinder.pipeline import worker as index
 
     calls = []
     real = amc_module.read_text_bytes
@@ -237,7 +238,7 @@ def test_process_motion_reads_the_file_once(cmu, monkeypatch):
 def test_parse_numbers_as_float(tmp_path):
     """The BVH rows' parser (whole white-space-separated tokens) shares the
     AMC reader's grammar and values."""
-    from smofinder.textfile import parse_numbers
+    from smofinder.formats.textfile import parse_numbers
 
     rng = random.Random(7)
     toks = [_random_token(rng) for _ in range(3000)]

@@ -17,8 +17,8 @@ from click.testing import CliRunner, Result
 
 import smofinder
 from smofinder.cli import EXIT_BUSY, main
-from smofinder.index import process_motion
-from smofinder.lock import writer_lock
+from smofinder.pipeline.worker import process_motion
+from smofinder.pipeline.lock import writer_lock
 from tests.snapshots import answers, contents, copy_trials, Run, run_cli
 
 SHARD = ["--shard-landmarks", "300"]  # small shards: several per index, so compaction and fan-out happen

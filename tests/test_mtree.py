@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tests.naive import brute_force_knn, brute_force_range
-from smofinder.mtree import ARRAY_DTYPES, ARRAY_NAMES, MTree
+from smofinder.index.mtree import ARRAY_DTYPES, ARRAY_NAMES, MTree
 
 TOL = 1e-9
 CAPACITIES = (2, 4, 16, 64, 256)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smofinder.reference import FrameLibrary, reference_search
+from smofinder.query.reference import FrameLibrary, reference_search
 from tests import naive
 
 

@@ -1,5 +1,5 @@
-"""Shards and manifest: readable with plain h5py/json as the README documents,
-and the README documents everything they hold (the test fails when a dataset,
+"""Shards and manifest: readable with plain h5py/json as docs/storage.md documents,
+and docs/storage.md documents everything they hold (the test fails when a dataset,
 attribute or key is missing from the docs, or documented but not written)."""
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from smofinder.shard import Shard
+from smofinder.index.shard import Shard
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[1] / "docs" / "storage.md"
 
 
 def _tables() -> dict[str, set[str]]:
@@ -22,7 +22,7 @@ def _tables() -> dict[str, set[str]]:
         if line.startswith("Root attributes") or line.startswith("Group `/"):
             current = "attrs" if line.startswith("Root") else line.split("`")[1]
             out[current] = set()
-        elif line.startswith("### `manifest.json`"):
+        elif re.match(r"#+ `manifest\.json`", line):
             current = "manifest"
             out[current] = set()
         elif line.startswith("#"):
@@ -41,7 +41,7 @@ def test_shard_matches_its_documentation(cmu_index):
         for group in ("motions", "landmarks", "mtree"):
             assert set(f[group]) == docs[f"/{group}"], group
         assert f.attrs["format"] == "smofinder-shard" and f.attrs["format_version"] == 1
-        # read a motion's landmarks with plain h5py, as the README shows
+        # read a motion's landmarks with plain h5py, as docs/storage.md shows
         names = f["motions/name"].asstr()[...]
         first, count = f["motions/lm_start"][0], f["motions/lm_count"][0]
         lm = f["landmarks/features"][first:first + count]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.query import DEFAULTS
+from smofinder.query.settings import DEFAULTS
 from smofinder.web import App
 from tests import naive_bvh
 from tests.web_helpers import call, running

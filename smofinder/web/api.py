@@ -1,6 +1,6 @@
 """What the web app's JSON API does, on parameters checked here.
 
-:class:`App` holds the open :class:`~smofinder.index.Index` (reopened after
+:class:`App` holds the open :class:`~smofinder.service.Index` (reopened after
 every build), the trial descriptions, the uploaded clips and the background
 index builder.  Each endpoint is one method taking plain values (parsed from
 the URL or the JSON body by :mod:`smofinder.web.server`) and returning a
@@ -25,18 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
-from ..amc import Motion
-from ..asf import Skeleton
-from ..bvh import BVHMotion, BVHSkeleton
-from ..errors import FormatError, SkeletonMismatch
-from ..features import features
-from ..index import QueryError, open_index, read_motion
-from ..manifest import ManifestError
-from ..dtw import DTW_KINDS
-from ..query import DEFAULTS
-from ..render import Figure, figure, ground_level, view_azimuth
-from ..shard import ShardError
-from ..trials import find_trials
+from smofinder.formats.amc import Motion
+from smofinder.formats.asf import Skeleton
+from smofinder.formats.bvh import BVHMotion, BVHSkeleton
+from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.feature.kinds import features
+from smofinder.load import read_motion
+from smofinder.service import QueryError, open_index
+from smofinder.index.manifest import ManifestError
+from smofinder.query.dtw import DTW_KINDS
+from smofinder.query.coordinator import DEFAULTS
+from smofinder.render import Figure, figure, ground_level, view_azimuth
+from smofinder.index.shard import ShardError
+from smofinder.formats.trials import find_trials
 from .builder import MODES, IndexBuilder
 
 MAX_K = 100

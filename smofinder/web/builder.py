@@ -1,7 +1,7 @@
 """Building the web app's index in a background thread, with progress.
 
 One build at a time: :meth:`IndexBuilder.start` returns ``False`` while one
-runs.  A build is one of :mod:`smofinder.lifecycle`'s runs (:data:`MODES`):
+runs.  A build is one of :mod:`smofinder.pipeline.lifecycle`'s runs (:data:`MODES`):
 ``reindex`` makes the index match the folder, ``ingest`` adds the folder's
 motions, ``index`` builds a new index from the folder alone.  The files are
 processed in worker processes, so the server's threads keep answering; the
@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from ..lifecycle import build_index, ingest, reindex
+from smofinder.pipeline.lifecycle import build_index, ingest, reindex
 
 MODES = {"reindex": reindex, "ingest": lambda folder, shards, **o: ingest([folder], shards, **o),
          "index": build_index}

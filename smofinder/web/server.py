@@ -37,8 +37,8 @@ import urllib.parse
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 
-from ..errors import FormatError, SkeletonMismatch
-from ..index import QueryError
+from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.service import QueryError
 from .api import MAX_STEP, ApiError, App, UrlText, require_int
 
 log = logging.getLogger("smofinder.web")

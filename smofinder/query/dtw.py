@@ -23,6 +23,8 @@ import math
 import numba
 import numpy as np
 
+from smofinder.feature.distance import frame_distances
+
 DTW_KINDS = ("exact", "banded", "fastdtw")
 
 
@@ -33,23 +35,6 @@ def _band_radius(n: int, m: int, band: float) -> float:
         return float(m)
     slope = (m - 1) / (n - 1) if n > 1 else 0.0
     return max(band * max(n, m), slope / 2.0 + 0.5, 1.0)
-
-
-@numba.njit(cache=True, nogil=True, fastmath=True)
-def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """L2 distances of every row of ``a`` to every ``b[rows]``: ``(n, len(rows))``
-    (each ``b`` row is read once; the sums are vectorized, so they may differ
-    from a left-to-right sum in the last bit)."""
-    out = np.empty((a.shape[0], rows.shape[0]))
-    for j in range(rows.shape[0]):
-        r = rows[j]
-        for i in range(a.shape[0]):
-            s = 0.0
-            for k in range(a.shape[1]):
-                diff = a[i, k] - b[r, k]
-                s += diff * diff
-            out[i, j] = math.sqrt(s)
-    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -1,21 +1,15 @@
-"""Forward kinematics of an ASF skeleton driven by an AMC motion (SPEC §2).
+"""The ``angles28`` feature (SPEC §3): for every bone except the hip joints,
+the angle in radians ``[0, π]`` between the bone's world direction ``u_b``
+and the unit normal ``r`` of the plane through the root and the two hip
+joints: ``θ_b = arccos(r · u_b)``, ``r = (p_lhip − p_root) × (p_rhip − p_root) / |…|``.
 
-Rotation matrices act on column vectors.  An Euler triple ``(a, b, c)`` in
-order ``ABC`` is ``R = R_C(c) · R_B(b) · R_A(a)`` (first about A, then B, then
-C, fixed axes).  For every bone ``b``::
+The formula is computed in two forms, kept equal by ``tests/test_ingest_kernels.py``
+and ``tests/test_kinematics.py`` (against ``tests/naive.py``):
 
-    G_b = G_parent · C_b · M_b · C_bᵀ
-    p_b = p_parent + length_b · G_b · direction_b
-
-with ``C_b`` the ASF ``axis`` rotation and ``M_b`` the frame's dof rotation.
-The root: ``G_root = C_root · M_root · C_rootᵀ`` and ``p_root`` = the AMC
-``tx ty tz``.  The skeleton is flattened into tables once per call and one
-compiled loop (numba) runs over frames × joints: about 30 products of 3 × 3
-matrices per joint and frame, which numpy's stacked ``matmul`` does about
-ten times slower than straight compiled code.
-
-Joints are indexed as in :attr:`Skeleton.joint_names`: 0 is the root, joint
-``i + 1`` is the end point of bone ``i`` (ASF ``:bonedata`` order).
+* :func:`pose_angles`, from bone directions and points computed elsewhere
+  (any skeleton: the BVH rigs' canonical pose, tests);
+* :func:`plane_angles`, an ASF skeleton's motion straight from its AMC
+  channels in one compiled pass (the ingest path: it stores no rotations).
 """
 from __future__ import annotations
 
@@ -24,167 +18,23 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .amc import Motion
-from .asf import Skeleton
+from smofinder.formats.amc import Motion
+from smofinder.formats.asf import Skeleton
+from smofinder.kinematics.asf import chain as kinematic_chain, unit_directions
 
 
-def axis_rotations(axis: str, angles: np.ndarray) -> np.ndarray:
-    """Rotations about one axis (``"X"``, ``"Y"`` or ``"Z"``): ``(n, 3, 3)`` for
-    ``angles`` ``(n,)`` in radians."""
-    c, s = np.cos(angles), np.sin(angles)
-    r = np.zeros(angles.shape + (3, 3))
-    i = "XYZ".index(axis.upper())
-    j, k = (i + 1) % 3, (i + 2) % 3
-    r[..., i, i] = 1.0
-    r[..., j, j] = c
-    r[..., k, k] = c
-    r[..., j, k] = -s
-    r[..., k, j] = s
-    return r
-
-
-def euler_rotations(angles: np.ndarray, order: str) -> np.ndarray:
-    """``R = R_C(c) · R_B(b) · R_A(a)`` for ``angles`` ``(n, len(order))`` in
-    radians, order e.g. ``"XYZ"`` (any subset of axes is allowed): ``(n, 3, 3)``."""
-    angles = np.atleast_2d(np.asarray(angles, dtype=np.float64))
-    r = np.broadcast_to(np.eye(3), (len(angles), 3, 3)).copy()
-    for col, axis in enumerate(order):
-        r = axis_rotations(axis, angles[:, col]) @ r
-    return r
-
-
-@dataclass(frozen=True)
-class _Chain:
-    """A skeleton as flat tables indexed by joint (0 = root, ``i + 1`` = bone ``i``).
-
-    ``order`` (J,) the joints in topological order (root first), ``parent``
-    (J,) the parent joint (-1 for the root), ``c`` (J, 3, 3) the axis
-    rotation ``C``, ``axes`` (J, 3) the rotation channels' axes (0, 1, 2 for
-    X, Y, Z; -1 pads), ``offset`` (J, 3) length · direction."""
-
-    order: np.ndarray
-    parent: np.ndarray
-    c: np.ndarray
-    axes: np.ndarray
-    offset: np.ndarray
-
-
-def _chain(skeleton: Skeleton) -> _Chain:
-    parent, axes, offset = [-1], [_axes(skeleton.root_order)], [np.zeros(3)]
-    c = [euler_rotations(skeleton.root_orientation[None], skeleton.root_axis)[0]]
-    for bone in skeleton.bones:
-        up = skeleton.parent[bone.name]
-        parent.append(0 if up == "root" else 1 + skeleton.bone_index[up])
-        c.append(euler_rotations(bone.axis[None], bone.axis_order)[0])
-        axes.append(_axes(bone.dof))
-        offset.append(bone.length * np.asarray(bone.direction, dtype=np.float64))
-    order = np.array([0] + [1 + i for i in skeleton.topological_order], dtype=np.int64)
-    return _Chain(order, np.array(parent, dtype=np.int64), np.array(c), np.array(axes, dtype=np.int64), np.array(offset))
-
-
-def _axes(channels: tuple[str, ...]) -> list[int]:
-    ax = ["xyz".index(ch[1]) for ch in channels if ch in ("rx", "ry", "rz")]
-    return ax + [-1] * (3 - len(ax))
-
-
-def _angles(skeleton: Skeleton, motion: Motion) -> np.ndarray:
-    """Rotation channel values in radians, ``(n_frames, 1 + n_bones, 3)``, in dof order."""
-    scale = np.pi / 180.0 if motion.angle_unit == "deg" else 1.0
-    out = np.zeros((motion.n_frames, 1 + len(skeleton.bones), 3))
-    for j, (name, channels) in enumerate([("root", skeleton.root_order)] + [(b.name, b.dof) for b in skeleton.bones]):
-        cols = [i for i, ch in enumerate(channels) if ch in ("rx", "ry", "rz")]
-        if cols:
-            out[:, j, :len(cols)] = motion.values[name][:, cols] * scale
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def mul_into(a, b, out):
-    """out = a · b for 3 × 3 arrays (out must not alias a or b)."""
-    for i in range(3):
-        for k in range(3):
-            out[i, k] = a[i, 0] * b[0, k] + a[i, 1] * b[1, k] + a[i, 2] * b[2, k]
-
-
-@numba.njit(cache=True, nogil=True)
-def axis_rotation_into(axis, angle, out):
-    """out = the rotation by ``angle`` (radians) about X, Y or Z (``axis`` 0, 1, 2)."""
-    co, si = np.cos(angle), np.sin(angle)
-    j, l = (axis + 1) % 3, (axis + 2) % 3
-    out[:] = 0.0
-    out[axis, axis] = 1.0
-    out[j, j] = co
-    out[l, l] = co
-    out[j, l] = -si
-    out[l, j] = si
-
-
-@numba.njit(cache=True, nogil=True)
-def _forward(angles, order, parent, c, axes, offset, root_p, g, p):
-    """G and p of every joint for every frame (the formulas of the module docstring)."""
-    n_frames, n_rows = angles.shape[0], angles.shape[1]
-    m, e, tmp, local = np.empty((3, 3)), np.zeros((3, 3)), np.empty((3, 3)), np.empty((3, 3))
-    c_t = np.empty_like(c)
-    for r in range(n_rows):
-        c_t[r] = c[r].T
-    for t in range(n_frames):
-        for r in order:
-            m[:] = 0.0
-            m[0, 0] = m[1, 1] = m[2, 2] = 1.0
-            for k in range(3):  # M = R_C(c) · R_B(b) · R_A(a): left-multiply in dof order
-                if axes[r, k] < 0:
-                    break
-                axis_rotation_into(axes[r, k], angles[t, r, k], e)
-                mul_into(e, m, tmp)
-                m[:] = tmp
-            mul_into(c[r], m, tmp)
-            mul_into(tmp, c_t[r], local)  # C · M · Cᵀ
-            if parent[r] < 0:
-                g[t, r] = local
-                p[t, r] = root_p[t]
-            else:
-                mul_into(g[t, parent[r]], local, g[t, r])
-                for i in range(3):
-                    p[t, r, i] = p[t, parent[r], i] + (g[t, r, i, 0] * offset[r, 0] + g[t, r, i, 1] * offset[r, 1]
-                                                       + g[t, r, i, 2] * offset[r, 2])
-
-
-def forward(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """World rotations ``(n_frames, 1 + n_bones, 3, 3)`` and points
-    ``(n_frames, 1 + n_bones, 3)`` of the root and every bone end, joint order
-    of :attr:`Skeleton.joint_names`, points in ASF length units."""
-    chain = _chain(skeleton)
-    n, joints = motion.n_frames, 1 + len(skeleton.bones)
-    g, p = np.empty((n, joints, 3, 3)), np.empty((n, joints, 3))
-    _forward(_angles(skeleton, motion), chain.order, chain.parent, chain.c, chain.axes,
-             chain.offset, root_translation(skeleton, motion), g, p)
-    return g, p
-
-
-def global_rotations(skeleton: Skeleton, motion: Motion) -> np.ndarray:
-    """World rotation ``G`` of the root and every bone: ``(n_frames, 1 + n_bones, 3, 3)``,
-    joint order of :attr:`Skeleton.joint_names`."""
-    return forward(skeleton, motion)[0]
-
-
-def root_translation(skeleton: Skeleton, motion: Motion) -> np.ndarray:
-    """``p_root`` ``(n_frames, 3)``: the AMC ``tx ty tz`` (0 for absent channels)."""
-    p = np.zeros((motion.n_frames, 3))
-    for col, ch in enumerate(skeleton.root_order):
-        if ch in ("tx", "ty", "tz"):
-            p[:, "xyz".index(ch[1])] = motion.values["root"][:, col]
-    return p
-
-
-def positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
-    """World points of the root and every bone's end: ``(n_frames, 1 + n_bones, 3)``,
-    in ASF length units, joint order of :attr:`Skeleton.joint_names`.  For a
-    BVH skeleton: every node's point, file units and axes (:mod:`smofinder.bvh_kinematics`)."""
-    if not isinstance(skeleton, Skeleton):
-        from . import bvh_kinematics  # imported here: it builds on this module's kernels
-
-        return bvh_kinematics.positions(skeleton, motion)
-    return forward(skeleton, motion)[1]
+def pose_angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float = 1.0) -> np.ndarray:
+    """``(n_frames, len(feature_bones))`` radians from the unit world
+    directions ``u`` ``(n_frames, n_bones, 3)`` and the points ``p``
+    ``(n_frames, 1 + n_bones, 3)`` (root, bone ends); ``normal_sign`` -1 turns
+    the normal round (see :mod:`smofinder.kinematics.mapping`)."""
+    root = p[:, 0]
+    lhip = p[:, 1 + skeleton.bone_index["lhipjoint"]]
+    rhip = p[:, 1 + skeleton.bone_index["rhipjoint"]]
+    r = np.cross(lhip - root, rhip - root)
+    r /= normal_sign * np.linalg.norm(r, axis=1, keepdims=True)
+    idx = np.array([skeleton.bone_index[n] for n in skeleton.feature_bones])
+    return np.arccos(np.clip(np.einsum("nbi,ni->nb", u[:, idx], r), -1.0, 1.0))
 
 
 # --- bone directions and the body-plane normal in one pass (the angles28 feature) ---------------
@@ -197,7 +47,7 @@ def positions(skeleton: Skeleton, motion: Motion) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _DirectionTables:
-    """``order``, ``parent``, ``axes`` as in :class:`_Chain`; ``k`` (J, 3, 3)
+    """``order``, ``parent``, ``axes`` as in :class:`~smofinder.kinematics.asf.Chain`; ``k`` (J, 3, 3)
     ``C_parentᵀ · C`` (the root: ``C_root``); ``unit`` (J, 3) ``Cᵀ · unit
     direction`` (zero for the root and for degenerate bones); ``offset``
     (J, 3) ``Cᵀ · length · direction``; ``degenerate`` the feature bones of
@@ -212,16 +62,6 @@ class _DirectionTables:
     degenerate: tuple[str, ...]
 
 
-def unit_directions(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
-    """Unit rest directions ``(n_bones, 3)`` of the bones (zero rows for bones
-    of zero length or direction) and the mask of those degenerate bones."""
-    direction = np.array([b.direction for b in skeleton.bones], dtype=np.float64).reshape(-1, 3)
-    norm = np.linalg.norm(direction, axis=1)
-    degenerate = (norm == 0) | (np.array([b.length for b in skeleton.bones]) == 0)
-    unit = np.where(degenerate[:, None], 0.0, direction / np.where(norm == 0, 1.0, norm)[:, None])
-    return unit, degenerate
-
-
 def _direction_tables(skeleton: Skeleton) -> _DirectionTables:
     """The tables of ``skeleton``, computed once per skeleton object (again if
     its bones, hierarchy or root settings have been replaced since)."""
@@ -233,7 +73,7 @@ def _direction_tables(skeleton: Skeleton) -> _DirectionTables:
             and held[0][1] is key[1] and held[0][2:] == key[2:]:
         cached = held[1]
     if cached is None:
-        chain = _chain(skeleton)
+        chain = kinematic_chain(skeleton)
         unit, degenerate = unit_directions(skeleton)
         c_t = chain.c.transpose(0, 2, 1)
         k = chain.c.copy()
@@ -329,7 +169,7 @@ def _channel_table(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, np.n
     joint, the table columns of its rotation channels in dof order ``(J, 3)``
     (-1 pads).  The AMC reader's motions hold views of one table: that table
     is used as it is; other motions' channels are copied into one."""
-    channels = [("root", skeleton.root_order)] + [(b.name, b.dof) for b in skeleton.bones]
+    channels = skeleton.joint_channels
     arrays = [motion.values[name] for name, ch in channels if ch]
     table, first = _shared_table(arrays, motion.n_frames)
     if table is None:

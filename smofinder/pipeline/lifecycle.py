@@ -4,7 +4,7 @@ library, and checking it.
 :func:`build_index` (every file, from scratch), :func:`ingest` (the files
 named) and :func:`reindex` (make the index match a folder) all run one path:
 
-1. **Lock**: take the writer lock of the folder (:mod:`smofinder.lock`).
+1. **Lock**: take the writer lock of the folder (:mod:`smofinder.pipeline.lock`).
 2. **Recover**: delete what a killed writer left: temporary files
    (``.*.tmp-PID``) and shard files that the manifest does not name.
 3. **Plan**: compare every file with the live motions.  A motion is
@@ -12,7 +12,7 @@ named) and :func:`reindex` (make the index match a folder) all run one path:
    path and SHA-256 and its frame rate are all as indexed; otherwise the
    file is *new* or *changed*.  ``reindex`` also drops the motions whose
    files are gone, and replaces shards that are damaged.
-4. **Process** the new and changed files in parallel (:mod:`smofinder.backend`).
+4. **Process** the new and changed files in parallel (:mod:`smofinder.pipeline.backend`).
    A bad file is listed as ``file:line: reason`` and never indexed in part;
    an old version of it leaves the index, as a fresh build would not have it.
 5. **Write**: the new motions, plus the surviving motions of every shard that
@@ -29,7 +29,7 @@ files it names; shard files never change once written.  The rule that keeps
 that safe: *a shard file is deleted only by a writer that runs at least
 ``grace`` seconds (default an hour) after the file left the index*, so a
 reader that opens an index within the grace period after reading its
-manifest always finds every file (and :func:`~smofinder.index.open_shards`
+manifest always finds every file (and :func:`~smofinder.index.reader.open_shards`
 reads the newer manifest if it ever does not).  A ``kill -9`` anywhere leaves
 the manifest of before or after the run, and every file either names still
 exist; the next run deletes the leftovers and does the work again.
@@ -47,19 +47,23 @@ from typing import Callable, Iterable
 import numpy as np
 from joblib import delayed
 
-from .backend import Backend
-from .bvh import BVHOptions
-from .errors import FormatError
-from .faults import crash_point
-from .index import (DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS, _process_safely, default_delta,
-                    feature_spec, load_entry, load_skeleton, motion_fps)
-from .library import SkeletonFinder, find_motion_files
-from .lock import writer_lock
-from .manifest import (Manifest, ManifestError, RetiredShard, ShardEntry, file_sha256, fsync_dir, read_manifest,
-                       write_manifest)
-from .shard import FeatureSpec, MotionRecord, Shard, ShardError, read_motion_table, write_shard
+from smofinder.constants import DEFAULT_FPS
+from smofinder.errors import FormatError
+from smofinder.faults import crash_point
+from smofinder.feature.kinds import DEFAULT_FEATURE, default_delta
+from smofinder.formats.bvh import BVHOptions
+from smofinder.formats.library import SkeletonFinder, find_motion_files
+from smofinder.index.manifest import (Manifest, ManifestError, RetiredShard, ShardEntry, file_sha256, fsync_dir,
+                                      read_manifest, write_manifest)
+from smofinder.index.reader import load_entry
+from smofinder.index.shard import FeatureSpec, MotionRecord, Shard, ShardError, read_motion_table, write_shard
+from smofinder.load import load_skeleton, motion_fps
+from smofinder.pipeline.backend import Backend
+from smofinder.pipeline.lock import writer_lock
+from smofinder.pipeline.worker import feature_spec, process_safely
 
 DEFAULT_GRACE = 3600.0  # seconds a retired shard file is kept for readers
+DEFAULT_SHARD_LANDMARKS = 100_000  # landmarks a new shard is filled up to
 _TEMP = re.compile(r"^\..+\.tmp-\d+$")
 _SHARD = re.compile(r"^shard-[0-9a-f]{12}\.h5$")
 
@@ -75,7 +79,7 @@ class Options:
     ``delta``, ``feature``: of a new index (``None``: the existing index's, or
     the defaults); an existing index keeps its own, and other values are
     refused except by :func:`build_index`.  ``fps``: frame rate of the files.
-    ``asf_dir``: folder of skeletons (see :mod:`smofinder.library`).
+    ``asf_dir``: folder of skeletons (see :mod:`smofinder.formats.library`).
     ``shard_landmarks``: landmarks per shard at most; ``capacity``: M-tree
     node capacity.  ``jobs`` / ``backend``: where files are processed
     (default ``jobs`` loky processes).  ``wait``: seconds to wait for another
@@ -316,9 +320,9 @@ def _process(todo: list[_File], feature: str, delta: float, fps: float, backend:
     records = []
     if len(todo) > 1:
         results = backend.parallel(return_as="generator")(
-            delayed(_process_safely)(f.amc, f.asf, feature, delta, fps, bvh) for f in todo)
+            delayed(process_safely)(f.amc, f.asf, feature, delta, fps, bvh) for f in todo)
     else:  # starting workers would take longer than the file
-        results = (_process_safely(f.amc, f.asf, feature, delta, fps, bvh) for f in todo)
+        results = (process_safely(f.amc, f.asf, feature, delta, fps, bvh) for f in todo)
     for done, (record, error) in enumerate(results, 1):
         f = todo[done - 1]
         if error:

@@ -3,7 +3,7 @@
 Greedy, in frame order: frame 0 is a landmark; each following frame belongs
 to the current landmark ``L`` while ``d(f_t, f_L) < δ``; the first frame with
 ``d ≥ δ`` becomes the next landmark.  One compiled pass over the frames
-computes each distance as :func:`smofinder.features.distance` does (the same
+computes each distance as :func:`smofinder.feature.kinds.distance` does (the same
 products and numpy's pairwise order of summation, so the same bits).
 """
 from __future__ import annotations
@@ -11,9 +11,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .features import distance
-
-_PAIRWISE_BLOCK = 128  # numpy sums up to this many terms with 8 accumulators, more by halving
+from smofinder.feature.distance import EXACT_TERMS, distance, sq_distance
 
 
 def segment(features: np.ndarray, weights: np.ndarray, delta: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +26,7 @@ def segment(features: np.ndarray, weights: np.ndarray, delta: float = 0.1) -> tu
     if delta <= 0:
         raise ValueError(f"delta must be positive, got {delta}")
     weights = np.asarray(weights, dtype=np.float64)
-    if features.ndim == 2 and weights.shape == features.shape[1:] and 0 < weights.size <= _PAIRWISE_BLOCK:
+    if features.ndim == 2 and weights.shape == features.shape[1:] and 0 < weights.size <= EXACT_TERMS:
         frames = np.empty(n, dtype=np.int64)
         frames = frames[:_landmarks(np.ascontiguousarray(features), weights, float(delta), frames)]
     else:
@@ -40,49 +38,17 @@ def segment(features: np.ndarray, weights: np.ndarray, delta: float = 0.1) -> tu
 @numba.njit(cache=True, nogil=True)
 def _landmarks(features, weights, delta, frames):
     """The landmark frames into ``frames``; returns their count."""
-    n, m = features.shape
+    n = features.shape[0]
     if n == 0:
         return 0
-    terms = np.empty(m)
     frames[0] = 0
     count, landmark = 1, 0
     for t in range(1, n):
-        for j in range(m):
-            d = features[t, j] - features[landmark, j]
-            terms[j] = weights[j] * d * d
-        if np.sqrt(_pairwise_sum(terms)) >= delta:
+        if np.sqrt(sq_distance(features[t], features[landmark], weights)) >= delta:
             landmark = t
             frames[count] = t
             count += 1
     return count
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _pairwise_sum(a):
-    """``np.sum`` of up to 128 numbers, in numpy's order (its ``pairwise_sum``)."""
-    n = a.shape[0]
-    if n < 8:
-        res = 0.0
-        for i in range(n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-    i = 8
-    while i < n - n % 8:
-        r0 += a[i]
-        r1 += a[i + 1]
-        r2 += a[i + 2]
-        r3 += a[i + 3]
-        r4 += a[i + 4]
-        r5 += a[i + 5]
-        r6 += a[i + 6]
-        r7 += a[i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[i]
-        i += 1
-    return res
 
 
 def _landmarks_numpy(features: np.ndarray, weights: np.ndarray, delta: float) -> np.ndarray:

@@ -27,7 +27,7 @@ Root attributes
     the motion), ``span`` int64 (frames the landmark stands for).
 ``/mtree``
     the datasets of :meth:`MTree.to_arrays` over ``features · sqrt(weights)``
-    (see :mod:`smofinder.mtree`).
+    (see :mod:`smofinder.index.mtree`).
 
 Shard files are immutable and uniquely named, so a :class:`Shard` pickles as
 a reference to its file: a worker process (loky, Dask) that receives one reads
@@ -45,9 +45,10 @@ from typing import Sequence
 import h5py
 import numpy as np
 
-from .faults import crash_point
-from .manifest import file_sha256
-from .mtree import MTree
+from smofinder.constants import VERSION
+from smofinder.faults import crash_point
+from smofinder.index.manifest import file_sha256
+from smofinder.index.mtree import MTree
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 1
@@ -105,8 +106,6 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
                 ids: Sequence[int], capacity: int = 32) -> None:
     """Write ``records`` (with motion ids ``ids``, one each) as one shard at
     ``path``, atomically (temp file, fsync, rename)."""
-    from . import __version__
-
     if len(ids) != len(records):
         raise ValueError(f"{len(ids)} motion ids for {len(records)} motions")
     path = Path(path)
@@ -126,7 +125,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             f.attrs["feature_bones"] = np.array(spec.feature_bones, dtype=str_dt)
             f.attrs["feature_columns"] = np.array(spec.feature_columns, dtype=str_dt)
             f.attrs["weights"] = np.asarray(spec.weights, dtype=np.float64)
-            f.attrs["smofinder_version"] = __version__
+            f.attrs["smofinder_version"] = VERSION
             f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
             m = f.create_group("motions")
             columns = {

@@ -1,162 +1,29 @@
-"""Processing motions for an index, opening an index, and querying it.
-
-:func:`process_motion` parses and segments one motion file, AMC or BVH (the
-worker of :mod:`smofinder.lifecycle`, which builds and updates indexes).
-:func:`open_index` returns an :class:`Index` whose :meth:`Index.query`
-answers clip queries (:mod:`smofinder.query`).
+"""The one API that the command line, the web app and the benchmarks call:
+:func:`open_index` returns an :class:`Index`, whose :meth:`Index.query`
+answers clip queries (:mod:`smofinder.query.coordinator`).
 """
 from __future__ import annotations
 
 import hashlib
-import os
-from dataclasses import asdict, replace
-from functools import cached_property, lru_cache
+from dataclasses import replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from .amc import Motion, read_amc
-from .asf import Skeleton, read_asf
-from .bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh, read_bvh_header
-from .dtw import dtw_path
-from .errors import FormatError, SkeletonMismatch
-from .features import feature_columns, feature_weights, features
-from .backend import Backend
-from .library import SkeletonFinder, motion_format, relative_name
-from .mapping import SHIPPED
-from .manifest import Manifest, ShardEntry, read_manifest
-from .query import DEFAULTS, REFERENCE_FPS, Match, QuerySettings, run_query
-from .segment import segment
-from .shard import FeatureSpec, MotionRecord, Shard, ShardError
-
-DEFAULT_DELTA = 0.1  # δ of angles28 (radians, weighted); see default_delta
-# δ by feature: posH93 counts in leg lengths, and 0.05 measured better there
-# on HDM05 and CMU alike (bench/RESULTS.md); posH93rel shares its units.
-FEATURE_DELTAS = {"angles28": DEFAULT_DELTA, "posH93": 0.05, "posH93rel": 0.05}
-DEFAULT_FEATURE = "angles28"
-DEFAULT_FPS = 120.0
-DEFAULT_SHARD_LANDMARKS = 100_000
-
-
-def default_delta(feature: str) -> float:
-    """The δ a new index of ``feature`` gets unless told otherwise."""
-    return FEATURE_DELTAS[feature]
+from smofinder.constants import DEFAULT_FPS, REFERENCE_FPS
+from smofinder.feature.kinds import features
+from smofinder.formats.bvh import BVHOptions
+from smofinder.formats.library import SkeletonFinder, motion_format
+from smofinder.index.reader import open_shards
+from smofinder.load import AnyMotion, AnySkeleton, indexed_bvh_options, read_indexed, read_motion
+from smofinder.pipeline.backend import Backend
+from smofinder.query.coordinator import DEFAULTS, Match, QuerySettings, run_query
+from smofinder.query.dtw import dtw_path
 
 
 class QueryError(ValueError):
     """A query that cannot be answered as asked (bad range, wrong skeleton …)."""
-
-
-@lru_cache(maxsize=64)
-def _skeleton(path: str, mtime: float) -> Skeleton | BVHSkeleton:
-    return read_bvh_header(path)[0] if motion_format(path) == "bvh" else read_asf(path)
-
-
-def load_skeleton(path: str | Path) -> Skeleton | BVHSkeleton:
-    """``read_asf`` (for a BVH file: its hierarchy) with a per-process cache
-    keyed by path and modification time."""
-    path = str(path)
-    return _skeleton(path, os.path.getmtime(path))
-
-
-def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFAULT_FPS,
-                bvh: BVHOptions | None = None, data: bytes | None = None) -> tuple[Skeleton | BVHSkeleton, Motion | BVHMotion]:
-    """Skeleton and motion of an AMC file (``skeleton``: its ASF file; read at
-    ``fps``; ``data``: its bytes, if read already) or of a BVH file (read with
-    ``bvh``, default :class:`BVHOptions`)."""
-    if motion_format(path) == "bvh":
-        return read_bvh(path, **asdict(bvh or BVHOptions()))
-    if skeleton is None:
-        raise FormatError(path, None, "missing skeleton")
-    sk = load_skeleton(skeleton)
-    return sk, read_amc(path, sk, fps=fps, data=data)
-
-
-def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> float:
-    """The frame rate a motion file is indexed at: ``fps`` for AMC; for BVH
-    the ``fps`` of ``bvh`` if set, else its ``Frame Time`` header's (NaN if
-    the header cannot be read: reading the file then says why)."""
-    if motion_format(path) != "bvh":
-        return float(fps)
-    if bvh is not None and bvh.fps is not None:
-        return float(bvh.fps)
-    try:
-        return read_bvh_header(path)[1]
-    except FormatError:
-        return float("nan")
-
-
-def indexed_bvh_options(row: dict) -> BVHOptions:
-    """The options that read a BVH motion as it was indexed, from its motion-table row."""
-    return BVHOptions(fps=float(row["fps"]), tpose="drop" if int(row["first_frame"]) == 2 else "keep", up=row["up"],
-                      mapping_file=None if row["mapping"] in SHIPPED else row["mapping"])
-
-
-def feature_spec(skeleton: Skeleton | BVHSkeleton, feature: str, delta: float) -> FeatureSpec:
-    return FeatureSpec(feature, float(delta), skeleton.feature_bones,
-                       feature_columns(skeleton, feature), feature_weights(skeleton, feature))
-
-
-def process_motion(amc: str, asf: str, feature: str, delta: float, fps: float,
-                   bvh: BVHOptions | None = None) -> MotionRecord:
-    """Parse one motion file and segment it: the worker of :mod:`smofinder.lifecycle`.
-    ``amc`` is an AMC file with its skeleton ``asf`` read at ``fps``, or a BVH
-    file (``asf`` the same file) read with ``bvh``."""
-    data = Path(amc).read_bytes()
-    skeleton, motion = read_motion(amc, asf, fps, bvh, data=data)
-    spec = feature_spec(skeleton, feature, delta)
-    feats = features(skeleton, motion, feature)
-    frames, spans = segment(feats, spec.weights, delta)
-    is_bvh = isinstance(skeleton, BVHSkeleton)
-    return MotionRecord(
-        name=relative_name(amc), path=str(Path(amc).resolve()), skeleton=str(Path(asf).resolve()),
-        sha256=hashlib.sha256(data).hexdigest(), n_frames=motion.n_frames, first_frame=motion.first_frame,
-        fps=float(motion.fps), features=feats[frames].astype(np.float32), frames=frames, spans=spans,
-        format=motion_format(amc), mapping=skeleton.mapping.name if is_bvh else "", up=skeleton.up if is_bvh else "+y",
-    )
-
-
-def _process_safely(amc: str, asf: str | None, feature: str, delta: float, fps: float,
-                    bvh: BVHOptions | None = None):
-    """``(record, None)`` or ``(None, "file:line: reason")``; never raises for bad input."""
-    try:
-        if asf is None:
-            raise FormatError(amc, None, "missing skeleton")
-        return process_motion(amc, asf, feature, delta, fps, bvh), None
-    except (FormatError, SkeletonMismatch, OSError) as e:
-        return None, str(e)
-    except ValueError as e:
-        return None, f"{amc}: {e}"
-    except Exception as e:  # one strange file must not stop a whole library
-        return None, f"{amc}: cannot index it ({type(e).__name__}: {e})"
-
-
-def load_entry(directory: Path, entry: ShardEntry) -> Shard:
-    """The shard a manifest entry names, checked against it (checksum, counts);
-    :class:`ShardError` naming the file if it is missing or damaged."""
-    shard = Shard(directory / entry.file, entry.sha256)
-    if (shard.n_motions, shard.n_landmarks) != (entry.motions, entry.landmarks):
-        raise ShardError(f"{shard.path}: damaged shard: it holds {shard.n_motions} motions and {shard.n_landmarks} "
-                         f"landmarks, the manifest says {entry.motions} and {entry.landmarks}")
-    return shard
-
-
-def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shard], list[str]]:
-    """The manifest, its readable shards, and one message per shard that could
-    not be read (missing or damaged), all of one generation: if a shard is
-    missing because a writer published a newer manifest meanwhile, the newer
-    one is read instead."""
-    for _ in range(attempts):
-        manifest = read_manifest(directory)
-        shards, damaged = [], []
-        for entry in manifest.shards:
-            try:
-                shards.append(load_entry(directory, entry))
-            except ShardError as e:
-                damaged.append(str(e))
-        if not damaged or [s.file for s in read_manifest(directory).shards] == [s.file for s in manifest.shards]:
-            break
-    return manifest, shards, damaged
 
 
 class Index:
@@ -236,7 +103,7 @@ class Index:
         return Path(row["skeleton"]) if row else None
 
     def read_clip(self, path: str | Path, asf: str | Path | None = None, fps: float | None = None,
-                  bvh: BVHOptions | None = None) -> tuple[Skeleton | BVHSkeleton, Motion | BVHMotion]:
+                  bvh: BVHOptions | None = None) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of a clip's file, read as the index read it if it
         is indexed.  AMC: with ``asf`` (default: its indexed skeleton, else the
         one beside it) at ``fps`` (default: its indexed rate, else 120).  BVH:
@@ -280,7 +147,7 @@ class Index:
               epsilon: float | None = None, dtw: str = DEFAULTS.dtw, *, fps: float | None = None,
               bvh: BVHOptions | None = None, **settings) -> list[Match]:
         """The ``k`` passages most like frames ``start..end`` of ``amc``, an AMC
-        or BVH file (see :mod:`smofinder.query`; ``fps``, ``bvh``: :meth:`read_clip`)."""
+        or BVH file (see :mod:`smofinder.query.coordinator`; ``fps``, ``bvh``: :meth:`read_clip`)."""
         feats, rate = self._clip(amc, start, end, asf, fps, bvh)
         return self.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=rate, **settings)
 
@@ -288,7 +155,7 @@ class Index:
                        dtw: str = DEFAULTS.dtw, exclude=None, timings: dict | None = None,
                        clip_fps: float = REFERENCE_FPS, **settings) -> list[Match]:
         """As :meth:`query`, for a clip given as feature vectors ``(n_frames, D)``
-        at ``clip_fps`` (``exclude`` and ``timings``: see :func:`smofinder.query.run_query`)."""
+        at ``clip_fps`` (``exclude`` and ``timings``: see :func:`smofinder.query.coordinator.run_query`)."""
         if not self.shards:
             return []
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
@@ -304,7 +171,7 @@ class Index:
         """The :meth:`motions` entry of ``motion_id`` (``KeyError`` if no such motion is indexed)."""
         return self._motions_by_id[motion_id]
 
-    def load_motion(self, motion_id: int) -> tuple[Skeleton | BVHSkeleton, Motion | BVHMotion]:
+    def load_motion(self, motion_id: int) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of an indexed motion, read from the files it was
         indexed from (:class:`QueryError` if they are gone or have changed since)."""
         rec = self.motion(motion_id)
@@ -314,9 +181,7 @@ class Index:
             raise QueryError(f"{rec['path']}: cannot read the indexed motion ({e.strerror or e})") from None
         if hashlib.sha256(data).hexdigest() != rec["sha256"]:
             raise QueryError(f"{rec['path']} has changed since it was indexed; rebuild the index")
-        if rec["format"] == "bvh":
-            return read_motion(rec["path"], rec["path"], bvh=indexed_bvh_options(rec))
-        return read_motion(rec["path"], rec["skeleton"], rec["fps"])
+        return read_indexed(rec)
 
     def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,
                   step: int = DEFAULTS.step, clip_fps: float = REFERENCE_FPS) -> np.ndarray:
@@ -324,7 +189,7 @@ class Index:
         the frame of the passage ``start..end`` (file numbers) of ``motion_id``
         that exact DTW matches it with: ``(n,)`` file frame numbers.  Both are
         sampled in time, as the query samples them: every ``step`` frames at
-        :data:`~smofinder.query.REFERENCE_FPS` (every ``step · fps / 120``-th
+        :data:`~smofinder.query.coordinator.REFERENCE_FPS` (every ``step · fps / 120``-th
         frame of each), so motions of different frame rates match in seconds."""
         skeleton, motion = self.load_motion(motion_id)
         first = motion.first_frame

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FormatError
+from smofinder.constants import HIP_BONES
+from smofinder.errors import FormatError
 
 ROTATION_DOFS = ("rx", "ry", "rz")
 TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
-REFERENCE_BONES = ("lhipjoint", "rhipjoint")
 
 
 @dataclass(frozen=True)
@@ -88,9 +88,15 @@ class Skeleton:
         return ("root",) + self.bone_names
 
     @property
+    def joint_channels(self) -> tuple[tuple[str, tuple[str, ...]], ...]:
+        """``(name, channels)`` of the root (its ``order`` line) and of every
+        bone (its ``dof`` line), in joint order: what an AMC line of each holds."""
+        return (("root", self.root_order),) + tuple((b.name, b.dof) for b in self.bones)
+
+    @property
     def feature_bones(self) -> tuple[str, ...]:
         """Columns of the ``angles28`` feature: every bone except the hip joints."""
-        return tuple(n for n in self.bone_names if n not in REFERENCE_BONES)
+        return tuple(n for n in self.bone_names if n not in HIP_BONES)
 
     @cached_property
     def topological_order(self) -> list[int]:

@@ -5,7 +5,7 @@ it when the holder exits, however it exits (``kill -9`` included), so it can
 never be left stale.  While held, the file names its holder (pid, host,
 command, start time) for the message a second writer prints.  Readers never
 take it: they rely on the atomic manifest swap and the grace period of
-retired shards (:mod:`smofinder.lifecycle`).
+retired shards (:mod:`smofinder.pipeline.lifecycle`).
 
 On NFS, Linux turns ``flock`` into an NFS byte-range lock, which NFSv4 (and
 v3 with lockd) honours across machines; on storage without working locks,

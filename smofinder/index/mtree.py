@@ -147,6 +147,8 @@ from collections import deque
 import numba
 import numpy as np
 
+from smofinder.feature.distance import distance, sq_distance
+
 FORMAT_VERSION = 1
 
 ARRAY_NAMES: tuple[str, ...] = (
@@ -344,39 +346,14 @@ class MTree:
 
 # ---------------------------------------------------------------------- compiled queries
 #
-# The searches take the points, the query, the seven flat arrays (``MTree._flat``) and
-# ``_REL_TOL`` as ``tol``, and return (indices, distances, number of distances computed).
+# The searches take the query, the fourteen arrays of ``MTree._flat``, ``_REL_TOL`` as ``tol``
+# and ``_PROJ_TOL`` as ``ptol``, and return (indices, distances, number of distances computed).
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _sq_dist(points, row, q):
-    """Squared L2 distance in float64 from ``points[row]`` to ``q`` (d,), summed like numpy's
-    pairwise summation of fewer than 128 values: eight interleaved partial sums over the
-    first ``8 * (d // 8)`` terms, combined pairwise, then the remaining terms one by one."""
-    d = q.shape[0]
-    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = 0.0
-    for block in range(d // 8):
-        j = 8 * block
-        x0 = np.float64(points[row, j]) - q[j]
-        x1 = np.float64(points[row, j + 1]) - q[j + 1]
-        x2 = np.float64(points[row, j + 2]) - q[j + 2]
-        x3 = np.float64(points[row, j + 3]) - q[j + 3]
-        x4 = np.float64(points[row, j + 4]) - q[j + 4]
-        x5 = np.float64(points[row, j + 5]) - q[j + 5]
-        x6 = np.float64(points[row, j + 6]) - q[j + 6]
-        x7 = np.float64(points[row, j + 7]) - q[j + 7]
-        r0 += x0 * x0
-        r1 += x1 * x1
-        r2 += x2 * x2
-        r3 += x3 * x3
-        r4 += x4 * x4
-        r5 += x5 * x5
-        r6 += x6 * x6
-        r7 += x7 * x7
-    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for j in range(d - d % 8, d):
-        x = np.float64(points[row, j]) - q[j]
-        s += x * x
-    return s
+def _sq_dist(points, row, q, unit):
+    """Squared L2 distance in float64 from ``points[row]`` to ``q`` (d,), by the exact
+    contract of :func:`smofinder.feature.distance.sq_distance` (``unit``: d weights of 1)."""
+    return sq_distance(points[row], q, unit)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -539,6 +516,7 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
     found_idx = np.empty(n, np.int64)
     found_dist = np.empty(n, np.float64)
     r_sq = _sq_limit(radius, tol)
+    unit = np.ones(q.shape[0])
     found, computed = 0, 0
     yq, q_norm = _project(mean, basis, q)
     computed += yq.shape[0]  # one projection costs what one distance does
@@ -554,7 +532,7 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
         has_parent = node != 0
         d_parent = 0.0
         if has_parent:  # the routing object's distance, computed only now the node is visited
-            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q))
+            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
             computed += 1
             r = entry_radius[node_entry[node]]
             if d_parent - r - tol * (d_parent + r) > radius:
@@ -566,7 +544,7 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
                     continue
                 if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
                     continue
-                d_sq = _sq_dist(ordered, e, q)
+                d_sq = _sq_dist(ordered, e, q, unit)
                 computed += 1
                 if d_sq <= r_sq:
                     d = math.sqrt(d_sq)
@@ -604,6 +582,7 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
     pend_dist = np.empty(2 * n_nodes, np.float64)  # d(q, routing object of the node), -1 unknown
     t = max_radius  # the current k-th distance, max_radius until k points are found
     t_sq = _sq_limit(t, tol)
+    unit = np.ones(q.shape[0])
     found, computed = 0, 0
     yq, q_norm = _project(mean, basis, q)
     computed += yq.shape[0]  # one projection costs what one distance does
@@ -623,7 +602,7 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
             # The routing object's distance, computed only when the node comes up.  If the
             # covering-radius bound it gives exceeds the next pending bound, the node goes
             # back into the heap under it, so nodes are still expanded in bound order.
-            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q))
+            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
             computed += 1
             r = entry_radius[node_entry[node]]
             lower = d_parent - r - tol * (d_parent + r)
@@ -641,7 +620,7 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
                     continue
                 if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
                     continue
-                d_sq = _sq_dist(ordered, e, q)
+                d_sq = _sq_dist(ordered, e, q, unit)
                 computed += 1
                 if d_sq > t_sq:
                     continue
@@ -965,9 +944,8 @@ def _medoids(pts: np.ndarray, labels: np.ndarray) -> np.ndarray:
 
 def _dist_to(rows: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Exact-by-differences L2 distances (m,) from each row of ``rows`` (m, d) to ``y``
-    ((d,) or (m, d) row-wise)."""
-    diff = rows - y
-    return np.sqrt(np.square(diff).sum(axis=1))
+    ((d,) or (m, d) row-wise): :func:`smofinder.feature.distance.distance`, unit weights."""
+    return distance(rows, y, 1.0)
 
 
 # ---------------------------------------------------------------------- loading helpers

@@ -5,7 +5,7 @@ a ``dask.distributed`` cluster).
 The same code runs on every backend: parsing and segmenting motions when
 indexing (a ``joblib.Parallel``, :meth:`Backend.parallel`), and the query's
 fan-out over shards (a ``concurrent.futures.Executor``, :meth:`Backend.executor`:
-for Dask the client's own, as joblib costs about 10 ms a call) (a :class:`~smofinder.shard.Shard`
+for Dask the client's own, as joblib costs about 10 ms a call) (a :class:`~smofinder.index.shard.Shard`
 travels to a worker process as a reference to its file, which the worker
 reads once from storage every worker can see).  ``dask`` connects to the
 scheduler at ``scheduler`` (``tcp://host:8786``) or, without one, starts a

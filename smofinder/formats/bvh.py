@@ -12,28 +12,20 @@ A BVH file has two parts:
     ``Frames: N``, ``Frame Time: seconds``, then one row of numbers per
     frame, the channels of every joint in hierarchy order.
 
-:func:`read_bvh` returns a :class:`BVHSkeleton` and a :class:`BVHMotion`.
-Keywords are matched without regard to case; tabs, blank lines and LF, CRLF
-or CR line ends are taken; the frame rows are tokenized with numpy and their
-numbers parsed by one compiled loop (the AMC reader's); a line-by-line pass
-runs only to name the line of a problem.  Problems
-raise :class:`FormatError` (a ``ValueError``) naming file, line and problem.
+:func:`read_bvh_file` returns a :class:`BVHSkeleton` and a :class:`BVHMotion`
+of every row as written.  Keywords are matched without regard to case; tabs,
+blank lines and LF, CRLF or CR line ends are taken; the frame rows are
+tokenized with numpy and their numbers parsed by one compiled loop (the AMC
+reader's); a line-by-line pass runs only to name the line of a problem.
+Problems raise :class:`FormatError` (a ``ValueError``) naming file, line and
+problem.  The frame rate is ``1 / Frame Time``, rounded to a whole number
+when within 0.01 % of one (``.0083333`` → 120); ``fps`` replaces a wrong
+header.
 
-Reading also settles three things the format leaves open:
-
-* **T-pose row**: the cgspeed conversions of the CMU database add a T-pose
-  as row 1.  ``tpose="auto"`` drops row 1 when its root rotation is exactly 0
-  and the pose (every point in the root's frame) jumps from row 1 to row 2
-  by more than a tenth of the body's size and more than three times the
-  95th percentile of the changes between the next 120 rows; ``"drop"``
-  always drops it, ``"keep"`` never does.  A dropped row only moves
-  ``first_frame`` to 2: frame numbers stay the file's own rows, 1-based.
-* **Frame rate**: ``1 / Frame Time``, rounded to a whole number when within
-  0.01 % of one (``.0083333`` → 120); ``fps`` replaces a wrong header.
-* **Skeleton mapping and up axis** (:mod:`smofinder.mapping`): which joints
-  carry the canonical CMU bones the features use, and which axis is up.
-  A skeleton no mapping fits still reads (its positions work); only its
-  features are refused.
+What the format leaves open — a T-pose row added as row 1, the skeleton
+mapping onto the canonical bones, the up axis — is settled above this
+module, by :func:`smofinder.load.read_bvh` (with :mod:`smofinder.kinematics.bvh`
+and :mod:`smofinder.kinematics.mapping`); this module only parses.
 """
 from __future__ import annotations
 
@@ -41,12 +33,16 @@ import re
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import bvh_kinematics, mapping
-from .errors import FormatError
-from .textfile import is_float, parse_numbers, read_text_bytes
+from smofinder.constants import CANONICAL_BONES, HIP_BONES
+from smofinder.errors import FormatError
+from smofinder.formats.textfile import is_float, parse_numbers, read_text_bytes
+
+if TYPE_CHECKING:
+    from smofinder.kinematics.mapping import SkeletonMap
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 TPOSE_CHOICES = ("auto", "keep", "drop")
@@ -55,9 +51,6 @@ _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _MOTION = re.compile(rb"^[ \t]*MOTION\b", re.I | re.M)
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S*)\s*$", re.I)
 _FRAME_TIME = re.compile(r"^frame\s*time\s*:?\s*(\S*)\s*$", re.I)
-TPOSE_WINDOW = 120  # rows after row 2 that the T-pose test compares with
-TPOSE_RATIO = 3.0  # the jump to row 2 against the 95th percentile of the next changes
-TPOSE_SIZE = 0.1  # the jump to row 2 against the body's size
 
 
 @dataclass(frozen=True)
@@ -87,14 +80,14 @@ class BVHSkeleton:
     Sites included (named ``<parent>:end``), so that point ``i`` of
     :func:`smofinder.positions` is ``joints[i]``.  ``up`` is the file's up
     axis (``"+y"``, ``"+z"`` …).  ``mapping`` is the resolved
-    :class:`smofinder.mapping.SkeletonMap` of the canonical CMU bones, or
+    :class:`smofinder.kinematics.mapping.SkeletonMap` of the canonical CMU bones, or
     ``None`` with the reason in ``mapping_problem``."""
 
     path: str
     joints: list[Joint]
     n_channels: int
     up: str = "+y"
-    mapping: "mapping.SkeletonMap | None" = None
+    mapping: "SkeletonMap | None" = None
     mapping_problem: str = ""
 
     @property
@@ -110,45 +103,7 @@ class BVHSkeleton:
     @property
     def feature_bones(self) -> tuple[str, ...]:
         """Columns of the ``angles28`` feature: those of the canonical CMU skeleton."""
-        return mapping.CMU.feature_bones
-
-    @property
-    def up_rotation(self) -> np.ndarray:
-        """The rotation ``(3, 3)`` that turns this file's :attr:`up` axis into +y."""
-        return mapping.up_rotation(self.up)
-
-    @property
-    def node_sides(self) -> tuple[str, ...]:
-        """``"l"``, ``"r"`` or ``"c"`` per node, from the mapping (:func:`smofinder.mapping.node_sides`)."""
-        return mapping.node_sides(self)
-
-    @property
-    def body_nodes(self) -> np.ndarray:
-        """Indices of the mapped root and the nodes below it (every node without
-        a mapping), in file order: the figure, without nodes above the body."""
-        root = self.mapping.root if self.mapping is not None else 0
-        below = np.zeros(len(self.joints), dtype=bool)
-        below[root] = True
-        for i, joint in enumerate(self.joints):  # parents come before children
-            below[i] |= joint.parent >= 0 and below[joint.parent]
-        return np.flatnonzero(below)
-
-    @property
-    def hip_nodes(self) -> tuple[int, int] | None:
-        """The nodes where the left and right hip-joint bones end (``None`` without a mapping)."""
-        if self.mapping is None:
-            return None
-        end = dict(zip(mapping.BONES, self.mapping.end))
-        return end["lhipjoint"], end["rhipjoint"]
-
-    @property
-    def leg_length(self) -> float:
-        """Rest length of the left thigh and shin (the ``posH93`` unit); without
-        a mapping, half the rest pose's extent along :attr:`up`."""
-        if self.mapping is None:
-            rest = bvh_kinematics.rest_positions(self) @ self.up_rotation.T
-            return float(np.ptp(rest[:, 1])) / 2
-        return self.mapping.description.leg_length
+        return tuple(b for b in CANONICAL_BONES if b not in HIP_BONES)
 
 
 @dataclass
@@ -187,39 +142,17 @@ class BVHOptions:
     mapping_file: str | None = None
 
 
-def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto", up: str = "auto",
-             mapping_file: str | Path | None = None) -> tuple[BVHSkeleton, BVHMotion]:
-    """Read a BVH file.
-
-    ``fps`` replaces the ``Frame Time`` header; ``tpose`` is ``auto``,
-    ``keep`` or ``drop`` (row 1, see the module docstring); ``up`` is
-    ``auto`` or an axis (``y``, ``z``, ``-z`` …); ``mapping_file`` a JSON or
-    TOML mapping of canonical bones to joints, tried before the shipped
-    mappings (see :mod:`smofinder.mapping`)."""
+def read_bvh_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """The hierarchy and every frame row of a BVH file, as written (``fps``
+    replaces the ``Frame Time`` header).  What the format leaves open (a
+    T-pose row, the mapping, the up axis) is settled by
+    :func:`smofinder.load.read_bvh`, the reader most callers want."""
     path = str(path)
-    if tpose not in TPOSE_CHOICES:
-        raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps}")
-    up_axis = None if up == "auto" else mapping.parse_up(up)
-    chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
     skeleton, frames, frame_time, body_line, body = _parse(path, fps is not None)
     values = _read_rows(body, body_line, skeleton.n_channels, frames, path)
-    motion = BVHMotion(path, values, float(fps) if fps is not None else _rate(frame_time), frame_time)
-    if tpose == "drop" or (tpose == "auto" and has_tpose_row(skeleton, motion)):
-        if motion.n_frames < 2:
-            raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
-        motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
-    try:
-        skeleton.mapping = mapping.choose(skeleton, chosen)
-        mapping.warn_substitutes(skeleton)
-    except mapping.MappingError as e:
-        skeleton.mapping_problem = str(e)
-    if up_axis is not None:
-        skeleton.up = up_axis
-    elif skeleton.mapping is not None:
-        skeleton.up = mapping.detect_up(skeleton, motion)
-    return skeleton, motion
+    return skeleton, BVHMotion(path, values, float(fps) if fps is not None else _rate(frame_time), frame_time)
 
 
 def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
@@ -471,22 +404,3 @@ def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.nda
             raise FormatError(path, no, f"non-finite value {bad!r} in frame row {len(rows) + 1}")
         rows.append(vals)
     return np.array(rows, dtype=np.float64).reshape(-1, n_channels)
-
-
-
-def has_tpose_row(skeleton: BVHSkeleton, motion: BVHMotion) -> bool:
-    """Whether row 1 is an added T-pose: root rotation exactly 0 and a pose
-    jump to row 2 of more than :data:`TPOSE_SIZE` of the body's size and
-    :data:`TPOSE_RATIO` times the 95th percentile of the changes between the
-    next :data:`TPOSE_WINDOW` rows."""
-    if motion.n_frames < 3:
-        return False
-    root = skeleton.joints[0]
-    rot = [root.column + k for k, ch in enumerate(root.channels) if ch.endswith("rotation")]
-    if np.any(motion.values[0, rot] != 0):
-        return False
-    g, p = bvh_kinematics.forward(skeleton, motion.slice(0, 2 + TPOSE_WINDOW))
-    local = np.einsum("nji,npj->npi", g[:, 0], p - p[:, :1])  # points in the root's frame
-    step = np.linalg.norm(np.diff(local, axis=0), axis=2).max(axis=1)
-    size = np.ptp(local[1], axis=0).max()
-    return bool(step[0] > TPOSE_SIZE * size and step[0] > TPOSE_RATIO * np.percentile(step[1:], 95))

@@ -12,7 +12,10 @@ joint's place in its parent's frame, as on a root).  Then::
 
 in the file's own units and axes.  The skeleton is flattened into tables
 once per call and one compiled loop (numba) runs over frames × nodes, as for
-ASF skeletons (:mod:`smofinder.kinematics`).
+ASF skeletons (:mod:`smofinder.kinematics.asf`).
+
+:func:`has_tpose_row` decides whether row 1 of a file is a T-pose added by
+the cgspeed conversions of the CMU database (see :func:`smofinder.load.read_bvh`).
 """
 from __future__ import annotations
 
@@ -21,10 +24,14 @@ from typing import TYPE_CHECKING
 import numba
 import numpy as np
 
-from .kinematics import axis_rotation_into, mul_into
+from smofinder.kinematics.rotations import axis_rotation_into, mul_into
 
 if TYPE_CHECKING:
-    from .bvh import BVHMotion, BVHSkeleton
+    from smofinder.formats.bvh import BVHMotion, BVHSkeleton
+
+TPOSE_WINDOW = 120  # rows after row 2 that the T-pose test compares with
+TPOSE_RATIO = 3.0  # the jump to row 2 against the 95th percentile of the next changes
+TPOSE_SIZE = 0.1  # the jump to row 2 against the body's size
 
 
 def _tables(skeleton: "BVHSkeleton") -> tuple[np.ndarray, ...]:
@@ -97,3 +104,21 @@ def rest_positions(skeleton: "BVHSkeleton") -> np.ndarray:
     for j, joint in enumerate(skeleton.joints):
         p[j] = joint.offset + (p[joint.parent] if joint.parent >= 0 else 0.0)
     return p
+
+
+def has_tpose_row(skeleton: "BVHSkeleton", motion: "BVHMotion") -> bool:
+    """Whether row 1 is an added T-pose: root rotation exactly 0 and a pose
+    jump to row 2 of more than :data:`TPOSE_SIZE` of the body's size and
+    :data:`TPOSE_RATIO` times the 95th percentile of the changes between the
+    next :data:`TPOSE_WINDOW` rows."""
+    if motion.n_frames < 3:
+        return False
+    root = skeleton.joints[0]
+    rot = [root.column + k for k, ch in enumerate(root.channels) if ch.endswith("rotation")]
+    if np.any(motion.values[0, rot] != 0):
+        return False
+    g, p = forward(skeleton, motion.slice(0, 2 + TPOSE_WINDOW))
+    local = np.einsum("nji,npj->npi", g[:, 0], p - p[:, :1])  # points in the root's frame
+    step = np.linalg.norm(np.diff(local, axis=0), axis=2).max(axis=1)
+    size = np.ptp(local[1], axis=0).max()
+    return bool(step[0] > TPOSE_SIZE * size and step[0] > TPOSE_RATIO * np.percentile(step[1:], 95))

@@ -61,17 +61,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .asf import Bone, Skeleton
-from .bvh_kinematics import forward, rest_positions
-from .errors import FormatError, SkeletonMismatch
+from smofinder.constants import CANONICAL_BONES
+from smofinder.formats.asf import Bone, Skeleton
+from smofinder.kinematics.bvh import forward, rest_positions
+from smofinder.errors import FormatError, SkeletonMismatch
 
 if TYPE_CHECKING:
-    from .bvh import BVHMotion, BVHSkeleton
+    from smofinder.formats.bvh import BVHMotion, BVHSkeleton
 
-BONES = ("lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes",
-         "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
-         "lclavicle", "lhumerus", "lradius", "lwrist", "lhand", "lfingers", "lthumb",
-         "rclavicle", "rhumerus", "rradius", "rwrist", "rhand", "rfingers", "rthumb")
+BONES = CANONICAL_BONES
 PARENT = {
     "lhipjoint": "root", "lfemur": "lhipjoint", "ltibia": "lfemur", "lfoot": "ltibia", "ltoes": "lfoot",
     "rhipjoint": "root", "rfemur": "rhipjoint", "rtibia": "rfemur", "rfoot": "rtibia", "rtoes": "rfoot",
@@ -359,6 +357,34 @@ def node_sides(skeleton: "BVHSkeleton") -> tuple[str, ...]:
         here = starting.get(i, set())
         sides.append(next(iter(here)) if len(here) == 1 else "c" if here or joint.parent < 0 else sides[joint.parent])
     return tuple(sides)
+
+
+def body_nodes(skeleton: "BVHSkeleton") -> np.ndarray:
+    """Indices of the mapped root and the nodes below it (every node without
+    a mapping), in file order: the figure, without nodes above the body."""
+    root = skeleton.mapping.root if skeleton.mapping is not None else 0
+    below = np.zeros(len(skeleton.joints), dtype=bool)
+    below[root] = True
+    for i, joint in enumerate(skeleton.joints):  # parents come before children
+        below[i] |= joint.parent >= 0 and below[joint.parent]
+    return np.flatnonzero(below)
+
+
+def hip_nodes(skeleton: "BVHSkeleton") -> tuple[int, int] | None:
+    """The nodes where the left and right hip-joint bones end (``None`` without a mapping)."""
+    if skeleton.mapping is None:
+        return None
+    end = dict(zip(BONES, skeleton.mapping.end))
+    return end["lhipjoint"], end["rhipjoint"]
+
+
+def leg_length(skeleton: "BVHSkeleton") -> float:
+    """Rest length of the left thigh and shin (the ``posH93`` unit); without
+    a mapping, half the rest pose's extent along the skeleton's up axis."""
+    if skeleton.mapping is None:
+        rest = rest_positions(skeleton) @ up_rotation(skeleton.up).T
+        return float(np.ptp(rest[:, 1])) / 2
+    return skeleton.mapping.description.leg_length
 
 
 def parse_up(up: str) -> str:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .errors import FormatError
+from smofinder.errors import FormatError
 
 
 def _files(folder: Path, ext: str, recursive: bool) -> list[Path]:

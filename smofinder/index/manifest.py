@@ -28,7 +28,7 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from .faults import crash_point
+from smofinder.faults import crash_point
 
 FORMAT = "smofinder-manifest"
 FORMAT_VERSION = 1

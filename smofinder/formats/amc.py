@@ -10,7 +10,7 @@ ASF ``dof`` line (the root: its ``order`` line).
 * a fast path for the usual file whose frames all list the same bones in the
   same order: one compiled pass over the bytes checks every frame's layout
   and bone names against the first frame's and parses the numbers straight
-  into one table (:func:`smofinder.textfile.scan_number`, exact as ``float()``);
+  into one table (:func:`smofinder.formats.textfile.scan_number`, exact as ``float()``);
 * a line-by-line path for everything else (bones in a different order from
   frame to frame) and for finding the exact file line of any problem.
 
@@ -25,9 +25,9 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .asf import Skeleton
-from .errors import FormatError
-from .textfile import _POW10, TOKEN_HARD, TOKEN_OK, is_float, read_text_bytes, scan_number
+from smofinder.formats.asf import Skeleton
+from smofinder.errors import FormatError
+from smofinder.formats.textfile import POW10, TOKEN_HARD, TOKEN_OK, is_float, read_text_bytes, scan_number
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -64,9 +64,7 @@ class Motion:
 
 def _channels(skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
     """Bone -> the channel names an AMC line of that bone carries."""
-    chans = {"root": skeleton.root_order}
-    chans.update({b.name: b.dof for b in skeleton.bones if b.dof})
-    return chans
+    return {name: ch for j, (name, ch) in enumerate(skeleton.joint_channels) if ch or j == 0}
 
 
 def read_amc(path: str | Path, skeleton: Skeleton, fps: float = 120.0, data: bytes | None = None) -> Motion:
@@ -133,7 +131,7 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
     while True:
         hard_end, hard_index = np.empty_like(hard_start), np.empty_like(hard_start)
         status, n, n_hard = _frames_kernel(c, name_bytes, name_start, name_len, counts, float(first_frame),
-                                           table, hard_start, hard_end, hard_index, _POW10)
+                                           table, hard_start, hard_end, hard_index, POW10)
         if status != _HARD_FULL:
             break
         hard_start = np.empty(len(c) // 2 + 1, dtype=np.int64)  # room for every token

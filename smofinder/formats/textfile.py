@@ -7,7 +7,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .errors import FormatError
+from smofinder.errors import FormatError
 
 
 def read_text_bytes(path: str, kind: str, data: bytes | None = None) -> bytes:
@@ -35,7 +35,7 @@ def is_float(token: str) -> bool:
         return False
 
 
-_POW10 = np.array([10.0 ** k for k in range(23)])
+POW10 = np.array([10.0 ** k for k in range(23)])
 
 
 def parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np.ndarray) -> int:
@@ -46,7 +46,7 @@ def parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np
     index of the first token that is not such a number.  Every value equals
     what ``float()`` gives (see :func:`scan_number`)."""
     hard = np.empty(len(starts), dtype=np.int64)
-    bad, n_hard = _parse_kernel(buf, starts, ends, out, hard, _POW10)
+    bad, n_hard = _parse_kernel(buf, starts, ends, out, hard, POW10)
     for i in hard[:n_hard]:
         out[i] = float(bytes(buf[starts[i]:ends[i]]))
     return bad

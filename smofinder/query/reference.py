@@ -14,7 +14,7 @@ start, the end that minimizes ``cost / (n + m)`` among the allowed lengths:
 exact, ``O(starts · n · max_length)`` at worst.  It is made as fast as it
 can be without changing an answer, in the manner of the UCR suite: the
 distances and the DP are compiled
-(:class:`smofinder.dtw.DistanceTable`, the query path's kernel), and once
+(:class:`smofinder.query.dtw.DistanceTable`, the query path's kernel), and once
 ``k`` passages are known every start is abandoned as soon as lower bounds
 show it cannot beat the ``k``-th.
 """
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dtw import DistanceTable
+from smofinder.query.dtw import DistanceTable
 
 
 @dataclass

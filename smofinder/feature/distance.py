@@ -1,0 +1,83 @@
+"""The frame distance (SPEC §4): ``d(x, y) = sqrt(Σ_k w_k (x_k − y_k)²)``,
+the chain-weighted L2 of two feature vectors — the one formula of every
+distance in SMoFinder, here in its three forms.
+
+Inside the M-tree and DTW, features are multiplied by ``sqrt(w)`` first, so
+the distance there is plain L2 (``w = 1``).  Two rounding contracts:
+
+* **exact** — the sum in numpy's pairwise order (for fewer than 128 terms:
+  eight interleaved partial sums, combined pairwise, then the rest one by
+  one), so compiled and numpy code give the same bits: :func:`distance`
+  (numpy) and :func:`sq_distance` (compiled, inlined into the segmentation
+  and the M-tree).  Landmarks, M-tree radii and search results depend on
+  these bits, so they are stable across code paths.
+* **fast** — :func:`frame_distances`, a table of distances for DTW, summed
+  with ``fastmath`` (vectorized; the last bit may differ).  DTW costs are
+  rankings of sums of many such distances.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+
+def distance(x: np.ndarray, y: np.ndarray, weights: np.ndarray | float) -> np.ndarray:
+    """Chain-weighted L2 ``sqrt(Σ w (x − y)²)`` over the last axis (broadcasts)."""
+    diff = np.asarray(x, dtype=np.float64) - np.asarray(y, dtype=np.float64)
+    return np.sqrt(np.sum(weights * diff * diff, axis=-1))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def sq_distance(x, y, w):
+    """``Σ_k w_k (x_k − y_k)²`` in float64 for rows ``x``, ``y`` ``(D,)`` (any
+    float type) and weights ``w`` ``(D,)``, summed as numpy sums fewer than 128
+    values (the exact contract: bit for bit ``distance(x, y, w) ** 2`` before the root)."""
+    d = w.shape[0]
+    r0 = r1 = r2 = r3 = r4 = r5 = r6 = r7 = 0.0
+    for block in range(d // 8):
+        j = 8 * block
+        x0 = np.float64(x[j]) - y[j]
+        x1 = np.float64(x[j + 1]) - y[j + 1]
+        x2 = np.float64(x[j + 2]) - y[j + 2]
+        x3 = np.float64(x[j + 3]) - y[j + 3]
+        x4 = np.float64(x[j + 4]) - y[j + 4]
+        x5 = np.float64(x[j + 5]) - y[j + 5]
+        x6 = np.float64(x[j + 6]) - y[j + 6]
+        x7 = np.float64(x[j + 7]) - y[j + 7]
+        r0 += w[j] * x0 * x0
+        r1 += w[j + 1] * x1 * x1
+        r2 += w[j + 2] * x2 * x2
+        r3 += w[j + 3] * x3 * x3
+        r4 += w[j + 4] * x4 * x4
+        r5 += w[j + 5] * x5 * x5
+        r6 += w[j + 6] * x6 * x6
+        r7 += w[j + 7] * x7 * x7
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(d - d % 8, d):
+        e = np.float64(x[j]) - y[j]
+        s += w[j] * e * e
+    return s
+
+
+#: Most terms :func:`sq_distance` sums in numpy's order (numpy's pairwise block).
+EXACT_TERMS = 128
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """L2 distances of every row of ``a`` ``(n, D)`` to every ``b[rows]``:
+    ``(n, len(rows))`` (the fast contract: each ``b`` row is read once; the
+    sums are vectorized, so they may differ from a left-to-right sum in the
+    last bit)."""
+    out = np.empty((a.shape[0], rows.shape[0]))
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        for i in range(a.shape[0]):
+            s = 0.0
+            for k in range(a.shape[1]):
+                diff = a[i, k] - b[r, k]
+                s += diff * diff
+            out[i, j] = math.sqrt(s)
+    return out

@@ -1,0 +1,58 @@
+"""Feature columns and their chain weights (SPEC §4, §3b).
+
+A column's weight is proportional to the size of the bone chain it moves:
+the number of bones on the longest path from the bone down to a leaf, itself
+included (``Skeleton.chain_sizes``); position columns take their point's
+bone, the root one more than its largest child chain.  The weights sum to 1,
+so the frame distance is ``d(x, y) = sqrt(Σ w (x − y)²)``
+(:mod:`smofinder.feature.distance`).  A BVH skeleton's columns and weights are
+those of the canonical CMU skeleton it maps to.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from smofinder.formats.asf import Skeleton
+from smofinder.formats.bvh import BVHSkeleton
+from smofinder.kinematics.mapping import CMU
+from smofinder.load import is_bvh
+
+FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
+
+
+def check_kind(kind: str) -> None:
+    """``ValueError`` for a feature kind that is not one of :data:`FEATURE_KINDS`."""
+    if kind not in FEATURE_KINDS:
+        raise ValueError(f"unknown feature kind {kind!r} (choose from {', '.join(FEATURE_KINDS)})")
+
+
+def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:
+    """The skeleton whose bones the columns are: an ASF skeleton itself, the canonical CMU one for BVH."""
+    return CMU if is_bvh(skeleton) else skeleton
+
+
+def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:
+    """Column names: the feature bones for ``angles28``, ``joint.x`` … for the others."""
+    check_kind(kind)
+    skeleton = _topology(skeleton)
+    if kind == "angles28":
+        return skeleton.feature_bones
+    return tuple(f"{j}.{c}" for j in skeleton.joint_names for c in "xyz")
+
+
+def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> np.ndarray:
+    """Chain-size weights of the feature columns, summing to 1 (SPEC §4, §3b)."""
+    check_kind(kind)
+    skeleton = _topology(skeleton)
+    sizes = skeleton.chain_sizes
+    if kind == "angles28":
+        c = np.array([sizes[b] for b in skeleton.feature_bones], dtype=np.float64)
+    else:
+        root = 1 + max(sizes[b] for b in skeleton.children.get("root", []))
+        c = np.repeat([root] + [sizes[b] for b in skeleton.bone_names], 3).astype(np.float64)
+    return c / c.sum()
+
+
+def chain_weights(skeleton: Skeleton | BVHSkeleton) -> np.ndarray:
+    """Weights of the ``angles28`` columns (:attr:`Skeleton.feature_bones`), summing to 1."""
+    return feature_weights(skeleton, "angles28")

@@ -1,0 +1,145 @@
+"""Reading a motion file ready for kinematics and features: the one place
+that knows which file formats there are and picks one.
+
+Every other module works on a skeleton and a motion (ASF/AMC:
+:class:`~smofinder.formats.asf.Skeleton` and :class:`~smofinder.formats.amc.Motion`;
+BVH: :class:`~smofinder.formats.bvh.BVHSkeleton` and
+:class:`~smofinder.formats.bvh.BVHMotion`), all with ``path``, ``first_frame``
+(the file's 1-based number of row 0), ``n_frames``, ``fps`` and ``slice``.
+A new format is a reader in :mod:`smofinder.formats`, its forward kinematics in
+:mod:`smofinder.kinematics`, and a branch in each function here.
+
+BVH reading settles three things the format leaves open (README, *BVH files*):
+
+* **T-pose row**: ``tpose="auto"`` drops row 1 when it is a T-pose added by
+  the cgspeed conversions (:func:`smofinder.kinematics.bvh.has_tpose_row`);
+  ``"drop"`` always drops it, ``"keep"`` never does.  A dropped row only moves
+  ``first_frame`` to 2: frame numbers stay the file's own rows, 1-based.
+* **Skeleton mapping** (:mod:`smofinder.kinematics.mapping`): which joints
+  carry the canonical CMU bones the features use.  A skeleton no mapping
+  fits still reads (its positions work); only its features are refused.
+* **Up axis**: ``up="auto"`` takes the axis from the ankles to the neck.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from smofinder.constants import DEFAULT_FPS
+from smofinder.errors import FormatError
+from smofinder.formats.amc import Motion, read_amc
+from smofinder.formats.asf import Skeleton, read_asf
+from smofinder.formats.bvh import TPOSE_CHOICES, BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
+from smofinder.formats.library import motion_format
+from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping
+
+AnySkeleton = Skeleton | BVHSkeleton
+AnyMotion = Motion | BVHMotion
+
+
+def is_bvh(skeleton: AnySkeleton) -> bool:
+    """Whether ``skeleton`` came from a BVH file (else from an ASF file)."""
+    return isinstance(skeleton, BVHSkeleton)
+
+
+def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto", up: str = "auto",
+             mapping_file: str | Path | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """Read a BVH file, its T-pose row, mapping and up axis settled.
+
+    ``fps`` replaces the ``Frame Time`` header; ``tpose`` is ``auto``,
+    ``keep`` or ``drop`` (row 1, see the module docstring); ``up`` is
+    ``auto`` or an axis (``y``, ``z``, ``-z`` …); ``mapping_file`` a JSON or
+    TOML mapping of canonical bones to joints, tried before the shipped
+    mappings (see :mod:`smofinder.kinematics.mapping`)."""
+    path = str(path)
+    if tpose not in TPOSE_CHOICES:
+        raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
+    up_axis = None if up == "auto" else mapping.parse_up(up)
+    chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
+    skeleton, motion = read_bvh_file(path, fps)
+    if tpose == "drop" or (tpose == "auto" and bvh_kinematics.has_tpose_row(skeleton, motion)):
+        if motion.n_frames < 2:
+            raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
+        motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
+    try:
+        skeleton.mapping = mapping.choose(skeleton, chosen)
+        mapping.warn_substitutes(skeleton)
+    except mapping.MappingError as e:
+        skeleton.mapping_problem = str(e)
+    if up_axis is not None:
+        skeleton.up = up_axis
+    elif skeleton.mapping is not None:
+        skeleton.up = mapping.detect_up(skeleton, motion)
+    return skeleton, motion
+
+
+@lru_cache(maxsize=64)
+def _skeleton(path: str, mtime: float) -> AnySkeleton:
+    return read_bvh_header(path)[0] if motion_format(path) == "bvh" else read_asf(path)
+
+
+def load_skeleton(path: str | Path) -> AnySkeleton:
+    """``read_asf`` (for a BVH file: its hierarchy) with a per-process cache
+    keyed by path and modification time."""
+    path = str(path)
+    return _skeleton(path, os.path.getmtime(path))
+
+
+def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFAULT_FPS,
+                bvh: BVHOptions | None = None, data: bytes | None = None) -> tuple[AnySkeleton, AnyMotion]:
+    """Skeleton and motion of an AMC file (``skeleton``: its ASF file; read at
+    ``fps``; ``data``: its bytes, if read already) or of a BVH file (read with
+    ``bvh``, default :class:`BVHOptions`)."""
+    if motion_format(path) == "bvh":
+        return read_bvh(path, **asdict(bvh or BVHOptions()))
+    if skeleton is None:
+        raise FormatError(path, None, "missing skeleton")
+    sk = load_skeleton(skeleton)
+    return sk, read_amc(path, sk, fps=fps, data=data)
+
+
+def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> float:
+    """The frame rate a motion file is indexed at: ``fps`` for AMC; for BVH
+    the ``fps`` of ``bvh`` if set, else its ``Frame Time`` header's (NaN if
+    the header cannot be read: reading the file then says why)."""
+    if motion_format(path) != "bvh":
+        return float(fps)
+    if bvh is not None and bvh.fps is not None:
+        return float(bvh.fps)
+    try:
+        return read_bvh_header(path)[1]
+    except FormatError:
+        return float("nan")
+
+
+def indexed_bvh_options(row: dict) -> BVHOptions:
+    """The options that read a BVH motion as it was indexed, from its motion-table row."""
+    return BVHOptions(fps=float(row["fps"]), tpose="drop" if int(row["first_frame"]) == 2 else "keep", up=row["up"],
+                      mapping_file=None if row["mapping"] in mapping.SHIPPED else row["mapping"])
+
+
+def read_indexed(row: dict) -> tuple[AnySkeleton, AnyMotion]:
+    """Skeleton and motion of an indexed motion, read as the index read it, from its motion-table row."""
+    if row["format"] == "bvh":
+        return read_motion(row["path"], row["path"], bvh=indexed_bvh_options(row))
+    return read_motion(row["path"], row["skeleton"], row["fps"])
+
+
+def stored_fields(skeleton: AnySkeleton) -> dict[str, str]:
+    """What a shard's motion table stores of how a motion was read: ``format``, ``mapping``, ``up``."""
+    if is_bvh(skeleton):
+        return {"format": "bvh", "mapping": skeleton.mapping.name, "up": skeleton.up}
+    return {"format": "amc", "mapping": "", "up": "+y"}
+
+
+def positions(skeleton: AnySkeleton, motion: AnyMotion) -> np.ndarray:
+    """World points ``(n_frames, n_points, 3)``: an ASF skeleton's root and
+    bone ends (ASF length units, :attr:`Skeleton.joint_names`); a BVH
+    skeleton's every node (file units and axes, :attr:`BVHSkeleton.joint_names`)."""
+    if is_bvh(skeleton):
+        return bvh_kinematics.positions(skeleton, motion)
+    return asf_kinematics.positions(skeleton, motion)

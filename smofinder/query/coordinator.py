@@ -1,0 +1,143 @@
+"""Approximate k nearest passages (SPEC §7, with open-ended anchors).
+
+1. The clip's frames are segmented with the index's δ into landmarks
+   ``q_1 … q_m``.
+2. Every shard's M-tree is searched (in a thread pool) for the landmarks
+   within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the nearest over all
+   shards go on (so the answer does not depend on how the index is split
+   into shards): ``n_candidates`` of them for up to 10 results, and
+   proportionally more for more (:attr:`QuerySettings.anchors`).
+3. Each landmark ``s`` near ``q_1`` *anchors* passages that start at it and
+   each landmark ``e`` near ``q_m`` passages that end at it.  The clip's first
+   and last landmarks are cut by the clip's ends, the motion's are not, so a
+   passage covers no more of ``s``'s span than the clip's first landmark lasts
+   (it starts at ``max(s, s + span_s − span_q1)``) and no more of ``e``'s span
+   than the clip's last landmark lasts (it stops at ``e + min(span_e,
+   span_qm)``).  A one-landmark clip (a held pose) has start anchors only, at
+   the landmarks' own frames.
+4. Scoring (``dtw="exact"``, the default): the clip's frames against the
+   passage's landmarks expanded by their spans, both every ``step`` frames,
+   by exact DTW **open at the far end**: from a start anchor, the passage may
+   end anywhere that keeps its length within ``max_stretch`` of the clip's;
+   the end with the smallest normalized cost is the anchor's passage (for an
+   end anchor the same backwards: the best start; the passage found is then
+   scored forwards).  This is the exact reference's DTW (no band, lengths
+   bounded by the stretch), run on landmarks and only from the anchors.
+   Anchors are scored nearest first, in growing batches in a thread pool;
+   once ``k`` results are known, a passage is abandoned as soon as row and
+   column lower bounds show it cannot beat the ``k``-th (which changes no
+   answer, see :func:`smofinder.query.dtw.open_end_dtw`).
+   ``dtw="banded"`` and ``dtw="fastdtw"`` instead score, from every anchor, the
+   passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
+   band or by FastDTW (the paper's choice).
+5. The ``k`` best passages, no two of one motion overlapping by more than
+   half of the shorter, are returned as :class:`Match` es.
+
+Where this departs from SPEC §7 — passages from single anchors with an open
+far end instead of pairs of a landmark near ``q_1`` and one near ``q_m``, and
+the clip's own frames instead of its landmarks in DTW — it is because that
+measured closer to the exact reference (``bench/RESULTS.md``): the pairs rule
+cannot reach a passage whose best end is not near ``q_m``.
+
+Motions at other frame rates than the clip's are matched in time, not in
+frames: lengths and spans of the clip count in each motion's frames (scaled
+by its ``fps`` over the clip's), and ``step`` counts frames at
+:data:`REFERENCE_FPS`, so every sequence is sampled at ``120 / step`` Hz
+(every ``step · fps / 120``-th frame of a motion at ``fps``).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from smofinder.constants import REFERENCE_FPS
+from smofinder.feature.segment import segment
+from smofinder.index.shard import Shard
+from smofinder.query.scoring import (Scorer, clip_samples, find_anchors, in_frames, pool_map, score_fixed,
+                                     score_open_end)
+from smofinder.query.select import Match, select
+from smofinder.query.settings import DEFAULTS, QuerySettings
+
+__all__ = ["DEFAULTS", "Match", "QuerySettings", "run_query"]
+
+
+def search(shards: list[Shard], q: np.ndarray, radius: float, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each shard's landmarks among the ``n`` nearest to ``q`` within ``radius``
+    over all shards (ties kept), as ``(rows, distances)``, so that the
+    anchors, and the answer, do not depend on how the index is split into
+    shards.  The shards are searched one after another, each within the
+    ``n``-th distance found so far, which prunes the later ones."""
+    found, bound, nearest = [], radius, np.zeros(0)  # nearest: the n smallest distances so far
+    for sh in shards:
+        rows, dist = sh.tree.knn_query(q, n, max_radius=bound)
+        found.append((rows, dist))
+        nearest = np.concatenate((nearest, dist))
+        if len(nearest) >= n:
+            nearest = np.partition(nearest, n - 1)[:n]
+            bound = min(bound, float(nearest.max()))
+    return [(rows[dist <= bound], dist[dist <= bound]) for rows, dist in found]
+
+
+def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
+              settings: QuerySettings, exclude=None, pool=None,
+              timings: dict | None = None, clip_fps: float = REFERENCE_FPS) -> list[Match]:
+    """The query path over ``shards`` for a clip's features ``(n_frames, D)``
+    at ``clip_fps`` frames per second.
+
+    ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
+    leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
+    batches (threads: the compiled kernels release the GIL); ``timings``, if
+    given, receives the seconds spent in ``search`` (clip landmarks and the
+    M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
+    (scoring and selection)."""
+    clock = _Clock(timings)
+    clip_features = np.asarray(clip_features, dtype=np.float64)
+    n = len(clip_features)
+    if n == 0:
+        raise ValueError("the clip has no frames")
+    sqrt_w = np.sqrt(weights)
+    q_frames, q_spans = segment(clip_features, weights, delta)
+    q_scaled = clip_features[q_frames] * sqrt_w
+    single = len(q_frames) == 1
+    # How much of the first and last landmark's span a passage may cover (see 3.)
+    cut = (int(q_spans[0]), int(q_spans[-1]))
+    radius = settings.epsilon + delta
+    points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+    near = pool_map(pool, lambda q: search(shards, q, radius, settings.anchors), points)
+    if single:  # one landmark: start anchors only
+        near.append([(rows[:0], dist[:0]) for rows, dist in near[0]])
+    found = list(zip(*near))
+    clock.lap("search")
+    anchors = []
+    for i, (sh, f) in enumerate(zip(shards, found)):
+        a = find_anchors(sh, f, cut, single, settings, clip_fps)
+        if exclude is not None and len(a.motion):
+            a = a.take(~exclude(i, a.motion))
+        anchors.append(a)
+    query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
+    if settings.dtw == "exact":
+        scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
+                       list(enumerate(anchors)))
+        clock.lap("candidates")
+        matches = score_open_end(shards, anchors, scorers, settings, pool)
+    else:
+        clock.lap("candidates")
+        for sh, a in zip(shards, anchors):
+            score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
+        matches = select(shards, anchors, settings.k)
+    clock.lap("dtw")
+    return matches
+
+
+class _Clock:
+    """Adds the seconds since the last lap to ``timings[name]`` (nothing if timings is None)."""
+
+    def __init__(self, timings: dict | None):
+        self.timings, self.t = timings, time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        if self.timings is not None:
+            self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+        self.t = now

@@ -1,0 +1,236 @@
+"""Scoring the anchors of the query path (steps 3 and 4 of
+:mod:`smofinder.query.coordinator`): the anchors of each shard, the landmark
+rows of a passage's samples, and open-end DTW of the clip against every
+anchor's passages, nearest anchors first, in batches of doubling size.
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import Executor
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from smofinder.constants import REFERENCE_FPS
+from smofinder.index.shard import Shard
+from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast
+from smofinder.query.select import Match, greedy, select
+from smofinder.query.settings import QuerySettings
+
+FIRST_BATCH, LAST_BATCH = 16, 512  # anchors scored per batch: doubling from the first to the last
+
+
+@dataclass
+class Anchors:
+    """The anchors of one shard (see 3.), one entry each: ``motion`` row,
+    ``frame`` (a start anchor's first frame, an end anchor's stop frame;
+    0-based), ``forward`` (a start anchor), ``dist`` (to ``q_1`` or ``q_m``),
+    ``step`` (the motion's frames per sample); and, once scored, the passage
+    found: ``start``/``stop`` frames (stop exclusive) and ``cost`` (``inf``
+    while unscored or when abandoned)."""
+
+    motion: np.ndarray
+    frame: np.ndarray
+    forward: np.ndarray
+    dist: np.ndarray
+    step: np.ndarray
+
+    def __post_init__(self):
+        self.start = np.zeros(len(self.motion), np.int64)
+        self.stop = np.zeros(len(self.motion), np.int64)
+        self.cost = np.full(len(self.motion), np.inf)
+
+    def take(self, keep: np.ndarray) -> "Anchors":
+        return Anchors(self.motion[keep], self.frame[keep], self.forward[keep], self.dist[keep], self.step[keep])
+
+    def reach(self, sh: Shard, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The passages of up to ``frames`` frames away from each anchor, as ``(start, stop)``."""
+        n_frames = sh.motions["n_frames"][self.motion]
+        start = np.where(self.forward, self.frame, np.maximum(0, self.frame - frames))
+        stop = np.where(self.forward, np.minimum(n_frames, self.frame + frames), self.frame)
+        return start, stop
+
+
+def find_anchors(sh: Shard, found, cut: tuple[int, int], single: bool, settings: QuerySettings,
+             clip_fps: float) -> Anchors:
+    """The start and end anchors of one shard (see 3.)."""
+    (s_rows, s_dist), (e_rows, e_dist) = found
+    rate = sh.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
+    s_mot, e_mot = sh.motion[s_rows], sh.motion[e_rows]
+    first = sh.frame[s_rows] if single else _start(sh, s_rows, in_frames(cut[0], rate[s_mot]))
+    motion = np.concatenate((s_mot, e_mot))
+    return Anchors(motion, np.concatenate((first, _stop(sh, e_rows, in_frames(cut[1], rate[e_mot])))),
+                    np.arange(len(motion)) < len(s_rows), np.concatenate((s_dist, e_dist)),
+                    settings.step * sh.motions["fps"][motion] / REFERENCE_FPS)
+
+
+def in_frames(clip_frames: int, rate):
+    """A number of the clip's frames in frames of motions at ``rate`` times its fps."""
+    return np.rint(clip_frames * rate).astype(np.int64)
+
+
+def _start(sh: Shard, s, first_span):
+    """First frame (0-based) of passages starting at landmark row(s) ``s``."""
+    return sh.frame[s] + np.maximum(0, sh.span[s] - first_span)
+
+
+def _stop(sh: Shard, e, last_span):
+    """Frame after the last one of passages ending at landmark row(s) ``e``."""
+    return sh.frame[e] + np.minimum(sh.span[e], last_span)
+
+
+def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
+    """The clip's frames ``(n, D)`` every ``step``-th (``step`` need not be whole)."""
+    return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk(frame, motion, first_row, origin, forward, step, offsets, rows):
+    """Landmark rows of every passage's samples, walking from each passage's
+    first (or, backwards, last) landmark row."""
+    for p in range(offsets.shape[0] - 1):
+        r, m = first_row[p], motion[first_row[p]]
+        for t in range(offsets[p + 1] - offsets[p]):
+            shift = int(math.floor(t * step[p]))
+            if forward[p]:
+                f = origin[p] + shift
+                while r + 1 < frame.shape[0] and motion[r + 1] == m and frame[r + 1] <= f:
+                    r += 1
+            else:
+                f = origin[p] - 1 - shift
+                while frame[r] > f:
+                    r -= 1
+            rows[offsets[p] + t] = r
+
+
+def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray,
+                 step: float | np.ndarray, backward: bool | np.ndarray = False) -> tuple[np.ndarray, np.ndarray]:
+    """Landmark rows standing for frames ``start, ⌊start + step⌋, … < stop`` of
+    each passage (``backward``: frames ``stop − 1, ⌈stop − 1 − step⌉, … ≥
+    start``, last frame first), all passages at once: ``(rows, offsets)``,
+    passage ``c`` being ``rows[offsets[c]:offsets[c + 1]]``; ``step`` and
+    ``backward`` may be one per passage, and ``step`` need not be whole."""
+    motion, start, stop = (np.asarray(x, dtype=np.int64) for x in (motion, start, stop))
+    step = np.ascontiguousarray(np.broadcast_to(np.asarray(step, dtype=np.float64), motion.shape))
+    forward = np.ascontiguousarray(~np.broadcast_to(np.asarray(backward, dtype=bool), motion.shape))
+    counts = np.maximum(0, np.ceil((stop - start) / step).astype(np.int64))
+    offsets = np.concatenate(([0], np.cumsum(counts)))
+    origin = np.where(forward, start, stop)
+    first_row = np.searchsorted(shard.order_key, shard.key(motion, np.where(forward, start, stop - 1)), side="right") - 1
+    rows = np.empty(offsets[-1], np.int64)
+    _walk(shard.frame, shard.motion, first_row, origin, forward, step, offsets, rows)
+    return rows, offsets
+
+
+class Scorer:
+    """Open-end DTW of the clip against one shard's anchors (see 4.): one
+    distance table for every landmark the anchors can reach, shared by all
+    batches."""
+
+    def __init__(self, sh: Shard, anchors: Anchors, query: np.ndarray, settings: QuerySettings):
+        self.sh, self.a, self.query = sh, anchors, query
+        n = len(query)
+        self.min_len = max(1, math.ceil(n / settings.max_stretch))
+        self.max_len = max(self.min_len, math.floor(n * settings.max_stretch))
+        self.reach = anchors.reach(sh, np.floor(self.max_len * anchors.step).astype(np.int64))
+        start, stop = self.reach
+        lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
+        hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
+        rows = union_of_ranges(lo, hi)  # the landmark rows of the passages, table column by column
+        self.table = DistanceTable.between(query, sh.scaled, rows)
+        self.first_row = int(rows[0]) if len(rows) else 0
+        self.column = np.empty(int(rows[-1]) - self.first_row + 1 if len(rows) else 0, np.int64)
+        self.column[rows - self.first_row] = np.arange(len(rows))  # landmark row - first_row -> column
+        if not anchors.forward.all():  # the reversed query's table, for end anchors
+            self.rev_table = self.table.reversed()
+
+    def _columns(self, rows: np.ndarray) -> np.ndarray:
+        """The table columns of landmark rows (rows within the anchors' reach)."""
+        return self.column[rows - self.first_row]
+
+    def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Score anchors ``js``: ``(js, start, stop, cost)`` of the best passage
+        of each that may beat ``limit`` (the others cannot).  Returns rather
+        than stores, so that it can run in another process."""
+        a, out = self.a, []
+        start, stop = self.reach[0][js], self.reach[1][js]
+        for fwd in (True, False):
+            sel = a.forward[js] == fwd
+            part = js[sel]
+            if not len(part):
+                continue
+            rows, offsets = passage_rows(self.sh, a.motion[part], start[sel], stop[sel], a.step[part], not fwd)
+            table = self.table if fwd else self.rev_table
+            cost, end = table.open_end(self._columns(rows), offsets, self.min_len, limit)
+            ok = end >= 0
+            part, cost, end = part[ok], cost[ok], end[ok]
+            length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
+            if fwd:
+                first = a.frame[part]
+                last = np.minimum(self.sh.motions["n_frames"][a.motion[part]], a.frame[part] + length)
+            else:  # the best start found backwards; the passage is scored forwards
+                first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
+                rows, offsets = passage_rows(self.sh, a.motion[part], first, last, a.step[part])
+                cost = self.table.fixed(self._columns(rows), offsets, limit)
+            out.append((part, first, last, cost))
+        return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
+
+
+def union_of_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The sorted integers of the ranges ``lo[i] … hi[i]`` (inclusive), each once."""
+    if not len(lo):
+        return np.zeros(0, np.int64)
+    order = np.argsort(lo, kind="stable")
+    lo, hi = lo[order], np.maximum.accumulate(hi[order])
+    new = np.concatenate(([True], lo[1:] > hi[:-1] + 1))  # a range that starts a new run
+    starts = lo[new]
+    stops = np.concatenate((hi[np.flatnonzero(new)[1:] - 1], [hi[-1]])) + 1
+    counts = stops - starts
+    return np.repeat(starts - np.concatenate(([0], np.cumsum(counts)[:-1])), counts) + np.arange(counts.sum())
+
+
+def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: QuerySettings, pool) -> list[Match]:
+    """Score the anchors nearest first, in batches of doubling size; after
+    each batch the ``k``-th best cost so far is the limit for the next."""
+    shard_of = np.concatenate([np.full(len(a.motion), i) for i, a in enumerate(anchors)])
+    row_of = np.concatenate([np.arange(len(a.motion)) for a in anchors])
+    order = np.argsort(np.concatenate([a.dist for a in anchors]), kind="stable")
+    limit, done, size = np.inf, 0, FIRST_BATCH
+    while done < len(order):
+        batch = order[done:done + size]
+        done, size = done + len(batch), min(2 * size, LAST_BATCH)
+        jobs = []
+        for i in np.unique(shard_of[batch]):
+            js = np.sort(row_of[batch[shard_of[batch] == i]])
+            jobs += [(i, part) for part in np.array_split(js, max(1, min(settings.jobs, len(js) // 32)))]
+        results = pool_map(pool, lambda job, limit=limit: scorers[job[0]].score(job[1], limit), jobs)
+        for (i, _), (js, start, stop, cost) in zip(jobs, results):
+            anchors[i].start[js], anchors[i].stop[js], anchors[i].cost[js] = start, stop, cost
+        if any(len(r[3]) for r in results):  # something below the limit: a new k-th?
+            chosen = greedy(anchors, settings.k, limit)
+            if len(chosen) == settings.k:
+                limit = chosen[-1][2]
+    return select(shards, anchors, settings.k)
+
+
+def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:
+    """``banded`` / ``fastdtw``: the passage of the clip's length from each anchor."""
+    if not len(a.motion):
+        return
+    a.start, a.stop = a.reach(sh, length)
+    rows, offsets = passage_rows(sh, a.motion, a.start, a.stop, a.step)
+    if settings.dtw == "fastdtw":
+        a.cost = np.array([dtw_fast(query, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
+                           for i in range(len(a.motion))])
+        return
+    n_chunks = max(1, min(settings.jobs, len(a.motion) // 64))
+    bounds = np.linspace(0, len(a.motion), n_chunks + 1).astype(int)
+    chunks = [(rows[offsets[lo]:offsets[hi]], offsets[lo:hi + 1] - offsets[lo]) for lo, hi in zip(bounds, bounds[1:])]
+    a.cost = np.concatenate(pool_map(pool, lambda ch: dtw_batch(query, sh.scaled, ch[0], ch[1], settings.band), chunks))
+
+
+def pool_map(pool: Executor | None, fn, items: list) -> list:
+    if pool is None or len(items) < 2:
+        return [fn(x) for x in items]
+    return list(pool.map(fn, items))

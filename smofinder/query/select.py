@@ -1,0 +1,84 @@
+"""Choosing the results: the ``k`` cheapest passages, no two of one motion
+overlapping by more than half of the shorter (the overlap rule, defined once
+here: :func:`overlap_excess`; the exact reference and the benchmarks use it too).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass
+class Match:
+    """One result passage: ``start``/``end`` are the motion file's frame
+    numbers (1-based, inclusive; a BVH file's rows); ``distance`` the
+    normalized DTW cost."""
+
+    rank: int
+    motion: str
+    path: str
+    start: int
+    end: int
+    distance: float
+    fps: float
+    motion_id: int
+
+    @property
+    def n_frames(self) -> int:
+        return self.end - self.start + 1
+
+    @property
+    def seconds(self) -> tuple[float, float]:
+        """Start and end time in seconds from the motion's first frame."""
+        return ((self.start - 1) / self.fps, self.end / self.fps)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def overlap_excess(a: tuple[int, int], b: tuple[int, int]) -> float:
+    """How many frames more than half of the shorter two passages share
+    (``(start, stop)``, stop exclusive): above 0 they overlap by more than
+    half of the shorter, and the dearer of the two is not a result of its own."""
+    return min(a[1], b[1]) - max(a[0], b[0]) - min(a[1] - a[0], b[1] - b[0]) / 2
+
+
+def select(shards: list, anchors: list, k: int) -> list[Match]:
+    """The k best passages, no two of a motion overlapping by more than half the shorter."""
+    matches = []
+    for i, r, cost in greedy(anchors, k):
+        sh, a = shards[i], anchors[i]
+        mot, start, stop = int(a.motion[r]), int(a.start[r]), int(a.stop[r])
+        first = int(sh.motions["first_frame"][mot])
+        matches.append(Match(
+            rank=len(matches) + 1, motion=str(sh.motions["name"][mot]), path=str(sh.motions["path"][mot]),
+            start=first + start, end=first + stop - 1, distance=cost,
+            fps=float(sh.motions["fps"][mot]), motion_id=int(sh.motions["id"][mot]),
+        ))
+    return matches
+
+
+def greedy(anchors: list, k: int, below: float = np.inf) -> list[tuple[int, int, float]]:
+    """``(shard, anchor, cost)`` of the k best scored passages, cheapest first,
+    skipping any that overlaps a cheaper one of its motion by more than half
+    of the shorter (of the passages costing less than ``below``: the others
+    cannot be among the k best, nor keep one of those out)."""
+    scored = [np.flatnonzero(a.cost < below) for a in anchors]
+    shard_of = np.concatenate([np.full(len(r), i) for i, r in enumerate(scored)]).tolist()
+    row_of = np.concatenate(scored).tolist()
+    cost = np.concatenate([a.cost[r] for a, r in zip(anchors, scored)])
+    motion = np.concatenate([a.motion[r] for a, r in zip(anchors, scored)]).tolist()
+    start = np.concatenate([a.start[r] for a, r in zip(anchors, scored)]).tolist()
+    stop = np.concatenate([a.stop[r] for a, r in zip(anchors, scored)]).tolist()
+    taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    chosen = []
+    for j in np.argsort(cost, kind="stable").tolist():
+        x, y, key = start[j], stop[j], (shard_of[j], motion[j])
+        if any(overlap_excess((x, y), other) > 0 for other in taken.get(key, ())):
+            continue
+        taken.setdefault(key, []).append((x, y))
+        chosen.append((shard_of[j], row_of[j], float(cost[j])))
+        if len(chosen) == k:
+            break
+    return chosen

@@ -1,0 +1,42 @@
+"""The knobs of the query path and their defaults (chosen on the CMU benchmark, README *The method*)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from smofinder.query.dtw import DTW_KINDS
+
+
+@dataclass(frozen=True)
+class QuerySettings:
+    """Knobs of the query path (defaults in :data:`DEFAULTS`)."""
+
+    k: int = 10
+    epsilon: float = 0.4
+    n_candidates: int = 600
+    max_stretch: float = 2.0
+    step: int = 4
+    dtw: str = "exact"
+    band: float = 0.25
+    fastdtw_radius: int = 1
+    jobs: int = 2
+
+    @property
+    def anchors(self) -> int:
+        """Landmarks kept near ``q_1`` and near ``q_m``: ``n_candidates`` per 10
+        results asked, never fewer than ``n_candidates``."""
+        return self.n_candidates * max(10, self.k) // 10
+
+    def __post_init__(self):
+        if self.k < 1:
+            raise ValueError(f"k must be at least 1, got {self.k}")
+        if self.epsilon < 0:
+            raise ValueError(f"epsilon must be >= 0, got {self.epsilon}")
+        if self.n_candidates < 1:
+            raise ValueError(f"n_candidates must be at least 1, got {self.n_candidates}")
+        if self.dtw not in DTW_KINDS:
+            raise ValueError(f"dtw must be one of {', '.join(DTW_KINDS)}, got {self.dtw!r}")
+        if self.step < 1 or self.max_stretch < 1:
+            raise ValueError("step must be >= 1 and max_stretch >= 1")
+
+
+DEFAULTS = QuerySettings()
