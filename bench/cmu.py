@@ -19,6 +19,7 @@ import numpy as np
 
 import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
+from smofinder.query.select import overlap_excess
 
 from .common import DATA, Timer, all_features, append_results, cmu, table, weights
 
@@ -37,7 +38,8 @@ def _clips(trials, feats, n: int, seconds: tuple[float, float], seed: int, label
 
 
 def _overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
-    return min(a[1], b[1]) - max(a[0], b[0]) >= min(a[1] - a[0], b[1] - b[0]) / 2
+    """Whether two passages share at least half of the shorter (an approximate result 'finds' an exact one)."""
+    return overlap_excess(a, b) >= 0
 
 
 def run(quick: bool = False) -> None:

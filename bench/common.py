@@ -64,6 +64,18 @@ def weights(clip: Clip, kind: str) -> np.ndarray:
     return smofinder.feature_weights(load_skeleton(clip.asf), kind)
 
 
+def warped_copy(rng: np.random.Generator, landmarks: np.ndarray, spread: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A grown motion (``bench.index_search``, ``bench.scale``): ``landmarks``
+    ``(n, D)`` time-warped by a random factor in [0.7, 1.4] (resampled at
+    ``t``), plus a per-copy style offset (a quarter of ``spread`` times a
+    standard normal) and per-landmark noise (5 % of ``spread``): ``(copy, t, factor)``."""
+    factor = rng.uniform(0.7, 1.4)
+    t = np.linspace(0, len(landmarks) - 1, max(2, int(len(landmarks) * factor)))
+    warped = np.array([np.interp(t, np.arange(len(landmarks)), landmarks[:, d]) for d in range(landmarks.shape[1])]).T
+    copy = warped + rng.normal(size=landmarks.shape[1]) * spread / 4 + rng.normal(size=warped.shape) * spread * 0.05
+    return copy, t, factor
+
+
 class Timer:
     def __enter__(self):
         self.t0 = time.perf_counter()

@@ -26,10 +26,10 @@ import numpy as np
 import smofinder
 from smofinder.index.mtree import MTree
 
-from smofinder.feature.kinds import FEATURE_DELTAS
+from smofinder.constants import FEATURE_DELTAS
 from smofinder.query.settings import DEFAULTS
 
-from .common import DATA, append_results, table
+from .common import DATA, append_results, table, warped_copy
 
 RADIUS = DEFAULTS.epsilon + FEATURE_DELTAS["angles28"]  # the query path's
 NEAREST = DEFAULTS.n_candidates
@@ -60,11 +60,7 @@ def grow(train: list[np.ndarray], size: int, seed: int = 1) -> np.ndarray:
     spread = base.std(axis=0)
     out, total = [base], len(base)
     while total < size:
-        m = train[rng.integers(len(train))]
-        factor = rng.uniform(0.7, 1.4)
-        t = np.linspace(0, len(m) - 1, max(2, int(len(m) * factor)))
-        warped = np.array([np.interp(t, np.arange(len(m)), m[:, d]) for d in range(m.shape[1])]).T
-        copy = warped + rng.normal(size=m.shape[1]) * spread / 4 + rng.normal(size=warped.shape) * spread * 0.05
+        copy, _, _ = warped_copy(rng, train[rng.integers(len(train))], spread)
         out.append(copy.astype(np.float32))
         total += len(copy)
     return np.concatenate(out)[:size]

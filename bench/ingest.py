@@ -17,8 +17,7 @@ import json
 import subprocess
 import sys
 import tempfile
-
-import smofinder
+from pathlib import Path
 
 from .common import DATA, append_results, table
 
@@ -51,42 +50,26 @@ print(t1 - t0, t2 - t1)
 
 
 def stages(repeats: int = 3) -> list[list]:
-    """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process."""
-    import hashlib
-    import time
-    from pathlib import Path
-
-    import numpy as np
-
-    from smofinder.feature.kinds import features
-    from smofinder.feature.weights import feature_weights
-    from smofinder.feature.kinds import FEATURE_DELTAS
-    from smofinder.load import load_skeleton
+    """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process: the
+    stages of :func:`~smofinder.pipeline.worker.process_motion`, each the best
+    of ``repeats`` passes over the set."""
+    from smofinder.constants import DEFAULT_FEATURE, DEFAULT_FPS
+    from smofinder.feature.kinds import default_delta
     from smofinder.formats.library import SkeletonFinder
-    from smofinder.feature.segment import segment
+    from smofinder.pipeline.worker import process_motion
 
     find = SkeletonFinder(None, None)
-    files = [(f, load_skeleton(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
-    raw = sum(f.stat().st_size for f, _ in files)
+    files = [(str(f), str(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
+    raw = sum(Path(f).stat().st_size for f, _ in files)
+    names = {"read": "read file + sha256", "parse": "parse AMC (read_amc)", "features": "kinematics + angles28",
+             "segment": "segment"}
     best: dict[str, float] = {}
     for _ in range(repeats):
-        spent = dict.fromkeys(("read file + sha256", "parse AMC (read_amc)", "kinematics + angles28", "segment"), 0.0)
-        for f, sk in files:
-            t0 = time.process_time()
-            data = Path(f).read_bytes()
-            hashlib.sha256(data).hexdigest()
-            t1 = time.process_time()
-            motion = smofinder.read_amc(f, sk, data=data)
-            t2 = time.process_time()
-            feats = features(sk, motion)
-            t3 = time.process_time()
-            frames, _ = segment(feats, feature_weights(sk), FEATURE_DELTAS["angles28"])
-            feats[frames].astype(np.float32)
-            t4 = time.process_time()
-            for key, dt in zip(spent, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                spent[key] += dt
-        best = {k: min(best.get(k, float("inf")), v) for k, v in spent.items()}
-    rows = [[k, f"{v:.3f}", f"{raw / 1e6 / v:.0f}"] for k, v in best.items()]
+        spent: dict[str, float] = {}
+        for f, asf in files:
+            process_motion(f, asf, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE), DEFAULT_FPS, timings=spent)
+        best = {k: min(best.get(k, float("inf")), spent[k]) for k in names}
+    rows = [[names[k], f"{v:.3f}", f"{raw / 1e6 / v:.0f}"] for k, v in best.items()]
     total = sum(best.values())
     rows.append(["all per-file stages", f"{total:.3f}", f"{raw / 1e6 / total:.0f}"])
     out = subprocess.run([sys.executable, "-c", _START], capture_output=True, text=True, check=True)

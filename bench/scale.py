@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 
 import smofinder
-from smofinder.index.manifest import Manifest, ShardEntry, file_sha256, write_manifest
 from smofinder.query.reference import FrameLibrary, reference_search
-from smofinder.index.shard import MotionRecord, write_shard
+from smofinder.constants import DEFAULT_FPS
+from smofinder.index.shard import MotionRecord
+from smofinder.pipeline.lifecycle import build_from_records
 
 from .cmu import _clips
-from .common import DATA, Timer, all_features, append_results, cmu, weights
+from .common import DATA, Timer, all_features, append_results, cmu, warped_copy, weights
 
 SHARD = 100_000
 
@@ -38,14 +39,11 @@ def _grown_records(index, size: int, seed: int = 1) -> list[MotionRecord]:
     records, total = [], 0
     while total < size:
         feats, spans = motions[rng.integers(len(motions))]
-        factor = rng.uniform(0.7, 1.4)
-        t = np.linspace(0, len(feats) - 1, max(2, int(len(feats) * factor)))
-        warped = np.array([np.interp(t, np.arange(len(feats)), feats[:, d]) for d in range(feats.shape[1])]).T
-        warped += rng.normal(size=feats.shape[1]) * spread / 4 + rng.normal(size=warped.shape) * spread * 0.05
+        warped, t, factor = warped_copy(rng, feats, spread)
         span = np.maximum(1, np.rint(spans[np.rint(t).astype(int)] * factor)).astype(np.int64)
         frames = np.concatenate(([0], np.cumsum(span)[:-1]))
-        records.append(MotionRecord(f"grown_{len(records)}", f"/grown/{len(records)}.amc", "", "", int(span.sum()), 1,
-                                    120.0, warped.astype(np.float32), frames, span))
+        records.append(MotionRecord(f"grown_{len(records)}", f"/grown/{len(records):07d}.amc", "", "", int(span.sum()), 1,
+                                    DEFAULT_FPS, warped.astype(np.float32), frames, span))
         total += len(warped)
     return records
 
@@ -58,20 +56,8 @@ def run(quick: bool = False) -> None:
     real = smofinder.open_index(base)
     records = _grown_records(real, size)
     shards = Path(tempfile.mkdtemp(prefix="bench-scale-"))
-    manifest = Manifest(feature=real.feature, delta=real.delta, generation=1)
-    t0, start = time.perf_counter(), 0
-    while start < len(records):
-        group, n = [], 0
-        while start < len(records) and n < SHARD:
-            group.append(records[start])
-            n += len(records[start].frames)
-            start += 1
-        name = f"shard-grown{len(manifest.shards):04d}.h5"
-        ids = list(range(manifest.next_motion_id, manifest.next_motion_id + len(group)))
-        write_shard(shards / name, group, real.shards[0].spec, ids)
-        manifest.shards.append(ShardEntry(name, file_sha256(shards / name), (shards / name).stat().st_size, len(group), n))
-        manifest.next_motion_id += len(group)
-    write_manifest(shards, manifest)
+    t0 = time.perf_counter()
+    build_from_records(records, shards, real.shards[0].spec, shard_landmarks=SHARD)
     build = time.perf_counter() - t0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     index = smofinder.open_index(shards)

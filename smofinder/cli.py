@@ -3,7 +3,9 @@
 ``smofinder index | ingest | reindex | verify | query | stats | demo | render | serve`` and
 ``smofinder-query`` (the same as ``smofinder query``).  Every command builds the library objects and calls
 them; bad input ends in a one-line ``Error: …`` and a non-zero exit status,
-never a traceback.
+never a traceback.  The options shared by several commands are defined once
+(``_shards_option``, ``_jobs_option``, ``_bvh_options`` …); the library is
+imported inside each command, so ``--help`` imports nothing heavy.
 """
 from __future__ import annotations
 
@@ -13,24 +15,12 @@ from pathlib import Path
 
 import click
 
-from smofinder import demo as demo_mod
-from smofinder.constants import DEFAULT_FPS
-from smofinder.errors import FormatError, SkeletonMismatch
-from smofinder.feature.kinds import DEFAULT_FEATURE, FEATURE_DELTAS
-from smofinder.feature.weights import FEATURE_KINDS
-from smofinder.formats.bvh import TPOSE_CHOICES, BVHOptions
-from smofinder.formats.library import SkeletonFinder, motion_format
-from smofinder.index.manifest import ManifestError
-from smofinder.index.shard import ShardError
-from smofinder.load import read_motion
-from smofinder.pipeline.backend import BACKENDS, ENV_BACKEND, ENV_SCHEDULER, Backend, BackendError
-from smofinder.pipeline.lifecycle import (DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS, BuildReport, SettingsMismatch,
-                                          build_index, ingest, reindex, verify_index)
-from smofinder.pipeline.lock import LockBusy
-from smofinder.query.coordinator import DEFAULTS, Match
-from smofinder.query.dtw import DTW_KINDS
-from smofinder.render import ALIGNMENTS, RenderError, clip_of, render, render_matches
-from smofinder.service import QueryError, open_index
+from smofinder.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_GRACE,
+                                 DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
+                                 FEATURE_KINDS, TPOSE_CHOICES)
+from smofinder.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
+                              SettingsMismatch, ShardError, SkeletonMismatch)
+from smofinder.query.settings import DEFAULTS
 
 DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
 
@@ -42,6 +32,46 @@ TPOSE_HELP = "BVH row 1: drop the T-pose that cgspeed conversions add (auto: whe
 UP_HELP = "Up axis of BVH files (auto: from the motion, feet to neck); Z-up files are turned Y-up for the features."
 MAPPING_HELP = "Skeleton mapping (JSON or TOML: canonical bone = joint name) for BVH skeletons no shipped mapping fits."
 EXIT_BUSY = 75  # EX_TEMPFAIL: another writer holds the lock and --no-wait was given
+
+
+def _shards_option(default: str = "shards"):
+    return click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default=default,
+                        show_default=True, help=SHARDS_HELP)
+
+
+def _jobs_option(help: str = "Worker processes."):
+    return click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help=help)
+
+
+def _bvh_options(as_indexed: bool) -> list:
+    """``--tpose``, ``--up`` and ``--mapping``: how BVH files are read (``as_indexed``:
+    no defaults, a clip's file is read as it was indexed unless told otherwise)."""
+    note = "  [default: as indexed, else auto]" if as_indexed else ""
+    default = {} if as_indexed else {"default": "auto", "show_default": True}
+    return [
+        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), help=TPOSE_HELP + note, **default),
+        click.option("--up", type=click.Choice(UP_CHOICES), help=UP_HELP + note, **default),
+        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+                     help=MAPPING_HELP + ("  [default: as indexed]" if as_indexed else "")),
+    ]
+
+
+def _apply(options: list):
+    """A decorator applying ``options`` in the order listed (as --help shows them)."""
+    def decorate(fn):
+        for option in reversed(options):
+            fn = option(fn)
+        return fn
+    return decorate
+
+
+def _bvh_reading(tpose: str | None, up: str | None, mapping: Path | None):
+    """The :class:`~smofinder.formats.bvh.BVHOptions` of the ``_bvh_options`` given (``None``: none given)."""
+    from smofinder.formats.bvh import BVHOptions
+
+    if (tpose, up, mapping) == (None, None, None):
+        return None
+    return BVHOptions(None, tpose or "auto", up or "auto", str(mapping) if mapping else None)
 
 
 class _Busy(click.ClickException):
@@ -103,12 +133,14 @@ def _backend_options(default: str):
     return decorate
 
 
-def _backend(name: str | None, scheduler: str | None, jobs: int, default: str) -> Backend:
+def _backend(name: str | None, scheduler: str | None, jobs: int, default: str):
     """The backend the options ask for, closed when the command ends."""
     ctx = click.get_current_context()
     if scheduler and name not in (None, "dask") and \
             ctx.get_parameter_source("scheduler") == click.core.ParameterSource.ENVIRONMENT:
         scheduler = None  # a cluster named in the environment, not asked for by this command
+    from smofinder.pipeline.backend import Backend
+
     backend = Backend(name or ("dask" if scheduler else default), jobs=jobs, scheduler=scheduler)
     ctx.call_on_close(backend.close)
     return backend
@@ -117,8 +149,8 @@ def _backend(name: str | None, scheduler: str | None, jobs: int, default: str) -
 def _writer_options(fn):
     """The options of every command that writes an index."""
     options = [
-        click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP),
-        click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes."),
+        _shards_option(),
+        _jobs_option(),
         _backend_options("loky"),
         click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_FPS, show_default=True,
                      help="Frame rate of the AMC files (not stored in them)."),
@@ -126,9 +158,7 @@ def _writer_options(fn):
                      help="Folder of skeletons for AMC files with no .asf beside them."),
         click.option("--bvh-fps", type=click.FloatRange(min=0, min_open=True),
                      help="Frame rate of the BVH files, replacing their Frame Time header (default: the header)."),
-        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), default="auto", show_default=True, help=TPOSE_HELP),
-        click.option("--up", type=click.Choice(UP_CHOICES), default="auto", show_default=True, help=UP_HELP),
-        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path), help=MAPPING_HELP),
+        *_bvh_options(as_indexed=False),
         click.option("--shard-landmarks", type=click.IntRange(min=1), default=DEFAULT_SHARD_LANDMARKS, show_default=True,
                      help="Landmarks per shard at most."),
         click.option("--wait/--no-wait", default=True, show_default=True,
@@ -137,14 +167,17 @@ def _writer_options(fn):
                      help="Seconds a shard file that left the index is kept for readers still opening it."),
         click.option("--quiet", "-q", is_flag=True, help="No progress bar (there is none when stderr is not a terminal)."),
     ]
-    for option in reversed(options):
-        fn = option(fn)
-    return fn
+    return _apply(options)(fn)
 
 
-def _write_index(run, *args, jobs, backend, scheduler, wait, quiet, label, bvh_fps, tpose, up, mapping,
-                 **options) -> BuildReport:
-    """Run a lifecycle ``run`` with a progress bar on stderr (a terminal only) and the backend asked for."""
+def _write_index(verb: str, *args, jobs, backend, scheduler, wait, quiet, label, bvh_fps, tpose, up, mapping,
+                 **options):
+    """Run the lifecycle function ``verb`` (``build_index``, ``ingest``, ``reindex``) with a
+    progress bar on stderr (a terminal only) and the backend asked for."""
+    from smofinder.formats.bvh import BVHOptions
+    from smofinder.pipeline import lifecycle
+
+    run = getattr(lifecycle, verb)
     options["bvh"] = BVHOptions(bvh_fps, tpose, up, str(mapping) if mapping else None)
     bar = None
 
@@ -170,7 +203,7 @@ def _write_index(run, *args, jobs, backend, scheduler, wait, quiet, label, bvh_f
     return report
 
 
-def _changes(verb: str, report: BuildReport, shards: Path) -> str:
+def _changes(verb: str, report, shards: Path) -> str:
     """The one-line summary of an ingest or reindex run."""
     cleaned = f", {report.cleaned} old file(s) deleted" if report.cleaned else ""
     index = (f"{report.motions} motions in {report.shards} shard(s) of {shards}, "
@@ -204,7 +237,7 @@ def index_cmd(data_dir, shards, delta, feature, quiet, **options):
     onto the canonical CMU bones (see --mapping).  Bad files are reported as file:line: reason
     and skipped; the exit status is 1 if any was skipped.  The new index
     replaces what --shards held, in one atomic step."""
-    report = _write_index(build_index, data_dir, shards, delta=delta, feature=feature, quiet=quiet,
+    report = _write_index("build_index", data_dir, shards, delta=delta, feature=feature, quiet=quiet,
                           label="indexing", **options)
     ratio = report.frames / report.landmarks if report.landmarks else 0
     click.echo(f"indexed {report.motions} motions, {report.frames} frames -> {report.landmarks} landmarks "
@@ -222,10 +255,7 @@ _NEW_INDEX_OPTIONS = [
 ]
 
 
-def _new_index_options(fn):
-    for option in reversed(_NEW_INDEX_OPTIONS):
-        fn = option(fn)
-    return fn
+_new_index_options = _apply(_NEW_INDEX_OPTIONS)
 
 
 @main.command("ingest")
@@ -240,7 +270,7 @@ def ingest_cmd(paths, shards, **options):
     skipped; a changed file replaces its old version.  Queries see the new
     motions as soon as the command returns.  The exit status is 1 if a file
     could not be indexed."""
-    report = _write_index(ingest, paths, shards, label="ingesting", **options)
+    report = _write_index("ingest", paths, shards, label="ingesting", **options)
     click.echo(_changes("ingest", report, shards))
     if report.failures:
         sys.exit(1)
@@ -260,20 +290,22 @@ def reindex_cmd(data_dir, shards, **options):
     line on stdout and the problems on stderr; the exit status is 1 if a file
     could not be indexed, 75 if another writer holds the index and --no-wait
     was given."""
-    report = _write_index(reindex, data_dir, shards, label="reindexing", **options)
+    report = _write_index("reindex", data_dir, shards, label="reindexing", **options)
     click.echo(_changes("reindex", report, shards))
     if report.failures:
         sys.exit(1)
 
 
 @main.command("verify")
-@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
+@_shards_option()
 @_fail_cleanly
 def verify_cmd(shards):
     """Check every shard of the index against the checksum in its manifest.
 
     Names each damaged shard (exit status 1); 'smofinder reindex' rebuilds
     them from the source files.  The other shards stay usable meanwhile."""
+    from smofinder.pipeline.verify import verify_index
+
     result = verify_index(shards)
     for name, problem in result.problems.items():
         click.echo(f"ok       {name}" if problem is None else f"DAMAGED  {problem}")
@@ -289,7 +321,7 @@ def verify_cmd(shards):
 
 def _query_options(fn):
     options = [
-        click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP),
+        _shards_option(),
         click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path)),
         click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                      help="Skeleton of MOTION (default: the one it was indexed with, or the .asf beside it)."),
@@ -297,10 +329,7 @@ def _query_options(fn):
                      help="Clip of MOTION: the file's own frame numbers (a BVH file's rows), 1-based, inclusive."),
         click.option("--fps", type=click.FloatRange(min=0, min_open=True),
                      help="Frame rate of MOTION (default: as indexed; else 120 for AMC, the Frame Time header for BVH)."),
-        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), help=TPOSE_HELP + "  [default: as indexed, else auto]"),
-        click.option("--up", type=click.Choice(UP_CHOICES), help=UP_HELP + "  [default: as indexed, else auto]"),
-        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                     help=MAPPING_HELP + "  [default: as indexed]"),
+        *_bvh_options(as_indexed=True),
         click.option("-k", type=click.IntRange(min=1), default=DEFAULTS.k, show_default=True, help="Number of passages to return."),
         click.option("--epsilon", type=click.FloatRange(min=0), default=DEFAULTS.epsilon, show_default=True,
                      help="How far (beyond δ) a landmark may be from the clip's first/last landmark to anchor a passage."),
@@ -316,12 +345,10 @@ def _query_options(fn):
                      help="--render timing: results stretched linearly to the clip, or following the DTW path."),
         _backend_options("threading"),
     ]
-    for option in reversed(options):
-        fn = option(fn)
-    return fn
+    return _apply(options)(fn)
 
 
-def _print_matches(matches: list[Match], as_json: bool) -> None:
+def _print_matches(matches: list, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps([m.to_dict() for m in matches], indent=2))
         return
@@ -335,8 +362,10 @@ def _print_matches(matches: list[Match], as_json: bool) -> None:
         click.echo(f"{m.rank:>4}  {name:<24} {f'{m.start}-{m.end}':>13} {f'{t0:.2f}-{t1:.2f}':>15}  {m.distance:8.4f}")
 
 
-def _open(shards: Path, backend: Backend | None = None):
+def _open(shards: Path, backend=None):
     """``open_index``, with a warning on stderr for each shard left out as damaged."""
+    from smofinder.service import open_index
+
     index = open_index(shards, backend=backend)
     for problem in index.damaged:
         click.echo(f"warning: {problem}; its motions are left out (see 'smofinder verify')", err=True)
@@ -346,11 +375,12 @@ def _open(shards: Path, backend: Backend | None = None):
 def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
                backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None):
     index = _open(shards, _backend(backend, scheduler, 2, "threading"))
-    given = (tpose, up, mapping) != (None, None, None)  # else: as indexed
-    bvh = BVHOptions(None, tpose or "auto", up or "auto", str(mapping) if mapping else None) if given else None
+    bvh = _bvh_reading(tpose, up, mapping)  # None: as indexed
     matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh)
     _print_matches(matches, as_json)
     if render_out:
+        from smofinder.render import render_matches
+
         info = render_matches(index, motion, frames[0], frames[1], matches[:render_top], render_out, asf=asf, align=align,
                               fps=fps, bvh=bvh)
         click.echo(f"rendered the clip and {min(len(matches), render_top)} result(s) to {info.path} "
@@ -380,7 +410,7 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
 
 
 @main.command("stats")
-@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
+@_shards_option()
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as a JSON object.")
 @_fail_cleanly
 def stats_cmd(shards, as_json):
@@ -397,8 +427,8 @@ def stats_cmd(shards, as_json):
 
 @main.command("demo")
 @click.argument("data_dir", required=False, type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards/demo", show_default=True, help=SHARDS_HELP)
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes.")
+@_shards_option("shards/demo")
+@_jobs_option()
 @_fail_cleanly
 def demo_cmd(data_dir, shards, jobs):
     """Index a small library and run one query on it.
@@ -407,7 +437,9 @@ def demo_cmd(data_dir, shards, jobs):
     run, jump, cartwheel, box, dance), with a two-second cartwheel as the
     clip.  With DATA_DIR: that folder, with the first two seconds of its
     first motion as the clip."""
-    result = demo_mod.run_demo(data_dir, shards, jobs=jobs)
+    from smofinder.demo import run_demo
+
+    result = run_demo(data_dir, shards, jobs=jobs)
     click.echo(f"library: {result.library} ({result.report.motions} motions, {result.report.landmarks} landmarks)")
     for failure in result.report.failures:
         click.echo(f"skipped: {failure}", err=True)
@@ -421,9 +453,7 @@ def demo_cmd(data_dir, shards, jobs):
               help="Frames to draw: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Skeleton of an AMC MOTION (default: the .asf beside it).")
-@click.option("--tpose", type=click.Choice(TPOSE_CHOICES), default="auto", show_default=True, help=TPOSE_HELP)
-@click.option("--up", type=click.Choice(UP_CHOICES), default="auto", show_default=True, help=UP_HELP)
-@click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path), help=MAPPING_HELP)
+@_apply(_bvh_options(as_indexed=False))
 @click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file: .gif, .mp4 (needs ffmpeg) or .png (a contact sheet of --poses poses).")
 @click.option("--size", default="320x320", show_default=True, callback=_size, metavar="WxH", help="Size of the picture in pixels.")
@@ -432,8 +462,12 @@ def demo_cmd(data_dir, shards, jobs):
 @_fail_cleanly
 def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses):
     """Draw frames of MOTION (an .amc or .bvh file) as a stick figure."""
-    is_bvh = motion_format(motion) == "bvh"
-    skeleton, moves = read_motion(motion, None if is_bvh else asf or SkeletonFinder(None, None)(motion),
+    from smofinder.formats.bvh import BVHOptions
+    from smofinder.formats.library import SkeletonFinder
+    from smofinder.load import read_motion
+    from smofinder.render import clip_of, render
+
+    skeleton, moves = read_motion(motion, asf or SkeletonFinder(None, None)(motion),
                                   bvh=BVHOptions(None, tpose, up, str(mapping) if mapping else None))
     start, end = frames or (None, None)
     clip = clip_of(skeleton, moves, start, end)
@@ -442,7 +476,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 
 
 @main.command("serve")
-@click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default="shards", show_default=True, help=SHARDS_HELP)
+@_shards_option()
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (keep it local unless you mean to share).")
 @click.option("--port", type=click.IntRange(min=0, max=65535), default=8000, show_default=True, help="Port (0: any free one).")
 @click.option("--library", type=click.Path(exists=True, file_okay=False, path_type=Path), default=".", show_default=True,
@@ -450,7 +484,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 @click.option("--trials", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Table of trial descriptions (columns trial, description); default: every trials.tsv "
                    "beside the indexed motions or up to three folders above them.")
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help="Worker processes of a build.")
+@_jobs_option("Worker processes of a build.")
 @click.option("--max-upload-mb", type=click.FloatRange(min=0.01), default=64, show_default=True, help="Largest request body (uploads).")
 @_fail_cleanly
 def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):

@@ -27,3 +27,29 @@ CANONICAL_BONES = (
 #: The two bones that, with the root, span the body plane of ``angles28``; they
 #: are not feature columns themselves.
 HIP_BONES = ("lhipjoint", "rhipjoint")
+
+# --- names and defaults the command line offers before anything heavy is imported ---------------
+
+#: Feature kinds (:mod:`smofinder.feature`); the default of a new index; its δ by feature
+#: (SPEC §5): angles28 in radians (weighted); posH93 counts in leg lengths, and 0.05
+#: measured better there on HDM05 and CMU alike (bench/RESULTS.md); posH93rel shares its units.
+FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
+DEFAULT_FEATURE = "angles28"
+FEATURE_DELTAS = {"angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
+
+#: How the query path scores passages (:mod:`smofinder.query.dtw`).
+DTW_KINDS = ("exact", "banded", "fastdtw")
+
+#: What to do with row 1 of a BVH file (:func:`smofinder.load.read_bvh`).
+TPOSE_CHOICES = ("auto", "keep", "drop")
+
+#: Where parallel work runs (:mod:`smofinder.pipeline.backend`), and the environment variables that choose it.
+BACKENDS = ("loky", "threading", "dask")
+ENV_BACKEND = "SMOFINDER_BACKEND"
+ENV_SCHEDULER = "SMOFINDER_SCHEDULER"
+
+#: How a rendered result follows the clip (:func:`smofinder.render.render_matches`).
+ALIGNMENTS = ("linear", "dtw")
+
+DEFAULT_GRACE = 3600.0  # seconds a retired shard file is kept for readers
+DEFAULT_SHARD_LANDMARKS = 100_000  # landmarks a new shard is filled up to

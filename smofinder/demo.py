@@ -1,6 +1,6 @@
 """The demo: index a small real library and run one query on it.
 
-The library that ships inside the package (``demo/library.tar.xz``) holds a
+The library that ships inside the package (``demo_data/library.tar.xz``) holds a
 dozen short CMU trials of different kinds — walk, run, jump, cartwheel, box,
 dance — with their skeletons and a ``trials.tsv`` of their descriptions.
 """
@@ -35,7 +35,7 @@ def unpack_demo_library(dest: str | Path) -> Path:
     folder = dest / "library"
     if not (folder / "trials.tsv").exists():
         dest.mkdir(parents=True, exist_ok=True)
-        archive = resources.files("smofinder") / "demo" / "library.tar.xz"
+        archive = resources.files("smofinder") / "demo_data" / "library.tar.xz"
         with resources.as_file(archive) as path, tarfile.open(path) as tar:
             tar.extractall(dest, filter="data")
     return folder

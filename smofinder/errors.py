@@ -1,8 +1,11 @@
-"""Errors raised for bad input files.
+"""The errors SMoFinder raises for what a user can put right: bad input
+files, an index that is missing or damaged, a request that cannot be done as
+asked.  Each message is one line the command line prints as it is (the
+classes are defined here, in a leaf, so that the command line can catch them
+without importing the modules that raise them).
 
 Every reader error is a :class:`FormatError`, a ``ValueError`` whose message
-names the file, the 1-based line and the problem, as ``path:line: problem``,
-so command-line tools can print it as it is.
+names the file, the 1-based line and the problem, as ``path:line: problem``.
 """
 from __future__ import annotations
 
@@ -27,3 +30,38 @@ class FormatError(ValueError):
 class SkeletonMismatch(ValueError):
     """A skeleton whose bones do not match what an index or motion expects."""
 
+
+class QueryError(ValueError):
+    """A query that cannot be answered as asked (bad range, wrong skeleton …)."""
+
+
+class RenderError(ValueError):
+    """A render that cannot be made as asked (frames out of range, unknown format, no ffmpeg …)."""
+
+
+class LockBusy(RuntimeError):
+    """Another writer holds the lock, and this one was told not to wait (that long)."""
+
+
+class BackendError(RuntimeError):
+    """A backend that cannot be used as asked (unknown, dask missing, no scheduler)."""
+
+
+class SettingsMismatch(ValueError):
+    """Asked to ingest or reindex with another feature or δ than the index has."""
+
+
+class MappingError(SkeletonMismatch):
+    """A BVH skeleton that a mapping does not fit; ``missing`` lists the bones without a joint."""
+
+    def __init__(self, message: str, missing: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.missing = missing
+
+
+class ShardError(RuntimeError):
+    """A shard file that is missing, damaged or of another format."""
+
+
+class ManifestError(RuntimeError):
+    """No index, or a manifest that cannot be read."""

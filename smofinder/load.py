@@ -9,7 +9,7 @@ BVH: :class:`~smofinder.formats.bvh.BVHSkeleton` and
 A new format is a reader in :mod:`smofinder.formats`, its forward kinematics in
 :mod:`smofinder.kinematics`, and a branch in each function here.
 
-BVH reading settles three things the format leaves open (README, *BVH files*):
+BVH reading settles three things the format leaves open (docs/bvh.md):
 
 * **T-pose row**: ``tpose="auto"`` drops row 1 when it is a T-pose added by
   the cgspeed conversions (:func:`smofinder.kinematics.bvh.has_tpose_row`);
@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.constants import DEFAULT_FPS
+from smofinder.constants import DEFAULT_FPS, TPOSE_CHOICES
 from smofinder.errors import FormatError
 from smofinder.formats.amc import Motion, read_amc
 from smofinder.formats.asf import Skeleton, read_asf
-from smofinder.formats.bvh import TPOSE_CHOICES, BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
-from smofinder.formats.library import motion_format
+from smofinder.formats.bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
+from smofinder.formats.library import SkeletonFinder, motion_format
 from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping
 
 AnySkeleton = Skeleton | BVHSkeleton
@@ -122,11 +122,31 @@ def indexed_bvh_options(row: dict) -> BVHOptions:
                       mapping_file=None if row["mapping"] in mapping.SHIPPED else row["mapping"])
 
 
+def read_clip(path: str | Path, row: dict | None, asf: str | Path | None = None, fps: float | None = None,
+              bvh: BVHOptions | None = None) -> tuple[AnySkeleton, AnyMotion]:
+    """Skeleton and motion of a clip's file, read as the index read it if it
+    is indexed (``row``: its motion-table row, else ``None``).  AMC: with
+    ``asf`` (default: its indexed skeleton, else the one beside it) at ``fps``
+    (default: its indexed rate, else 120).  BVH: with ``bvh`` (default: its
+    indexed options, else :class:`BVHOptions`), ``fps`` replacing the rate."""
+    if motion_format(path) == "bvh":
+        options = bvh or (indexed_bvh_options(row) if row and row["format"] == "bvh" else BVHOptions())
+        return read_motion(path, path, bvh=options if fps is None else replace(options, fps=fps))
+    if asf is None:
+        asf = Path(row["skeleton"]) if row else SkeletonFinder(None, None)(path)
+    return read_motion(path, asf, fps if fps is not None else float(row["fps"]) if row else DEFAULT_FPS)
+
+
 def read_indexed(row: dict) -> tuple[AnySkeleton, AnyMotion]:
     """Skeleton and motion of an indexed motion, read as the index read it, from its motion-table row."""
     if row["format"] == "bvh":
         return read_motion(row["path"], row["path"], bvh=indexed_bvh_options(row))
     return read_motion(row["path"], row["skeleton"], row["fps"])
+
+
+def format_of(skeleton: AnySkeleton) -> str:
+    """``"amc"`` or ``"bvh"``: the format a skeleton was read from."""
+    return "bvh" if is_bvh(skeleton) else "amc"
 
 
 def stored_fields(skeleton: AnySkeleton) -> dict[str, str]:

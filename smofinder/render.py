@@ -33,10 +33,13 @@ from PIL import Image, ImageDraw, ImageFont
 
 from typing import TYPE_CHECKING
 
+from smofinder.constants import ALIGNMENTS
+
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHOptions
 from smofinder.kinematics import mapping
 from smofinder.load import AnyMotion, AnySkeleton, is_bvh, positions
+from smofinder.errors import RenderError
 
 if TYPE_CHECKING:
     from smofinder.query.select import Match
@@ -53,11 +56,6 @@ BACKGROUND, GRID, CENTRE, LEFT, RIGHT, TEXT = range(6)
 PALETTE = [(250, 250, 247), (205, 205, 198), (60, 60, 60), (40, 100, 205), (210, 60, 50), (25, 25, 25)]
 SIDE_COLOURS = {"c": CENTRE, "l": LEFT, "r": RIGHT}
 FORMATS = (".gif", ".mp4", ".png")
-ALIGNMENTS = ("linear", "dtw")
-
-
-class RenderError(ValueError):
-    """A render that cannot be made as asked (frames out of range, unknown format, no ffmpeg …)."""
 
 
 def skeleton_edges(skeleton: Skeleton) -> np.ndarray:

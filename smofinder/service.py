@@ -5,25 +5,20 @@ answers clip queries (:mod:`smofinder.query.coordinator`).
 from __future__ import annotations
 
 import hashlib
-from dataclasses import replace
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from smofinder.constants import DEFAULT_FPS, REFERENCE_FPS
+from smofinder.constants import REFERENCE_FPS
 from smofinder.feature.kinds import features
 from smofinder.formats.bvh import BVHOptions
-from smofinder.formats.library import SkeletonFinder, motion_format
 from smofinder.index.reader import open_shards
-from smofinder.load import AnyMotion, AnySkeleton, indexed_bvh_options, read_indexed, read_motion
+from smofinder.load import AnyMotion, AnySkeleton, read_clip, read_indexed
 from smofinder.pipeline.backend import Backend
 from smofinder.query.coordinator import DEFAULTS, Match, QuerySettings, run_query
 from smofinder.query.dtw import dtw_path
-
-
-class QueryError(ValueError):
-    """A query that cannot be answered as asked (bad range, wrong skeleton …)."""
+from smofinder.errors import QueryError
 
 
 class Index:
@@ -97,39 +92,32 @@ class Index:
                 return {k: v[hit[0]] for k, v in sh.motions.items()}
         return None
 
-    def skeleton_for(self, amc: str | Path) -> Path | None:
-        """The skeleton an indexed AMC file was indexed with, if it is indexed."""
-        row = self.indexed(amc)
-        return Path(row["skeleton"]) if row else None
-
     def read_clip(self, path: str | Path, asf: str | Path | None = None, fps: float | None = None,
                   bvh: BVHOptions | None = None) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of a clip's file, read as the index read it if it
-        is indexed.  AMC: with ``asf`` (default: its indexed skeleton, else the
-        one beside it) at ``fps`` (default: its indexed rate, else 120).  BVH:
-        with ``bvh`` (default: its indexed options, else :class:`BVHOptions`),
-        ``fps`` replacing the rate."""
+        is indexed (:func:`smofinder.load.read_clip`)."""
         path = Path(path)
         if not path.is_file():
             raise QueryError(f"no such motion file: {path}")
-        row = self.indexed(path)
-        if motion_format(path) == "bvh":
-            options = bvh or (indexed_bvh_options(row) if row and row["format"] == "bvh" else BVHOptions())
-            return read_motion(path, path, bvh=options if fps is None else replace(options, fps=fps))
-        if asf is None:
-            asf = Path(row["skeleton"]) if row else SkeletonFinder(None, None)(path)
-        return read_motion(path, asf, fps if fps is not None else float(row["fps"]) if row else DEFAULT_FPS)
+        return read_clip(path, self.indexed(path), asf, fps, bvh)
 
-    def clip_features(self, amc: str | Path, start: int, end: int, asf: str | Path | None = None, *,
+    def clip_features(self, path: str | Path, start: int, end: int, asf: str | Path | None = None, *,
                       fps: float | None = None, bvh: BVHOptions | None = None) -> np.ndarray:
         """Features ``(end - start + 1, D)`` of frames ``start..end`` (the
-        file's numbers, 1-based, inclusive; a BVH file's rows) of ``amc``, an
+        file's numbers, 1-based, inclusive; a BVH file's rows) of ``path``, an
         AMC or BVH file (``asf``, ``fps``, ``bvh``: see :meth:`read_clip`)."""
-        return self._clip(amc, start, end, asf, fps, bvh)[0]
+        return self._clip(path, start, end, asf, fps, bvh)[0]
 
     def _clip(self, path: str | Path, start: int, end: int, asf, fps, bvh) -> tuple[np.ndarray, float]:
         """The clip's features and its frame rate."""
         skeleton, motion = self.read_clip(path, asf, fps, bvh)
+        return self.motion_features(skeleton, motion, start, end), motion.fps
+
+    def motion_features(self, skeleton: AnySkeleton, motion: AnyMotion, start: int, end: int) -> np.ndarray:
+        """Features ``(end - start + 1, D)`` of frames ``start..end`` (file
+        numbers) of a motion read already, in the index's feature;
+        :class:`QueryError` if the range is not the motion's or the skeleton's
+        feature bones are not the index's."""
         if self.spec is not None and skeleton.feature_bones != self.spec.feature_bones:
             raise QueryError(
                 f"{skeleton.path}: the skeleton's bones do not match the index's feature bones "
@@ -139,16 +127,16 @@ class Index:
         if start > end:
             raise QueryError(f"frame range {start}:{end} is reversed")
         if start < motion.first_frame or end > last:
-            raise QueryError(f"frame range {start}:{end} is outside {Path(path).name}'s frames {motion.first_frame}..{last}")
+            raise QueryError(f"frame range {start}:{end} is outside {Path(motion.path).name}'s frames {motion.first_frame}..{last}")
         clip = motion.slice(start - motion.first_frame, end - motion.first_frame + 1)
-        return features(skeleton, clip, self.feature), motion.fps
+        return features(skeleton, clip, self.feature)
 
-    def query(self, amc: str | Path, start: int, end: int, k: int = DEFAULTS.k, asf: str | Path | None = None,
+    def query(self, path: str | Path, start: int, end: int, k: int = DEFAULTS.k, asf: str | Path | None = None,
               epsilon: float | None = None, dtw: str = DEFAULTS.dtw, *, fps: float | None = None,
               bvh: BVHOptions | None = None, **settings) -> list[Match]:
-        """The ``k`` passages most like frames ``start..end`` of ``amc``, an AMC
+        """The ``k`` passages most like frames ``start..end`` of ``path``, an AMC
         or BVH file (see :mod:`smofinder.query.coordinator`; ``fps``, ``bvh``: :meth:`read_clip`)."""
-        feats, rate = self._clip(amc, start, end, asf, fps, bvh)
+        feats, rate = self._clip(path, start, end, asf, fps, bvh)
         return self.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=rate, **settings)
 
     def query_features(self, clip_features: np.ndarray, k: int = DEFAULTS.k, epsilon: float | None = None,

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import smofinder
@@ -58,6 +59,14 @@ class Run:
 
     def poll(self) -> int | None:
         return self.proc.poll()
+
+    def wait_for_stderr(self, text: str, timeout: float = 60) -> None:
+        """Wait until the command has written ``text`` to stderr (AssertionError after ``timeout`` seconds)."""
+        deadline = time.monotonic() + timeout
+        while text not in os.pread(self._err.fileno(), 1 << 20, 0).decode(errors="replace"):
+            assert self.proc.poll() is None, f"the command ended before it wrote {text!r}"
+            assert time.monotonic() < deadline, f"the command did not write {text!r} in {timeout} s"
+            time.sleep(0.05)
 
     def kill(self) -> None:
         self.proc.kill()

@@ -260,7 +260,7 @@ def test_a_second_writer_waits_or_exits(lib, tmp_path):
         assert result.returncode == EXIT_BUSY, result.stderr
         assert "another writer is working on" in result.stderr and "'test holder'" in result.stderr
         waiting = Run("reindex", lib, "--shards", shards)
-        time.sleep(3)
+        waiting.wait_for_stderr("waiting for the writer lock")  # however long its imports take
         assert waiting.poll() is None  # still waiting for the lock
     done = waiting.wait(60)
     assert done.returncode == 0 and "waiting for the writer lock" in done.stderr and "no change" in done.stdout

@@ -21,6 +21,7 @@ import warnings
 
 import numpy as np
 
+from smofinder.constants import FEATURE_DELTAS
 from smofinder.errors import SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import heading_positions
@@ -30,11 +31,6 @@ from smofinder.kinematics.asf import forward, unit_directions
 from smofinder.kinematics.mapping import canonical_pose
 from smofinder.load import AnyMotion, AnySkeleton, is_bvh
 
-DEFAULT_FEATURE = "angles28"
-#: δ of a new index by feature (SPEC §5): angles28 in radians (weighted);
-#: posH93 counts in leg lengths, and 0.05 measured better there on HDM05 and
-#: CMU alike (bench/RESULTS.md); posH93rel shares its units.
-FEATURE_DELTAS = {"angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
 
 
 def default_delta(feature: str) -> float:

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from smofinder.constants import FEATURE_KINDS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
 from smofinder.kinematics.mapping import CMU
 from smofinder.load import is_bvh
 
-FEATURE_KINDS = ("angles28", "posH93", "posH93rel")
 
 
 def check_kind(kind: str) -> None:

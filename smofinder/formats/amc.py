@@ -25,6 +25,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from smofinder.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.errors import FormatError
 from smofinder.formats.textfile import POW10, TOKEN_HARD, TOKEN_OK, is_float, read_text_bytes, scan_number
@@ -50,7 +51,7 @@ class Motion:
     values: dict[str, np.ndarray]
     angle_unit: str
     first_frame: int = 1
-    fps: float = 120.0
+    fps: float = DEFAULT_FPS
 
     @property
     def n_frames(self) -> int:
@@ -67,7 +68,7 @@ def _channels(skeleton: Skeleton) -> dict[str, tuple[str, ...]]:
     return {name: ch for j, (name, ch) in enumerate(skeleton.joint_channels) if ch or j == 0}
 
 
-def read_amc(path: str | Path, skeleton: Skeleton, fps: float = 120.0, data: bytes | None = None) -> Motion:
+def read_amc(path: str | Path, skeleton: Skeleton, fps: float = DEFAULT_FPS, data: bytes | None = None) -> Motion:
     """Read an AMC file of ``skeleton`` into a :class:`Motion` (``data``: the
     file's bytes, if the caller has read them already)."""
     path = str(path)

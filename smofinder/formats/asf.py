@@ -42,11 +42,6 @@ class Bone:
     dof: tuple[str, ...] = ()
     line: int = 0
 
-    @property
-    def rotation_dof(self) -> tuple[str, ...]:
-        """The rotational channels of ``dof`` (``rx``/``ry``/``rz``), in order."""
-        return tuple(d for d in self.dof if d in ROTATION_DOFS)
-
 
 @dataclass
 class Skeleton:

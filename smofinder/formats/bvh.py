@@ -45,7 +45,6 @@ if TYPE_CHECKING:
     from smofinder.kinematics.mapping import SkeletonMap
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
-TPOSE_CHOICES = ("auto", "keep", "drop")
 _CHANNELS = {c.lower(): c for c in CHANNEL_NAMES}
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _MOTION = re.compile(rb"^[ \t]*MOTION\b", re.I | re.M)

@@ -62,16 +62,16 @@ class SkeletonFinder:
         self.tree = _files(Path(root), ".asf", recursive=True) if root and Path(root).is_dir() else []
         self._folders: dict[Path, list[Path]] = {}
 
-    def __call__(self, amc: str | Path) -> Path:
-        amc = Path(amc)
-        if motion_format(amc) == "bvh":
-            return amc
-        folder = self._folders.setdefault(amc.parent, _files(amc.parent, ".asf", recursive=False))
-        found = (_longest_prefix(amc, folder) or _longest_prefix(amc, self.asf_dir)
-                 or _longest_prefix(amc, self.tree) or (folder[0] if len(folder) == 1 else None))
+    def __call__(self, motion: str | Path) -> Path:
+        motion = Path(motion)
+        if motion_format(motion) == "bvh":
+            return motion
+        folder = self._folders.setdefault(motion.parent, _files(motion.parent, ".asf", recursive=False))
+        found = (_longest_prefix(motion, folder) or _longest_prefix(motion, self.asf_dir)
+                 or _longest_prefix(motion, self.tree) or (folder[0] if len(folder) == 1 else None))
         if found is None:
-            where = [str(amc.parent)] + (["--asf-dir"] if self.asf_dir else [])
-            raise FormatError(amc, None, f"missing skeleton: no .asf whose name begins {amc.stem!r} in {' or '.join(where)} (give one with --asf / --asf-dir)")
+            where = [str(motion.parent)] + (["--asf-dir"] if self.asf_dir else [])
+            raise FormatError(motion, None, f"missing skeleton: no .asf whose name begins {motion.stem!r} in {' or '.join(where)} (give one with --asf / --asf-dir)")
         return found
 
 

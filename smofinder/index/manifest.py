@@ -29,14 +29,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from smofinder.faults import crash_point
+from smofinder.errors import ManifestError
 
 FORMAT = "smofinder-manifest"
 FORMAT_VERSION = 1
 FILENAME = "manifest.json"
-
-
-class ManifestError(RuntimeError):
-    """No index, or a manifest that cannot be read."""
 
 
 @dataclass

@@ -372,6 +372,26 @@ def _parent_bound(d_parent, parent_dist, radius, tol):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol):
+    """``(d(q, o), lower bound of d(q, x) over the subtree)`` of the routing object ``o`` above ``node``."""
+    d = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
+    r = entry_radius[node_entry[node]]
+    return d, d - r - tol * (d + r)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _leaf_sq_dist(e, has_parent, d_parent, t, ordered, q, unit, entry_parent_dist, entry_proj, yq, p_lim_sq,
+                  first, tol):
+    """The squared distance of leaf entry ``e`` to ``q``, or -1 when the parent-distance or
+    projection bound shows it is farther than ``t`` without computing it."""
+    if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > t:
+        return -1.0
+    if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
+        return -1.0
+    return _sq_dist(ordered, e, q, unit)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _pair_less(d1, i1, d2, i2):
     return d1 < d2 or (d1 == d2 and i1 < i2)
 
@@ -506,6 +526,18 @@ def _project(mean, basis, q):
     return yq, math.sqrt(q_norm)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _begin(q, t, mean, basis, node_count, node_lo, node_hi, tol, ptol):
+    """What both searches start from for a query ``q`` and search radius ``t``: unit
+    weights, the query's projection ``yq`` and its norm, the axes summed first, the squared
+    projection limit, and whether the whole tree is pruned (empty, or its box too far)."""
+    yq, q_norm = _project(mean, basis, q)
+    p_lim = _proj_limit(t, tol, ptol, q_norm)
+    p_lim_sq = p_lim * p_lim
+    empty = node_count[0] == 0 or _box_bound_sq(node_lo, node_hi, 0, yq) > p_lim_sq
+    return np.ones(q.shape[0]), yq, q_norm, min(_FIRST_AXES, yq.shape[0]), p_lim_sq, empty
+
+
 @numba.njit(cache=True, nogil=True)
 def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
                   node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
@@ -516,35 +548,26 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
     found_idx = np.empty(n, np.int64)
     found_dist = np.empty(n, np.float64)
     r_sq = _sq_limit(radius, tol)
-    unit = np.ones(q.shape[0])
-    found, computed = 0, 0
-    yq, q_norm = _project(mean, basis, q)
-    computed += yq.shape[0]  # one projection costs what one distance does
-    first = min(_FIRST_AXES, yq.shape[0])
-    p_lim = _proj_limit(radius, tol, ptol, q_norm)
-    p_lim_sq = p_lim * p_lim
-    stack_node[0], top = 0, 1
-    if node_count[0] == 0 or _box_bound_sq(node_lo, node_hi, 0, yq) > p_lim_sq:
-        top = 0
+    unit, yq, q_norm, first, p_lim_sq, empty = _begin(q, radius, mean, basis, node_count, node_lo, node_hi, tol, ptol)
+    found, computed = 0, yq.shape[0]  # one projection costs what one distance does
+    stack_node[0], top = 0, 0 if empty else 1
     while top > 0:
         top -= 1
         node = stack_node[top]
         has_parent = node != 0
         d_parent = 0.0
         if has_parent:  # the routing object's distance, computed only now the node is visited
-            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
+            d_parent, lower = _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol)
             computed += 1
-            r = entry_radius[node_entry[node]]
-            if d_parent - r - tol * (d_parent + r) > radius:
+            if lower > radius:
                 continue
-        start, stop = node_first[node], node_first[node] + node_count[node]
+        entries = range(node_first[node], node_first[node] + node_count[node])
         if node_is_leaf[node]:
-            for e in range(start, stop):
-                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > radius:
+            for e in entries:
+                d_sq = _leaf_sq_dist(e, has_parent, d_parent, radius, ordered, q, unit, entry_parent_dist,
+                                     entry_proj, yq, p_lim_sq, first, tol)
+                if d_sq < 0.0:  # pruned without computing it
                     continue
-                if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
-                    continue
-                d_sq = _sq_dist(ordered, e, q, unit)
                 computed += 1
                 if d_sq <= r_sq:
                     d = math.sqrt(d_sq)
@@ -552,7 +575,7 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
                         found_idx[found], found_dist[found] = entry_object[e], d
                         found += 1
         else:
-            for e in range(start, stop):
+            for e in entries:
                 if has_parent and _parent_bound(d_parent, entry_parent_dist[e], entry_radius[e],
                                                 tol) > radius:
                     continue
@@ -582,15 +605,10 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
     pend_dist = np.empty(2 * n_nodes, np.float64)  # d(q, routing object of the node), -1 unknown
     t = max_radius  # the current k-th distance, max_radius until k points are found
     t_sq = _sq_limit(t, tol)
-    unit = np.ones(q.shape[0])
-    found, computed = 0, 0
-    yq, q_norm = _project(mean, basis, q)
-    computed += yq.shape[0]  # one projection costs what one distance does
-    first = min(_FIRST_AXES, yq.shape[0])
-    p_lim = _proj_limit(t, tol, ptol, q_norm)
-    p_lim_sq = p_lim * p_lim
+    unit, yq, q_norm, first, p_lim_sq, empty = _begin(q, t, mean, basis, node_count, node_lo, node_hi, tol, ptol)
+    found, computed = 0, yq.shape[0]  # one projection costs what one distance does
     pending = _min_heap_push(pend_bound, pend_node, pend_dist, 0, 0.0, 0, 0.0)
-    if node_count[0] == 0 or _box_bound_sq(node_lo, node_hi, 0, yq) > p_lim_sq:
+    if empty:
         pending = 0
     while pending > 0:
         if pend_bound[0] > t:
@@ -602,10 +620,8 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
             # The routing object's distance, computed only when the node comes up.  If the
             # covering-radius bound it gives exceeds the next pending bound, the node goes
             # back into the heap under it, so nodes are still expanded in bound order.
-            d_parent = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
+            d_parent, lower = _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol)
             computed += 1
-            r = entry_radius[node_entry[node]]
-            lower = d_parent - r - tol * (d_parent + r)
             if lower > t:
                 continue
             if lower > bound and pending > 0 and (
@@ -616,13 +632,10 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
         start, stop = node_first[node], node_first[node] + node_count[node]
         if node_is_leaf[node]:
             for e in range(start, stop):
-                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > t:
-                    continue
-                if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
-                    continue
-                d_sq = _sq_dist(ordered, e, q, unit)
-                computed += 1
-                if d_sq > t_sq:
+                d_sq = _leaf_sq_dist(e, has_parent, d_parent, t, ordered, q, unit, entry_parent_dist,
+                                     entry_proj, yq, p_lim_sq, first, tol)
+                computed += d_sq >= 0.0  # -1: pruned without computing it
+                if d_sq < 0.0 or d_sq > t_sq:
                     continue
                 obj = entry_object[e]
                 d = math.sqrt(d_sq)

@@ -2,7 +2,7 @@
 
 A shard is written once (:func:`write_shard`, under a temporary name,
 flushed, then renamed) and read whole into memory (:class:`Shard`).  The
-layout, format version 1 (also documented in the README):
+layout, format version 1 (documented in docs/storage.md, which a test keeps in step):
 
 Root attributes
     ``format`` = ``"smofinder-shard"``, ``format_version`` = 1 (int),
@@ -49,6 +49,7 @@ from smofinder.constants import VERSION
 from smofinder.faults import crash_point
 from smofinder.index.manifest import file_sha256
 from smofinder.index.mtree import MTree
+from smofinder.errors import ShardError
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 1
@@ -59,10 +60,6 @@ MOTION_FIELDS = {
     "lm_start": np.int64, "lm_count": np.int64, "format": str, "mapping": str, "up": str,
 }
 ADDED_FIELDS = {"skeleton_sha256": "", "format": "amc", "mapping": "", "up": "+y"}  # value in older shards
-
-
-class ShardError(RuntimeError):
-    """A shard file that is missing, damaged or of another format."""
 
 
 @dataclass

@@ -64,7 +64,7 @@ import numpy as np
 from smofinder.constants import CANONICAL_BONES
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.kinematics.bvh import forward, rest_positions
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.errors import FormatError, MappingError
 
 if TYPE_CHECKING:
     from smofinder.formats.bvh import BVHMotion, BVHSkeleton
@@ -84,14 +84,6 @@ OPTIONAL = ("ltoes", "rtoes", "lhand", "rhand", "lfingers", "rfingers", "lthumb"
 UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 SIDE = {b: b[0] if b[0] in "lr" and {"l": "r", "r": "l"}[b[0]] + b[1:] in BONES else "c" for b in BONES}
 """``"l"``, ``"r"`` or ``"c"`` per canonical bone (``lfemur`` left, ``lowerback`` centre)."""
-
-
-class MappingError(SkeletonMismatch):
-    """A BVH skeleton that a mapping does not fit; ``missing`` lists the bones without a joint."""
-
-    def __init__(self, message: str, missing: tuple[str, ...] = ()):
-        super().__init__(message)
-        self.missing = missing
 
 
 def _description(path: str, name: str, vectors: np.ndarray) -> Skeleton:
@@ -317,7 +309,7 @@ def choose(skeleton: "BVHSkeleton", user: Mapping | None = None) -> SkeletonMap:
     else:
         _, m, closest = min(failures, key=lambda f: f[0])
         what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}); "
-                "give a mapping file (--mapping, see the README)")
+                "give a mapping file (--mapping, see docs/bvh.md)")
     raise MappingError(f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}", closest.missing)
 
 

@@ -19,13 +19,8 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from joblib import Parallel, parallel_config
 from joblib.externals.loky import ProcessPoolExecutor
 
-BACKENDS = ("loky", "threading", "dask")
-ENV_BACKEND = "SMOFINDER_BACKEND"
-ENV_SCHEDULER = "SMOFINDER_SCHEDULER"
-
-
-class BackendError(RuntimeError):
-    """A backend that cannot be used as asked (unknown, dask missing, no scheduler)."""
+from smofinder.constants import BACKENDS
+from smofinder.errors import BackendError
 
 
 class Backend:

@@ -21,13 +21,10 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
+from smofinder.errors import LockBusy
 
 LOCK_FILE = "writer.lock"
 POLL_SECONDS = 0.2
-
-
-class LockBusy(RuntimeError):
-    """Another writer holds the lock, and this one was told not to wait (that long)."""
 
 
 def _holder(fd: int) -> str:

@@ -3,16 +3,21 @@
 :func:`process_motion` reads one motion file (AMC with its ASF, or BVH),
 computes its features, segments them into landmarks and returns the
 :class:`~smofinder.index.shard.MotionRecord` a shard stores;
-:func:`process_safely` is the form the parallel workers of
-:mod:`smofinder.pipeline.lifecycle` run, which never raises for bad input.
+:func:`process_safely` is the form the parallel workers run, which never
+raises for bad input; :func:`process_files` fans the files of a run out to
+them (step 4 of :mod:`smofinder.pipeline.lifecycle`).
 """
 from __future__ import annotations
 
 import hashlib
+import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+from joblib import delayed
 
+from smofinder.clock import Clock
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.kinds import features
 from smofinder.feature.segment import segment
@@ -21,6 +26,8 @@ from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import relative_name
 from smofinder.index.shard import FeatureSpec, MotionRecord
 from smofinder.load import AnySkeleton, read_motion, stored_fields
+from smofinder.pipeline.backend import Backend
+from smofinder.pipeline.options import BuildReport
 
 
 def feature_spec(skeleton: AnySkeleton, feature: str, delta: float) -> FeatureSpec:
@@ -28,34 +35,62 @@ def feature_spec(skeleton: AnySkeleton, feature: str, delta: float) -> FeatureSp
                        feature_columns(skeleton, feature), feature_weights(skeleton, feature))
 
 
-def process_motion(amc: str, asf: str, feature: str, delta: float, fps: float,
-                   bvh: BVHOptions | None = None) -> MotionRecord:
-    """Parse one motion file and segment it: the worker of :mod:`smofinder.pipeline.lifecycle`.
-    ``amc`` is an AMC file with its skeleton ``asf`` read at ``fps``, or a BVH
-    file (``asf`` the same file) read with ``bvh``."""
-    data = Path(amc).read_bytes()
-    skeleton, motion = read_motion(amc, asf, fps, bvh, data=data)
-    spec = feature_spec(skeleton, feature, delta)
-    feats = features(skeleton, motion, feature)
+def process_motion(path: str, skeleton: str, feature: str, delta: float, fps: float,
+                   bvh: BVHOptions | None = None, timings: dict | None = None) -> MotionRecord:
+    """Parse one motion file and segment it: ``path`` is an AMC file with its
+    ASF file ``skeleton``, read at ``fps``, or a BVH file (``skeleton`` the same
+    file) read with ``bvh``.  ``timings``, if given, receives the CPU seconds
+    of ``read`` (the bytes and their SHA-256), ``parse``, ``features`` and ``segment``."""
+    clock = Clock(timings, time.process_time)
+    data = Path(path).read_bytes()
+    sha256 = hashlib.sha256(data).hexdigest()
+    clock.lap("read")
+    sk, motion = read_motion(path, skeleton, fps, bvh, data=data)
+    clock.lap("parse")
+    spec = feature_spec(sk, feature, delta)
+    feats = features(sk, motion, feature)
+    clock.lap("features")
     frames, spans = segment(feats, spec.weights, delta)
+    landmarks = feats[frames].astype(np.float32)
+    clock.lap("segment")
     return MotionRecord(
-        name=relative_name(amc), path=str(Path(amc).resolve()), skeleton=str(Path(asf).resolve()),
-        sha256=hashlib.sha256(data).hexdigest(), n_frames=motion.n_frames, first_frame=motion.first_frame,
-        fps=float(motion.fps), features=feats[frames].astype(np.float32), frames=frames, spans=spans,
-        **stored_fields(skeleton),
+        name=relative_name(path), path=str(Path(path).resolve()), skeleton=str(Path(skeleton).resolve()),
+        sha256=sha256, n_frames=motion.n_frames, first_frame=motion.first_frame,
+        fps=float(motion.fps), features=landmarks, frames=frames, spans=spans, **stored_fields(sk),
     )
 
 
-def process_safely(amc: str, asf: str | None, feature: str, delta: float, fps: float,
-                    bvh: BVHOptions | None = None):
+def process_safely(path: str, skeleton: str | None, feature: str, delta: float, fps: float,
+                   bvh: BVHOptions | None = None):
     """``(record, None)`` or ``(None, "file:line: reason")``; never raises for bad input."""
     try:
-        if asf is None:
-            raise FormatError(amc, None, "missing skeleton")
-        return process_motion(amc, asf, feature, delta, fps, bvh), None
+        if skeleton is None:
+            raise FormatError(path, None, "missing skeleton")
+        return process_motion(path, skeleton, feature, delta, fps, bvh), None
     except (FormatError, SkeletonMismatch, OSError) as e:
         return None, str(e)
     except ValueError as e:
-        return None, f"{amc}: {e}"
+        return None, f"{path}: {e}"
     except Exception as e:  # one strange file must not stop a whole library
-        return None, f"{amc}: cannot index it ({type(e).__name__}: {e})"
+        return None, f"{path}: cannot index it ({type(e).__name__}: {e})"
+
+
+def process_files(todo: list, feature: str, delta: float, fps: float, backend: Backend,
+             progress: Callable[[int, int], None] | None, report: BuildReport, bvh: BVHOptions) -> list[MotionRecord]:
+    """Parse and segment ``todo`` in parallel, sorted by path; bad files go to ``report.failures``."""
+    records = []
+    if len(todo) > 1:
+        results = backend.parallel(return_as="generator")(
+            delayed(process_safely)(f.path, f.skeleton, feature, delta, fps, bvh) for f in todo)
+    else:  # starting workers would take longer than the file
+        results = (process_safely(f.path, f.skeleton, feature, delta, fps, bvh) for f in todo)
+    for done, (record, error) in enumerate(results, 1):
+        f = todo[done - 1]
+        if error:
+            report.failures.append(error)
+        else:
+            record.skeleton_sha256 = f.key[2]
+            records.append(record)
+        if progress:
+            progress(done, len(todo))
+    return sorted(records, key=lambda r: r.path)

@@ -2,8 +2,9 @@
 
 1. The clip's frames are segmented with the index's δ into landmarks
    ``q_1 … q_m``.
-2. Every shard's M-tree is searched (in a thread pool) for the landmarks
-   within ``ε + δ`` of ``q_1`` and of ``q_m``; of each, the nearest over all
+2. Every shard's M-tree is searched for the landmarks within ``ε + δ`` of
+   ``q_1`` and of ``q_m``, one shard after another, each within the
+   ``n_candidates``-th distance found so far; of each, the nearest over all
    shards go on (so the answer does not depend on how the index is split
    into shards): ``n_candidates`` of them for up to 10 results, and
    proportionally more for more (:attr:`QuerySettings.anchors`).
@@ -26,12 +27,13 @@
    Anchors are scored nearest first, in growing batches in a thread pool;
    once ``k`` results are known, a passage is abandoned as soon as row and
    column lower bounds show it cannot beat the ``k``-th (which changes no
-   answer, see :func:`smofinder.query.dtw.open_end_dtw`).
+   answer, see :meth:`smofinder.query.dtw.DistanceTable.open_end`).
    ``dtw="banded"`` and ``dtw="fastdtw"`` instead score, from every anchor, the
    passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
    band or by FastDTW (the paper's choice).
 5. The ``k`` best passages, no two of one motion overlapping by more than
-   half of the shorter, are returned as :class:`Match` es.
+   half of the shorter (:mod:`smofinder.query.select`), are returned as
+   :class:`Match` es.  Steps 3 and 4 live in :mod:`smofinder.query.scoring`.
 
 Where this departs from SPEC §7 — passages from single anchors with an open
 far end instead of pairs of a landmark near ``q_1`` and one near ``q_m``, and
@@ -43,14 +45,13 @@ Motions at other frame rates than the clip's are matched in time, not in
 frames: lengths and spans of the clip count in each motion's frames (scaled
 by its ``fps`` over the clip's), and ``step`` counts frames at
 :data:`REFERENCE_FPS`, so every sequence is sampled at ``120 / step`` Hz
-(every ``step · fps / 120``-th frame of a motion at ``fps``).
+(every ``step · fps / 120``-th frame of a motion at ``fps``; :data:`~smofinder.constants.REFERENCE_FPS`).
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
+from smofinder.clock import Clock
 from smofinder.constants import REFERENCE_FPS
 from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
@@ -91,7 +92,7 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     given, receives the seconds spent in ``search`` (clip landmarks and the
     M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
     (scoring and selection)."""
-    clock = _Clock(timings)
+    clock = Clock(timings)
     clip_features = np.asarray(clip_features, dtype=np.float64)
     n = len(clip_features)
     if n == 0:
@@ -128,16 +129,3 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         matches = select(shards, anchors, settings.k)
     clock.lap("dtw")
     return matches
-
-
-class _Clock:
-    """Adds the seconds since the last lap to ``timings[name]`` (nothing if timings is None)."""
-
-    def __init__(self, timings: dict | None):
-        self.timings, self.t = timings, time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        if self.timings is not None:
-            self.timings[name] = self.timings.get(name, 0.0) + now - self.t
-        self.t = now

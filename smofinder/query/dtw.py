@@ -25,7 +25,28 @@ import numpy as np
 
 from smofinder.feature.distance import frame_distances
 
-DTW_KINDS = ("exact", "banded", "fastdtw")
+
+
+# --- the recurrence, once: every DTW below fills its table with _step -------------------------
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _step(d: float, left: float, up: float, diag: float) -> float:
+    """The accumulated cost of a cell of frame distance ``d`` (the symmetric step
+    pattern): the cheapest of a horizontal step (``left + d``), a vertical one
+    (``up + d``) and a diagonal one, which weighs 2 (``diag + 2 d``).  A path's
+    first cell weighs 2 too (:func:`_first`); a missing neighbour is ``inf``."""
+    best = left + d
+    if up + d < best:
+        best = up + d
+    if diag + 2.0 * d < best:
+        best = diag + 2.0 * d
+    return best
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _first(d: float) -> float:
+    """The accumulated cost of a path's first cell."""
+    return 2.0 * d
 
 
 @numba.njit(cache=True, nogil=True)
@@ -37,6 +58,13 @@ def _band_radius(n: int, m: int, band: float) -> float:
     return max(band * max(n, m), slope / 2.0 + 0.5, 1.0)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _band(i: int, n: int, m: int, r: float) -> tuple[int, int]:
+    """The columns ``lo … hi`` of row ``i`` inside the slanted band of radius ``r``."""
+    centre = i * ((m - 1) / (n - 1) if n > 1 else 0.0)
+    return max(0, int(math.ceil(centre - r))), min(m - 1, int(math.floor(centre + r)))
+
+
 @numba.njit(cache=True, nogil=True)
 def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
     """Banded symmetric DTW of a query against a passage whose frame distances
@@ -45,28 +73,20 @@ def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
     if n == 0 or m == 0:
         return np.inf
     r = _band_radius(n, m, band)
-    slope = (m - 1) / (n - 1) if n > 1 else 0.0
     prev = np.full(m, np.inf)
     cur = np.full(m, np.inf)
     prev_lo, prev_hi = 0, -1
     for i in range(n):
-        centre = i * slope
-        lo = max(0, int(math.ceil(centre - r)))
-        hi = min(m - 1, int(math.floor(centre + r)))
+        lo, hi = _band(i, n, m, r)
         for j in range(lo, hi + 1):
             d = dist[i, cols[j]]
             if i == 0 and j == 0:
-                cur[j] = 2.0 * d
+                cur[j] = _first(d)
                 continue
-            best = np.inf
-            if j > lo and cur[j - 1] + d < best:  # horizontal
-                best = cur[j - 1] + d
-            if i > 0:
-                if prev_lo <= j <= prev_hi and prev[j] + d < best:  # vertical
-                    best = prev[j] + d
-                if j > 0 and prev_lo <= j - 1 <= prev_hi and prev[j - 1] + 2.0 * d < best:  # diagonal
-                    best = prev[j - 1] + 2.0 * d
-            cur[j] = best
+            left = cur[j - 1] if j > lo else np.inf
+            up = prev[j] if i > 0 and prev_lo <= j <= prev_hi else np.inf
+            diag = prev[j - 1] if i > 0 and j > 0 and prev_lo <= j - 1 <= prev_hi else np.inf
+            cur[j] = _step(d, left, up, diag)
         prev, cur = cur, prev
         prev_lo, prev_hi = lo, hi
     return prev[m - 1] / (n + m)
@@ -155,19 +175,13 @@ def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev
         if r == n:
             break
         if r == 0:
-            cur[0] = 2.0 * dist[0, cols[0]]
+            cur[0] = _first(dist[0, cols[0]])
             for j in range(1, w):
-                cur[j] = cur[j - 1] + dist[0, cols[j]]
+                cur[j] = _step(dist[0, cols[j]], cur[j - 1], np.inf, np.inf)
         else:
-            cur[0] = prev[0] + dist[r, cols[0]]
+            cur[0] = _step(dist[r, cols[0]], np.inf, prev[0], np.inf)
             for j in range(1, w):
-                d = dist[r, cols[j]]
-                best = prev[j] + d
-                if cur[j - 1] + d < best:
-                    best = cur[j - 1] + d
-                if prev[j - 1] + 2.0 * d < best:
-                    best = prev[j - 1] + 2.0 * d
-                cur[j] = best
+                cur[j] = _step(dist[r, cols[j]], cur[j - 1], prev[j], prev[j - 1])
         prev, cur = cur, prev
     cost, end = np.inf, -1
     for j in range(min_len - 1, w):
@@ -261,24 +275,16 @@ def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
 def _dtw_path(a, b, band):
     n, m = a.shape[0], b.shape[0]
     r = _band_radius(n, m, band)
-    slope = (m - 1) / (n - 1) if n > 1 else 0.0
     d = frame_distances(a, b, np.arange(m))
     acc = np.full((n, m), np.inf)
     for i in range(n):
-        lo = max(0, int(math.ceil(i * slope - r)))
-        hi = min(m - 1, int(math.floor(i * slope + r)))
+        lo, hi = _band(i, n, m, r)
         for j in range(lo, hi + 1):
             if i == 0 and j == 0:
-                acc[0, 0] = 2.0 * d[0, 0]
+                acc[0, 0] = _first(d[0, 0])
                 continue
-            best = np.inf
-            if j > 0:
-                best = min(best, acc[i, j - 1] + d[i, j])
-            if i > 0:
-                best = min(best, acc[i - 1, j] + d[i, j])
-                if j > 0:
-                    best = min(best, acc[i - 1, j - 1] + 2.0 * d[i, j])
-            acc[i, j] = best
+            acc[i, j] = _step(d[i, j], acc[i, j - 1] if j > 0 else np.inf, acc[i - 1, j] if i > 0 else np.inf,
+                              acc[i - 1, j - 1] if i > 0 and j > 0 else np.inf)
     path = np.empty((n + m, 2), np.int64)
     i, j, count = n - 1, m - 1, 0
     while True:

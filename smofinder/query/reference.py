@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smofinder.query.dtw import DistanceTable
+from smofinder.query.select import overlap_excess
 
 
 @dataclass
@@ -100,8 +101,7 @@ def _non_overlapping(found: list[ReferenceMatch], k: int) -> list[ReferenceMatch
     the ``k`` best of these lists merged."""
     taken: list[ReferenceMatch] = []
     for m in sorted(found, key=lambda m: (m.distance, m.start)):
-        if not any(min(m.stop, t.stop) - max(m.start, t.start) > min(m.stop - m.start, t.stop - t.start) / 2
-                   for t in taken):
+        if not any(overlap_excess((m.start, m.stop), (t.start, t.stop)) > 0 for t in taken):
             taken.append(m)
             if len(taken) == k:
                 break

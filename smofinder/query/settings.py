@@ -1,9 +1,9 @@
-"""The knobs of the query path and their defaults (chosen on the CMU benchmark, README *The method*)."""
+"""The knobs of the query path and their defaults (chosen on the CMU benchmark: docs/method.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smofinder.query.dtw import DTW_KINDS
+from smofinder.constants import DTW_KINDS
 
 
 @dataclass(frozen=True)

@@ -25,15 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.formats.amc import Motion
-from smofinder.formats.asf import Skeleton
-from smofinder.formats.bvh import BVHMotion, BVHSkeleton
 from smofinder.errors import FormatError, SkeletonMismatch
-from smofinder.feature.kinds import features
-from smofinder.load import read_motion
+from smofinder.load import AnyMotion, AnySkeleton, format_of, read_motion
 from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
-from smofinder.query.dtw import DTW_KINDS
+from smofinder.constants import DTW_KINDS
 from smofinder.query.coordinator import DEFAULTS
 from smofinder.render import Figure, figure, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
@@ -95,13 +91,13 @@ class Source:
 
     key: str
     name: str
-    skeleton: Skeleton | BVHSkeleton
-    motion: Motion | BVHMotion
+    skeleton: AnySkeleton
+    motion: AnyMotion
     description: str = ""
 
     @property
     def format(self) -> str:
-        return "bvh" if isinstance(self.skeleton, BVHSkeleton) else "amc"
+        return format_of(self.skeleton)
 
     @cached_property
     def figure(self) -> Figure:
@@ -172,7 +168,7 @@ class Uploads:
 
 
 class App:
-    """State and endpoints of the web app (see the README's *Web app* section)."""
+    """State and endpoints of the web app (docs/web-api.md documents each route)."""
 
     def __init__(self, shards: str | Path, library_root: str | Path, jobs: int = 2,
                  trials: str | Path | None = None):
@@ -317,13 +313,10 @@ class App:
         start = require_int(body.get("start"), "start")
         end = require_int(body.get("end"), "end")
         source.check_range(start, end)
-        m = source.motion
-        if index.spec is not None and source.skeleton.feature_bones != index.spec.feature_bones:
-            raise ApiError(400, f"{source.name}: the skeleton's bones do not match the index's feature bones")
         try:
-            feats = features(source.skeleton, m.slice(start - m.first_frame, end - m.first_frame + 1), index.feature)
-        except SkeletonMismatch as e:
-            raise ApiError(400, str(e)) from None
+            feats = index.motion_features(source.skeleton, source.motion, start, end)
+        except (QueryError, SkeletonMismatch) as e:
+            raise ApiError(400, str(e).replace(str(source.skeleton.path), source.name)) from None
         return source, start, end, feats
 
     def query(self, body: dict) -> dict:

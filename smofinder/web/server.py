@@ -2,7 +2,7 @@
 
 The standard library's :class:`~http.server.ThreadingHTTPServer` (one thread
 per request, no dependency); :class:`~smofinder.web.api.App` does the work.
-Routes (the README's *Web app* section documents each):
+Routes (docs/web-api.md documents each):
 
 ==========  ==================================  ===============================================
 GET         ``/``                               the page
@@ -254,21 +254,10 @@ class Handler(BaseHTTPRequestHandler):
     def get_upload_positions(self, query: str, upload_id: str) -> None:
         self._positions(query, self.server.app.uploads.get(upload_id))
 
-    def post_upload(self, query: str) -> None:
+    def _post(self, query: str, action: str, status: int) -> None:
+        """A POST route: the JSON body to ``App.<action>``, its answer back with ``status``."""
         _params(query, set())
-        self._json(201, self.server.app.upload(self._body()))
-
-    def post_query(self, query: str) -> None:
-        _params(query, set())
-        self._json(200, self.server.app.query(self._body()))
-
-    def post_align(self, query: str) -> None:
-        _params(query, set())
-        self._json(200, self.server.app.align(self._body()))
-
-    def post_index(self, query: str) -> None:
-        _params(query, set())
-        self._json(202, self.server.app.build(self._body()))
+        self._json(status, getattr(self.server.app, action)(self._body()))
 
 
 GET_ROUTES = [
@@ -281,12 +270,9 @@ GET_ROUTES = [
     (r"/api/motions/([^/]+)/positions", Handler.get_motion_positions),
     (r"/api/uploads/([^/]+)/positions", Handler.get_upload_positions),
 ]
-POST_ROUTES = [
-    (r"/api/uploads", Handler.post_upload),
-    (r"/api/query", Handler.post_query),
-    (r"/api/align", Handler.post_align),
-    (r"/api/index", Handler.post_index),
-]
+POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: handler._post(query, action, status))
+               for pattern, action, status in ((r"/api/uploads", "upload", 201), (r"/api/query", "query", 200),
+                                               (r"/api/align", "align", 200), (r"/api/index", "build", 202))]
 
 
 def serve(app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,

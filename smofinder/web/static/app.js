@@ -1,4 +1,4 @@
-// SMoFinder's page: a thin client of the JSON API under /api (see the README).
+// SMoFinder's page: a thin client of the JSON API under /api (see docs/web-api.md).
 // Plain JavaScript, no libraries: stick figures are drawn on 2-D canvases
 // through a small perspective camera that orbits the figure.
 "use strict";

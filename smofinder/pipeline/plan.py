@@ -1,0 +1,135 @@
+"""Steps 3 of a run (:mod:`smofinder.pipeline.lifecycle`): what the index
+holds now, which files there are, and which of them must be processed."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from smofinder.errors import FormatError, SettingsMismatch
+from smofinder.constants import DEFAULT_FEATURE
+from smofinder.feature.kinds import default_delta
+from smofinder.formats.bvh import BVHOptions
+from smofinder.formats.library import SkeletonFinder, find_motion_files
+from smofinder.index.manifest import Manifest, ManifestError, file_sha256, read_manifest
+from smofinder.index.shard import FeatureSpec, ShardError, read_motion_table
+from smofinder.load import motion_fps
+from smofinder.pipeline.options import BuildReport, Options
+
+
+@dataclass
+class File:
+    """A motion file found on disk, paired with its skeleton (or the reason it cannot be)."""
+
+    path: str
+    skeleton: str | None = None
+    error: str | None = None
+    key: tuple = ()  # (AMC sha256, skeleton, skeleton sha256, fps), as the index stores them
+
+
+@dataclass
+class State:
+    """The live shards as a run sees them: the motion table of every readable
+    one (by file name), where each indexed path is, the index's feature spec,
+    and a message per damaged shard."""
+
+    tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    where: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
+    spec: FeatureSpec | None = None
+    damaged: dict[str, str] = field(default_factory=dict)
+
+
+def read_old(shards_dir: Path, mode: str) -> Manifest | None:
+    """The current manifest (``None``: no index yet).  A damaged one stops
+    ingest and reindex; a full build replaces it."""
+    try:
+        return read_manifest(shards_dir)
+    except ManifestError:
+        if mode == "index" or not (shards_dir / "manifest.json").exists():
+            return None
+        raise
+
+
+def run_settings(mode: str, old: Manifest | None, opt: Options, shards_dir: Path) -> tuple[str, float]:
+    """The feature and δ of the run: the existing index's, except for a full build."""
+    if old is None or mode == "index":
+        feature = opt.feature or DEFAULT_FEATURE
+        delta = default_delta(feature) if opt.delta is None else float(opt.delta)
+        if delta <= 0:
+            raise ValueError(f"delta must be positive, got {delta}")
+        return feature, delta
+    for name, asked, have in (("feature", opt.feature, old.feature), ("delta", opt.delta, old.delta)):
+        if asked is not None and asked != have:
+            raise SettingsMismatch(f"the index in {shards_dir} has {name} {have}, not {asked}; {mode} keeps it "
+                             f"(build a new index with 'smofinder index' to change it)")
+    return old.feature, old.delta
+
+
+def read_state(shards_dir: Path, old: Manifest) -> State:
+    """The motion tables of the live shards, their checksums checked."""
+    state = State()
+    for entry in old.shards:
+        try:
+            spec, table = read_motion_table(shards_dir / entry.file, entry.sha256)
+            if len(table["id"]) != entry.motions:
+                raise ShardError(f"{shards_dir / entry.file}: damaged shard: it holds {len(table['id'])} motions, "
+                                 f"the manifest says {entry.motions}")
+        except ShardError as e:
+            state.damaged[entry.file] = str(e)
+            continue
+        state.spec = state.spec or spec
+        state.tables[entry.file] = table
+        for row, path in enumerate(table["path"]):
+            state.where.setdefault(path, []).append((entry.file, row))
+    return state
+
+
+def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> list[File]:
+    """Every AMC and BVH file below ``roots``, paired with its skeleton, once each, sorted by path."""
+    files: dict[str, File] = {}
+    for root in roots:
+        finder = SkeletonFinder(root if Path(root).is_dir() else None, asf_dir)
+        for motion in find_motion_files(root):
+            path = str(motion.resolve())
+            if path not in files:
+                try:
+                    files[path] = File(path, str(finder(motion).resolve()))
+                except FormatError as e:
+                    files[path] = File(path, error=str(e))
+    report.checked = len(files)
+    return [files[p] for p in sorted(files)]
+
+
+def plan(mode: str, files: list[File], state: State, fps: float,
+          report: BuildReport, bvh: BVHOptions) -> tuple[list[File], set[str]]:
+    """The files to process (new or changed), and the indexed paths that stay
+    as they are: unchanged files, and for ``ingest`` every path it was not given.
+    Every other indexed path leaves the index (its new version, if it has a
+    good one, comes back with the processed files)."""
+    skeleton_sha: dict[str, str] = {}
+    todo, keep = [], set()
+    for f in files:
+        if f.error:
+            report.failures.append(f.error)
+            continue
+        try:
+            if f.skeleton not in skeleton_sha:
+                skeleton_sha[f.skeleton] = file_sha256(f.skeleton)
+            f.key = (file_sha256(f.path) if mode != "index" else "", f.skeleton, skeleton_sha[f.skeleton], motion_fps(f.path, fps, bvh))
+        except OSError as e:
+            report.failures.append(f"{e.filename}: cannot read it ({e.strerror or e})")
+            continue
+        if f.path in state.where and all(indexed_key(state, *at) == f.key for at in state.where[f.path]):
+            keep.add(f.path)
+        else:
+            todo.append(f)
+    if mode == "ingest":
+        keep |= set(state.where) - {f.path for f in files}
+    report.unchanged = len(keep & {f.path for f in files})
+    return todo, keep
+
+
+def indexed_key(state: State, file: str, row: int) -> tuple:
+    t = state.tables[file]
+    return (t["sha256"][row], t["skeleton"][row], t["skeleton_sha256"][row], float(t["fps"][row]))
