@@ -2,6 +2,7 @@
 #   make demo                 index the built-in demo library and run a query
 #   make demo DATA=folder/    the same on your own folder of ASF/AMC files
 #   make test                 virtualenv, install, unpack the shared data, run the tests
+#   make test-fast            the unit and docs tests only: synthetic data, no shared data sets (under a minute)
 #   make index DATA=data/cmu [SHARDS=shards/]
 #   make reindex DATA=data/cmu [SHARDS=shards/]   bring the index in line with the folder (what cron runs)
 #   make data                 unpack ../shared/data into data/ (instant the second time)
@@ -18,7 +19,7 @@ PORT   ?= 8000
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: all venv data demo test index reindex query stats bench bench-quick clean serve browser
+.PHONY: all venv data demo test test-fast index reindex query stats bench bench-quick clean serve browser
 
 all: test
 
@@ -54,6 +55,9 @@ browser:
 
 test: $(STAMP) data browser
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest tests/unit tests/docs $(PYTEST_ARGS)
 
 index: $(STAMP)
 	@test -n "$(DATA)" || { echo "usage: make index DATA=folder/ [SHARDS=shards/]"; exit 2; }

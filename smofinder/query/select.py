@@ -75,7 +75,9 @@ def greedy(anchors: list, k: int, below: float = np.inf) -> list[tuple[int, int,
     chosen = []
     for j in np.argsort(cost, kind="stable").tolist():
         x, y, key = start[j], stop[j], (shard_of[j], motion[j])
-        if any(overlap_excess((x, y), other) > 0 for other in taken.get(key, ())):
+        # overlap_excess((x, y), (a, b)) > 0, written out: this loop runs hundreds of
+        # times a query (tests/unit/test_select_unit.py holds the two to one rule)
+        if any(min(y, b) - max(x, a) - min(y - x, b - a) / 2 > 0 for a, b in taken.get(key, ())):
             continue
         taken.setdefault(key, []).append((x, y))
         chosen.append((shard_of[j], row_of[j], float(cost[j])))

@@ -16,7 +16,7 @@ import smofinder
 from smofinder.cli import main
 from smofinder.pipeline.lifecycle import leftovers
 from tests.snapshots import answers, contents, copy_trials, Run, run_cli
-from tests.test_lifecycle import SHARD, clips
+from tests.integration.test_lifecycle import SHARD, clips
 
 POINTS = [("shard-temp", "before"), ("shard-written", "before"), ("compaction", "before"),
           ("before-manifest", "before"), ("manifest-temp", "before"), ("after-manifest", "after")]

@@ -21,7 +21,7 @@ LOWER_BODY = ("lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "r
 # the zero-length bones and the joint each starts at, which is where its parent bone ends
 SUBSTITUTED = {"thorax": "Spine1", "lwrist": "LeftHand", "rwrist": "RightHand"}
 CLIP = 360  # 3 s at 120 fps
-MAPPING_FILE = Path(__file__).parent / "data" / "iclone_cc_base.toml"
+MAPPING_FILE = Path(__file__).parents[1] / "data" / "iclone_cc_base.toml"
 
 
 @pytest.fixture(autouse=True)

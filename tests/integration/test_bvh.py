@@ -16,7 +16,7 @@ from smofinder.kinematics import mapping
 from smofinder.errors import FormatError
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.kinematics.mapping import MappingError
-from tests import naive_bvh
+from tests.oracles import naive_bvh
 
 READER_CASES = [
     "cmu/02/02_01.bvh",                                  # cgspeed MB, LF, T-pose row

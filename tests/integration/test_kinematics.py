@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from tests import naive
+from tests.oracles import naive
 
 TINY_ASF = """# a tiny skeleton with hand-checkable poses
 :units

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
-from tests import naive
+from tests.oracles import naive
 
 
 def _walk(rng, n, d=5):

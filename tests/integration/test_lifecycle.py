@@ -335,7 +335,7 @@ def test_queries_during_reindex_see_the_old_or_the_new_index(cmu, lib, tmp_path,
 
 def test_the_cron_job(lib, tmp_path):
     """pipeline/crontab runs pipeline/reindex.sh: one time-stamped line on stdout, nothing on stderr."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     line = next(ln for ln in (root / "pipeline" / "crontab").read_text().splitlines() if ln and not ln.startswith("#"))
     fields = line.split()
     assert len(fields) >= 8 and fields[5].endswith("/pipeline/reindex.sh") and fields[-2] == ">>"

@@ -8,7 +8,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from tests.naive import brute_force_knn, brute_force_range
+from tests.oracles.naive import brute_force_knn, brute_force_range
 from smofinder.index.mtree import ARRAY_DTYPES, ARRAY_NAMES, MTree
 
 TOL = 1e-9

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from smofinder.query.reference import FrameLibrary, reference_search
-from tests import naive
+from tests.oracles import naive
 
 
 def test_reference_equals_brute_force_over_all_subsequences():

@@ -13,10 +13,10 @@ import pytest
 import smofinder
 from smofinder.query.settings import DEFAULTS
 from smofinder.web import App
-from tests import naive_bvh
+from tests.oracles import naive_bvh
 from tests.web_helpers import call, running
 
-MAPPING_FILE = Path(__file__).parent / "data" / "iclone_cc_base.toml"
+MAPPING_FILE = Path(__file__).parents[1] / "data" / "iclone_cc_base.toml"
 
 
 @pytest.fixture(scope="module")

@@ -171,7 +171,7 @@ def test_query_features_matches_query(cmu, cmu_index):
 def test_mtree_of_a_real_shard_equals_brute_force(cmu, cmu_index):
     """The M-tree stored in a real shard answers as a scan of that shard does,
     for clip landmarks of a motion that is not in the shard, with far fewer distances."""
-    from tests.naive import brute_force_knn, brute_force_range
+    from tests.oracles.naive import brute_force_knn, brute_force_range
 
     shard = cmu_index.shards[0]
     in_shard = set(shard.motions["name"])

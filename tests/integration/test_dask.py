@@ -12,7 +12,7 @@ from smofinder.pipeline.backend import Backend
 from smofinder.cli import main
 from smofinder.index.shard import shared_shard
 from tests.snapshots import answers, contents, copy_trials
-from tests.test_lifecycle import SHARD, clips
+from tests.integration.test_lifecycle import SHARD, clips
 
 distributed = pytest.importorskip("distributed")
 

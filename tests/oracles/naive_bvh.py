@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from tests.naive import rot
+from tests.oracles.naive import rot
 
 
 def read(path) -> tuple[list[dict], list[list[float]], float]:

@@ -12,7 +12,7 @@ from PIL import Image
 import smofinder
 from smofinder import render
 from smofinder.cli import main, query_main
-from tests import naive_bvh
+from tests.oracles import naive_bvh
 
 FIGURE_RGB = [render.PALETTE[c] for c in render.SIDE_COLOURS.values()]
 
