@@ -215,6 +215,8 @@ def _changes(verb: str, report, shards: Path) -> str:
              f"{len(report.failures)} failed", f"{report.unchanged} unchanged"]
     if report.compacted:
         parts.append(f"{report.compacted} shard(s) compacted")
+    if report.upgraded:
+        parts.append(f"{report.upgraded} shard(s) upgraded to the current format")
     if report.damaged:
         parts.append(f"{len(report.damaged)} damaged shard(s) " + ("rebuilt" if verb == "reindex" else "left as they are"))
     return f"{verb}: {', '.join(parts)}; {report.written} shard(s) written; {index}"

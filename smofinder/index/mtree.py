@@ -162,10 +162,14 @@ ARRAY_NAMES: tuple[str, ...] = (
     "entry_child",
 )
 
-# The projection tables: derived from the points and the tree when a tree is made or
-# loaded (seed 0, so a loaded tree equals the built one), kept in memory, never stored.
-_PROJ_NAMES: tuple[str, ...] = ("proj_mean", "proj_basis", "entry_proj", "node_proj_lo",
+# The projection tables: derived from the points and the tree when a tree is built (seed 0);
+# stored beside the flat arrays by shards of format 2 (:meth:`MTree.tables`), recomputed when
+# a tree is loaded without them (the same values: the same points and seed).
+TABLE_NAMES: tuple[str, ...] = ("proj_mean", "proj_basis", "entry_proj", "node_proj_lo",
                                 "node_proj_hi")
+TABLE_DTYPES: dict[str, np.dtype] = {"proj_mean": np.dtype(np.float64), "proj_basis": np.dtype(np.float64),
+                                     "entry_proj": np.dtype(np.float32), "node_proj_lo": np.dtype(np.float32),
+                                     "node_proj_hi": np.dtype(np.float32)}
 
 ARRAY_DTYPES: dict[str, np.dtype] = {
     "meta": np.dtype(np.int64),
@@ -213,7 +217,7 @@ class MTree:
         self._entry_radius = arrays["entry_radius"]
         self._entry_parent_dist = arrays["entry_parent_dist"]
         self._entry_child = arrays["entry_child"]
-        self._proj = {name: arrays[name] for name in _PROJ_NAMES}
+        self._proj = {name: arrays[name] for name in TABLE_NAMES}
         self._height = _tree_height(self._node_count, self._entry_child)
         m = len(self._proj["proj_basis"]) // max(1, points.shape[1])
         # In memory only: the entries' objects copied in entry order (same dtype, so the
@@ -254,8 +258,9 @@ class MTree:
 
     @classmethod
     def from_arrays(cls, points: np.ndarray, arrays: dict[str, np.ndarray]) -> "MTree":
-        """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d); the
-        projection tables are recomputed (as ``build`` made them)."""
+        """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d), with
+        the projection tables of :meth:`tables` if ``arrays`` holds them (checked), else
+        recomputed (as ``build`` made them)."""
         points = _check_points(points)
         missing = [name for name in ARRAY_NAMES if name not in arrays]
         if missing:
@@ -263,8 +268,14 @@ class MTree:
         a = {name: np.asarray(arrays[name]).astype(ARRAY_DTYPES[name]).ravel()
              for name in ARRAY_NAMES}
         _validate(a, len(points))
-        a.update(_projection_arrays(points.astype(np.float64, copy=False), a,
-                                    np.random.default_rng(0)))
+        if all(name in arrays for name in TABLE_NAMES):
+            tables = {name: np.asarray(arrays[name]).astype(TABLE_DTYPES[name], copy=False).ravel()
+                      for name in TABLE_NAMES}
+            _validate_tables(tables, a, points.shape)
+            a.update(tables)
+        else:
+            a.update(_projection_arrays(points.astype(np.float64, copy=False), a,
+                                        np.random.default_rng(0)))
         return cls(points, a)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -279,6 +290,11 @@ class MTree:
             "entry_parent_dist": self._entry_parent_dist.copy(),
             "entry_child": self._entry_child.copy(),
         }
+
+    def tables(self) -> dict[str, np.ndarray]:
+        """The projection tables (names ``TABLE_NAMES``, dtypes ``TABLE_DTYPES``, flat), which
+        :meth:`from_arrays` takes instead of recomputing them."""
+        return {name: self._proj[name] for name in TABLE_NAMES}
 
     # ------------------------------------------------------------------ properties
 
@@ -377,18 +393,6 @@ def _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol):
     d = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
     r = entry_radius[node_entry[node]]
     return d, d - r - tol * (d + r)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _leaf_sq_dist(e, has_parent, d_parent, t, ordered, q, unit, entry_parent_dist, entry_proj, yq, p_lim_sq,
-                  first, tol):
-    """The squared distance of leaf entry ``e`` to ``q``, or -1 when the parent-distance or
-    projection bound shows it is farther than ``t`` without computing it."""
-    if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > t:
-        return -1.0
-    if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
-        return -1.0
-    return _sq_dist(ordered, e, q, unit)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -564,10 +568,11 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
         entries = range(node_first[node], node_first[node] + node_count[node])
         if node_is_leaf[node]:
             for e in entries:
-                d_sq = _leaf_sq_dist(e, has_parent, d_parent, radius, ordered, q, unit, entry_parent_dist,
-                                     entry_proj, yq, p_lim_sq, first, tol)
-                if d_sq < 0.0:  # pruned without computing it
+                if has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > radius:
                     continue
+                if _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq:
+                    continue
+                d_sq = _sq_dist(ordered, e, q, unit)
                 computed += 1
                 if d_sq <= r_sq:
                     d = math.sqrt(d_sq)
@@ -632,10 +637,12 @@ def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, 
         start, stop = node_first[node], node_first[node] + node_count[node]
         if node_is_leaf[node]:
             for e in range(start, stop):
-                d_sq = _leaf_sq_dist(e, has_parent, d_parent, t, ordered, q, unit, entry_parent_dist,
-                                     entry_proj, yq, p_lim_sq, first, tol)
-                computed += d_sq >= 0.0  # -1: pruned without computing it
-                if d_sq < 0.0 or d_sq > t_sq:
+                if ((has_parent and _parent_bound(d_parent, entry_parent_dist[e], 0.0, tol) > t)
+                        or _entry_bound_sq(entry_proj, e, yq, p_lim_sq, first) > p_lim_sq):
+                    continue  # pruned by the parent distance or the projection, without computing it
+                d_sq = _sq_dist(ordered, e, q, unit)
+                computed += 1
+                if d_sq > t_sq:
                     continue
                 obj = entry_object[e]
                 d = math.sqrt(d_sq)
@@ -1013,3 +1020,18 @@ def _validate(a: dict[str, np.ndarray], n: int) -> None:
                          "every non-root node exactly once")
     if ((obj < 0) | (obj >= n)).any() or leaf_entry.sum() != n:
         raise ValueError("entry_object is out of range or leaves do not hold n objects")
+
+
+def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], shape: tuple[int, int]) -> None:
+    """Stored projection tables of the right sizes for the tree ``a`` over points of ``shape``, finite; raises ValueError."""
+    n, d = shape
+    m = len(tables["proj_basis"]) // max(d, 1)  # the axes: at most _N_AXES, d and n (a small sample has fewer)
+    if m > min(_N_AXES, d, n):
+        raise ValueError(f"M-tree table proj_basis holds {m} axes of {d} values, more than the tree can have")
+    want = {"proj_mean": d, "proj_basis": m * d, "entry_proj": len(a["entry_object"]) * m,
+            "node_proj_lo": len(a["node_first"]) * m, "node_proj_hi": len(a["node_first"]) * m}
+    for name, size in want.items():
+        if len(tables[name]) != size:
+            raise ValueError(f"M-tree table {name} has {len(tables[name])} values, the tree needs {size}")
+    if not all(np.isfinite(tables[name]).all() for name in ("proj_mean", "proj_basis", "entry_proj")):
+        raise ValueError("M-tree projection tables are not finite")

@@ -2,10 +2,11 @@
 
 A shard is written once (:func:`write_shard`, under a temporary name,
 flushed, then renamed) and read whole into memory (:class:`Shard`).  The
-layout, format version 1 (documented in docs/storage.md, which a test keeps in step):
+layout, format version 2 (documented in docs/storage.md, which a test keeps in step;
+version 1, without the projection tables, is still read):
 
 Root attributes
-    ``format`` = ``"smofinder-shard"``, ``format_version`` = 1 (int),
+    ``format`` = ``"smofinder-shard"``, ``format_version`` = 2 (int),
     ``delta`` (float64), ``feature`` (str), ``feature_bones`` (str array),
     ``feature_columns`` (str array), ``weights`` (float64 ``(D,)``),
     ``smofinder_version`` (str), ``created`` (ISO 8601 UTC str).
@@ -27,7 +28,9 @@ Root attributes
     the motion), ``span`` int64 (frames the landmark stands for).
 ``/mtree``
     the datasets of :meth:`MTree.to_arrays` over ``features · sqrt(weights)``
-    (see :mod:`smofinder.index.mtree`).
+    and (version 2) of :meth:`MTree.tables`, the projection tables its search
+    prunes with, so that opening a shard computes nothing (see
+    :mod:`smofinder.index.mtree`).
 
 Shard files are immutable and uniquely named, so a :class:`Shard` pickles as
 a reference to its file: a worker process (loky, Dask) that receives one reads
@@ -52,7 +55,8 @@ from smofinder.index.mtree import MTree
 from smofinder.errors import ShardError
 
 FORMAT = "smofinder-shard"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: /mtree also holds the projection tables; 1 is still read (docs/storage.md)
+READABLE_VERSIONS = (1, 2)
 SHARED_CACHE = 256  # shards a worker process keeps in memory
 MOTION_FIELDS = {
     "id": np.int64, "name": str, "path": str, "skeleton": str, "sha256": str, "skeleton_sha256": str,
@@ -143,7 +147,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             lm.create_dataset("frame", data=np.concatenate([r.frames for r in records]).astype(np.int64) if records else np.zeros(0, np.int64))
             lm.create_dataset("span", data=np.concatenate([r.spans for r in records]).astype(np.int64) if records else np.zeros(0, np.int64))
             t = f.create_group("mtree")
-            for name, arr in tree.to_arrays().items():
+            for name, arr in {**tree.to_arrays(), **tree.tables()}.items():
                 t.create_dataset(name, data=arr)
             f.flush()
         with open(tmp, "rb+") as fh:
@@ -172,7 +176,7 @@ class Shard:
             check_checksum(self.path, sha256)
         try:
             with h5py.File(self.path, "r") as f:
-                _check_format(f, self.path)
+                self.format_version = _check_format(f, self.path)
                 self.spec = _read_spec(f)
                 self.motions = _read_motions(f)
                 lm = f["landmarks"]
@@ -247,12 +251,24 @@ def read_motion_table(path: str | Path, sha256: str | None = None) -> tuple[Feat
         raise ShardError(f"{path}: damaged shard, cannot read it ({e})") from None
 
 
-def _check_format(f: h5py.File, path: str | Path) -> None:
+def read_format_version(path: str | Path) -> int:
+    """The format version of the shard file at ``path`` (:class:`ShardError` if it is none this version reads)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return _check_format(f, path)
+    except OSError as e:
+        raise ShardError(f"{path}: damaged shard, cannot read it ({e})") from None
+
+
+def _check_format(f: h5py.File, path: str | Path) -> int:
+    """The shard's format version; :class:`ShardError` if it is not a shard this version reads."""
     if f.attrs.get("format") != FORMAT:
         raise ShardError(f"{path}: not a SMoFinder shard")
     version = int(f.attrs.get("format_version", -1))
-    if version != FORMAT_VERSION:
-        raise ShardError(f"{path}: shard format version {version}, this SMoFinder reads {FORMAT_VERSION}")
+    if version not in READABLE_VERSIONS:
+        raise ShardError(f"{path}: shard format version {version}, this SMoFinder reads "
+                         f"{' and '.join(map(str, READABLE_VERSIONS))}")
+    return version
 
 
 def _read_spec(f: h5py.File) -> FeatureSpec:

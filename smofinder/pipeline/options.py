@@ -63,6 +63,7 @@ class BuildReport:
     written: int = 0
     retired: int = 0
     compacted: int = 0
+    upgraded: int = 0  # shards of an older format rewritten (reindex)
     cleaned: int = 0
     failures: list[str] = field(default_factory=list)
     damaged: list[str] = field(default_factory=list)

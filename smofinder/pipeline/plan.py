@@ -13,7 +13,8 @@ from smofinder.feature.kinds import default_delta
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import SkeletonFinder, find_motion_files
 from smofinder.index.manifest import Manifest, ManifestError, file_sha256, read_manifest
-from smofinder.index.shard import FeatureSpec, ShardError, read_motion_table
+from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
+from smofinder.index.shard import FeatureSpec, ShardError, read_format_version, read_motion_table
 from smofinder.load import motion_fps
 from smofinder.pipeline.options import BuildReport, Options
 
@@ -38,6 +39,7 @@ class State:
     where: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
     spec: FeatureSpec | None = None
     damaged: dict[str, str] = field(default_factory=dict)
+    outdated: set[str] = field(default_factory=set)  # readable shards of an older format
 
 
 def read_old(shards_dir: Path, mode: str) -> Manifest | None:
@@ -80,6 +82,8 @@ def read_state(shards_dir: Path, old: Manifest) -> State:
             continue
         state.spec = state.spec or spec
         state.tables[entry.file] = table
+        if read_format_version(shards_dir / entry.file) < SHARD_FORMAT_VERSION:
+            state.outdated.add(entry.file)
         for row, path in enumerate(table["path"]):
             state.where.setdefault(path, []).append((entry.file, row))
     return state

@@ -31,14 +31,16 @@ def write_shards(mode: str, shards_dir: Path, old: Manifest | None, state: State
     if mode == "index":
         affected = {e.file for e in entries}
     elif mode == "reindex":
-        affected |= set(state.damaged)
+        affected |= set(state.damaged) | state.outdated  # rewritten in the current format
         affected |= to_compact(entries, state, affected, bool(records), opt.shard_landmarks)
     processed = {r.path for r in records}
     report.replaced = len(leaving & processed)
     report.added = len(records) - report.replaced
     report.removed = len(leaving - processed)
     report.damaged = list(state.damaged.values())
-    report.compacted = sum(1 for f in affected if f in state.tables and not leaving & set(state.tables[f]["path"]))
+    report.upgraded = len(affected & state.outdated)
+    report.compacted = sum(1 for f in affected - state.outdated
+                           if f in state.tables and not leaving & set(state.tables[f]["path"]))
 
     moved = kept_records(shards_dir, entries, state, affected, keep)
     next_id = old.next_motion_id if old else 0
