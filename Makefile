@@ -29,6 +29,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/python -m smofinder.warmup
 	touch $(STAMP)
 
 venv: $(STAMP)

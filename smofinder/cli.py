@@ -492,10 +492,14 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):
     """Serve the web app: browse, play and query the index in a browser."""
     import logging
+    import threading
 
+    from smofinder.warmup import warm
     from smofinder.web import App, serve
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    # compiled kernels loaded (or compiled, the first time) before the first query asks for them
+    threading.Thread(target=warm, name="warmup", daemon=True).start()
     app = App(shards, library, jobs=jobs, trials=trials)
     stats = app.index_status()["stats"]
     try:

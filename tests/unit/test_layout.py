@@ -21,7 +21,7 @@ LAYERS = [
     {"smofinder.query"},
     {"smofinder.pipeline"},
     {"smofinder.service"},
-    {"smofinder.render", "smofinder.demo"},
+    {"smofinder.render", "smofinder.demo", "smofinder.warmup"},
     {"smofinder.web"},
     {"smofinder.cli"},
 ]
