@@ -207,8 +207,10 @@ class MTree:
     n_distances: int
 
     def __init__(self, points: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
-        """Wrap validated flat arrays (see ``ARRAY_NAMES``); use ``build`` or ``from_arrays``."""
-        self._points = points
+        """Wrap validated flat arrays (see ``ARRAY_NAMES``); use ``build`` or ``from_arrays``.
+        The tree keeps its own copy of the points, in entry order (:attr:`entry_points`),
+        not ``points`` itself."""
+        self._shape = points.shape
         self._capacity = int(arrays["meta"][1])
         self._node_first = arrays["node_first"]
         self._node_count = arrays["node_count"]
@@ -236,6 +238,15 @@ class MTree:
             self._proj["node_proj_hi"].reshape(len(self._node_first), m),
         )
         self.n_distances = 0
+        leaf = np.flatnonzero(self._entry_child < 0)
+        self.row_entry = np.empty(len(points), dtype=np.int64)
+        self.row_entry[self._entry_object[leaf]] = leaf
+
+    @property
+    def entry_points(self) -> np.ndarray:
+        """The points in entry order ``(E, d)``: row ``row_entry[i]`` is point ``i`` (the
+        same values, so distances to them are the distances to the points)."""
+        return self._flat[0]
 
     # ------------------------------------------------------------------ construction
 
@@ -301,7 +312,7 @@ class MTree:
     @property
     def size(self) -> int:
         """Number of indexed points n."""
-        return len(self._points)
+        return self._shape[0]
 
     @property
     def capacity(self) -> int:
@@ -355,8 +366,8 @@ class MTree:
 
     def _check_query(self, q: np.ndarray) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=np.float64)
-        if q.shape != (self._points.shape[1],):
-            raise ValueError(f"query must have shape ({self._points.shape[1]},), got {q.shape}")
+        if q.shape != (self._shape[1],):
+            raise ValueError(f"query must have shape ({self._shape[1]},), got {q.shape}")
         return q
 
 

@@ -41,7 +41,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Sequence
 
@@ -180,16 +180,33 @@ class Shard:
                 self.spec = _read_spec(f)
                 self.motions = _read_motions(f)
                 lm = f["landmarks"]
-                self.features = lm["features"][...]
+                features = lm["features"][...]
                 self.motion = lm["motion"][...]
                 self.frame = lm["frame"][...]
                 self.span = lm["span"][...]
                 arrays = {k: v[...] for k, v in f["mtree"].items()}
-            self.scaled = self.features.astype(np.float64) * np.sqrt(self.spec.weights)
-            self.tree = MTree.from_arrays(self.scaled, arrays)
+            # the tree keeps the scaled features (in its entry order); the unscaled ones are
+            # read again only if asked for (:attr:`features`)
+            self.tree = MTree.from_arrays(features.astype(np.float64) * np.sqrt(self.spec.weights), arrays)
         except (OSError, KeyError, ValueError, IndexError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
         self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
+
+    @cached_property
+    def features(self) -> np.ndarray:
+        """The landmarks' unscaled feature vectors ``(n_landmarks, D)`` float32, read from the file when first asked for."""
+        try:
+            with h5py.File(self.path, "r") as f:
+                return f["landmarks"]["features"][...]
+        except (OSError, KeyError) as e:
+            raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
+
+    @property
+    def scaled(self) -> np.ndarray:
+        """``features · sqrt(weights)`` ``(n_landmarks, D)`` float64, the points of the
+        M-tree and of DTW (a copy made on each access: the query path reads
+        :attr:`MTree.entry_points` through :attr:`MTree.row_entry` instead)."""
+        return self.tree.entry_points[self.tree.row_entry]
 
     @staticmethod
     def key(motion, frame):

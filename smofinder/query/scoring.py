@@ -138,7 +138,7 @@ class Scorer:
         lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
         hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
         rows = union_of_ranges(lo, hi)  # the landmark rows of the passages, table column by column
-        self.table = DistanceTable.between(query, sh.scaled, rows)
+        self.table = DistanceTable.between(query, sh.tree.entry_points, sh.tree.row_entry[rows])
         self.first_row = int(rows[0]) if len(rows) else 0
         self.column = np.empty(int(rows[-1]) - self.first_row + 1 if len(rows) else 0, np.int64)
         self.column[rows - self.first_row] = np.arange(len(rows))  # landmark row - first_row -> column
@@ -221,13 +221,15 @@ def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySetting
     a.start, a.stop = a.reach(sh, length)
     rows, offsets = passage_rows(sh, a.motion, a.start, a.stop, a.step)
     if settings.dtw == "fastdtw":
-        a.cost = np.array([dtw_fast(query, sh.scaled[rows[offsets[i]:offsets[i + 1]]], settings.fastdtw_radius)
+        points = sh.tree.entry_points[sh.tree.row_entry[rows]]
+        a.cost = np.array([dtw_fast(query, points[offsets[i]:offsets[i + 1]], settings.fastdtw_radius)
                            for i in range(len(a.motion))])
         return
     n_chunks = max(1, min(settings.jobs, len(a.motion) // 64))
     bounds = np.linspace(0, len(a.motion), n_chunks + 1).astype(int)
     chunks = [(rows[offsets[lo]:offsets[hi]], offsets[lo:hi + 1] - offsets[lo]) for lo, hi in zip(bounds, bounds[1:])]
-    a.cost = np.concatenate(pool_map(pool, lambda ch: dtw_batch(query, sh.scaled, ch[0], ch[1], settings.band), chunks))
+    a.cost = np.concatenate(pool_map(pool, lambda ch: dtw_batch(query, sh.tree.entry_points, sh.tree.row_entry[ch[0]], ch[1],
+                                                              settings.band), chunks))
 
 
 def pool_map(pool: Executor | None, fn, items: list) -> list:

@@ -1,0 +1,84 @@
+"""Start-up (issue 17): what a user at a shell waits for.
+
+Every figure is the median of fresh processes (5, or 3 with ``--quick``):
+``smofinder --help``; ``python -c "import smofinder"``; a cold
+``smofinder-query`` on the CMU index (a new process, results printed); and,
+in one fresh process each, opening the CMU index and a grown index (2.5M
+landmarks, 250k with ``--quick``: ``bench.scale``'s), with the resident
+memory of the process that has opened it beside the shards' bytes on disk.
+The numba cache is warm (``python -m smofinder.warmup`` runs first), as it is
+after ``make``.
+"""
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import smofinder
+from smofinder.pipeline.lifecycle import build_from_records
+
+from .common import DATA, append_results, table
+from .scale import SHARD, _grown_records
+
+_OPEN = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import smofinder
+index = smofinder.open_index(sys.argv[1])
+seconds = time.perf_counter() - t0
+rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmRSS:")) / 1024
+print(json.dumps({"seconds": seconds, "rss_mb": rss, "bytes": index.stats()["bytes"],
+                  "landmarks": index.stats()["landmarks"]}))
+"""
+
+
+def _wall(cmd: list[str], runs: int) -> float:
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, capture_output=True, check=True)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _open(shards: Path, runs: int) -> dict:
+    out = [json.loads(subprocess.run([sys.executable, "-c", _OPEN, str(shards)], capture_output=True, text=True,
+                                     check=True).stdout) for _ in range(runs)]
+    return {"seconds": statistics.median(o["seconds"] for o in out), "rss_mb": statistics.median(o["rss_mb"] for o in out),
+            "bytes": out[0]["bytes"], "landmarks": out[0]["landmarks"]}
+
+
+def run(quick: bool = False) -> None:
+    runs = 3 if quick else 5
+    bin_dir = Path(sys.executable).parent
+    subprocess.run([sys.executable, "-m", "smofinder.warmup"], capture_output=True, check=True)
+    cmu_shards = Path(tempfile.mkdtemp(prefix="bench-startup-cmu-"))
+    smofinder.build_index(DATA / "cmu", cmu_shards, jobs=2)
+    clip = [str(DATA / "cmu" / "16" / "16_15.amc"), "--frames", "100:340"]
+    rows = [
+        ["smofinder --help", f"{_wall([str(bin_dir / 'smofinder'), '--help'], runs):.3f}", f"{bin_dir / 'smofinder'} --help"],
+        ['python -c "import smofinder"', f"{_wall([sys.executable, '-c', 'import smofinder'], runs):.3f}",
+         f'{sys.executable} -c "import smofinder"'],
+        ["smofinder-query, cold (CMU index)", f"{_wall([str(bin_dir / 'smofinder-query'), '--shards', str(cmu_shards), *clip], runs):.3f}",
+         f"smofinder-query --shards CMU {' '.join(clip)}"],
+    ]
+    size = 250_000 if quick else 2_500_000
+    grown = Path(tempfile.mkdtemp(prefix="bench-startup-grown-"))
+    with smofinder.open_index(cmu_shards) as real:
+        build_from_records(_grown_records(real, size), grown, real.shards[0].spec, shard_landmarks=SHARD)
+    memory = []
+    for name, shards in (("CMU", cmu_shards), (f"grown, {size:,} landmarks", grown)):
+        o = _open(shards, runs)
+        rows.append([f"open the {name} index", f"{o['seconds']:.3f}", "smofinder.open_index(DIR) in a fresh process"])
+        memory.append([name, f"{o['landmarks']:,}", f"{o['bytes'] / 1e6:.1f}", f"{o['rss_mb']:.0f}",
+                       f"{o['rss_mb'] * 1e6 / o['bytes']:.1f}x"])
+    body = (table(["what", "seconds (median)", "command"], rows) + "\n\n"
+            "Resident memory of a process that has opened the index (Python, numpy, h5py and numba included), "
+            "against the shards' bytes on disk:\n\n"
+            + table(["index", "landmarks", "shards MB", "RSS MB", "RSS / bytes"], memory))
+    append_results("Start-up", body, quick)
