@@ -53,6 +53,35 @@ def _open(shards: Path, runs: int) -> dict:
             "bytes": out[0]["bytes"], "landmarks": out[0]["landmarks"]}
 
 
+def _served(bin_dir: Path, shards: Path, clip: list[str], runs: int) -> list[list]:
+    """``smofinder-query --server`` against a running ``smofinder serve``: the whole
+    process, and the HTTP round trip alone (median of 20, from this process)."""
+    import urllib.request
+
+    server = subprocess.Popen([str(bin_dir / "smofinder"), "serve", "--shards", str(shards), "--port", "0",
+                               "--library", str(DATA / "cmu")], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                              text=True)
+    try:
+        url = server.stdout.readline().split()[2]  # "SMoFinder on http://127.0.0.1:PORT — …"
+        query = [str(bin_dir / "smofinder-query"), "--server", url, *clip]
+        subprocess.run(query, capture_output=True, check=True)  # the server's first query (its warm-up may still run)
+        process = _wall(query, runs)
+        body = json.dumps({"path": str(Path(clip[0]).resolve()), "start": 100, "end": 340}).encode()
+        trips = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            request = urllib.request.Request(url + "/api/query-file", data=body, method="POST",
+                                             headers={"Content-Type": "application/json"})
+            with urllib.request.urlopen(request, timeout=60) as response:
+                response.read()
+            trips.append(time.perf_counter() - t0)
+    finally:
+        server.terminate()
+        server.wait(30)
+    return [["smofinder-query --server, the whole process", f"{process:.3f}", "smofinder-query --server URL …"],
+            ["… its HTTP round trip alone (POST /api/query-file)", f"{statistics.median(trips):.3f}", "urllib, 20 requests"]]
+
+
 def run(quick: bool = False) -> None:
     runs = 3 if quick else 5
     bin_dir = Path(sys.executable).parent
@@ -67,6 +96,7 @@ def run(quick: bool = False) -> None:
         ["smofinder-query, cold (CMU index)", f"{_wall([str(bin_dir / 'smofinder-query'), '--shards', str(cmu_shards), *clip], runs):.3f}",
          f"smofinder-query --shards CMU {' '.join(clip)}"],
     ]
+    rows += _served(bin_dir, cmu_shards, clip, runs)
     size = 250_000 if quick else 2_500_000
     grown = Path(tempfile.mkdtemp(prefix="bench-startup-grown-"))
     with smofinder.open_index(cmu_shards) as real:

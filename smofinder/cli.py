@@ -346,6 +346,10 @@ def _query_options(fn):
         click.option("--align", type=click.Choice(ALIGNMENTS), default="linear", show_default=True,
                      help="--render timing: results stretched linearly to the clip, or following the DTW path."),
         _backend_options("threading"),
+        click.option("--server", metavar="URL",
+                     help="Ask a running 'smofinder serve' (e.g. http://127.0.0.1:8000) instead of opening the index: "
+                          "the same answer without the start-up, for many queries from a script (--shards is then the "
+                          "server's; MOTION must be an indexed motion or a file in the server's --library)."),
     ]
     return _apply(options)(fn)
 
@@ -374,8 +378,45 @@ def _open(shards: Path, backend=None):
     return index
 
 
+MATCH_FIELDS = ("rank", "motion", "path", "start", "end", "distance", "fps", "motion_id")  # Match.to_dict()
+
+
+def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping) -> list:
+    """The matches of ``POST /api/query-file`` on a running ``smofinder serve``, as :class:`Match`-like objects."""
+    import urllib.error
+    import urllib.request
+    from types import SimpleNamespace
+
+    body = {"path": str(motion.resolve()), "start": frames[0], "end": frames[1], "k": k, "epsilon": epsilon, "dtw": dtw}
+    body.update({key: value for key, value in (("asf", str(asf.resolve()) if asf else None), ("fps", fps),
+                                               ("tpose", tpose), ("up", up),
+                                               ("mapping", str(mapping.resolve()) if mapping else None)) if value is not None})
+    request = urllib.request.Request(server.rstrip("/") + "/api/query-file", data=json.dumps(body).encode(),
+                                     headers={"Content-Type": "application/json"}, method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=600) as response:
+            results = json.loads(response.read())["results"]
+    except urllib.error.HTTPError as e:
+        try:
+            message = json.loads(e.read()).get("error", str(e))
+        except ValueError:
+            message = str(e)
+        raise click.ClickException(f"{server}: {message}") from None
+    except (urllib.error.URLError, OSError) as e:
+        reason = getattr(e, "reason", e)
+        raise click.ClickException(f"no SMoFinder server answers at {server} ({reason}); start one with "
+                                   f"'smofinder serve --shards DIR'") from None
+    return [SimpleNamespace(**{f: r[f] for f in MATCH_FIELDS}, seconds=((r["start"] - 1) / r["fps"], r["end"] / r["fps"]),
+                            to_dict=lambda r=r: {f: r[f] for f in MATCH_FIELDS}) for r in results]
+
+
 def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
-               backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None):
+               backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None, server=None):
+    if server:
+        if render_out:
+            raise click.UsageError("--render draws on this machine: leave out --server to use it")
+        _print_matches(_query_server(server, motion, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping), as_json)
+        return
     index = _open(shards, _backend(backend, scheduler, 2, "threading"))
     bvh = _bvh_reading(tpose, up, mapping)  # None: as indexed
     matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh)

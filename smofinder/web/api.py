@@ -8,11 +8,19 @@ JSON-ready dict; bad input raises :class:`ApiError` with an HTTP status and a
 one-line message.  Motions are addressed only by their index motion id, or by
 the id of an upload: no path from a client is ever opened, except the
 library folder of a build, which must lie inside the server's library root.
+
+What the app keeps is bounded: at most :data:`MAX_UPLOADS` uploads holding
+at most :data:`MAX_UPLOAD_BYTES` of parsed motion data and joint positions
+(an upload alone at most half of it), the same for the indexed motions read
+(:data:`MAX_SOURCES`, :data:`MAX_SOURCE_BYTES`), and the joint positions of
+only the :data:`KEEP_POSITIONS` most recently used of each.
 """
 from __future__ import annotations
 
+import logging
 import os
 import re
+import reprlib
 import secrets
 import shutil
 import tempfile
@@ -26,10 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from smofinder.errors import FormatError, SkeletonMismatch
-from smofinder.load import AnyMotion, AnySkeleton, format_of, read_motion
+from smofinder.formats.amc import read_amc
+from smofinder.formats.asf import read_asf
+from smofinder.load import AnyMotion, AnySkeleton, format_of, read_bvh
 from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
-from smofinder.constants import DTW_KINDS
+from smofinder.constants import DEFAULT_FPS, DTW_KINDS
 from smofinder.query.coordinator import DEFAULTS
 from smofinder.render import Figure, figure, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
@@ -40,8 +50,26 @@ MAX_K = 100
 MAX_EPSILON = 10.0
 MAX_STEP = 120
 MAX_UPLOADS = 16
+MAX_UPLOAD_BYTES = 256 << 20  # parsed motions and joint positions of all uploads
 MAX_SOURCES = 32
-UPLOAD_ID = re.compile(r"^[0-9a-f]{16}$")
+MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
+KEEP_POSITIONS = 4  # of each: uploads, indexed motions
+MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
+UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
+
+log = logging.getLogger("smofinder.web")
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 80
+_REPR.maxlong = 40
+_REPR.maxlevel = 2
+
+
+def shown(value) -> str:
+    """``repr(value)``, short: a client's value as an error message quotes it."""
+    try:
+        return _REPR.repr(value)
+    except Exception:  # an int too long for repr, say
+        return f"<a {type(value).__name__}>"
 
 
 class UrlText(str):
@@ -59,10 +87,10 @@ class ApiError(Exception):
 
 def require_int(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
     """``value`` (a JSON number, or a URL parameter's text) as an int within ``lo..hi``."""
-    if isinstance(value, UrlText) and re.fullmatch(r"-?\d{1,12}", value):
+    if isinstance(value, UrlText) and re.fullmatch(r"-?[0-9]{1,12}", value):
         value = int(value)
     if not isinstance(value, int) or isinstance(value, bool):
-        raise ApiError(400, f"{name} must be an integer, got {value!r}")
+        raise ApiError(400, f"{name} must be an integer, got {shown(value)}")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ApiError(400, f"{name} must be within {lo}..{hi}, got {value}")
     return value
@@ -71,7 +99,7 @@ def require_int(value, name: str, lo: int | None = None, hi: int | None = None) 
 def require_float(value, name: str, lo: float, hi: float) -> float:
     """``value`` (a JSON number) as a finite float within ``lo..hi``."""
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
-        raise ApiError(400, f"{name} must be a number, got {value!r}")
+        raise ApiError(400, f"{name} must be a number, got {shown(value)}")
     if not lo <= value <= hi:
         raise ApiError(400, f"{name} must be within {lo}..{hi}, got {value}")
     return float(value)
@@ -109,6 +137,20 @@ class Source:
         """World positions (y up, file units) of the figure's joints in every frame (computed once)."""
         return self.figure.points(self.skeleton, self.motion)
 
+    @cached_property
+    def values_nbytes(self) -> int:
+        values = self.motion.values
+        return sum(v.nbytes for v in values.values()) if isinstance(values, dict) else values.nbytes
+
+    def nbytes(self) -> int:
+        """Bytes of the motion's values and, once computed, of its joint positions."""
+        points = self.__dict__.get("points")
+        return self.values_nbytes + (points.nbytes if points is not None else 0)
+
+    def drop_points(self) -> None:
+        """Forget the joint positions (computed again when next asked for)."""
+        self.__dict__.pop("points", None)
+
     @property
     def last_frame(self) -> int:
         return self.motion.first_frame + self.motion.n_frames - 1
@@ -121,47 +163,126 @@ class Source:
                                 f"{self.motion.first_frame}..{self.last_frame}")
 
 
-class Uploads:
-    """Uploaded clips (an AMC with its ASF, or a BVH file), kept in a private
-    temporary folder, at most :data:`MAX_UPLOADS` (the oldest is dropped)."""
+def trim(items: OrderedDict, max_count: int, max_bytes: int) -> list:
+    """Forget the joint positions of all but the :data:`KEEP_POSITIONS` last
+    sources of ``items`` (and of more, oldest first, while they hold more than
+    ``max_bytes``), then drop the first ones until at most ``max_count`` are
+    left holding at most ``max_bytes`` (the last one always stays); the
+    dropped keys."""
+    sources = list(items.values())
+    for source in sources[:-KEEP_POSITIONS]:
+        source.drop_points()
+    total = sum(source.nbytes() for source in sources)
+    for source in sources[:-1]:  # over budget: forget positions first, the oldest first
+        if total <= max_bytes:
+            break
+        total -= source.nbytes()
+        source.drop_points()
+        total += source.nbytes()
+    dropped = []
+    while len(items) > 1 and (len(items) > max_count or total > max_bytes):
+        key, old = items.popitem(last=False)
+        total -= old.nbytes()
+        dropped.append(key)
+    return dropped
 
-    def __init__(self):
+
+def _mb(n: int) -> str:
+    return f"{n / (1 << 20):.3g} MB"
+
+
+def _encoded(text: str, field: str) -> bytes:
+    try:
+        return text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        raise ApiError(400, f"upload refused: '{field}' holds {shown(e.object[e.start:e.end])} at character "
+                            f"{e.start}, which is not text (a lone surrogate)") from None
+
+
+class Uploads:
+    """Uploaded clips (an AMC with its ASF, or a BVH file), read from a private
+    temporary folder; at most ``max_count`` (:data:`MAX_UPLOADS`) holding at
+    most ``max_bytes`` (:data:`MAX_UPLOAD_BYTES`) of motion data and joint
+    positions are kept (the least recently used is dropped first)."""
+
+    def __init__(self, max_count: int = MAX_UPLOADS, max_bytes: int = MAX_UPLOAD_BYTES):
         self.folder = Path(tempfile.mkdtemp(prefix="smofinder-uploads-"))
+        self.max_count = max_count
+        self.max_bytes = max_bytes
         self._items: OrderedDict[str, Source] = OrderedDict()
         self._lock = threading.Lock()
 
     def add(self, name: str, motion_text: str, asf_text: str | None = None) -> Source:
         """Store and read a clip: an AMC text with its ASF text, or (no
         ``asf_text``) a BVH text, read as :func:`smofinder.read_bvh` reads a file
-        by default (T-pose row, up axis and shipped mapping found)."""
+        by default (T-pose row, up axis and shipped mapping found).  Any failure
+        to read it is a 400 (413: too large to keep) with a one-line message
+        naming no path of the server."""
+        motion_data = _encoded(motion_text, "bvh" if asf_text is None else "amc")
+        asf_data = None if asf_text is None else _encoded(asf_text, "asf")
         token = secrets.token_hex(8)
         folder = self.folder / token
         folder.mkdir()
         asf_path, motion_path = folder / "skeleton.asf", folder / ("clip.bvh" if asf_text is None else "clip.amc")
-        motion_path.write_text(motion_text, encoding="utf-8")
-        if asf_text is not None:
-            asf_path.write_text(asf_text, encoding="utf-8")
         try:
-            skeleton, motion = read_motion(motion_path, None if asf_text is None else asf_path)
-        except (FormatError, SkeletonMismatch, ValueError) as e:
+            motion_path.write_bytes(motion_data)
+            del motion_data
+            if asf_data is not None:
+                asf_path.write_bytes(asf_data)
+            skeleton, motion = self._read(name, motion_path, None if asf_data is None else asf_path)
+        finally:
             shutil.rmtree(folder, ignore_errors=True)
-            message = str(e).replace(str(asf_path), "ASF").replace(str(motion_path), name)
-            raise ApiError(400, f"upload refused: {message}") from None
         source = Source(token, name, skeleton, motion)
+        if source.values_nbytes > self.max_bytes // 2:
+            raise ApiError(413, f"upload refused: {name}'s motion data take {_mb(source.values_nbytes)}; "
+                                f"an upload may take at most {_mb(self.max_bytes // 2)}")
         with self._lock:
             self._items[token] = source
-            while len(self._items) > MAX_UPLOADS:
-                old, _ = self._items.popitem(last=False)
-                shutil.rmtree(self.folder / old, ignore_errors=True)
+            trim(self._items, self.max_count, self.max_bytes)
         return source
 
+    def _read(self, name: str, motion_path: Path, asf_path: Path | None) -> tuple[AnySkeleton, AnyMotion]:
+        """The clip's skeleton and motion (read directly: no reader's cache keeps them)."""
+        def clean(text: str) -> str:
+            for path, shown_as in ((asf_path, "ASF"), (motion_path, name), (motion_path.parent, "upload"),
+                                   (self.folder, "uploads")):
+                if path is not None:
+                    text = text.replace(str(path), shown_as)
+            return text
+
+        try:
+            if asf_path is None:
+                skeleton, motion = read_bvh(motion_path)
+            else:
+                skeleton = read_asf(asf_path)
+                motion = read_amc(motion_path, skeleton, fps=DEFAULT_FPS)
+        except (FormatError, SkeletonMismatch, ValueError) as e:
+            raise ApiError(400, f"upload refused: {clean(str(e))}") from None
+        except Exception as e:  # a reader's defect: still the client's file it cannot read
+            message = clean(f"{type(e).__name__}: {e}")
+            log.warning("upload %s refused by an unexpected reader error: %s", name, message)
+            raise ApiError(400, f"upload refused: {name}: the file cannot be read ({message})") from None
+        if motion.n_frames < 1:
+            raise ApiError(400, f"upload refused: {name}: the file has no frames")
+        if not MIN_FPS <= motion.fps <= MAX_FPS:  # NaN too
+            raise ApiError(400, f"upload refused: {name}: its frame rate, {motion.fps:g} Hz, is not within "
+                                f"{MIN_FPS:g}..{MAX_FPS:,.0f} Hz (check its Frame Time)")
+        return skeleton, motion
+
     def get(self, token: str) -> Source:
-        if not isinstance(token, str) or not UPLOAD_ID.match(token):
-            raise ApiError(400, f"upload id must be 16 hex digits, got {token!r}")
+        if not isinstance(token, str) or not UPLOAD_ID.fullmatch(token):
+            raise ApiError(400, f"upload id must be 16 hex digits, got {shown(token)}")
         with self._lock:
             if token not in self._items:
-                raise ApiError(404, f"no upload {token} (uploads are kept until the server stops, at most {MAX_UPLOADS})")
+                raise ApiError(404, f"no upload {token} (the server keeps the {self.max_count} last used uploads, "
+                                    f"at most {_mb(self.max_bytes)} of them, until it stops)")
+            self._items.move_to_end(token)
             return self._items[token]
+
+    def trim(self) -> None:
+        """Bound the kept uploads again (after joint positions were computed)."""
+        with self._lock:
+            trim(self._items, self.max_count, self.max_bytes)
 
     def close(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
@@ -255,9 +376,13 @@ class App:
         with self._lock:
             if self.index is index:
                 self._sources[motion_id] = source
-                while len(self._sources) > MAX_SOURCES:
-                    self._sources.popitem(last=False)
+                trim(self._sources, MAX_SOURCES, MAX_SOURCE_BYTES)
         return source
+
+    def _trim_caches(self) -> None:
+        self.uploads.trim()
+        with self._lock:
+            trim(self._sources, MAX_SOURCES, MAX_SOURCE_BYTES)
 
     def source(self, body: dict) -> Source:
         """The clip source a JSON body names: ``motion_id`` or ``upload_id`` (exactly one)."""
@@ -277,6 +402,7 @@ class App:
         step = max(1, round(m.fps / 30)) if step is None else step
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
         points, fig = source.points, source.figure
+        self._trim_caches()
         part = points[rows]
         return {
             "name": source.name, "description": source.description, "format": source.format, "fps": m.fps,
@@ -326,7 +452,7 @@ class App:
         epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
         dtw = body.get("dtw", DEFAULTS.dtw)
         if dtw not in DTW_KINDS:
-            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {dtw!r}")
+            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
         t0 = time.perf_counter()
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
@@ -340,6 +466,48 @@ class App:
             results.append(r)
         return {"query": {"name": source.name, "start": start, "end": end, "k": k, "epsilon": epsilon, "dtw": dtw},
                 "results": results, "elapsed": round(time.perf_counter() - t0, 4)}
+
+    def query_file(self, body: dict) -> dict:
+        """A query on a motion file of this machine, as ``smofinder-query --server`` sends it:
+        ``{"path", "start", "end"}`` (an absolute path: an indexed motion or a file in the
+        library), optionally ``k``, ``epsilon``, ``dtw``, ``asf``, ``fps``, ``tpose``, ``up``,
+        ``mapping`` as on the command line.  The answer is :meth:`Index.query`'s matches."""
+        from smofinder.formats.bvh import BVHOptions
+
+        _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping"})
+        k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
+        epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
+        dtw = body.get("dtw", DEFAULTS.dtw)
+        if dtw not in DTW_KINDS:
+            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
+        start, end = require_int(body.get("start"), "start"), require_int(body.get("end"), "end")
+        fps = require_float(body["fps"], "fps", 1e-3, 1e5) if "fps" in body else None
+        files = {key: self._local_file(body[key], key) for key in ("path", "asf", "mapping") if key in body}
+        reading = {key: require_str(body[key], key, 10) for key in ("tpose", "up") if key in body}
+        bvh = None
+        if reading or "mapping" in files:
+            bvh = BVHOptions(None, reading.get("tpose", "auto"), reading.get("up", "auto"),
+                             str(files["mapping"]) if "mapping" in files else None)
+        t0 = time.perf_counter()
+        with self._query_lock:
+            index = self._index()
+            if index.indexed(files["path"]) is None and not files["path"].is_relative_to(self.root):
+                raise ApiError(403, f"{files['path']} is neither an indexed motion nor a file in the library {self.root}")
+            matches = index.query(files["path"], start, end, k=k, asf=files.get("asf"), epsilon=epsilon, dtw=dtw,
+                                  fps=fps, bvh=bvh)
+        return {"results": [m.to_dict() for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
+
+    def _local_file(self, value, name: str) -> Path:
+        """An absolute path of an existing file on this machine, from a request."""
+        text = require_str(value, name, 4096)
+        try:
+            path = Path(text).resolve()
+            ok = Path(text).is_absolute() and "\x00" not in text and path.is_file()
+        except (OSError, ValueError):
+            ok = False
+        if not ok:
+            raise ApiError(400, f"{name} must be the absolute path of a file on the server's machine, got {shown(text)}")
+        return path
 
     def align(self, body: dict) -> dict:
         """For every clip frame, the frame of a result passage DTW matches it with."""
@@ -369,11 +537,18 @@ class App:
     def library_folder(self, folder: str) -> Path:
         """A folder a client names, relative to the library root; never outside it."""
         folder = require_str(folder, "folder", 1000)
-        path = (self.root / folder).resolve()
-        if path != self.root and not path.is_relative_to(self.root):
-            raise ApiError(400, f"folder {folder!r} is outside the library root {self.root}")
-        if not path.is_dir():
-            raise ApiError(400, f"no folder {folder!r} in the library root {self.root}")
+        if "\x00" in folder:
+            raise ApiError(400, f"folder {shown(folder)} is not a folder name (it holds a NUL character)")
+        try:
+            path = (self.root / folder).resolve()
+            inside = path == self.root or path.is_relative_to(self.root)
+            found = inside and path.is_dir()
+        except (OSError, ValueError) as e:  # a name the system cannot take: not Unicode, too long …
+            raise ApiError(400, f"folder {shown(folder)} is not a folder name ({type(e).__name__})") from None
+        if not inside:
+            raise ApiError(400, f"folder {shown(folder)} is outside the library root {self.root}")
+        if not found:
+            raise ApiError(400, f"no folder {shown(folder)} in the library root {self.root}")
         return path
 
     def build(self, body: dict) -> dict:
@@ -384,7 +559,7 @@ class App:
         path = self.library_folder(body["folder"])
         mode = body.get("mode", "reindex")
         if mode not in MODES:
-            raise ApiError(400, f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+            raise ApiError(400, f"mode must be one of {', '.join(MODES)}, got {shown(mode)}")
         if not self.builder.start(path, mode):
             raise ApiError(409, "an index build is already running")
         return self.index_status()

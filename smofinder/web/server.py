@@ -24,22 +24,36 @@ listens on a loopback address (so that a web page elsewhere cannot reach it
 through DNS rebinding), POST bodies must be JSON (``Content-Type:
 application/json``, which a page elsewhere cannot send without the browser
 asking first) of at most ``max_body`` bytes.
+
+Every request is answered with a status and a one-line JSON error, never a
+traceback; the server bounds what clients can hold: ``max_connections``
+connections at a time (beyond them a 503 at once), ``timeout`` seconds for a
+request's line and headers (and for every read and write: a client that
+stalls is dropped, with a 408 when its body stalls), and at most
+``max_reading`` bytes of request bodies being read and worked on at once (a
+503 beyond them).
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import gzip
+import io
 import ipaddress
 import json
 import logging
 import re
 import socket
+import sys
+import threading
+import time
 import urllib.parse
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
-from .api import MAX_STEP, ApiError, App, UrlText, require_int
+from .api import MAX_STEP, ApiError, App, UrlText, require_int, shown
 
 log = logging.getLogger("smofinder.web")
 
@@ -48,7 +62,12 @@ CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; c
 PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 LOCAL_NAMES = {"localhost", "127.0.0.1", "::1"}
 DEFAULT_MAX_BODY = 64 << 20
+DEFAULT_TIMEOUT = 20.0
+DEFAULT_MAX_CONNECTIONS = 32
+MIN_BODY_RATE = 1 << 20  # bytes/s a body must arrive at, after the timeout's grace
 DRAIN_LIMIT = 1 << 30
+HOST = re.compile(r"(?:\[([0-9A-Fa-f:.]{2,45})\]|([A-Za-z0-9.-]{1,253}))(?::([0-9]{1,5}))?")
+CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
 
 
 def load_static() -> dict[str, tuple[bytes, str]]:
@@ -62,6 +81,83 @@ def load_static() -> dict[str, tuple[bytes, str]]:
     return out
 
 
+def one_line(text: str, limit: int = 2000) -> str:
+    """``text`` with control characters (newlines too) escaped, at most ``limit`` characters."""
+    text = CONTROL.sub(lambda m: m.group().encode("unicode_escape", "backslashreplace").decode("ascii"), str(text))
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
+def host_name(host: str) -> str | None:
+    """The name (``localhost``, ``127.0.0.1``, ``::1`` …) of a ``Host`` header's
+    ``host[:port]`` (an IPv6 address in brackets, the port ASCII digits), or
+    ``None`` if it is not one."""
+    match = HOST.fullmatch(host)
+    if not match or (match.group(3) is not None and int(match.group(3)) > 65535):
+        return None
+    if match.group(1) is not None:
+        try:
+            return ipaddress.IPv6Address(match.group(1)).compressed
+        except ValueError:
+            return None
+    return match.group(2).lower()
+
+
+class _Reader(io.RawIOBase):
+    """A connection's bytes, every read waiting at most until the handler's ``deadline``."""
+
+    def __init__(self, handler: "Handler"):
+        self.handler = handler
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        left = self.handler.deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError("timed out")
+        sock = self.handler.connection
+        sock.settimeout(min(left, self.handler.server.request_timeout))
+        return sock.recv_into(buffer)
+
+
+class _Writer(io.BufferedIOBase):
+    """Writes that send everything (or fail), each within the server's timeout
+    (plus a second per MB)."""
+
+    def __init__(self, handler: "Handler"):
+        self.handler = handler
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data) -> int:
+        sock = self.handler.connection
+        with memoryview(data) as view:
+            sock.settimeout(self.handler.server.request_timeout + view.nbytes / MIN_BODY_RATE)
+            sock.sendall(view)
+            return view.nbytes
+
+
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (``None`` elsewhere)."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return None
+
+
+_MALLOC_TRIM = _malloc_trim()
+LARGE_BODY = 1 << 20
+
+
+def give_back_memory() -> None:
+    """Hand the heap's free memory back to the system after a large body was
+    parsed and dropped; the allocator keeps it otherwise (20 uploads of a 9 MB
+    BVH text: 616 MB resident without this, 430 MB with it, 209 MB of them kept)."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
+
+
 def _is_loopback(host: str) -> bool:
     try:
         return ipaddress.ip_address(host).is_loopback
@@ -73,15 +169,78 @@ class Server(ThreadingHTTPServer):
     """The HTTP server of one :class:`App`."""
 
     daemon_threads = True
+    request_queue_size = 64  # connections waiting to be accepted (a burst of clients is not refused by the system)
 
-    def __init__(self, app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY):
+    def __init__(self, app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
+                 timeout: float = DEFAULT_TIMEOUT, max_connections: int = DEFAULT_MAX_CONNECTIONS,
+                 max_reading: int | None = None):
         self.app = app
         self.max_body = max_body
+        self.request_timeout = float(timeout)
+        self.max_connections = max_connections
+        self.max_reading = 2 * max_body if max_reading is None else max_reading
+        self._slots = threading.BoundedSemaphore(max_connections)
+        self._reading = 0
+        self._reading_lock = threading.Lock()
         self.static = load_static()
         self.loopback_only = _is_loopback(host)
         if ":" in host:
             self.address_family = socket.AF_INET6
         super().__init__((host, port), Handler)
+
+    # -- bounds on what clients hold --------------------------------------
+    def process_request(self, request, client_address) -> None:
+        """A thread for the connection, or a 503 at once when ``max_connections`` are open."""
+        if not self._slots.acquire(blocking=False):
+            return self._busy(request, client_address)
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._slots.release()
+            raise
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
+
+    def _busy(self, request, client_address) -> None:
+        log.warning("%s: refused: %d connections are open", client_address[0], self.max_connections)
+        body = json.dumps({"error": f"the server is busy ({self.max_connections} connections are open); retry",
+                           "status": 503}).encode()
+        head = (f"HTTP/1.0 503 Service Unavailable\r\nContent-Type: application/json\r\n"
+                f"Content-Length: {len(body)}\r\nRetry-After: 1\r\nConnection: close\r\n\r\n").encode()
+        try:
+            request.settimeout(0.5)
+            request.sendall(head + body)
+            request.setblocking(False)
+            request.recv(1 << 16)  # what the client sent already, so that closing does not reset the answer
+        except OSError:
+            pass
+        self.shutdown_request(request)
+
+    def reserve(self, length: int) -> bool:
+        """Hold ``length`` bytes of the ``max_reading`` budget while a body is read and
+        worked on (one body alone always fits); ``False`` when the budget is spent."""
+        with self._reading_lock:
+            if self._reading and self._reading + length > self.max_reading:
+                return False
+            self._reading += length
+            return True
+
+    def release(self, length: int) -> None:
+        with self._reading_lock:
+            self._reading -= length
+
+    def handle_error(self, request, client_address) -> None:
+        """An error outside a route's answer: one line for a connection the client
+        dropped or let stall, the traceback (a bug) otherwise."""
+        error = sys.exc_info()[1]
+        if isinstance(error, OSError):
+            log.info("%s: connection dropped (%s)", client_address[0], one_line(f"{type(error).__name__}: {error}"))
+        else:
+            log.exception("error on the connection of %s", client_address[0])
 
     @property
     def url(self) -> str:
@@ -95,9 +254,9 @@ def _params(query: str, allowed: set[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     for key, value in pairs:
         if key not in allowed:
-            raise ApiError(400, f"unknown parameter {key!r} (allowed: {', '.join(sorted(allowed)) or 'none'})")
+            raise ApiError(400, f"unknown parameter {shown(key)} (allowed: {', '.join(sorted(allowed)) or 'none'})")
         if key in out:
-            raise ApiError(400, f"parameter {key!r} given twice")
+            raise ApiError(400, f"parameter {shown(key)} given twice")
         out[key] = value
     return out
 
@@ -107,8 +266,8 @@ def _optional_int(params: dict, name: str, lo: int | None = None, hi: int | None
 
 
 def _motion_id(text: str) -> int:
-    if not re.fullmatch(r"\d{1,12}", text):
-        raise ApiError(400, f"a motion is addressed by its index motion id (an integer), not {text!r}")
+    if not re.fullmatch(r"[0-9]{1,12}", text):
+        raise ApiError(400, f"a motion is addressed by its index motion id (an integer), not {shown(text)}")
     return int(text)
 
 
@@ -119,11 +278,39 @@ class Handler(BaseHTTPRequestHandler):
     server_version = "SMoFinder"
 
     # -- plumbing -----------------------------------------------------------
+    def setup(self) -> None:
+        """The connection's files: reads bounded by :attr:`deadline`, writes by the timeout."""
+        self.connection = self.request
+        self.deadline = time.monotonic() + self.server.request_timeout
+        self.rfile = io.BufferedReader(_Reader(self), 1 << 16)
+        self.wfile = _Writer(self)
+
+    def handle_one_request(self) -> None:
+        self.deadline = time.monotonic() + self.server.request_timeout  # for the request line and headers
+        super().handle_one_request()
+
     def log_message(self, format: str, *args) -> None:
-        log.info("%s %s", self.address_string(), format % args)
+        log.info("%s %s", self.address_string(), one_line(format % args))
+
+    def parse_request(self) -> bool:
+        if not super().parse_request():
+            return False
+        if self.request_version == "HTTP/0.9":
+            self.send_error(400, "HTTP/0.9 requests are not answered (name the HTTP version)")
+            return False
+        return True
+
+    def send_error(self, code: int, message: str | None = None, explain: str | None = None) -> None:
+        """The errors :mod:`http.server` finds (a malformed request line or headers), as JSON
+        (after a status line: never an HTTP/0.9 answer)."""
+        self.close_connection = True
+        if self.request_version == "HTTP/0.9":
+            self.request_version = "HTTP/1.0"
+        self._error(code, message or self.responses.get(code, ("error",))[0])
 
     def _send(self, status: int, body: bytes, content_type: str, headers: dict[str, str] | None = None) -> None:
-        if len(body) > 2048 and "gzip" in self.headers.get("Accept-Encoding", "") and not content_type.startswith("image/"):
+        request_headers = getattr(self, "headers", None) or {}
+        if len(body) > 2048 and "gzip" in request_headers.get("Accept-Encoding", "") and not content_type.startswith("image/"):
             body = gzip.compress(body, compresslevel=5)
             headers = dict(headers or {}, **{"Content-Encoding": "gzip"})
         self.send_response(status)
@@ -136,33 +323,66 @@ class Handler(BaseHTTPRequestHandler):
         if self.command != "HEAD":
             self.wfile.write(body)
 
-    def _json(self, status: int, payload) -> None:
+    def _json(self, status: int, payload, headers: dict[str, str] | None = None) -> None:
         self._send(status, json.dumps(payload, separators=(",", ":")).encode(), "application/json",
-                   {"Cache-Control": "no-store"})
+                   {"Cache-Control": "no-store", **(headers or {})})
 
     def _error(self, status: int, message: str) -> None:
-        self._json(status, {"error": message, "status": status})
+        headers = {"Retry-After": "1"} if status == 503 else {}
+        if self.close_connection:
+            headers["Connection"] = "close"
+        self._json(status, {"error": one_line(message), "status": status}, headers)
 
-    def _host_allowed(self) -> bool:
-        if not self.server.loopback_only:
-            return True
-        host = self.headers.get("Host", "")
-        name = host[1:host.index("]")] if host.startswith("[") and "]" in host else host.rsplit(":", 1)[0]
-        return name.lower() in LOCAL_NAMES
+    def _check_host(self) -> None:
+        """A 400 for a malformed or repeated ``Host``; a 403 for one that is not this
+        machine, when the server listens on a loopback address."""
+        hosts = self.headers.get_all("Host") or []
+        if len(hosts) > 1:
+            raise ApiError(400, "the request has more than one Host header")
+        name = host_name(hosts[0].strip()) if hosts else None
+        if hosts and name is None:
+            raise ApiError(400, f"Host {shown(hosts[0])} is not a host[:port]")
+        if self.server.loopback_only and name not in LOCAL_NAMES:
+            raise ApiError(403, f"Host {shown(hosts[0]) if hosts else '(none)'} is not this server "
+                                f"(use {self.server.url})")
 
-    def _body(self) -> dict:
+    def _content_length(self) -> int:
+        """The length of a JSON body to read: 415 (not JSON), 411 (no length), 400, 413 (too large)."""
         if self.headers.get("Content-Type", "").split(";")[0].strip().lower() != "application/json":
             raise ApiError(415, "the request body must be JSON (Content-Type: application/json)")
-        length = self.headers.get("Content-Length")
-        if length is None or not length.isdigit():
+        lengths = {value.strip() for value in self.headers.get_all("Content-Length") or []}
+        if not lengths:
             raise ApiError(411, "the request needs a Content-Length")
+        if len(lengths) > 1:
+            self.close_connection = True
+            raise ApiError(400, "the request has Content-Length headers that disagree")
+        length = lengths.pop()
+        if not re.fullmatch(r"[0-9]{1,18}", length):
+            self.close_connection = True
+            raise ApiError(400, f"Content-Length must be a number of bytes (ASCII digits), not {shown(length)}")
         length = int(length)
         if length > self.server.max_body:
             self._drain(length)
             raise ApiError(413, f"the request body has {length} bytes; the limit is {self.server.max_body} "
                                 f"(start the server with a larger --max-upload-mb)")
+        return length
+
+    def _read_body(self, length: int) -> dict:
+        """The JSON object of ``length`` bytes, arriving within the timeout (plus a second per MB)."""
+        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
         try:
-            body = json.loads(self.rfile.read(length))
+            data = self.rfile.read(length)
+        except TimeoutError:
+            self.close_connection = True
+            raise ApiError(408, f"the request body did not arrive in time (the server waits "
+                                f"{self.server.request_timeout:g} s for each read)") from None
+        if len(data) < length:
+            self.close_connection = True
+            raise ApiError(400, f"the request body ended after {len(data)} of its {length} bytes")
+        try:
+            body = json.loads(data)
+        except RecursionError:
+            raise ApiError(400, "the request body is not valid JSON: it is nested too deeply") from None
         except (ValueError, UnicodeDecodeError) as e:
             raise ApiError(400, f"the request body is not valid JSON: {e}") from None
         if not isinstance(body, dict):
@@ -171,37 +391,46 @@ class Handler(BaseHTTPRequestHandler):
 
     def _drain(self, length: int) -> None:
         """Read and drop a refused body, so the client sees the answer (not a reset)."""
+        self.close_connection = True
         if length > DRAIN_LIMIT:
-            self.close_connection = True
             return
-        while length > 0:
-            chunk = self.rfile.read(min(length, 1 << 20))
-            if not chunk:
-                break
-            length -= len(chunk)
+        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
+        try:
+            while length > 0:
+                chunk = self.rfile.read(min(length, 1 << 20))
+                if not chunk:
+                    break
+                length -= len(chunk)
+        except OSError:  # a timeout too: answer anyway
+            pass
 
     def _dispatch(self, routes) -> None:
-        if not self._host_allowed():
-            return self._error(403, f"Host {self.headers.get('Host')!r} is not this server (use {self.server.url})")
-        url = urllib.parse.urlsplit(self.path)
-        path = urllib.parse.unquote(url.path)
         try:
+            self._check_host()
+            if not self.path.startswith("/") or self.path.startswith("//"):
+                raise ApiError(400, f"the request target must be a path, not {shown(self.path)}")
+            url = urllib.parse.urlsplit(self.path)
+            path = urllib.parse.unquote(url.path)
             for pattern, handler in routes:
                 match = re.fullmatch(pattern, path)
                 if match:
                     return handler(self, url.query, *match.groups())
             if any(re.fullmatch(p, path) for p, _ in (GET_ROUTES if self.command == "POST" else POST_ROUTES)):
-                raise ApiError(405, f"{self.command} is not allowed on {path}")
-            raise ApiError(404, f"no such page or API endpoint: {path}")
+                raise ApiError(405, f"{self.command} is not allowed on {one_line(path, 300)}")
+            raise ApiError(404, f"no such page or API endpoint: {one_line(path, 300)}")
         except ApiError as e:
             self._error(e.status, e.message)
         except (QueryError, FormatError, SkeletonMismatch) as e:
             self._error(400, str(e))
-        except (BrokenPipeError, ConnectionResetError):
-            pass
+        except (ConnectionError, TimeoutError) as e:  # the client left, or stopped reading
+            self.close_connection = True
+            log.info("%s: connection dropped (%s)", self.address_string(), one_line(f"{type(e).__name__}: {e}"))
+        except MemoryError:
+            log.error("out of memory answering %s %s", self.command, one_line(self.path, 200))
+            self._error(503, "the server is out of memory for this request; retry, or ask for less")
         except Exception as e:  # a bug: say so, keep serving
-            log.exception("error answering %s %s", self.command, self.path)
-            self._error(500, f"internal error: {type(e).__name__}: {e}")
+            log.exception("error answering %s %s", self.command, one_line(self.path, 200))
+            self._error(500, f"internal error ({type(e).__name__}); the server's log has the details")
 
     def do_GET(self) -> None:
         self._dispatch(GET_ROUTES)
@@ -255,9 +484,20 @@ class Handler(BaseHTTPRequestHandler):
         self._positions(query, self.server.app.uploads.get(upload_id))
 
     def _post(self, query: str, action: str, status: int) -> None:
-        """A POST route: the JSON body to ``App.<action>``, its answer back with ``status``."""
+        """A POST route: the JSON body to ``App.<action>``, its answer back with ``status``
+        (the body's bytes held in the server's reading budget until then)."""
         _params(query, set())
-        self._json(status, getattr(self.server.app, action)(self._body()))
+        length = self._content_length()
+        if not self.server.reserve(length):
+            self._drain(length)
+            raise ApiError(503, "the server is busy reading other requests' bodies; retry")
+        try:
+            answer = getattr(self.server.app, action)(self._read_body(length))
+        finally:
+            self.server.release(length)
+            if length >= LARGE_BODY:
+                give_back_memory()
+        self._json(status, answer)
 
 
 GET_ROUTES = [
@@ -272,13 +512,15 @@ GET_ROUTES = [
 ]
 POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: handler._post(query, action, status))
                for pattern, action, status in ((r"/api/uploads", "upload", 201), (r"/api/query", "query", 200),
-                                               (r"/api/align", "align", 200), (r"/api/index", "build", 202))]
+                                               (r"/api/align", "align", 200), (r"/api/index", "build", 202),
+                                               (r"/api/query-file", "query_file", 200))]
 
 
 def serve(app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
-          ready=None) -> None:
-    """Serve ``app`` until interrupted; ``ready(url)`` is called once it listens."""
-    server = Server(app, host, port, max_body)
+          ready=None, **limits) -> None:
+    """Serve ``app`` until interrupted; ``ready(url)`` is called once it listens
+    (``limits``: ``timeout``, ``max_connections``, ``max_reading`` of :class:`Server`)."""
+    server = Server(app, host, port, max_body, **limits)
     if ready:
         ready(server.url)
     try:

@@ -1,0 +1,57 @@
+"""``smofinder-query --server URL`` asks a running ``smofinder serve`` and prints
+what the same query prints without it."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+import smofinder
+from smofinder.cli import query_main
+from smofinder.demo import unpack_demo_library
+from smofinder.web import App
+from tests.web_helpers import running
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    root = tmp_path_factory.mktemp("served")
+    library = unpack_demo_library(root)
+    shards = root / "shards"
+    smofinder.build_index(library, shards, jobs=1)
+    return library, shards
+
+
+def test_the_server_answers_as_the_local_query_does(demo):
+    library, shards = demo
+    clip = [str(library / "49" / "49_06.amc"), "--frames", "120:360", "-k", "4", "--json"]
+    local = CliRunner().invoke(query_main, ["--shards", str(shards), *clip])
+    assert local.exit_code == 0, local.output
+    with running(App(shards, library)) as server:
+        url = server.url
+        served = CliRunner().invoke(query_main, ["--server", url, *clip])
+        assert served.exit_code == 0, served.output
+        assert json.loads(served.output) == json.loads(local.output)
+        table = CliRunner().invoke(query_main, ["--server", url, *clip[:-1]])
+        assert table.exit_code == 0 and "49_06" in table.output and "rank" in table.output
+        bad = CliRunner().invoke(query_main, ["--server", url, str(library / "49" / "49_06.amc"), "--frames", "1:99999"])
+        assert bad.exit_code == 1 and "outside" in bad.output and "Traceback" not in bad.output
+
+
+def test_no_server_is_a_one_line_error(demo, tmp_path):
+    library, _ = demo
+    result = CliRunner().invoke(query_main, ["--server", "http://127.0.0.1:9", str(library / "49" / "49_06.amc"),
+                                             "--frames", "120:360"])
+    assert result.exit_code == 1 and "no SMoFinder server answers at http://127.0.0.1:9" in result.output
+
+
+def test_the_server_reads_only_indexed_or_library_files(demo, tmp_path):
+    library, shards = demo
+    outside = tmp_path / "elsewhere.amc"
+    outside.write_bytes((library / "49" / "49_06.amc").read_bytes())
+    with running(App(shards, library / "49")) as server:
+        url = server.url
+        result = CliRunner().invoke(query_main, ["--server", url, str(outside), "--frames", "1:100",
+                                                 "--asf", str(library / "49" / "49.asf")])
+        assert result.exit_code == 1 and "neither an indexed motion nor a file in the library" in result.output
