@@ -65,3 +65,9 @@ class ShardError(RuntimeError):
 
 class ManifestError(RuntimeError):
     """No index, or a manifest that cannot be read."""
+
+
+class DamagedManifest(ManifestError):
+    """A ``manifest.json`` that is there but is not a manifest this SMoFinder can
+    read: not JSON, not an object, wrong ``format`` or ``format_version``,
+    fields of the wrong type.  ``reindex`` rebuilds it from the shard files."""

@@ -71,13 +71,14 @@ class Index:
     def stats(self) -> dict:
         """Counts and sizes: motions (and per file format), frames, landmarks, shards, bytes, delta, feature."""
         formats = [f for sh in self.shards for f in sh.motions["format"]]
+        read = {Path(sh.path).name for sh in self.shards}
         return {
             "motions": sum(sh.n_motions for sh in self.shards),
             "formats": {f: formats.count(f) for f in ("amc", "bvh")},
             "frames": int(sum(sh.motions["n_frames"].sum() for sh in self.shards)),
             "landmarks": sum(sh.n_landmarks for sh in self.shards),
             "shards": len(self.shards),
-            "bytes": sum(s.bytes for s in self.manifest.shards),
+            "bytes": sum({e.file: e.bytes for e in self.manifest.shards if e.file in read}.values()),
             "delta": self.delta,
             "feature": self.feature,
             "generation": self.manifest.generation,
@@ -145,7 +146,10 @@ class Index:
         """As :meth:`query`, for a clip given as feature vectors ``(n_frames, D)``
         at ``clip_fps`` (``exclude`` and ``timings``: see :func:`smofinder.query.coordinator.run_query`)."""
         if not self.shards:
-            return []
+            if self.damaged:
+                more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
+                raise QueryError(f"no shard of the index could be read: {self.damaged[0]}{more}")
+            return []  # an empty index
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,

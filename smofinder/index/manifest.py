@@ -18,22 +18,32 @@ renamed over the old one), so a reader sees the old index or the new one.
 ``retired`` (absent in manifests of writers before it existed) lists the
 shard files that have left the index and are kept, for readers that may still
 be opening them, until a grace period after ``since`` has passed.
+
+Reading checks every field's type (:func:`parse_manifest`: anything else is
+a :class:`DamagedManifest`, which ``reindex`` rebuilds from the shard files)
+and that every file named, live or retired, is a plain file name inside the
+folder (:func:`name_problem`): readers refuse a manifest naming any other
+(:func:`read_manifest`), writers drop such entries (:func:`load_manifest`);
+neither ever follows one.
 """
 from __future__ import annotations
 
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from smofinder.constants import FEATURE_KINDS
+from smofinder.errors import DamagedManifest, ManifestError
 from smofinder.faults import crash_point
-from smofinder.errors import ManifestError
 
 FORMAT = "smofinder-manifest"
 FORMAT_VERSION = 1
 FILENAME = "manifest.json"
+RESERVED = (FILENAME, "writer.lock")  # the index's own files, which no entry may name
 
 
 @dataclass
@@ -71,23 +81,158 @@ def file_sha256(path: str | Path) -> str:
 
 
 def read_manifest(directory: str | Path) -> Manifest:
-    path = Path(directory) / FILENAME
-    if not path.exists():
+    """The manifest of the index in ``directory``, as readers take it:
+    :class:`ManifestError` if there is none, :class:`DamagedManifest` if it
+    cannot be read as a manifest, and :class:`ManifestError` if it names a file
+    that is not a plain file name inside the folder (such an entry is never
+    followed; ``reindex`` drops it)."""
+    manifest, problems = load_manifest(directory)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise ManifestError(f"{problems[0]}{more}; the index is not read ('smofinder reindex' drops such entries)")
+    return manifest
+
+
+def load_manifest(directory: str | Path) -> tuple[Manifest, list[str]]:
+    """The manifest with every entry (live or retired) whose file name is not a
+    plain file name inside ``directory`` left out, and one message per entry
+    left out (the writers' reading: they repair it)."""
+    directory = Path(directory)
+    path = directory / FILENAME
+    if not path.exists() and not path.is_symlink():
         raise ManifestError(f"no SMoFinder index at {directory} (no {FILENAME}; build one with 'smofinder index')")
+    if path.is_dir():
+        raise ManifestError(f"{path}: is a folder, not a manifest file (it is left alone: move it away, "
+                            f"and the next 'smofinder reindex' builds the index anew)")
+    if outside(directory, FILENAME):
+        raise DamagedManifest(f"{path}: damaged manifest (a link to a file outside the index folder; not read)")
     try:
-        raw = json.loads(path.read_text())
-        if raw.get("format") != FORMAT:
-            raise ManifestError(f"{path}: not a SMoFinder manifest")
-        if raw.get("format_version") != FORMAT_VERSION:
-            raise ManifestError(f"{path}: manifest format version {raw.get('format_version')}, this SMoFinder reads {FORMAT_VERSION}")
-        return Manifest(
-            feature=raw["feature"], delta=float(raw["delta"]), generation=int(raw["generation"]),
-            next_motion_id=int(raw["next_motion_id"]), created=raw.get("created", ""),
-            shards=[ShardEntry(**s) for s in raw["shards"]],
-            retired=[RetiredShard(**r) for r in raw.get("retired", [])],
-        )
-    except (ValueError, KeyError, TypeError) as e:
-        raise ManifestError(f"{path}: damaged manifest ({e})") from None
+        text = path.read_bytes()
+    except OSError as e:
+        raise ManifestError(f"{path}: cannot read the manifest ({e.strerror or e})") from None
+    try:
+        raw = json.loads(text)
+    except (ValueError, RecursionError) as e:
+        raise DamagedManifest(f"{path}: damaged manifest (not JSON: {_one_line(e)})") from None
+    manifest = parse_manifest(raw, path)
+    problems = []
+    for kind in ("shards", "retired"):
+        kept = []
+        for entry in getattr(manifest, kind):
+            problem = name_problem(directory, entry.file)
+            if problem:
+                problems.append(f"{path}: {'live' if kind == 'shards' else 'retired'} entry {_show(entry.file, 240)} "
+                                f"is {problem}")
+            else:
+                kept.append(entry)
+        setattr(manifest, kind, kept)
+    return manifest, problems
+
+
+def parse_manifest(raw, path: str | Path) -> Manifest:
+    """The :class:`Manifest` of a parsed ``manifest.json``; :class:`DamagedManifest`
+    (naming the first wrong field) unless it is a manifest of this format
+    with fields of the right types (an unknown key is ignored)."""
+    def damaged(problem: str):
+        return DamagedManifest(f"{path}: damaged manifest ({problem})")
+
+    if not isinstance(raw, dict):
+        raise damaged(f"a JSON {type(raw).__name__}, not an object")
+    if raw.get("format") != FORMAT:
+        raise damaged(f"format is {_show(raw.get('format'))}, not {FORMAT!r}: not a SMoFinder manifest")
+    version = raw.get("format_version")
+    if _whole(version) and version > FORMAT_VERSION:
+        raise ManifestError(f"{path}: manifest format version {version}, this SMoFinder reads {FORMAT_VERSION} "
+                            f"(written by a newer SMoFinder: upgrade to read this index)")
+    if version != FORMAT_VERSION or not _whole(version):
+        raise damaged(f"format_version is {_show(version)}, this SMoFinder reads {FORMAT_VERSION}")
+
+    def field(obj: dict, key: str, check, want: str, where: str = "", default=None):
+        value = obj.get(key, default)
+        if not check(value):
+            raise damaged(f"{where}{key} is {_show(value)}, not {want}")
+        return value
+
+    feature = field(raw, "feature", lambda v: isinstance(v, str) and v in FEATURE_KINDS,
+                    f"one of {', '.join(FEATURE_KINDS)}")
+    delta = field(raw, "delta", lambda v: _number(v) and math.isfinite(v) and v > 0, "a positive number")
+    generation = field(raw, "generation", _counts, "a whole number ≥ 0")
+    next_id = field(raw, "next_motion_id", _counts, "a whole number ≥ 0")
+    created = field(raw, "created", lambda v: isinstance(v, str), "a string", default="")
+    shards = field(raw, "shards", lambda v: isinstance(v, list), "a list")
+    retired = field(raw, "retired", lambda v: isinstance(v, list), "a list", default=[])
+    live = []
+    for i, s in enumerate(shards):
+        where = f"shards[{i}]."
+        if not isinstance(s, dict):
+            raise damaged(f"shards[{i}] is {_show(s)}, not an object")
+        live.append(ShardEntry(
+            file=field(s, "file", lambda v: isinstance(v, str), "a file name", where),
+            sha256=field(s, "sha256", lambda v: isinstance(v, str), "a SHA-256", where),
+            **{k: field(s, k, _counts, "a whole number ≥ 0", where) for k in ("bytes", "motions", "landmarks")}))
+    gone = []
+    for i, r in enumerate(retired):
+        where = f"retired[{i}]."
+        if not isinstance(r, dict):
+            raise damaged(f"retired[{i}] is {_show(r)}, not an object")
+        gone.append(RetiredShard(file=field(r, "file", lambda v: isinstance(v, str), "a file name", where),
+                                 since=field(r, "since", _utc_time, "an ISO 8601 time with its UTC offset", where)))
+    return Manifest(feature=feature, delta=float(delta), generation=generation, next_motion_id=next_id,
+                    shards=live, created=created, retired=gone)
+
+
+def name_problem(directory: str | Path, name: str) -> str | None:
+    """Why the manifest may not name ``name`` (``None`` if it may): every file
+    it names is a plain file name in ``directory`` (no ``/``, not ``..``, not
+    absolute, not hidden, not the manifest or the writer lock) that does not
+    lead out of it (a symbolic link is resolved and must stay inside)."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name or os.path.isabs(name):
+        return "not a plain file name in the index folder: never followed"
+    if name.startswith(".") or name in RESERVED:
+        return "not the name of a shard file: never followed"
+    if outside(directory, name):
+        return "a link to a file outside the index folder: never followed"
+    return None
+
+
+def outside(directory: str | Path, name: str) -> bool:
+    """Whether ``directory / name`` leads out of ``directory`` (through a symbolic link)."""
+    try:
+        base = Path(directory).resolve()
+        target = (Path(directory) / name).resolve()
+    except (OSError, RuntimeError):  # a loop of links
+        return True
+    return base not in target.parents
+
+
+def _whole(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _counts(v) -> bool:
+    return _whole(v) and v >= 0
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _utc_time(v) -> bool:
+    if not isinstance(v, str):
+        return False
+    try:
+        return _dt.datetime.fromisoformat(v).utcoffset() is not None
+    except ValueError:
+        return False
+
+
+def _show(value, limit: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split())
 
 
 def write_manifest(directory: str | Path, manifest: Manifest) -> None:

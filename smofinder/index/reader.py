@@ -1,35 +1,209 @@
-"""Reading an index: its manifest and the shards it names, all of one generation."""
+"""Reading an index: its manifest and the shards it names, all of one generation,
+and the one check of a shard that readers, ``verify`` and the writers' plan share.
+
+A shard is *damaged* (left out by readers, named by ``verify``, rebuilt from
+the motion files by ``reindex``) when its file is missing, its SHA-256 or
+counts are not its manifest entry's, it cannot be read, its arrays disagree
+with each other (:func:`check_shard`), its feature or δ are not the index's,
+or its motion ids are not the index's (not below ``next_motion_id``, or the id
+of another motion of an earlier shard).  A sound shard is *redundant* when
+the manifest lists its file again, or when it holds a motion path that an
+earlier shard holds too: readers leave it out (each result is given once),
+``verify`` names it and the writers rewrite it without the copies.
+"""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
+
+import numpy as np
 
 from smofinder.index.manifest import Manifest, ShardEntry, read_manifest
-from smofinder.index.shard import Shard, ShardError
+from smofinder.index.shard import FeatureSpec, Shard, ShardError
+
+# what reading a damaged file can raise besides ShardError (h5py and numpy on arrays of the wrong shape or type)
+READ_ERRORS = (OSError, KeyError, ValueError, IndexError, TypeError, AttributeError, RuntimeError)
 
 
-def load_entry(directory: Path, entry: ShardEntry) -> Shard:
-    """The shard a manifest entry names, checked against it (checksum, counts);
-    :class:`ShardError` naming the file if it is missing or damaged."""
-    shard = Shard(directory / entry.file, entry.sha256)
+def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = None) -> Shard:
+    """The shard a manifest entry names, checked against it (checksum, counts),
+    in itself (:func:`check_shard`) and, with ``manifest``, against the
+    index's feature and δ; :class:`ShardError` naming the file if it is
+    missing or damaged."""
+    shard = read_shard(Path(directory) / entry.file, entry.sha256)
     if (shard.n_motions, shard.n_landmarks) != (entry.motions, entry.landmarks):
         raise ShardError(f"{shard.path}: damaged shard: it holds {shard.n_motions} motions and {shard.n_landmarks} "
                          f"landmarks, the manifest says {entry.motions} and {entry.landmarks}")
+    if manifest is not None and (shard.spec.feature, shard.spec.delta) != (manifest.feature, manifest.delta):
+        raise ShardError(f"{shard.path}: damaged shard: its feature is {shard.spec.feature} with δ {shard.spec.delta}, "
+                         f"the index's {manifest.feature} with δ {manifest.delta}")
     return shard
+
+
+def read_shard(path: Path, sha256: str | None = None) -> Shard:
+    """The shard file at ``path`` (its checksum checked first, with ``sha256``),
+    checked in itself (:func:`check_shard`); :class:`ShardError` naming the
+    file if it is missing or damaged, whatever the damage."""
+    try:
+        shard = Shard(path, sha256)
+    except ShardError:
+        raise
+    except READ_ERRORS as e:
+        raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {_one_line(e)})") from None
+    check_shard(shard)
+    return shard
+
+
+def check_shard(shard: Shard) -> None:
+    """:class:`ShardError` naming the file unless the shard's arrays agree with
+    each other: every ``/motions`` column one row per motion; ``lm_start`` /
+    ``lm_count`` cover ``/landmarks`` exactly, motion after motion, and
+    ``/landmarks/motion`` says so; the spans are positive, each motion's add
+    up to its ``n_frames`` and its landmark frames are where the spans put
+    them; the features are finite, of the spec's width (checked as the
+    M-tree holds them, scaled: the unscaled ones are not read); ids and paths unique
+    (the M-tree's arrays were checked as the shard was read:
+    :meth:`~smofinder.index.mtree.MTree.from_arrays`)."""
+    try:
+        problem = _inconsistency(shard)
+    except ShardError:
+        raise
+    except READ_ERRORS as e:
+        problem = f"arrays of the wrong shape or type ({type(e).__name__}: {_one_line(e)})"
+    if problem:
+        raise ShardError(f"{shard.path}: damaged shard: {problem}")
+
+
+def _inconsistency(shard: Shard) -> str | None:
+    m, n = shard.motions, shard.n_motions
+    lengths = {k: len(v) for k, v in m.items()}
+    if any(length != n for length in lengths.values()):
+        return f"its /motions columns have {min(lengths.values())}..{max(lengths.values())} rows"
+    n_lm = len(shard.frame)
+    points = shard.tree.entry_points  # the scaled features, as the tree holds them (the unscaled ones stay unread)
+    if not len(shard.motion) == len(shard.span) == n_lm == shard.tree.size:
+        return (f"its /landmarks datasets have different lengths (features {shard.tree.size}, motion "
+                f"{len(shard.motion)}, frame {n_lm}, span {len(shard.span)})")
+    width = len(shard.spec.feature_columns)
+    if points.ndim != 2 or points.shape[1] != width or len(shard.spec.weights) != width:
+        return (f"its features have {points.shape[1:]} columns, its spec {width} columns and "
+                f"{len(shard.spec.weights)} weights")
+    if not (np.isfinite(shard.spec.weights).all() and np.isfinite(points).all()):
+        return "its landmark features or weights are not all finite"
+    start, count = m["lm_start"].astype(np.int64), m["lm_count"].astype(np.int64)
+    if (count < 0).any() or not np.array_equal(start, np.cumsum(count) - count) or int(count.sum()) != n_lm:
+        return (f"lm_start/lm_count do not cover its {n_lm} landmarks exactly, in order "
+                f"(lm_count adds up to {int(count.sum())})")
+    if not np.array_equal(shard.motion, np.repeat(np.arange(n), count)):
+        return "/landmarks/motion does not match lm_start/lm_count"
+    span, frame = shard.span.astype(np.int64), shard.frame.astype(np.int64)
+    if (span < 1).any():
+        return "a landmark span is not positive"
+    frames = np.bincount(shard.motion, weights=span, minlength=n).astype(np.int64) if n else np.zeros(0, np.int64)
+    bad = np.flatnonzero(frames != m["n_frames"])
+    if bad.size:
+        i = int(bad[0])
+        return f"the spans of motion {m['path'][i]} add up to {frames[i]} frames, its n_frames is {m['n_frames'][i]}"
+    before = np.cumsum(span) - span  # frames of the shard's motions before each landmark
+    if n_lm and not np.array_equal(frame, before - before[start[shard.motion]]):
+        return "the landmark frames are not where their spans put them"
+    if not (np.isfinite(m["fps"]) & (m["fps"] > 0)).all():
+        return "a frame rate is not a positive number"
+    if len(np.unique(m["id"])) != n or (m["id"] < 0).any():
+        return "its motion ids are not distinct whole numbers"
+    if len(set(m["path"])) != n:
+        return "it holds a motion path twice"
+    return None
+
+
+@dataclass
+class Checked:
+    """One manifest entry as :func:`check_entries` found it: ``shard`` (``None``
+    if it is damaged or listed again), ``damage`` (why it cannot be used: its
+    motions must be indexed anew from their files) and ``redundant`` (why a
+    sound shard, or an entry listed again, must not be read as it is)."""
+
+    entry: ShardEntry
+    shard: Shard | None = None
+    damage: str | None = None
+    redundant: str | None = None
+
+    @property
+    def problem(self) -> str | None:
+        return self.damage or self.redundant
+
+
+def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
+    """Every live entry of ``manifest``, in order, checked (:func:`load_entry`)
+    and against the entries before it (the index-wide checks: a file listed
+    again, motion paths and ids held by an earlier shard, feature columns
+    and weights of the first sound shard).  One shard is in memory at a time."""
+    directory = Path(directory)
+    seen: dict[str, int] = {}
+    paths: dict[str, str] = {}  # motion path -> file of the first shard holding it
+    ids: dict[int, tuple[str, str]] = {}  # motion id -> (path, file)
+    spec: tuple[FeatureSpec, str] | None = None
+    for entry in manifest.shards:
+        path = directory / entry.file
+        seen[entry.file] = seen.get(entry.file, 0) + 1
+        if seen[entry.file] > 1:
+            yield Checked(entry, redundant=f"{path}: listed {seen[entry.file]} times in the manifest "
+                                           f"(this entry is ignored)")
+            continue
+        try:
+            shard = load_entry(directory, entry, manifest)
+            _check_ids(shard, manifest, ids)
+            if spec is None:
+                spec = (shard.spec, entry.file)
+            elif not shard.spec.compatible(spec[0]):
+                raise ShardError(f"{path}: damaged shard: its feature columns or weights are not those of "
+                                 f"{spec[1]} (a shard of another index?)")
+        except ShardError as e:
+            yield Checked(entry, damage=str(e))
+            continue
+        table = shard.motions
+        copies = [(p, paths[p]) for p in table["path"] if p in paths]
+        for p, i in zip(table["path"], table["id"]):
+            paths.setdefault(p, entry.file)
+            ids.setdefault(int(i), (p, entry.file))
+        redundant = None
+        if copies:
+            redundant = (f"{path}: holds {len(copies)} motion(s) that an earlier shard holds too "
+                         f"({copies[0][0]} is in {copies[0][1]})")
+        yield Checked(entry, shard, redundant=redundant)
+
+
+def _check_ids(shard: Shard, manifest: Manifest, ids: dict[int, tuple[str, str]]) -> None:
+    table = shard.motions
+    over = table["id"][table["id"] >= manifest.next_motion_id]
+    if over.size:
+        raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
+                         f"next_motion_id {manifest.next_motion_id} (a shard of another index?)")
+    for p, i in zip(table["path"], table["id"]):
+        other = ids.get(int(i))
+        if other is not None and other[0] != p:
+            raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other[0]} "
+                             f"in {other[1]} (a shard of another index?)")
 
 
 def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shard], list[str]]:
     """The manifest, its readable shards, and one message per shard that could
-    not be read (missing or damaged), all of one generation: if a shard is
-    missing because a writer published a newer manifest meanwhile, the newer
-    one is read instead."""
+    not be read (missing, damaged or redundant: see :func:`check_entries`), all
+    of one generation: if a shard is missing because a writer published a
+    newer manifest meanwhile, the newer one is read instead."""
     for _ in range(attempts):
         manifest = read_manifest(directory)
         shards, damaged = [], []
-        for entry in manifest.shards:
-            try:
-                shards.append(load_entry(directory, entry))
-            except ShardError as e:
-                damaged.append(str(e))
+        for checked in check_entries(directory, manifest):
+            if checked.problem:
+                damaged.append(checked.problem)
+            else:
+                shards.append(checked.shard)
         if not damaged or [s.file for s in read_manifest(directory).shards] == [s.file for s in manifest.shards]:
             break
     return manifest, shards, damaged
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split())

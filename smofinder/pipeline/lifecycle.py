@@ -5,13 +5,20 @@ library, and checking it.
 named) and :func:`reindex` (make the index match a folder) all run one path:
 
 1. **Lock**: take the writer lock of the folder (:mod:`smofinder.pipeline.lock`).
-2. **Recover**: delete what a killed writer left: temporary files
-   (``.*.tmp-PID``) and shard files that the manifest does not name.
-3. **Plan**: compare every file with the live motions.  A motion is
+2. **Recover**: read the manifest (``reindex`` rebuilds a damaged one from
+   the shard files, :mod:`smofinder.pipeline.recover`, and drops entries
+   naming files outside the folder), then delete what a killed writer left:
+   temporary files (``.*.tmp-PID``) and shard files that the manifest does
+   not name.
+3. **Plan**: check every live shard as ``verify`` does
+   (:func:`~smofinder.index.reader.check_entries`) and compare every file
+   with the live motions.  A motion is
    *unchanged* when its path, the SHA-256 of its AMC file, its skeleton's
    path and SHA-256 and its frame rate are all as indexed; otherwise the
    file is *new* or *changed*.  ``reindex`` also drops the motions whose
-   files are gone, and replaces shards that are damaged.
+   files are gone, and replaces shards that are damaged; a shard listed
+   twice or holding motions an earlier one holds is rewritten without the
+   copies.
 4. **Process** the new and changed files in parallel (:mod:`smofinder.pipeline.backend`).
    A bad file is listed as ``file:line: reason`` and never indexed in part;
    an old version of it leaves the index, as a fresh build would not have it.
@@ -86,7 +93,7 @@ def build_from_records(records: list[MotionRecord], shards_dir: str | Path, spec
     t0 = time.perf_counter()
     shards_dir, opt, report = Path(shards_dir), Options(**options), BuildReport()
     with writer_lock(shards_dir, f"index {len(records)} motions", opt.wait, opt.on_wait):
-        old = read_old(shards_dir, "index")
+        old = read_old(shards_dir, "index", opt, report)
         report.cleaned = clean(shards_dir, old)
         records = sorted(records, key=lambda r: r.path)
         manifest = write_shards("index", shards_dir, old, State(), records, set(), spec, opt, report)
@@ -102,7 +109,7 @@ def _run(mode: str, roots: list, shards_dir: str | Path, opt: Options) -> BuildR
     backend = opt.backend or Backend("loky", jobs=opt.jobs)
     try:
         with writer_lock(shards_dir, f"{mode} {' '.join(map(str, roots))}", opt.wait, opt.on_wait):
-            old = read_old(shards_dir, mode)
+            old = read_old(shards_dir, mode, opt, report)
             report.cleaned = clean(shards_dir, old)
             feature, delta = run_settings(mode, old, opt, shards_dir)
             state = read_state(shards_dir, old) if old and mode != "index" else State()

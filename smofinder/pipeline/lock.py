@@ -14,6 +14,7 @@ run all writers of one index on one machine.
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import fcntl
 import os
 import socket
@@ -21,7 +22,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
-from smofinder.errors import LockBusy
+from smofinder.errors import LockBusy, ManifestError
 
 LOCK_FILE = "writer.lock"
 POLL_SECONDS = 0.2
@@ -44,7 +45,12 @@ def writer_lock(directory: str | Path, command: str, wait: float | None = None,
     called once if this writer has to wait."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:  # never through a symbolic link: the lock file is the folder's own
+        fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as e:
+        raise ManifestError(f"{directory / LOCK_FILE}: cannot open the writer lock ({e.strerror or e}"
+                            f"{'; it is a symbolic link, not a file of the index folder' if e.errno == errno.ELOOP else ''})"
+                            ) from None
     try:
         deadline = None if wait is None else time.monotonic() + wait
         told = False

@@ -46,7 +46,9 @@ class BuildReport:
     """What a build, ingest or reindex run did.  ``motions``, ``frames``,
     ``landmarks``, ``shards``, ``bytes`` and ``generation`` describe the
     index after the run; ``failures`` lists each bad file as
-    ``file:line: reason``; ``damaged`` each damaged shard found."""
+    ``file:line: reason``; ``damaged`` each damaged shard found (and each
+    repair of the manifest: a damaged manifest rebuilt, entries dropped, a
+    file listed twice, motions held by two shards)."""
 
     motions: int = 0
     frames: int = 0
@@ -65,10 +67,11 @@ class BuildReport:
     compacted: int = 0
     upgraded: int = 0  # shards of an older format rewritten (reindex)
     cleaned: int = 0
+    repaired: int = 0  # manifest repairs that rewrite no shard (entries dropped, the manifest rebuilt)
     failures: list[str] = field(default_factory=list)
     damaged: list[str] = field(default_factory=list)
 
     @property
     def changed(self) -> bool:
         """Whether the run published a new generation of the index."""
-        return bool(self.written or self.retired)
+        return bool(self.written or self.retired or self.repaired)

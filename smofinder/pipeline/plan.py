@@ -7,16 +7,18 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.errors import FormatError, SettingsMismatch
+from smofinder.errors import DamagedManifest, FormatError, ManifestError, SettingsMismatch
 from smofinder.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import SkeletonFinder, find_motion_files
-from smofinder.index.manifest import Manifest, ManifestError, file_sha256, read_manifest
+from smofinder.index.manifest import FILENAME, Manifest, file_sha256, load_manifest
+from smofinder.index.reader import check_entries
 from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
-from smofinder.index.shard import FeatureSpec, ShardError, read_format_version, read_motion_table
+from smofinder.index.shard import FeatureSpec, read_format_version
 from smofinder.load import motion_fps
 from smofinder.pipeline.options import BuildReport, Options
+from smofinder.pipeline.recover import recover_manifest
 
 
 @dataclass
@@ -31,26 +33,53 @@ class File:
 
 @dataclass
 class State:
-    """The live shards as a run sees them: the motion table of every readable
-    one (by file name), where each indexed path is, the index's feature spec,
-    and a message per damaged shard."""
+    """The live shards as a run sees them, checked as ``verify`` checks them
+    (:func:`~smofinder.index.reader.check_entries`): the motion table of every
+    sound one (by file name), where each indexed path is (the first place
+    first), the index's feature spec, a message per damaged shard (its
+    motions are indexed anew from their files) and per redundant one (listed
+    twice, or holding motions an earlier shard holds: rewritten without the
+    copies)."""
 
     tables: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     where: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
     spec: FeatureSpec | None = None
     damaged: dict[str, str] = field(default_factory=dict)
     outdated: set[str] = field(default_factory=set)  # readable shards of an older format
+    redundant: dict[str, str] = field(default_factory=dict)
 
 
-def read_old(shards_dir: Path, mode: str) -> Manifest | None:
-    """The current manifest (``None``: no index yet).  A damaged one stops
-    ingest and reindex; a full build replaces it."""
+def read_old(shards_dir: Path, mode: str, opt: Options | None = None,
+             report: BuildReport | None = None) -> Manifest | None:
+    """The current manifest (``None``: no index yet), as the writer of ``mode`` takes it.
+
+    A full build replaces a damaged manifest.  ``reindex`` rebuilds one from
+    the shard files of the folder (:func:`~smofinder.pipeline.recover.recover_manifest`)
+    and drops the entries that name files outside the folder, never following
+    them; each repair is listed in ``report.damaged``.  ``ingest`` refuses
+    both (it does not know the whole library: run ``reindex``)."""
+    opt, report = opt or Options(), report or BuildReport()
+    path = shards_dir / FILENAME
     try:
-        return read_manifest(shards_dir)
+        manifest, problems = load_manifest(shards_dir)
+    except DamagedManifest as e:
+        if mode == "index":
+            return None
+        if mode == "reindex":
+            return recover_manifest(shards_dir, str(e), opt, report)
+        raise DamagedManifest(f"{e}; 'smofinder reindex DATA_DIR --shards {shards_dir}' rebuilds it "
+                              f"from the shards") from None
     except ManifestError:
-        if mode == "index" or not (shards_dir / "manifest.json").exists():
+        if not (path.exists() or path.is_symlink()) or (mode == "index" and not path.is_dir()):
             return None
         raise
+    if problems:
+        if mode == "ingest":
+            raise ManifestError(f"{problems[0]}; 'smofinder reindex DATA_DIR --shards {shards_dir}' drops "
+                                f"such entries")
+        report.damaged += problems
+        report.repaired += len(problems)
+    return manifest
 
 
 def run_settings(mode: str, old: Manifest | None, opt: Options, shards_dir: Path) -> tuple[str, float]:
@@ -69,23 +98,25 @@ def run_settings(mode: str, old: Manifest | None, opt: Options, shards_dir: Path
 
 
 def read_state(shards_dir: Path, old: Manifest) -> State:
-    """The motion tables of the live shards, their checksums checked."""
+    """The live shards of ``old``, checked (:class:`State`)."""
     state = State()
-    for entry in old.shards:
-        try:
-            spec, table = read_motion_table(shards_dir / entry.file, entry.sha256)
-            if len(table["id"]) != entry.motions:
-                raise ShardError(f"{shards_dir / entry.file}: damaged shard: it holds {len(table['id'])} motions, "
-                                 f"the manifest says {entry.motions}")
-        except ShardError as e:
-            state.damaged[entry.file] = str(e)
+    for checked in check_entries(shards_dir, old):
+        file = checked.entry.file
+        if checked.damage:
+            state.damaged[file] = checked.damage
             continue
-        state.spec = state.spec or spec
-        state.tables[entry.file] = table
-        if read_format_version(shards_dir / entry.file) < SHARD_FORMAT_VERSION:
-            state.outdated.add(entry.file)
+        if checked.redundant and file not in state.damaged:
+            before = state.redundant.get(file)
+            state.redundant[file] = f"{before}; {checked.redundant}" if before else checked.redundant
+        if checked.shard is None:  # listed again
+            continue
+        table = checked.shard.motions
+        state.spec = state.spec or checked.shard.spec
+        state.tables[file] = table
+        if read_format_version(shards_dir / file) < SHARD_FORMAT_VERSION:
+            state.outdated.add(file)
         for row, path in enumerate(table["path"]):
-            state.where.setdefault(path, []).append((entry.file, row))
+            state.where.setdefault(path, []).append((file, row))
     return state
 
 

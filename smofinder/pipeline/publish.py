@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 from smofinder.faults import crash_point
-from smofinder.index.manifest import Manifest, RetiredShard, fsync_dir, write_manifest
+from smofinder.index.manifest import Manifest, RetiredShard, fsync_dir, name_problem, write_manifest
 from smofinder.pipeline.options import BuildReport
 
 TEMP_NAME = re.compile(r"^\..+\.tmp-\d+$")
@@ -15,12 +15,15 @@ SHARD_NAME = re.compile(r"^shard-[0-9a-f]{12}\.h5$")
 
 
 def leftovers(shards_dir: Path, manifest: Manifest | None) -> list[Path]:
-    """Temporary files, and shard files that no manifest entry (live or retired) names."""
+    """Temporary files, and shard files that no manifest entry (live or retired)
+    names, in the folder itself (a folder of such a name is not one of them;
+    a symbolic link is, and deleting it deletes the link, never its target)."""
     named = set()
     if manifest:
         named = {s.file for s in manifest.shards} | {r.file for r in manifest.retired}
     return sorted(p for p in shards_dir.iterdir()
-                  if TEMP_NAME.match(p.name) or (SHARD_NAME.match(p.name) and p.name not in named))
+                  if (TEMP_NAME.match(p.name) or (SHARD_NAME.match(p.name) and p.name not in named))
+                  and (p.is_symlink() or not p.is_dir()))
 
 
 def clean(shards_dir: Path, old: Manifest | None) -> int:
@@ -42,9 +45,11 @@ def expired_shards(retired: list[RetiredShard], grace: float) -> list[RetiredSha
 
 def publish(shards_dir: Path, old: Manifest | None, manifest: Manifest, grace: float, report: BuildReport) -> None:
     """Swap in ``manifest`` if anything changed (or retired files are due to go),
-    then delete the retired shard files whose grace period has passed."""
+    then delete the retired shard files whose grace period has passed (only
+    plain file names of the folder: a manifest naming others is refused when
+    it is read, see :func:`~smofinder.index.manifest.load_manifest`)."""
     expired = expired_shards(old.retired, grace) if old else []
-    changed = report.written or report.retired or old is None
+    changed = report.changed or old is None
     if changed:
         manifest.generation += 1
     if changed or expired:
@@ -55,7 +60,8 @@ def publish(shards_dir: Path, old: Manifest | None, manifest: Manifest, grace: f
         write_manifest(shards_dir, manifest)
         crash_point("after-manifest")
         for r in expired:
-            (shards_dir / r.file).unlink(missing_ok=True)
+            if name_problem(shards_dir, r.file) is None:
+                (shards_dir / r.file).unlink(missing_ok=True)
         report.cleaned += len(expired)
     report.generation = manifest.generation
     report.shards = len(manifest.shards)

@@ -22,12 +22,13 @@ def write_shards(mode: str, shards_dir: Path, old: Manifest | None, state: State
                  keep: set[str], spec: FeatureSpec, opt: Options, report: BuildReport) -> Manifest:
     """Write the new shards and return the manifest that publishes them (not written yet).
 
-    Shards rewritten: every shard holding a path that is not kept, and for
-    ``reindex`` the damaged and the small ones (compaction); the kept motions
-    of those move into the new shards with their ids."""
-    entries = old.shards if old else []
+    Shards rewritten: every shard holding a path that is not kept, the
+    redundant ones (listed twice, holding motions an earlier shard holds),
+    and for ``reindex`` the damaged and the small ones (compaction); the kept
+    motions of those move into the new shards with their ids, each once."""
+    entries = unique_entries(old.shards) if old else []
     leaving = set(state.where) - keep
-    affected = {file for path in leaving for file, _ in state.where[path]}
+    affected = {file for path in leaving for file, _ in state.where[path]} | set(state.redundant)
     if mode == "index":
         affected = {e.file for e in entries}
     elif mode == "reindex":
@@ -37,9 +38,9 @@ def write_shards(mode: str, shards_dir: Path, old: Manifest | None, state: State
     report.replaced = len(leaving & processed)
     report.added = len(records) - report.replaced
     report.removed = len(leaving - processed)
-    report.damaged = list(state.damaged.values())
+    report.damaged += list(state.damaged.values()) + list(state.redundant.values())
     report.upgraded = len(affected & state.outdated)
-    report.compacted = sum(1 for f in affected - state.outdated
+    report.compacted = sum(1 for f in affected - state.outdated - set(state.redundant)
                            if f in state.tables and not leaving & set(state.tables[f]["path"]))
 
     moved = kept_records(shards_dir, entries, state, affected, keep)
@@ -63,6 +64,12 @@ def write_shards(mode: str, shards_dir: Path, old: Manifest | None, state: State
     manifest.retired += [RetiredShard(file, now) for file in sorted(affected)]
     report.retired = len(affected)
     return manifest
+
+
+def unique_entries(entries: list[ShardEntry]) -> list[ShardEntry]:
+    """``entries`` with each file once (its first entry)."""
+    seen: set[str] = set()
+    return [e for e in entries if not (e.file in seen or seen.add(e.file))]
 
 
 def common_spec(records: list[MotionRecord], reference: FeatureSpec | None, feature: str, delta: float,
@@ -104,13 +111,15 @@ def to_compact(entries: list[ShardEntry], state: State, affected: set[str], writ
 
 def kept_records(shards_dir: Path, entries: list[ShardEntry], state: State, affected: set[str],
                   keep: set[str]) -> list[tuple[MotionRecord, int]]:
-    """The kept motions of the shards being rewritten, with their ids."""
+    """The kept motions of the shards being rewritten, with their ids; a motion
+    that several shards hold is taken from the first (``state.where``), once."""
     out = []
     for e in entries:
         if e.file in affected and e.file in state.tables and keep & set(state.tables[e.file]["path"]):
             shard = Shard(shards_dir / e.file, e.sha256)
             ids = shard.motions["id"]
-            out += [(r, int(i)) for r, i in zip(shard.records(), ids) if r.path in keep]
+            out += [(r, int(i)) for row, (r, i) in enumerate(zip(shard.records(), ids))
+                    if r.path in keep and state.where[r.path][0] == (e.file, row)]
     return out
 
 
