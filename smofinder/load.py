@@ -105,14 +105,16 @@ def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFA
 def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> float:
     """The frame rate a motion file is indexed at: ``fps`` for AMC; for BVH
     the ``fps`` of ``bvh`` if set, else its ``Frame Time`` header's (NaN if
-    the header cannot be read: reading the file then says why)."""
+    the header cannot be read: reading the file then says why).  Never
+    raises for a bad file: a run plans with it, and one bad file must not
+    stop the run."""
     if motion_format(path) != "bvh":
         return float(fps)
     if bvh is not None and bvh.fps is not None:
         return float(bvh.fps)
     try:
         return read_bvh_header(path)[1]
-    except FormatError:
+    except Exception:  # FormatError, OSError, or a reader bug: the file's own error, when it is processed
         return float("nan")
 
 

@@ -22,7 +22,7 @@ import warnings
 import numpy as np
 
 from smofinder.constants import FEATURE_DELTAS
-from smofinder.errors import SkeletonMismatch
+from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import heading_positions
 from smofinder.feature.weights import check_kind
@@ -58,6 +58,64 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
         return angles
     g, p = forward(skeleton, motion)
     return pose_features(skeleton, None, p, kind)
+
+
+def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
+    """:func:`features`, all finite, or a per-file error (what the ingest
+    worker indexes): :class:`SkeletonMismatch` naming the skeleton file when
+    its body plane is undefined (``angles28``; :func:`body_plane_problem`),
+    :class:`FormatError` naming the motion file when some frames' features
+    are not finite (numbers so large that the pose overflows or loses its
+    precision)."""
+    check_kind(kind)
+    if kind == "angles28":
+        described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
+        problem = body_plane_problem(described) if not is_bvh(described) else None
+        if problem:
+            raise SkeletonMismatch(f"{skeleton.path}: {problem}")
+    feats = features(skeleton, motion, kind)
+    require_finite(feats, motion, "features")
+    return feats
+
+
+def require_finite(values: np.ndarray, motion: AnyMotion, what: str, rows: np.ndarray | None = None) -> None:
+    """:class:`FormatError` naming ``motion``'s file and its first bad frames
+    unless every row of ``values`` is finite; row ``i`` is row ``rows[i]``
+    of the motion (default: ``i``)."""
+    finite = np.isfinite(values).reshape(len(values), -1).all(axis=1)
+    if finite.all():
+        return
+    bad = np.flatnonzero(~finite)
+    at = bad if rows is None else np.asarray(rows)[bad]
+    frames = ", ".join(str(motion.first_frame + int(i)) for i in at[:5]) + (" …" if len(bad) > 5 else "")
+    raise FormatError(motion.path, None, f"{what} are not finite in {len(bad)} of {len(finite)} "
+                                         f"{'frame(s)' if rows is None else 'landmark(s)'} (frame {frames}): "
+                                         "are its numbers too large?")
+
+
+def body_plane_problem(skeleton: Skeleton) -> str | None:
+    """Why the body plane of an ASF skeleton (through the root and the ends
+    of the two hip joint bones, SPEC §3) is undefined, or ``None``: a hip
+    joint of zero length or direction, or hips in one line with the root at rest."""
+    if any(b not in skeleton.bone_index for b in ("lhipjoint", "rhipjoint")):
+        return None  # features() says which bones are missing
+    ends = []
+    for hip in ("lhipjoint", "rhipjoint"):
+        bone = skeleton.bone(hip)
+        if bone.length == 0 or not np.any(bone.direction):
+            return f"{hip} has zero length: the body plane is undefined"
+        end, name = np.zeros(3), hip
+        while name != "root":  # the rest pose: every rotation 0
+            b = skeleton.bone(name)
+            end = end + b.length * np.asarray(b.direction, dtype=np.float64)
+            name = skeleton.parent.get(name, "root")
+        ends.append(end)
+    with np.errstate(over="ignore", invalid="ignore"):
+        normal = np.linalg.norm(np.cross(*ends))
+        scale = np.linalg.norm(ends[0]) * np.linalg.norm(ends[1])
+    if not (normal > 1e-9 * scale):
+        return "the hip joints lie in one line with the root: the body plane is undefined"
+    return None
 
 
 def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.ndarray,

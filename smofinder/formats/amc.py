@@ -28,7 +28,8 @@ import numpy as np
 from smofinder.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import POW10, TOKEN_HARD, TOKEN_OK, is_float, read_text_bytes, scan_number
+from smofinder.formats.textfile import (POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, read_text_bytes,
+                                        scan_number, shown, to_float, to_whole)
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -78,7 +79,7 @@ def read_amc(path: str | Path, skeleton: Skeleton, fps: float = DEFAULT_FPS, dat
     unit = None
     if m is not None:
         header = data[: m.start()]
-        unit = _header_unit(header.decode("latin-1").splitlines(), path)
+        unit = _header_unit([ln.decode("latin-1") for ln in header.splitlines()], path)
         values = _read_fast(data, m, chans)
         if values is not None:
             first, values = values
@@ -116,8 +117,10 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
     layout = _first_frame_layout(data[at:at + 65536], chans)
     if layout is None:
         return None
+    first_frame = to_whole(first_line.group().strip())
+    if first_frame is None:  # too many digits: the line-by-line path says where
+        return None
     c = np.frombuffer(data, dtype=np.uint8)[at:]  # no copy of the bytes
-    first_frame = int(first_line.group())
     names = [name.encode() for name, _ in layout]
     name_len = np.array([len(b) for b in names], dtype=np.int64)
     name_start = np.concatenate(([0], np.cumsum(name_len)[:-1])).astype(np.int64)
@@ -141,7 +144,7 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
     if n_hard:
         flat = table.reshape(-1)
         for k in range(n_hard):
-            flat[hard_index[k]] = float(data[at + hard_start[k]:at + hard_end[k]])
+            flat[hard_index[k]] = hard_number(data[at + hard_start[k]:at + hard_end[k]])
         finite = np.all(np.isfinite(flat[hard_index[:n_hard]]))
         del flat  # no view of the table may outlive its resize below
         if not finite:
@@ -230,7 +233,7 @@ def _first_frame_layout(body: bytes, chans: dict[str, tuple[str, ...]]) -> list[
         toks = line.split()
         if not toks:
             continue
-        if len(toks) == 1 and toks[0].isdigit():
+        if len(toks) == 1 and is_whole(toks[0]):
             break
         name = toks[0].decode("latin-1")
         if name not in chans or len(toks) - 1 != len(chans[name]) or any(b == name for b, _ in layout):
@@ -242,7 +245,7 @@ def _first_frame_layout(body: bytes, chans: dict[str, tuple[str, ...]]) -> list[
 def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tuple[int, dict[str, np.ndarray], str | None]:
     """Line-by-line parse with exact error locations (any bone order)."""
     lines = data.splitlines()
-    header_end = next((i for i, ln in enumerate(lines) if ln.strip().isdigit()), None)
+    header_end = next((i for i, ln in enumerate(lines) if is_whole(ln.strip())), None)
     if header_end is None:
         _header_unit([ln.decode("latin-1") for ln in lines], path)
         raise FormatError(path, None, "no frames (no frame-number line found)")
@@ -262,8 +265,10 @@ def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tu
         toks = raw.decode("latin-1").split()
         if not toks:
             continue
-        if len(toks) == 1 and toks[0].isdigit():
-            number = int(toks[0])
+        if len(toks) == 1 and is_whole(toks[0]):
+            number = to_whole(toks[0])
+            if number is None:
+                raise FormatError(path, no, f"frame number {shown(toks[0])} is too large")
             if frame_no is not None:
                 close_frame()
                 if number != frame_no + 1:
@@ -282,13 +287,13 @@ def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tu
         want = len(chans[name])
         if len(toks) - 1 != want:
             raise FormatError(path, no, f"bone {name!r} has {len(toks) - 1} values, expected {want} ({' '.join(chans[name])})")
-        try:
-            vals = [float(t) for t in toks[1:]]
-        except ValueError:
-            bad = next(t for t in toks[1:] if not is_float(t))
-            raise FormatError(path, no, f"non-numeric value {bad!r} for bone {name!r}") from None
+        vals = [to_float(t) for t in toks[1:]]
+        if None in vals:
+            bad = toks[1 + vals.index(None)]
+            raise FormatError(path, no, f"non-numeric value {shown(bad)} for bone {name!r}")
         if not all(np.isfinite(vals)):
-            raise FormatError(path, no, f"non-finite value for bone {name!r}: {' '.join(toks[1:])}")
+            bad = next(t for t, v in zip(toks[1:], vals) if not np.isfinite(v))
+            raise FormatError(path, no, f"non-finite value {shown(bad)} for bone {name!r}")
         rows[name].append(vals)
         seen.add(name)
     close_frame()

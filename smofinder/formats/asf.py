@@ -11,6 +11,7 @@ and line.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 
 from smofinder.constants import HIP_BONES
 from smofinder.errors import FormatError
+from smofinder.formats.textfile import shown, to_float
 
 ROTATION_DOFS = ("rx", "ry", "rz")
 TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
@@ -133,13 +135,12 @@ def _euler_order(tokens: list[str], path: str, line: int) -> str:
 def _floats(tokens: list[str], n: int, what: str, path: str, line: int) -> np.ndarray:
     if len(tokens) < n:
         raise FormatError(path, line, f"{what} needs {n} numbers, found {len(tokens)}")
-    try:
-        values = np.array([float(t) for t in tokens[:n]])
-    except ValueError:
-        raise FormatError(path, line, f"{what}: not a number in {' '.join(tokens[:n])!r}") from None
-    if not np.all(np.isfinite(values)):
-        raise FormatError(path, line, f"{what}: non-finite value in {' '.join(tokens[:n])!r}")
-    return values
+    values = [to_float(t) for t in tokens[:n]]
+    if None in values:
+        raise FormatError(path, line, f"{what}: not a number in {shown(' '.join(tokens[:n]))}")
+    if not all(map(math.isfinite, values)):
+        raise FormatError(path, line, f"{what}: non-finite value in {shown(' '.join(tokens[:n]))}")
+    return np.array(values)
 
 
 def read_asf(path: str | Path) -> Skeleton:
@@ -153,7 +154,8 @@ def read_asf(path: str | Path) -> Skeleton:
     if not text.strip():
         raise FormatError(path, None, "empty file")
 
-    lines = [(no, ln.split("#", 1)[0].split()) for no, ln in enumerate(text.splitlines(), 1)]
+    # lines end at LF, CRLF or CR only (str.splitlines also ends them at \f, \x1c … \x85: not what an editor counts)
+    lines = [(no, ln.decode("latin-1").split("#", 1)[0].split()) for no, ln in enumerate(data.splitlines(), 1)]
     lines = [(no, toks) for no, toks in lines if toks]
 
     angle_unit, length_unit, name = "deg", 1.0, Path(path).stem
@@ -233,10 +235,17 @@ def read_asf(path: str | Path) -> Skeleton:
             bad = [d for d in dof if d not in ROTATION_DOFS + TRANSLATION_DOFS]
             if bad:
                 raise FormatError(path, no, f"unknown dof {bad[0]!r} of bone {bname!r}")
+        direction = _floats(raw["direction"][1], 3, "direction", path, raw["direction"][0])
+        length = float(_floats(raw["length"][1], 1, "length", path, raw["length"][0])[0])
+        with np.errstate(over="ignore"):
+            overflows = not (np.isfinite(np.linalg.norm(direction)) and np.all(np.isfinite(length * direction)))
+        if overflows:
+            raise FormatError(path, raw["direction"][0], f"bone {bname!r}: direction × length is too large "
+                                                         "(the bone's vector overflows)")
         bones.append(Bone(
             name=bname,
-            direction=_floats(raw["direction"][1], 3, "direction", path, raw["direction"][0]),
-            length=float(_floats(raw["length"][1], 1, "length", path, raw["length"][0])[0]),
+            direction=direction,
+            length=length,
             axis=axis,
             axis_order=axis_order,
             dof=dof,

@@ -29,6 +29,7 @@ and :mod:`smofinder.kinematics.mapping`); this module only parses.
 """
 from __future__ import annotations
 
+import math
 import re
 import warnings
 from dataclasses import dataclass, replace
@@ -39,7 +40,7 @@ import numpy as np
 
 from smofinder.constants import CANONICAL_BONES, HIP_BONES
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import is_float, parse_numbers, read_text_bytes
+from smofinder.formats.textfile import is_whole, parse_numbers, read_text_bytes, shown, to_float, to_whole
 
 if TYPE_CHECKING:
     from smofinder.kinematics.mapping import SkeletonMap
@@ -50,6 +51,8 @@ _TOKEN = re.compile(r"[{}]|[^\s{}]+")
 _MOTION = re.compile(rb"^[ \t]*MOTION\b", re.I | re.M)
 _FRAMES = re.compile(r"^frames\s*:?\s*(\S*)\s*$", re.I)
 _FRAME_TIME = re.compile(r"^frame\s*time\s*:?\s*(\S*)\s*$", re.I)
+#: The highest frame rate a ``Frame Time`` may give (Hz): a shorter frame time is a broken header.
+MAX_RATE = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -168,13 +171,15 @@ def _parse(path: str, fps_given: bool) -> tuple[BVHSkeleton, tuple[int, int], fl
         data = data.replace(b"\r", b"\n")  # CR-only line ends
     m = _MOTION.search(data)
     header = data[: m.start()] if m else data
-    joints, n_channels = _read_hierarchy(header.decode("latin-1").splitlines(), path, motion_found=m is not None)
+    lines = [ln.decode("latin-1") for ln in header.split(b"\n")]  # the lines line0 counts (not str.splitlines')
+    joints, n_channels = _read_hierarchy(lines, path, motion_found=m is not None)
     line0 = header.count(b"\n") + 1  # line of MOTION
     frames, frame_time, body_line, body = _read_motion_header(data[m.start():], line0, path, fps_given)
     return BVHSkeleton(path, joints, n_channels), frames, frame_time, body_line, body
 
 
 def _rate(frame_time: float) -> float:
+    """The frame rate of a ``Frame Time`` (checked by :func:`_read_motion_header`: at most :data:`MAX_RATE`)."""
     rate = 1.0 / frame_time
     whole = round(rate)
     return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
@@ -190,6 +195,7 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
     stack: list[tuple[int, int]] = []  # (node index, line of its '{')
     pending: tuple[str, int, bool] | None = None  # a declared node waiting for its '{'
     column, i = 0, 1
+    offset_line: dict[int, int] = {}
 
     def line_rest(start: int) -> tuple[list[str], int]:
         """The tokens after ``start`` on the same line, and the index after them."""
@@ -254,6 +260,7 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
             if node["offset"] is not None:
                 raise FormatError(path, no, f"second OFFSET in {node['name']!r}")
             node["offset"] = _numbers(values, 3, "OFFSET", path, no)
+            offset_line[idx] = no
             continue
         if word == "CHANNELS":
             values, i = line_rest(i)
@@ -281,25 +288,41 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
         if node["name"] in seen:
             raise FormatError(path, node["line"], f"joint name {node['name']!r} used twice")
         seen.add(node["name"])
+    _check_reach(nodes, offset_line, path)
     return [Joint(**node) for node in nodes], column
+
+
+def _check_reach(nodes: list[dict], offset_line: dict[int, int], path: str) -> None:
+    """Refuse offsets so large that a node's place overflows: every node's
+    summed ``|OFFSET|`` from the root (the farthest any pose can put it) must
+    be finite, as it is when the sum over all nodes is (one sum for the usual file)."""
+    with np.errstate(over="ignore"):
+        if np.isfinite(np.abs(np.array([node["offset"] for node in nodes])).sum()):
+            return
+        reach = np.zeros(len(nodes))
+        for k, node in enumerate(nodes):
+            reach[k] = np.abs(node["offset"]).sum() + (reach[node["parent"]] if node["parent"] >= 0 else 0.0)
+            if not np.isfinite(reach[k]):
+                raise FormatError(path, offset_line[k], f"OFFSET of {node['name']!r} is too large: its place overflows")
 
 
 def _numbers(tokens: list[str], n: int, what: str, path: str, line: int) -> np.ndarray:
     if len(tokens) != n:
         raise FormatError(path, line, f"{what} needs {n} numbers, found {len(tokens)}")
-    try:
-        values = np.array([float(t) for t in tokens])
-    except ValueError:
-        raise FormatError(path, line, f"{what}: not a number in {' '.join(tokens)!r}") from None
-    if not np.all(np.isfinite(values)):
-        raise FormatError(path, line, f"{what}: non-finite value in {' '.join(tokens)!r}")
-    return values
+    values = [to_float(t) for t in tokens]
+    if None in values:
+        raise FormatError(path, line, f"{what}: not a number in {shown(' '.join(tokens))}")
+    if not all(map(math.isfinite, values)):
+        raise FormatError(path, line, f"{what}: non-finite value in {shown(' '.join(tokens))}")
+    return np.array(values)
 
 
 def _channels(tokens: list[str], path: str, line: int) -> tuple[str, ...]:
-    if not tokens or not tokens[0].isdigit():
+    if not tokens or not is_whole(tokens[0]):
         raise FormatError(path, line, "CHANNELS needs a count, then that many channel names")
-    count, names = int(tokens[0]), tokens[1:]
+    count, names = to_whole(tokens[0]), tokens[1:]
+    if count is None:
+        raise FormatError(path, line, f"CHANNELS {shown(tokens[0])}: at most 6 channels per joint")
     if count != len(names):
         raise FormatError(path, line, f"CHANNELS says {count} but names {len(names)}")
     if count > 6:
@@ -331,16 +354,25 @@ def _read_motion_header(data: bytes, line0: int, path: str, fps_given: bool) -> 
             m_frames, m_time = _FRAMES.match(text), _FRAME_TIME.match(text)
             if m_frames and frames is None:
                 value = m_frames.group(1)
-                if not value.isdigit():
-                    raise FormatError(path, no, f"Frames: wants a whole number, found {value!r}")
-                frames, frames_line = int(value), no
+                if not is_whole(value):
+                    raise FormatError(path, no, f"Frames: wants a whole number, found {shown(value)}")
+                frames, frames_line = to_whole(value), no
+                if frames is None:
+                    raise FormatError(path, no, f"Frames: {shown(value)} is too large")
+                if frames == 0:
+                    raise FormatError(path, no, "no frames (Frames: 0)")
             elif m_time and frame_time is None:
-                try:
-                    frame_time = float(m_time.group(1))
-                except ValueError:
-                    raise FormatError(path, no, f"Frame Time: wants a number of seconds, found {m_time.group(1)!r}") from None
-                if not (np.isfinite(frame_time) and frame_time > 0) and not fps_given:
-                    raise FormatError(path, no, f"Frame Time: {m_time.group(1)} is not a positive number of seconds (give the rate with --fps)")
+                value = m_time.group(1)
+                frame_time = to_float(value)
+                if frame_time is None:
+                    raise FormatError(path, no, f"Frame Time: wants a number of seconds, found {shown(value)}")
+                if not fps_given:
+                    if not (np.isfinite(frame_time) and frame_time > 0):
+                        raise FormatError(path, no, f"Frame Time: {shown(value)} is not a positive number of seconds "
+                                                    "(give the rate with --fps)")
+                    if not 1.0 / frame_time <= MAX_RATE:
+                        raise FormatError(path, no, f"Frame Time: {shown(value)} s is a rate of over {MAX_RATE:,.0f} Hz "
+                                                    "(give the rate with --fps)")
             else:
                 want = "Frames:" if frames is None else "Frame Time:"
                 raise FormatError(path, no, f"expected {want} after MOTION, found {text[:40]!r}")
@@ -393,13 +425,12 @@ def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.nda
             continue
         if len(toks) != n_channels:
             raise FormatError(path, no, f"{len(toks)} values in frame row {len(rows) + 1}, expected {n_channels} (one per channel)")
-        try:
-            vals = [float(t) for t in toks]
-        except ValueError:
-            bad = next(t for t in toks if not is_float(t))
-            raise FormatError(path, no, f"non-numeric value {bad!r} in frame row {len(rows) + 1}") from None
+        vals = [to_float(t) for t in toks]
+        if None in vals:
+            bad = toks[vals.index(None)]
+            raise FormatError(path, no, f"non-numeric value {shown(bad)} in frame row {len(rows) + 1}")
         if not all(np.isfinite(vals)):
             bad = next(t for t, v in zip(toks, vals) if not np.isfinite(v))
-            raise FormatError(path, no, f"non-finite value {bad!r} in frame row {len(rows) + 1}")
+            raise FormatError(path, no, f"non-finite value {shown(bad)} in frame row {len(rows) + 1}")
         rows.append(vals)
-    return np.array(rows, dtype=np.float64).reshape(-1, n_channels)
+    return np.array(rows, dtype=np.float64).reshape(len(rows), n_channels)

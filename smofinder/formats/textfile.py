@@ -1,7 +1,16 @@
-"""Motion text files: reading their bytes, and the compiled number parser
-shared by the AMC and BVH readers."""
+"""Motion text files: reading their bytes, the rule of what a number is,
+and the compiled number parser shared by the AMC and BVH readers.
+
+A number of an AMC, ASF or BVH file is ``[+-]digits[.digits][(e|E)[+-]digits]``
+in ASCII digits (:func:`is_number`; :func:`scan_number` applies the same rule
+in compiled code), a count or frame number ASCII digits alone (:func:`is_whole`).
+``float()`` and ``int()`` take more (``1_0``, the digits of other scripts,
+white space around; ``str.isdigit()`` takes ``²``) and raise where a reader
+must not (``int()`` of over 4,300 digits): the readers apply them only to
+tokens the rule has let through (:func:`to_float`, :func:`to_whole`)."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numba
@@ -26,13 +35,57 @@ def read_text_bytes(path: str, kind: str, data: bytes | None = None) -> bytes:
     return data
 
 
-def is_float(token: str) -> bool:
-    """Whether ``float()`` takes ``token`` (for naming the bad value in an error)."""
-    try:
-        float(token)
-        return True
-    except ValueError:
-        return False
+#: A number as the motion formats write them: ``[+-]digits[.digits][(e|E)[+-]digits]``,
+#: ASCII digits only, what :func:`scan_number` takes (``float()`` takes more:
+#: ``1_0``, the digits of other scripts, ``nan``, ``infinity``, white space around).
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+_NUMBER_BYTES = re.compile(_NUMBER.pattern.encode())
+#: The words ``float()`` reads as NaN or infinity: numbers of no format, but
+#: reported as non-finite values (the readers refuse those) rather than as text.
+_NON_FINITE = frozenset(("nan", "inf", "infinity"))
+#: The most digits of a whole number (a frame number or a count): 10^18 fits in 64 bits.
+MAX_WHOLE_DIGITS = 18
+
+
+def is_number(token: str | bytes) -> bool:
+    """Whether ``token`` is a decimal number as the AMC, ASF and BVH formats
+    write them: ``[+-]digits[.digits][(e|E)[+-]digits]`` (at least one digit
+    before the exponent), ASCII digits only.  The one rule of the Python
+    paths; the compiled :func:`scan_number` applies the same one."""
+    return (_NUMBER_BYTES if isinstance(token, bytes) else _NUMBER).match(token) is not None
+
+
+def to_float(token: str | bytes) -> float | None:
+    """``float(token)`` if ``token`` :func:`is_number` (possibly ±inf: ``1e999``),
+    NaN or ±inf for the words ``nan``, ``inf`` and ``infinity`` (so that the
+    reader reports a non-finite value), else ``None``: not a number."""
+    if (_NUMBER_BYTES if isinstance(token, bytes) else _NUMBER).match(token) is not None:  # is_number, inlined
+        return float(token)
+    word = (token.decode("latin-1") if isinstance(token, bytes) else token).lower().lstrip("+-")
+    if word in _NON_FINITE and len(token) - len(word) <= 1:
+        return float(token)
+    return None
+
+
+def is_whole(token: str | bytes) -> bool:
+    """Whether ``token`` is a whole number: ASCII digits only (no sign), any
+    number of them (``str.isdigit`` also takes ``²`` and other scripts' digits)."""
+    return len(token) > 0 and token.isascii() and token.isdigit()
+
+
+def to_whole(token: str | bytes) -> int | None:
+    """The value of a whole number (:func:`is_whole`) of at most
+    :data:`MAX_WHOLE_DIGITS` significant digits, else ``None`` (``int()``
+    would refuse over 4,300 digits, and no count or frame number is that large)."""
+    if not is_whole(token) or len(token.lstrip(b"0" if isinstance(token, bytes) else "0")) > MAX_WHOLE_DIGITS:
+        return None
+    return int(token)
+
+
+def shown(token: str, limit: int = 40) -> str:
+    """``repr(token)`` for an error message, cut to ``limit`` characters (a
+    token of 5,000 digits is named by its start and its length)."""
+    return repr(token) if len(token) <= limit else f"{token[:limit] + '…'!r} ({len(token)} characters)"
 
 
 POW10 = np.array([10.0 ** k for k in range(23)])
@@ -48,8 +101,15 @@ def parse_numbers(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np
     hard = np.empty(len(starts), dtype=np.int64)
     bad, n_hard = _parse_kernel(buf, starts, ends, out, hard, POW10)
     for i in hard[:n_hard]:
-        out[i] = float(bytes(buf[starts[i]:ends[i]]))
+        out[i] = hard_number(bytes(buf[starts[i]:ends[i]]))
     return bad
+
+
+def hard_number(token: bytes) -> float:
+    """The value of a token :func:`scan_number` calls :data:`TOKEN_HARD`:
+    ``float(token)``, which is safe there, as the token has passed the
+    compiled check of the number rule (:func:`is_number`'s) already."""
+    return float(token)
 
 
 #: :func:`scan_number` results: a parsed value, a token to hand to ``float()``, not a number.

@@ -19,7 +19,7 @@ from joblib import delayed
 
 from smofinder.clock import Clock
 from smofinder.errors import FormatError, SkeletonMismatch
-from smofinder.feature.kinds import features
+from smofinder.feature.kinds import checked_features, require_finite
 from smofinder.feature.segment import segment
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.formats.bvh import BVHOptions
@@ -40,7 +40,8 @@ def process_motion(path: str, skeleton: str, feature: str, delta: float, fps: fl
     """Parse one motion file and segment it: ``path`` is an AMC file with its
     ASF file ``skeleton``, read at ``fps``, or a BVH file (``skeleton`` the same
     file) read with ``bvh``.  ``timings``, if given, receives the CPU seconds
-    of ``read`` (the bytes and their SHA-256), ``parse``, ``features`` and ``segment``."""
+    of ``read`` (the bytes and their SHA-256), ``parse``, ``features`` and ``segment``.
+    Features that are not finite are the file's error (:func:`checked_features`), never a record."""
     clock = Clock(timings, time.process_time)
     data = Path(path).read_bytes()
     sha256 = hashlib.sha256(data).hexdigest()
@@ -48,10 +49,11 @@ def process_motion(path: str, skeleton: str, feature: str, delta: float, fps: fl
     sk, motion = read_motion(path, skeleton, fps, bvh, data=data)
     clock.lap("parse")
     spec = feature_spec(sk, feature, delta)
-    feats = features(sk, motion, feature)
+    feats = checked_features(sk, motion, feature)  # finite, or the file's error
     clock.lap("features")
     frames, spans = segment(feats, spec.weights, delta)
     landmarks = feats[frames].astype(np.float32)
+    require_finite(landmarks, motion, "landmark features (float32)", rows=frames)  # what the shard stores
     clock.lap("segment")
     return MotionRecord(
         name=relative_name(path), path=str(Path(path).resolve()), skeleton=str(Path(skeleton).resolve()),
