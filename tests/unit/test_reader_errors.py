@@ -344,3 +344,26 @@ def test_bvh_numbers_are_ascii_decimal(tmp_path, edit, words):
     path = tmp_path / "a.bvh"
     path.write_bytes(text.encode("latin-1"))
     _refused(lambda: load.read_bvh(path), path, line, *words)
+
+
+# ------------------------------------------------------------------------------------ found on the way
+
+def test_bvh_without_channels_is_a_format_error(tmp_path):
+    """No channels at all: the rows hold nothing (numpy's reshape(-1, 0) raised a bare ValueError)."""
+    text = "HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n CHANNELS 0\n}\nMOTION\nFrames: 2\nFrame Time: 0.5\n\n"
+    path = tmp_path / "empty.bvh"
+    path.write_text(text)
+    _refused(lambda: load.read_bvh(path), path, 8, "holds only 0 row(s)")
+
+
+@pytest.mark.parametrize("char", ["\x0c", "\x1c", "\x85"])
+def test_line_numbers_count_line_ends_only(tmp_path, char):
+    """A form feed, \\x1c or \\x85 in a line does not end it (str.splitlines() says it does)."""
+    asf_text = synth.asf_text().replace(":name synthetic", f":name synthetic{char}x", 1)
+    asf = tmp_path / "01.asf"
+    asf.write_bytes(asf_text.replace("length 2.47672", "length 2_4", 1).encode("latin-1"))
+    _refused(lambda: read_asf(asf), asf, _line_of(synth.asf_text(), "length 2.47672"))
+    bvh_text = synth.bvh_text("walk", 6, 1).replace("ROOT Hips", f"ROOT Hips{char}", 1)
+    bvh = tmp_path / "a.bvh"
+    bvh.write_bytes(bvh_text.replace("CHANNELS 3", "CHANNELS ³", 1).encode("latin-1"))
+    _refused(lambda: load.read_bvh(bvh), bvh, _line_of(synth.bvh_text("walk", 6, 1), "CHANNELS 3"))
