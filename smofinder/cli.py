@@ -302,7 +302,7 @@ def reindex_cmd(data_dir, shards, **options):
 @_shards_option()
 @_fail_cleanly
 def verify_cmd(shards):
-    """Check every shard of the index against the checksum in its manifest.
+    """Check every shard of the index against its manifest entry: checksum, and the arrays against each other.
 
     Names each damaged shard (exit status 1); 'smofinder reindex' rebuilds
     them from the source files.  The other shards stay usable meanwhile."""
