@@ -12,6 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def one_line(error: Exception | str) -> str:
+    """An error's message on one line (its white space runs, newlines too, as single spaces)."""
+    return " ".join(str(error).split())
+
+
 class FormatError(ValueError):
     """A motion or skeleton file that cannot be read.
 

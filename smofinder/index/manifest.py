@@ -37,7 +37,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from smofinder.constants import FEATURE_KINDS
-from smofinder.errors import DamagedManifest, ManifestError
+from smofinder.errors import DamagedManifest, ManifestError, one_line
 from smofinder.faults import crash_point
 
 FORMAT = "smofinder-manifest"
@@ -113,7 +113,7 @@ def load_manifest(directory: str | Path) -> tuple[Manifest, list[str]]:
     try:
         raw = json.loads(text)
     except (ValueError, RecursionError) as e:
-        raise DamagedManifest(f"{path}: damaged manifest (not JSON: {_one_line(e)})") from None
+        raise DamagedManifest(f"{path}: damaged manifest (not JSON: {one_line(e)})") from None
     manifest = parse_manifest(raw, path)
     problems = []
     for kind in ("shards", "retired"):
@@ -230,9 +230,6 @@ def _show(value, limit: int = 40) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 1] + "…"
 
-
-def _one_line(e: Exception) -> str:
-    return " ".join(str(e).split())
 
 
 def write_manifest(directory: str | Path, manifest: Manifest) -> None:

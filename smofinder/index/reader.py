@@ -19,6 +19,7 @@ from typing import Iterator
 
 import numpy as np
 
+from smofinder.errors import one_line
 from smofinder.index.manifest import Manifest, ShardEntry, read_manifest
 from smofinder.index.shard import FeatureSpec, Shard, ShardError
 
@@ -50,7 +51,7 @@ def read_shard(path: Path, sha256: str | None = None) -> Shard:
     except ShardError:
         raise
     except READ_ERRORS as e:
-        raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {_one_line(e)})") from None
+        raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {one_line(e)})") from None
     check_shard(shard)
     return shard
 
@@ -70,7 +71,7 @@ def check_shard(shard: Shard) -> None:
     except ShardError:
         raise
     except READ_ERRORS as e:
-        problem = f"arrays of the wrong shape or type ({type(e).__name__}: {_one_line(e)})"
+        problem = f"arrays of the wrong shape or type ({type(e).__name__}: {one_line(e)})"
     if problem:
         raise ShardError(f"{shard.path}: damaged shard: {problem}")
 
@@ -204,6 +205,3 @@ def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shar
             break
     return manifest, shards, damaged
 
-
-def _one_line(e: Exception) -> str:
-    return " ".join(str(e).split())

@@ -256,27 +256,6 @@ def check_checksum(path: str | Path, sha256: str) -> None:
         raise ShardError(f"{path}: damaged shard: its SHA-256 is {actual[:16]}…, the manifest says {sha256[:16]}…")
 
 
-def read_motion_table(path: str | Path, sha256: str | None = None) -> tuple[FeatureSpec, dict[str, np.ndarray]]:
-    """Only the feature spec and ``/motions`` table of a shard (checksum checked first, with ``sha256``)."""
-    if sha256 is not None:
-        check_checksum(path, sha256)
-    try:
-        with h5py.File(path, "r") as f:
-            _check_format(f, path)
-            return _read_spec(f), _read_motions(f)
-    except (OSError, KeyError, ValueError) as e:
-        raise ShardError(f"{path}: damaged shard, cannot read it ({e})") from None
-
-
-def read_format_version(path: str | Path) -> int:
-    """The format version of the shard file at ``path`` (:class:`ShardError` if it is none this version reads)."""
-    try:
-        with h5py.File(path, "r") as f:
-            return _check_format(f, path)
-    except OSError as e:
-        raise ShardError(f"{path}: damaged shard, cannot read it ({e})") from None
-
-
 def _check_format(f: h5py.File, path: str | Path) -> int:
     """The shard's format version; :class:`ShardError` if it is not a shard this version reads."""
     if f.attrs.get("format") != FORMAT:

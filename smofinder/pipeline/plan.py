@@ -15,7 +15,7 @@ from smofinder.formats.library import SkeletonFinder, find_motion_files
 from smofinder.index.manifest import FILENAME, Manifest, file_sha256, load_manifest
 from smofinder.index.reader import check_entries
 from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
-from smofinder.index.shard import FeatureSpec, read_format_version
+from smofinder.index.shard import FeatureSpec
 from smofinder.load import motion_fps
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.recover import recover_manifest
@@ -113,7 +113,7 @@ def read_state(shards_dir: Path, old: Manifest) -> State:
         table = checked.shard.motions
         state.spec = state.spec or checked.shard.spec
         state.tables[file] = table
-        if read_format_version(shards_dir / file) < SHARD_FORMAT_VERSION:
+        if checked.shard.format_version < SHARD_FORMAT_VERSION:
             state.outdated.add(file)
         for row, path in enumerate(table["path"]):
             state.where.setdefault(path, []).append((file, row))
