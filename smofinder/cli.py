@@ -338,6 +338,10 @@ def _query_options(fn):
         click.option("--dtw", type=click.Choice(DTW_KINDS), default=DEFAULTS.dtw, show_default=True,
                      help="Scoring: exact DTW with an open far end (finds each passage's best length), or "
                           "passages of the clip's length by Sakoe-Chiba banded DTW or FastDTW."),
+        click.option("--per-motion", type=click.IntRange(min=1), metavar="N",
+                     help="At most N passages of one motion (default: no cap)."),
+        click.option("--others", is_flag=True,
+                     help="Leave out the clip's own motion (when MOTION is indexed): passages of other motions only."),
         click.option("--json", "as_json", is_flag=True, help="Print the matches as a JSON list."),
         click.option("--render", "render_out", type=click.Path(dir_okay=False, path_type=Path),
                      help="Also draw the clip beside its top results: .gif or .mp4 (played in step) or .png (contact sheet)."),
@@ -381,14 +385,17 @@ def _open(shards: Path, backend=None):
 MATCH_FIELDS = ("rank", "motion", "path", "start", "end", "distance", "fps", "motion_id")  # Match.to_dict()
 
 
-def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping) -> list:
+def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping,
+                  per_motion, others) -> list:
     """The matches of ``POST /api/query-file`` on a running ``smofinder serve``, as :class:`Match`-like objects."""
     import urllib.error
     import urllib.request
     from types import SimpleNamespace
 
-    body = {"path": str(motion.resolve()), "start": frames[0], "end": frames[1], "k": k, "epsilon": epsilon, "dtw": dtw}
+    body = {"path": str(motion.resolve()), "start": frames[0], "end": frames[1], "k": k, "epsilon": epsilon, "dtw": dtw,
+            "exclude_motion": others}
     body.update({key: value for key, value in (("asf", str(asf.resolve()) if asf else None), ("fps", fps),
+                                               ("per_motion", per_motion),
                                                ("tpose", tpose), ("up", up),
                                                ("mapping", str(mapping.resolve()) if mapping else None)) if value is not None})
     request = urllib.request.Request(server.rstrip("/") + "/api/query-file", data=json.dumps(body).encode(),
@@ -411,15 +418,18 @@ def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, 
 
 
 def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
-               backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None, server=None):
+               backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None, server=None,
+               per_motion=None, others=False):
     if server:
         if render_out:
             raise click.UsageError("--render draws on this machine: leave out --server to use it")
-        _print_matches(_query_server(server, motion, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping), as_json)
+        _print_matches(_query_server(server, motion, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping,
+                                     per_motion, others), as_json)
         return
     index = _open(shards, _backend(backend, scheduler, 2, "threading"))
     bvh = _bvh_reading(tpose, up, mapping)  # None: as indexed
-    matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh)
+    matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh,
+                          per_motion=per_motion, exclude_motion=others)
     _print_matches(matches, as_json)
     if render_out:
         from smofinder.render import render_matches

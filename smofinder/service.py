@@ -134,17 +134,27 @@ class Index:
 
     def query(self, path: str | Path, start: int, end: int, k: int = DEFAULTS.k, asf: str | Path | None = None,
               epsilon: float | None = None, dtw: str = DEFAULTS.dtw, *, fps: float | None = None,
-              bvh: BVHOptions | None = None, **settings) -> list[Match]:
+              bvh: BVHOptions | None = None, per_motion: int | None = None, exclude_motion: bool = False,
+              **settings) -> list[Match]:
         """The ``k`` passages most like frames ``start..end`` of ``path``, an AMC
-        or BVH file (see :mod:`smofinder.query.coordinator`; ``fps``, ``bvh``: :meth:`read_clip`)."""
+        or BVH file (see :mod:`smofinder.query.coordinator`; ``fps``, ``bvh``:
+        :meth:`read_clip`).  At most ``per_motion`` passages of one motion;
+        when ``path`` is indexed, no result but the self-match overlaps the
+        clip's frames, and ``exclude_motion`` leaves its motion out."""
         feats, rate = self._clip(path, start, end, asf, fps, bvh)
-        return self.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=rate, **settings)
+        own = self.indexed(path)
+        source = (int(own["id"]), start, end) if own is not None else None
+        return self.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=rate, source=source,
+                                   per_motion=per_motion, exclude_motion=exclude_motion, **settings)
 
     def query_features(self, clip_features: np.ndarray, k: int = DEFAULTS.k, epsilon: float | None = None,
                        dtw: str = DEFAULTS.dtw, exclude=None, timings: dict | None = None,
-                       clip_fps: float = REFERENCE_FPS, **settings) -> list[Match]:
+                       clip_fps: float = REFERENCE_FPS, source: tuple[int, int, int] | None = None,
+                       exclude_motion: bool = False, **settings) -> list[Match]:
         """As :meth:`query`, for a clip given as feature vectors ``(n_frames, D)``
-        at ``clip_fps`` (``exclude`` and ``timings``: see :func:`smofinder.query.coordinator.run_query`)."""
+        at ``clip_fps``; ``source`` ``(motion_id, start, end)`` is where it was
+        cut from, if from an indexed motion (``exclude``, ``timings``, ``source``:
+        see :func:`smofinder.query.coordinator.run_query`)."""
         if not self.shards:
             if self.damaged:
                 more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
@@ -153,7 +163,8 @@ class Index:
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
-                         pool=self._pool, timings=timings, clip_fps=clip_fps)
+                         pool=self._pool, timings=timings, clip_fps=clip_fps, source=source,
+                         exclude_motion=exclude_motion)
 
     @cached_property
     def _motions_by_id(self) -> dict[int, dict]:

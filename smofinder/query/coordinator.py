@@ -32,8 +32,10 @@
    passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
    band or by FastDTW (the paper's choice).
 5. The ``k`` best passages, no two of one motion overlapping by more than
-   half of the shorter (:mod:`smofinder.query.select`), are returned as
-   :class:`Match` es.  Steps 3 and 4 live in :mod:`smofinder.query.scoring`.
+   half of the shorter, at most ``per_motion`` of one motion, and none but
+   the self-match on the clip's own frames when the clip is cut from an
+   indexed motion (:mod:`smofinder.query.select`), are returned as
+   :class:`Match` es; ``exclude_motion`` leaves the clip's own motion out.  Steps 3 and 4 live in :mod:`smofinder.query.scoring`.
 
 Where this departs from SPEC §7 — passages from single anchors with an open
 far end instead of pairs of a landmark near ``q_1`` and one near ``q_m``, and
@@ -57,7 +59,7 @@ from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
 from smofinder.query.scoring import (Scorer, clip_samples, find_anchors, in_frames, pool_map, score_fixed,
                                      score_open_end)
-from smofinder.query.select import Match, select
+from smofinder.query.select import Match, Source, select
 from smofinder.query.settings import DEFAULTS, QuerySettings
 
 __all__ = ["DEFAULTS", "Match", "QuerySettings", "run_query"]
@@ -80,11 +82,31 @@ def search(shards: list[Shard], q: np.ndarray, radius: float, n: int) -> list[tu
     return [(rows[dist <= bound], dist[dist <= bound]) for rows, dist in found]
 
 
+def locate(shards: list[Shard], source: tuple[int, int, int] | None) -> Source | None:
+    """The :class:`Source` of a clip cut from frames ``start..end`` (file
+    numbers) of indexed motion ``motion_id``, or ``None`` if it is not indexed here."""
+    if source is None:
+        return None
+    motion_id, start, end = source
+    for i, sh in enumerate(shards):
+        rows = np.flatnonzero(sh.motions["id"] == motion_id)
+        if rows.size:
+            first = int(sh.motions["first_frame"][rows[0]])
+            return Source(i, int(rows[0]), start - first, end - first + 1)
+    return None
+
+
 def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
               settings: QuerySettings, exclude=None, pool=None,
-              timings: dict | None = None, clip_fps: float = REFERENCE_FPS) -> list[Match]:
+              timings: dict | None = None, clip_fps: float = REFERENCE_FPS,
+              source: tuple[int, int, int] | None = None, exclude_motion: bool = False) -> list[Match]:
     """The query path over ``shards`` for a clip's features ``(n_frames, D)``
     at ``clip_fps`` frames per second.
+
+    ``source`` ``(motion_id, start, end)`` says where the clip was cut from
+    (file frame numbers, 1-based, inclusive) when it is an indexed motion's:
+    then no result but the self-match overlaps those frames, and
+    ``exclude_motion`` drops that motion from the results.
 
     ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
     leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
@@ -110,22 +132,27 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         near.append([(rows[:0], dist[:0]) for rows, dist in near[0]])
     found = list(zip(*near))
     clock.lap("search")
+    own = locate(shards, source)
     anchors = []
     for i, (sh, f) in enumerate(zip(shards, found)):
         a = find_anchors(sh, f, cut, single, settings, clip_fps)
         if exclude is not None and len(a.motion):
             a = a.take(~exclude(i, a.motion))
+        if exclude_motion and own is not None and own.shard == i:
+            a = a.take(a.motion != own.motion)
         anchors.append(a)
+    if exclude_motion:
+        own = None
     query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
     if settings.dtw == "exact":
         scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
                        list(enumerate(anchors)))
         clock.lap("candidates")
-        matches = score_open_end(shards, anchors, scorers, settings, pool)
+        matches = score_open_end(shards, anchors, scorers, settings, pool, own)
     else:
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
             score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
-        matches = select(shards, anchors, settings.k)
+        matches = select(shards, anchors, settings.k, settings.per_motion, own)
     clock.lap("dtw")
     return matches

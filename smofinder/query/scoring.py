@@ -15,7 +15,7 @@ import numpy as np
 from smofinder.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast
-from smofinder.query.select import Match, greedy, select
+from smofinder.query.select import Match, Source, greedy, select
 from smofinder.query.settings import QuerySettings
 
 FIRST_BATCH, LAST_BATCH = 16, 512  # anchors scored per batch: doubling from the first to the last
@@ -190,9 +190,11 @@ def union_of_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.repeat(starts - np.concatenate(([0], np.cumsum(counts)[:-1])), counts) + np.arange(counts.sum())
 
 
-def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: QuerySettings, pool) -> list[Match]:
+def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: QuerySettings, pool,
+                   source: Source | None = None) -> list[Match]:
     """Score the anchors nearest first, in batches of doubling size; after
-    each batch the ``k``-th best cost so far is the limit for the next."""
+    each batch the ``k``-th best cost so far (by the rules of
+    :func:`~smofinder.query.select.greedy`) is the limit for the next."""
     shard_of = np.concatenate([np.full(len(a.motion), i) for i, a in enumerate(anchors)])
     row_of = np.concatenate([np.arange(len(a.motion)) for a in anchors])
     order = np.argsort(np.concatenate([a.dist for a in anchors]), kind="stable")
@@ -208,10 +210,10 @@ def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: Quer
         for (i, _), (js, start, stop, cost) in zip(jobs, results):
             anchors[i].start[js], anchors[i].stop[js], anchors[i].cost[js] = start, stop, cost
         if any(len(r[3]) for r in results):  # something below the limit: a new k-th?
-            chosen = greedy(anchors, settings.k, limit)
+            chosen = greedy(anchors, settings.k, limit, settings.per_motion, source)
             if len(chosen) == settings.k:
                 limit = chosen[-1][2]
-    return select(shards, anchors, settings.k)
+    return select(shards, anchors, settings.k, settings.per_motion, source)
 
 
 def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:

@@ -5,6 +5,7 @@ here: :func:`overlap_excess`; the exact reference and the benchmarks use it too)
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,6 +38,19 @@ class Match:
         return asdict(self)
 
 
+class Source(NamedTuple):
+    """Where the clip itself lies in the index: ``shard`` (position in the
+    query's shard list), ``motion`` (row of its motion table) and frames
+    ``start`` … ``stop`` (0-based, stop exclusive).  Of the passages of that
+    motion, only one may overlap these frames at all: the cheapest, the
+    self-match."""
+
+    shard: int
+    motion: int
+    start: int
+    stop: int
+
+
 def overlap_excess(a: tuple[int, int], b: tuple[int, int]) -> float:
     """How many frames more than half of the shorter two passages share
     (``(start, stop)``, stop exclusive): above 0 they overlap by more than
@@ -44,10 +58,11 @@ def overlap_excess(a: tuple[int, int], b: tuple[int, int]) -> float:
     return min(a[1], b[1]) - max(a[0], b[0]) - min(a[1] - a[0], b[1] - b[0]) / 2
 
 
-def select(shards: list, anchors: list, k: int) -> list[Match]:
-    """The k best passages, no two of a motion overlapping by more than half the shorter."""
+def select(shards: list, anchors: list, k: int, per_motion: int | None = None,
+           source: Source | None = None) -> list[Match]:
+    """The k best passages by the rules of :func:`greedy`, as :class:`Match` es."""
     matches = []
-    for i, r, cost in greedy(anchors, k):
+    for i, r, cost in greedy(anchors, k, per_motion=per_motion, source=source):
         sh, a = shards[i], anchors[i]
         mot, start, stop = int(a.motion[r]), int(a.start[r]), int(a.stop[r])
         first = int(sh.motions["first_frame"][mot])
@@ -59,11 +74,14 @@ def select(shards: list, anchors: list, k: int) -> list[Match]:
     return matches
 
 
-def greedy(anchors: list, k: int, below: float = np.inf) -> list[tuple[int, int, float]]:
+def greedy(anchors: list, k: int, below: float = np.inf, per_motion: int | None = None,
+           source: Source | None = None) -> list[tuple[int, int, float]]:
     """``(shard, anchor, cost)`` of the k best scored passages, cheapest first,
     skipping any that overlaps a cheaper one of its motion by more than half
-    of the shorter (of the passages costing less than ``below``: the others
-    cannot be among the k best, nor keep one of those out)."""
+    of the shorter, any beyond the first ``per_motion`` of its motion, and
+    any but the first that overlaps the clip's own frames (``source``)
+    (of the passages costing less than ``below``: the others cannot be among
+    the k best, nor keep one of those out)."""
     scored = [np.flatnonzero(a.cost < below) for a in anchors]
     shard_of = np.concatenate([np.full(len(r), i) for i, r in enumerate(scored)]).tolist()
     row_of = np.concatenate(scored).tolist()
@@ -72,13 +90,21 @@ def greedy(anchors: list, k: int, below: float = np.inf) -> list[tuple[int, int,
     start = np.concatenate([a.start[r] for a, r in zip(anchors, scored)]).tolist()
     stop = np.concatenate([a.stop[r] for a, r in zip(anchors, scored)]).tolist()
     taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
+    own, own_taken = (tuple(source[:2]) if source is not None else None), False
     chosen = []
     for j in np.argsort(cost, kind="stable").tolist():
         x, y, key = start[j], stop[j], (shard_of[j], motion[j])
+        before = taken.get(key, ())
+        if per_motion is not None and len(before) >= per_motion:
+            continue
         # overlap_excess((x, y), (a, b)) > 0, written out: this loop runs hundreds of
         # times a query (tests/unit/test_select_unit.py holds the two to one rule)
-        if any(min(y, b) - max(x, a) - min(y - x, b - a) / 2 > 0 for a, b in taken.get(key, ())):
+        if any(min(y, b) - max(x, a) - min(y - x, b - a) / 2 > 0 for a, b in before):
             continue
+        if key == own and min(y, source.stop) > max(x, source.start):  # on the clip's own frames
+            if own_taken:
+                continue
+            own_taken = True
         taken.setdefault(key, []).append((x, y))
         chosen.append((shard_of[j], row_of[j], float(cost[j])))
         if len(chosen) == k:

@@ -19,6 +19,7 @@ class QuerySettings:
     band: float = 0.25
     fastdtw_radius: int = 1
     jobs: int = 2
+    per_motion: int | None = None  # at most this many passages of one motion (None: no cap)
 
     @property
     def anchors(self) -> int:
@@ -35,6 +36,8 @@ class QuerySettings:
             raise ValueError(f"n_candidates must be at least 1, got {self.n_candidates}")
         if self.dtw not in DTW_KINDS:
             raise ValueError(f"dtw must be one of {', '.join(DTW_KINDS)}, got {self.dtw!r}")
+        if self.per_motion is not None and self.per_motion < 1:
+            raise ValueError(f"per_motion must be at least 1, got {self.per_motion}")
         if self.step < 1 or self.max_stretch < 1:
             raise ValueError("step must be >= 1 and max_stretch >= 1")
 

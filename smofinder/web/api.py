@@ -127,6 +127,11 @@ class Source:
     def format(self) -> str:
         return format_of(self.skeleton)
 
+    @property
+    def motion_id(self) -> int | None:
+        """The indexed motion's id; ``None`` for an upload."""
+        return int(self.key[1:]) if self.key.startswith("m") else None
+
     @cached_property
     def figure(self) -> Figure:
         """What is drawn of the skeleton, and how it is turned y-up."""
@@ -447,8 +452,9 @@ class App:
 
     def query(self, body: dict) -> dict:
         """The ``k`` passages of the index most like a clip (SPEC §7)."""
-        _only(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw"})
+        _only(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw", "per_motion", "exclude_motion"})
         k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
+        rules = _result_rules(body)
         epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
         dtw = body.get("dtw", DEFAULTS.dtw)
         if dtw not in DTW_KINDS:
@@ -457,14 +463,17 @@ class App:
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
             source, start, end, feats = self._clip(body, index)
-            matches = index.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=source.motion.fps)
+            own = (source.motion_id, start, end) if source.motion_id is not None else None
+            matches = index.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=source.motion.fps,
+                                           source=own, **rules)
         results = []
         for m in matches:
             r = m.to_dict()
             r["description"] = self.descriptions.get(m.motion, "")
             r["seconds"] = list(m.seconds)
             results.append(r)
-        return {"query": {"name": source.name, "start": start, "end": end, "k": k, "epsilon": epsilon, "dtw": dtw},
+        return {"query": {"name": source.name, "start": start, "end": end, "k": k, "epsilon": epsilon, "dtw": dtw,
+                          **rules},
                 "results": results, "elapsed": round(time.perf_counter() - t0, 4)}
 
     def query_file(self, body: dict) -> dict:
@@ -474,8 +483,10 @@ class App:
         ``mapping`` as on the command line.  The answer is :meth:`Index.query`'s matches."""
         from smofinder.formats.bvh import BVHOptions
 
-        _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping"})
+        _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
+                     "per_motion", "exclude_motion"})
         k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
+        rules = _result_rules(body)
         epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
         dtw = body.get("dtw", DEFAULTS.dtw)
         if dtw not in DTW_KINDS:
@@ -494,7 +505,7 @@ class App:
             if index.indexed(files["path"]) is None and not files["path"].is_relative_to(self.root):
                 raise ApiError(403, f"{files['path']} is neither an indexed motion nor a file in the library {self.root}")
             matches = index.query(files["path"], start, end, k=k, asf=files.get("asf"), epsilon=epsilon, dtw=dtw,
-                                  fps=fps, bvh=bvh)
+                                  fps=fps, bvh=bvh, **rules)
         return {"results": [m.to_dict() for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
 
     def _local_file(self, value, name: str) -> Path:
@@ -577,6 +588,16 @@ class App:
         # A folder whose subfolders hold motions is a library too.
         libraries = sorted({"/".join(Path(f).parts[:i]) or "." for f in found for i in range(len(Path(f).parts) + 1)})
         return {"root": str(self.root), "folders": libraries[:limit]}
+
+
+def _result_rules(body: dict) -> dict:
+    """``per_motion`` and ``exclude_motion`` of a query body, as :meth:`Index.query` takes them."""
+    per_motion = body.get("per_motion")
+    exclude = body.get("exclude_motion", False)
+    if not isinstance(exclude, bool):
+        raise ApiError(400, f"exclude_motion must be true or false, got {shown(exclude)}")
+    return {"per_motion": None if per_motion is None else require_int(per_motion, "per_motion", 1, MAX_K),
+            "exclude_motion": exclude}
 
 
 def _only(body: dict, allowed: set[str], what: str = "body") -> None:

@@ -39,6 +39,30 @@ def test_the_server_answers_as_the_local_query_does(demo):
         assert bad.exit_code == 1 and "outside" in bad.output and "Traceback" not in bad.output
 
 
+def test_per_motion_and_others_reach_the_server_and_the_page_s_api(demo):
+    """``--per-motion`` and ``--others`` answer the same locally and through a
+    server, and ``POST /api/query`` takes them as ``per_motion`` and ``exclude_motion``."""
+    library, shards = demo
+    clip = [str(library / "16" / "16_15.amc"), "--frames", "100:340", "-k", "8", "--json"]
+    app = App(shards, library)
+    with running(app) as server:
+        for extra in (["--per-motion", "1"], ["--others"]):
+            local = CliRunner().invoke(query_main, ["--shards", str(shards), *clip, *extra])
+            served = CliRunner().invoke(query_main, ["--server", server.url, *clip, *extra])
+            assert local.exit_code == 0 and served.exit_code == 0, (local.output, served.output)
+            matches = json.loads(local.output)
+            assert json.loads(served.output) == matches
+            names = [m["motion"] for m in matches]
+            if extra == ["--others"]:
+                assert "16_15" not in names
+            else:
+                assert names[0] == "16_15" and len(set(names)) == len(names)
+        motion_id = next(m["id"] for m in smofinder.open_index(shards).motions() if m["name"] == "16_15")
+        answer = app.query({"motion_id": motion_id, "start": 100, "end": 340, "k": 8, "exclude_motion": True})
+        assert answer["results"] and all(r["motion"] != "16_15" for r in answer["results"])
+        assert answer["query"]["exclude_motion"] is True
+
+
 def test_no_server_is_a_one_line_error(demo, tmp_path):
     library, _ = demo
     result = CliRunner().invoke(query_main, ["--server", "http://127.0.0.1:9", str(library / "49" / "49_06.amc"),

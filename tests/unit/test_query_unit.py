@@ -89,6 +89,35 @@ def test_clip_finds_its_own_motion_first(index, motions, which, fraction):
     assert abs(top.start - start) <= SELF_MATCH_FRAMES and abs(top.end - end) <= SELF_MATCH_FRAMES, (top, start, end)
 
 
+def test_no_result_but_the_self_match_touches_the_clip(index, motions):
+    """A cyclic motion's clip finds its own motion shifted by a cycle too; of
+    its own motion's passages only the self-match may share frames with the clip."""
+    for m in motions[:6]:
+        start, end = clip_of(m, 0.3)
+        matches = index.query(m.path, start, end, k=20)
+        check_matches(index, matches, 20)
+        on_clip = [x for x in matches if x.motion == m.name and overlap((x.start, x.end), (start, end))]
+        assert on_clip[:1] == matches[:1] and len(on_clip) == 1, (m.name, start, end, matches)
+
+
+def test_per_motion_caps_and_others_leaves_the_clip_s_motion_out(index, motions):
+    m = motions[0]
+    start, end = clip_of(m, 0.3)
+    everything = index.query(m.path, start, end, k=20)
+    assert max(sum(x.motion == y.motion for y in everything) for x in everything) > 1  # the cap has work to do
+    for cap in (1, 2):
+        capped = index.query(m.path, start, end, k=20, per_motion=cap)
+        check_matches(index, capped, 20)
+        assert max(sum(x.motion == y.motion for y in capped) for x in capped) <= cap
+        assert capped[0].motion == m.name
+    others = index.query(m.path, start, end, k=20, exclude_motion=True)
+    assert others and all(x.motion != m.name for x in others)
+    expected = [(x.motion, x.start, x.end) for x in everything if x.motion != m.name]
+    assert [(x.motion, x.start, x.end) for x in others][:len(expected)] == expected[:len(others)]
+    with pytest.raises(ValueError, match="per_motion"):
+        index.query(m.path, start, end, per_motion=0)
+
+
 def test_the_nearest_other_motion_moves_the_same_way(index, motions):
     """Four kinds of movement, three motions each: the best passage of any
     other motion is of a motion of the clip's kind."""
