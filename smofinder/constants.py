@@ -30,6 +30,11 @@ HIP_BONES = ("lhipjoint", "rhipjoint")
 
 # --- names and defaults the command line offers before anything heavy is imported ---------------
 
+#: Frames at REFERENCE_FPS between two of a motion's frame samples that a shard
+#: stores for the query's second stage (:mod:`smofinder.query.refine`): the
+#: query's default sampling ``step``.
+SAMPLE_STEP = 4
+
 #: Feature kinds (:mod:`smofinder.feature`); the default of a new index; its δ by feature
 #: (SPEC §5): angles28 in radians (weighted); posH93 counts in leg lengths, and 0.05
 #: measured better there on HDM05 and CMU alike (bench/RESULTS.md); posH93rel shares its units.

@@ -2,11 +2,11 @@
 
 A shard is written once (:func:`write_shard`, under a temporary name,
 flushed, then renamed) and read whole into memory (:class:`Shard`).  The
-layout, format version 2 (documented in docs/storage.md, which a test keeps in step;
-version 1, without the projection tables, is still read):
+layout, format version 3 (documented in docs/storage.md, which a test keeps in step;
+versions 1, without the projection tables, and 2, without ``/frames``, are still read):
 
 Root attributes
-    ``format`` = ``"smofinder-shard"``, ``format_version`` = 2 (int),
+    ``format`` = ``"smofinder-shard"``, ``format_version`` = 3 (int),
     ``delta`` (float64), ``feature`` (str), ``feature_bones`` (str array),
     ``feature_columns`` (str array), ``weights`` (float64 ``(D,)``),
     ``smofinder_version`` (str), ``created`` (ISO 8601 UTC str).
@@ -31,6 +31,14 @@ Root attributes
     and (version 2) of :meth:`MTree.tables`, the projection tables its search
     prunes with, so that opening a shard computes nothing (see
     :mod:`smofinder.index.mtree`).
+``/frames`` (version 3) — every motion's frame features sampled every
+    ``stride`` frames (0, stride, 2·stride …), for the query's second stage
+    (:mod:`smofinder.query.refine`): ``values`` uint16 ``(n_samples, D)``,
+    feature ``offset + scale · value`` with ``offset`` and ``scale``
+    float64 ``(D,)``; per motion ``start`` (first row in ``values``),
+    ``count`` and ``stride`` int64 ``(n_motions,)``; ``stride`` is
+    :data:`~smofinder.constants.SAMPLE_STEP` frames at 120 Hz in the motion's
+    frames (at least 1).
 
 Shard files are immutable and uniquely named, so a :class:`Shard` pickles as
 a reference to its file: a worker process (loky, Dask) that receives one reads
@@ -48,15 +56,15 @@ from typing import Sequence
 import h5py
 import numpy as np
 
-from smofinder.constants import VERSION
+from smofinder.constants import REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.faults import crash_point
 from smofinder.index.manifest import file_sha256
 from smofinder.index.mtree import MTree
 from smofinder.errors import ShardError
 
 FORMAT = "smofinder-shard"
-FORMAT_VERSION = 2  # 2: /mtree also holds the projection tables; 1 is still read (docs/storage.md)
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3  # 2: /mtree holds the projection tables; 3: /frames; 1 and 2 are still read (docs/storage.md)
+READABLE_VERSIONS = (1, 2, 3)
 SHARED_CACHE = 256  # shards a worker process keeps in memory
 MOTION_FIELDS = {
     "id": np.int64, "name": str, "path": str, "skeleton": str, "sha256": str, "skeleton_sha256": str,
@@ -68,8 +76,11 @@ ADDED_FIELDS = {"skeleton_sha256": "", "format": "amc", "mapping": "", "up": "+y
 
 @dataclass
 class MotionRecord:
-    """One processed motion, ready to be written: its table row and landmarks
-    (``features`` ``(n_landmarks, D)``, ``frames`` and ``spans`` ``(n_landmarks,)``)."""
+    """One processed motion, ready to be written: its table row, landmarks
+    (``features`` ``(n_landmarks, D)``, ``frames`` and ``spans``
+    ``(n_landmarks,)``) and ``samples``, the features of frames 0, s, 2s …
+    (``s`` = :func:`sample_stride`), ``(n_samples, D)`` float32 (``None``:
+    not known, from a shard older than format 3)."""
 
     name: str
     path: str
@@ -85,6 +96,12 @@ class MotionRecord:
     format: str = "amc"
     mapping: str = ""
     up: str = "+y"
+    samples: np.ndarray | None = None
+
+
+def sample_stride(fps: float) -> int:
+    """Frames between two stored samples of a motion at ``fps``: :data:`SAMPLE_STEP` at 120 Hz."""
+    return max(1, round(SAMPLE_STEP * fps / REFERENCE_FPS))
 
 
 @dataclass(frozen=True)
@@ -149,6 +166,8 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             t = f.create_group("mtree")
             for name, arr in {**tree.to_arrays(), **tree.tables()}.items():
                 t.create_dataset(name, data=arr)
+            if all(r.samples is not None for r in records):
+                _write_frames(f.create_group("frames"), records, dim)
             f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -157,6 +176,33 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _write_frames(g: h5py.Group, records: list[MotionRecord], dim: int) -> None:
+    """``/frames``: the records' samples, quantized to uint16 per column over the shard."""
+    values = np.concatenate([r.samples for r in records]).astype(np.float64) if records else np.zeros((0, dim))
+    lo = values.min(axis=0) if len(values) else np.zeros(dim)
+    span = (values.max(axis=0) - lo) if len(values) else np.zeros(dim)
+    scale = np.where(span > 0, span / 65535.0, 1.0)
+    g.create_dataset("values", data=np.rint((values - lo) / scale).astype(np.uint16))
+    g.create_dataset("offset", data=lo)
+    g.create_dataset("scale", data=scale)
+    count = np.array([len(r.samples) for r in records], dtype=np.int64)
+    g.create_dataset("start", data=np.concatenate(([0], np.cumsum(count)[:-1])).astype(np.int64))
+    g.create_dataset("count", data=count)
+    g.create_dataset("stride", data=np.array([sample_stride(r.fps) for r in records], dtype=np.int64))
+
+
+@dataclass
+class Samples:
+    """A shard's ``/frames``: ``values`` ``(n_samples, D)`` float64, the
+    features scaled by ``sqrt(weights)``; per motion row ``start``, ``count``
+    and ``stride`` (frames between samples)."""
+
+    values: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+    stride: np.ndarray
 
 
 class Shard:
@@ -201,6 +247,27 @@ class Shard:
         except (OSError, KeyError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
 
+    @cached_property
+    def samples(self) -> Samples | None:
+        """The motions' frame samples (``/frames``) scaled by ``sqrt(weights)``, read
+        when first asked for; ``None`` in a shard before format 3."""
+        raw = self._read_frames()
+        if raw is not None:
+            raw.values *= np.sqrt(self.spec.weights)
+        return raw
+
+    def _read_frames(self) -> Samples | None:
+        """``/frames`` as written (unscaled features), or ``None``."""
+        try:
+            with h5py.File(self.path, "r") as f:
+                if "frames" not in f:
+                    return None
+                g = f["frames"]
+                values = g["offset"][...] + g["scale"][...] * g["values"][...]
+                return Samples(values, g["start"][...], g["count"][...], g["stride"][...])
+        except (OSError, KeyError, ValueError) as e:
+            raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
+
     @property
     def scaled(self) -> np.ndarray:
         """``features · sqrt(weights)`` ``(n_landmarks, D)`` float64, the points of the
@@ -223,17 +290,20 @@ class Shard:
 
     def records(self) -> list[MotionRecord]:
         """The shard's motions as :class:`MotionRecord` s (to write them into another shard)."""
-        m = self.motions
+        m, samples = self.motions, self._read_frames()
         out = []
         for i in range(self.n_motions):
             lo = int(m["lm_start"][i])
             hi = lo + int(m["lm_count"][i])
+            if samples is not None:
+                a = int(samples.start[i])
+                own = samples.values[a:a + int(samples.count[i])].astype(np.float32)
             out.append(MotionRecord(
                 name=m["name"][i], path=m["path"][i], skeleton=m["skeleton"][i], sha256=m["sha256"][i],
                 n_frames=int(m["n_frames"][i]), first_frame=int(m["first_frame"][i]), fps=float(m["fps"][i]),
                 features=self.features[lo:hi], frames=self.frame[lo:hi], spans=self.span[lo:hi],
                 skeleton_sha256=m["skeleton_sha256"][i], format=m["format"][i], mapping=m["mapping"][i],
-                up=m["up"][i]))
+                up=m["up"][i], samples=own if samples is not None else None))
         return out
 
     def __reduce__(self):

@@ -155,7 +155,9 @@ def plan(mode: str, files: list[File], state: State, fps: float,
         except OSError as e:
             report.failures.append(f"{e.filename}: cannot read it ({e.strerror or e})")
             continue
-        if f.path in state.where and all(indexed_key(state, *at) == f.key for at in state.where[f.path]):
+        # reindex reads a motion of an older shard format again: its frame samples (format 3) come from the file
+        upgrade = mode == "reindex" and any(file in state.outdated for file, _ in state.where.get(f.path, ()))
+        if f.path in state.where and not upgrade and all(indexed_key(state, *at) == f.key for at in state.where[f.path]):
             keep.add(f.path)
         else:
             todo.append(f)

@@ -24,7 +24,7 @@ from smofinder.feature.segment import segment
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import relative_name
-from smofinder.index.shard import FeatureSpec, MotionRecord
+from smofinder.index.shard import FeatureSpec, MotionRecord, sample_stride
 from smofinder.load import AnySkeleton, read_motion, stored_fields
 from smofinder.pipeline.backend import Backend
 from smofinder.pipeline.options import BuildReport
@@ -59,6 +59,7 @@ def process_motion(path: str, skeleton: str, feature: str, delta: float, fps: fl
         name=relative_name(path), path=str(Path(path).resolve()), skeleton=str(Path(skeleton).resolve()),
         sha256=sha256, n_frames=motion.n_frames, first_frame=motion.first_frame,
         fps=float(motion.fps), features=landmarks, frames=frames, spans=spans, **stored_fields(sk),
+        samples=feats[::sample_stride(motion.fps)].astype(np.float32),
     )
 
 

@@ -51,6 +51,8 @@ by its ``fps`` over the clip's), and ``step`` counts frames at
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from smofinder.clock import Clock
@@ -59,7 +61,8 @@ from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
 from smofinder.query.scoring import (Scorer, clip_samples, find_anchors, in_frames, pool_map, score_fixed,
                                      score_open_end)
-from smofinder.query.select import Match, Source, select
+from smofinder.query.refine import Candidate, refine
+from smofinder.query.select import Match, Passages, Source, greedy, select
 from smofinder.query.settings import DEFAULTS, QuerySettings
 
 __all__ = ["DEFAULTS", "Match", "QuerySettings", "run_query"]
@@ -143,16 +146,36 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         anchors.append(a)
     if exclude_motion:
         own = None
-    query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
-    if settings.dtw == "exact":
-        scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
-                       list(enumerate(anchors)))
-        clock.lap("candidates")
-        matches = score_open_end(shards, anchors, scorers, settings, pool, own)
-    else:
+    clip_scaled = clip_features * sqrt_w
+    query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
+    if settings.dtw != "exact":
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
             score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
         matches = select(shards, anchors, settings.k, settings.per_motion, own)
+        clock.lap("dtw")
+        return matches
+    scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
+                       list(enumerate(anchors)))
+    clock.lap("candidates")
+    if not settings.refine:
+        score_open_end(anchors, scorers, settings, pool, own)
+        matches = select(shards, anchors, settings.k, settings.per_motion, own)
+        clock.lap("dtw")
+        return matches
+    wide = replace(settings, k=settings.shortlist)
+    score_open_end(anchors, scorers, wide, pool, own)
+    shortlist = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
+                 for i, r, cost in greedy(anchors, wide.k, per_motion=settings.per_motion, source=own)]
     clock.lap("dtw")
+    refined = refine(shards, shortlist, clip_scaled, clip_fps, settings, lambda fn, xs: pool_map(pool, fn, xs))
+    matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
+    clock.lap("refine")
     return matches
+
+
+def _passages(candidates: list[Candidate], shard: int) -> Passages:
+    """The candidates of one shard as :class:`Passages`."""
+    mine = [c for c in candidates if c.shard == shard]
+    return Passages(*(np.array([getattr(c, f) for c in mine], dtype=np.float64 if f == "cost" else np.int64)
+                      for f in ("motion", "start", "stop", "cost")))

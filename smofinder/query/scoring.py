@@ -15,7 +15,7 @@ import numpy as np
 from smofinder.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast
-from smofinder.query.select import Match, Source, greedy, select
+from smofinder.query.select import Source, greedy
 from smofinder.query.settings import QuerySettings
 
 FIRST_BATCH, LAST_BATCH = 16, 512  # anchors scored per batch: doubling from the first to the last
@@ -190,8 +190,8 @@ def union_of_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.repeat(starts - np.concatenate(([0], np.cumsum(counts)[:-1])), counts) + np.arange(counts.sum())
 
 
-def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: QuerySettings, pool,
-                   source: Source | None = None) -> list[Match]:
+def score_open_end(anchors: list[Anchors], scorers: list, settings: QuerySettings, pool,
+                   source: Source | None = None) -> None:
     """Score the anchors nearest first, in batches of doubling size; after
     each batch the ``k``-th best cost so far (by the rules of
     :func:`~smofinder.query.select.greedy`) is the limit for the next."""
@@ -213,7 +213,6 @@ def score_open_end(shards, anchors: list[Anchors], scorers: list, settings: Quer
             chosen = greedy(anchors, settings.k, limit, settings.per_motion, source)
             if len(chosen) == settings.k:
                 limit = chosen[-1][2]
-    return select(shards, anchors, settings.k, settings.per_motion, source)
 
 
 def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:

@@ -58,12 +58,24 @@ def overlap_excess(a: tuple[int, int], b: tuple[int, int]) -> float:
     return min(a[1], b[1]) - max(a[0], b[0]) - min(a[1] - a[0], b[1] - b[0]) / 2
 
 
-def select(shards: list, anchors: list, k: int, per_motion: int | None = None,
+@dataclass
+class Passages:
+    """Scored passages of one shard, as :func:`greedy` reads them: ``motion``
+    row, ``start``/``stop`` frames (0-based, stop exclusive), ``cost``."""
+
+    motion: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+    cost: np.ndarray
+
+
+def select(shards: list, scored: list, k: int, per_motion: int | None = None,
            source: Source | None = None) -> list[Match]:
-    """The k best passages by the rules of :func:`greedy`, as :class:`Match` es."""
+    """The k best passages of ``scored`` (one :class:`Passages` or anchors
+    per shard) by the rules of :func:`greedy`, as :class:`Match` es."""
     matches = []
-    for i, r, cost in greedy(anchors, k, per_motion=per_motion, source=source):
-        sh, a = shards[i], anchors[i]
+    for i, r, cost in greedy(scored, k, per_motion=per_motion, source=source):
+        sh, a = shards[i], scored[i]
         mot, start, stop = int(a.motion[r]), int(a.start[r]), int(a.stop[r])
         first = int(sh.motions["first_frame"][mot])
         matches.append(Match(

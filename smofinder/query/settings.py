@@ -20,6 +20,12 @@ class QuerySettings:
     fastdtw_radius: int = 1
     jobs: int = 2
     per_motion: int | None = None  # at most this many passages of one motion (None: no cap)
+    refine: bool = True  # the second stage (smofinder.query.refine) after exact open-end DTW
+
+    @property
+    def shortlist(self) -> int:
+        """Passages of the first stage that the second scores again: ``k`` + 5, and a fifth more for large ``k``."""
+        return self.k + max(5, self.k // 5)
 
     @property
     def anchors(self) -> int:

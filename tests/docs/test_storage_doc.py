@@ -3,7 +3,7 @@
 A tiny index of the demo library that ships in the package (no shared data
 needed) is opened with plain h5py and json, and compared with the tables of
 docs/storage.md: the root attributes of a shard, the datasets of /motions,
-/landmarks and /mtree, the keys of manifest.json (first column, in
+/landmarks, /mtree and /frames, the keys of manifest.json (first column, in
 backticks), their dtypes and shapes where the table gives them, and the
 format version numbers the page states."""
 from __future__ import annotations
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "storage.md"
 ROW = re.compile(r"^\| `([^`]+)` \| ([^|]*) \| (.*) \|\s*$")
 SHAPE = re.compile(r"`\(([^)]*)\)`")
-DTYPES = {"int64": np.int64, "float64": np.float64, "float32": np.float32, "bool": np.bool_}
+DTYPES = {"int64": np.int64, "float64": np.float64, "float32": np.float32, "bool": np.bool_, "uint16": np.uint16}
 JSON_TYPES = {"str": str, "int": int, "float": float, "list": list, "dict": dict, "bool": bool}
 GROUP_SHAPES = {"/motions": ("n_motions",), "/landmarks": ("n_landmarks",)}  # stated above each table
 
@@ -46,7 +46,7 @@ class Row:
 
 
 def _tables() -> dict[str, dict[str, Row]]:
-    """'manifest', 'attrs', '/motions', '/landmarks', '/mtree' -> name -> row."""
+    """"manifest", "attrs" and each shard group -> name -> row."""
     out: dict[str, dict[str, Row]] = {}
     current = None
     for line in DOC.read_text(encoding="utf-8").splitlines():
@@ -89,7 +89,7 @@ def manifest(index) -> dict:
 
 
 def test_the_page_has_every_table():
-    assert set(_tables()) == {"manifest", "attrs", "/motions", "/landmarks", "/mtree"}
+    assert set(_tables()) == {"manifest", "attrs", "/motions", "/landmarks", "/mtree", "/frames"}
 
 
 def test_manifest_keys_and_types(manifest):
@@ -149,17 +149,22 @@ def test_shard_root_attributes(index, manifest):
         np.testing.assert_allclose(attrs["weights"].sum(), 1.0)
 
 
-@pytest.mark.parametrize("group", ["/motions", "/landmarks", "/mtree"])
+@pytest.mark.parametrize("group", ["/motions", "/landmarks", "/mtree", "/frames"])
 def test_shard_datasets(index, manifest, group):
     table = _tables()[group]
     for entry, path in zip(manifest["shards"], _shards(index, manifest)):
         with h5py.File(path, "r") as f:
-            assert set(f) == {"motions", "landmarks", "mtree"}
+            assert set(f) == {"motions", "landmarks", "mtree", "frames"}
             datasets = {name: (ds.dtype, ds.shape) for name, ds in f[group].items()}
             meta = f["mtree/meta"][...]
             dim = len(f.attrs["feature_columns"])
         assert set(datasets) == set(table), f"{path.name}: datasets of {group} differ from docs/storage.md"
         sizes = {"n_motions": entry["motions"], "n_landmarks": entry["landmarks"], "D": dim}
+        if group == "/frames":
+            with h5py.File(path, "r") as f:
+                count, stride = f["frames/count"][...], f["frames/stride"][...]
+                n_frames = f["motions/n_frames"][...]
+            np.testing.assert_array_equal(count, -(-n_frames // stride))  # ⌈n_frames / stride⌉
         for name, row in table.items():
             dtype, shape = datasets[name]
             if row.base == "str":

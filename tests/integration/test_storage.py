@@ -40,7 +40,7 @@ def test_shard_matches_its_documentation(cmu_index):
         assert set(f) == {"motions", "landmarks", "mtree"}
         for group in ("motions", "landmarks", "mtree"):
             assert set(f[group]) == docs[f"/{group}"], group
-        assert f.attrs["format"] == "smofinder-shard" and f.attrs["format_version"] == 2
+        assert f.attrs["format"] == "smofinder-shard" and f.attrs["format_version"] == FORMAT_VERSION
         # read a motion's landmarks with plain h5py, as docs/storage.md shows
         names = f["motions/name"].asstr()[...]
         first, count = f["motions/lm_start"][0], f["motions/lm_count"][0]

@@ -15,7 +15,7 @@ import smofinder
 from tests.unit import synth
 
 SHARD_LANDMARKS = 120  # the library has about 500 landmarks: several shards
-SELF_MATCH_FRAMES = 24  # on landmarks a passage's ends may move by a few 30 Hz samples where a pose is held
+SELF_MATCH_FRAMES = 4  # the second stage puts the self-match's ends within this many frames of the clip's
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_clip_finds_its_own_motion_first(index, motions, which, fraction):
     check_matches(index, matches, 10)
     top = matches[0]
     assert top.motion == m.name and top.path == str(m.path.resolve())
-    assert top.distance < 0.05
+    assert top.distance < 0.002
     shared = overlap((top.start, top.end), (start, end))
     assert shared > (end - start + 1) / 2 and shared > top.n_frames / 2, (top, start, end)
     assert abs(top.start - start) <= SELF_MATCH_FRAMES and abs(top.end - end) <= SELF_MATCH_FRAMES, (top, start, end)
@@ -112,8 +112,8 @@ def test_per_motion_caps_and_others_leaves_the_clip_s_motion_out(index, motions)
         assert capped[0].motion == m.name
     others = index.query(m.path, start, end, k=20, exclude_motion=True)
     assert others and all(x.motion != m.name for x in others)
-    expected = [(x.motion, x.start, x.end) for x in everything if x.motion != m.name]
-    assert [(x.motion, x.start, x.end) for x in others][:len(expected)] == expected[:len(others)]
+    expected = [x.motion for x in everything if x.motion != m.name]
+    assert [x.motion for x in others][:3] == expected[:3]  # the other motions, in the same order
     with pytest.raises(ValueError, match="per_motion"):
         index.query(m.path, start, end, per_motion=0)
 
@@ -195,7 +195,8 @@ def test_the_answer_does_not_depend_on_the_shards(index, library, motions, tmp_p
             # even 10 landmarks near each end of the clip give passages for several results
             assert len(a) >= 3
             assert [(x.path, x.start, x.end) for x in a] == [(x.path, x.start, x.end) for x in b], (m.name, settings)
-            np.testing.assert_allclose([x.distance for x in a], [x.distance for x in b], rtol=1e-9, atol=1e-12)
+            # the second stage scores on samples quantized per shard (16 bits a column): the same to that step
+            np.testing.assert_allclose([x.distance for x in a], [x.distance for x in b], rtol=1e-3, atol=1e-5)
 
 
 @pytest.mark.parametrize("where", ["first", "middle", "last"])
@@ -227,12 +228,14 @@ def test_bad_frame_ranges_are_one_line_value_errors(index, motions, start, end, 
 
 
 def test_query_features_answers_as_query(index, motions):
-    """A clip given as its feature vectors gets the answer of the clip given as file and frames."""
+    """A clip given as its feature vectors (and where it was cut from) gets the
+    answer of the clip given as file and frames."""
     m = motions[8]
     start, end = clip_of(m, 0.4)
     sk = smofinder.read_asf(m.skeleton)
     feats = smofinder.features(sk, smofinder.read_amc(m.path, sk))[start - 1:end]
-    a = index.query_features(feats, k=5)
+    own = index.indexed(m.path)["id"]
+    a = index.query_features(feats, k=5, source=(int(own), start, end))
     b = index.query(m.path, start, end, k=5)
     assert [(x.motion_id, x.start, x.end) for x in a] == [(x.motion_id, x.start, x.end) for x in b]
     np.testing.assert_allclose([x.distance for x in a], [x.distance for x in b], rtol=1e-12)

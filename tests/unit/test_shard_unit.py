@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.index.shard import FORMAT_VERSION
 from tests.unit import synth
 
 SHARD_LANDMARKS = 80  # the library has a few hundred landmarks: several shards
@@ -166,7 +167,7 @@ def test_shard_attributes_describe_the_features(built):
     root, files, shards, _ = built
     for entry in manifest(shards)["shards"]:
         with h5py.File(shards / entry["file"], "r") as f:
-            assert f.attrs["format"] == "smofinder-shard" and int(f.attrs["format_version"]) == 2
+            assert f.attrs["format"] == "smofinder-shard" and int(f.attrs["format_version"]) == FORMAT_VERSION
             assert f.attrs["smofinder_version"] == smofinder.__version__
             assert f.attrs["feature"] == "angles28" and float(f.attrs["delta"]) == manifest(shards)["delta"]
             weights = np.asarray(f.attrs["weights"])
