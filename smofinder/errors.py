@@ -44,6 +44,11 @@ class RenderError(ValueError):
     """A render that cannot be made as asked (frames out of range, unknown format, no ffmpeg …)."""
 
 
+class ExportError(ValueError):
+    """An export that cannot be made as asked (frames out of range, unknown
+    suffix, a conversion that does not exist, the output is the source …)."""
+
+
 class LockBusy(RuntimeError):
     """Another writer holds the lock, and this one was told not to wait (that long)."""
 

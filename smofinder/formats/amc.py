@@ -28,8 +28,8 @@ import numpy as np
 from smofinder.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import (POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, read_text_bytes,
-                                        scan_number, shown, to_float, to_whole)
+from smofinder.formats.textfile import (POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, number_text,
+                                        read_text_bytes, scan_number, shown, to_float, to_whole)
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -300,3 +300,54 @@ def _read_lines(data: bytes, chans: dict[str, tuple[str, ...]], path: str) -> tu
     values = {name: np.array(r, dtype=np.float64).reshape(-1, len(chans[name])) for name, r in rows.items()}
     return first_frame, values, unit
 
+
+
+def amc_bytes(skeleton: Skeleton, motion: Motion, data: bytes | None = None, digits: int | None = None) -> bytes:
+    """An AMC file of ``motion`` (a :class:`Motion` of ``skeleton``, or a
+    :meth:`~Motion.slice` of one), its frames numbered from 1.
+
+    With ``data``, the bytes of the file ``motion`` was read from: the file's
+    header lines (comments, ``:FULLY-SPECIFIED``, ``:DEGREES``) and the lines
+    of the motion's frames are copied as written, only the frame numbers
+    change.  Without (or if ``data`` is not that file), the values are
+    written: every number as the shortest text of the same value (or to
+    ``digits`` significant digits), bones in the order of ``motion.values``,
+    with the header ``:FULLY-SPECIFIED`` and the angle unit."""
+    if data is not None:
+        cut = _cut_frames(data, motion.first_frame, motion.n_frames)
+        if cut is not None:
+            return cut
+    lines = ["# AMC motion written by SMoFinder", ":FULLY-SPECIFIED", ":DEGREES" if motion.angle_unit == "deg" else ":RADIANS"]
+    columns = {name: values.tolist() for name, values in motion.values.items()}
+    for i in range(motion.n_frames):
+        lines.append(str(i + 1))
+        for name, rows in columns.items():
+            lines.append(" ".join([name, *(number_text(v, digits) for v in rows[i])]))
+    return ("\n".join(lines) + "\n").encode("latin-1")
+
+
+def _cut_frames(data: bytes, first: int, n_frames: int) -> bytes | None:
+    """The header of the AMC file ``data`` and the lines of its frames
+    ``first .. first + n_frames - 1`` (file numbers), renumbered from 1;
+    ``None`` if ``data`` does not hold those frames."""
+    if b"\n" not in data:
+        data = data.replace(b"\r", b"\n")  # CR-only line ends
+    marks = list(_FRAME_LINE.finditer(data))
+    if not marks:
+        return None
+    file_first = to_whole(marks[0].group().strip())
+    at = None if file_first is None else first - file_first
+    if at is None or at < 0 or at + n_frames > len(marks):
+        return None
+    newline = b"\r\n" if marks[0].group().endswith(b"\r") else b"\n"
+    out = [data[:marks[0].start()]]
+    for k in range(n_frames):
+        mark = marks[at + k]
+        end = marks[at + k + 1].start() if at + k + 1 < len(marks) else len(data)
+        if to_whole(mark.group().strip()) != first + k:
+            return None  # not the numbers the reader read: not that file
+        cr = b"\r" if mark.group().endswith(b"\r") else b""
+        out.append(str(k + 1).encode() + cr + data[mark.end():end])
+    if not out[-1].endswith(b"\n"):
+        out.append(newline)
+    return b"".join(out)

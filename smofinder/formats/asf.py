@@ -20,7 +20,7 @@ import numpy as np
 
 from smofinder.constants import HIP_BONES
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import shown, to_float
+from smofinder.formats.textfile import number_text, shown, to_float
 
 ROTATION_DOFS = ("rx", "ry", "rz")
 TRANSLATION_DOFS = ("tx", "ty", "tz", "l")
@@ -296,3 +296,39 @@ def read_asf(path: str | Path) -> Skeleton:
         bone = skeleton.bone(missing[0])
         raise FormatError(path, bone.line, f"bone {missing[0]!r} is not connected to the root in :hierarchy")
     return skeleton
+
+
+def asf_text(skeleton: Skeleton) -> str:
+    """An ASF file of ``skeleton`` that :func:`read_asf` reads back as the same
+    skeleton: units, the root, every bone's direction, length, axis and dof,
+    and the hierarchy, in ``:bonedata`` order; angles in the skeleton's unit,
+    numbers as the shortest text of the same value (an angle in degrees goes
+    through radians and back: within an ulp).  What the reader does not keep
+    (``limits``, ``bodymass``, the documentation) is not written: to copy an
+    ASF unchanged, copy its file."""
+    deg = skeleton.angle_unit == "deg"
+
+    def angles(values) -> str:
+        return " ".join(number_text(math.degrees(v) if deg else v) for v in values)
+
+    def numbers(values) -> str:
+        return " ".join(number_text(v) for v in values)
+
+    out = ["# ASF skeleton written by SMoFinder", ":version 1.10", f":name {skeleton.name}", ":units",
+           "  mass 1.0", f"  length {number_text(skeleton.length_unit)}", f"  angle {skeleton.angle_unit}",
+           ":documentation", "  written by SMoFinder", ":root"]
+    if skeleton.root_order:
+        out.append("  order " + " ".join(ch.upper() for ch in skeleton.root_order))
+    out += [f"  axis {skeleton.root_axis}", f"  position {numbers(skeleton.root_position)}",
+            f"  orientation {angles(skeleton.root_orientation)}", ":bonedata"]
+    for i, bone in enumerate(skeleton.bones, 1):
+        out += ["  begin", f"    id {i}", f"    name {bone.name}", f"    direction {numbers(bone.direction)}",
+                f"    length {number_text(bone.length)}", f"    axis {angles(bone.axis)} {bone.axis_order}"]
+        if bone.dof:
+            out.append("    dof " + " ".join(bone.dof))
+        out.append("  end")
+    out += [":hierarchy", "  begin"]
+    out += [f"    {up} {' '.join(kids)}" for up, kids in skeleton.children.items() if kids]
+    out += ["  end", ""]
+    return "\n".join(out)
+

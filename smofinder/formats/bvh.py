@@ -40,7 +40,8 @@ import numpy as np
 
 from smofinder.constants import CANONICAL_BONES, HIP_BONES
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import is_whole, parse_numbers, read_text_bytes, shown, to_float, to_whole
+from smofinder.formats.textfile import (is_whole, number_text, parse_numbers, read_text_bytes, shown, to_float,
+                                        to_whole)
 
 if TYPE_CHECKING:
     from smofinder.kinematics.mapping import SkeletonMap
@@ -164,9 +165,10 @@ def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
     return skeleton, _rate(frame_time)
 
 
-def _parse(path: str, fps_given: bool) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
-    """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``."""
-    data = read_text_bytes(path, "BVH")
+def _parse(path: str, fps_given: bool, data: bytes | None = None) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
+    """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``
+    of the file ``path`` (``data``: its bytes, if read already)."""
+    data = read_text_bytes(path, "BVH", data)
     if b"\n" not in data:
         data = data.replace(b"\r", b"\n")  # CR-only line ends
     m = _MOTION.search(data)
@@ -434,3 +436,71 @@ def _rows_by_line(body: bytes, line0: int, n_channels: int, path: str) -> np.nda
             raise FormatError(path, no, f"non-finite value {shown(bad)} in frame row {len(rows) + 1}")
         rows.append(vals)
     return np.array(rows, dtype=np.float64).reshape(len(rows), n_channels)
+
+
+def bvh_bytes(skeleton: BVHSkeleton, motion: BVHMotion, data: bytes | None = None, digits: int | None = None) -> bytes:
+    """A BVH file of ``motion`` (a :class:`BVHMotion` of ``skeleton``, or a
+    :meth:`~BVHMotion.slice` of one): ``HIERARCHY``, then ``MOTION`` with
+    ``Frames:`` the motion's rows and ``Frame Time:`` the file's own (``1 /
+    fps`` when the rate was given instead).
+
+    With ``data``, the bytes of the file ``motion`` was read from: its
+    hierarchy text and the motion's rows (file rows ``first_frame …``) are
+    copied as written.  Without (or if ``data`` is not that file), the
+    hierarchy is written from the joints (tab-indented ``ROOT``, ``JOINT``,
+    ``End Site``) and every value as the shortest text of the same number
+    (or to ``digits`` significant digits)."""
+    frame_time = motion.frame_time
+    if not (np.isfinite(frame_time) and frame_time > 0 and _rate(frame_time) == motion.fps):
+        frame_time = 1.0 / motion.fps
+    if data is not None:
+        cut = _cut_rows(skeleton, motion, data, frame_time)
+        if cut is not None:
+            return cut
+    lines = ["HIERARCHY"]
+    children: dict[int, list[int]] = {}
+    for i, joint in enumerate(skeleton.joints):
+        children.setdefault(joint.parent, []).append(i)
+    columns: list[int] = []
+
+    def emit(i: int, depth: int) -> None:
+        joint, pad = skeleton.joints[i], "\t" * depth
+        lines.append(pad + ("End Site" if joint.end_site else f"{'ROOT' if joint.parent < 0 else 'JOINT'} {joint.name}"))
+        lines.append(pad + "{")
+        lines.append(f"{pad}\tOFFSET {' '.join(number_text(v, digits) for v in joint.offset)}")
+        if joint.channels:
+            lines.append(f"{pad}\tCHANNELS {len(joint.channels)} {' '.join(joint.channels)}")
+            columns.extend(range(joint.column, joint.column + len(joint.channels)))
+        for child in children.get(i, []):
+            emit(child, depth + 1)
+        lines.append(pad + "}")
+
+    for root in children.get(-1, []):
+        emit(root, 0)
+    lines += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {number_text(frame_time)}"]
+    rows = np.asarray(motion.values, dtype=np.float64)[:, columns].tolist()
+    lines += [" ".join(number_text(v, digits) for v in row) for row in rows]
+    return ("\n".join(lines) + "\n").encode("latin-1")
+
+
+def _cut_rows(skeleton: BVHSkeleton, motion: BVHMotion, data: bytes, frame_time: float) -> bytes | None:
+    """The hierarchy text of the BVH file ``data`` and its rows ``first_frame
+    …`` of ``motion`` as written, under a new ``MOTION`` header; ``None`` if
+    ``data`` does not hold those rows of ``skeleton``'s channels."""
+    try:
+        parsed, _, _, _, body = _parse(motion.path, False, data)
+    except FormatError:
+        return None
+    if parsed.n_channels != skeleton.n_channels:
+        return None
+    if b"\n" not in data:
+        data = data.replace(b"\r", b"\n")
+    header = data[:_MOTION.search(data).start()]
+    newline = b"\r\n" if b"\r\n" in header else b"\n"
+    rows = [line.rstrip(b"\r") for line in body.split(b"\n") if line.strip()]
+    first = motion.first_frame - 1
+    picked = rows[first:first + motion.n_frames]
+    if first < 0 or len(picked) != motion.n_frames or any(len(r.split()) != skeleton.n_channels for r in picked):
+        return None
+    head = [b"MOTION", f"Frames: {motion.n_frames}".encode(), f"Frame Time: {number_text(frame_time)}".encode()]
+    return header + newline.join(head + picked) + newline

@@ -10,7 +10,9 @@ must not (``int()`` of over 4,300 digits): the readers apply them only to
 tokens the rule has let through (:func:`to_float`, :func:`to_whole`)."""
 from __future__ import annotations
 
+import os
 import re
+import tempfile
 from pathlib import Path
 
 import numba
@@ -86,6 +88,61 @@ def shown(token: str, limit: int = 40) -> str:
     """``repr(token)`` for an error message, cut to ``limit`` characters (a
     token of 5,000 digits is named by its start and its length)."""
     return repr(token) if len(token) <= limit else f"{token[:limit] + '…'!r} ({len(token)} characters)"
+
+
+def number_text(value: float, digits: int | None = None) -> str:
+    """The shortest decimal text that reads back as ``value`` (``repr`` of the
+    float: ``-0.5``, ``1e-14``), or ``value`` to ``digits`` significant
+    digits: what the writers write, which :func:`is_number` takes."""
+    return repr(float(value)) if digits is None else format(float(value), f".{digits}g")
+
+
+def write_atomic(files: dict[Path, bytes]) -> None:
+    """Write each ``path: bytes`` of ``files`` so that no reader ever sees a
+    half-written file: every file goes to a temporary file in its folder
+    (flushed and fsynced) first, and only when all are written are they
+    renamed over their names, one after the other.  On an error the
+    temporary files are removed, and so are the files of this call renamed
+    already that did not exist before (one that replaced a file stays)."""
+    temps: list[tuple[str, Path]] = []
+    created: list[Path] = []
+    try:
+        for path, data in files.items():
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            temps.append((tmp, path))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(tmp, 0o666 & ~_umask())
+        for tmp, path in temps:
+            new = not os.path.lexists(path)
+            os.replace(tmp, path)
+            if new:
+                created.append(path)
+    except BaseException:
+        for path in created:
+            try:
+                os.unlink(path)
+            except OSError:
+                pass
+        raise
+    finally:
+        for tmp, _ in temps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it (``os.umask`` would set it
+    for every thread a moment): Linux's ``/proc/self/status``, else 022."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0o022
 
 
 POW10 = np.array([10.0 ** k for k in range(23)])
