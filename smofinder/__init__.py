@@ -30,6 +30,7 @@ _WHERE = {
     "build_index": "smofinder.pipeline.lifecycle", "ingest": "smofinder.pipeline.lifecycle",
     "reindex": "smofinder.pipeline.lifecycle", "verify_index": "smofinder.pipeline.lifecycle",
     "Match": "smofinder.query.select",
+    "export_passage": "smofinder.export",
 }
 
 __all__ = sorted(_WHERE)

@@ -518,6 +518,46 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
     click.echo(f"rendered {clip.label} to {info.path} ({info.frames} frame(s), {info.size[0]}x{info.size[1]})")
 
 
+@main.command("export")
+@click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
+              help="Frames to export: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
+@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output file: OUT.amc (its skeleton is written beside it as OUT.asf) or OUT.bvh; the suffix picks the format.")
+@click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Skeleton of an AMC SOURCE (default: the .asf beside it).")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+              help="Frame rate of SOURCE: an AMC's (default 120; a BVH export's Frame Time), or a BVH's, replacing its Frame Time.")
+@_apply(_bvh_options(as_indexed=False))
+@click.option("--force", is_flag=True, help="Replace OUT (and OUT.asf) if they exist; the source's own files are never replaced.")
+@_fail_cleanly
+def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
+    """Write frames START:END of SOURCE (an .amc or .bvh file) as a motion file of their own.
+
+    The exported file holds just those frames, numbered from 1, and the
+    skeleton unchanged.  Same format: the frames' lines are copied as
+    written (an AMC's frame numbers renumbered, a BVH's Frames: and Frame
+    Time: set), and an AMC's ASF is copied beside it as OUT.asf.  Other
+    format: converted, every joint in the same place in every frame: an AMC
+    becomes a BVH whose joints are the ASF bones (offsets in the ASF's
+    units; it plays in Blender), a BVH an ASF skeleton (its bones renamed to
+    the CMU bones when a mapping fits, turned y-up) with its AMC.  Files are
+    written atomically; an existing file is kept unless --force is given."""
+    from smofinder.errors import ExportError
+    from smofinder.export import export_passage
+    from smofinder.formats.bvh import BVHOptions
+
+    start, end = frames or (None, None)
+    options = BVHOptions(None, tpose, up, str(mapping) if mapping else None)
+    try:
+        done = export_passage(source, start, end, output, asf, fps=fps, bvh=options, force=force)
+    except ExportError as e:
+        raise click.ClickException(str(e)) from None
+    how = f"converted to {done.format.upper()}" if done.converted else "copied"
+    click.echo(f"exported frames {done.start}:{done.end} of {source} ({done.n_frames} frame(s), {how}) "
+               f"to {' and '.join(map(str, done.files))}")
+
+
 @main.command("serve")
 @_shards_option()
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (keep it local unless you mean to share).")

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from smofinder.constants import REFERENCE_FPS
+from smofinder.export import Exported, export_motion
 from smofinder.feature.kinds import features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.index.reader import open_shards
@@ -166,6 +167,12 @@ class Index:
     def load_motion(self, motion_id: int) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of an indexed motion, read from the files it was
         indexed from (:class:`QueryError` if they are gone or have changed since)."""
+        self.motion_bytes(motion_id)
+        return read_indexed(self.motion(motion_id))
+
+    def motion_bytes(self, motion_id: int) -> bytes:
+        """The bytes of an indexed motion's file, as it was indexed
+        (:class:`QueryError` if it is gone or has changed since)."""
         rec = self.motion(motion_id)
         try:
             data = Path(rec["path"]).read_bytes()
@@ -173,7 +180,27 @@ class Index:
             raise QueryError(f"{rec['path']}: cannot read the indexed motion ({e.strerror or e})") from None
         if hashlib.sha256(data).hexdigest() != rec["sha256"]:
             raise QueryError(f"{rec['path']} has changed since it was indexed; rebuild the index")
-        return read_indexed(rec)
+        return data
+
+    def export(self, motion_id: int, start: int | None, end: int | None, out: str | Path, *,
+               force: bool = False) -> Exported:
+        """Write frames ``start..end`` (file numbers; ``None``: the first, the
+        last) of an indexed motion, read as it was indexed, to ``out``
+        (``.amc`` with ``OUT.asf`` beside it, or ``.bvh``: :mod:`smofinder.export`);
+        :class:`QueryError` if there is no such motion or its file is gone or has changed since."""
+        try:
+            rec = self.motion(motion_id)
+        except KeyError:
+            raise QueryError(f"no motion {motion_id} in the index") from None
+        data = self.motion_bytes(motion_id)
+        skeleton, motion = read_indexed(rec)
+        asf_data = None
+        if rec["format"] == "amc":
+            try:
+                asf_data = Path(rec["skeleton"]).read_bytes()
+            except OSError as e:
+                raise QueryError(f"{rec['skeleton']}: cannot read the indexed skeleton ({e.strerror or e})") from None
+        return export_motion(skeleton, motion, start, end, out, force=force, data=data, asf_data=asf_data)
 
     def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,
                   step: int = DEFAULTS.step, clip_fps: float = REFERENCE_FPS) -> np.ndarray:

@@ -16,6 +16,7 @@ LAYERS = [
     {"smofinder.formats"},
     {"smofinder.kinematics"},
     {"smofinder.load"},
+    {"smofinder.export"},
     {"smofinder.feature"},
     {"smofinder.index"},
     {"smofinder.query"},
