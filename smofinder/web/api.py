@@ -17,6 +17,8 @@ only the :data:`KEEP_POSITIONS` most recently used of each.
 """
 from __future__ import annotations
 
+import csv
+import io
 import logging
 import os
 import re
@@ -33,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.errors import ExportError, FormatError, SkeletonMismatch
+from smofinder.export import passage_files
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
 from smofinder.load import AnyMotion, AnySkeleton, format_of, read_bvh
@@ -56,6 +59,10 @@ MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
 KEEP_POSITIONS = 4  # of each: uploads, indexed motions
 MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
 UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
+EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
+RESULT_FORMATS = ("json", "csv")  # POST /api/query
+CSV_FIELDS = ("rank", "motion", "motion_id", "start", "end", "start_seconds", "end_seconds", "distance", "fps",
+              "description", "path")
 
 log = logging.getLogger("smofinder.web")
 _REPR = reprlib.Repr()
@@ -111,6 +118,32 @@ def require_str(value, name: str, max_len: int) -> str:
     if len(value) > max_len:
         raise ApiError(400, f"{name} is longer than {max_len} characters")
     return value
+
+
+@dataclass(frozen=True)
+class Download:
+    """An answer that is a file to save, not JSON: the server sends ``body``
+    as an attachment named ``filename``."""
+
+    filename: str
+    body: bytes
+    content_type: str = "application/octet-stream"
+
+
+def file_stem(name: str) -> str:
+    """``name`` as a file name's stem: ASCII letters, digits, ``.``, ``_`` and ``-`` only."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "motion"
+
+
+def results_csv(answer: dict) -> bytes:
+    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\r\n")
+    writer.writerow(CSV_FIELDS)
+    for r in answer["results"]:
+        row = dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1])
+        writer.writerow([row.get(f, "") for f in CSV_FIELDS])
+    return out.getvalue().encode("utf-8")
 
 
 @dataclass
@@ -445,9 +478,21 @@ class App:
             raise ApiError(400, str(e).replace(str(source.skeleton.path), source.name)) from None
         return source, start, end, feats
 
-    def query(self, body: dict) -> dict:
-        """The ``k`` passages of the index most like a clip (SPEC §7)."""
-        _only(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw"})
+    def query(self, body: dict) -> dict | Download:
+        """The ``k`` passages of the index most like a clip (SPEC §7); with
+        ``"format": "csv"`` the results as a CSV file (:func:`results_csv`)."""
+        _only(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw", "format"})
+        fmt = body.get("format", "json")
+        if fmt not in RESULT_FORMATS:
+            raise ApiError(400, f"format must be one of {', '.join(map(repr, RESULT_FORMATS))}, got {shown(fmt)}")
+        answer = self._query(body)
+        if fmt == "csv":
+            q = answer["query"]
+            return Download(f"{file_stem(q['name'])}_{q['start']}-{q['end']}_results.csv", results_csv(answer),
+                            "text/csv; charset=utf-8")
+        return answer
+
+    def _query(self, body: dict) -> dict:
         k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
         epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
         dtw = body.get("dtw", DEFAULTS.dtw)
@@ -466,6 +511,43 @@ class App:
             results.append(r)
         return {"query": {"name": source.name, "start": start, "end": end, "k": k, "epsilon": epsilon, "dtw": dtw},
                 "results": results, "elapsed": round(time.perf_counter() - t0, 4)}
+
+    # -- export -----------------------------------------------------------
+    def export(self, motion_id: int | None, upload_id: str | None, start: int | None, end: int | None,
+               fmt: str) -> Download:
+        """Frames ``start..end`` (file numbers; default: all) of an indexed
+        motion or an upload as a file of format ``fmt`` (:data:`EXPORT_FORMATS`;
+        ``asf``: the skeleton of the ``amc`` export), as :mod:`smofinder.export`
+        writes it: an indexed motion's text copied as written when the format
+        is its own (its file checked against the index: 410 if it changed),
+        an upload's from its parsed values; the other format converted."""
+        if (motion_id is None) == (upload_id is None):
+            raise ApiError(400, "give exactly one of motion_id and upload")
+        if fmt not in EXPORT_FORMATS:
+            raise ApiError(400, f"format must be one of {', '.join(EXPORT_FORMATS)}, got {shown(fmt)}")
+        source = self.indexed_source(motion_id) if motion_id is not None else self.uploads.get(upload_id)
+        start = source.motion.first_frame if start is None else start
+        end = source.last_frame if end is None else end
+        source.check_range(start, end)
+        kind = "bvh" if fmt == "bvh" else "amc"
+        data = asf_data = None
+        if motion_id is not None and kind == source.format:
+            index = self._index()
+            try:
+                data = index.motion_bytes(motion_id)
+                if kind == "amc":
+                    asf_data = Path(index.motion(motion_id)["skeleton"]).read_bytes()
+            except KeyError:
+                raise ApiError(404, f"no motion {motion_id} in the index") from None
+            except QueryError as e:
+                raise ApiError(410, str(e)) from None
+            except OSError as e:
+                raise ApiError(410, f"{source.name}: cannot read its skeleton file ({e.strerror or e})") from None
+        try:
+            files = passage_files(source.skeleton, source.motion, start, end, kind, data, asf_data)
+        except (ExportError, SkeletonMismatch) as e:
+            raise ApiError(400, str(e).replace(str(source.motion.path), source.name)) from None
+        return Download(f"{file_stem(source.name)}_{start}-{end}.{fmt}", files[fmt])
 
     def query_file(self, body: dict) -> dict:
         """A query on a motion file of this machine, as ``smofinder-query --server`` sends it:

@@ -13,8 +13,9 @@ GET         ``/api/motions?q=&limit=&offset=``  indexed motions, filtered by nam
 GET         ``/api/motions/ID``                 one indexed motion
 GET         ``/api/motions/ID/positions``       its joint positions (``start``, ``end``, ``step``)
 GET         ``/api/uploads/ID/positions``       the same for an uploaded clip
+GET         ``/api/export``                     a passage as a BVH, AMC or ASF file (an attachment)
 POST        ``/api/uploads``                    upload an AMC with its ASF, or a BVH file
-POST        ``/api/query``                      run a query
+POST        ``/api/query``                      run a query (its results as JSON, or as a CSV file)
 POST        ``/api/align``                      DTW alignment of the clip and one result
 POST        ``/api/index``                      start building the index from a library folder
 ==========  ==================================  ===============================================
@@ -53,7 +54,7 @@ from importlib import resources
 
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
-from .api import MAX_STEP, ApiError, App, UrlText, require_int, shown
+from .api import MAX_STEP, ApiError, App, Download, UrlText, require_int, shown
 
 log = logging.getLogger("smofinder.web")
 
@@ -327,6 +328,13 @@ class Handler(BaseHTTPRequestHandler):
         self._send(status, json.dumps(payload, separators=(",", ":")).encode(), "application/json",
                    {"Cache-Control": "no-store", **(headers or {})})
 
+    def _download(self, download: Download) -> None:
+        """A file to save: ``Content-Disposition: attachment`` with its name."""
+        name = download.filename
+        self._send(200, download.body, download.content_type,
+                   {"Content-Disposition": f"attachment; filename=\"{name}\"; filename*=UTF-8''{urllib.parse.quote(name)}",
+                    "Cache-Control": "no-store"})
+
     def _error(self, status: int, message: str) -> None:
         headers = {"Retry-After": "1"} if status == 503 else {}
         if self.close_connection:
@@ -483,6 +491,14 @@ class Handler(BaseHTTPRequestHandler):
     def get_upload_positions(self, query: str, upload_id: str) -> None:
         self._positions(query, self.server.app.uploads.get(upload_id))
 
+    def get_export(self, query: str) -> None:
+        p = _params(query, {"motion_id", "upload", "start", "end", "format"})
+        if "format" not in p:
+            raise ApiError(400, "give the format: bvh, amc or asf (the skeleton of the amc file)")
+        motion_id = _motion_id(p["motion_id"]) if "motion_id" in p else None
+        self._download(self.server.app.export(motion_id, p.get("upload"), _optional_int(p, "start"),
+                                              _optional_int(p, "end"), p["format"]))
+
     def _post(self, query: str, action: str, status: int) -> None:
         """A POST route: the JSON body to ``App.<action>``, its answer back with ``status``
         (the body's bytes held in the server's reading budget until then)."""
@@ -497,7 +513,10 @@ class Handler(BaseHTTPRequestHandler):
             self.server.release(length)
             if length >= LARGE_BODY:
                 give_back_memory()
-        self._json(status, answer)
+        if isinstance(answer, Download):
+            self._download(answer)
+        else:
+            self._json(status, answer)
 
 
 GET_ROUTES = [
@@ -509,6 +528,7 @@ GET_ROUTES = [
     (r"/api/motions/([^/]+)", Handler.get_motion),
     (r"/api/motions/([^/]+)/positions", Handler.get_motion_positions),
     (r"/api/uploads/([^/]+)/positions", Handler.get_upload_positions),
+    (r"/api/export", Handler.get_export),
 ]
 POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: handler._post(query, action, status))
                for pattern, action, status in ((r"/api/uploads", "upload", 201), (r"/api/query", "query", 200),
