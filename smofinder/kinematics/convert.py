@@ -106,8 +106,10 @@ def asf_to_bvh(skeleton: Skeleton, motion: Motion) -> tuple[BVHSkeleton, BVHMoti
 
 
 def _bone_name(name: str) -> str:
-    """A BVH joint's name as an ASF bone name: one token, no comment sign."""
-    return re.sub(r"[\s#]+", "_", name.strip()) or "joint"
+    """A BVH joint's name as an ASF bone name: one token, no comment sign, not
+    a word the ASF reader takes for a keyword (``begin``, ``end``, ``:section``)."""
+    name = re.sub(r"[\s#]+", "_", name.strip()) or "joint"
+    return f"j_{name}" if name.lower() in ("begin", "end") or name.startswith(":") else name
 
 
 def bvh_to_asf(skeleton: BVHSkeleton, motion: BVHMotion) -> tuple[Skeleton, Motion]:

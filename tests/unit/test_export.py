@@ -244,3 +244,17 @@ def test_an_unreadable_source_is_a_format_error(tmp_path):
     bad.write_text("HIERARCHY\nROOT x\n")
     with pytest.raises(FormatError):
         export_passage(bad, 1, 2, tmp_path / "out.amc")
+
+
+def test_bvh_joint_names_become_names_the_asf_reader_takes(tmp_path):
+    text = synth.bvh_text("walk", 20, seed=1).replace("LeftToeBase", "end").replace("RightToeBase", "Right Toe #2")
+    (tmp_path / "odd.bvh").write_text(text)
+    export_passage(tmp_path / "odd.bvh", 1, 20, tmp_path / "odd.amc", bvh=smofinder.BVHOptions(tpose="keep"))
+    asf = read_asf(tmp_path / "odd.asf")
+    amc = read_amc(tmp_path / "odd.amc", asf)
+    sk, mo = read_bvh(tmp_path / "odd.bvh", tpose="keep")
+    assert amc.n_frames == 20 and {"j_end", "Right_Toe_2"} <= set(asf.bone_names)  # no toes mapped: names kept
+    ends, nodes = positions(asf, amc), positions(sk, mo)
+    assert np.abs(ends[:, 0] - nodes[:, 0]).max() < 1e-9  # the root
+    toe = 1 + asf.bone_names.index("j_end")  # the bone of joint 'end' ends at its End Site
+    assert np.abs(ends[:, toe] - nodes[:, sk.joint_names.index("end:end")]).max() < 1e-9
