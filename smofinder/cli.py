@@ -1,6 +1,6 @@
 """Command-line interface: a thin layer over the library API.
 
-``smofinder index | ingest | reindex | verify | query | stats | demo | render | serve`` and
+``smofinder index | ingest | reindex | verify | query | stats | demo | render | mapping | serve`` and
 ``smofinder-query`` (the same as ``smofinder query``).  Every command builds the library objects and calls
 them; bad input ends in a one-line ``Error: …`` and a non-zero exit status,
 never a traceback.  The options shared by several commands are defined once
@@ -120,6 +120,9 @@ def main() -> None:
 
     Build an index of a folder of ASF/AMC files with 'smofinder index', then
     ask it with 'smofinder query' (or 'smofinder-query')."""
+    from smofinder.errors import plain_warnings
+
+    plain_warnings()
 
 
 def _backend_options(default: str):
@@ -448,6 +451,9 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
     """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file).
 
     Example: smofinder-query --shards shards data/cmu/16/16_15.amc --frames 100:340"""
+    from smofinder.errors import plain_warnings
+
+    plain_warnings()
     _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
                **clip)
 
@@ -516,6 +522,27 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
     clip = clip_of(skeleton, moves, start, end)
     info = render([clip], output, fps=fps, size=size, poses=poses)
     click.echo(f"rendered {clip.label} to {info.path} ({info.frames} frame(s), {info.size[0]}x{info.size[1]})")
+
+
+@main.command("mapping")
+@click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@_apply(_bvh_options(as_indexed=False)[2:])
+@_fail_cleanly
+def mapping_cmd(motion, mapping):
+    """Print the skeleton mapping of MOTION (a .bvh, .gltf or .glb file) as TOML.
+
+    The mapping is the one indexing would use: --mapping's, else the first
+    shipped one that fits, else the automatic one.  Edit the output and give
+    it back with --mapping to change which joints carry the canonical bones."""
+    from smofinder.kinematics.mapping import to_toml
+    from smofinder.load import is_bvh, read_motion
+
+    skeleton, _ = read_motion(motion, motion, bvh=_bvh_reading(None, None, mapping))
+    if not is_bvh(skeleton):
+        raise click.ClickException(f"{motion}: not a BVH or glTF file (an AMC file's skeleton is its ASF file)")
+    if skeleton.mapping is None:
+        raise click.ClickException(skeleton.mapping_problem)
+    click.echo(to_toml(skeleton, skeleton.mapping), nl=False)
 
 
 @main.command("serve")

@@ -76,3 +76,15 @@ class DamagedManifest(ManifestError):
     """A ``manifest.json`` that is there but is not a manifest this SMoFinder can
     read: not JSON, not an object, wrong ``format`` or ``format_version``,
     fields of the wrong type.  ``reindex`` rebuilds it from the shard files."""
+
+
+def plain_warnings(stream=None) -> None:
+    """Show every warning as one plain line, ``warning: FILE: …`` (no source
+    line, no ``UserWarning``): what the command line prints."""
+    import sys
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"warning: {one_line(str(message))}", file=stream or file or sys.stderr)
+
+    warnings.showwarning = show

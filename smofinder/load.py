@@ -9,6 +9,10 @@ BVH: :class:`~smofinder.formats.bvh.BVHSkeleton` and
 A new format is a reader in :mod:`smofinder.formats`, its forward kinematics in
 :mod:`smofinder.kinematics`, and a branch in each function here.
 
+A glTF file (``.gltf``, ``.glb``) is read into the BVH shapes
+(:mod:`smofinder.formats.gltf`): the same kinematics, mappings and up-axis
+rules; ``format`` stays ``"gltf"`` in the index, so that it is read again as glTF.
+
 BVH reading settles three things the format leaves open (docs/bvh.md):
 
 * **T-pose row**: ``tpose="auto"`` drops row 1 when it is a T-pose added by
@@ -34,7 +38,8 @@ from smofinder.errors import FormatError
 from smofinder.formats.amc import Motion, read_amc
 from smofinder.formats.asf import Skeleton, read_asf
 from smofinder.formats.bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
-from smofinder.formats.library import SkeletonFinder, motion_format
+from smofinder.formats.gltf import read_gltf_file
+from smofinder.formats.library import SELF_CONTAINED, SkeletonFinder, motion_format
 from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping
 
 AnySkeleton = Skeleton | BVHSkeleton
@@ -42,7 +47,7 @@ AnyMotion = Motion | BVHMotion
 
 
 def is_bvh(skeleton: AnySkeleton) -> bool:
-    """Whether ``skeleton`` came from a BVH file (else from an ASF file)."""
+    """Whether ``skeleton`` came from a BVH or glTF file (else from an ASF file)."""
     return isinstance(skeleton, BVHSkeleton)
 
 
@@ -60,13 +65,14 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
         raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
     up_axis = None if up == "auto" else mapping.parse_up(up)
     chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
-    skeleton, motion = read_bvh_file(path, fps)
-    if tpose == "drop" or (tpose == "auto" and bvh_kinematics.has_tpose_row(skeleton, motion)):
+    gltf = motion_format(path) == "gltf"
+    skeleton, motion = (read_gltf_file if gltf else read_bvh_file)(path, fps)
+    if tpose == "drop" or (tpose == "auto" and not gltf and bvh_kinematics.has_tpose_row(skeleton, motion)):
         if motion.n_frames < 2:
             raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
         motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
     try:
-        skeleton.mapping = mapping.choose(skeleton, chosen)
+        skeleton.mapping = mapping.choose(skeleton, chosen, motion)
         mapping.warn_substitutes(skeleton)
     except mapping.MappingError as e:
         skeleton.mapping_problem = str(e)
@@ -79,7 +85,8 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
 
 @lru_cache(maxsize=64)
 def _skeleton(path: str, mtime: float) -> AnySkeleton:
-    return read_bvh_header(path)[0] if motion_format(path) == "bvh" else read_asf(path)
+    kind = motion_format(path)
+    return read_bvh_header(path)[0] if kind == "bvh" else read_gltf_file(path)[0] if kind == "gltf" else read_asf(path)
 
 
 def load_skeleton(path: str | Path) -> AnySkeleton:
@@ -93,8 +100,8 @@ def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFA
                 bvh: BVHOptions | None = None, data: bytes | None = None) -> tuple[AnySkeleton, AnyMotion]:
     """Skeleton and motion of an AMC file (``skeleton``: its ASF file; read at
     ``fps``; ``data``: its bytes, if read already) or of a BVH file (read with
-    ``bvh``, default :class:`BVHOptions`)."""
-    if motion_format(path) == "bvh":
+    ``bvh``, default :class:`BVHOptions`; a glTF file as a BVH file)."""
+    if motion_format(path) in SELF_CONTAINED:
         return read_bvh(path, **asdict(bvh or BVHOptions()))
     if skeleton is None:
         raise FormatError(path, None, "missing skeleton")
@@ -108,12 +115,13 @@ def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> f
     the header cannot be read: reading the file then says why).  Never
     raises for a bad file: a run plans with it, and one bad file must not
     stop the run."""
-    if motion_format(path) != "bvh":
+    kind = motion_format(path)
+    if kind not in SELF_CONTAINED:
         return float(fps)
     if bvh is not None and bvh.fps is not None:
         return float(bvh.fps)
     try:
-        return read_bvh_header(path)[1]
+        return read_bvh_header(path)[1] if kind == "bvh" else read_gltf_file(path)[1].fps
     except Exception:  # FormatError, OSError, or a reader bug: the file's own error, when it is processed
         return float("nan")
 
@@ -121,7 +129,8 @@ def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> f
 def indexed_bvh_options(row: dict) -> BVHOptions:
     """The options that read a BVH motion as it was indexed, from its motion-table row."""
     return BVHOptions(fps=float(row["fps"]), tpose="drop" if int(row["first_frame"]) == 2 else "keep", up=row["up"],
-                      mapping_file=None if row["mapping"] in mapping.SHIPPED else row["mapping"])
+                      mapping_file=None if row["mapping"] in mapping.SHIPPED or row["mapping"] == mapping.AUTO
+                      else row["mapping"])
 
 
 def read_clip(path: str | Path, row: dict | None, asf: str | Path | None = None, fps: float | None = None,
@@ -131,8 +140,8 @@ def read_clip(path: str | Path, row: dict | None, asf: str | Path | None = None,
     ``asf`` (default: its indexed skeleton, else the one beside it) at ``fps``
     (default: its indexed rate, else 120).  BVH: with ``bvh`` (default: its
     indexed options, else :class:`BVHOptions`), ``fps`` replacing the rate."""
-    if motion_format(path) == "bvh":
-        options = bvh or (indexed_bvh_options(row) if row and row["format"] == "bvh" else BVHOptions())
+    if motion_format(path) in SELF_CONTAINED:
+        options = bvh or (indexed_bvh_options(row) if row and row["format"] in SELF_CONTAINED else BVHOptions())
         return read_motion(path, path, bvh=options if fps is None else replace(options, fps=fps))
     if asf is None:
         asf = Path(row["skeleton"]) if row else SkeletonFinder(None, None)(path)
@@ -141,20 +150,20 @@ def read_clip(path: str | Path, row: dict | None, asf: str | Path | None = None,
 
 def read_indexed(row: dict) -> tuple[AnySkeleton, AnyMotion]:
     """Skeleton and motion of an indexed motion, read as the index read it, from its motion-table row."""
-    if row["format"] == "bvh":
+    if row["format"] in SELF_CONTAINED:
         return read_motion(row["path"], row["path"], bvh=indexed_bvh_options(row))
     return read_motion(row["path"], row["skeleton"], row["fps"])
 
 
 def format_of(skeleton: AnySkeleton) -> str:
-    """``"amc"`` or ``"bvh"``: the format a skeleton was read from."""
-    return "bvh" if is_bvh(skeleton) else "amc"
+    """``"amc"``, ``"bvh"`` or ``"gltf"``: the format a skeleton was read from."""
+    return motion_format(skeleton.path) if is_bvh(skeleton) else "amc"
 
 
 def stored_fields(skeleton: AnySkeleton) -> dict[str, str]:
     """What a shard's motion table stores of how a motion was read: ``format``, ``mapping``, ``up``."""
     if is_bvh(skeleton):
-        return {"format": "bvh", "mapping": skeleton.mapping.name, "up": skeleton.up}
+        return {"format": format_of(skeleton), "mapping": skeleton.mapping.name, "up": skeleton.up}
     return {"format": "amc", "mapping": "", "up": "+y"}
 
 

@@ -9,7 +9,8 @@ An AMC file's skeleton is, in this order of preference:
 3. the same rule over every ``.asf`` below the library folder;
 4. the only ``.asf`` of the AMC's folder, if there is exactly one.
 
-A BVH file holds its own skeleton: its "skeleton file" is itself.
+A BVH or glTF (``.gltf``, ``.glb``) file holds its own skeleton: its
+"skeleton file" is itself.
 Extensions are matched without regard to case.
 """
 from __future__ import annotations
@@ -27,16 +28,19 @@ def _files(folder: Path, ext: str, recursive: bool) -> list[Path]:
     return sorted(p for p in it if p.suffix.lower() == ext and p.is_file())
 
 
-MOTION_SUFFIXES = (".amc", ".bvh")
+MOTION_SUFFIXES = (".amc", ".bvh", ".gltf", ".glb")
+SELF_CONTAINED = ("bvh", "gltf")
+"""The formats whose files hold their own skeleton."""
 
 
 def motion_format(path: str | Path) -> str:
-    """``"amc"`` or ``"bvh"``, from the file name (any other name is taken as AMC)."""
-    return "bvh" if Path(path).suffix.lower() == ".bvh" else "amc"
+    """``"amc"``, ``"bvh"`` or ``"gltf"`` (``.gltf``, ``.glb``), from the file name (any other name is taken as AMC)."""
+    suffix = Path(path).suffix.lower()
+    return "bvh" if suffix == ".bvh" else "gltf" if suffix in (".gltf", ".glb") else "amc"
 
 
 def find_motion_files(root: str | Path) -> list[Path]:
-    """Every ``.amc`` and ``.bvh`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
+    """Every ``.amc``, ``.bvh``, ``.gltf`` and ``.glb`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
     root = Path(root)
     if root.is_file():
         return [root]
@@ -53,7 +57,7 @@ def _longest_prefix(amc: Path, candidates: list[Path]) -> Path | None:
 
 class SkeletonFinder:
     """Pairs AMC files with their ASF skeleton (rules in the module docstring);
-    a BVH file is its own skeleton file."""
+    a BVH or glTF file is its own skeleton file."""
 
     def __init__(self, root: str | Path | None = None, asf_dir: str | Path | None = None):
         self.asf_dir = _files(Path(asf_dir), ".asf", recursive=False) if asf_dir else []
@@ -64,7 +68,7 @@ class SkeletonFinder:
 
     def __call__(self, motion: str | Path) -> Path:
         motion = Path(motion)
-        if motion_format(motion) == "bvh":
+        if motion_format(motion) in SELF_CONTAINED:
             return motion
         folder = self._folders.setdefault(motion.parent, _files(motion.parent, ".asf", recursive=False))
         found = (_longest_prefix(motion, folder) or _longest_prefix(motion, self.asf_dir)

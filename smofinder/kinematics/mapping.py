@@ -51,8 +51,10 @@ bone → joint name (or list of names), with an optional ``ends`` table::
 """
 from __future__ import annotations
 
+import itertools
 import json
 import re
+import string
 import tomllib
 import warnings
 from dataclasses import dataclass, replace
@@ -63,6 +65,7 @@ import numpy as np
 
 from smofinder.constants import CANONICAL_BONES
 from smofinder.formats.asf import Bone, Skeleton
+from smofinder.kinematics import automap
 from smofinder.kinematics.bvh import forward, rest_positions
 from smofinder.errors import FormatError, MappingError
 
@@ -112,20 +115,57 @@ class Mapping:
     name: str
     joints: dict[str, tuple[str, ...]]
     ends: dict[str, tuple[str, ...]]
+    requires: tuple[str, ...] = ()
+    """Bones of :data:`OPTIONAL` that this mapping needs (a rig that lacks them is another rig)."""
 
 
-def _sides(table: dict[str, str | tuple[str, ...]]) -> dict[str, tuple[str, ...]]:
-    """Expand ``{l…: name with {L}/{Left}/{l} placeholders}`` to both sides."""
+_SIDE_WORDS = {"L": ("L", "R"), "Left": ("Left", "Right"), "l": ("l", "r")}
+
+
+def _sides(table: dict[str, str | tuple[str, ...]], **choices: tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """Expand ``{l…: names with {L}/{Left}/{l} placeholders}`` to both sides,
+    and every other placeholder ``{x}`` to each of ``choices["x"]`` (all combinations)."""
+    def expand(name: str, side: int) -> list[str]:
+        fields = {f for _, f, _, _ in string.Formatter().parse(name) if f}
+        extra = sorted(f for f in fields if f not in _SIDE_WORDS)
+        fixed = {k: v[side] for k, v in _SIDE_WORDS.items()}
+        return [name.format(**fixed, **dict(zip(extra, combo)))
+                for combo in itertools.product(*(choices[f] for f in extra))]
+
     out = {}
     for bone, names in table.items():
         names = (names,) if isinstance(names, str) else names
         if bone.startswith("l") and bone[1:] in {b[1:] for b in BONES if b.startswith("r")}:
-            for side, (s1, s2, s3) in (("l", ("L", "Left", "l")), ("r", ("R", "Right", "r"))):
-                out[side + bone[1:]] = tuple(n.format(L=s1, Left=s2, l=s3) for n in names)
+            for side, prefix in enumerate("lr"):
+                out[prefix + bone[1:]] = tuple(dict.fromkeys(x for n in names for x in expand(n, side)))
         else:
-            out[bone] = names
+            out[bone] = tuple(dict.fromkeys(x for n in names for x in expand(n, 0)))
     return out
 
+
+def _rig(root: str, hip: str, leg: tuple[str, str, str, str], spine: tuple[str, str, str], neck: tuple[str, str, str],
+         arm: tuple[str, str, str, str], hand: tuple[str, str, str] = ("", "", "")) -> dict[str, str]:
+    """One rig's table in anatomical order: legs (femur, tibia, foot, toes), spine
+    (lowerback, upperback, thorax), neck (lowerneck, upperneck, head), arms
+    (clavicle, humerus, radius, wrist), hand (hand, fingers, thumb); ``""`` for none."""
+    bones = (("root", root), ("lhipjoint", hip), *zip(("lfemur", "ltibia", "lfoot", "ltoes"), leg),
+             *zip(("lowerback", "upperback", "thorax"), spine), *zip(("lowerneck", "upperneck", "head"), neck),
+             *zip(("lclavicle", "lhumerus", "lradius", "lwrist"), arm), *zip(("lhand", "lfingers", "lthumb"), hand))
+    return {bone: name for bone, name in bones if name}
+
+
+def _biped(root: str) -> dict[str, str]:
+    """3ds Max biped (Truebones and most game rigs): ``Bip01 L Thigh`` or
+    ``Bip001_L_Thigh``; the thighs hang from ``Spine`` (``root = "Spine"``) or from ``Pelvis``."""
+    b = "{bip}{s}"
+    side = b + "{L}{s}"
+    return _rig(b + root, b + root, tuple(side + n for n in ("Thigh", "Calf", "Foot", "Toe0")),
+                (b + "Spine", b + "Spine1", b + "Spine2"),
+                (b + "Neck", b + "Neck", b + "Head"), tuple(side + n for n in ("Clavicle", "UpperArm", "Forearm", "Hand")),
+                tuple(side + n for n in ("Finger2", "Finger21", "Finger0")))
+
+
+_BIPED = {"bip": ("Bip01", "Bip001"), "s": ("_", " ")}
 
 SHIPPED = {m.name: m for m in (
     Mapping("cgspeed-mb", _sides({
@@ -152,7 +192,45 @@ SHIPPED = {m.name: m for m in (
         "lowerneck": ("lowerneck", "neck"), "upperneck": ("upperneck", "neck"), "head": "head",
         "lclavicle": ("{l}clavicle", "{l}shoulderjoint"), "lhumerus": "{l}humerus", "lradius": "{l}radius",
         "lwrist": ("{l}wrist", "{l}hand"), "lhand": "{l}hand", "lfingers": "{l}fingers", "lthumb": "{l}thumb"}), {}),
+    Mapping("lafan1", _sides(_rig("Hips", "Hips", ("{Left}UpLeg", "{Left}Leg", "{Left}Foot", "{Left}Toe"),
+                                  ("Spine", "Spine1", "Spine2"), ("Neck", "Neck", "Head"),
+                                  ("{Left}Shoulder", "{Left}Arm", "{Left}ForeArm", "{Left}Hand"))), {},
+            requires=("ltoes", "rtoes")),
+    Mapping("mixamo", _sides(_rig("Hips", "Hips", ("{Left}UpLeg", "{Left}Leg", "{Left}Foot", "{Left}ToeBase"),
+                                  ("Spine", "Spine1", "Spine2"), ("Neck", "Neck", "Head"),
+                                  ("{Left}Shoulder", "{Left}Arm", "{Left}ForeArm", "{Left}Hand"),
+                                  ("{Left}HandMiddle1", "{Left}HandMiddle2", "{Left}HandThumb1"))), {}),
+    Mapping("rokoko", _sides(_rig("Hips", "Hips", ("{Left}Thigh", "{Left}Shin", "{Left}Foot", "{Left}Toe"),
+                                  ("Spine1", "Spine2", ("Spine4")), ("Neck", "Neck", "Head"),
+                                  ("{Left}Shoulder", "{Left}Arm", "{Left}ForeArm", "{Left}Hand"),
+                                  ("{Left}Finger3Proximal", "{Left}Finger3Medial", "{Left}Finger1Metacarpal"))), {}),
+    Mapping("biped", _sides(_biped("Spine"), **_BIPED), {}),
+    Mapping("biped-pelvis", _sides(_biped("Pelvis"), **_BIPED), {}),
+    Mapping("makehuman", _sides(_rig("root", "pelvis.{L}", ("upperleg01.{L}", "lowerleg01.{L}", "foot.{L}", "toe3-1.{L}"),
+                                     ("spine05", "spine03", "spine01"), ("neck01", "neck02", "head"),
+                                     ("clavicle.{L}", "upperarm01.{L}", "lowerarm01.{L}", "wrist.{L}"),
+                                     ("metacarpal2.{L}", "finger3-1.{L}", "finger1-1.{L}"))), {}),
+    Mapping("unreal", _sides(_rig("pelvis", "pelvis", ("thigh_{l}", "calf_{l}", "foot_{l}", "ball_{l}"),
+                                  ("spine_01", "spine_02", "spine_03"), ("neck_01", "neck_01", "head"),
+                                  ("clavicle_{l}", "upperarm_{l}", "lowerarm_{l}", "hand_{l}"),
+                                  ("middle_01_{l}", "middle_02_{l}", "thumb_01_{l}"))), {}),
+    Mapping("rigify", _sides(_rig("{d}spine", "{d}spine", ("{d}thigh.{L}", "{d}shin.{L}", "{d}foot.{L}", "{d}toe.{L}"),
+                                  ("{d}spine.001", "{d}spine.002", "{d}spine.003"),
+                                  ("{d}spine.004", "{d}spine.005", "{d}spine.006"),
+                                  ("{d}shoulder.{L}", "{d}upper_arm.{L}", "{d}forearm.{L}", "{d}hand.{L}"),
+                                  ("{d}palm.02.{L}", "{d}f_middle.01.{L}", "{d}thumb.01.{L}")), d=("", "DEF-")), {}),
+    Mapping("humanoid", _sides(_rig("Hips", "Hips", ("{Left}UpperLeg", "{Left}LowerLeg", "{Left}Foot", "{Left}Toes"),
+                                    ("Spine", "Chest", ("UpperChest", "Chest")), ("Neck", "Neck", "Head"),
+                                    ("{Left}Shoulder", "{Left}UpperArm", "{Left}LowerArm", "{Left}Hand"),
+                                    ("{Left}MiddleProximal", "{Left}MiddleIntermediate", "{Left}ThumbProximal"))), {}),
+    Mapping("vroid", _sides(_rig("J_Bip_C_Hips", "J_Bip_C_Hips", tuple(f"J_Bip_{{L}}_{n}" for n in ("UpperLeg", "LowerLeg", "Foot", "ToeBase")),
+                                 ("J_Bip_C_Spine", "J_Bip_C_Chest", "J_Bip_C_UpperChest"),
+                                 ("J_Bip_C_Neck", "J_Bip_C_Neck", "J_Bip_C_Head"),
+                                 tuple(f"J_Bip_{{L}}_{n}" for n in ("Shoulder", "UpperArm", "LowerArm", "Hand")),
+                                 ("J_Bip_{L}_Middle1", "J_Bip_{L}_Middle2", "J_Bip_{L}_Thumb1"))), {}),
 )}
+AUTO = "auto"
+"""The name of the automatic mapping (:mod:`smofinder.kinematics.automap`), found anew each time a file is read."""
 
 
 def load_mapping(path: str | Path) -> Mapping:
@@ -219,18 +297,57 @@ def _descendant(skeleton: "BVHSkeleton", node: int, of: int) -> bool:
     return False
 
 
+_SEPARATORS = ":_- .|"
+
+
+def common_prefix(skeleton: "BVHSkeleton") -> str:
+    """The prefix every joint name carries, up to and with a separator
+    (``mixamorig7:``, ``CC_Base_``, ``DEF-``), or ``""``."""
+    names = [j.name for j in skeleton.joints if not j.end_site]
+    if len(names) < 2:
+        return ""
+    prefix = names[0]
+    for n in names[1:]:
+        while not n.startswith(prefix):
+            prefix = prefix[:-1]
+    cut = max(prefix.rfind(c) for c in _SEPARATORS)
+    return prefix[:cut + 1] if cut > 0 and all(len(n) > cut + 1 for n in names) else ""
+
+
+def _lookup(skeleton: "BVHSkeleton", end_sites: bool) -> list[dict[str, int]]:
+    """Name → node index tables, tried in order: the names as written, without a
+    ``namespace:`` prefix, without the prefix all names share, and each of those
+    without regard to case (a name two nodes share at a level is left out of it)."""
+    forms = [lambda n: n, lambda n: n.rsplit(":", 1)[-1]]
+    prefix = common_prefix(skeleton)
+    if prefix:
+        forms.append(lambda n: n[len(prefix):] if n.startswith(prefix) else n)
+    forms += [lambda n, f=f: f(n).casefold() for f in list(forms)]
+    tables = []
+    for form in forms:
+        seen: dict[str, list[int]] = {}
+        for i, j in enumerate(skeleton.joints):
+            if end_sites or not j.end_site:
+                seen.setdefault(form(j.name), []).append(i)
+        tables.append(({k: v[0] for k, v in seen.items() if len(v) == 1}, form))
+    return tables
+
+
 def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
     """Resolve ``mapping`` on ``skeleton`` (rules in the module docstring)."""
-    index = {j.name: i for i, j in enumerate(skeleton.joints) if not j.end_site}
-    points = {j.name: i for i, j in enumerate(skeleton.joints)}  # End Sites too, for ends
+    index, points = _lookup(skeleton, False), _lookup(skeleton, True)  # End Sites too, for ends
 
-    def find(names: tuple[str, ...], among: dict[str, int] = index) -> int:
-        return next((among[n] for n in names if n in among), -1)
+    def find(names: tuple[str, ...], among: list = index) -> int:
+        for table, form in among:
+            for n in names:
+                if form(n) in table:
+                    return table[form(n)]
+        return -1
 
     root = find(mapping.joints.get("root", ()))
     start = {b: find(mapping.joints.get(b, ())) for b in BONES}
     missing = tuple(b for b in ("root",) + BONES
-                    if (root if b == "root" else start[b]) < 0 and b not in OPTIONAL)
+                    if (root if b == "root" else start[b]) < 0 and (b not in OPTIONAL or b in mapping.requires))
     if missing:
         wanted = "; ".join(f"{b} ({' or '.join(mapping.joints[b])})" if b in mapping.joints else b for b in missing)
         raise MappingError(f"no joint for {wanted}", missing)
@@ -250,11 +367,8 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
         if start[b] < 0:
             end[b] = -1
             continue
-        if b in mapping.ends:
-            e = find(mapping.ends[b], points)
-            if e < 0:
-                raise MappingError(f"no joint {' or '.join(mapping.ends[b])} for the end of {b}", (b,))
-        else:
+        e = find(mapping.ends[b], points) if b in mapping.ends else -1  # none of the names: the default rule
+        if e < 0:
             e = first_start(b)
             if e < 0:
                 kids = [i for i, j in enumerate(skeleton.joints) if j.parent == start[b]]
@@ -286,31 +400,104 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             p = BONES.index(PARENT[b])
             d = vectors[p] if kind[p] == "bone" else substitute[p]
             substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
-    at = {b: rest[end[b]] if end[b] >= 0 else rest[start[b]] for b in ("lhipjoint", "rhipjoint", "upperneck")}
-    lhip, rhip, neck = (at[b] - rest[root] for b in ("lhipjoint", "rhipjoint", "upperneck"))
-    normal_sign = -1.0 if np.cross(lhip, rhip) @ np.cross(lhip - rhip, neck) > 0 else 1.0
-    return SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
-                       tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), normal_sign)
+    smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
+                       tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), 1.0)
+    return replace(smap, normal_sign=_normal_sign(smap, rest))
 
 
-def choose(skeleton: "BVHSkeleton", user: Mapping | None = None) -> SkeletonMap:
+def _at(smap: SkeletonMap, bone: str, pose: np.ndarray) -> np.ndarray:
+    """Where ``bone`` ends in ``pose`` (``(n_nodes, 3)``; its start if it has no end)."""
+    i = BONES.index(bone)
+    return pose[smap.end[i] if smap.end[i] >= 0 else smap.start[i]]
+
+
+def _normal_sign(smap: SkeletonMap, pose: np.ndarray) -> float:
+    """−1 when the body plane's normal must be turned round (module docstring), decided in ``pose``."""
+    lhip, rhip, neck = (_at(smap, b, pose) - pose[smap.root] for b in ("lhipjoint", "rhipjoint", "upperneck"))
+    return -1.0 if np.cross(lhip, rhip) @ np.cross(lhip - rhip, neck) > 0 else 1.0
+
+
+def _stands(smap: SkeletonMap, pose: np.ndarray) -> bool:
+    """Whether ``pose`` shows the mapped figure upright: the neck above the
+    root, seen from the ankles (within 45°)."""
+    root = pose[smap.root]
+    up = root - (_at(smap, "ltibia", pose) + _at(smap, "rtibia", pose)) / 2
+    neck = _at(smap, "upperneck", pose) - root
+    size = np.linalg.norm(up) * np.linalg.norm(neck)
+    return bool(size > 0 and up @ neck > 0.7 * size)
+
+
+def poses(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None, frames: int = 5) -> list[np.ndarray]:
+    """The rest pose, then up to ``frames`` frames spread over ``motion``: points ``(n_nodes, 3)`` each."""
+    out = [rest_positions(skeleton)]
+    if motion is not None and motion.n_frames:
+        rows = np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).astype(int))
+        out += list(forward(skeleton, replace(motion, values=motion.values[rows]))[1])
+    return out
+
+
+def _upright(skeleton: "BVHSkeleton", smap: SkeletonMap, pose_list: list[np.ndarray]) -> SkeletonMap:
+    """``smap`` with its body-plane normal decided in the first pose where the
+    figure stands; :class:`MappingError` if it stands in none (a quadruped named like a biped)."""
+    pose = next((p for p in pose_list if _stands(smap, p)), None)
+    if pose is None:
+        raise MappingError(f"the {smap.name} mapping does not give an upright figure: the neck is not above the "
+                           "hips in the rest pose or the frames looked at (not a humanoid?)", ())
+    return replace(smap, normal_sign=_normal_sign(smap, pose))
+
+
+def auto_mapping(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None) -> Mapping:
+    """The automatic mapping of a humanoid ``skeleton`` (:mod:`smofinder.kinematics.automap`);
+    :class:`MappingError` with the reason for a rig it cannot read."""
+    try:
+        joints = automap.auto_joints(skeleton, poses(skeleton, motion))
+    except automap.NotHumanoid as e:
+        raise MappingError(str(e), ()) from None
+    return Mapping(AUTO, {b: (n,) for b, n in joints.items()}, {})
+
+
+def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMotion | None" = None) -> SkeletonMap:
     """The first mapping that fits ``skeleton``: the ``user``'s, then the
-    shipped ones; else :class:`MappingError` naming the bones that the user's
-    mapping (or the closest shipped one) finds no joint for."""
+    shipped ones (upright in the rest pose or in frames of ``motion``), then
+    the automatic one; else :class:`MappingError` naming the bones that the
+    user's mapping (or the closest shipped one) finds no joint for."""
     failures = []
+    pose_list = poses(skeleton, motion)
     for m in ([user] if user else []) + list(SHIPPED.values()):
         try:
-            return resolve(skeleton, m)
+            smap = resolve(skeleton, m)
+            return smap if m is user else _upright(skeleton, smap, pose_list)
         except MappingError as e:
             failures.append((len(e.missing) or len(BONES), m, e))
+    try:
+        return _upright(skeleton, resolve(skeleton, auto_mapping(skeleton, motion)), pose_list)
+    except MappingError as e:
+        auto = str(e)
+    prefix = common_prefix(skeleton)
+    said = (f"; every joint name begins with {prefix!r}, and the names were also tried without it"
+            if prefix else "")
     if user:
         _, m, closest = failures[0]
-        what = f"neither a shipped mapping nor the mapping file {m.name} fits ({closest})"
+        what = f"neither a shipped mapping, the automatic one ({auto}) nor the mapping file {m.name} fits ({closest})"
     else:
         _, m, closest = min(failures, key=lambda f: f[0])
-        what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}); "
-                "give a mapping file (--mapping, see docs/bvh.md)")
+        what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}{said}) "
+                f"and the automatic mapping cannot read it ({auto}); give a mapping file (--mapping, see docs/rigs.md)")
     raise MappingError(f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}", closest.missing)
+
+
+def to_toml(skeleton: "BVHSkeleton", smap: SkeletonMap) -> str:
+    """``smap`` as a mapping file (TOML) a user can edit and give back with ``--mapping``."""
+    def q(name: str) -> str:
+        return json.dumps(name)  # a TOML basic string is a JSON string
+
+    lines = [f"# skeleton mapping of {skeleton.path} (found: {smap.name}); "
+             "canonical bone = the joint it starts at (docs/bvh.md)",
+             f"root = {q(skeleton.joints[smap.root].name)}"]
+    for b, s, k in zip(BONES, smap.start, smap.kind):
+        lines.append(f"{b} = {q(skeleton.joints[s].name)}" if k != "missing"
+                     else f"# {b}: no joint (follows its parent bone)")
+    return "\n".join(lines) + "\n"
 
 
 _said: set[tuple] = set()

@@ -1,0 +1,256 @@
+"""Reader for glTF 2.0 files (``.gltf`` with its buffers, or binary ``.glb``).
+
+A glTF animation moves *nodes*: each node has a rest translation, rotation
+(a unit quaternion ``x y z w``) and scale, and an animation's channels give
+some of them as keyframes in seconds (``LINEAR``, ``STEP`` or
+``CUBICSPLINE``).  The skeleton read is the first skin's joints with every
+node above them up to the top of the scene (an armature node's rotation and
+scale included); without a skin, the animated nodes and the nodes above
+them; and the plain nodes below these (bone ends; not meshes or cameras).  The first animation is read.
+
+It is read into the BVH reader's :class:`~smofinder.formats.bvh.BVHSkeleton`
+and :class:`~smofinder.formats.bvh.BVHMotion`, so that the BVH forward
+kinematics, mappings and up-axis rules apply unchanged: every node is a
+joint whose ``OFFSET`` is its rest translation (times the scales of the nodes
+above it), with channels ``Zrotation Yrotation Xrotation`` (its local
+rotation, animated or at rest, as Euler angles in degrees) and
+``Xposition Yposition Zposition`` where its translation is animated (the
+top node always).  The animation is sampled in time like a BVH file: at
+``fps`` (default: the rate of its keyframes, 1 / the median step, rounded
+to a whole number as BVH Frame Times are) from its first keyframe to its
+last.  A node scale other than uniform, or an animated scale, is refused.
+
+The reader is `pygltflib` (imported when a glTF file is read).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from smofinder.errors import FormatError
+from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
+
+GLTF_SUFFIXES = (".gltf", ".glb")
+ROTATION_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
+POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+_NORMALIZE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+
+
+def _load(path: str):
+    import pygltflib  # lazily: only reading a glTF file needs it
+
+    try:
+        gltf = pygltflib.GLTF2().load(path)
+    except Exception as e:  # the library's own errors: JSON, missing buffer, bad GLB header
+        raise FormatError(path, None, f"not a readable glTF file: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    if gltf is None:
+        raise FormatError(path, None, "not a readable glTF file")
+    return gltf
+
+
+def _accessor(gltf, path: str, index: int) -> np.ndarray:
+    """An accessor's values ``(count, width)`` as floats (normalized integers scaled)."""
+    try:
+        acc = gltf.accessors[index]
+        view = gltf.bufferViews[acc.bufferView]
+        data = gltf.get_data_from_buffer_uri(gltf.buffers[view.buffer].uri) if gltf.buffers[view.buffer].uri \
+            else gltf.binary_blob()
+        dtype = np.dtype(_COMPONENTS[acc.componentType])
+        width = _WIDTH[acc.type]
+        stride = view.byteStride or dtype.itemsize * width
+        start = (view.byteOffset or 0) + (acc.byteOffset or 0)
+        raw = np.frombuffer(data, dtype=np.uint8, count=stride * (acc.count - 1) + dtype.itemsize * width, offset=start)
+        rows = np.lib.stride_tricks.as_strided(raw, shape=(acc.count, dtype.itemsize * width), strides=(stride, 1))
+        values = np.ascontiguousarray(rows).view(dtype).reshape(acc.count, width).astype(np.float64)
+    except (IndexError, KeyError, ValueError, TypeError, AttributeError) as e:
+        raise FormatError(path, None, f"accessor {index} cannot be read ({e})") from None
+    if acc.normalized and dtype.type in _NORMALIZE:
+        values = np.maximum(values / _NORMALIZE[dtype.type], -1.0)
+    return values
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(n, 3, 3)`` of unit quaternions ``(n, 4)`` (``x y z w``)."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def zyx_degrees(r: np.ndarray) -> np.ndarray:
+    """Euler angles ``(n, 3)`` (degrees: z, y, x) with ``R = Rz · Ry · Rx`` for rotations ``(n, 3, 3)``."""
+    y = np.arcsin(np.clip(-r[:, 2, 0], -1.0, 1.0))
+    z = np.arctan2(r[:, 1, 0], r[:, 0, 0])
+    x = np.arctan2(r[:, 2, 1], r[:, 2, 2])
+    lock = np.hypot(r[:, 0, 0], r[:, 1, 0]) < 1e-9  # gimbal lock: z taken as 0
+    z = np.where(lock, 0.0, z)
+    x = np.where(lock, np.arctan2(-r[:, 1, 2], r[:, 1, 1]), x)
+    return np.degrees(np.stack([z, y, x], axis=1))
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    dot = np.sum(a * b, axis=1)
+    b = np.where(dot[:, None] < 0, -b, b)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-6
+    s = np.where(small, 1.0, np.sin(theta))
+    wa = np.where(small, 1 - t, np.sin((1 - t) * theta) / s)
+    wb = np.where(small, t, np.sin(t * theta) / s)
+    return wa[:, None] * a + wb[:, None] * b
+
+
+def _sample(times: np.ndarray, keys: np.ndarray, values: np.ndarray, how: str, rotation: bool) -> np.ndarray:
+    """Values ``(len(times), width)`` of one channel at ``times`` (held before and after its keyframes)."""
+    if how == "CUBICSPLINE":  # (in-tangent, value, out-tangent) per keyframe
+        tangents_in, points, tangents_out = values[0::3], values[1::3], values[2::3]
+    else:
+        points = values
+    if len(keys) == 1:
+        return np.repeat(points[:1], len(times), axis=0)
+    k = np.clip(np.searchsorted(keys, times, side="right") - 1, 0, len(keys) - 2)
+    dt = keys[k + 1] - keys[k]
+    t = np.clip((times - keys[k]) / np.where(dt > 0, dt, 1.0), 0.0, 1.0)
+    if how == "STEP":
+        out = np.where((t >= 1.0)[:, None], points[k + 1], points[k])
+    elif how == "CUBICSPLINE":
+        t2, t3 = t * t, t * t * t
+        h = [2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2]
+        out = (h[0][:, None] * points[k] + (h[1] * dt)[:, None] * tangents_out[k]
+               + h[2][:, None] * points[k + 1] + (h[3] * dt)[:, None] * tangents_in[k + 1])
+    elif rotation:
+        out = _slerp(points[k], points[k + 1], t)
+    else:
+        out = points[k] + t[:, None] * (points[k + 1] - points[k])
+    return out
+
+
+def _rate(steps: np.ndarray) -> float:
+    rate = 1.0 / float(np.median(steps))
+    whole = round(rate)
+    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-3 * whole else rate
+
+
+def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """The skeleton and the sampled first animation of a glTF or GLB file (module docstring)."""
+    path = str(path)
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps}")
+    gltf = _load(path)
+    nodes = gltf.nodes or []
+    if not gltf.animations:
+        raise FormatError(path, None, "no animation in the file")
+    anim = gltf.animations[0]
+    parent = {c: i for i, n in enumerate(nodes) for c in (n.children or [])}
+    if gltf.skins:
+        wanted = set(gltf.skins[0].joints or [])
+    else:
+        wanted = {ch.target.node for ch in anim.channels if ch.target.node is not None}
+    if not wanted:
+        raise FormatError(path, None, "no skin joints and no animated nodes")
+    keep = set()
+    for i in wanted:
+        while i is not None and i not in keep:
+            keep.add(i)
+            i = parent.get(i)
+    grow = list(keep)
+    while grow:  # and the plain nodes below them (bone ends), not meshes, cameras or lights
+        for c in nodes[grow.pop()].children or []:
+            if c not in keep and nodes[c].mesh is None and nodes[c].camera is None and not nodes[c].extensions:
+                keep.add(c)
+                grow.append(c)
+    tops = [i for i in keep if parent.get(i) is None]
+    top = max(tops, key=lambda i: sum(_below(i, j, parent) for j in wanted))
+    order: list[int] = []
+    stack = [top]
+    while stack:  # depth first, children in file order: parents before children
+        i = stack.pop()
+        order.append(i)
+        stack.extend(reversed([c for c in (nodes[i].children or []) if c in keep]))
+    index = {n: k for k, n in enumerate(order)}
+
+    channels: dict[tuple[int, str], tuple[np.ndarray, np.ndarray, str]] = {}
+    for ch in anim.channels:
+        node, what = ch.target.node, ch.target.path
+        if node not in index or what not in ("translation", "rotation", "scale"):
+            continue  # morph weights, or nodes outside the skeleton
+        sampler = anim.samplers[ch.sampler]
+        keys = _accessor(gltf, path, sampler.input)[:, 0]
+        values = _accessor(gltf, path, sampler.output)
+        channels[node, what] = (keys, values, sampler.interpolation or "LINEAR")
+    if not any(what != "scale" for _, what in channels):
+        raise FormatError(path, None, "the first animation moves no node of the skeleton")
+    for (node, what), (_, values, how) in channels.items():
+        if what == "scale" and not np.allclose(values[1::3] if how == "CUBICSPLINE" else values, 1.0, atol=1e-6):
+            raise FormatError(path, None, f"node {_name(nodes, node)!r} has an animated scale (not supported)")
+    keys = np.concatenate([k for k, _, _ in channels.values()])
+    start, end = float(keys.min()), float(keys.max())
+    steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
+    steps = steps[steps > 1e-9]
+    rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
+    times = start + np.arange(int(np.floor((end - start) * rate + 1e-3)) + 1) / rate
+
+    joints, columns, scale = [], [], {}
+    column = 0
+    for k, i in enumerate(order):
+        node = nodes[i]
+        s = np.array(node.scale if node.scale is not None else (1.0, 1.0, 1.0), dtype=np.float64)
+        if node.matrix is not None and not np.allclose(node.matrix, np.eye(4).ravel()):
+            t, r, s = _decompose(np.array(node.matrix, dtype=np.float64).reshape(4, 4).T, path, nodes, i)
+        else:
+            t = np.array(node.translation if node.translation is not None else (0.0, 0.0, 0.0), dtype=np.float64)
+            r = np.array(node.rotation if node.rotation is not None else (0.0, 0.0, 0.0, 1.0), dtype=np.float64)
+        if not np.allclose(s, s[0], rtol=1e-6):
+            raise FormatError(path, None, f"node {_name(nodes, i)!r} has a non-uniform scale {tuple(s)} (not supported)")
+        up = parent.get(i) if k else None
+        factor = scale.get(up, 1.0)  # the scales of the nodes above this one
+        scale[i] = factor * float(s[0])
+        moved = (i, "translation") in channels or k == 0
+        names = (POSITION_CHANNELS if moved else ()) + ROTATION_CHANNELS
+        joints.append(Joint(_name(nodes, i), index[up] if up is not None else -1, t * factor, names, column, 0))
+        pos = (_sample(times, *channels[i, "translation"], False) if (i, "translation") in channels
+               else np.repeat(t[None], len(times), axis=0)) * factor
+        rot = (_sample(times, *channels[i, "rotation"], True) if (i, "rotation") in channels
+               else np.repeat(r[None], len(times), axis=0))
+        columns.append(np.concatenate(([pos] if moved else []) + [zyx_degrees(_quat_matrix(rot))], axis=1))
+        column += len(names)
+    seen: set[str] = set()
+    for j in joints:
+        if j.name in seen:
+            raise FormatError(path, None, f"node name {j.name!r} used twice in the skeleton")
+        seen.add(j.name)
+    values = np.concatenate(columns, axis=1)
+    if not np.all(np.isfinite(values)):
+        raise FormatError(path, None, "non-finite values in the animation")
+    skeleton = BVHSkeleton(path, joints, column)
+    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+
+
+def _below(top: int, node: int, parent: dict[int, int]) -> bool:
+    while node is not None:
+        if node == top:
+            return True
+        node = parent.get(node)
+    return False
+
+
+def _name(nodes: list, i: int) -> str:
+    return nodes[i].name or f"node{i}"
+
+
+def _decompose(m: np.ndarray, path: str, nodes: list, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Translation, rotation quaternion and scale of a node's ``matrix`` (no shear)."""
+    t = m[:3, 3].copy()
+    s = np.linalg.norm(m[:3, :3], axis=0)
+    r = m[:3, :3] / s
+    if np.linalg.det(r) < 0:
+        raise FormatError(path, None, f"node {_name(nodes, i)!r} has a mirroring matrix (not supported)")
+    w = np.sqrt(max(0.0, 1 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = np.copysign(np.sqrt(max(0.0, 1 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
+    y = np.copysign(np.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
+    z = np.copysign(np.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+    return t, np.array([x, y, z, w]), s

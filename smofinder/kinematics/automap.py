@@ -1,0 +1,326 @@
+"""The automatic mapping: which joints of a humanoid rig carry the canonical
+CMU bones, found from the hierarchy's shape when no shipped mapping names them.
+
+Topology first, then one pose (the rest pose, else a frame of the motion in
+which the figure stands upright):
+
+* the **root** is the joint where two similar chains (the legs: as many
+  joints, lengths within 25 %, at least 3 joints each) and a third branch
+  (the spine) meet, the spine reaching a joint where two more similar
+  chains (the arms) and a neck branch meet;
+* the legs end lowest: in the pose, the feet are the lowest points, the
+  hands above them and the head above the root (a quadruped's front legs end
+  as low as its hind legs, and its head is level with its hips: refused);
+* along a leg: the thigh starts at the first joint from which the chain goes
+  down steeply, the ankle is the first joint below a fifth of the hip's
+  height, the knee the joint halfway along the chain between them, the toes
+  the joint after the ankle;
+* along an arm: the wrist is the first joint with two or more finger chains
+  (a twist bone lying on its parent's bone is no finger), the elbow the joint
+  whose distance along the chain to the wrist is closest to 0.3 leg lengths,
+  the shoulder the joint before it closest to 1.15 forearm lengths; a joint
+  before the shoulder is the clavicle; the longest finger chain is the hand
+  and fingers, the finger chain most off its line the thumb;
+* the spine joints between root and arms give lowerback, upperback and
+  thorax; the neck chain lowerneck, upperneck and head;
+* left and right from the facing direction (the feet point forward; left
+  is up × forward), the names (``Left``, ``L``, ``_l``, ``.L`` …) deciding
+  only when the pose cannot.
+
+Joints named like ends (``HeadTop_End``, ``Bip01_HeadNub``, ``…Tip``) count as
+End Sites.  :func:`auto_joints` returns canonical bone → joint name;
+:mod:`smofinder.kinematics.mapping` resolves it as any other mapping.
+"""
+from __future__ import annotations
+
+import re
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from smofinder.constants import CANONICAL_BONES
+
+if TYPE_CHECKING:
+    from smofinder.formats.bvh import BVHSkeleton
+
+_THUMB = re.compile(r"thumb|finger0$|finger1-1|finger1metacarpal", re.I)
+_END_NAME = re.compile(r"(end|nub|tip|top)$", re.I)
+_LEFT = re.compile(r"(^|[^a-z])(l|left)([^a-z]|$)|^left|left$|^l(?=[A-Z])|(?<=[a-z])Left", re.I)
+_RIGHT = re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])|(?<=[a-z])Right", re.I)
+SIMILAR = 0.75  # shorter / longer of two chains that may be a pair of legs or arms
+STEEP = 0.7  # a thigh goes down at least this steeply (cosine to the down direction)
+ANKLE = 0.2  # the ankle is the first leg joint below this fraction of the hip's height
+
+
+class NotHumanoid(ValueError):
+    """The hierarchy is not a humanoid the automatic mapping can read (one-line reason)."""
+
+
+def _side_hint(name: str) -> str:
+    """``"l"``, ``"r"`` or ``""``: what a joint name says of its side."""
+    core = name.rsplit(":", 1)[-1]
+    left, right = bool(_LEFT.search(core)), bool(_RIGHT.search(core))
+    return "l" if left and not right else "r" if right and not left else ""
+
+
+class _Tree:
+    """The hierarchy in one pose: children, subtree sizes and reaches, chains."""
+
+    def __init__(self, skeleton: "BVHSkeleton", pose: np.ndarray):
+        self.joints, self.p = skeleton.joints, pose
+        n = len(self.joints)
+        self.children: list[list[int]] = [[] for _ in range(n)]
+        for i, j in enumerate(self.joints):
+            if j.parent >= 0:
+                self.children[j.parent].append(i)
+        self.end = [j.end_site or (not any(not self.joints[c].end_site for c in self.children[i])
+                                   and bool(_END_NAME.search(j.name))) for i, j in enumerate(self.joints)]
+        self.size = np.zeros(n, dtype=int)  # joints (not ends) in the subtree
+        self.reach = np.zeros(n)  # longest distance along the tree to a leaf
+        for i in range(n - 1, -1, -1):  # children come after parents
+            self.size[i] = (not self.end[i]) + sum(self.size[c] for c in self.children[i])
+            self.reach[i] = max((self.reach[c] + self.seg(c) for c in self.children[i]), default=0.0)
+        self.scale = float(np.ptp(pose, axis=0).max()) or 1.0
+
+    def seg(self, i: int) -> float:
+        return float(np.linalg.norm(self.p[i] - self.p[self.joints[i].parent])) if self.joints[i].parent >= 0 else 0.0
+
+    def main_child(self, i: int) -> int:
+        kids = self.children[i]
+        return max(kids, key=lambda c: self.reach[c] + self.seg(c)) if kids else -1
+
+    def chain(self, i: int) -> list[int]:
+        out = [i]
+        while (c := self.main_child(out[-1])) >= 0:
+            out.append(c)
+        return out
+
+    def branches(self, i: int) -> list[int]:
+        """Children whose branch is long enough to be a limb, neck or spine."""
+        return [c for c in self.children[i] if self.reach[c] + self.seg(c) > 0.08 * self.scale and self.size[c] > 0]
+
+    def pairs(self, i: int, min_size: int) -> list[tuple[int, int]]:
+        kids = self.branches(i)
+        out = []
+        for k, a in enumerate(kids):
+            for b in kids[k + 1:]:
+                la, lb = self.reach[a] + self.seg(a), self.reach[b] + self.seg(b)
+                if self.size[a] == self.size[b] >= min_size and min(la, lb) >= SIMILAR * max(la, lb):
+                    out.append((a, b))
+        return out
+
+    def arc(self, chain: list[int], i: int, j: int) -> float:
+        """Length along ``chain`` from its ``i``-th node to its ``j``-th."""
+        return float(sum(np.linalg.norm(self.p[chain[k + 1]] - self.p[chain[k]]) for k in range(i, j)))
+
+    def joints_of(self, chain: list[int]) -> list[int]:
+        return [c for c in chain if not self.end[c]]
+
+
+def _find_body(t: _Tree) -> tuple[int, int, tuple[int, int], int, int, tuple[int, int], int]:
+    """``(root, leg base, legs, spine child, chest, arms, neck child)`` by topology
+    alone: the legs branch at the leg base; the spine at it or at a joint above it
+    (the root; iClone's hip and pelvis)."""
+    def reach(x: int) -> float:
+        return t.reach[x] + t.seg(x)
+
+    found = None
+    for v in range(len(t.joints)):
+        if t.end[v]:
+            continue
+        for legs in sorted(t.pairs(v, 3), key=lambda pair: -reach(pair[0])):
+            r, spines = v, []
+            while r >= 0 and not spines:
+                spines = [c for c in t.branches(r) if c not in legs and not _descendant(t, v, c)]
+                r = r if spines else t.joints[r].parent
+            for c in spines:
+                for u in t.joints_of(t.chain(c)):
+                    arms = sorted(t.pairs(u, 2), key=lambda pair: -reach(pair[0]))
+                    necks = [n for n in t.branches(u) if arms and n not in arms[0]]
+                    if arms and necks:
+                        cand = (r, v, legs, c, u, arms[0], max(necks, key=reach))
+                        if found is None or t.size[r] > t.size[found[0]]:
+                            found = cand
+                        break
+    if found is None:
+        raise NotHumanoid("not a humanoid: no joint where two leg chains and a spine meet, "
+                          "the spine reaching two arm chains and a neck")
+    return found
+
+
+def _descendant(t: _Tree, node: int, of: int) -> bool:
+    while node >= 0:
+        if node == of:
+            return True
+        node = t.joints[node].parent
+    return False
+
+
+def _leg(t: _Tree, v: int, child: int, up: np.ndarray) -> dict[str, int]:
+    chain = t.chain(child)
+    foot = t.p[chain[-1]]
+    h = (t.p[chain] - foot) @ up
+    hip = next((k for k in range(len(chain) - 1)
+                if (d := t.p[chain[k + 1]] - t.p[chain[k]]) @ -up >= STEEP * max(np.linalg.norm(d), 1e-12)
+                and np.linalg.norm(d) > 0.2 * h[k]), None)
+    if hip is None:
+        raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
+    ankle = next((k for k in range(hip + 2, len(chain)) if h[k] < ANKLE * h[hip]), None)
+    if ankle is None or t.end[chain[ankle]]:
+        ankle = max(k for k in range(len(chain)) if not t.end[chain[k]])
+    if ankle < hip + 2:
+        raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
+    half = t.arc(chain, hip, ankle) / 2
+    knee = min(range(hip + 1, ankle), key=lambda k: abs(t.arc(chain, hip, k) - half))
+    out = {"femur": chain[hip], "tibia": chain[knee], "foot": chain[ankle],
+           "hipjoint": chain[0] if hip > 0 and np.linalg.norm(t.p[chain[0]] - t.p[v]) < 1e-6 * t.scale else v}
+    if ankle + 1 < len(chain) and not t.end[chain[ankle + 1]]:
+        out["toes"] = chain[ankle + 1]
+    out["_end"] = chain[-1]
+    return out
+
+
+def _fingers(t: _Tree, w: int) -> list[int]:
+    """Children of ``w`` that start a finger chain (not twist bones lying on ``w``'s own bone)."""
+    main = t.main_child(w)
+    out = []
+    for c in t.children[w]:
+        if t.end[c] or t.reach[c] + t.seg(c) < 0.01 * t.scale:
+            continue  # an end, or a helper joint of no length
+        if c != main and main >= 0:
+            a, b = t.p[w], t.p[main]
+            d = b - a
+            s = float((t.p[c] - a) @ d / max(d @ d, 1e-12))
+            if (0.05 < s < 0.95 and np.linalg.norm(a + s * d - t.p[c]) < 0.02 * t.scale and t.size[c] <= 2
+                    and t.reach[c] < 0.5 * np.linalg.norm(d)):
+                continue  # a twist bone on the bone to the main child
+        out.append(c)
+    return out
+
+
+def _arm(t: _Tree, u: int, child: int, leg_length: float) -> dict[str, int]:
+    chain = t.chain(child)
+    joints = [k for k in range(len(chain)) if not t.end[chain[k]]]
+    w = next((k for k in joints[1:] if len(_fingers(t, chain[k])) >= 2), None)
+    if w is None:  # no fingers: the first joint with an end beside its one finger, else the last joint
+        w = next((k for k in joints[1:] if any(t.end[x] for x in t.children[chain[k]])), joints[-1])
+    if w < 2:
+        raise NotHumanoid("not a humanoid: an arm chain has fewer than 3 joints")
+    elbow = min(range(1, w), key=lambda k: abs(t.arc(chain, k, w) - 0.3 * leg_length))
+    fore = t.arc(chain, elbow, w)
+    shoulder = min(range(0, elbow), key=lambda k: abs(t.arc(chain, k, elbow) - 1.15 * fore))
+    out = {"clavicle": chain[0] if shoulder > 0 else u, "humerus": chain[shoulder], "radius": chain[elbow],
+           "wrist": chain[w], "_end": chain[-1]}
+    fingers = _fingers(t, chain[w])
+    thumbs = [c for c in fingers if _THUMB.search(t.joints[c].name)]
+    if not thumbs and len(fingers) >= 3:
+        tip = lambda c: t.p[t.chain(c)[-1]] - t.p[chain[w]]  # noqa: E731
+        unit = lambda x: x / max(np.linalg.norm(x), 1e-12)  # noqa: E731
+        mean = unit(sum(unit(tip(c)) for c in fingers))
+        thumbs = [min(fingers, key=lambda c: unit(tip(c)) @ mean)]  # the finger most off the others' line
+    rest = [c for c in fingers if c not in thumbs[:1]]
+    if thumbs:
+        out["thumb"] = thumbs[0]
+    if rest:
+        main = max(rest, key=lambda c: t.reach[c] + t.seg(c))
+        out["hand"] = main
+        nxt = t.main_child(main)
+        if nxt >= 0 and not t.end[nxt]:
+            out["fingers"] = nxt
+    return out
+
+
+def _spine(t: _Tree, v: int, c: int, u: int, neck: int) -> dict[str, int]:
+    path = []
+    for k in t.chain(c):
+        path.append(k)
+        if k == u:
+            break
+    n = []
+    for k in t.joints_of(t.chain(neck)):
+        n.append(k)
+        if sum(not t.end[x] for x in t.children[k]) >= 2:
+            break  # the head, with eyes or a jaw below it
+    out = {"head": n[-1]}
+    if len(n) == 1:
+        out["lowerneck"] = out["upperneck"] = u
+        path = path[:-1]
+    else:
+        out["lowerneck"], out["upperneck"] = n[0], n[(len(n) - 1) // 2]
+    k = len(path)
+    if k >= 3:
+        out.update(lowerback=path[0], upperback=path[(k - 1) // 2], thorax=path[-1])
+    elif k == 2:
+        out.update(lowerback=v, upperback=path[0], thorax=path[1])
+    else:
+        out.update(lowerback=v, upperback=v, thorax=path[0] if path else v)
+    return out
+
+
+def _facing(t: _Tree, legs: list[dict[str, int]], up: np.ndarray) -> np.ndarray:
+    """The forward direction (unit, orthogonal to ``up``; 0 if the feet do not say)."""
+    f = sum(t.p[leg["_end"]] - t.p[leg["foot"]] for leg in legs)
+    f = f - (f @ up) * up
+    n = np.linalg.norm(f)
+    return f / n if n > 1e-3 * t.scale else np.zeros(3)
+
+
+def _order(t: _Tree, at: tuple[int, int], left: np.ndarray, what: str) -> tuple[int, int]:
+    """``(0, 1)`` when node ``at[0]`` is on the left, ``(1, 0)`` when ``at[1]`` is: by
+    the pose when ``left`` decides, else by the names."""
+    gap = (t.p[at[0]] - t.p[at[1]]) @ left
+    if abs(gap) > 1e-3 * t.scale:
+        return (0, 1) if gap > 0 else (1, 0)
+    hints = (_side_hint(t.joints[at[0]].name), _side_hint(t.joints[at[1]].name))
+    if hints == ("l", "r"):
+        return 0, 1
+    if hints == ("r", "l"):
+        return 1, 0
+    raise NotHumanoid(f"cannot tell the left {what} from the right (no facing direction and no L/R in the names)")
+
+
+def auto_joints(skeleton: "BVHSkeleton", poses: list[np.ndarray]) -> dict[str, str]:
+    """Canonical bone (and ``root``) → joint name: the body found in the
+    first of ``poses`` (the rest pose, then frames; each ``(n_nodes, 3)``),
+    read in the first pose in which the figure stands; :class:`NotHumanoid` else."""
+    body = _find_body(_Tree(skeleton, poses[0]))
+    problem = None
+    for pose in poses:
+        try:
+            return _assign(_Tree(skeleton, pose), *body)
+        except NotHumanoid as e:
+            problem = problem or e
+    raise problem
+
+
+def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arms: tuple[int, int],
+            neck: int) -> dict[str, str]:
+    ends = [t.chain(x)[-1] for x in legs]
+    up = t.p[r] - (t.p[ends[0]] + t.p[ends[1]]) / 2
+    height = float(np.linalg.norm(up))
+    if height < 0.1 * t.scale:
+        raise NotHumanoid("not a humanoid in this pose: the legs do not hang below the root")
+    up = up / height
+    spine = _spine(t, r, c, u, neck)
+    head = t.p[spine["head"]] - t.p[r]
+    if head @ up < 0.7 * np.linalg.norm(head):
+        raise NotHumanoid("not a humanoid: the head is not above the hips (a quadruped?)")
+    lowest = min((t.p[t.chain(x)[-1]] - t.p[r]) @ up for x in arms)
+    if lowest < -0.8 * height:
+        raise NotHumanoid("not a humanoid: the arms reach as low as the feet (a quadruped?)")
+    leg = [_leg(t, v, x, up) for x in legs]
+    forward = _facing(t, leg, up)
+    left = np.cross(up, forward)
+    first, second = _order(t, (leg[0]["femur"], leg[1]["femur"]), left, "leg")
+    out = {"root": r}
+    for side, k in (("l", first), ("r", second)):
+        out.update({side + name: j for name, j in leg[k].items() if not name.startswith("_")})
+    leg_length = float(np.linalg.norm(t.p[leg[0]["femur"]] - t.p[leg[0]["tibia"]])
+                       + np.linalg.norm(t.p[leg[0]["tibia"]] - t.p[leg[0]["foot"]]))
+    arm = [_arm(t, u, x, leg_length) for x in arms]
+    first, second = _order(t, (arm[0]["humerus"], arm[1]["humerus"]), left, "arm")
+    for side, k in (("l", first), ("r", second)):
+        out.update({side + name: j for name, j in arm[k].items() if not name.startswith("_")})
+    out.update(spine)
+    assert set(out) <= {"root", *CANONICAL_BONES}
+    return {bone: t.joints[j].name for bone, j in out.items()}

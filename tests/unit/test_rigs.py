@@ -1,0 +1,165 @@
+"""The rigs people have (docs/rigs.md): each built rig of tests/rigs.py is
+read with its shipped mapping; the automatic mapping, with the shipped ones
+taken away, picks the same joints; non-humanoids are refused in one line."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import smofinder
+from smofinder.cli import main
+from smofinder.errors import FormatError
+from smofinder.feature.kinds import features
+from smofinder.kinematics import mapping
+from smofinder.kinematics.mapping import MappingError
+from tests import rigs
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _starts(skeleton, smap) -> dict[str, str]:
+    return {b: skeleton.joints[s].name for b, s in zip(mapping.BONES, smap.start) if s >= 0} | {
+        "root": skeleton.joints[smap.root].name}
+
+
+@pytest.mark.parametrize("rig", rigs.RIGS)
+def test_shipped_mapping_reads_the_rig(rig, tmp_path):
+    sk, m = smofinder.read_bvh(rigs.write(rig, tmp_path))
+    assert sk.mapping is not None, sk.mapping_problem
+    assert sk.mapping.name == rig
+    assert sk.up == ("+z" if rigs.rig_parts(rig)[1] else "+y")
+    assert np.isfinite(features(sk, m, "angles28")).all()
+
+
+@pytest.mark.parametrize("rig", rigs.RIGS)
+def test_automatic_mapping_agrees_with_the_shipped_one(rig, tmp_path, monkeypatch):
+    sk, m = smofinder.read_bvh(rigs.write(rig, tmp_path, frames=4))
+    shipped = sk.mapping
+    monkeypatch.setattr(mapping, "SHIPPED", {})  # the shipped mappings taken away
+    sk2, m2 = smofinder.read_bvh(rigs.write(rig, tmp_path, frames=4))
+    assert sk2.mapping.name == mapping.AUTO
+    assert _starts(sk2, sk2.mapping) == _starts(sk, shipped)
+    np.testing.assert_allclose(features(sk2, m2, "angles28"), features(sk, m, "angles28"), atol=0.01)
+
+
+@pytest.mark.parametrize("prefix", ["mixamorig:", "mixamorig7:", "", "Character1:mixamorig:"])
+def test_any_mixamo_prefix(prefix, tmp_path):
+    path = tmp_path / "mixamo.bvh"
+    path.write_text(rigs.build("mixamo").replace("mixamorig:", prefix))
+    assert smofinder.read_bvh(path)[0].mapping.name == "mixamo"
+
+
+@pytest.mark.parametrize("variant", ["Bip01 ", "Bip01_", "Bip001 ", "Bip001_"])
+def test_biped_name_variants(variant, tmp_path):
+    path = tmp_path / "biped.bvh"
+    sep = variant[-1]
+    path.write_text(rigs.build("biped").replace(" L ", f"{sep}L{sep}").replace(" R ", f"{sep}R{sep}")
+                    .replace("Bip01 ", variant).replace("Bip01\n", variant.strip() + "\n"))
+    assert smofinder.read_bvh(path)[0].mapping.name == "biped"
+
+
+def _chain(names: list[str], offsets: list[tuple]) -> str:
+    """A BVH text of one joint chain."""
+    lines, depth = ["HIERARCHY"], 0
+    for k, (n, o) in enumerate(zip(names, offsets)):
+        pad = "  " * depth
+        lines += [f"{pad}{'ROOT' if k == 0 else 'JOINT'} {n}", f"{pad}{{", f"{pad}  OFFSET {o[0]} {o[1]} {o[2]}",
+                  f"{pad}  CHANNELS 3 Zrotation Yrotation Xrotation"]
+        depth += 1
+    lines += ["  " * depth + "End Site { OFFSET 0 1 0 }"] + ["  " * d + "}" for d in range(depth - 1, -1, -1)]
+    return "\n".join(lines + ["MOTION", "Frames: 2", "Frame Time: 0.1", " ".join(["0"] * 3 * len(names))] * 1
+                     + [" ".join(["0"] * 3 * len(names))]) + "\n"
+
+
+def test_a_three_joint_chain_is_refused_in_one_line(tmp_path):
+    path = tmp_path / "chain.bvh"
+    path.write_text(_chain(["X_a", "X_b", "X_c"], [(0, 0, 0), (0, 1, 0), (0, 1, 0)]))
+    sk, m = smofinder.read_bvh(path)
+    assert sk.mapping is None
+    assert "\n" not in sk.mapping_problem and "not a humanoid" in sk.mapping_problem
+    assert "every joint name begins with 'X_'" in sk.mapping_problem  # the prefix is named
+    with pytest.raises(MappingError, match="not a humanoid"):
+        features(sk, m, "angles28")
+
+
+def test_a_quadruped_is_refused(tmp_path):
+    """The Truebones elephant's layout (PeizhuoLi/ganimator data/Elephant): 3ds Max
+    biped names, spine along +x, the 'arms' are front legs down to the ground."""
+    text = rigs.build("biped")
+    sk = smofinder.formats.bvh.read_bvh_file(_write(tmp_path, "b.bvh", text))[0]
+    # turn the biped forward by 90 degrees at the spine and hang its arms down: a four-legged body
+    parts, _ = rigs.rig_parts("biped")
+    turned = []
+    for p in parts:
+        x, y, z = p.offset
+        if p.name in ("Bip01 Spine1", "Bip01 Spine2", "Bip01 Neck", "Bip01 Head", "Bip01 HeadNub"):
+            x, y, z = 0.0, 0.0, y  # the spine and head forward, level
+        if "Clavicle" in p.name:
+            x, y, z = x, -1.0, 0.0
+        if any(k in p.name for k in ("UpperArm", "Forearm", "Hand")) and "Finger" not in p.name:
+            x, y, z = 0.0, -abs(x) * 1.3, 0.0  # the front legs hang down
+        turned.append(rigs.Part(p.name, p.parent, (x, y, z), p.drive))
+    quad = rigs.build_parts(turned, False)
+    sk, m = smofinder.read_bvh(_write(tmp_path, "quad.bvh", quad))
+    assert sk is not None and len(sk.joints) > 20
+    assert sk.mapping is None
+    assert "quadruped" in sk.mapping_problem and "\n" not in sk.mapping_problem
+
+
+def _write(folder, name, text):
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+def test_ends_that_name_no_joint_fall_back_to_the_default_rule(tmp_path):
+    path = rigs.write("mixamo", tmp_path)
+    sk = smofinder.read_bvh(path)[0]
+    shipped = mapping.SHIPPED["mixamo"]
+    with_ends = mapping.Mapping("mine", shipped.joints, {"head": ("NoSuchJoint", "NorThis")})
+    assert mapping.resolve(sk, with_ends).end == mapping.resolve(sk, shipped).end
+
+
+def test_cli_mapping_prints_toml_that_reads_back(tmp_path):
+    path = rigs.write("unreal", tmp_path)
+    result = CliRunner().invoke(main, ["mapping", str(path)])
+    assert result.exit_code == 0, result.output
+    toml = "\n".join(line for line in result.output.splitlines() if not line.startswith("warning: "))
+    assert 'lfemur = "thigh_l"' in toml
+    (tmp_path / "mine.toml").write_text(toml.replace('lowerback = "spine_01"', 'lowerback = "spine_02"'))
+    sk = smofinder.read_bvh(path, mapping_file=tmp_path / "mine.toml")[0]
+    assert sk.mapping.name.endswith("mine.toml")
+    assert sk.joints[sk.mapping.start[mapping.BONES.index("lowerback")]].name == "spine_02"
+    assert sk.joints[sk.mapping.start[mapping.BONES.index("rfemur")]].name == "thigh_r"
+
+
+def test_cli_warnings_are_one_plain_line(tmp_path):
+    path = rigs.write("unreal", tmp_path, name="warned")
+    mapping._said.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        result = CliRunner().invoke(main, ["mapping", str(path)])
+    lines = [line for line in result.output.splitlines() if not line.startswith(("#", "root", *mapping.BONES))]
+    assert lines and all(line.startswith(f"warning: {path} ") for line in lines), result.output
+    assert "UserWarning" not in result.output and "warnings.warn" not in result.output
+
+
+def test_cli_mapping_refuses_in_one_line(tmp_path):
+    path = _write(tmp_path, "chain.bvh", _chain(["a", "b", "c"], [(0, 0, 0), (0, 1, 0), (0, 1, 0)]))
+    result = CliRunner().invoke(main, ["mapping", str(path)])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1 and "not a humanoid" in result.output
+
+
+def test_a_glb_that_is_not_one_is_a_format_error(tmp_path):
+    path = _write(tmp_path, "x.glb", "not a glb")
+    with pytest.raises(FormatError, match="x.glb"):
+        smofinder.read_bvh(path)
