@@ -242,7 +242,7 @@ def _spine(t: _Tree, v: int, c: int, u: int, neck: int) -> dict[str, int]:
         if sum(not t.end[x] for x in t.children[k]) >= 2:
             break  # the head, with eyes or a jaw below it
     out = {"head": n[-1]}
-    if len(n) == 1:
+    if len(n) == 1:  # no neck joint below the chest: the chest joint turns the neck
         out["lowerneck"] = out["upperneck"] = u
         path = path[:-1]
     else:

@@ -27,9 +27,12 @@ READER_CASES = [
     "other/iclone-cmu/002_01.bvh",                       # 101 joints
 ]
 # The shared files that no shipped mapping fits (README, "What is refused").
-UNMAPPED = {"other/bandai-namco/dataset-1_walk_normal_001.bvh", "other/bvh-python/test_mocapbank.bvh",
-            "other/bvhio/example.bvh", "other/iclone-cmu/002_01.bvh",
-            "other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh"}
+# The shared files that no shipped mapping fits and the automatic mapping cannot read (docs/bvh.md,
+# "What is refused"; bandai-namco, bvh-python and bvhio are read by the automatic mapping).
+UNMAPPED = {"other/iclone-cmu/002_01.bvh"}
+# Read by the automatic mapping, but their features are not finite (hip joints level with the root
+# leave the body plane undefined): indexing refuses them (docs/bvh.md).
+NOT_FINITE = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
 
@@ -191,6 +194,8 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
             with pytest.raises(MappingError, match="no shipped mapping fits this skeleton") as info:
                 smofinder.features(sk, m)
             assert "no joint for" in str(info.value) and "--mapping" in str(info.value)
+        elif name in NOT_FINITE:
+            assert sk.mapping.name == mapping.AUTO and not np.isfinite(smofinder.features(sk, m)).all()
         else:
             f = smofinder.features(sk, m)
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
@@ -269,9 +274,9 @@ def test_mapping_file_errors(bvh, tmp_path):
     (tmp_path / "tail.toml").write_text('root = "Hips"\ntail = "Tail"\n')
     with pytest.raises(FormatError, match="unknown canonical bone 'tail'"):
         smofinder.read_bvh(bvh / "cmu/09/09_01.bvh", mapping_file=tmp_path / "tail.toml")
-    (tmp_path / "few.toml").write_text('root = "Hips"\nlfemur = ["LeftThigh", "LeftUpLeg"]\n')
-    sk, m = smofinder.read_bvh(bvh / "other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", mapping_file=tmp_path / "few.toml")
-    with pytest.raises(MappingError, match="neither a shipped mapping nor the mapping file") as info:
+    (tmp_path / "few.toml").write_text('root = "CC_Base_Hip"\nlfemur = ["LeftThigh", "CC_Base_L_Thigh"]\n')
+    sk, m = smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh", mapping_file=tmp_path / "few.toml")
+    with pytest.raises(MappingError, match="neither a shipped mapping, the automatic one .* nor the mapping file") as info:
         smofinder.features(sk, m)
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing
 

@@ -205,11 +205,11 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
         shutil.copy(cmu / "05" / name, lib / "amc")
     shutil.copy(bvh / "cmu/05/05_01.bvh", lib)
     shutil.copy(bvh / "other/cgspeed-daz/09_01.bvh", lib)
-    shutil.copy(bvh / "other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", lib)
+    shutil.copy(bvh / "other/iclone-cmu/002_01.bvh", lib)
     shards = tmp_path / "shards"
     run = CliRunner().invoke(main, ["index", str(lib), "--shards", str(shards), "-q"])
-    assert run.exit_code == 1  # the pymo file is refused, the others indexed
-    assert "AV_8Walk_Meredith_HVHA_Rep1.bvh" in run.stderr and "no shipped mapping fits" in run.stderr
+    assert run.exit_code == 1  # the iClone file is refused (no mapping file), the others indexed
+    assert "002_01.bvh" in run.stderr and "no shipped mapping fits" in run.stderr
     assert "indexed 4 motions" in run.stdout
     run = CliRunner().invoke(main, ["stats", "--shards", str(shards)])
     assert "formats: amc 2, bvh 2" in run.stdout
@@ -219,7 +219,7 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     assert "05_01 (bvh)" in lines[1] and "05_01 " in lines[2] and "(bvh)" not in lines[2]
     run = CliRunner().invoke(main, ["reindex", str(lib), "--shards", str(shards)])
     assert run.stdout.startswith("reindex: no change") and "4 unchanged" in run.stdout
-    run = CliRunner().invoke(main, ["query", "--shards", str(shards), str(lib / "AV_8Walk_Meredith_HVHA_Rep1.bvh"),
+    run = CliRunner().invoke(main, ["query", "--shards", str(shards), str(lib / "002_01.bvh"),
                                     "--frames", "1:100"])
     assert run.exit_code == 1 and "Error:" in run.output and "--mapping" in run.output
 
