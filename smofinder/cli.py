@@ -522,8 +522,10 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 @_shards_option()
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (keep it local unless you mean to share).")
 @click.option("--port", type=click.IntRange(min=0, max=65535), default=8000, show_default=True, help="Port (0: any free one).")
-@click.option("--library", type=click.Path(exists=True, file_okay=False, path_type=Path), default=".", show_default=True,
-              help="The page may build the index from this folder or any folder below it.")
+@click.option("--library", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="The library root: the page's Index panel builds only from this folder or a folder below it, "
+                   "and 'smofinder-query --server' reads only files in it (or indexed ones). "
+                   "Default: the folder holding every motion of the index (the current folder when there is none).")
 @click.option("--trials", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Table of trial descriptions (columns trial, description); default: every trials.tsv "
                    "beside the indexed motions or up to three folders above them.")

@@ -41,7 +41,7 @@ from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
 from smofinder.constants import DEFAULT_FPS, DTW_KINDS
 from smofinder.query.coordinator import DEFAULTS
-from smofinder.render import Figure, figure, ground_level, view_azimuth
+from smofinder.render import ELEVATION, Figure, figure, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
 from smofinder.formats.trials import find_trials
 from .builder import MODES, IndexBuilder
@@ -92,8 +92,46 @@ def require_int(value, name: str, lo: int | None = None, hi: int | None = None) 
     if not isinstance(value, int) or isinstance(value, bool):
         raise ApiError(400, f"{name} must be an integer, got {shown(value)}")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ApiError(400, f"{name} must be within {lo}..{hi}, got {value}")
+        raise ApiError(400, f"{name} must be {within(lo, hi)}, got {value}")
     return value
+
+
+def within(lo, hi) -> str:
+    """``within 1..100``, ``at least 0``, ``at most 9``: a range as a message says it."""
+    if lo is not None and hi is not None:
+        return f"within {lo}..{hi}"
+    return f"at least {lo}" if lo is not None else f"at most {hi}"
+
+
+_WORD = re.compile(r"[a-z0-9]+")
+
+
+def word_stem(word: str) -> str:
+    """A word's plain form, so that "jumps", "jumping", "jumped" and "jump" match:
+    plural and -ing/-ed endings dropped, a doubled last consonant ("running") and
+    a final "e" ("dance", "dancing") too."""
+    w = word.lower()
+    if len(w) > 4 and w.endswith("ies"):
+        w = w[:-3] + "y"
+    elif len(w) > 3 and w.endswith("s") and not w.endswith("ss"):
+        w = w[:-1]
+    for ending in ("ing", "ed"):
+        if len(w) >= len(ending) + 3 and w.endswith(ending):
+            w = w[:-len(ending)]
+            if len(w) > 3 and w[-1] == w[-2] and w[-1] not in "aeiouls":
+                w = w[:-1]
+            break
+    if len(w) > 3 and w.endswith("e"):
+        w = w[:-1]
+    return w
+
+
+def matches_words(text: str, words: list[str]) -> bool:
+    """Whether every word of a filter is in ``text``: as a part of it (``49_0``), or
+    in another form of a word of it (``jumps`` finds "jump", "jumping" finds "jumps")."""
+    text = text.lower()
+    stems = {word_stem(w) for w in _WORD.findall(text)}
+    return all(w in text or word_stem(w) in stems for w in words)
 
 
 def require_float(value, name: str, lo: float, hi: float) -> float:
@@ -187,6 +225,12 @@ def trim(items: OrderedDict, max_count: int, max_bytes: int) -> list:
     return dropped
 
 
+def one_line_short(text: str, limit: int = 300) -> str:
+    """``text`` on one line, at most ``limit`` characters."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
 def _mb(n: int) -> str:
     return f"{n / (1 << 20):.3g} MB"
 
@@ -212,24 +256,32 @@ class Uploads:
         self._items: OrderedDict[str, Source] = OrderedDict()
         self._lock = threading.Lock()
 
-    def add(self, name: str, motion_text: str, asf_text: str | None = None) -> Source:
+    def add(self, name: str, motion_text: str, asf_text: str | None = None, mapping_text: str | None = None,
+            mapping_name: str = "mapping.json") -> Source:
         """Store and read a clip: an AMC text with its ASF text, or (no
         ``asf_text``) a BVH text, read as :func:`smofinder.read_bvh` reads a file
-        by default (T-pose row, up axis and shipped mapping found).  Any failure
-        to read it is a 400 (413: too large to keep) with a one-line message
-        naming no path of the server."""
+        by default (T-pose row, up axis and shipped mapping found), with the
+        mapping file ``mapping_text`` (JSON, or TOML when ``mapping_name`` ends
+        in ``.toml``) tried first when given.  Any failure to read it is a 400
+        (413: too large to keep) with a one-line message naming no path of the
+        server; so is a BVH rig no mapping fits (its query could not work)."""
         motion_data = _encoded(motion_text, "bvh" if asf_text is None else "amc")
         asf_data = None if asf_text is None else _encoded(asf_text, "asf")
+        mapping_data = None if mapping_text is None else _encoded(mapping_text, "mapping")
         token = secrets.token_hex(8)
         folder = self.folder / token
         folder.mkdir()
         asf_path, motion_path = folder / "skeleton.asf", folder / ("clip.bvh" if asf_text is None else "clip.amc")
+        mapping_path = folder / ("mapping.toml" if mapping_name.lower().endswith(".toml") else "mapping.json")
         try:
             motion_path.write_bytes(motion_data)
             del motion_data
             if asf_data is not None:
                 asf_path.write_bytes(asf_data)
-            skeleton, motion = self._read(name, motion_path, None if asf_data is None else asf_path)
+            if mapping_data is not None:
+                mapping_path.write_bytes(mapping_data)
+            skeleton, motion = self._read(name, motion_path, None if asf_data is None else asf_path,
+                                          None if mapping_data is None else (mapping_path, mapping_name))
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         source = Source(token, name, skeleton, motion)
@@ -241,18 +293,19 @@ class Uploads:
             trim(self._items, self.max_count, self.max_bytes)
         return source
 
-    def _read(self, name: str, motion_path: Path, asf_path: Path | None) -> tuple[AnySkeleton, AnyMotion]:
+    def _read(self, name: str, motion_path: Path, asf_path: Path | None,
+              mapping: tuple[Path, str] | None = None) -> tuple[AnySkeleton, AnyMotion]:
         """The clip's skeleton and motion (read directly: no reader's cache keeps them)."""
         def clean(text: str) -> str:
-            for path, shown_as in ((asf_path, "ASF"), (motion_path, name), (motion_path.parent, "upload"),
-                                   (self.folder, "uploads")):
+            for path, shown_as in ((asf_path, "ASF"), (mapping and mapping[0], mapping and mapping[1]),
+                                   (motion_path, name), (motion_path.parent, "upload"), (self.folder, "uploads")):
                 if path is not None:
                     text = text.replace(str(path), shown_as)
             return text
 
         try:
             if asf_path is None:
-                skeleton, motion = read_bvh(motion_path)
+                skeleton, motion = read_bvh(motion_path, mapping_file=None if mapping is None else mapping[0])
             else:
                 skeleton = read_asf(asf_path)
                 motion = read_amc(motion_path, skeleton, fps=DEFAULT_FPS)
@@ -267,6 +320,13 @@ class Uploads:
         if not MIN_FPS <= motion.fps <= MAX_FPS:  # NaN too
             raise ApiError(400, f"upload refused: {name}: its frame rate, {motion.fps:g} Hz, is not within "
                                 f"{MIN_FPS:g}..{MAX_FPS:,.0f} Hz (check its Frame Time)")
+        if asf_path is None and skeleton.mapping is None:
+            root = skeleton.joints[0].name if skeleton.joints else "?"
+            given = f"the mapping file {mapping[1]} does not fit it either ({one_line_short(clean(skeleton.mapping_problem))})" \
+                if mapping else \
+                "upload a mapping file (JSON or TOML: canonical bone = joint name) with it"
+            raise ApiError(400, f"upload refused: {name}: no skeleton mapping fits its rig (root {root!r}, "
+                                f"{len(skeleton.joints)} nodes), so it cannot be queried; {given}")
         return skeleton, motion
 
     def get(self, token: str) -> Source:
@@ -291,10 +351,10 @@ class Uploads:
 class App:
     """State and endpoints of the web app (docs/web-api.md documents each route)."""
 
-    def __init__(self, shards: str | Path, library_root: str | Path, jobs: int = 2,
+    def __init__(self, shards: str | Path, library_root: str | Path | None = None, jobs: int = 2,
                  trials: str | Path | None = None):
         self.shards = Path(shards)
-        self.root = Path(library_root).resolve()
+        self.root = None if library_root is None else Path(library_root).resolve()
         self.jobs = jobs
         self.trials_file = Path(trials) if trials else None
         self.uploads = Uploads()
@@ -305,6 +365,8 @@ class App:
         self.descriptions: dict[str, str] = {}
         self.builder = IndexBuilder(self.shards, jobs=jobs, on_done=self.reload)
         self.reload()
+        if self.root is None:
+            self.root = built_from(self.index.motions() if self.index else [])
 
     def reload(self) -> None:
         """(Re)open the index in ``shards`` and reread the trials tables."""
@@ -343,11 +405,12 @@ class App:
                 "seconds": round(m["n_frames"] / m["fps"], 3)}
 
     def list_motions(self, q: str = "", limit: int = 200, offset: int = 0) -> dict:
-        """Indexed motions whose name or description contains every word of ``q``."""
+        """Indexed motions whose name or description holds every word of ``q`` (in any
+        of its forms: :func:`matches_words`)."""
         index = self._index()
         words = q.lower().split()
         entries = [self._entry(m) for m in index.motions()]
-        hits = [e for e in entries if all(w in f"{e['name']} {e['description']}".lower() for w in words)]
+        hits = [e for e in entries if matches_words(f"{e['name']} {e['description']}", words)]
         hits.sort(key=lambda e: e["name"])
         return {"total": len(hits), "offset": offset, "motions": hits[offset:offset + limit]}
 
@@ -410,28 +473,43 @@ class App:
             "frames": (rows + m.first_frame).tolist(), "joints": list(fig.joints),
             "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(points),
             "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], fig.hips),
+            "elevation": round(float(ELEVATION), 6),
             "positions": np.round(part.reshape(-1), 3).tolist(),
         }
 
     # -- uploads ----------------------------------------------------------
     def upload(self, body: dict) -> dict:
         """Store a clip: ``{"name", "amc", "asf"}`` (an AMC file's text and its
-        ASF skeleton's) or ``{"name", "bvh"}`` (a BVH file's text)."""
-        _only(body, {"name", "amc", "asf", "bvh"})
+        ASF skeleton's; ``asf_name`` the ASF file's name) or ``{"name", "bvh"}``
+        (a BVH file's text; ``mapping`` a mapping file's text, ``mapping_name``
+        its name).  ``warnings``: what may be wrong with a clip that was read."""
+        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "mapping", "mapping_name"})
         is_bvh = "bvh" in body
         if ("amc" in body or "asf" in body) if is_bvh else not {"amc", "asf"} <= body.keys():
             raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf'), "
                                 "or of a BVH file ('bvh')")
+        if not is_bvh and ("mapping" in body or "mapping_name" in body):
+            raise ApiError(400, "a mapping file is for a BVH upload; an AMC file's skeleton is its ASF")
         default = "upload.bvh" if is_bvh else "upload.amc"
         name = os.path.basename(require_str(body.get("name", default), "name", 200)) or default
+        warnings = []
         if is_bvh:
-            source = self.uploads.add(Path(name).stem, require_str(body["bvh"], "bvh", 1 << 30))
+            mapping_name = os.path.basename(require_str(body.get("mapping_name", "mapping.json"), "mapping_name", 200))
+            mapping = require_str(body["mapping"], "mapping", 1 << 20) if "mapping" in body else None
+            source = self.uploads.add(Path(name).stem, require_str(body["bvh"], "bvh", 1 << 30), None,
+                                      mapping, mapping_name or "mapping.json")
         else:
             source = self.uploads.add(Path(name).stem, require_str(body["amc"], "amc", 1 << 30),
                                       require_str(body["asf"], "asf", 1 << 30))
+            asf_name = os.path.basename(require_str(body.get("asf_name", ""), "asf_name", 200))
+            asf_stem = Path(asf_name).stem
+            if asf_stem and not Path(name).stem.lower().startswith(asf_stem.lower()):
+                warnings.append(f"{asf_name} may not be {Path(name).stem}'s skeleton: its name does not begin the "
+                                f"AMC's, which is how the command line pairs them (the bones and values fit, "
+                                f"but bone lengths may not)")
         m = source.motion
         return {"id": source.key, "name": source.name, "format": source.format, "n_frames": m.n_frames,
-                "first_frame": m.first_frame, "fps": m.fps}
+                "first_frame": m.first_frame, "fps": m.fps, "warnings": warnings}
 
     # -- queries ----------------------------------------------------------
     def _clip(self, body: dict, index) -> tuple[Source, int, int, np.ndarray]:
@@ -463,6 +541,8 @@ class App:
             r = m.to_dict()
             r["description"] = self.descriptions.get(m.motion, "")
             r["seconds"] = list(m.seconds)
+            rec = index.motion(m.motion_id)
+            r["motion_frames"] = [int(rec["first_frame"]), int(rec["first_frame"]) + int(rec["n_frames"]) - 1]
             results.append(r)
         return {"query": {"name": source.name, "start": start, "end": end, "k": k, "epsilon": epsilon, "dtw": dtw},
                 "results": results, "elapsed": round(time.perf_counter() - t0, 4)}
@@ -577,6 +657,16 @@ class App:
         # A folder whose subfolders hold motions is a library too.
         libraries = sorted({"/".join(Path(f).parts[:i]) or "." for f in found for i in range(len(Path(f).parts) + 1)})
         return {"root": str(self.root), "folders": libraries[:limit]}
+
+
+def built_from(motions: list[dict]) -> Path:
+    """The folder holding every motion file of an index (its library), or the
+    current folder for an empty index: the library root ``--library`` defaults to."""
+    folders = [str(Path(m["path"]).parent) for m in motions]
+    try:
+        return Path(os.path.commonpath(folders)).resolve() if folders else Path.cwd().resolve()
+    except ValueError:  # paths on different drives
+        return Path.cwd().resolve()
 
 
 def _only(body: dict, allowed: set[str], what: str = "body") -> None:

@@ -448,11 +448,11 @@ def test_uploads_hold_bounded_memory(fresh_app, texts):
         assert status == 200 and pos["frames"] == list(range(1, 11))
 
 
-def test_uploads_beyond_the_count_are_dropped(fresh_app):
+def test_uploads_beyond_the_count_are_dropped(fresh_app, texts):
     fresh_app.uploads.max_count = 3
     with running(fresh_app) as server:
-        ids = [exchange(server, post_json("/api/uploads", {"bvh": TINY_BVH.replace("{ft}", "0.01")}))[2]["id"]
-               for _ in range(5)]
+        ids = [exchange(server, post_json("/api/uploads", {"name": f"c{i}.amc", **texts}))[2]["id"]
+               for i in range(5)]
         assert list(fresh_app.uploads._items) == ids[-3:]
         assert not any(fresh_app.uploads.folder.iterdir())  # the files are read, not kept
 

@@ -1,6 +1,10 @@
 // SMoFinder's page: a thin client of the JSON API under /api (see docs/web-api.md).
 // Plain JavaScript, no libraries: stick figures are drawn on 2-D canvases
-// through a small perspective camera that orbits the figure.
+// through the camera of smofinder/render.py (orthographic, upright, looking
+// down by the elevation the server sends, from the side the motion spreads
+// widest, following the root), which the user may orbit and zoom.
+// The address's hash holds what is shown (motion, range, k, ε, result,
+// frame), so a view can be shared, reloaded and reached with Back/Forward.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -16,17 +20,19 @@ async function api(path, body) {
 }
 
 const COLOURS = {l: "#2864cd", r: "#d23c32", c: "#3c3c3c"};
-const FOV = 40 * Math.PI / 180;
+const DEFAULT_ELEVATION = 12 * Math.PI / 180;  // render.py's ELEVATION, until the server says
+const FOOT = /^(l|r)(foot|toes)$|^(left|right).*(foot|toe)|^(l|r)_?(foot|toe|ankle)|_(l|r)_(foot|toe)/i;
 
 // One canvas showing one motion's stick figure at any of its frames.
 class Viewer {
-  constructor(canvas) {
+  constructor(canvas, lockBox, interactive = true) {
     this.canvas = canvas;
+    this.lockBox = lockBox;
     this.ctx = canvas.getContext("2d");
     this.data = null;
-    this.turn = 0;
-    this.elevation = 0.22;
-    this.zoom = 1;
+    this.label = interactive;
+    this.resetCamera();
+    if (!interactive) return;
     let drag = null;
     canvas.addEventListener("mousedown", (e) => { drag = {x: e.clientX, y: e.clientY}; });
     window.addEventListener("mouseup", () => { drag = null; });
@@ -42,11 +48,25 @@ class Viewer {
       this.zoom = Math.max(0.3, Math.min(5, this.zoom * Math.exp(-e.deltaY * 0.001)));
       this.redraw();
     }, {passive: false});
-    canvas.addEventListener("dblclick", () => { this.turn = 0; this.elevation = 0.22; this.zoom = 1; this.redraw(); });
+    canvas.addEventListener("dblclick", () => { this.resetCamera(); this.redraw(); });
+  }
+
+  resetCamera() {
+    this.turn = 0;
+    this.elevation = this.data && this.data.elevation !== undefined ? this.data.elevation : DEFAULT_ELEVATION;
+    this.zoom = 1;
+  }
+
+  clear() {
+    this.data = null;
+    delete this.canvas.dataset.motion;
+    delete this.canvas.dataset.frame;
+    this.redraw();
   }
 
   setData(data) {
     this.data = data;
+    if (!this.lockBox || !this.lockBox.checked) this.resetCamera();  // each motion starts from the default camera
     this.pos = Float32Array.from(data.positions);
     this.joints = data.joints.length;
     const n = data.frames.length, J = this.joints, p = this.pos;
@@ -70,9 +90,43 @@ class Viewer {
     }
     this.height = top;
     this.radius = Math.max(top / 2, reach) * 1.05 || 1;
+    // The joints drawn as dots take the colour of the bone that ends at them.
+    this.jointSide = new Array(J).fill("c");
+    data.edges.forEach(([, b], i) => { this.jointSide[b] = data.sides[i]; });
+    this.contacts = this.footContacts();
     this.row = 0;
     this.frame = data.frames[0];
     this.redraw();
+  }
+
+  // Per loaded frame, the sides ("l", "r") whose foot is on the floor: a foot
+  // point near the ground that hardly moves horizontally.
+  footContacts() {
+    const d = this.data, J = this.joints, p = this.pos, n = d.frames.length;
+    const feet = {l: [], r: []};
+    d.joints.forEach((name, j) => {
+      const m = FOOT.exec(name.replace(/:end$/, ""));
+      if (!m) return;
+      const side = (m[1] || m[3] || m[5] || m[7] || "").toLowerCase()[0];
+      if (side === "l" || side === "r") feet[side].push(j);
+    });
+    const near = 0.06 * this.height, slow = 0.9 * this.height;  // file units, per second
+    const dt = d.step / d.fps;
+    const out = [];
+    for (let i = 0; i < n; i++) {
+      const on = [];
+      for (const side of ["l", "r"]) {
+        const hit = feet[side].some((j) => {
+          const o = (i * J + j) * 3, q = ((i > 0 ? i - 1 : Math.min(n - 1, i + 1)) * J + j) * 3;
+          const speed = n > 1 ? Math.hypot(p[o] - p[q], p[o + 2] - p[q + 2]) / dt : 0;
+          return p[o + 1] - d.ground < near && speed < slow;
+        });
+        if (hit) on.push(side);
+      }
+      out.push(on);
+    }
+    this.feet = feet;
+    return out;
   }
 
   rowOf(frame) {
@@ -89,36 +143,27 @@ class Viewer {
     this.redraw();
   }
 
+  // render.py's camera: orthographic, world y up on screen, looking down by the
+  // elevation, scaled so that the figure's reach fits.
   camera() {
     const d = this.data, az = d.azimuth + this.turn, el = this.elevation;
-    const tx = this.track[2 * this.row], tz = this.track[2 * this.row + 1], ty = d.ground + this.height / 2;
-    const dist = this.radius / Math.sin(FOV / 2) / this.zoom;
-    const f = [Math.sin(az) * Math.cos(el), -Math.sin(el), Math.cos(az) * Math.cos(el)];
-    const eye = [tx - dist * f[0], ty - dist * f[1], tz - dist * f[2]];
+    const forward = [Math.sin(az), 0, Math.cos(az)];
     const right = [-Math.cos(az), 0, Math.sin(az)];
-    const up = [right[1] * f[2] - right[2] * f[1], right[2] * f[0] - right[0] * f[2], right[0] * f[1] - right[1] * f[0]];
-    const focal = this.canvas.height / (2 * Math.tan(FOV / 2));
-    return {eye, f, right, up, focal, near: dist * 0.05, cx: this.canvas.width / 2, cy: this.canvas.height / 2, tx, tz};
+    const up = [Math.sin(el) * forward[0], Math.cos(el), Math.sin(el) * forward[2]];
+    const tx = this.track[2 * this.row], tz = this.track[2 * this.row + 1], ty = d.ground + this.height / 2;
+    const scale = Math.min(this.canvas.width, this.canvas.height) / (2.2 * this.radius) * this.zoom;
+    return {right, up, scale, tx, ty, tz, cx: this.canvas.width / 2, cy: this.canvas.height / 2};
   }
 
-  // A world segment to the screen, cut at the near plane; null if behind the camera.
-  segment(cam, a, b) {
-    const view = (p) => {
-      const v = [p[0] - cam.eye[0], p[1] - cam.eye[1], p[2] - cam.eye[2]];
-      return [v[0] * cam.right[0] + v[1] * cam.right[1] + v[2] * cam.right[2],
-              v[0] * cam.up[0] + v[1] * cam.up[1] + v[2] * cam.up[2],
-              v[0] * cam.f[0] + v[1] * cam.f[1] + v[2] * cam.f[2]];
-    };
-    let p = view(a), q = view(b);
-    if (p[2] < cam.near && q[2] < cam.near) return null;
-    const cut = (u, w) => {
-      const t = (cam.near - u[2]) / (w[2] - u[2]);
-      return [u[0] + t * (w[0] - u[0]), u[1] + t * (w[1] - u[1]), cam.near];
-    };
-    if (p[2] < cam.near) p = cut(p, q);
-    if (q[2] < cam.near) q = cut(q, p);
-    const s = (u) => [cam.cx + cam.focal * u[0] / u[2], cam.cy - cam.focal * u[1] / u[2]];
-    return [s(p), s(q)];
+  screen(cam, p) {
+    const v = [p[0] - cam.tx, p[1] - cam.ty, p[2] - cam.tz];
+    return [cam.cx + cam.scale * (v[0] * cam.right[0] + v[2] * cam.right[2]),
+            cam.cy - cam.scale * (v[0] * cam.up[0] + v[1] * cam.up[1] + v[2] * cam.up[2])];
+  }
+
+  point(j) {
+    const o = (this.row * this.joints + j) * 3, p = this.pos;
+    return [p[o], p[o + 1], p[o + 2]];
   }
 
   redraw() {
@@ -126,37 +171,61 @@ class Viewer {
     ctx.fillStyle = "#fafaf7";
     ctx.fillRect(0, 0, w, h);
     if (!this.data) return;
-    const d = this.data, cam = this.camera(), J = this.joints, base = this.row * J * 3, p = this.pos;
+    const d = this.data, cam = this.camera();
+    this.canvas.dataset.camera = `${this.turn.toFixed(3)} ${this.elevation.toFixed(3)} ${this.zoom.toFixed(3)}`;
     // The floor: a grid at the lowest point the figure reaches, fixed in the world.
     const reach = this.radius * 3, step = Math.pow(10, Math.floor(Math.log10(this.radius * 2 / 3)));
     ctx.strokeStyle = "#cdcdc6";
     ctx.lineWidth = 1;
     ctx.beginPath();
     for (let k = Math.floor((cam.tx - reach) / step); k <= Math.ceil((cam.tx + reach) / step); k++) {
-      this.line(ctx, this.segment(cam, [k * step, d.ground, cam.tz - reach], [k * step, d.ground, cam.tz + reach]));
+      this.line(ctx, cam, [k * step, d.ground, cam.tz - reach], [k * step, d.ground, cam.tz + reach]);
     }
     for (let k = Math.floor((cam.tz - reach) / step); k <= Math.ceil((cam.tz + reach) / step); k++) {
-      this.line(ctx, this.segment(cam, [cam.tx - reach, d.ground, k * step], [cam.tx + reach, d.ground, k * step]));
+      this.line(ctx, cam, [cam.tx - reach, d.ground, k * step], [cam.tx + reach, d.ground, k * step]);
     }
     ctx.stroke();
-    ctx.lineWidth = 3;
+    // Ground contact: a mark on the floor under a foot that stands on it.
+    const on = this.label ? this.contacts[this.row] || [] : [];
+    this.canvas.dataset.contact = on.join("");
+    for (const side of on) {
+      for (const j of this.feet[side]) {
+        const p = this.point(j), [sx, sy] = this.screen(cam, [p[0], d.ground, p[2]]);
+        ctx.fillStyle = side === "l" ? "rgba(40,100,205,0.45)" : "rgba(210,60,50,0.45)";
+        ctx.beginPath();
+        ctx.ellipse(sx, sy, 7, 3, 0, 0, 2 * Math.PI);
+        ctx.fill();
+      }
+    }
+    ctx.lineWidth = this.label ? 3 : 1.5;
     ctx.lineCap = "round";
     d.edges.forEach(([a, b], i) => {
       ctx.strokeStyle = COLOURS[d.sides[i]];
       ctx.beginPath();
-      this.line(ctx, this.segment(cam, [p[base + 3 * a], p[base + 3 * a + 1], p[base + 3 * a + 2]],
-                                       [p[base + 3 * b], p[base + 3 * b + 1], p[base + 3 * b + 2]]));
+      this.line(ctx, cam, this.point(a), this.point(b));
       ctx.stroke();
     });
+    if (!this.label) return;  // a thumbnail: bones only
+    for (let j = 0; j < this.joints; j++) {
+      const [sx, sy] = this.screen(cam, this.point(j));
+      ctx.fillStyle = "#fff";
+      ctx.beginPath();
+      ctx.arc(sx, sy, 2.6, 0, 2 * Math.PI);
+      ctx.fill();
+      ctx.strokeStyle = COLOURS[this.jointSide[j]];
+      ctx.lineWidth = 1.2;
+      ctx.stroke();
+    }
+    if (!this.label) return;
     ctx.fillStyle = "#333";
     ctx.font = "13px system-ui, sans-serif";
     ctx.fillText(`${d.name}  frame ${this.frame}`, 8, 18);
   }
 
-  line(ctx, seg) {
-    if (!seg) return;
-    ctx.moveTo(seg[0][0], seg[0][1]);
-    ctx.lineTo(seg[1][0], seg[1][1]);
+  line(ctx, cam, a, b) {
+    const p = this.screen(cam, a), q = this.screen(cam, b);
+    ctx.moveTo(p[0], p[1]);
+    ctx.lineTo(q[0], q[1]);
   }
 }
 
@@ -166,20 +235,95 @@ const state = {
   time: 0,           // current frame (file number, fractional) of the query motion
   range: null,       // [start, end] file frames of the query clip
   playing: false,
-  results: [],
+  results: [],       // the last query's matches, in rank order
+  query: null,       // what the last query asked and its answer's header
+  queryKey: null,    // the hash of the last query (to reuse its results on Back/Forward)
+  expanded: new Set(),  // motion ids whose other passages are shown
   result: null,      // {match, data, window: [start, end], alignment: frames or null}
+  uploads: [],       // [{id, name, format, n_frames, fps}]
+  wait: null,        // {start, ready}: since when the user waits for a result to play
   lastTick: null,
 };
-const queryView = new Viewer($("query-view"));
-const resultView = new Viewer($("result-view"));
+const queryView = new Viewer($("query-view"), $("lock-query-camera"));
+const resultView = new Viewer($("result-view"), $("lock-result-camera"));
 const positionsCache = new Map();
 
 function first() { return state.source.data.start; }
 function last() { return state.source.data.end; }
 
-function setStatus(id, text, isError) {
+function setStatus(id, text, kind) {
   $(id).textContent = text;
-  $(id).classList.toggle("error", !!isError);
+  $(id).classList.toggle("error", kind === true || kind === "error");
+  $(id).classList.toggle("warning", kind === "warning");
+}
+
+function sourceField() { return state.source.kind === "motion" ? "motion_id" : "upload_id"; }
+
+// --- the address: what is shown, in the hash --------------------------------
+let restoring = false;
+
+function urlParams() {
+  const p = new URLSearchParams();
+  if (!state.source) return p;
+  p.set(state.source.kind === "motion" ? "motion" : "upload", state.source.id);
+  if (state.range) { p.set("start", state.range[0]); p.set("end", state.range[1]); }
+  p.set("k", $("k").value);
+  p.set("eps", $("epsilon").value);
+  if (state.result && state.results.length) p.set("result", state.result.match.rank);
+  if (!state.playing) p.set("frame", Math.round(state.time));
+  return p;
+}
+
+function writeUrl(push) {
+  if (restoring) return;
+  const hash = "#" + urlParams().toString();
+  if (hash === location.hash) return;
+  if (push) history.pushState(null, "", hash);
+  else history.replaceState(null, "", hash);
+}
+
+let frameUrlTimer = null;
+function noteFrame() {  // the paused frame goes to the address, at most every 300 ms
+  if (restoring || frameUrlTimer) return;
+  frameUrlTimer = setTimeout(() => { frameUrlTimer = null; writeUrl(false); }, 300);
+}
+
+async function restoreFromUrl() {
+  const p = new URLSearchParams(location.hash.slice(1));
+  const kind = p.has("motion") ? "motion" : p.has("upload") ? "upload" : null;
+  if (!kind) return;
+  restoring = true;
+  try {
+    const id = kind === "motion" ? Number(p.get("motion")) : p.get("upload");
+    if (!state.source || state.source.kind !== kind || state.source.id !== id) {
+      if (!await openSource(kind, id)) return;
+    }
+    if (p.has("k")) $("k").value = p.get("k");
+    if (p.has("eps")) $("epsilon").value = p.get("eps");
+    if (p.has("start") && p.has("end")) {
+      $("range-start").value = p.get("start");
+      $("range-end").value = p.get("end");
+      if (!checkRange()) return;
+    } else if (state.range) {
+      state.range = null;
+      $("range-start").value = $("range-end").value = "";
+      drawTimeline();
+    }
+    if (p.has("result") && state.range) {
+      const rank = Number(p.get("result"));
+      const key = queryKey();
+      if (key === state.queryKey && state.results.some((r) => r.rank === rank)) await selectResult(rank);
+      else await runQuery(rank);
+    } else if (state.results.length) {
+      clearResults();
+    }
+    if (p.has("frame")) {
+      play(false);
+      seek(Number(p.get("frame")));
+    }
+  } finally {
+    restoring = false;
+  }
 }
 
 // --- motions -------------------------------------------------------------
@@ -193,22 +337,78 @@ async function listMotions() {
       const li = document.createElement("li");
       li.dataset.id = m.id;
       li.dataset.name = m.name;
+      li.dataset.frames = m.n_frames;
+      const thumb = document.createElement("canvas");
+      thumb.className = "thumb";
+      thumb.width = 96;
+      thumb.height = 32;
+      thumbnails.observe(thumb);
+      const text = document.createElement("span");
+      text.className = "text";
       const name = document.createElement("span");
       name.className = "name";
       name.textContent = m.name;
       const desc = document.createElement("span");
       desc.className = "desc";
       desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : ""}${m.seconds.toFixed(1)} s)`;
-      li.append(name, desc);
-      li.addEventListener("click", () => openSource("motion", m.id));
+      text.append(name, desc);
+      li.append(thumb, text);
+      li.addEventListener("click", () => openSource("motion", m.id, true));
       if (state.source && state.source.kind === "motion" && state.source.id === m.id) li.classList.add("selected");
       return li;
     }));
     $("motion-count").textContent = `${res.total} motion${res.total === 1 ? "" : "s"}`;
+    list.dataset.q = $("filter").value.trim();
   } catch (e) {
     $("motion-list").replaceChildren();
     setStatus("motion-count", e.message, true);
   }
+}
+
+// Thumbnails: a strip of five poses of each motion in view, drawn when it scrolls in.
+const thumbnails = new IntersectionObserver((entries) => {
+  for (const entry of entries) {
+    if (!entry.isIntersecting) continue;
+    thumbnails.unobserve(entry.target);
+    drawThumbnail(entry.target).catch(() => {});
+  }
+}, {root: $("motion-list")});
+
+const thumbQueue = [];
+let thumbBusy = false;
+function drawThumbnail(canvas) {
+  return new Promise((resolve, reject) => {
+    thumbQueue.push(async () => {
+      try {
+        const li = canvas.closest("li"), n = 5;
+        const step = Math.max(1, Math.min(120, Math.floor(Number(li.dataset.frames) / n)));
+        const data = await api(`/api/motions/${li.dataset.id}/positions?step=${step}`);
+        const tile = document.createElement("canvas");
+        tile.width = canvas.width / n;
+        tile.height = canvas.height;
+        const view = new Viewer(tile, null, false);
+        view.setData(data);
+        const ctx = canvas.getContext("2d"), count = Math.min(n, data.frames.length);
+        for (let i = 0; i < count; i++) {
+          view.show(data.frames[Math.floor(i * data.frames.length / count)]);
+          ctx.drawImage(tile, i * tile.width, 0);
+        }
+        canvas.dataset.poses = String(count);
+        resolve();
+      } catch (e) {
+        reject(e);
+      }
+    });
+    pumpThumbnails();
+  });
+}
+
+// One thumbnail at a time, and none while the user waits for a query or a result.
+function pumpThumbnails() {
+  if (thumbBusy || !thumbQueue.length) return;
+  if (state.wait) { setTimeout(pumpThumbnails, 300); return; }
+  thumbBusy = true;
+  thumbQueue.shift()().finally(() => { thumbBusy = false; pumpThumbnails(); });
 }
 
 async function positionsOf(kind, id) {
@@ -224,40 +424,42 @@ async function positionsOf(kind, id) {
   }
 }
 
-async function openSource(kind, id) {
+// Open a motion (or upload) as the query's; `push`: a new entry in the history.
+async function openSource(kind, id, push) {
   try {
     setStatus("query-status", "loading…");
     const data = await positionsOf(kind, id);
     state.source = {kind, id, name: data.name, data};
     state.range = null;
-    state.result = null;
-    state.results = [];
-    renderResults();
-    resultView.data = null;
-    resultView.redraw();
-    delete $("result-view").dataset.motion;
-    delete $("result-view").dataset.frame;
-    $("prev-n").disabled = $("next-n").disabled = true;
-    $("result-title").textContent = "Run a query, then click a result";
+    clearResults();
     queryView.setData(data);
     $("query-view").dataset.motion = data.name;
     $("query-title").textContent = `${data.name}${data.description ? " — " + data.description : ""} ` +
-      `(frames ${data.start}–${data.end}, ${(data.n_frames / data.fps).toFixed(1)} s)`;
-    document.querySelectorAll("#motion-list li").forEach((li) =>
-      li.classList.toggle("selected", kind === "motion" && Number(li.dataset.id) === id));
+      `(frames ${data.start}–${data.end}, ${(data.n_frames / data.fps).toFixed(1)} s)` +
+      (kind === "upload" ? " — uploaded" : "");
+    markSelectedSource();
     $("scrub").min = data.start;
     $("scrub").max = data.end;
-    $("scrub").disabled = false;
-    $("play").disabled = false;
-    $("run-query").disabled = false;
+    for (const b of ["scrub", "play", "run-query", "step-back", "step-forward"]) $(b).disabled = false;
     $("range-start").value = "";
     $("range-end").value = "";
     seek(data.start);
-    setStatus("query-status", "mark a range on the timeline");
+    setStatus("query-status", "mark a range on the timeline (or I and O)");
     play(true);
+    if (push) writeUrl(true);
+    return true;
   } catch (e) {
     setStatus("query-status", e.message, true);
+    return false;
   }
+}
+
+function markSelectedSource() {
+  const s = state.source;
+  document.querySelectorAll("#motion-list li").forEach((li) =>
+    li.classList.toggle("selected", !!s && s.kind === "motion" && Number(li.dataset.id) === s.id));
+  document.querySelectorAll("#upload-list li").forEach((li) =>
+    li.classList.toggle("selected", !!s && s.kind === "upload" && li.dataset.id === s.id));
 }
 
 // --- time ------------------------------------------------------------------
@@ -277,15 +479,25 @@ function seek(t) {
   state.time = Math.max(first(), Math.min(last(), t));
   queryView.show(state.time);
   $("scrub").value = Math.round(state.time);
-  $("frame-label").textContent = `frame ${Math.round(state.time)}`;
+  $("frame-label").textContent = `frame ${Math.round(state.time)} · ${((Math.round(state.time) - 1) / state.source.data.fps).toFixed(2)} s`;
   if (comparing() && resultView.data) resultView.show(resultFrame(state.time));
   drawTimeline();
+  drawResultTimeline();
+  if (!state.playing) noteFrame();
+}
+
+function step(n) {
+  if (!state.source) return;
+  play(false);
+  seek(Math.round(state.time) + n);
 }
 
 function play(on) {
+  const was = state.playing;
   state.playing = on;
   $("play").textContent = on ? "Pause" : "Play";
   state.lastTick = null;
+  if (was && !on) noteFrame();
 }
 
 function tick(now) {
@@ -297,30 +509,124 @@ function tick(now) {
     seek(t);
   }
   state.lastTick = now;
+  if (state.wait && state.wait.ready && state.playing) {
+    // The result's first frame has been drawn and plays: the wait is over.
+    const ms = now - state.wait.start;
+    state.wait = null;
+    $("wait").dataset.ms = String(Math.round(ms));
+    const server = state.query && state.query.elapsed !== undefined ? `, the query ${state.query.elapsed.toFixed(2)} s of it` : "";
+    $("wait").textContent = `you waited ${(ms / 1000).toFixed(2)} s${server}`;
+    $("spinner").hidden = true;
+  }
   requestAnimationFrame(tick);
 }
 
-// --- timeline: drag to mark the query range, click to jump ----------------
+// --- timelines ---------------------------------------------------------------
+const NICE = [1, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000, 20000, 50000, 100000];
+const NICE_SECONDS = [0.1, 0.2, 0.5, 1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 1800, 3600];
+
 function timelineFrame(x) {
   const c = $("timeline"), rect = c.getBoundingClientRect();
   const u = Math.max(0, Math.min(1, (x - rect.left) / rect.width));
   return Math.round(first() + u * (last() - first()));
 }
 
+// The query motion's timeline: frame numbers above, seconds below, the marked
+// range, and the current frame.
 function drawTimeline() {
   const c = $("timeline"), ctx = c.getContext("2d");
   c.width = c.clientWidth || c.width;
   ctx.clearRect(0, 0, c.width, c.height);
   if (!state.source) return;
-  const x = (f) => (f - first()) / Math.max(1, last() - first()) * c.width;
+  const d = state.source.data, lo = first(), hi = last();
+  const x = (f) => (f - lo) / Math.max(1, hi - lo) * c.width;
+  const pxPerFrame = c.width / Math.max(1, hi - lo);
   ctx.fillStyle = "#e8e8e3";
-  ctx.fillRect(0, 10, c.width, 14);
+  ctx.fillRect(0, 14, c.width, 14);
   if (state.range) {
     ctx.fillStyle = "#7fb0e0";
-    ctx.fillRect(x(state.range[0]), 4, Math.max(2, x(state.range[1]) - x(state.range[0])), 26);
+    ctx.fillRect(x(state.range[0]), 12, Math.max(2, x(state.range[1]) - x(state.range[0])), 18);
   }
+  ctx.font = "10px system-ui, sans-serif";
+  ctx.fillStyle = "#777";
+  ctx.strokeStyle = "#999";
+  ctx.lineWidth = 1;
+  // Frame ticks: minor at least 6 px apart, labelled at least 60 px apart.
+  const minor = NICE.find((n) => n * pxPerFrame >= 6) || NICE[NICE.length - 1];
+  const major = NICE.find((n) => n * pxPerFrame >= 60 && n % minor === 0) || NICE[NICE.length - 1];
+  const frameLabels = [];
+  ctx.beginPath();
+  for (let f = Math.ceil(lo / minor) * minor; f <= hi; f += minor) {
+    const big = f % major === 0;
+    ctx.moveTo(x(f) + 0.5, big ? 6 : 10);
+    ctx.lineTo(x(f) + 0.5, 14);
+    if (big) { ctx.fillText(String(f), Math.min(c.width - 24, x(f) + 2), 8); frameLabels.push(f); }
+  }
+  // Second ticks below the bar, labelled.
+  const pxPerSecond = pxPerFrame * d.fps;
+  const sec = NICE_SECONDS.find((s) => s * pxPerSecond >= 50) || 3600;
+  const secondLabels = [];
+  const t0 = (lo - 1) / d.fps, t1 = hi / d.fps;
+  for (let k = Math.ceil(t0 / sec); k * sec <= t1 + 1e-9; k++) {
+    const s = k * sec, px = x(1 + s * d.fps);
+    ctx.moveTo(px + 0.5, 28);
+    ctx.lineTo(px + 0.5, 34);
+    const label = `${+s.toFixed(1)} s`;
+    ctx.fillText(label, Math.min(c.width - 30, px + 2), 44);
+    secondLabels.push(+s.toFixed(1));
+  }
+  ctx.stroke();
+  c.dataset.frameTicks = frameLabels.join(" ");
+  c.dataset.secondTicks = secondLabels.join(" ");
   ctx.fillStyle = "#b00020";
-  ctx.fillRect(x(state.time) - 1, 0, 2, c.height);
+  ctx.fillRect(x(state.time) - 1, 10, 2, 22);
+}
+
+// The result motion's timeline: where the result passage lies, the window shown, the frame.
+function drawResultTimeline() {
+  const c = $("result-timeline"), ctx = c.getContext("2d");
+  c.width = c.clientWidth || c.width;
+  ctx.clearRect(0, 0, c.width, c.height);
+  const r = state.result;
+  if (!r) { delete c.dataset.window; return; }
+  const lo = r.data.first_frame, hi = r.data.first_frame + r.data.n_frames - 1;
+  const x = (f) => (f - lo) / Math.max(1, hi - lo) * c.width;
+  ctx.fillStyle = "#e8e8e3";
+  ctx.fillRect(0, 4, c.width, 10);
+  ctx.fillStyle = "#bcd3ea";
+  ctx.fillRect(x(r.match.start), 2, Math.max(2, x(r.match.end) - x(r.match.start)), 14);
+  ctx.fillStyle = "#2864cd";
+  ctx.fillRect(x(r.window[0]), 6, Math.max(2, x(r.window[1]) - x(r.window[0])), 6);
+  if (resultView.data && resultView.frame !== undefined) {
+    ctx.fillStyle = "#b00020";
+    ctx.fillRect(x(resultView.frame) - 1, 0, 2, c.height);
+  }
+  c.dataset.window = `${r.window[0]}-${r.window[1]}`;
+}
+
+// A range the user typed: refused as the API refuses it (never clamped).
+function checkRange() {
+  const a = $("range-start").value.trim(), b = $("range-end").value.trim();
+  if (!state.source) return false;
+  if (a === "" || b === "") {
+    setStatus("query-status", "mark a range first (drag on the timeline, or I and O)", true);
+    return false;
+  }
+  if (!/^-?\d+$/.test(a) || !/^-?\d+$/.test(b)) {
+    setStatus("query-status", `frames must be whole numbers, got ${a} to ${b}`, true);
+    return false;
+  }
+  const s = Number(a), e = Number(b), d = state.source.data;
+  if (s > e) {
+    setStatus("query-status", `frame range ${s}:${e} is reversed`, true);
+    return false;
+  }
+  if (s < d.start || e > d.end) {
+    setStatus("query-status", `frame range ${s}:${e} is outside ${d.name}'s frames ${d.start}..${d.end}`, true);
+    return false;
+  }
+  setRange(s, e);
+  return true;
 }
 
 function setRange(a, b) {
@@ -331,6 +637,15 @@ function setRange(a, b) {
   $("range-end").value = e;
   setStatus("query-status", `query: frames ${s}–${e} (${((e - s + 1) / state.source.data.fps).toFixed(2)} s)`);
   drawTimeline();
+  writeUrl(false);
+}
+
+function markStart() {
+  if (state.source) setRange(Math.round(state.time), state.range ? state.range[1] : last());
+}
+
+function markEnd() {
+  if (state.source) setRange(state.range ? state.range[0] : first(), Math.round(state.time));
 }
 
 (function timelineEvents() {
@@ -349,36 +664,133 @@ function setRange(a, b) {
 })();
 
 // --- query and results -----------------------------------------------------
-async function runQuery() {
+function numberField(id, name, lo, hi, whole) {
+  const text = $(id).value.trim();
+  const want = `${whole ? "a whole number" : "a number"} within ${lo}..${hi}`;
+  if (text === "") throw new Error(`${name} is empty: give ${want}`);
+  const v = Number(text);
+  if (!Number.isFinite(v) || (whole && !Number.isInteger(v))) throw new Error(`${name} must be ${want}, got ${text}`);
+  if (v < lo || v > hi) throw new Error(`${name} must be within ${lo}..${hi}, got ${text}`);
+  return v;
+}
+
+function queryKey() {
+  if (!state.source || !state.range) return null;
+  return [state.source.kind, state.source.id, state.range[0], state.range[1], $("k").value, $("epsilon").value,
+          $("own-motion").checked].join("/");
+}
+
+function clearResults() {
+  state.results = [];
+  state.query = null;
+  state.queryKey = null;
+  state.result = null;
+  state.expanded.clear();
+  renderResults();
+  resultView.clear();
+  drawResultTimeline();
+  $("prev-n").disabled = $("next-n").disabled = true;
+  $("export-button").disabled = !state.source;
+  $("result-title").textContent = "Run a query, then click a result";
+}
+
+// Run the query of the marked range; `rank`: the result to show (default: the first row).
+async function runQuery(rank) {
   if (!state.source) return;
-  const s = Number($("range-start").value), e = Number($("range-end").value);
-  if (!$("range-start").value || !$("range-end").value) {
-    setStatus("query-status", "mark a range first (drag on the timeline)", true);
+  const asked = performance.now();
+  let k, epsilon;
+  try {
+    if (!checkRange()) { clearResults(); return; }
+    k = numberField("k", "k", 1, 100, true);
+    epsilon = numberField("epsilon", "ε", 0, 10, false);
+  } catch (err) {
+    clearResults();
+    setStatus("query-status", err.message, true);
     return;
   }
-  setRange(s, e);
-  const body = {start: state.range[0], end: state.range[1], k: Number($("k").value), epsilon: Number($("epsilon").value)};
-  body[state.source.kind === "motion" ? "motion_id" : "upload_id"] = state.source.id;
+  const body = {start: state.range[0], end: state.range[1], k, epsilon};
+  body[sourceField()] = state.source.id;
   setStatus("query-status", "searching…");
+  $("wait").textContent = "";
+  $("spinner").hidden = false;
   $("run-query").disabled = true;
   try {
     const res = await api("/api/query", body);
     state.results = res.results;
+    state.query = {...res.query, elapsed: res.elapsed, source: {kind: state.source.kind, id: state.source.id}};
+    state.queryKey = queryKey();
+    state.expanded.clear();
+    state.result = null;
     renderResults();
     setStatus("query-status", `${res.results.length} passage${res.results.length === 1 ? "" : "s"} in ${res.elapsed.toFixed(2)} s`);
-    if (res.results.length) await selectResult(0);
+    const rows = displayedRows();
+    const target = rank !== undefined && state.results.some((r) => r.rank === rank) ? rank : rows.length ? rows[0].r.rank : null;
+    if (target !== null) {
+      state.wait = {start: asked, ready: false};
+      await selectResult(target);
+    } else {
+      state.wait = null;
+      $("spinner").hidden = true;
+    }
+    if (rank === undefined) writeUrl(true);
   } catch (err) {
-    setStatus("query-status", err.message, true);
+    clearResults();  // a failed query leaves no results of an earlier one
+    state.wait = null;
+    $("spinner").hidden = true;
+    setStatus("query-status", `query failed: ${err.message}`, true);
   } finally {
     $("run-query").disabled = false;
   }
 }
 
+// The rows shown: one per motion (its best passage; the others when expanded),
+// or every passage; the query's own motion left out if the user says so.
+function displayedRows() {
+  let rs = state.results;
+  if (!$("own-motion").checked && state.source && state.source.kind === "motion") {
+    rs = rs.filter((r) => r.motion_id !== state.source.id);
+  }
+  if (!$("group-results").checked) return rs.map((r) => ({r, sub: false, more: 0}));
+  const groups = new Map();
+  for (const r of rs) {
+    if (!groups.has(r.motion_id)) groups.set(r.motion_id, []);
+    groups.get(r.motion_id).push(r);
+  }
+  const rows = [];
+  for (const [id, list] of groups) {
+    rows.push({r: list[0], sub: false, more: list.length - 1});
+    if (state.expanded.has(id)) list.slice(1).forEach((r) => rows.push({r, sub: true, more: 0}));
+  }
+  return rows;
+}
+
 function renderResults() {
-  $("results").tBodies[0].replaceChildren(...state.results.map((r, i) => {
+  const rows = displayedRows();
+  $("results").tBodies[0].replaceChildren(...rows.map(({r, sub, more}) => {
     const tr = document.createElement("tr");
     tr.dataset.rank = r.rank;
     tr.dataset.motion = r.motion;
+    tr.dataset.motionId = r.motion_id;
+    tr.dataset.start = r.start;
+    tr.dataset.end = r.end;
+    if (sub) tr.className = "sub";
+    const toggle = document.createElement("td");
+    toggle.className = "toggle";
+    if (more) {
+      const b = document.createElement("button");
+      b.type = "button";
+      const open = state.expanded.has(r.motion_id);
+      b.textContent = open ? "▾" : `▸ +${more}`;
+      b.title = open ? "hide this motion's other passages" : `show this motion's ${more} other passage${more === 1 ? "" : "s"}`;
+      b.className = "expand";
+      b.addEventListener("click", (e) => {
+        e.stopPropagation();
+        if (open) state.expanded.delete(r.motion_id); else state.expanded.add(r.motion_id);
+        renderResults();
+      });
+      toggle.append(b);
+    }
+    tr.append(toggle);
     const cells = [r.rank, r.motion, r.description || "", `${r.start}–${r.end}`,
                    `${r.seconds[0].toFixed(2)}–${r.seconds[1].toFixed(2)}`, r.distance.toFixed(4)];
     cells.forEach((v, k) => {
@@ -387,15 +799,44 @@ function renderResults() {
       if (k === 0 || k === 5) td.className = "num";
       tr.append(td);
     });
-    tr.addEventListener("click", () => selectResult(i));
+    // Where the passage lies in its motion.
+    const where = document.createElement("td"), mini = document.createElement("div"), bar = document.createElement("span");
+    mini.className = "mini";
+    const [lo, hi] = r.motion_frames || [1, r.end];
+    const span = Math.max(1, hi - lo + 1);
+    bar.style.left = `${(100 * (r.start - lo) / span).toFixed(2)}%`;
+    bar.style.width = `${(100 * (r.end - r.start + 1) / span).toFixed(2)}%`;
+    mini.title = `frames ${r.start}–${r.end} of ${lo}–${hi}`;
+    mini.append(bar);
+    where.append(mini);
+    tr.append(where);
+    tr.addEventListener("click", () => selectResult(r.rank, true));
     return tr;
   }));
+  const shown = new Set(rows.map((row) => row.r.motion_id)).size;
+  $("results-count").textContent = state.results.length
+    ? `${rows.length} row${rows.length === 1 ? "" : "s"}, ${shown} motion${shown === 1 ? "" : "s"} (of ${state.results.length} passages)` : "";
+  $("export-button").disabled = !state.source;
+  markSelectedRow();
 }
 
-async function selectResult(i) {
-  const match = state.results[i];
+function markSelectedRow() {
+  const rank = state.result ? state.result.match.rank : null;
+  for (const tr of $("results").tBodies[0].rows) {
+    const on = Number(tr.dataset.rank) === rank;
+    tr.classList.toggle("selected", on);
+    if (on) tr.scrollIntoView({block: "nearest"});
+  }
+}
+
+// Show result `rank` beside the clip; `push`: a new entry in the history.
+async function selectResult(rank, push) {
+  const match = state.results.find((r) => r.rank === rank);
+  if (!match) return;
   const query = {start: state.range[0], end: state.range[1]};
-  query[state.source.kind === "motion" ? "motion_id" : "upload_id"] = state.source.id;
+  query[sourceField()] = state.source.id;
+  if (!state.wait) state.wait = {start: performance.now(), ready: false};
+  $("spinner").hidden = false;
   try {
     const [data, aligned] = await Promise.all([
       positionsOf("motion", match.motion_id),
@@ -404,14 +845,26 @@ async function selectResult(i) {
     state.result = {match, data, window: [match.start, match.end], alignment: aligned.result_frames};
     resultView.setData(data);
     $("result-view").dataset.motion = match.motion;
-    [...$("results").tBodies[0].rows].forEach((tr, k) => tr.classList.toggle("selected", k === i));
+    markSelectedRow();
     $("prev-n").disabled = $("next-n").disabled = false;
     showResultTitle();
     seek(state.range[0]);
     play(true);
+    state.wait.ready = true;
+    if (push) writeUrl(true);
   } catch (e) {
+    state.wait = null;
+    $("spinner").hidden = true;
     setStatus("query-status", e.message, true);
   }
+}
+
+function nextResult(direction) {
+  const rows = displayedRows();
+  if (!rows.length) return;
+  const at = state.result ? rows.findIndex((row) => row.r.rank === state.result.match.rank) : -1;
+  const i = at < 0 ? 0 : Math.max(0, Math.min(rows.length - 1, at + direction));
+  if (i !== at) selectResult(rows[i].r.rank, true);
 }
 
 function showResultTitle() {
@@ -432,9 +885,78 @@ function shiftResult(direction) {
   seek(state.range[0]);
 }
 
+// --- export ------------------------------------------------------------------
+function download(name, text, type) {
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(new Blob([text], {type}));
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(a.href), 2000);
+}
+
+function exportName(ext) {
+  const q = state.query;
+  return `smofinder-${q.name}-${q.start}-${q.end}.${ext}`;
+}
+
+const CSV_COLUMNS = ["rank", "motion", "motion_id", "description", "start", "end", "seconds_start", "seconds_end", "distance", "fps"];
+
+function csvCell(v) {
+  const s = String(v);
+  return /[",\n\r]/.test(s) || (typeof v === "string" && /^[=+\-@]/.test(s)) ? `"${s.replace(/"/g, '""')}"` : s;
+}
+
+function exportRows() {  // what the table shows, flat, without the server's file paths
+  const own = !$("own-motion").checked && state.source.kind === "motion";
+  return state.results.filter((r) => !own || r.motion_id !== state.source.id)
+    .map(({path, ...rest}) => rest);  // eslint-disable-line no-unused-vars
+}
+
+function exportCsv() {
+  const lines = [CSV_COLUMNS.join(",")];
+  for (const r of exportRows()) {
+    const row = {...r, seconds_start: r.seconds[0], seconds_end: r.seconds[1]};
+    lines.push(CSV_COLUMNS.map((c) => csvCell(row[c] ?? "")).join(","));
+  }
+  download(exportName("csv"), lines.join("\n") + "\n", "text/csv");
+}
+
+function exportJson() {
+  const {source, ...query} = state.query;  // eslint-disable-line no-unused-vars
+  download(exportName("json"), JSON.stringify({query, results: exportRows()}, null, 2) + "\n", "application/json");
+}
+
+function exportLinks(p, what, owner, start, end) {
+  p.querySelector(".what").textContent = what;
+  for (const format of ["bvh", "amc", "asf"]) {
+    const a = p.querySelector(`.${format}`);
+    const q = new URLSearchParams(owner);
+    q.set("start", start);
+    q.set("end", end);
+    q.set("format", format);
+    a.href = `/api/export?${q}`;
+  }
+}
+
+function openExport() {
+  if (!state.source) return;
+  const s = state.source, [a, b] = state.range || [first(), last()];
+  $("export-csv").disabled = $("export-json").disabled = !state.query;
+  if ($("export-clip")) {  // the files of GET /api/export
+    exportLinks($("export-clip"), `${s.name} ${a}–${b}`, s.kind === "motion" ? {motion_id: s.id} : {upload: s.id}, a, b);
+    const r = state.result;
+    $("export-result").hidden = !r;
+    if (r) exportLinks($("export-result"), `#${r.match.rank} ${r.match.motion} ${r.window[0]}–${r.window[1]}`,
+                       {motion_id: r.match.motion_id}, r.window[0], r.window[1]);
+  }
+  $("export-dialog").showModal();
+}
+
 // --- uploads -----------------------------------------------------------------
 async function upload() {
-  const file = $("upload-motion").files[0], asf = $("upload-asf").files[0];
+  const file = $("upload-motion").files[0], asf = $("upload-asf").files[0], mapping = $("upload-mapping").files[0];
   const isBvh = !!file && file.name.toLowerCase().endsWith(".bvh");
   if (!file || (!isBvh && !asf)) {
     setStatus("upload-status", "choose a BVH file, or an AMC file and its ASF skeleton", true);
@@ -443,13 +965,38 @@ async function upload() {
   setStatus("upload-status", "uploading…");
   try {
     const body = isBvh ? {name: file.name, bvh: await file.text()}
-                       : {name: file.name, amc: await file.text(), asf: await asf.text()};
+                       : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
+    if (isBvh && mapping) Object.assign(body, {mapping: await mapping.text(), mapping_name: mapping.name});
     const res = await api("/api/uploads", body);
-    setStatus("upload-status", `${res.name}: ${res.n_frames} frames`);
-    await openSource("upload", res.id);
+    const note = res.warnings && res.warnings.length ? ` — ${res.warnings.join("; ")}` : "";
+    setStatus("upload-status", `${res.name}: ${res.n_frames} frames${note}`, note ? "warning" : undefined);
+    state.uploads = [res, ...state.uploads.filter((u) => u.id !== res.id)];
+    renderUploads();
+    await openSource("upload", res.id, true);
   } catch (e) {
     setStatus("upload-status", e.message, true);
   }
+}
+
+function renderUploads() {
+  $("upload-list").replaceChildren(...state.uploads.map((u) => {
+    const li = document.createElement("li");
+    li.dataset.id = u.id;
+    li.dataset.name = u.name;
+    const name = document.createElement("span");
+    name.className = "name";
+    name.textContent = u.name;
+    const tag = document.createElement("span");
+    tag.className = "tag";
+    tag.textContent = "uploaded";
+    const desc = document.createElement("span");
+    desc.className = "hint";
+    desc.textContent = ` ${u.format.toUpperCase()}, ${u.n_frames} frames`;
+    li.append(name, tag, desc);
+    li.addEventListener("click", () => openSource("upload", u.id, true));
+    return li;
+  }));
+  markSelectedSource();
 }
 
 // --- index -------------------------------------------------------------------
@@ -460,7 +1007,9 @@ async function refreshIndex() {
     const s = res.stats, b = res.build;
     $("index-stats").textContent = s ? `${s.motions} motions, ${s.frames} frames, ${s.landmarks} landmarks (generation ${s.generation})`
                                      : "no index yet: build one below";
-    $("index-info").textContent = `index folder ${res.shards}; library root ${res.root}`;
+    $("index-info").textContent = `Index folder ${res.shards}. Library root ${res.root}: builds read only this folder ` +
+      `and those below it (name one relative to it; "." is the root). Start the server with ` +
+      `smofinder serve --library DIR for another; by default it is the folder the index was built from.`;
     const running = b.state === "running";
     $("build-button").disabled = running;
     $("build-progress").max = Math.max(1, b.total);
@@ -479,7 +1028,7 @@ async function refreshIndex() {
 
 async function build() {
   try {
-    await api("/api/index", {folder: $("build-folder").value.trim(), mode: $("build-mode").value});
+    await api("/api/index", {folder: $("build-folder").value.trim() || ".", mode: $("build-mode").value});
     wasBuilding = true;
     refreshIndex();
   } catch (e) {
@@ -498,26 +1047,79 @@ async function listFolders() {
   } catch (e) { /* the build form still takes a typed folder */ }
 }
 
+// --- keys ----------------------------------------------------------------------
+function toggleKeys() {
+  const d = $("keys-dialog");
+  if (d.open) d.close(); else d.showModal();
+}
+
+document.addEventListener("keydown", (e) => {
+  if (e.ctrlKey || e.metaKey || e.altKey) return;
+  const t = e.target, tag = t.tagName;
+  const typing = (tag === "INPUT" && !["checkbox", "button", "range"].includes(t.type)) || tag === "TEXTAREA" || tag === "SELECT";
+  if (typing) {
+    if (e.key === "Enter" && t.closest("#query-panel")) { e.preventDefault(); runQuery(); }
+    return;
+  }
+  if (document.querySelector("dialog[open]")) {
+    if (e.key === "?") { e.preventDefault(); toggleKeys(); }
+    return;
+  }
+  if ((tag === "BUTTON" || tag === "A") && (e.key === "Enter" || e.key === " ")) return;  // the button's own
+  switch (e.key) {
+    case " ": e.preventDefault(); if (state.source) play(!state.playing); break;
+    case "ArrowLeft": case "ArrowRight":
+      e.preventDefault(); step((e.key === "ArrowLeft" ? -1 : 1) * (e.shiftKey ? 10 : 1)); break;
+    case "i": case "I": case "[": markStart(); break;
+    case "o": case "O": case "]": markEnd(); break;
+    case "Enter": e.preventDefault(); runQuery(); break;
+    case "n": case "N": nextResult(1); break;
+    case "p": case "P": nextResult(-1); break;
+    case "?": e.preventDefault(); toggleKeys(); break;
+    default: return;
+  }
+});
+
+// A control clicked with the mouse gives the focus back, so that the keys work at once.
+document.addEventListener("click", (e) => {
+  const c = e.target.closest && e.target.closest("button, input[type=checkbox], input[type=range]");
+  if (c && e.detail > 0) c.blur();
+});
+
 // --- wiring ------------------------------------------------------------------
 $("filter").addEventListener("input", () => { clearTimeout(filterTimer); filterTimer = setTimeout(listMotions, 150); });
 $("play").addEventListener("click", () => play(!state.playing));
+$("step-back").addEventListener("click", () => step(-1));
+$("step-forward").addEventListener("click", () => step(1));
 $("scrub").addEventListener("input", () => { play(false); seek(Number($("scrub").value)); });
-$("mark-start").addEventListener("click", () => {
-  if (state.source) setRange(Math.round(state.time), state.range ? state.range[1] : last());
-});
-$("mark-end").addEventListener("click", () => {
-  if (state.source) setRange(state.range ? state.range[0] : first(), Math.round(state.time));
-});
-$("range-start").addEventListener("change", () => { if ($("range-end").value) setRange(Number($("range-start").value), Number($("range-end").value)); });
-$("range-end").addEventListener("change", () => { if ($("range-start").value) setRange(Number($("range-start").value), Number($("range-end").value)); });
-$("run-query").addEventListener("click", runQuery);
+$("speed").addEventListener("change", () => $("speed").blur());
+$("mark-start").addEventListener("click", markStart);
+$("mark-end").addEventListener("click", markEnd);
+$("range-start").addEventListener("change", () => { if ($("range-end").value) checkRange(); });
+$("range-end").addEventListener("change", () => { if ($("range-start").value) checkRange(); });
+$("run-query").addEventListener("click", () => runQuery());
 $("prev-n").addEventListener("click", () => shiftResult(-1));
 $("next-n").addEventListener("click", () => shiftResult(1));
-$("sync").addEventListener("change", () => seek(state.time));
+$("sync").addEventListener("change", () => { $("sync").blur(); seek(state.time); });
+$("group-results").addEventListener("change", renderResults);
+$("own-motion").addEventListener("change", renderResults);
+$("export-button").addEventListener("click", openExport);
+$("export-csv").addEventListener("click", exportCsv);
+$("export-json").addEventListener("click", exportJson);
+$("show-keys").addEventListener("click", toggleKeys);
 $("upload-button").addEventListener("click", upload);
 $("build-button").addEventListener("click", build);
-window.addEventListener("resize", drawTimeline);
+window.addEventListener("resize", () => { drawTimeline(); drawResultTimeline(); });
+// Restores one at a time, each of the address of its moment; one that a later
+// Back/Forward makes stale is skipped.
+let restores = Promise.resolve(), restoreSeq = 0;
+function queueRestore() {
+  const mine = ++restoreSeq;
+  restores = restores.then(() => (mine === restoreSeq ? restoreFromUrl() : null)).catch(() => {});
+}
+window.addEventListener("popstate", queueRestore);
 listMotions();
 refreshIndex();
 listFolders();
+queueRestore();
 requestAnimationFrame(tick);
