@@ -509,7 +509,7 @@ function tick(now) {
     seek(t);
   }
   state.lastTick = now;
-  if (state.wait && state.wait.ready && state.playing) {
+  if (state.wait && state.wait.ready) {
     // The result's first frame has been drawn and plays: the wait is over.
     const ms = now - state.wait.start;
     state.wait = null;
