@@ -517,3 +517,26 @@ def test_first_query_after_the_server_starts(browser, cmu, cmu_index, capsys):
             print(f"\npage wait: first query after start {waits[0]:.2f} s, warm query {waits[1]:.2f} s")
         assert waits[1] <= 2.0
         assert page.errors == []
+
+
+def test_export_the_clip_and_a_result_passage_as_bvh_and_amc(page):
+    """Needs the export route (GET /api/export?motion_id=ID&start=A&end=B&format=bvh|amc|asf)."""
+    _open_motion(page, "49_06", "cartwheel")
+    _query(page, 120, 360, k=5)
+    page.click("#results tbody tr[data-motion='49_07']")
+    page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
+    row = page.locator("#results tbody tr[data-motion='49_07']")
+    lo, hi = int(row.get_attribute("data-start")), int(row.get_attribute("data-end"))
+    page.click("#export-button")
+    expect(page.locator("#export-result")).to_contain_text(f"49_07 {lo}–{hi}")
+    files = {}
+    for part, fmt in (("clip", "bvh"), ("result", "bvh"), ("result", "amc"), ("result", "asf")):
+        with page.expect_download() as got:
+            page.click(f"#export-{part} a.{fmt}")
+        files[part, fmt] = Path(got.value.path()).read_text()
+    bvh_frames = lambda text: int(re.search(r"Frames:\s*(\d+)", text).group(1))  # noqa: E731
+    assert files["clip", "bvh"].startswith("HIERARCHY") and bvh_frames(files["clip", "bvh"]) == 360 - 120 + 1
+    assert bvh_frames(files["result", "bvh"]) == hi - lo + 1
+    assert ":version" in files["result", "asf"] and ":bonedata" in files["result", "asf"]
+    assert len(re.findall(r"(?m)^\d+\s*$", files["result", "amc"])) == hi - lo + 1
+    assert page.errors == []
