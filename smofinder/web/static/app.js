@@ -1065,7 +1065,9 @@ document.addEventListener("keydown", (e) => {
     if (e.key === "?") { e.preventDefault(); toggleKeys(); }
     return;
   }
-  if ((tag === "BUTTON" || tag === "A") && (e.key === "Enter" || e.key === " ")) return;  // the button's own
+  // Enter is a focused button's own; Space is play/pause everywhere outside a dialog (the focus
+  // a closed dialog gives back may be left on one of its buttons).
+  if ((tag === "BUTTON" || tag === "A") && e.key === "Enter") return;
   switch (e.key) {
     case " ": e.preventDefault(); if (state.source) play(!state.playing); break;
     case "ArrowLeft": case "ArrowRight":
