@@ -6,6 +6,13 @@
   path against the exact reference's top 10 (a result is found when it
   overlaps an exact result of the same motion by at least half of the
   shorter of the two).
+* Self-match: the same 50 clips, each queried as a clip of its indexed
+  motion: is that motion first, how much of the clip its passage covers,
+  how far its ends are from the clip's and its distance — with the second
+  stage (the default) and with the first stage alone.
+* What the user sees: P@5 of the labelled clips' result lists as returned
+  (other motions of the clip's class among the first five), by default,
+  with ``per_motion=1`` and with ``exclude_motion``.
 * Speed: the same 50 clips; warm latency (index open, one warm-up query)
   split into landmark search, candidate generation and DTW; cold latency
   (a new :class:`Index` per query: manifest and shards read, OS file cache
@@ -18,6 +25,7 @@ import tempfile
 import numpy as np
 
 import smofinder
+from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.query.reference import FrameLibrary, reference_search
 from smofinder.query.select import overlap_excess
 
@@ -44,7 +52,7 @@ def _overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
 
 def run(quick: bool = False) -> None:
     trials = cmu()
-    kind = "angles28"
+    kind = DEFAULT_FEATURE
     feats = all_features(trials, kind)
     w = weights(trials[0], kind)
     shards = tempfile.mkdtemp(prefix="bench-cmu-")
@@ -63,13 +71,42 @@ def run(quick: bool = False) -> None:
         with Timer() as t:
             approx = index.query_features(clip, k=10, timings=timings)
         warm.append(t.seconds)
-        phases.append([timings.get(p, 0.0) for p in ("search", "candidates", "dtw")])
+        phases.append([timings.get(p, 0.0) for p in ("search", "candidates", "dtw", "refine")])
         with Timer() as t:
             exact = reference_search(library, clip, w, k=10)
         ref_times.append(t.seconds)
         found = [m for m in exact if any(by_name[x.motion] == m.motion and _overlap((x.start - 1, x.end), (m.start, m.stop))
                                          for x in approx)]
         recalls.append(len(found) / max(1, len(exact)))
+    # --- self-match: the clip's own passage, with and without the second stage ------------
+    ids = {m["name"]: m["id"] for m in index.motions()}
+    self_rows, stage_ms = [], {}
+    for refine in (True, False):
+        found, times = [], []
+        for i, a, b in clips:
+            with Timer() as t:
+                top = index.query_features(feats[i][a:b], k=10, source=(ids[trials[i].name], a + 1, b),
+                                           refine=refine)[0]
+            times.append(t.seconds)
+            shared = max(0, min(top.end, b) - max(top.start, a + 1) + 1)
+            found.append((top.motion == trials[i].name, shared / (b - a), abs(top.start - (a + 1)), abs(top.end - b),
+                          top.distance))
+        f = np.array(found, dtype=float)
+        stage_ms[refine] = 1000 * float(np.median(times))
+        self_rows.append(["both stages (default)" if refine else "first stage alone", float(f[:, 0].mean()),
+                          float(np.mean(f[:, 1] >= 0.9)), f"{np.percentile(f[:, 2], 50):.0f} / {np.percentile(f[:, 2], 90):.0f}",
+                          f"{np.percentile(f[:, 3], 50):.0f} / {np.percentile(f[:, 3], 90):.0f}",
+                          f"{np.median(f[:, 4]):.5f} / {f[:, 4].max():.5f}", stage_ms[refine]])
+    frames_bytes = sum(sh.samples.values.shape[0] * sh.samples.values.shape[1] * 2 for sh in index.shards
+                       if sh.samples is not None)
+    raw_bytes = sum(t.amc.stat().st_size for t in trials)
+    self_match = table(["query path", "own motion first", "overlap ≥ 90 %", "start error p50 / p90 (frames)",
+                        "end error p50 / p90 (frames)", "distance p50 / max", "warm p50 ms"], self_rows)
+    self_match += (f"\n\nThe second stage costs {stage_ms[True] - stage_ms[False]:.1f} ms a query at p50 "
+                   f"({stage_ms[True] / stage_ms[False]:.2f}× the first stage alone) and "
+                   f"{frames_bytes / 1e6:.2f} MB of frame samples in the shards; the index is "
+                   f"{index.stats()['bytes'] / 1e6:.2f} MB, 1/{raw_bytes / index.stats()['bytes']:.0f} of the raw AMC.")
+
     cold = []
     for i, a, b in clips[:10]:
         with Timer() as t:
@@ -91,7 +128,16 @@ def run(quick: bool = False) -> None:
         if t.label:
             sizes[t.label] = sizes.get(t.label, 0) + 1
     precision: dict[str, list[float]] = {}
-    for kind_q in ("angles28", "posH93"):
+    seen: dict[str, list[float]] = {}
+    for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):
+        label = trials[i].label
+        if sizes[label] < 2:
+            continue
+        for name, rules in (("default", {}), ("per_motion=1", {"per_motion": 1}), ("exclude_motion", {"exclude_motion": True})):
+            listed = index.query_features(feats[i][a:b], k=5, source=(ids[trials[i].name], a + 1, b), **rules)
+            seen.setdefault(name, []).append(sum(by_name[m.motion] != i and trials[by_name[m.motion]].label == label
+                                                 for m in listed) / 5)
+    for kind_q in dict.fromkeys((kind, *FEATURE_KINDS)):
         feats_q = feats if kind_q == kind else all_features(trials, kind_q)
         w_q = weights(trials[0], kind_q)
         lib_q = library if kind_q == kind else FrameLibrary.from_features([t.name for t in trials], feats_q, w_q)
@@ -102,27 +148,39 @@ def run(quick: bool = False) -> None:
             smofinder.build_index(DATA / "cmu", shards_q, jobs=2, feature=kind_q)
             index_q = smofinder.open_index(shards_q)
         for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):
-            label, n = trials[i].label, min(10, sizes[trials[i].label] - 1)
-            if n < 1:
-                continue
+            label = trials[i].label
             clip = feats_q[i][a:b]
             approx = [by_name[m.motion] for m in index_q.query_features(clip, k=40)]
             exact = [m.motion for m in reference_search(lib_q, clip, w_q, k=40)]
-            for name, ranked in ((f"query path, {kind_q}", approx), (f"exact reference, {kind_q}", exact)):
-                others = list(dict.fromkeys(j for j in ranked if j != i))[:n]
-                precision.setdefault(name, []).append(sum(trials[j].label == label for j in others) / n)
-    quality = table(["method", "precision"], [[k, float(np.mean(v))] for k, v in precision.items()])
+            for cross in (False, True):
+                pool = [j for j, t in enumerate(trials) if j != i and t.label and (not cross or t.actor != trials[i].actor)]
+                n = min(10, sum(trials[j].label == label for j in pool))
+                if n < 1:
+                    continue
+                for name, ranked in ((f"query path, {kind_q}", approx), (f"exact reference, {kind_q}", exact)):
+                    others = [j for j in dict.fromkeys(ranked) if j != i and (not cross or trials[j].actor != trials[i].actor)][:n]
+                    precision.setdefault((name, cross), []).append(sum(trials[j].label == label for j in others) / n)
+    names = list(dict.fromkeys(name for name, _ in precision))
+    quality = table(["method", "precision", "cross-subject precision"],
+                    [[name, float(np.mean(precision[(name, False)])), float(np.mean(precision[(name, True)]))]
+                     for name in names])
     stats = index.stats()
     body = (f"Index: {stats['motions']} motions, {stats['landmarks']} landmarks, feature {kind}, δ {stats['delta']}; "
             f"{len(clips)} clips of 1–4 s (seed 1).\n\n"
             f"Recall@10 of the query path against the exact reference: **{np.mean(recalls):.3f}** "
             f"(min {np.min(recalls):.2f}).\n\n{speed}\n\n"
             f"Warm query phases (median ms): landmark search {phase_ms[0]:.1f}, candidates {phase_ms[1]:.1f}, "
-            f"DTW and selection {phase_ms[2]:.1f}. Exact reference / query path (p50): "
+            f"DTW and selection {phase_ms[2]:.1f}, second stage {phase_ms[3]:.1f}. Exact reference / query path (p50): "
             f"**{np.median(ref_ms) / np.median(warm_ms):.0f}×**.\n\n"
-            f"Labelled clips (2–4 s, seed 2, {len(next(iter(precision.values())))} clips): precision over the "
-            f"distinct other trials returned (the first min(10, class size − 1)):\n\n{quality}\n\n"
-            f"Index build: {report.seconds:.1f} s.")
+            f"Labelled clips (2–4 s, seed 2, {len(precision[(names[0], False)])} clips; "
+            f"{len(precision[(names[0], True)])} with a class-mate of another subject): precision over the "
+            f"distinct other trials returned (the first min(10, class-mates)); cross-subject: other subjects' "
+            f"trials only:\n\n{quality}\n\n"
+            f"Index build: {report.seconds:.1f} s.\n\n"
+            f"Self-match ({len(clips)} clips of 1–4 s, seed 1, each a clip of its indexed motion):\n\n{self_match}\n\n"
+            f"What the user sees: P@5 of the labelled clips' result lists as returned (other motions of the "
+            f"clip's class among the first five):\n\n"
+            + table(["result list", "P@5"], [[k, float(np.mean(v))] for k, v in seen.items()]))
     append_results("CMU: quality, approximation, speed", body, quick)
     index.close()
 

@@ -21,6 +21,7 @@ from collections import defaultdict
 import numpy as np
 
 import smofinder
+from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.query.dtw import dtw_batch
 from smofinder.feature.kinds import default_delta
 from smofinder.query.reference import FrameLibrary, reference_search
@@ -104,9 +105,11 @@ def run(quick: bool = False) -> None:
     clips = hdm05()
     queries = list(range(0, len(clips), 6 if quick else 1))
     rows, classes = [], {}
-    feats_of = {kind: all_features(clips, kind) for kind in ("angles28", "posH93")}
-    configs = [(kind, default_delta(kind)) for kind in ("angles28", "posH93")] if quick else \
-        [("angles28", 0.05), ("angles28", 0.1), ("angles28", 0.2), ("posH93", 0.05), ("posH93", 0.1), ("posH93", 0.2)]
+    kinds = tuple(dict.fromkeys((DEFAULT_FEATURE, *FEATURE_KINDS)))
+    feats_of = {kind: all_features(clips, kind) for kind in kinds}
+    configs = [(kind, default_delta(kind)) for kind in kinds]
+    if not quick:  # δ either side of the default feature's
+        configs += [(DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE) * f) for f in (0.5, 2.0)]
     for kind, delta in configs:
         feats, w = feats_of[kind], weights(clips[0], kind)
         rank, stats = query_path(clips, feats, kind, delta)
@@ -117,13 +120,13 @@ def run(quick: bool = False) -> None:
                          f"{1000 * t.seconds / len(queries):.0f} ms", f"{stats['frames'] / stats['landmarks']:.1f}"])
             if delta == default_delta(kind) and not cross:
                 classes[f"query path {kind}"] = r["per_class"]
-        if delta == default_delta(kind) and not quick:  # FastDTW (pure Python) costs seconds a query
+        if delta == default_delta(kind) and not quick and kind in (DEFAULT_FEATURE, "angles28"):  # seconds a query
             fq = queries[::24]
             with Timer() as t:
                 r = evaluate(query_path(clips, feats, kind, delta, dtw="fastdtw")[0], clips, fq, False)
             rows.append(["query path, fastdtw", kind, delta, f"all ({len(fq)} queries)", *r["overall"],
                          f"{1000 * t.seconds / len(fq):.0f} ms", ""])
-    for kind in ("angles28", "posH93"):
+    for kind in kinds:
         feats, w = feats_of[kind], weights(clips[0], kind)
         for name, rank in (("exact whole-clip DTW", whole_clip(feats, w)),
                            ("exact subsequence reference", subsequence_reference(clips, feats, w))):

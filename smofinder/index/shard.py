@@ -34,8 +34,8 @@ Root attributes
 ``/frames`` (version 3) — every motion's frame features sampled every
     ``stride`` frames (0, stride, 2·stride …), for the query's second stage
     (:mod:`smofinder.query.refine`): ``values`` uint16 ``(n_samples, D)``,
-    feature ``offset + scale · value`` with ``offset`` and ``scale``
-    float64 ``(D,)``; per motion ``start`` (first row in ``values``),
+    feature ``offset + scale · value`` with the motion's ``offset`` and
+    ``scale`` float64 ``(n_motions, D)``; per motion ``start`` (first row in ``values``),
     ``count`` and ``stride`` int64 ``(n_motions,)``; ``stride`` is
     :data:`~smofinder.constants.SAMPLE_STEP` frames at 120 Hz in the motion's
     frames (at least 1).
@@ -179,13 +179,18 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
 
 
 def _write_frames(g: h5py.Group, records: list[MotionRecord], dim: int) -> None:
-    """``/frames``: the records' samples, quantized to uint16 per column over the shard."""
-    values = np.concatenate([r.samples for r in records]).astype(np.float64) if records else np.zeros((0, dim))
-    lo = values.min(axis=0) if len(values) else np.zeros(dim)
-    span = (values.max(axis=0) - lo) if len(values) else np.zeros(dim)
-    scale = np.where(span > 0, span / 65535.0, 1.0)
-    g.create_dataset("values", data=np.rint((values - lo) / scale).astype(np.uint16))
-    g.create_dataset("offset", data=lo)
+    """``/frames``: the records' samples, quantized to uint16 per motion and column
+    (so that a motion's samples do not depend on the shard it is in)."""
+    offset, scale, codes = np.zeros((len(records), dim)), np.ones((len(records), dim)), []
+    for i, r in enumerate(records):
+        values = np.asarray(r.samples, dtype=np.float64)
+        if len(values):
+            offset[i] = values.min(axis=0)
+            span = values.max(axis=0) - offset[i]
+            scale[i] = np.where(span > 0, span / 65535.0, 1.0)
+        codes.append(np.rint((values - offset[i]) / scale[i]).astype(np.uint16))
+    g.create_dataset("values", data=np.concatenate(codes) if codes else np.zeros((0, dim), np.uint16))
+    g.create_dataset("offset", data=offset)
     g.create_dataset("scale", data=scale)
     count = np.array([len(r.samples) for r in records], dtype=np.int64)
     g.create_dataset("start", data=np.concatenate(([0], np.cumsum(count)[:-1])).astype(np.int64))
@@ -263,8 +268,10 @@ class Shard:
                 if "frames" not in f:
                     return None
                 g = f["frames"]
-                values = g["offset"][...] + g["scale"][...] * g["values"][...]
-                return Samples(values, g["start"][...], g["count"][...], g["stride"][...])
+                start, count = g["start"][...], g["count"][...]
+                row_motion = np.repeat(np.arange(len(count)), count)  # the motion of each sample
+                values = g["offset"][...][row_motion] + g["scale"][...][row_motion] * g["values"][...]
+                return Samples(values, start, count, g["stride"][...])
         except (OSError, KeyError, ValueError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
 

@@ -195,8 +195,7 @@ def test_the_answer_does_not_depend_on_the_shards(index, library, motions, tmp_p
             # even 10 landmarks near each end of the clip give passages for several results
             assert len(a) >= 3
             assert [(x.path, x.start, x.end) for x in a] == [(x.path, x.start, x.end) for x in b], (m.name, settings)
-            # the second stage scores on samples quantized per shard (16 bits a column): the same to that step
-            np.testing.assert_allclose([x.distance for x in a], [x.distance for x in b], rtol=1e-3, atol=1e-5)
+            np.testing.assert_allclose([x.distance for x in a], [x.distance for x in b], rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("where", ["first", "middle", "last"])
