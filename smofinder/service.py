@@ -12,7 +12,7 @@ import numpy as np
 
 from smofinder.constants import REFERENCE_FPS
 from smofinder.export import Exported, export_motion
-from smofinder.feature.kinds import features
+from smofinder.feature.kinds import context_frames, features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.index.reader import open_shards
 from smofinder.load import AnyMotion, AnySkeleton, read_clip, read_indexed
@@ -130,8 +130,10 @@ class Index:
             raise QueryError(f"frame range {start}:{end} is reversed")
         if start < motion.first_frame or end > last:
             raise QueryError(f"frame range {start}:{end} is outside {Path(motion.path).name}'s frames {motion.first_frame}..{last}")
-        clip = motion.slice(start - motion.first_frame, end - motion.first_frame + 1)
-        return features(skeleton, clip, self.feature)
+        a, b = start - motion.first_frame, end - motion.first_frame + 1
+        around = context_frames(self.feature, motion.fps)  # frames a feature reads either side
+        lo, hi = max(0, a - around), min(motion.n_frames, b + around)
+        return features(skeleton, motion.slice(lo, hi), self.feature)[a - lo:b - lo]
 
     def query(self, path: str | Path, start: int, end: int, k: int = DEFAULTS.k, asf: str | Path | None = None,
               epsilon: float | None = None, dtw: str = DEFAULTS.dtw, *, fps: float | None = None,

@@ -5,6 +5,12 @@
     except the hip joints, the angle in radians ``[0, π]`` between the bone's
     world direction and the normal of the body plane.  ``(n_frames, 28)`` for
     a CMU/HDM05 skeleton, columns :attr:`Skeleton.feature_bones`.
+``angles28vel`` (the default)
+    ``angles28`` and, after its columns, how fast the root, the toes, the
+    hands and the head move in the heading frame, in leg lengths per second
+    (:func:`~smofinder.feature.positions.heading_velocities`): ``(n_frames,
+    46)``.  The speed tells a kick from a step and a run from a walk, which
+    the pose alone does not (measured: bench/RESULTS.md, docs/method.md).
 ``posH93``, ``posH93rel``
     The root and every bone end in the heading frame, in leg lengths
     (:mod:`smofinder.feature.positions`): ``(n_frames, 93)``.
@@ -24,10 +30,10 @@ import numpy as np
 from smofinder.constants import FEATURE_DELTAS
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
-from smofinder.feature.positions import heading_positions
+from smofinder.feature.positions import VELOCITY_BONES, heading_positions, heading_velocities, velocity_lag
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
-from smofinder.kinematics.asf import forward, unit_directions
+from smofinder.kinematics.asf import forward, positions, unit_directions
 from smofinder.kinematics.mapping import canonical_pose
 from smofinder.load import AnyMotion, AnySkeleton, is_bvh
 
@@ -36,6 +42,12 @@ from smofinder.load import AnyMotion, AnySkeleton, is_bvh
 def default_delta(feature: str) -> float:
     """The δ a new index of ``feature`` gets unless told otherwise."""
     return FEATURE_DELTAS[feature]
+
+
+def context_frames(feature: str, fps: float) -> int:
+    """Frames either side of a frame that its feature reads (velocities span
+    some): a clip's features are computed with that much of its motion around it."""
+    return velocity_lag(fps) if feature == "angles28vel" else 0
 
 
 def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
@@ -50,12 +62,15 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
     check_kind(kind)
     if is_bvh(skeleton):
         description, directions, points, sign = canonical_pose(skeleton, motion)
-        return pose_features(description, directions, points, kind, normal_sign=sign)
+        return pose_features(description, directions, points, kind, normal_sign=sign, fps=motion.fps)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
-    if kind == "angles28":
+    if kind in ("angles28", "angles28vel"):
         angles, degenerate = plane_angles(skeleton, motion)
         _warn_degenerate(skeleton, degenerate)
-        return angles
+        if kind == "angles28":
+            return angles
+        _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
+        return np.concatenate([angles, heading_velocities(skeleton, positions(skeleton, motion), motion.fps)], axis=1)
     g, p = forward(skeleton, motion)
     return pose_features(skeleton, None, p, kind)
 
@@ -68,7 +83,7 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
     are not finite (numbers so large that the pose overflows or loses its
     precision)."""
     check_kind(kind)
-    if kind == "angles28":
+    if kind in ("angles28", "angles28vel"):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
         problem = body_plane_problem(described) if not is_bvh(described) else None
         if problem:
@@ -119,17 +134,24 @@ def body_plane_problem(skeleton: Skeleton) -> str | None:
 
 
 def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.ndarray,
-                  kind: str = "angles28", normal_sign: float = 1.0) -> np.ndarray:
+                  kind: str = "angles28", normal_sign: float = 1.0, fps: float | None = None) -> np.ndarray:
     """Features of a pose computed elsewhere.  ``skeleton`` describes the bones
     (names, hierarchy, lengths); ``directions`` ``(n_frames, n_bones, 3)`` are
     their unit world directions (a zero row gives the angle π/2; only
     ``angles28`` needs them); ``points`` ``(n_frames, 1 + n_bones, 3)`` the
     root and every bone end, y up; ``normal_sign`` -1 turns the body plane's
-    normal round (see :mod:`smofinder.kinematics.mapping`)."""
+    normal round (see :mod:`smofinder.kinematics.mapping`); ``fps`` the frame
+    rate (``angles28vel`` needs it)."""
     check_kind(kind)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
         return pose_angles(skeleton, directions, points, normal_sign)
+    if kind == "angles28vel":
+        if fps is None:
+            raise ValueError("angles28vel needs the frame rate (fps)")
+        _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
+        return np.concatenate([pose_angles(skeleton, directions, points, normal_sign),
+                               heading_velocities(skeleton, points, fps)], axis=1)
     _require(skeleton, ("lfemur", "ltibia"), kind)
     return heading_positions(skeleton, points, relative=(kind == "posH93rel"))
 

@@ -1,7 +1,10 @@
-"""The ``posH93`` and ``posH93rel`` features (SPEC §3b): the root and every
-bone end in the heading frame — position on the floor and heading removed,
+"""Features in the heading frame: ``posH93`` and ``posH93rel`` (SPEC §3b),
+the root and every bone end — position on the floor and heading removed,
 height kept (``posH93rel``: the root's height removed too) — divided by the
-leg length ``length_lfemur + length_ltibia``: ``(n_frames, 93)``, x, y, z per point.
+leg length ``length_lfemur + length_ltibia``: ``(n_frames, 93)``, x, y, z per
+point; and the velocity columns of ``angles28vel``: how fast the root and
+the ends of :data:`VELOCITY_BONES` move, in the frame's heading frame, in
+leg lengths per second: ``(n_frames, 18)``.
 
 The heading frame's x axis is the horizontal direction from the right hip
 joint to the left (x when the hips are level with each other), y is up, z
@@ -14,18 +17,48 @@ import numpy as np
 from smofinder.formats.asf import Skeleton
 
 
-def heading_positions(skeleton: Skeleton, p: np.ndarray, relative: bool) -> np.ndarray:
-    """``(n_frames, 3 · (1 + n_bones))`` from the points ``p`` ``(n_frames, 1 + n_bones, 3)``, y up."""
+#: The bones whose ends' velocities ``angles28vel`` adds to the angles (with the root's).
+VELOCITY_BONES = ("ltoes", "rtoes", "lhand", "rhand", "head")
+#: Seconds either side of a frame over which its velocity is taken (a centred difference).
+VELOCITY_LAG = 1 / 30
+
+
+def heading_frame(skeleton: Skeleton, p: np.ndarray) -> np.ndarray:
+    """Each frame's heading frame ``H`` ``(n_frames, 3, 3)``, its axes as columns,
+    from the points ``p`` ``(n_frames, 1 + n_bones, 3)``, y up."""
     a = p[:, 1 + skeleton.bone_index["lhipjoint"]] - p[:, 1 + skeleton.bone_index["rhipjoint"]]
     a[:, 1] = 0.0
     norm = np.linalg.norm(a, axis=1, keepdims=True)
     a = np.where(norm < 1e-6, np.array([1.0, 0.0, 0.0]), a / np.where(norm < 1e-6, 1.0, norm))
     up = np.array([0.0, 1.0, 0.0])
-    side = np.cross(a, up)
+    return np.stack([a, np.broadcast_to(up, a.shape), np.cross(a, up)], axis=2)
+
+
+def heading_positions(skeleton: Skeleton, p: np.ndarray, relative: bool) -> np.ndarray:
+    """``(n_frames, 3 · (1 + n_bones))`` from the points ``p`` ``(n_frames, 1 + n_bones, 3)``, y up."""
     origin = p[:, 0].copy()
     if not relative:
         origin[:, 1] = 0.0
     v = p - origin[:, None, :]
-    frame = np.stack([a, np.broadcast_to(up, a.shape), side], axis=2)  # H, columns (n, 3, 3)
-    local = np.einsum("nij,npi->npj", frame, v)  # Hᵀ v for every point
+    local = np.einsum("nij,npi->npj", heading_frame(skeleton, p), v)  # Hᵀ v for every point
     return (local / skeleton.leg_length).reshape(len(p), -1)
+
+
+def velocity_lag(fps: float) -> int:
+    """Frames either side of a frame that its velocity spans: :data:`VELOCITY_LAG` at ``fps``."""
+    return max(1, round(VELOCITY_LAG * fps))
+
+
+def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndarray:
+    """``(n_frames, 18)``: the velocities of the root and of the ends of
+    :data:`VELOCITY_BONES`, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
+    :func:`velocity_lag`, the first and last frame repeated beyond the
+    ends), turned into frame ``t``'s heading frame, in leg lengths per second."""
+    rows = [0] + [1 + skeleton.bone_index[b] for b in VELOCITY_BONES]
+    lag = velocity_lag(fps)
+    q = p[:, rows]
+    n = len(q)
+    ahead, behind = q[np.minimum(np.arange(n) + lag, n - 1)], q[np.maximum(np.arange(n) - lag, 0)]
+    v = (ahead - behind) * (fps / (2 * lag))
+    local = np.einsum("nij,npi->npj", heading_frame(skeleton, p), v)
+    return (local / skeleton.leg_length).reshape(n, -1)

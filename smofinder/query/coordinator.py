@@ -31,11 +31,16 @@
    ``dtw="banded"`` and ``dtw="fastdtw"`` instead score, from every anchor, the
    passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
    band or by FastDTW (the paper's choice).
-5. The ``k`` best passages, no two of one motion overlapping by more than
-   half of the shorter, at most ``per_motion`` of one motion, and none but
-   the self-match on the clip's own frames when the clip is cut from an
-   indexed motion (:mod:`smofinder.query.select`), are returned as
-   :class:`Match` es; ``exclude_motion`` leaves the clip's own motion out.  Steps 3 and 4 live in :mod:`smofinder.query.scoring`.
+5. The ``k`` + 5 best passages (:attr:`QuerySettings.shortlist`), and the
+   clip's own frames when it is cut from an indexed motion, are scored again
+   on the motions' stored frame samples (:mod:`smofinder.query.refine`: exact
+   boundaries and distances, not the landmarks' approximation; ``refine=False``
+   skips it, as do shards older than format 3).
+6. The ``k`` best, no two of one motion overlapping by more than half of
+   the shorter, at most ``per_motion`` of one motion, and none but the
+   self-match on the clip's own frames (:mod:`smofinder.query.select`), are
+   returned as :class:`Match` es; ``exclude_motion`` leaves the clip's own
+   motion out.  Steps 3 and 4 live in :mod:`smofinder.query.scoring`.
 
 Where this departs from SPEC §7 — passages from single anchors with an open
 far end instead of pairs of a landmark near ``q_1`` and one near ``q_m``, and
@@ -148,28 +153,38 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         own = None
     clip_scaled = clip_features * sqrt_w
     query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
-    if settings.dtw != "exact":
+    second = settings.refine and any(sh.samples is not None for sh in shards)
+    # with a second stage the first keeps k + 5, and the rule of the clip's own frames waits:
+    # the passage nearest the clip may not be the first stage's cheapest on them
+    first = replace(settings, k=settings.shortlist) if second else settings
+    held = None if second else own
+    if settings.dtw == "exact":
+        scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
+                           list(enumerate(anchors)))
+        clock.lap("candidates")
+        score_open_end(anchors, scorers, first, pool, held)
+    else:
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
             score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
+    if not second:
         matches = select(shards, anchors, settings.k, settings.per_motion, own)
         clock.lap("dtw")
         return matches
-    scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
-                       list(enumerate(anchors)))
-    clock.lap("candidates")
-    if not settings.refine:
-        score_open_end(anchors, scorers, settings, pool, own)
-        matches = select(shards, anchors, settings.k, settings.per_motion, own)
-        clock.lap("dtw")
-        return matches
-    wide = replace(settings, k=settings.shortlist)
-    score_open_end(anchors, scorers, wide, pool, own)
-    shortlist = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
-                 for i, r, cost in greedy(anchors, wide.k, per_motion=settings.per_motion, source=own)]
+    ranked = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
+              for i, r, cost in greedy(anchors, 4 * first.k, per_motion=settings.per_motion)]
+    shortlist = ranked[:first.k]
+    if own is not None:  # the clip's own frames, when it was cut from an indexed motion: its passage for sure
+        shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
     clock.lap("dtw")
-    refined = refine(shards, shortlist, clip_scaled, clip_fps, settings, lambda fn, xs: pool_map(pool, fn, xs))
-    matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
+    run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
+    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run), first.k
+    while True:
+        matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
+        if len(matches) == settings.k or done >= len(ranked):  # passages that became one: refine the next ones
+            break
+        refined += refine(shards, ranked[done:done + first.k], clip_scaled, clip_fps, settings, run)
+        done += first.k
     clock.lap("refine")
     return matches
 

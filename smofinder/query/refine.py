@@ -28,11 +28,9 @@ from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable
 from smofinder.query.settings import QuerySettings
 
-PAD = 0.08  # starts tried: within this fraction of the clip (and at least MIN_PAD samples) of the first stage's
-MIN_PAD = 3
+PAD = 0.5  # starts tried: within this fraction of the clip (and at least MIN_PAD samples) of the first stage's, every other one
+MIN_PAD = 4
 HEAD = 8  # clip samples that choose the sampling phase
-STEP_OUT = 2  # starts tried on either side at each widening
-PHASED = 3  # the cheapest candidates whose sampling phase is refined
 
 
 @dataclass
@@ -52,15 +50,14 @@ def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.nda
            settings: QuerySettings, pool_map) -> list[Candidate]:
     """Every candidate of a shard with samples scored on them (the others as
     they are): the same list, in the same order, with new boundaries and
-    costs.  All get the best start at the clip's first sampling phase; the
-    :data:`PHASED` cheapest then the best of its other phases (which moves a
-    passage by a frame or two and matters where the distance is near 0).  ``clip_scaled``
+    costs: the best start at the clip's sampling phase that fits the first
+    stage's start, then the best of the other phases near it (which moves a
+    passage by a few frames and matters most where the distance is near 0).  ``clip_scaled``
     ``(n, D)`` is every frame of the clip, scaled by ``sqrt(weights)``;
     ``pool_map(fn, items)`` runs the candidates."""
     clip = ClipSamples(clip_scaled)
     found = pool_map(lambda c: _best_start(c, shards[c.shard], clip, clip_fps, settings), candidates)
-    ranked = sorted((a.cost, i) for i, a in enumerate(found) if a is not None)
-    chosen = [i for _, i in ranked[:PHASED]]
+    chosen = [i for i, a in enumerate(found) if a is not None]
     for i, a in zip(chosen, pool_map(lambda i: _best_phase(found[i], clip, settings), chosen)):
         found[i] = a
     return [c if a is None else a.candidate() for c, a in zip(candidates, found)]
@@ -119,8 +116,9 @@ def _lengths(m: int, settings: QuerySettings) -> tuple[int, int]:
 
 def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
                 settings: QuerySettings) -> Alignment | None:
-    """Open-end DTW of the clip (phase 0) from every sample near the first
-    stage's start, the nearest first (its cost abandons the others early)."""
+    """Open-end DTW of the clip, sampled at the phase that fits the first
+    stage's start, from every sample near that start, the nearest first (its
+    cost abandons the others early)."""
     samples = shard.samples
     if samples is None:
         return None
@@ -128,10 +126,14 @@ def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
     stride = int(samples.stride[c.motion])
     first, count = int(samples.start[c.motion]), int(samples.count[c.motion])
     h = stride * clip_fps / fps  # clip frames per sample
-    q, last_clip = clip(h, 0)
+    rate = fps / clip_fps  # motion frames per clip frame
+    # the sampling phase that puts the clip's first sample on a motion sample if the
+    # first stage's start is right (exactly so for the clip's own frames)
+    guess = math.ceil(c.start / stride)
+    phase = int(round((guess * stride - c.start) / rate)) % max(1, min(math.ceil(h - 1e-9), len(clip.frames)))
+    q, last_clip = clip(h, phase)
     min_len, max_len = _lengths(len(q), settings)
     pad = MIN_PAD + math.ceil(PAD * len(q))
-    guess = int(round(c.start / stride))
     starts = np.arange(max(0, guess - pad), min(count - min_len, guess + pad) + 1)
     if not len(starts):
         return None
@@ -144,28 +146,23 @@ def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
         cols = np.arange(offsets[-1]) - np.repeat(offsets[:-1] - (js - lo), width)
         return table.open_end(cols, offsets, min_len, limit)
 
-    # starts nearest the first stage's first: the seed's cost abandons the others early, and
-    # the search widens (STEP_OUT samples a time, up to pad) only while the best start is at an edge
+    # the first stage's start first (its cost abandons the others early), then every other
+    # start within pad, then the neighbours of the best of those
     seed = int(starts[np.argmin(np.abs(starts - guess))])
     cost, end = from_starts(np.array([seed]), math.inf)
     best = (float(cost[0]), seed, seed + int(end[0]))
-    tried_lo = tried_hi = seed
-    while True:
-        js = np.concatenate((np.arange(max(lo, tried_lo - STEP_OUT), tried_lo),
-                             np.arange(tried_hi + 1, min(int(starts[-1]), tried_hi + STEP_OUT) + 1)))
+    for js in (starts[(starts - seed) % 2 == 0], None):
+        if js is None:
+            js = np.array([j for j in (best[1] - 1, best[1] + 1) if lo <= j <= int(starts[-1])], dtype=np.int64)
         if not len(js):
-            break
-        tried_lo, tried_hi = min(tried_lo, int(js.min())), max(tried_hi, int(js.max()))
+            continue
         cost, end = from_starts(js, best[0])
         b = int(np.argmin(cost))
-        if not cost[b] < best[0]:
-            break
-        best = (float(cost[b]), int(js[b]), int(js[b] + end[b]))
-        if tried_lo < best[1] < tried_hi:
-            break
+        if cost[b] < best[0]:
+            best = (float(cost[b]), int(js[b]), int(js[b] + end[b]))
     if not np.isfinite(best[0]):
         return None
-    return Alignment(c, *best, 0, samples, first, count, stride, h, fps / clip_fps, n_frames, len(clip.frames), last_clip)
+    return Alignment(c, *best, phase, samples, first, count, stride, h, rate, n_frames, len(clip.frames), last_clip)
 
 
 def _best_phase(a: Alignment, clip: ClipSamples, settings: QuerySettings) -> Alignment:
@@ -174,12 +171,15 @@ def _best_phase(a: Alignment, clip: ClipSamples, settings: QuerySettings) -> Ali
     there: ``a`` moved there if that costs less."""
     if a.h <= 1:
         return a
-    head = min(HEAD, len(clip(a.h, 0)[0]))
+    phases = range(min(math.ceil(a.h - 1e-9), a.n_clip))
+    head = min(HEAD, *(len(clip(a.h, p)[0]) for p in phases))
     values = a.samples.values
-    trial = [(p, j) for p in range(min(math.ceil(a.h - 1e-9), a.n_clip)) for j in (a.j - 1, a.j, a.j + 1)
+    trial = [(p, j) for p in phases for j in (a.j - 1, a.j, a.j + 1)
              if 0 <= j and j + head <= a.count]
     fit = [np.sqrt(((clip(a.h, p)[0][:head] - values[a.first + j:a.first + j + head]) ** 2).sum(axis=1)).sum()
            for p, j in trial]
+    if not trial:
+        return a
     p, j = trial[int(np.argmin(fit))]
     if (p, j) == (a.phase, a.j):
         return a

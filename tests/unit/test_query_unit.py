@@ -137,7 +137,9 @@ def test_results_are_sorted_ranked_and_do_not_overlap(index, motions):
 
 def test_k_is_respected(index, motions):
     """Up to 10 results the anchors do not depend on k, so the k best are the
-    first k of the 10 best."""
+    first k of the 10 best (the second stage starts each passage's search from
+    the first stage's start, which k's pruning may move: the ends agree to a
+    sample, 8 frames, and the distances to 1 %)."""
     m = motions[4]
     start, end = clip_of(m, 0.4)
     ten = index.query(m.path, start, end, k=10)
@@ -146,8 +148,9 @@ def test_k_is_respected(index, motions):
         got = index.query(m.path, start, end, k=k)
         check_matches(index, got, k)
         assert len(got) == k
-        assert [(x.motion_id, x.start, x.end) for x in got] == [(x.motion_id, x.start, x.end) for x in ten[:k]]
-        np.testing.assert_allclose([x.distance for x in got], [x.distance for x in ten[:k]], rtol=1e-12)
+        assert [x.motion_id for x in got] == [x.motion_id for x in ten[:k]]
+        np.testing.assert_allclose([(x.start, x.end) for x in got], [(x.start, x.end) for x in ten[:k]], atol=8)
+        np.testing.assert_allclose([x.distance for x in got], [x.distance for x in ten[:k]], rtol=1e-2)
 
 
 @pytest.mark.parametrize("kind", ["exact", "banded", "fastdtw"])
@@ -232,7 +235,7 @@ def test_query_features_answers_as_query(index, motions):
     m = motions[8]
     start, end = clip_of(m, 0.4)
     sk = smofinder.read_asf(m.skeleton)
-    feats = smofinder.features(sk, smofinder.read_amc(m.path, sk))[start - 1:end]
+    feats = smofinder.features(sk, smofinder.read_amc(m.path, sk), index.feature)[start - 1:end]
     own = index.indexed(m.path)["id"]
     a = index.query_features(feats, k=5, source=(int(own), start, end))
     b = index.query(m.path, start, end, k=5)
@@ -243,20 +246,20 @@ def test_query_features_answers_as_query(index, motions):
 @pytest.mark.parametrize("k", [1, 4])
 def test_query_features_of_a_clip_without_motion(index, motions, k):
     """A clip that does not move is one landmark: start anchors only, each
-    passage within twice the clip's length either way (60 frames: 15 samples
-    of 4 frames, passages of 8 to 30 samples: 120 frames at most, and at
-    least the 29 frames that 8 samples span where a motion ends).  A held pose of an indexed
+    passage within twice the clip's length either way (60 frames: 120 at
+    most, and at least half of 60 less one 8-frame sample of the second stage).  A held pose of an indexed
     motion is found there first; a clip of all-zero angles (no body moves
     like that) may find nothing; either way at most k, well formed."""
     m = motions[0]
     sk = smofinder.read_asf(m.skeleton)
-    pose = smofinder.features(sk, smofinder.read_amc(m.path, sk))[40]
+    pose = smofinder.features(sk, smofinder.read_amc(m.path, sk), index.feature)[40]
+    pose[[i for i, c in enumerate(index.spec.feature_columns) if ".v" in c]] = 0.0  # held: no velocity
     held = np.repeat(pose[None, :], 60, axis=0)
     matches = index.query_features(held, k=k)
     check_matches(index, matches, k)
     assert len(matches) == k
-    assert all(29 <= x.n_frames <= 120 for x in matches), matches
+    assert all(22 <= x.n_frames <= 120 for x in matches), matches
     assert matches[0].motion == m.name
     zeros = index.query_features(np.zeros_like(held), k=k)
     check_matches(index, zeros, k)
-    assert all(29 <= x.n_frames <= 120 for x in zeros), zeros
+    assert all(22 <= x.n_frames <= 120 for x in zeros), zeros

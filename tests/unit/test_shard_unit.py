@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.constants import DEFAULT_FEATURE
 from smofinder.index.shard import FORMAT_VERSION
 from tests.unit import synth
 
@@ -44,7 +45,7 @@ def expected(path: Path, skeleton: Path | None, delta: float, weights: np.ndarra
         sk = smofinder.read_asf(skeleton)
         motion = smofinder.read_amc(path, sk)
         fmt = "amc"
-    feats = smofinder.features(sk, motion)
+    feats = smofinder.features(sk, motion, DEFAULT_FEATURE)
     frames, spans = smofinder.segment(feats, weights, delta)
     frames, spans = np.asarray(frames, dtype=np.int64), np.asarray(spans, dtype=np.int64)
     return Expected(motion.n_frames, motion.first_frame, fmt, frames, spans, feats[frames].astype(np.float32))
@@ -169,13 +170,15 @@ def test_shard_attributes_describe_the_features(built):
         with h5py.File(shards / entry["file"], "r") as f:
             assert f.attrs["format"] == "smofinder-shard" and int(f.attrs["format_version"]) == FORMAT_VERSION
             assert f.attrs["smofinder_version"] == smofinder.__version__
-            assert f.attrs["feature"] == "angles28" and float(f.attrs["delta"]) == manifest(shards)["delta"]
+            assert f.attrs["feature"] == DEFAULT_FEATURE and float(f.attrs["delta"]) == manifest(shards)["delta"]
             weights = np.asarray(f.attrs["weights"])
-            assert weights.shape == (28,) and np.all(weights > 0) and weights.sum() == pytest.approx(1.0)
+            assert weights.shape == (46,) and np.all(weights > 0) and weights.sum() == pytest.approx(1.0)
             bones = [str(b) for b in f.attrs["feature_bones"]]
             assert bones == [b for b in synth.BONE_NAMES if b not in ("lhipjoint", "rhipjoint")]
             sk = smofinder.read_asf(next(iter(files.values()))[1])
-            np.testing.assert_allclose(weights, smofinder.chain_weights(sk))
+            # the angles' chain weights, a tenth as much again for the 18 velocity columns
+            np.testing.assert_allclose(weights[:28], smofinder.chain_weights(sk) * 10 / 11)
+            np.testing.assert_allclose(weights[28:], 1 / 11 / 18)
 
 
 def test_a_bvh_clip_finds_itself(built):
