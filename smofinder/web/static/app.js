@@ -510,8 +510,9 @@ function tick(now) {
   }
   state.lastTick = now;
   if (state.wait && state.wait.ready) {
-    // The result's first frame has been drawn and plays: the wait is over.
-    const ms = now - state.wait.start;
+    // The result's first frame has been drawn and plays: the wait is over (performance.now(),
+    // the clock the request was stamped with: a frame's timestamp may be older than the request).
+    const ms = performance.now() - state.wait.start;
     state.wait = null;
     $("wait").dataset.ms = String(Math.round(ms));
     const server = state.query && state.query.elapsed !== undefined ? `, the query ${state.query.elapsed.toFixed(2)} s of it` : "";
