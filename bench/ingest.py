@@ -23,7 +23,8 @@ from .common import DATA, append_results, table
 
 _CHILD = r"""
 import json, resource, sys, smofinder
-report = smofinder.build_index(sys.argv[1], sys.argv[2], jobs=int(sys.argv[3]), delta=float(sys.argv[4]))
+report = smofinder.build_index(sys.argv[1], sys.argv[2], jobs=int(sys.argv[3]), delta=float(sys.argv[4]),
+                               feature=sys.argv[5])
 own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
 print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks": report.landmarks,
@@ -31,9 +32,9 @@ print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks
 """
 
 
-def build(jobs: int, delta: float) -> dict:
+def build(jobs: int, delta: float, feature: str) -> dict:
     shards = tempfile.mkdtemp(prefix="bench-ingest-")
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(DATA / "cmu"), shards, str(jobs), str(delta)],
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(DATA / "cmu"), shards, str(jobs), str(delta), feature],
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -61,7 +62,7 @@ def stages(repeats: int = 3) -> list[list]:
     find = SkeletonFinder(None, None)
     files = [(str(f), str(find(f))) for f in sorted((DATA / "cmu").rglob("*.amc"))]
     raw = sum(Path(f).stat().st_size for f, _ in files)
-    names = {"read": "read file + sha256", "parse": "parse AMC (read_amc)", "features": "kinematics + angles28",
+    names = {"read": "read file + sha256", "parse": "parse AMC (read_amc)", "features": f"kinematics + {DEFAULT_FEATURE}",
              "segment": "segment"}
     best: dict[str, float] = {}
     for _ in range(repeats):
@@ -79,23 +80,32 @@ def stages(repeats: int = 3) -> list[list]:
 
 
 def run(quick: bool = False) -> None:
+    from smofinder.constants import DEFAULT_FEATURE
+    from smofinder.feature.kinds import default_delta
+    from smofinder.feature.weights import feature_columns
+    from smofinder.kinematics.mapping import CMU
+
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
-    build(2, 0.1)  # warm the numba cache and the OS file cache
+    build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
     rows = []
-    for jobs in (1, 2):
-        r = build(jobs, 0.1)
-        rows.append([jobs, f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}", f"{r['frames'] / r['seconds']:,.0f}",
-                     f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}"])
-    ingest = table(["workers", "seconds", "MB/s of AMC", "frames/s", "peak RSS MB (main)", "peak RSS MB (largest worker)"], rows)
+    for feature in dict.fromkeys((DEFAULT_FEATURE, "angles28")):  # the default beside the paper's feature
+        for jobs in (1, 2):
+            r = build(jobs, default_delta(feature), feature)
+            rows.append([feature, default_delta(feature), jobs, f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}",
+                         f"{r['frames'] / r['seconds']:,.0f}", f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}"])
+    ingest = table(["feature", "δ", "workers", "seconds", "MB/s of AMC", "frames/s", "peak RSS MB (main)",
+                    "peak RSS MB (largest worker)"], rows)
     ingest += "\n\nPer-file stages in one warm process, and the start of a fresh one:\n\n" + \
         table(["stage", "seconds", "MB/s of AMC"], stages(1 if quick else 3))
     sizes = []
-    for delta in ((0.1,) if quick else (0.05, 0.1, 0.2)):
-        r = build(2, delta)
-        all_frames = r["frames"] * 28 * 4
+    base = default_delta(DEFAULT_FEATURE)
+    for delta in ((base,) if quick else (base / 2, base, base * 2)):
+        r = build(2, delta, DEFAULT_FEATURE)
+        all_frames = r["frames"] * len(feature_columns(CMU, DEFAULT_FEATURE)) * 4
         sizes.append([delta, r["landmarks"], f"{r['frames'] / r['landmarks']:.1f}", f"{r['bytes'] / 1e6:.2f}",
                       f"1/{raw / r['bytes']:.0f}", f"1/{all_frames / r['bytes']:.1f}"])
-    size = table(["δ", "landmarks", "frames/landmark", "shard MB", "vs raw AMC", "vs all-frame float32 features"], sizes)
+    size = f"Sizes, {DEFAULT_FEATURE} (with the second stage's frame samples):\n\n" + \
+        table(["δ", "landmarks", "frames/landmark", "shard MB", "vs raw AMC", "vs all-frame float32 features"], sizes)
     body = (f"CMU shared set: {r['motions']} motions, {r['frames']:,} frames, {raw / 1e6:.1f} MB of AMC.\n\n{ingest}\n\n{size}\n\n"
             "The paper: 1112 MB of all-frame features -> 44.7 MB of landmarks (1/25) on 2,434 CMU motions.")
     append_results("Ingest and size, CMU", body, quick)

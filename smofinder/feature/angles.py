@@ -20,7 +20,7 @@ import numpy as np
 
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
-from smofinder.kinematics.asf import chain as kinematic_chain, unit_directions
+from smofinder.kinematics.asf import chain as kinematic_chain, root_translation, unit_directions
 
 
 def pose_angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float = 1.0) -> np.ndarray:
@@ -89,12 +89,17 @@ def _direction_tables(skeleton: Skeleton) -> _DirectionTables:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")  # 0/0 is NaN (as numpy gives), not an exception
-def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhip, rhip, columns, out):
+def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhip, rhip, columns, out,
+                root_p, points):
     """For every frame, ``r · u_b`` of the joints ``columns`` (into ``out``
     ``(n_frames, len(columns))``), ``r`` the unit normal of the plane through
     the root and the joints ``lhip`` and ``rhip``.  The angle of dof ``d`` of
     joint ``j`` is ``values[t, source[j, d]] * scale``.  ``H`` is kept in
-    scalars while a joint is worked on: ``H · R_axis(angle)`` turns two of its columns."""
+    scalars while a joint is worked on: ``H · R_axis(angle)`` turns two of its columns.
+    Unless ``points`` is empty, also every joint's end, ``points[t, j] =
+    points[t, parent] + H_j · offset_j`` from the root at ``root_p[t]``
+    (``(n_frames, n_joints, 3)``, what :func:`~smofinder.kinematics.asf.positions` gives)."""
+    want_points = points.shape[0] > 0
     n_rows = order.shape[0]
     h = np.empty((n_rows, 9))
     u = np.empty((n_rows, 3))
@@ -140,6 +145,15 @@ def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhi
                     a20, a21 = a20 * co + a21 * si, a21 * co - a20 * si
             h[j, 0], h[j, 1], h[j, 2], h[j, 3], h[j, 4], h[j, 5], h[j, 6], h[j, 7], h[j, 8] = (
                 a00, a01, a02, a10, a11, a12, a20, a21, a22)
+            if want_points:
+                w0, w1, w2 = offset[j, 0], offset[j, 1], offset[j, 2]
+                if q < 0:
+                    b0, b1, b2 = root_p[t, 0], root_p[t, 1], root_p[t, 2]
+                else:
+                    b0, b1, b2 = points[t, q, 0], points[t, q, 1], points[t, q, 2]
+                points[t, j, 0] = b0 + a00 * w0 + a01 * w1 + a02 * w2
+                points[t, j, 1] = b1 + a10 * w0 + a11 * w1 + a12 * w2
+                points[t, j, 2] = b2 + a20 * w0 + a21 * w1 + a22 * w2
             v0, v1, v2 = unit[j, 0], unit[j, 1], unit[j, 2]
             u[j, 0] = a00 * v0 + a01 * v1 + a02 * v2
             u[j, 1] = a10 * v0 + a11 * v1 + a12 * v2
@@ -209,16 +223,20 @@ def _shared_table(arrays: list[np.ndarray], n: int) -> tuple[np.ndarray | None, 
     return base[r0:r0 + n], first
 
 
-def plane_angles(skeleton: Skeleton, motion: Motion) -> tuple[np.ndarray, tuple[str, ...]]:
+def plane_angles(skeleton: Skeleton, motion: Motion, with_points: bool = False):
     """The ``angles28`` feature (SPEC §3) of an ASF skeleton's motion straight
     from the motion's channels: ``(n_frames, len(feature_bones))`` radians,
     and the feature bones of zero length or direction (their angle is π/2;
-    the caller warns)."""
+    the caller warns); ``with_points``: and, in the same pass, the points of
+    :func:`~smofinder.kinematics.asf.positions` ``(n_frames, 1 + n_bones, 3)``."""
     tab = _direction_tables(skeleton)
     columns = np.array([1 + skeleton.bone_index[b] for b in skeleton.feature_bones], dtype=np.int64)
     dots = np.empty((motion.n_frames, len(columns)))
     table, source = _channel_table(skeleton, motion)
     scale = np.pi / 180.0 if motion.angle_unit == "deg" else 1.0
+    points = np.empty((motion.n_frames if with_points else 0, len(tab.order), 3))
     _plane_dots(table, source, scale, tab.order, tab.parent, tab.k, tab.axes, tab.unit, tab.offset,
-                1 + skeleton.bone_index["lhipjoint"], 1 + skeleton.bone_index["rhipjoint"], columns, dots)
-    return np.arccos(np.clip(dots, -1.0, 1.0, out=dots), out=dots), tab.degenerate
+                1 + skeleton.bone_index["lhipjoint"], 1 + skeleton.bone_index["rhipjoint"], columns, dots,
+                root_translation(skeleton, motion), points)
+    angles = np.arccos(np.clip(dots, -1.0, 1.0, out=dots), out=dots)
+    return (angles, tab.degenerate, points) if with_points else (angles, tab.degenerate)

@@ -33,7 +33,7 @@ from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import VELOCITY_BONES, heading_positions, heading_velocities, velocity_lag
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
-from smofinder.kinematics.asf import forward, positions, unit_directions
+from smofinder.kinematics.asf import forward, unit_directions
 from smofinder.kinematics.mapping import canonical_pose
 from smofinder.load import AnyMotion, AnySkeleton, is_bvh
 
@@ -64,13 +64,15 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
         description, directions, points, sign = canonical_pose(skeleton, motion)
         return pose_features(description, directions, points, kind, normal_sign=sign, fps=motion.fps)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
-    if kind in ("angles28", "angles28vel"):
+    if kind == "angles28":
         angles, degenerate = plane_angles(skeleton, motion)
         _warn_degenerate(skeleton, degenerate)
-        if kind == "angles28":
-            return angles
+        return angles
+    if kind == "angles28vel":
         _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
-        return np.concatenate([angles, heading_velocities(skeleton, positions(skeleton, motion), motion.fps)], axis=1)
+        angles, degenerate, points = plane_angles(skeleton, motion, with_points=True)  # one compiled pass
+        _warn_degenerate(skeleton, degenerate)
+        return np.concatenate([angles, heading_velocities(skeleton, points, motion.fps)], axis=1)
     g, p = forward(skeleton, motion)
     return pose_features(skeleton, None, p, kind)
 
