@@ -355,6 +355,8 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     page.wait_for_selector("#motion-list li[data-name='16_05'] canvas.thumb[data-poses='5']")
 
     _open_motion(page, "16_15")
+    # Figures: a walk has a foot on the floor, and the page marks it (data-contact: l, r or both).
+    expect(page.locator("#query-view")).to_have_attribute("data-contact", re.compile(r"^[lr]{1,2}$"))
     _query(page, 100, 340, k=20)
     rows = _rows(page)
     # One row per motion, its best passage; the query's own motion first (its self-match).
