@@ -8,6 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from smofinder.cli import main, query_main
+from smofinder.constants import DEFAULT_FEATURE
+from smofinder.feature.kinds import default_delta
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +48,8 @@ def test_stats(small_index):
     result = CliRunner().invoke(main, ["stats", "--shards", str(shards), "--json"])
     assert result.exit_code == 0, result.output
     stats = json.loads(result.output)
-    assert stats["motions"] == 5 and stats["shards"] == 1 and stats["feature"] == "angles28"
-    assert stats["landmarks"] < stats["frames"] and stats["bytes"] > 0 and stats["delta"] == 0.1
+    assert stats["motions"] == 5 and stats["shards"] == 1 and stats["feature"] == DEFAULT_FEATURE
+    assert stats["landmarks"] < stats["frames"] and stats["bytes"] > 0 and stats["delta"] == default_delta(DEFAULT_FEATURE)
     text = CliRunner().invoke(main, ["stats", "--shards", str(shards)]).output
     assert "motions: 5" in text
 

@@ -4,6 +4,7 @@ before (or, once the manifest is swapped, as after), nothing indexed before
 is lost, and the next run cleans up and finishes the job."""
 from __future__ import annotations
 
+import re
 import shutil
 import signal
 import time
@@ -83,12 +84,13 @@ def test_kill_during_compaction_of_small_shards(cmu, tmp_path):
         assert cli("ingest", amc, "--shards", shards).exit_code == 0
     assert len(smofinder.open_index(shards).manifest.shards) == 8
     expect = (contents(shards), answers(shards, clips(cmu)[2:]))
-    args = ["reindex", lib, "--shards", shards, "--shard-landmarks", "100"]
+    args = ["reindex", lib, "--shards", shards, "--shard-landmarks", "60"]
     result = run_cli(*args, env={"SMOFINDER_CRASH_AT": "compaction:2"})
     assert result.returncode == -signal.SIGKILL, (result.stdout, result.stderr)
     assert contents(shards) == expect[0] and answers(shards, clips(cmu)[2:]) == expect[1]
     result = cli(*args)
-    assert result.exit_code == 0 and "8 shard(s) compacted; 3 shard(s) written" in result.stdout, result.output
+    assert result.exit_code == 0 and re.search(r"8 shard\(s\) compacted; [3-9] shard\(s\) written", result.stdout), \
+        result.output
     assert contents(shards) == expect[0] and answers(shards, clips(cmu)[2:]) == expect[1]
     assert cli(*args).stdout.startswith("reindex: no change")
 

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.constants import DEFAULT_FEATURE
+from smofinder.feature.kinds import default_delta
 from smofinder.service import QueryError
 from smofinder.formats.library import SkeletonFinder
 from smofinder.index.manifest import ManifestError
@@ -20,7 +22,7 @@ def _classes(cmu: Path) -> dict[str, str]:
 def test_index_holds_every_trial(cmu, cmu_index):
     stats = cmu_index.stats()
     assert stats["motions"] == 186 and stats["frames"] == 188758
-    assert stats["shards"] > 1 and stats["delta"] == 0.1 and stats["feature"] == "angles28"
+    assert stats["shards"] > 1 and stats["delta"] == default_delta(DEFAULT_FEATURE) and stats["feature"] == DEFAULT_FEATURE
     raw = sum(p.stat().st_size for p in cmu.rglob("*.amc"))
     assert stats["bytes"] < raw / 20
     assert 8 < stats["frames"] / stats["landmarks"] < 30
@@ -161,8 +163,9 @@ def test_rebuilding_replaces_the_old_shards(cmu, tmp_path):
 
 def test_query_features_matches_query(cmu, cmu_index):
     feats = cmu_index.clip_features(cmu / "02" / "02_01.amc", 50, 250)
-    assert feats.shape == (201, 28)
-    a = cmu_index.query_features(feats, k=5)
+    assert feats.shape == (201, len(cmu_index.spec.feature_columns))
+    own = cmu_index.indexed(cmu / "02" / "02_01.amc")["id"]
+    a = cmu_index.query_features(feats, k=5, source=(int(own), 50, 250))
     b = cmu_index.query(cmu / "02" / "02_01.amc", 50, 250, k=5)
     assert [(m.motion, m.start, m.end) for m in a] == [(m.motion, m.start, m.end) for m in b]
     np.testing.assert_allclose([m.distance for m in a], [m.distance for m in b])
@@ -202,7 +205,7 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
 
     def feats(amc):
         sk = load_skeleton(amc.parent / f"{amc.parent.name}.asf")
-        return smofinder.features(sk, smofinder.read_amc(amc, sk), "angles28")
+        return smofinder.features(sk, smofinder.read_amc(amc, sk), DEFAULT_FEATURE)
 
     amcs = sorted(cmu.glob("*/*.amc"))
     library = FrameLibrary.from_features([a.stem for a in amcs], Parallel(n_jobs=2)(delayed(feats)(a) for a in amcs),
@@ -230,7 +233,7 @@ def test_one_landmark_clip_matches_single_poses(cmu, cmu_index):
     only, and its passages are at most twice its length."""
     amc = cmu / "16" / "16_15.amc"
     sk = smofinder.read_asf(cmu / "16" / "16.asf")
-    feats = smofinder.features(sk, smofinder.read_amc(amc, sk))[99:103]
+    feats = smofinder.features(sk, smofinder.read_amc(amc, sk), cmu_index.feature)[99:103]
     assert len(smofinder.segment(feats, cmu_index.spec.weights, cmu_index.delta)[0]) == 1
     matches = cmu_index.query(amc, 100, 103, k=10)
     assert len(matches) == 10 and all(1 <= m.n_frames <= 8 for m in matches)

@@ -16,12 +16,13 @@ import pytest
 from click.testing import CliRunner, Result
 
 import smofinder
+from smofinder.constants import DEFAULT_FEATURE
 from smofinder.cli import EXIT_BUSY, main
 from smofinder.pipeline.worker import process_motion
 from smofinder.pipeline.lock import writer_lock
 from tests.snapshots import answers, contents, copy_trials, Run, run_cli
 
-SHARD = ["--shard-landmarks", "300"]  # small shards: several per index, so compaction and fan-out happen
+SHARD = ["--shard-landmarks", "150"]  # small shards: several per index, so compaction and fan-out happen
 
 
 def cli(*args) -> Result:
@@ -213,7 +214,7 @@ def test_an_index_keeps_its_settings(lib, tmp_path):
     result = cli("reindex", lib, "--shards", shards, "--delta", "0.1")
     assert result.exit_code == 1 and "has delta 0.2, not 0.1" in result.output
     result = cli("ingest", lib, "--shards", shards, "--feature", "posH93")
-    assert result.exit_code == 1 and "has feature angles28, not posH93" in result.output
+    assert result.exit_code == 1 and f"has feature {DEFAULT_FEATURE}, not posH93" in result.output
     assert cli("reindex", lib, "--shards", shards).stdout.startswith("reindex: no change")
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from smofinder.index.shard import Shard
+from smofinder.index.shard import FORMAT_VERSION, Shard
 
 README = Path(__file__).resolve().parents[2] / "docs" / "storage.md"
 
@@ -37,7 +37,7 @@ def test_shard_matches_its_documentation(cmu_index):
     path = cmu_index.directory / cmu_index.manifest.shards[0].file
     with h5py.File(path, "r") as f:
         assert set(f.attrs) == docs["attrs"]
-        assert set(f) == {"motions", "landmarks", "mtree"}
+        assert set(f) == {"motions", "landmarks", "mtree", "frames"}
         for group in ("motions", "landmarks", "mtree"):
             assert set(f[group]) == docs[f"/{group}"], group
         assert f.attrs["format"] == "smofinder-shard" and f.attrs["format_version"] == FORMAT_VERSION
@@ -45,13 +45,13 @@ def test_shard_matches_its_documentation(cmu_index):
         names = f["motions/name"].asstr()[...]
         first, count = f["motions/lm_start"][0], f["motions/lm_count"][0]
         lm = f["landmarks/features"][first:first + count]
-        assert lm.dtype == np.float32 and lm.shape == (count, 28)
+        assert lm.dtype == np.float32 and lm.shape == (count, len(f.attrs["feature_columns"]))
         assert (f["landmarks/motion"][first:first + count] == 0).all()
         spans = f["landmarks/span"][first:first + count]
         assert spans.sum() == f["motions/n_frames"][0]
         assert f["motions/sha256"].asstr()[0] and len(names) == len(f["motions/id"])
     shard = Shard(path)
-    assert len(shard.spec.feature_bones) == len(shard.spec.weights) == 28
+    assert len(shard.spec.feature_bones) == 28 and len(shard.spec.weights) == len(shard.spec.feature_columns)
     np.testing.assert_allclose(shard.spec.weights.sum(), 1.0)
     assert shard.tree.size == shard.n_landmarks
 

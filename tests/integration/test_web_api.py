@@ -143,7 +143,8 @@ def test_query_finds_the_other_cartwheel(server, ids):
     assert status == 200 and time.perf_counter() - t0 < 10
     assert [r["motion"] for r in res["results"][:2]] == ["49_06", "49_07"]
     assert res["results"][1]["description"] == "cartwheel" and res["results"][1]["motion_id"] == ids["49_07"]
-    assert res["query"] == {"name": "49_06", "start": 120, "end": 360, "k": 5, "epsilon": DEFAULTS.epsilon, "dtw": "exact"}
+    assert res["query"] == {"name": "49_06", "start": 120, "end": 360, "k": 5, "epsilon": DEFAULTS.epsilon, "dtw": "exact",
+                            "per_motion": None, "exclude_motion": False}
 
 
 @pytest.mark.parametrize("change, fragment", [

@@ -410,6 +410,32 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     assert page.errors == []
 
 
+CHAIN_BVH = """HIERARCHY
+ROOT a
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT b
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT c
+    {
+      OFFSET 0 10 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 10 0
+      }
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+""" + "0 0 0 0 0 0 0 0 0 0 0 0\n" * 3
+
+
 def _renamed_bvh(bvh: Path, tmp_path: Path) -> tuple[Path, Path]:
     """A CMU take whose joints are renamed j1..jN (a rig no shipped mapping fits),
     and the mapping file (JSON) that names its joints for the canonical bones."""
@@ -452,15 +478,19 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
         assert "outside the library root" not in page.inner_text("#build-status")
         assert "error" not in (page.get_attribute("#build-status", "class") or "")
 
-        # A rig no mapping fits is refused at upload, in one line naming no server path.
-        page.set_input_files("#upload-motion", str(clip))
+        # A rig no mapping fits (a 3-joint chain: not even the automatic mapping) is refused
+        # at upload, in one line naming no server path.
+        chain = tmp_path / "chain.bvh"
+        chain.write_text(CHAIN_BVH)
+        page.set_input_files("#upload-motion", str(chain))
         page.click("#upload-button")
         expect(page.locator("#upload-status")).to_contain_text("no skeleton mapping fits its rig")
         message = page.inner_text("#upload-status")
         assert "\n" not in message and "/tmp" not in message and str(tmp_path) not in message
         assert "--mapping" not in message and "mapping file" in message
         assert page.locator("#upload-list li").count() == 0
-        # With its mapping file it uploads, plays and queries.
+        # A rig of renamed joints with its mapping file uploads, plays and queries.
+        page.set_input_files("#upload-motion", str(clip))
         page.set_input_files("#upload-mapping", str(mapping_file))
         page.click("#upload-button")
         expect(page.locator("#upload-status")).to_have_text("rig: 343 frames")
