@@ -151,7 +151,7 @@ def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
     seed = int(starts[np.argmin(np.abs(starts - guess))])
     cost, end = from_starts(np.array([seed]), math.inf)
     best = (float(cost[0]), seed, seed + int(end[0]))
-    for js in (starts[(starts - seed) % 2 == 0], None):
+    for js in (starts[((starts - seed) % 2 == 0) & (starts != seed)], None):
         if js is None:
             js = np.array([j for j in (best[1] - 1, best[1] + 1) if lo <= j <= int(starts[-1])], dtype=np.int64)
         if not len(js):

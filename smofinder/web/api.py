@@ -577,12 +577,7 @@ class App:
         return answer
 
     def _query(self, body: dict) -> dict:
-        k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
-        rules = _result_rules(body)
-        epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
-        dtw = body.get("dtw", DEFAULTS.dtw)
-        if dtw not in DTW_KINDS:
-            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
+        k, epsilon, dtw, rules = _query_knobs(body)
         t0 = time.perf_counter()
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
@@ -648,12 +643,7 @@ class App:
 
         _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
                      "per_motion", "exclude_motion"})
-        k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
-        rules = _result_rules(body)
-        epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
-        dtw = body.get("dtw", DEFAULTS.dtw)
-        if dtw not in DTW_KINDS:
-            raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
+        k, epsilon, dtw, rules = _query_knobs(body)
         start, end = require_int(body.get("start"), "start"), require_int(body.get("end"), "end")
         fps = require_float(body["fps"], "fps", 1e-3, 1e5) if "fps" in body else None
         files = {key: self._local_file(body[key], key) for key in ("path", "asf", "mapping") if key in body}
@@ -751,6 +741,17 @@ class App:
         # A folder whose subfolders hold motions is a library too.
         libraries = sorted({"/".join(Path(f).parts[:i]) or "." for f in found for i in range(len(Path(f).parts) + 1)})
         return {"root": str(self.root), "folders": libraries[:limit]}
+
+
+def _query_knobs(body: dict) -> tuple[int, float, str, dict]:
+    """``k``, ``epsilon``, ``dtw`` and the result rules of a query body, checked."""
+    k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
+    rules = _result_rules(body)
+    epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
+    dtw = body.get("dtw", DEFAULTS.dtw)
+    if dtw not in DTW_KINDS:
+        raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
+    return k, epsilon, dtw, rules
 
 
 def _result_rules(body: dict) -> dict:

@@ -25,15 +25,6 @@ from tests.unit import synth
 TOL = 1e-6
 
 
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    root = tmp_path_factory.mktemp("export-src")
-    asf = synth.write_asf(root / "07" / "07.asf")
-    amc = synth.write_amc(root / "07" / "07_01.amc", "walk", 200, seed=3)
-    bvh = synth.write_bvh(root / "b" / "walk.bvh", "walk", 150, seed=4, tpose=True)
-    return asf, amc, bvh
-
-
 def _frames_of(text: bytes) -> list[bytes]:
     """The lines of an AMC text after its header, frame numbers left out."""
     lines = text.splitlines()

@@ -15,18 +15,8 @@ from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
 from smofinder.load import read_bvh, read_motion
 from smofinder.web import App
-from tests.unit import synth
 from tests.unit.test_export import TOL
 from tests.web_helpers import call, running
-
-
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    root = tmp_path_factory.mktemp("export-web-src")
-    asf = synth.write_asf(root / "07" / "07.asf")
-    amc = synth.write_amc(root / "07" / "07_01.amc", "walk", 200, seed=3)
-    bvh = synth.write_bvh(root / "b" / "walk.bvh", "walk", 150, seed=4, tpose=True)
-    return asf, amc, bvh
 
 
 @pytest.fixture(scope="module")
