@@ -29,6 +29,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/python -m compileall -q smofinder  # byte code, as a non-editable install has it
 	$(BIN)/python -m smofinder.warmup
 	touch $(STAMP)
 

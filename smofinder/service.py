@@ -7,11 +7,11 @@ from __future__ import annotations
 import hashlib
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from smofinder.constants import REFERENCE_FPS
-from smofinder.export import Exported, export_motion
 from smofinder.feature.kinds import context_frames, features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.index.reader import open_shards
@@ -20,6 +20,9 @@ from smofinder.pipeline.backend import Backend
 from smofinder.query.coordinator import DEFAULTS, Match, QuerySettings, run_query
 from smofinder.query.dtw import dtw_path
 from smofinder.errors import QueryError
+
+if TYPE_CHECKING:
+    from smofinder.export import Exported
 
 
 class Index:
@@ -213,6 +216,8 @@ class Index:
                 asf_data = Path(rec["skeleton"]).read_bytes()
             except OSError as e:
                 raise QueryError(f"{rec['skeleton']}: cannot read the indexed skeleton ({e.strerror or e})") from None
+        from smofinder.export import export_motion  # its writers and converters are needed here only
+
         return export_motion(skeleton, motion, start, end, out, force=force, data=data, asf_data=asf_data)
 
     def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,

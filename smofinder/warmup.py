@@ -1,4 +1,4 @@
-"""Compiling the numba kernels ahead of their first use: ``python -m smofinder.warmup``.
+"""Compiling the kernels ahead of their first use: ``python -m smofinder.warmup``.
 
 Every compiled kernel is cached on disk by numba (``cache=True``) the first
 time it runs; until then, its first call compiles it, which takes seconds.
@@ -7,6 +7,12 @@ demo library, a tiny BVH file), so that the cache is full: ``make`` runs it
 after installing, and ``smofinder serve`` at start (in the background), so
 that no user's first query pays for compilation.  With a full cache it
 takes about a second (loading the cached kernels).
+
+``python -m smofinder.warmup`` (what ``make`` runs) then compiles the same
+kernels, for the argument types the warm-up gave them, into one
+ahead-of-time module (:func:`smofinder.compiled.build`, about a minute), so
+that a fresh process (``smofinder-query``) need not load numba at all; only
+when the sources changed since the last build, or with ``--force``.
 """
 from __future__ import annotations
 
@@ -76,8 +82,23 @@ def warm() -> float:
 
 
 def main() -> int:
+    from smofinder.compiled import build, stale_reason, use_jit
+
+    use_jit()  # the warm-up fills numba's cache and shows the build every kernel's argument types
     seconds = warm()
     print(f"smofinder: compiled kernels ready ({seconds:.1f} s)", file=sys.stderr)
+    if stale_reason() is None and "--force" not in sys.argv[1:]:
+        print("smofinder: the ahead-of-time kernels are up to date", file=sys.stderr)
+        return 0
+    t0 = time.perf_counter()
+    try:
+        versions = build()
+    except Exception as e:  # no C compiler, an unwritable install: the JIT serves every call
+        print(f"warning: smofinder: no ahead-of-time kernels ({e}); each new process loads numba's instead",
+              file=sys.stderr)
+    else:
+        print(f"smofinder: {versions} kernel versions compiled ahead of time ({time.perf_counter() - t0:.0f} s)",
+              file=sys.stderr)
     return 0
 
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import chain as kinematic_chain, root_translation, unit_directions
@@ -88,7 +88,7 @@ def _direction_tables(skeleton: Skeleton) -> _DirectionTables:
     return cached
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")  # 0/0 is NaN (as numpy gives), not an exception
+@njit(cache=True, nogil=True, error_model="numpy")  # 0/0 is NaN (as numpy gives), not an exception
 def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhip, rhip, columns, out,
                 root_p, points):
     """For every frame, ``r · u_b`` of the joints ``columns`` (into ``out``

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from smofinder.compiled import njit
 
 
 def distance(x: np.ndarray, y: np.ndarray, weights: np.ndarray | float) -> np.ndarray:
@@ -29,7 +30,7 @@ def distance(x: np.ndarray, y: np.ndarray, weights: np.ndarray | float) -> np.nd
     return np.sqrt(np.sum(weights * diff * diff, axis=-1))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def sq_distance(x, y, w):
     """``Σ_k w_k (x_k − y_k)²`` in float64 for rows ``x``, ``y`` ``(D,)`` (any
     float type) and weights ``w`` ``(D,)``, summed as numpy sums fewer than 128
@@ -65,7 +66,7 @@ def sq_distance(x, y, w):
 EXACT_TERMS = 128
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """L2 distances of every row of ``a`` ``(n, D)`` to every ``b[rows]``:
     ``(n, len(rows))`` (the fast contract: each ``b`` row is read once; the

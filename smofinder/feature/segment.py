@@ -8,9 +8,9 @@ products and numpy's pairwise order of summation, so the same bits).
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.feature.distance import EXACT_TERMS, distance, sq_distance
 
 
@@ -35,7 +35,7 @@ def segment(features: np.ndarray, weights: np.ndarray, delta: float = 0.1) -> tu
     return frames, spans
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _landmarks(features, weights, delta, frames):
     """The landmark frames into ``frames``; returns their count."""
     n = features.shape[0]

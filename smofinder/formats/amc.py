@@ -22,9 +22,9 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.errors import FormatError
@@ -161,7 +161,7 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
 _OK, _MISMATCH, _HARD_FULL = 0, 1, 2
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _skip_space(buf, pos):
     n = buf.shape[0]
     while pos < n and buf[pos] <= 32:
@@ -169,14 +169,14 @@ def _skip_space(buf, pos):
     return pos
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _is_name(byte):
     """Whether a token starting with ``byte`` is a name (an ASCII letter or ``_``) rather than a number."""
     lower = byte | 0x20
     return (97 <= lower <= 122) or byte == 95
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
 def _frames_kernel(buf, name_bytes, name_start, name_len, counts, first_frame, table,
                    hard_start, hard_end, hard_index, pow10):
     """Whitespace-separated tokens of ``buf``, frame after frame: the frame's

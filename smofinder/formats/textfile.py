@@ -15,9 +15,9 @@ import re
 import tempfile
 from pathlib import Path
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.errors import FormatError
 
 
@@ -173,7 +173,7 @@ def hard_number(token: bytes) -> float:
 TOKEN_OK, TOKEN_HARD, TOKEN_BAD = 0, 1, 2
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
+@njit(cache=True, nogil=True, error_model="numpy")  # no zero test on the divisions by powers of ten
 def _parse_kernel(buf, starts, ends, out, hard, pow10):
     n_hard = 0
     for i in range(starts.shape[0]):
@@ -188,7 +188,7 @@ def _parse_kernel(buf, starts, ends, out, hard, pow10):
     return -1, n_hard
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _digit_run(buf, pos, mantissa, digits, exp10, fraction):
     """Digits from ``pos`` into the first 18 significant digits of ``mantissa``
     (``digits`` counts them; ``exp10`` follows the decimal point: −1 for each
@@ -211,7 +211,7 @@ def _digit_run(buf, pos, mantissa, digits, exp10, fraction):
     return pos, mantissa, digits, exp10, seen
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def scan_number(buf, pos, pow10):
     """``(status, value, end)`` of the token that starts at ``buf[pos]`` (not
     white space) and ends at ``end``, the next byte ≤ 32 or the end of ``buf``

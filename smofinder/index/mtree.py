@@ -144,9 +144,9 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.feature.distance import distance, sq_distance
 
 FORMAT_VERSION = 1
@@ -376,14 +376,14 @@ class MTree:
 # The searches take the query, the fourteen arrays of ``MTree._flat``, ``_REL_TOL`` as ``tol``
 # and ``_PROJ_TOL`` as ``ptol``, and return (indices, distances, number of distances computed).
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _sq_dist(points, row, q, unit):
     """Squared L2 distance in float64 from ``points[row]`` to ``q`` (d,), by the exact
     contract of :func:`smofinder.feature.distance.sq_distance` (``unit``: d weights of 1)."""
     return sq_distance(points[row], q, unit)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _sq_limit(t, tol):
     """A squared distance above this has a rounded square root certainly > t (>= 0); no
     limit for a tiny positive t, whose square would lose precision to underflow."""
@@ -392,13 +392,13 @@ def _sq_limit(t, tol):
     return t * t * (1.0 + tol)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _parent_bound(d_parent, parent_dist, radius, tol):
     """Safe lower bound of d(q, x) over an entry's subtree from the parent distances alone."""
     return abs(d_parent - parent_dist) - radius - tol * (d_parent + parent_dist + radius)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol):
     """``(d(q, o), lower bound of d(q, x) over the subtree)`` of the routing object ``o`` above ``node``."""
     d = math.sqrt(_sq_dist(ordered, node_entry[node], q, unit))
@@ -406,12 +406,12 @@ def _routing_bound(node, ordered, q, unit, node_entry, entry_radius, tol):
     return d, d - r - tol * (d + r)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _pair_less(d1, i1, d2, i2):
     return d1 < d2 or (d1 == d2 and i1 < i2)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _max_heap_up(dist, idx, pos):
     """Restore the max-heap on (dist, idx) after the pair at ``pos`` grew or was appended."""
     d, i = dist[pos], idx[pos]
@@ -424,7 +424,7 @@ def _max_heap_up(dist, idx, pos):
     dist[pos], idx[pos] = d, i
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _max_heap_down(dist, idx, pos, size):
     """Restore the max-heap on (dist, idx)[:size] after the pair at ``pos`` shrank."""
     d, i = dist[pos], idx[pos]
@@ -442,7 +442,7 @@ def _max_heap_down(dist, idx, pos, size):
     dist[pos], idx[pos] = d, i
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _sort_max_heap(dist, idx, size):
     """Turn the max-heap (dist, idx)[:size] into ascending (dist, idx) order in place."""
     for end in range(size - 1, 0, -1):
@@ -451,7 +451,7 @@ def _sort_max_heap(dist, idx, size):
         _max_heap_down(dist, idx, 0, end)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _min_heap_push(key, node, value, size, new_key, new_node, new_value):
     """Push a triple on the min-heap on (key, node)[:size]; returns the new size."""
     pos = size
@@ -465,7 +465,7 @@ def _min_heap_push(key, node, value, size, new_key, new_node, new_value):
     return size + 1
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _min_heap_pop(key, node, value, size):
     """Remove the top of the min-heap on (key, node)[:size] (read it first); returns the new
     size."""
@@ -488,7 +488,7 @@ def _min_heap_pop(key, node, value, size):
     return size
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _entry_bound_sq(table, row, yq, limit_sq, first):
     """Squared distance of the projection ``yq`` to the stored projection ``table[row]``;
     if the first ``first`` axes already sum to more than ``limit_sq``, that partial sum."""
@@ -504,7 +504,7 @@ def _entry_bound_sq(table, row, yq, limit_sq, first):
     return s
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _box_bound_sq(lo, hi, node, yq):
     """Squared distance of the projection ``yq`` to the node's box [lo, hi]."""
     s = 0.0
@@ -514,20 +514,20 @@ def _box_bound_sq(lo, hi, node, yq):
     return s
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _proj_limit(t, tol, ptol, q_norm):
     """A projection bound (not squared) above this proves the distances it bounds > t."""
     return t * (1.0 + tol) * (1.0 + ptol) + ptol * q_norm
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _proj_lower(bound_sq, tol, ptol, q_norm):
     """A safe lower bound of the distances whose projection bound is ``bound_sq`` (the
     inverse of ``_proj_limit``: above ``t`` exactly when ``sqrt(bound_sq)`` exceeds it)."""
     return max((math.sqrt(bound_sq) - ptol * q_norm) / ((1.0 + ptol) * (1.0 + tol)), 0.0)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _project(mean, basis, q):
     """The projection (m,) of q - mean on the axes, and ||q - mean||."""
     m, d = basis.shape
@@ -541,7 +541,7 @@ def _project(mean, basis, q):
     return yq, math.sqrt(q_norm)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _begin(q, t, mean, basis, node_count, node_lo, node_hi, tol, ptol):
     """What both searches start from for a query ``q`` and search radius ``t``: unit
     weights, the query's projection ``yq`` and its norm, the axes summed first, the squared
@@ -553,7 +553,7 @@ def _begin(q, t, mean, basis, node_count, node_lo, node_hi, tol, ptol):
     return np.ones(q.shape[0]), yq, q_norm, min(_FIRST_AXES, yq.shape[0]), p_lim_sq, empty
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
                   node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
                   entry_proj, node_lo, node_hi, tol, ptol):
@@ -606,7 +606,7 @@ def _range_search(q, radius, ordered, mean, basis, node_first, node_count, node_
     return found_idx[:found].copy(), found_dist[:found].copy(), computed
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
                 node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
                 entry_proj, node_lo, node_hi, tol, ptol):
@@ -718,7 +718,7 @@ def _projection_arrays(x: np.ndarray, a: dict[str, np.ndarray],
             "node_proj_lo": lo32.ravel(), "node_proj_hi": hi32.ravel()}
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _project_tree(x, mean, basis, node_first, node_count, node_is_leaf, entry_object,
                   entry_child):
     """Projections (E, m) of every entry's object, and per node the box (N, m) [lo, hi] of its
@@ -841,7 +841,7 @@ def _seed_centers(pts: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarr
     return sample[chosen]
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _kmeans_pp(pts, first, uniforms):
     """Positions into pts (s, d) of 1 + len(uniforms) k-means++ centres, starting at ``first``:
     each next one is the first position whose running sum of squared distances to the
@@ -892,7 +892,7 @@ def _assign_bounded(pts: np.ndarray, centers: np.ndarray, limit: int) -> np.ndar
     return labels
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _nearest_two(pts, centers_t):
     """For each row of ``pts`` (s, d), the nearest of the m >= 2 centres given as the columns
     of ``centers_t`` (d, m) (squared distances by differences; ties to the lowest), and its
@@ -920,7 +920,7 @@ def _nearest_two(pts, centers_t):
     return labels, regret
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _move_to_nearest_with_room(pts, centers, moved, labels, counts, limit):
     """Relabel each of ``moved`` (positions into ``pts``, in this order) to the nearest centre
     (squared distance by differences, ties to the lowest) whose count is below ``limit``."""
@@ -953,7 +953,7 @@ def _compact(labels: np.ndarray) -> np.ndarray:
     return (np.cumsum(present) - 1)[labels]
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _cluster_sums(pts, labels, g):
     """Sum (g, d) of the rows of ``pts`` (s, d) with each label (s,) in 0..g-1."""
     sums = np.zeros((g, pts.shape[1]))

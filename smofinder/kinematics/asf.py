@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.rotations import axis_rotation_into, euler_rotations, mul_into
@@ -75,7 +75,7 @@ def _angles(skeleton: Skeleton, motion: Motion) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _forward(angles, order, parent, c, axes, offset, root_p, g, p):
     """G and p of every joint for every frame (the formulas of the module docstring)."""
     n_frames, n_rows = angles.shape[0], angles.shape[1]

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.kinematics.rotations import axis_rotation_into, mul_into
 
 if TYPE_CHECKING:
@@ -54,7 +54,7 @@ def _tables(skeleton: "BVHSkeleton") -> tuple[np.ndarray, ...]:
     return parent, offset, rot_col, rot_axis, pos_col
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _forward(values, parent, offset, rot_col, rot_axis, pos_col, g, p):
     """G and p of every node for every frame (the formulas of the module docstring)."""
     r, e, tmp, t = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)

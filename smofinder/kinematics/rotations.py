@@ -7,8 +7,9 @@ C, fixed axes).
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from smofinder.compiled import njit
 
 
 def axis_rotations(axis: str, angles: np.ndarray) -> np.ndarray:
@@ -36,7 +37,7 @@ def euler_rotations(angles: np.ndarray, order: str) -> np.ndarray:
     return r
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def mul_into(a, b, out):
     """out = a · b for 3 × 3 arrays (out must not alias a or b)."""
     for i in range(3):
@@ -44,7 +45,7 @@ def mul_into(a, b, out):
             out[i, k] = a[i, 0] * b[0, k] + a[i, 1] * b[1, k] + a[i, 2] * b[2, k]
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def axis_rotation_into(axis, angle, out):
     """out = the rotation by ``angle`` (radians) about X, Y or Z (``axis`` 0, 1, 2)."""
     co, si = np.cos(angle), np.sin(angle)

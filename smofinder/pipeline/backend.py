@@ -15,12 +15,13 @@ local cluster of ``jobs`` worker processes for the backend's lifetime.
 from __future__ import annotations
 
 from concurrent.futures import Executor, ThreadPoolExecutor
-
-from joblib import Parallel, parallel_config
-from joblib.externals.loky import ProcessPoolExecutor
+from typing import TYPE_CHECKING
 
 from smofinder.constants import BACKENDS
 from smofinder.errors import BackendError
+
+if TYPE_CHECKING:
+    from joblib import Parallel
 
 
 class Backend:
@@ -58,6 +59,8 @@ class Backend:
 
     def parallel(self, **kwargs) -> Parallel:
         """A ``joblib.Parallel`` running on this backend (``kwargs`` as for ``Parallel``)."""
+        from joblib import Parallel, parallel_config  # imported when used: a query needs no joblib
+
         if self.name == "dask":
             with parallel_config(backend="dask", client=self.client):
                 return Parallel(n_jobs=-1, **kwargs)
@@ -71,6 +74,8 @@ class Backend:
         if self.jobs < 2:
             return None
         if self.name == "loky":
+            from joblib.externals.loky import ProcessPoolExecutor
+
             return ProcessPoolExecutor(max_workers=self.jobs)
         return ThreadPoolExecutor(max_workers=self.jobs)
 

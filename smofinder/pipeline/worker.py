@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from joblib import delayed
 
 from smofinder.clock import Clock
 from smofinder.errors import FormatError, SkeletonMismatch
@@ -83,6 +82,8 @@ def process_files(todo: list, feature: str, delta: float, fps: float, backend: B
     """Parse and segment ``todo`` in parallel, sorted by path; bad files go to ``report.failures``."""
     records = []
     if len(todo) > 1:
+        from joblib import delayed
+
         results = backend.parallel(return_as="generator")(
             delayed(process_safely)(f.path, f.skeleton, feature, delta, fps, bvh) for f in todo)
     else:  # starting workers would take longer than the file

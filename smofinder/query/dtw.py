@@ -20,16 +20,16 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.feature.distance import frame_distances
 
 
 
 # --- the recurrence, once: every DTW below fills its table with _step -------------------------
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _step(d: float, left: float, up: float, diag: float) -> float:
     """The accumulated cost of a cell of frame distance ``d`` (the symmetric step
     pattern): the cheapest of a horizontal step (``left + d``), a vertical one
@@ -43,13 +43,13 @@ def _step(d: float, left: float, up: float, diag: float) -> float:
     return best
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _first(d: float) -> float:
     """The accumulated cost of a path's first cell."""
     return 2.0 * d
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _band_radius(n: int, m: int, band: float) -> float:
     # Never narrower than what keeps the two corners connected.
     if n == 1:
@@ -58,14 +58,14 @@ def _band_radius(n: int, m: int, band: float) -> float:
     return max(band * max(n, m), slope / 2.0 + 0.5, 1.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _band(i: int, n: int, m: int, r: float) -> tuple[int, int]:
     """The columns ``lo … hi`` of row ``i`` inside the slanted band of radius ``r``."""
     centre = i * ((m - 1) / (n - 1) if n > 1 else 0.0)
     return max(0, int(math.ceil(centre - r))), min(m - 1, int(math.floor(centre + r)))
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
     """Banded symmetric DTW of a query against a passage whose frame distances
     are ``dist[i, cols[j]]``, normalized by n + m."""
@@ -100,7 +100,7 @@ def dtw_exact(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> float:
     return float(_dtw_table(frame_distances(a, b, cols), cols, float(band)))
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _dtw_batch(a, frames, unique, cols, offsets, band, out):
     dist = frame_distances(a, frames, unique)
     for c in range(offsets.shape[0] - 1):
@@ -123,7 +123,7 @@ def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.n
 BLOCK = 16  # table columns per block of DistanceTable.block_min
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _floors(dist):
     """Each column's minimum of a distance table ``(n, U)``, and each row's
     minimum per block of :data:`BLOCK` columns."""
@@ -141,7 +141,7 @@ def _floors(dist):
     return col_min, block_min
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
     """Anchored DTW of a query (the rows of ``dist``) against a passage whose
     frame distances are ``dist[i, cols[j]]``, starting at the passage's first
@@ -201,7 +201,7 @@ def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev
     return cost, end
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, cost, end):
     n = dist.shape[0]
     longest = 0
@@ -279,7 +279,7 @@ def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
     return float((weight * d).sum() / (len(a) + len(b)))
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _dtw_path(a, b, band):
     n, m = a.shape[0], b.shape[0]
     r = _band_radius(n, m, band)

@@ -9,9 +9,9 @@ import math
 from concurrent.futures import Executor
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from smofinder.compiled import njit
 from smofinder.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast
@@ -85,7 +85,7 @@ def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
     return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _walk(frame, motion, first_row, origin, forward, step, offsets, rows):
     """Landmark rows of every passage's samples, walking from each passage's
     first (or, backwards, last) landmark row."""

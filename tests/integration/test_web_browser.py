@@ -19,7 +19,8 @@ import json
 import os
 import re
 import shutil
-import threading
+import subprocess
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -528,27 +529,32 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
 
 def test_first_query_after_the_server_starts(browser, cmu, cmu_index, capsys):
     """Issue 17: the wait the page shows (request to the first frame played) for the first
-    query of a server just started (with the warm-up thread `smofinder serve` starts),
-    then for a warm one."""
-    from smofinder.warmup import warm
-
-    threading.Thread(target=warm, name="warmup", daemon=True).start()
-    with _open(browser, App(cmu_index.directory, library_root=cmu)) as page:
-        _open_motion(page, "49_06", "cartwheel")
-        waits = []
-        for k in (10, 5):
-            page.fill("#range-start", "120")
-            page.fill("#range-end", "360")
-            page.fill("#k", str(k))
-            page.click("#run-query")
-            page.wait_for_function("() => document.getElementById('wait').dataset.ms !== undefined")
-            waits.append(int(page.get_attribute("#wait", "data-ms")) / 1000)
-            expect(page.locator("#wait")).to_contain_text("you waited")
-            page.evaluate("delete document.getElementById('wait').dataset.ms")
-        with capsys.disabled():
-            print(f"\npage wait: first query after start {waits[0]:.2f} s, warm query {waits[1]:.2f} s")
-        assert waits[1] <= 2.0
-        assert page.errors == []
+    query of a `smofinder serve` process just started, as a user starts it after `make`,
+    then for a warm one: both within 2 s."""
+    server = subprocess.Popen([str(Path(sys.executable).parent / "smofinder"), "serve", "--shards",
+                               str(cmu_index.directory), "--port", "0", "--library", str(cmu)],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        url = server.stdout.readline().split()[2]  # "SMoFinder on http://127.0.0.1:PORT — …"
+        with _page(browser, url) as page:
+            _open_motion(page, "49_06", "cartwheel")
+            waits = []
+            for k in (10, 5):
+                page.fill("#range-start", "120")
+                page.fill("#range-end", "360")
+                page.fill("#k", str(k))
+                page.click("#run-query")
+                page.wait_for_function("() => document.getElementById('wait').dataset.ms !== undefined")
+                waits.append(int(page.get_attribute("#wait", "data-ms")) / 1000)
+                expect(page.locator("#wait")).to_contain_text("you waited")
+                page.evaluate("delete document.getElementById('wait').dataset.ms")
+            with capsys.disabled():
+                print(f"\npage wait: first query after start {waits[0]:.2f} s, warm query {waits[1]:.2f} s")
+            assert waits[0] <= 2.0 and waits[1] <= 2.0
+            assert page.errors == []
+    finally:
+        server.terminate()
+        server.wait(30)
 
 
 def test_export_the_clip_and_a_result_passage_as_bvh_and_amc(page):
