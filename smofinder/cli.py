@@ -113,16 +113,25 @@ def _size(ctx, param, value: str) -> tuple[int, int]:
     return w, h
 
 
+#: Commands that run for long (they load numba's JIT, whose kernels run faster); the
+#: others start from the ahead-of-time kernels (smofinder/compiled.py).
+LONG_COMMANDS = ("serve", "index", "ingest", "reindex", "demo")
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="smofinder")
-def main() -> None:
+@click.pass_context
+def main(ctx: click.Context) -> None:
     """SMoFinder: find passages that move like a clip in a motion-capture library.
 
     Build an index of a folder of ASF/AMC files with 'smofinder index', then
     ask it with 'smofinder query' (or 'smofinder-query')."""
+    from smofinder.compiled import prefer_ahead_of_time
     from smofinder.errors import plain_warnings
 
     plain_warnings()
+    if ctx.invoked_subcommand not in LONG_COMMANDS:
+        prefer_ahead_of_time()
 
 
 def _backend_options(default: str):
@@ -461,9 +470,11 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
     """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file).
 
     Example: smofinder-query --shards shards data/cmu/16/16_15.amc --frames 100:340"""
+    from smofinder.compiled import prefer_ahead_of_time
     from smofinder.errors import plain_warnings
 
     plain_warnings()
+    prefer_ahead_of_time()
     _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
                **clip)
 

@@ -1,22 +1,28 @@
 """Where compiled kernels come from: numba's JIT, or one ahead-of-time module.
 
 Every kernel is declared with :func:`njit` (numba's options, e.g.
-``@njit(cache=True, nogil=True)``).  Loading numba and its cached code costs
-about a second and a half in a fresh process, far more than a query, so a
-process that has not imported numba runs the kernels from
-``smofinder/_kernels*.so`` instead: one extension module that
-``python -m smofinder.warmup`` (run by ``make``) compiles with numba's
-``pycc`` from the very kernels and argument types the warm-up used, with the
-same options (``nogil`` releases the GIL there too).  A call falls back to the
-JIT — numba is imported once, and every kernel of the process switches to it —
-when that module is missing, was built from other sources than the ones
-running (a SHA-256 of every ``.py`` file of the package is kept beside it),
-for another numpy, or has no entry for the call's argument types (dtype,
-dimensions, layout, writability of each array; type of each scalar).
+``@njit(cache=True, nogil=True)``) and runs through numba's JIT, except in a
+process that asked for a fast start (:func:`prefer_ahead_of_time`: the CLI's
+short commands, ``smofinder-query``).  Loading numba and its cached code
+costs about a second and a half in a fresh process, far more than a query, so
+such a process runs the kernels from ``smofinder/_kernels*.so`` instead: one
+extension module that ``python -m smofinder.warmup`` (run by ``make``)
+compiles with numba's ``pycc`` from the very kernels and argument types the
+warm-up used, with the same options (``nogil`` releases the GIL there too),
+for any processor of this architecture.  Its kernels run about 10 % slower
+than the JIT's, which compiles for this very processor: long runs
+(``serve``, ``index``, the Python API) keep the JIT.  A call
+falls back to the JIT — numba is imported once, and every kernel of the
+process switches to it — when that module is missing, was built from other
+sources than the ones running (a SHA-256 of every ``.py`` file of the package
+is kept beside it), for another numpy or Python, or has no
+entry for the call's argument types (dtype, dimensions, layout, writability
+of each array; type of each scalar).
 
-``SMOFINDER_COMPILED=jit`` (or ``aot``) forces one way; ``auto`` (the default)
-is as above.  Nothing here changes a result: both ways compile the same
-functions, and ``tests/unit/test_compiled.py`` runs a query both ways.
+``SMOFINDER_COMPILED=jit`` (or ``aot``) forces one way for every process;
+``auto`` (the default) is as above.  Nothing here changes a result: both ways
+compile the same functions, and ``tests/unit/test_compiled.py`` runs a query
+both ways.
 """
 from __future__ import annotations
 
@@ -38,6 +44,7 @@ TABLE = PACKAGE / f"{MODULE}.json"  #: what the module holds and what it was bui
 
 _lock = threading.RLock()
 _mode: str | None = None  # "aot" or "jit", decided at the first call of a kernel
+_fast_start = False  # prefer_ahead_of_time() was called
 _aot_table: dict[str, dict[tuple, Callable]] = {}  # kernel name -> argument key -> compiled function
 _kernels: list["Kernel"] = []
 
@@ -127,13 +134,20 @@ def sources_digest() -> str:
     return h.hexdigest()
 
 
+def prefer_ahead_of_time() -> None:
+    """Start this process's kernels from the ahead-of-time module, if it can serve them
+    (a short command: the JIT's second and a half of loading would outweigh its speed)."""
+    global _fast_start
+    _fast_start = True
+
+
 def _choose() -> None:
     global _mode
     with _lock:
         if _mode is not None:
             return
         wanted = os.environ.get("SMOFINDER_COMPILED", "auto")
-        if wanted == "jit" or (wanted == "auto" and "numba" in sys.modules):
+        if wanted == "jit" or (wanted == "auto" and (not _fast_start or "numba" in sys.modules)):
             use_jit()
             return
         try:

@@ -63,6 +63,7 @@ QUERY = """
 import json, sys
 import smofinder
 from smofinder import compiled
+compiled.prefer_ahead_of_time()
 with smofinder.open_index("{shards}") as index:
     matches = index.query("{clip}", 100, 340, k=5)
 print(json.dumps({{"mode": compiled._mode, "numba": "numba" in sys.modules,
@@ -84,6 +85,7 @@ def test_a_call_the_build_did_not_see_goes_to_the_jit(built):
 import json, sys
 import numpy as np
 from smofinder import compiled
+compiled.prefer_ahead_of_time()
 from smofinder.feature.distance import frame_distances
 a, b = np.random.default_rng(1).random((2, 6, 4))
 rows = np.arange(6)
@@ -107,6 +109,7 @@ def test_a_module_built_from_other_sources_is_not_used(built, tmp_path):
 from pathlib import Path
 import sys
 from smofinder import compiled
+compiled.prefer_ahead_of_time()
 compiled.TABLE = Path({str(stale)!r})
 print(compiled.stale_reason())
 from smofinder.query.dtw import dtw_exact
@@ -115,3 +118,24 @@ dtw_exact(np.zeros((4, 2)), np.ones((5, 2)), 0.5)
 print(compiled._mode, "numba" in sys.modules)
 """)
     assert out.splitlines() == [f"{compiled.TABLE.name} was built from other sources", "jit True"]
+
+
+def test_the_query_command_starts_without_numba_and_the_api_keeps_the_jit(built, demo):
+    library, shards = demo
+    clip = str(library / "49" / "49_06.amc")
+    cli = _run(f"""
+import sys
+from smofinder.cli import query_main
+query_main(["--shards", {str(shards)!r}, {clip!r}, "--frames", "120:360", "-k", "3"], standalone_mode=False)
+print("numba" in sys.modules)
+""")
+    assert "49_06" in cli and cli.splitlines()[-1] == "False"
+    api = _run(f"""
+import sys
+import smofinder
+from smofinder import compiled
+with smofinder.open_index({str(shards)!r}) as index:
+    index.query({clip!r}, 120, 360, k=3)
+print(compiled._mode, "numba" in sys.modules)
+""")
+    assert api.split() == ["jit", "True"]
