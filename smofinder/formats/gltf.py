@@ -18,7 +18,12 @@ rotation, animated or at rest, as Euler angles in degrees) and
 top node always).  The animation is sampled in time like a BVH file: at
 ``fps`` (default: the rate of its keyframes, 1 / the median step, rounded
 to a whole number as BVH Frame Times are) from its first keyframe to its
-last.  A node scale other than uniform, or an animated scale, is refused.
+last.  A sample time that falls on a keyframe to within the keyframe
+times' float32 rounding (or a thousandth of a sample step) takes that
+keyframe's value as it is: ``k / 120`` s has no float32 form, and
+interpolating from the keyframe before would blend in up to 1e-5 of the
+next frame (an error of ~5e-6 rad in a fast motion; with ``STEP``, the whole
+previous frame).  A node scale other than uniform, or an animated scale, is refused.
 
 The reader is `pygltflib` (imported when a glTF file is read).
 """
@@ -129,6 +134,19 @@ def _sample(times: np.ndarray, keys: np.ndarray, values: np.ndarray, how: str, r
     return out
 
 
+def _snap(times: np.ndarray, keys: np.ndarray, step: float) -> np.ndarray:
+    """``times`` with each one that lies on a keyframe time of ``keys`` (sorted)
+    to within a thousandth of ``step`` or four float32 steps of the time
+    replaced by that keyframe's time (module docstring)."""
+    if len(keys) == 0:
+        return times
+    k = np.clip(np.searchsorted(keys, times), 1, max(len(keys) - 1, 1)) if len(keys) > 1 else np.zeros(len(times), int)
+    below = keys[np.maximum(k - 1, 0)]
+    nearest = np.where(np.abs(below - times) <= np.abs(keys[k] - times), below, keys[k])
+    tolerance = np.maximum(1e-3 * step, 4.0 * np.spacing(np.abs(times).astype(np.float32)).astype(np.float64))
+    return np.where(np.abs(nearest - times) <= tolerance, nearest, times)
+
+
 def _rate(steps: np.ndarray) -> float:
     rate = 1.0 / float(np.median(steps))
     whole = round(rate)
@@ -212,10 +230,10 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
         moved = (i, "translation") in channels or k == 0
         names = (POSITION_CHANNELS if moved else ()) + ROTATION_CHANNELS
         joints.append(Joint(_name(nodes, i), index[up] if up is not None else -1, t * factor, names, column, 0))
-        pos = (_sample(times, *channels[i, "translation"], False) if (i, "translation") in channels
-               else np.repeat(t[None], len(times), axis=0)) * factor
-        rot = (_sample(times, *channels[i, "rotation"], True) if (i, "rotation") in channels
-               else np.repeat(r[None], len(times), axis=0))
+        pos = (_sample(_snap(times, channels[i, "translation"][0], 1.0 / rate), *channels[i, "translation"], False)
+               if (i, "translation") in channels else np.repeat(t[None], len(times), axis=0)) * factor
+        rot = (_sample(_snap(times, channels[i, "rotation"][0], 1.0 / rate), *channels[i, "rotation"], True)
+               if (i, "rotation") in channels else np.repeat(r[None], len(times), axis=0))
         columns.append(np.concatenate(([pos] if moved else []) + [zyx_degrees(_quat_matrix(rot))], axis=1))
         column += len(names)
     seen: set[str] = set()

@@ -34,10 +34,18 @@ def test_gltf_round_trip(bvh, tmp_path, suffix, take):
     a, b = smofinder.read_bvh(bvh / take, tpose="keep"), smofinder.read_bvh(path)
     assert b[0].mapping.name == a[0].mapping.name and b[0].up == a[0].up
     assert b[1].fps == a[1].fps and b[1].n_frames == a[1].n_frames
-    # glTF keeps float32 numbers: positions to 1e-4 cm-units, posH93 to 1e-6, angles28 to 1e-5 rad
-    np.testing.assert_allclose(smofinder.positions(*b)[:, :len(a[0].joints)], smofinder.positions(*a), atol=1e-4)
-    np.testing.assert_allclose(features(*b, "posH93"), features(*a, "posH93"), atol=1e-6)
-    np.testing.assert_allclose(features(*b, "angles28"), features(*a, "angles28"), atol=1e-5)
+    # glTF keeps float32 numbers: positions to a few float32 steps of the largest coordinate (the root's
+    # translation: 7.6e-6 units at 242 in the Daz take); posH93 and angles28 to 1e-6 (measured: 8e-8);
+    # angles28vel's angles to 1e-6, its velocities to 1e-5 leg lengths/s (measured: 3.7e-6, the root
+    # translation's float32 rounding times the centred difference's fps / 2L = 15 / s)
+    pa = smofinder.positions(*a)
+    np.testing.assert_allclose(smofinder.positions(*b)[:, :len(a[0].joints)], pa,
+                               atol=4 * float(np.spacing(np.float32(np.abs(pa).max()))))
+    np.testing.assert_allclose(features(*b, "posH93"), features(*a, "posH93"), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(features(*b, "angles28"), features(*a, "angles28"), rtol=0, atol=1e-6)
+    va, vb = features(*a, "angles28vel"), features(*b, "angles28vel")
+    np.testing.assert_allclose(vb[:, :28], va[:, :28], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(vb[:, 28:], va[:, 28:], rtol=0, atol=1e-5)
 
 
 def test_mixed_library_with_gltf_and_rigs(bvh, cmu, tmp_path):

@@ -2,9 +2,18 @@
 
 Each BVH node becomes a glTF node (translation = its OFFSET, rest rotation
 identity); each frame's local rotations become quaternion keyframes
-(``LINEAR``) and the position channels translation keyframes, at the take's
+(``LINEAR``, or ``STEP``) and the position channels translation keyframes, at the take's
 frame times.  Written with pygltflib, as a ``.glb`` or a ``.gltf`` with its
 buffer embedded as a data URI.  Float32 accessors, as glTF wants.
+
+Float32 keeps a quaternion to about 6e-8 per component, so a joint's local
+rotation as read back is off by up to ~1e-7 rad.  Written naively, these
+errors add up along a chain (a hand's direction is off by the sum of the
+errors of the eight joints above it).  So each joint's keyframe is its
+rotation relative to its parent's rotation *as a reader will rebuild it*
+from the float32 keyframes already written (error feedback, parents
+first): every node's world rotation is then off by one rounding, not by
+the sum of its chain's.
 """
 from __future__ import annotations
 
@@ -51,14 +60,43 @@ def local_rotations(skeleton: BVHSkeleton, motion: BVHMotion) -> np.ndarray:
     return out
 
 
-def write_gltf(skeleton: BVHSkeleton, motion: BVHMotion, path: str | Path) -> Path:
-    """Write ``motion`` on ``skeleton`` to ``path`` (``.glb`` or ``.gltf``)."""
+def _decoded(q32: np.ndarray) -> np.ndarray:
+    """The rotations ``(n, 3, 3)`` a reader rebuilds from float32 quaternions ``(n, 4)`` (x y z w):
+    the float32 numbers as float64, normalised."""
+    q = q32.astype(np.float64)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def keyframe_quaternions(skeleton: BVHSkeleton, motion: BVHMotion) -> np.ndarray:
+    """Float32 quaternion keyframes ``(n_frames, n_nodes, 4)`` of every node's local
+    rotation, each relative to its parent's rotation as rebuilt from the float32
+    keyframes of the nodes above it (module docstring: error feedback)."""
+    local = local_rotations(skeleton, motion)
+    world = np.empty_like(local)  # the exact world rotations
+    rebuilt = np.empty_like(local)  # as a reader rebuilds them from the float32 keyframes
+    out = np.empty(local.shape[:2] + (4,), dtype=np.float32)
+    for j, joint in enumerate(skeleton.joints):  # parents come before children
+        up = joint.parent
+        world[:, j] = local[:, j] if up < 0 else world[:, up] @ local[:, j]
+        wanted = world[:, j] if up < 0 else rebuilt[:, up].transpose(0, 2, 1) @ world[:, j]
+        out[:, j] = _quaternions(wanted).astype(np.float32)
+        rebuilt[:, j] = _decoded(out[:, j]) if up < 0 else rebuilt[:, up] @ _decoded(out[:, j])
+    return out
+
+
+def write_gltf(skeleton: BVHSkeleton, motion: BVHMotion, path: str | Path, interpolation: str = "LINEAR") -> Path:
+    """Write ``motion`` on ``skeleton`` to ``path`` (``.glb`` or ``.gltf``), its
+    samplers' ``interpolation`` ``LINEAR`` or ``STEP``."""
     import pygltflib as g
 
     path = Path(path)
     n = motion.n_frames
     times = (np.arange(n) / motion.fps).astype(np.float32)
-    rotations = local_rotations(skeleton, motion)
+    quaternions = keyframe_quaternions(skeleton, motion)
     blobs: list[bytes] = []
     accessors, views = [], []
 
@@ -78,14 +116,15 @@ def write_gltf(skeleton: BVHSkeleton, motion: BVHMotion, path: str | Path) -> Pa
         nodes.append(g.Node(name=joint.name, translation=[float(v) for v in joint.offset], children=kids or None))
         if joint.end_site:
             continue
-        samplers.append(g.AnimationSampler(input=time_acc, output=add(_quaternions(rotations[:, j]), g.VEC4)))
+        samplers.append(g.AnimationSampler(input=time_acc, output=add(quaternions[:, j], g.VEC4),
+                                           interpolation=interpolation))
         channels.append(g.AnimationChannel(sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=j, path="rotation")))
         pos = [k for k, c in enumerate(joint.channels) if c.endswith("position")]
         if pos:
             t = np.tile(joint.offset, (n, 1))
             for k in pos:
                 t[:, "XYZ".index(joint.channels[k][0])] = motion.values[:, joint.column + k]
-            samplers.append(g.AnimationSampler(input=time_acc, output=add(t, g.VEC3)))
+            samplers.append(g.AnimationSampler(input=time_acc, output=add(t, g.VEC3), interpolation=interpolation))
             channels.append(g.AnimationChannel(sampler=len(samplers) - 1,
                                                target=g.AnimationChannelTarget(node=j, path="translation")))
     blob = b"".join(blobs)

@@ -13,6 +13,7 @@ import smofinder
 from smofinder.cli import main
 from smofinder.errors import FormatError
 from smofinder.feature.kinds import features
+from smofinder.formats.bvh import read_bvh_file
 from smofinder.kinematics import mapping
 from smofinder.kinematics.mapping import MappingError
 from tests import rigs
@@ -163,3 +164,28 @@ def test_a_glb_that_is_not_one_is_a_format_error(tmp_path):
     path = _write(tmp_path, "x.glb", "not a glb")
     with pytest.raises(FormatError, match="x.glb"):
         smofinder.read_bvh(path)
+
+
+@pytest.mark.parametrize("interpolation", ["LINEAR", "STEP"])
+@pytest.mark.parametrize("rig", ["mixamo", "unreal"])
+def test_gltf_round_trip_of_a_built_rig(rig, interpolation, tmp_path):
+    """A built rig in a moving pose (every joint turning, the root walking 3 m) written to GLB and
+    read back: the same features to 1e-6 (the keyframes' times have no float32 form: the
+    reader samples the keyframes themselves, not a blend of 1e-5 of the next one)."""
+    from smofinder.formats.bvh import bvh_bytes
+    from tests.oracles.gltf_writer import write_gltf
+
+    sk, m = smofinder.read_bvh(rigs.write(rig, tmp_path, frames=240))
+    t = np.arange(m.n_frames)[:, None] / 120.0
+    rng = np.random.default_rng(7)
+    phase, speed = rng.uniform(0, 2 * np.pi, m.values.shape[1]), rng.uniform(0.5, 3.0, m.values.shape[1])
+    values = m.values + 40.0 * np.sin(speed * 2 * np.pi * t + phase)
+    root = sk.joints[0]
+    values[:, root.column:root.column + 3] = m.values[:, root.column:root.column + 3] + [120.0, 0.0, 300.0] * t
+    path = tmp_path / "moving.bvh"
+    path.write_bytes(bvh_bytes(sk, type(m)(m.path, values, m.fps, m.frame_time)))
+    a = smofinder.read_bvh(path)
+    b = smofinder.read_bvh(write_gltf(*read_bvh_file(path), tmp_path / "moving.glb", interpolation))
+    assert b[0].mapping.name == a[0].mapping.name == rig and b[1].n_frames == a[1].n_frames
+    for kind in ("posH93", "angles28"):
+        np.testing.assert_allclose(features(*b, kind), features(*a, kind), rtol=0, atol=1e-6, err_msg=kind)
