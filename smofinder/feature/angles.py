@@ -1,7 +1,9 @@
 """The ``angles28`` feature (SPEC §3): for every bone except the hip joints,
 the angle in radians ``[0, π]`` between the bone's world direction ``u_b``
 and the unit normal ``r`` of the plane through the root and the two hip
-joints: ``θ_b = arccos(r · u_b)``, ``r = (p_lhip − p_root) × (p_rhip − p_root) / |…|``.
+joints: ``θ_b = arccos(r · u_b)``, ``r = (p_lhip − p_root) × (p_rhip − p_root) / |…|``
+(a BVH rig whose hips are level with its root: ``r = (p_lhip − p_rhip) × (p_root − p_spine) / |…|``,
+:func:`~smofinder.kinematics.mapping.body_normal`).
 
 The formula is computed in two forms, kept equal by ``tests/test_ingest_kernels.py``
 and ``tests/test_kinematics.py`` (against ``tests/naive.py``):
@@ -21,17 +23,21 @@ import numpy as np
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import chain as kinematic_chain, root_translation, unit_directions
+from smofinder.kinematics.mapping import body_normal
 
 
-def pose_angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float = 1.0) -> np.ndarray:
+def pose_angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float = 1.0,
+                spine: int = -1) -> np.ndarray:
     """``(n_frames, len(feature_bones))`` radians from the unit world
     directions ``u`` ``(n_frames, n_bones, 3)`` and the points ``p``
     ``(n_frames, 1 + n_bones, 3)`` (root, bone ends); ``normal_sign`` -1 turns
-    the normal round (see :mod:`smofinder.kinematics.mapping`)."""
+    the normal round; ``spine`` ≥ 0, the point of ``p`` that gives the normal
+    with the hip line for a rig whose hips are level with its root (both: see
+    :mod:`smofinder.kinematics.mapping`)."""
     root = p[:, 0]
     lhip = p[:, 1 + skeleton.bone_index["lhipjoint"]]
     rhip = p[:, 1 + skeleton.bone_index["rhipjoint"]]
-    r = np.cross(lhip - root, rhip - root)
+    r = body_normal(root, lhip, rhip, p[:, spine] if spine >= 0 else None)
     r /= normal_sign * np.linalg.norm(r, axis=1, keepdims=True)
     idx = np.array([skeleton.bone_index[n] for n in skeleton.feature_bones])
     return np.arccos(np.clip(np.einsum("nbi,ni->nb", u[:, idx], r), -1.0, 1.0))

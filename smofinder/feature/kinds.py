@@ -62,7 +62,8 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
     check_kind(kind)
     if is_bvh(skeleton):
         description, directions, points, sign = canonical_pose(skeleton, motion)
-        return pose_features(description, directions, points, kind, normal_sign=sign, fps=motion.fps)
+        return pose_features(description, directions, points, kind, normal_sign=sign, fps=motion.fps,
+                             spine=skeleton.mapping.spine)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
         angles, degenerate = plane_angles(skeleton, motion)
@@ -136,23 +137,26 @@ def body_plane_problem(skeleton: Skeleton) -> str | None:
 
 
 def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.ndarray,
-                  kind: str = "angles28", normal_sign: float = 1.0, fps: float | None = None) -> np.ndarray:
+                  kind: str = "angles28", normal_sign: float = 1.0, fps: float | None = None,
+                  spine: int = -1) -> np.ndarray:
     """Features of a pose computed elsewhere.  ``skeleton`` describes the bones
     (names, hierarchy, lengths); ``directions`` ``(n_frames, n_bones, 3)`` are
     their unit world directions (a zero row gives the angle π/2; only
     ``angles28`` needs them); ``points`` ``(n_frames, 1 + n_bones, 3)`` the
     root and every bone end, y up; ``normal_sign`` -1 turns the body plane's
-    normal round (see :mod:`smofinder.kinematics.mapping`); ``fps`` the frame
-    rate (``angles28vel`` needs it)."""
+    normal round and ``spine`` ≥ 0 takes it from the hip line and that point
+    of ``points`` (a rig whose hips are level with its root; both: see
+    :mod:`smofinder.kinematics.mapping`); ``fps`` the frame rate
+    (``angles28vel`` needs it)."""
     check_kind(kind)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
-        return pose_angles(skeleton, directions, points, normal_sign)
+        return pose_angles(skeleton, directions, points, normal_sign, spine)
     if kind == "angles28vel":
         if fps is None:
             raise ValueError("angles28vel needs the frame rate (fps)")
         _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
-        return np.concatenate([pose_angles(skeleton, directions, points, normal_sign),
+        return np.concatenate([pose_angles(skeleton, directions, points, normal_sign, spine),
                                heading_velocities(skeleton, points, fps)], axis=1)
     _require(skeleton, ("lfemur", "ltibia"), kind)
     return heading_positions(skeleton, points, relative=(kind == "posH93rel"))

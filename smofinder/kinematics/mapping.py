@@ -29,10 +29,31 @@ opposite normal and every angle θ as π − θ; its normal is turned round
 (``normal_sign`` −1, decided once from the rest pose: ``r`` against the
 facing ``(lhip − rhip) × (neck − root)``).
 
+A rig whose hip joints are level with its root (``LeftUpLeg`` at ``(a, 0, 0)``
+from ``Hips``: bvhio's example, PyMO's demo) has no plane through the three
+points.  When, at rest, ``|(lhip − root) × (rhip − root)|`` is below
+:data:`LEVEL_HIPS` times ``|lhip − root| · |rhip − root|`` (the two within 3°
+of one line), the normal is taken from the hip line and the spine instead
+(:func:`body_normal`): ``r = (lhip − rhip) × (root − s)``, ``s`` the end of the
+first of lowerback, upperback and thorax that ends away from the root, at
+least 30° off the hip line, preferring one whose joint hangs from the root
+(so that it turns with the pelvis, as the hips do) (``spine``, a canonical
+point index).  The CMU rule is ``r = 2 h × d`` with ``h = (lhip − rhip) / 2``
+and ``d`` the hips' midpoint below the root; this one puts the direction down
+the spine in place of ``d``, so it points backward as CMU's does.  Checked on
+the 186 CMU takes of the shared set, where both are defined: with the
+lowerback's rest direction turned by the root (as such a spine point moves)
+the two normals lie 10–24° apart (tilted about the hip line: CMU's hip
+joints sit forward of the root as well as below it), in every frame; with
+the lowerback's end itself, which bends with the back, 7.7–43° on average
+per take and 90° or more in 115 of 188758 frames.
+
 A skeleton is refused (:class:`MappingError`, listing the bones) when a
 required bone has no joint, when a bone would end at a joint that is not
-below its start, or when
-a hip joint bone has zero length (the hips define the feature's body plane).
+below its start, when
+a hip joint bone has zero length (the hips define the feature's body plane),
+or when its hips are level with the root and no spine bone ends away from
+the root, off the hip line.
 
 A user's mapping file is tried first, then the shipped mappings
 (:data:`SHIPPED`, in this order): ``cgspeed-mb``
@@ -287,6 +308,24 @@ class SkeletonMap:
     substitute: np.ndarray
     description: Skeleton
     normal_sign: float
+    spine: int = -1
+    """The canonical point (``1 +`` bone index) whose direction from the root gives,
+    with the hip line, the body plane's normal of a rig whose hips are level
+    with its root (module docstring); -1: the CMU rule."""
+
+
+LEVEL_HIPS = 0.05
+"""Below this ``|l × r| / (|l| |r|)`` (``l``, ``r`` the hip joints from the root, at rest)
+the hips are level with the root: the normal comes from the hip line and the spine."""
+
+
+def body_normal(root: np.ndarray, lhip: np.ndarray, rhip: np.ndarray, spine: np.ndarray | None = None) -> np.ndarray:
+    """The body plane's normal (not unit; rows or one point each): ``(lhip − root) ×
+    (rhip − root)``, or, given the ``spine`` point of a rig whose hips are level with
+    its root, ``(lhip − rhip) × (root − spine)`` (module docstring)."""
+    if spine is None:
+        return np.cross(lhip - root, rhip - root)
+    return np.cross(lhip - rhip, root - spine)
 
 
 def _descendant(skeleton: "BVHSkeleton", node: int, of: int) -> bool:
@@ -402,7 +441,29 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
     smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
                        tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), 1.0)
+    smap = replace(smap, spine=_spine_point(skeleton, smap, rest))
     return replace(smap, normal_sign=_normal_sign(smap, rest))
+
+
+def _spine_point(skeleton: "BVHSkeleton", smap: SkeletonMap, rest: np.ndarray) -> int:
+    """-1 when the hips and the root make a plane at rest, else the canonical point
+    of the spine that gives the normal with the hip line (module docstring)."""
+    lhip, rhip = (_at(smap, b, rest) - rest[smap.root] for b in ("lhipjoint", "rhipjoint"))
+    if np.linalg.norm(np.cross(lhip, rhip)) >= LEVEL_HIPS * np.linalg.norm(lhip) * np.linalg.norm(rhip):
+        return -1
+    line = lhip - rhip
+    fits = []
+    for b in ("lowerback", "upperback", "thorax"):
+        s = _at(smap, b, rest) - rest[smap.root]
+        if np.linalg.norm(np.cross(line, s)) >= 0.5 * np.linalg.norm(line) * np.linalg.norm(s) > 0:
+            fits.append(b)  # away from the root and at least 30° off the hip line
+    node = {b: smap.end[BONES.index(b)] if smap.end[BONES.index(b)] >= 0 else smap.start[BONES.index(b)] for b in fits}
+    rigid = [b for b in fits if skeleton.joints[node[b]].parent == smap.root]  # turns with the root, as the hips do
+    if fits:
+        return 1 + BONES.index((rigid or fits)[0])
+    raise MappingError(f"the hip joints ({skeleton.joints[smap.end[BONES.index('lhipjoint')]].name!r}, "
+                       f"{skeleton.joints[smap.end[BONES.index('rhipjoint')]].name!r}) are level with the root "
+                       "and no spine bone ends above it: the body plane is undefined", ("lhipjoint", "rhipjoint"))
 
 
 def _at(smap: SkeletonMap, bone: str, pose: np.ndarray) -> np.ndarray:
@@ -414,7 +475,9 @@ def _at(smap: SkeletonMap, bone: str, pose: np.ndarray) -> np.ndarray:
 def _normal_sign(smap: SkeletonMap, pose: np.ndarray) -> float:
     """−1 when the body plane's normal must be turned round (module docstring), decided in ``pose``."""
     lhip, rhip, neck = (_at(smap, b, pose) - pose[smap.root] for b in ("lhipjoint", "rhipjoint", "upperneck"))
-    return -1.0 if np.cross(lhip, rhip) @ np.cross(lhip - rhip, neck) > 0 else 1.0
+    spine = _at(smap, BONES[smap.spine - 1], pose) - pose[smap.root] if smap.spine >= 0 else None
+    normal = body_normal(np.zeros(3), lhip, rhip, spine)
+    return -1.0 if normal @ np.cross(lhip - rhip, neck) > 0 else 1.0
 
 
 def _stands(smap: SkeletonMap, pose: np.ndarray) -> bool:

@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,9 +31,9 @@ READER_CASES = [
 # The shared files that no shipped mapping fits and the automatic mapping cannot read (docs/bvh.md,
 # "What is refused"; bandai-namco, bvh-python and bvhio are read by the automatic mapping).
 UNMAPPED = {"other/iclone-cmu/002_01.bvh"}
-# Read by the automatic mapping, but their features are not finite (hip joints level with the root
-# leave the body plane undefined): indexing refuses them (docs/bvh.md).
-NOT_FINITE = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
+# Read by the automatic mapping, their hip joints level with the root: the body plane's normal comes
+# from the hip line and the spine (docs/bvh.md, "Skeleton mapping"); the canonical point used.
+LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh": "thorax", "other/bvhio/example.bvh": "upperback"}
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
 
@@ -194,11 +195,13 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
             with pytest.raises(MappingError, match="no shipped mapping fits this skeleton") as info:
                 smofinder.features(sk, m)
             assert "no joint for" in str(info.value) and "--mapping" in str(info.value)
-        elif name in NOT_FINITE:
-            assert sk.mapping.name == mapping.AUTO and not np.isfinite(smofinder.features(sk, m)).all()
         else:
             f = smofinder.features(sk, m)
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
+            if name in LEVEL_HIPS:
+                assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index(LEVEL_HIPS[name])
+            else:
+                assert sk.mapping.spine == -1, name
 
 
 def test_feature_columns_and_weights_are_the_cmu_skeletons(bvh, cmu, hdm05):
@@ -324,3 +327,27 @@ def test_indexed_frame_rate(bvh, tmp_path):
     assert motion_fps(bvh / "other/iclone-cmu/002_01.bvh", 120.0) == 60.0
     assert motion_fps(bvh / "other/iclone-cmu/002_01.bvh", 120.0, smofinder.BVHOptions(fps=50)) == 50.0
     assert motion_fps(tmp_path / "any.amc", 100.0, smofinder.BVHOptions(fps=50)) == 100.0
+
+
+def test_the_level_hips_normal_points_as_cmus(cmu):
+    """Where both are defined (CMU takes), the normal from the hip line and a spine point that
+    turns with the root (the lowerback's rest direction turned by the root, as the spine joint
+    of a level-hipped rig moves) points as the CMU normal does: within 24° in every frame
+    (docs/bvh.md, "Hips level with the root")."""
+    import glob
+
+    from smofinder.kinematics.asf import forward
+    from smofinder.load import read_motion
+
+    worst = 0.0
+    for amc in sorted(glob.glob(str(cmu / "*" / "*.amc")))[::15]:
+        sk, m = read_motion(amc, sorted(glob.glob(str(Path(amc).parent / "*.asf")))[0])
+        g, p = forward(sk, m)
+        at = {b: p[:, 1 + sk.bone_index[b]] for b in ("lhipjoint", "rhipjoint")}
+        back = sk.bone("lowerback")
+        spine = p[:, 0] + np.einsum("nij,j->ni", g[:, 0], back.length * np.asarray(back.direction))
+        a = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
+        b = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
+        cos = np.einsum("ni,ni->n", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
+    assert 5 < worst < 25, worst

@@ -4,6 +4,7 @@ taken away, picks the same joints; non-humanoids are refused in one line."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,3 +190,48 @@ def test_gltf_round_trip_of_a_built_rig(rig, interpolation, tmp_path):
     assert b[0].mapping.name == a[0].mapping.name == rig and b[1].n_frames == a[1].n_frames
     for kind in ("posH93", "angles28"):
         np.testing.assert_allclose(features(*b, kind), features(*a, kind), rtol=0, atol=1e-6, err_msg=kind)
+
+
+BVHIO = Path(__file__).resolve().parents[1] / "data" / "bvhio_example.bvh"  # MIT: docs/rigs.md, "Test files"
+
+
+def test_hips_level_with_the_root_take_the_normal_from_the_spine(tmp_path):
+    """bvhio's example (Wasserwecken/bvhio, MIT): LeftUpLeg at (3.91, 0, 0) from Hips, so root
+    and hips are in one line.  The normal comes from the hip line and the spine (Chest, which
+    hangs from Hips); lowering the hips by a unit (the CMU rule then applies, the hips' midpoint
+    straight below the root, as the Chest is straight above it) gives the same angles."""
+    sk, m = smofinder.read_bvh(BVHIO)
+    assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index("upperback")
+    level = features(sk, m, "angles28")
+    assert np.isfinite(level).all() and np.isfinite(features(sk, m, "angles28vel")).all()
+    lowered = tmp_path / "lowered.bvh"
+    lowered.write_text(BVHIO.read_text().replace("OFFSET\t 3.91\t 0.00\t 0.00", "OFFSET\t 3.91\t -1.00\t 0.00")
+                       .replace("OFFSET\t-3.91\t 0.00\t 0.00", "OFFSET\t-3.91\t -1.00\t 0.00"))
+    sk2, m2 = smofinder.read_bvh(lowered)
+    assert sk2.mapping.spine == -1 and sk2.mapping.normal_sign == 1.0
+    np.testing.assert_allclose(level, features(sk2, m2, "angles28"), rtol=0, atol=1e-12)
+
+
+def test_hips_level_with_a_shipped_rig_point_backward(tmp_path):
+    """A Mixamo rig whose thighs sit level with Hips: the spine rule, and the normal points
+    backward (against the feet) as CMU's does."""
+    parts = [rigs.Part(p.name, p.parent, (p.offset[0], 0.0, p.offset[2]) if p.name.endswith("UpLeg") else p.offset,
+                       p.drive) for p in rigs.rig_parts("mixamo")[0]]
+    path = _write(tmp_path, "level.bvh", rigs.build_parts(parts, False))
+    sk, m = smofinder.read_bvh(path)
+    assert sk.mapping.name == "mixamo" and sk.mapping.spine == 1 + mapping.BONES.index("lowerback")
+    _, u, p, sign = mapping.canonical_pose(sk, m)
+    col = {b: 1 + mapping.BONES.index(b) for b in ("lhipjoint", "rhipjoint", "lowerback")}
+    r = sign * mapping.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]], p[:, col["lowerback"]])
+    assert (r[:, 2] < 0).all()  # the built rigs face +z
+    assert np.isfinite(features(sk, m, "angles28")).all()
+
+
+def test_hips_level_with_the_root_and_no_spine_is_refused_in_one_line():
+    sk, _ = smofinder.read_bvh(BVHIO)
+    table = {b: (sk.joints[s].name,) for b, s in zip(mapping.BONES, sk.mapping.start) if s >= 0} | {"root": ("Hips",)}
+    for b in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck"):
+        table[b] = ("Hips",)
+    with pytest.raises(MappingError) as info:
+        mapping.resolve(sk, mapping.Mapping("flat", table, {}))
+    assert "\n" not in str(info.value) and "level with the root" in str(info.value)
