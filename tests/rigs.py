@@ -32,6 +32,10 @@ SOURCES = {
     "unreal": "Unreal Engine 4 mannequin (SK_Mannequin: root, pelvis, spine_01…03, thigh_l, calf_l, ball_l, twist and ik bones)",
     "rigify": "Blender Rigify deform bones (blender/blender-addons rigify/metarigs/human.py, DEF- prefix, .001 segments)",
     "humanoid": "Unity HumanBodyBones / VRM 0.x humanoid bone names (vrm-c/vrm-specification, camelCase)",
+    "cc-base": "Reallusion Character Creator / iClone CC_Base rig as iClone exports it (RL_BoneRoot, CC_Base_Hip, "
+               "CC_Base_Pelvis, twist, ShareBone and facial bones, five toes and fingers): "
+               "DragonForgedTheArtist/IClone-CMU-Mocap All_BVH/subjects/002/002_01.bvh (the shared "
+               "bvh/other/iclone-cmu/002_01.bvh, 101 nodes), same joints, parents and order",
 }
 
 # Proportions (cm) in the y-up frame facing +z, left +x: each body part's offset from its parent's joint.
@@ -229,7 +233,57 @@ def rig_parts(rig: str) -> tuple[list[Part], bool]:
                     **{f"{f}{k}": f"{{s}}{f.title()}{('Proximal', 'Intermediate', 'Distal')[k - 1]}"
                        for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "left", "right")
         return _body(n, "hips", ["spine", "chest", "upperChest"], ["neck"], "head"), False
+    if rig == "cc-base":
+        return _cc_base(), False
     raise KeyError(rig)
+
+
+def _cc_base() -> list[Part]:
+    """The CC_Base rig (``SOURCES``): ``RL_BoneRoot`` above ``CC_Base_Hip``, whose
+    ``CC_Base_Pelvis`` (at the hip itself) carries the thighs; twist bones start at
+    their joint (``…Twist01``, no length) with ``…Twist02`` halfway down the bone;
+    ``ShareBone`` helpers at the knee, elbow and toe base; ``CC_Base_FacialBone`` at
+    the head joint with the jaw, tongue, teeth and eyes; five toes on the toe base."""
+    c = "CC_Base_"
+    n = _names({"femur": c + "{s}_Thigh", "tibia": c + "{s}_Calf", "foot": c + "{s}_Foot", "toes": c + "{s}_ToeBase",
+                "clavicle": c + "{s}_Clavicle", "humerus": c + "{s}_Upperarm", "radius": c + "{s}_Forearm",
+                "wrist": c + "{s}_Hand",
+                **{f"{f}{k}": c + "{s}_" + {"middle": "Mid", "index": "Index", "thumb": "Thumb"}[f] + str(k)
+                   for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "L", "R")
+    body = _body(n, c + "Hip", [c + "Waist", c + "Spine01", c + "Spine02"], [c + "NeckTwist01", c + "NeckTwist02"],
+                 c + "Head", leg_base=c + "Pelvis", above=[Part("RL_BoneRoot", "", (0.0, 0.0, 0.0))])
+    extra = [Part(c + "Pelvis", c + "Hip", (0.0, 0.0, 0.0)),
+             Part(c + "FacialBone", c + "Head", (0.0, 0.0, 0.0)), Part(c + "JawRoot", c + "FacialBone", (0.0, 2.6, 1.6)),
+             Part(c + "Tongue01", c + "JawRoot", (0.0, -0.9, 3.5)), Part(c + "Tongue02", c + "Tongue01", (0.0, 0.1, 1.2)),
+             Part(c + "Tongue03", c + "Tongue02", (0.0, 0.1, 1.6)), Part(c + "Teeth02", c + "JawRoot", (0.0, -0.9, 3.5)),
+             Part(c + "R_Eye", c + "FacialBone", (-3.3, 8.2, 8.2)), Part(c + "L_Eye", c + "FacialBone", (3.3, 8.2, 8.2)),
+             Part(c + "UpperJaw", c + "FacialBone", (0.0, 6.9, 3.0)), Part(c + "Teeth01", c + "UpperJaw", (0.0, -0.2, 0.1))]
+    for s, x in (("L", 1.0), ("R", -1.0)):
+        toes = c + s + "_ToeBase"
+        extra += [Part(c + s + "_ThighTwist01", c + s + "_Thigh", (0.0, 0.0, 0.0)),
+                  Part(c + s + "_ThighTwist02", c + s + "_ThighTwist01", (0.0, -21.0, 0.0)),
+                  Part(c + s + "_CalfTwist01", c + s + "_Calf", (0.0, 0.0, 0.0)),
+                  Part(c + s + "_CalfTwist02", c + s + "_CalfTwist01", (0.0, -21.0, 0.0)),
+                  Part(c + s + "_KneeShareBone", c + s + "_Calf", (0.0, 0.0, 0.0)),
+                  Part(c + s + "_ToeBaseShareBone", c + s + "_Foot", (0.0, -8.0, 13.0)),
+                  Part(c + s + "_PinkyToe1", toes, (x * 3.0, -0.5, 1.5)), Part(c + s + "_RingToe1", toes, (x * 1.5, -0.3, 2.5)),
+                  Part(c + s + "_MidToe1", toes, (0.0, 0.0, 3.0)), Part(c + s + "_IndexToe1", toes, (x * -1.6, 0.0, 3.2)),
+                  Part(c + s + "_BigToe1", toes, (x * -3.2, 0.0, 3.0)),
+                  Part(c + s + "_UpperarmTwist01", c + s + "_Upperarm", (0.0, 0.0, 0.0)),
+                  Part(c + s + "_UpperarmTwist02", c + s + "_UpperarmTwist01", (x * 14.0, 0.0, 0.0)),
+                  Part(c + s + "_ForearmTwist01", c + s + "_Forearm", (0.0, 0.0, 0.0)),
+                  Part(c + s + "_ForearmTwist02", c + s + "_ForearmTwist01", (x * 12.5, 0.0, 0.0)),
+                  Part(c + s + "_ElbowShareBone", c + s + "_Forearm", (0.0, 0.0, 0.0))]
+        for finger, segs in (("Ring", ((8.5, 0.0, -1.5), (3.0, 0.0, 0.0), (2.2, 0.0, 0.0))),  # beside the middle
+                             ("Pinky", ((7.8, 0.0, -3.0), (2.5, 0.0, 0.0), (2.0, 0.0, 0.0)))):  # finger, shorter
+            prev = c + s + "_Hand"
+            for k, off in enumerate(segs, 1):
+                extra.append(Part(c + s + f"_{finger}{k}", prev, (x * off[0], off[1], off[2])))
+                prev = c + s + f"_{finger}{k}"
+    # as in the file: RL_BoneRoot, CC_Base_Hip, then CC_Base_Pelvis with the legs, then the spine
+    order = ["RL_BoneRoot", c + "Hip", c + "Pelvis"]
+    parts = {q.name: q for q in body + extra}
+    return [parts[k] for k in order] + [q for q in body + extra if q.name not in order]
 
 
 RIGS = tuple(SOURCES)

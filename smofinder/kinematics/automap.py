@@ -16,7 +16,8 @@ which the figure stands upright):
   height, the knee the joint halfway along the chain between them, the toes
   the joint after the ankle;
 * along an arm: the wrist is the first joint with two or more finger chains
-  (a twist bone lying on its parent's bone is no finger), the elbow the joint
+  (a twist bone lying on its parent's bone, or starting at its joint and
+  lying along the bone, is no finger), the elbow the joint
   whose distance along the chain to the wrist is closest to 0.3 leg lengths,
   the shoulder the joint before it closest to 1.15 forearm lengths; a joint
   before the shoulder is the clavicle; the longest finger chain is the hand
@@ -28,7 +29,10 @@ which the figure stands upright):
   only when the pose cannot.
 
 Joints named like ends (``HeadTop_End``, ``Bip01_HeadNub``, ``…Tip``) count as
-End Sites.  :func:`auto_joints` returns canonical bone → joint name;
+End Sites.  A toe base with a chain per toe ends at the middle toe; a
+zero-length helper where the head joint is (iClone's ``CC_Base_FacialBone``)
+is not the head.  :func:`auto_joints` returns canonical bone → joint name
+(and the ends the default rule would not find);
 :mod:`smofinder.kinematics.mapping` resolves it as any other mapping.
 """
 from __future__ import annotations
@@ -175,13 +179,28 @@ def _leg(t: _Tree, v: int, child: int, up: np.ndarray) -> dict[str, int]:
     out = {"femur": chain[hip], "tibia": chain[knee], "foot": chain[ankle],
            "hipjoint": chain[0] if hip > 0 and np.linalg.norm(t.p[chain[0]] - t.p[v]) < 1e-6 * t.scale else v}
     if ankle + 1 < len(chain) and not t.end[chain[ankle + 1]]:
-        out["toes"] = chain[ankle + 1]
+        out["toes"] = toes = chain[ankle + 1]
+        kids = [c for c in t.children[toes] if not t.end[c] and t.seg(c) > 0]
+        if len(kids) >= 2:  # a toe base with a chain per toe (iClone): the toes bone ends at the middle toe
+            ahead = sum((t.p[c] - t.p[toes]) / t.seg(c) for c in kids)
+            out["_toes_end"] = max(kids, key=lambda c: (t.p[c] - t.p[toes]) @ ahead / t.seg(c))
     out["_end"] = chain[-1]
     return out
 
 
+def _subtree(t: _Tree, i: int) -> list[int]:
+    out, stack = [], [i]
+    while stack:
+        out.append(k := stack.pop())
+        stack.extend(t.children[k])
+    return out
+
+
 def _fingers(t: _Tree, w: int) -> list[int]:
-    """Children of ``w`` that start a finger chain (not twist bones lying on ``w``'s own bone)."""
+    """Children of ``w`` that start a finger chain (not twist bones lying on ``w``'s own bone:
+    a helper of at most two joints whose points all lie on the bone from ``w`` to its main
+    child, starting part-way along it, as Unreal's, or at ``w`` itself, as iClone's
+    ``CC_Base_L_UpperarmTwist01`` with its ``Twist02`` halfway down the bone)."""
     main = t.main_child(w)
     out = []
     for c in t.children[w]:
@@ -190,9 +209,11 @@ def _fingers(t: _Tree, w: int) -> list[int]:
         if c != main and main >= 0:
             a, b = t.p[w], t.p[main]
             d = b - a
-            s = float((t.p[c] - a) @ d / max(d @ d, 1e-12))
-            if (0.05 < s < 0.95 and np.linalg.norm(a + s * d - t.p[c]) < 0.02 * t.scale and t.size[c] <= 2
-                    and t.reach[c] < 0.5 * np.linalg.norm(d)):
+            length = float(np.linalg.norm(d))
+            on = [float((t.p[k] - a) @ d / max(d @ d, 1e-12)) for k in _subtree(t, c)]
+            near = all(np.linalg.norm(a + s * d - t.p[k]) < 0.02 * t.scale for s, k in zip(on, _subtree(t, c)))
+            if (near and -0.01 < min(on) and max(on) < 0.95 and max(on) > 0.05 and t.size[c] <= 2
+                    and t.reach[c] + t.seg(c) < 0.95 * length):
                 continue  # a twist bone on the bone to the main child
         out.append(c)
     return out
@@ -241,6 +262,8 @@ def _spine(t: _Tree, v: int, c: int, u: int, neck: int) -> dict[str, int]:
         n.append(k)
         if sum(not t.end[x] for x in t.children[k]) >= 2:
             break  # the head, with eyes or a jaw below it
+    while len(n) > 1 and t.seg(n[-1]) < 1e-6 * t.scale:
+        n.pop()  # a helper where the head joint is (iClone's CC_Base_FacialBone): the head joint turns the head
     out = {"head": n[-1]}
     if len(n) == 1:  # no neck joint below the chest: the chest joint turns the neck
         out["lowerneck"] = out["upperneck"] = u
@@ -279,22 +302,26 @@ def _order(t: _Tree, at: tuple[int, int], left: np.ndarray, what: str) -> tuple[
     raise NotHumanoid(f"cannot tell the left {what} from the right (no facing direction and no L/R in the names)")
 
 
-def auto_joints(skeleton: "BVHSkeleton", poses: list[np.ndarray]) -> dict[str, str]:
-    """Canonical bone (and ``root``) → joint name: the body found in the
-    first of ``poses`` (the rest pose, then frames; each ``(n_nodes, 3)``),
-    read in the first pose in which the figure stands; :class:`NotHumanoid` else."""
+def auto_joints(skeleton: "BVHSkeleton", poses: list[np.ndarray]) -> tuple[dict[str, str], dict[str, str]]:
+    """Canonical bone (and ``root``) → joint name, and canonical bone → the
+    joint it ends at where the default end rule would not find it (a toe base
+    with several toes: the middle one): the body found in the first of
+    ``poses`` (the rest pose, then frames; each ``(n_nodes, 3)``), read in the
+    first pose in which the figure stands; :class:`NotHumanoid` else."""
     body = _find_body(_Tree(skeleton, poses[0]))
     problem = None
     for pose in poses:
         try:
-            return _assign(_Tree(skeleton, pose), *body)
+            joints, ends = _assign(_Tree(skeleton, pose), *body)
+            name = lambda j: skeleton.joints[j].name  # noqa: E731
+            return {b: name(j) for b, j in joints.items()}, {b: name(j) for b, j in ends.items()}
         except NotHumanoid as e:
             problem = problem or e
     raise problem
 
 
 def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arms: tuple[int, int],
-            neck: int) -> dict[str, str]:
+            neck: int) -> tuple[dict[str, int], dict[str, int]]:
     ends = [t.chain(x)[-1] for x in legs]
     up = t.p[r] - (t.p[ends[0]] + t.p[ends[1]]) / 2
     height = float(np.linalg.norm(up))
@@ -312,9 +339,11 @@ def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arm
     forward = _facing(t, leg, up)
     left = np.cross(up, forward)
     first, second = _order(t, (leg[0]["femur"], leg[1]["femur"]), left, "leg")
-    out = {"root": r}
+    out, ends = {"root": r}, {}
     for side, k in (("l", first), ("r", second)):
         out.update({side + name: j for name, j in leg[k].items() if not name.startswith("_")})
+        if "_toes_end" in leg[k]:
+            ends[side + "toes"] = leg[k]["_toes_end"]
     leg_length = float(np.linalg.norm(t.p[leg[0]["femur"]] - t.p[leg[0]["tibia"]])
                        + np.linalg.norm(t.p[leg[0]["tibia"]] - t.p[leg[0]["foot"]]))
     arm = [_arm(t, u, x, leg_length) for x in arms]
@@ -323,4 +352,4 @@ def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arm
         out.update({side + name: j for name, j in arm[k].items() if not name.startswith("_")})
     out.update(spine)
     assert set(out) <= {"root", *CANONICAL_BONES}
-    return {bone: t.joints[j].name for bone, j in out.items()}
+    return out, ends

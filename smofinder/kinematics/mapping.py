@@ -60,7 +60,9 @@ A user's mapping file is tried first, then the shipped mappings
 (cgspeed Motionbuilder-friendly, as ``bvh/cmu``), ``cgspeed-3dsmax``
 (3dsMax-friendly), ``cgspeed-daz`` (Daz-friendly: no toes, one neck joint,
 no head end) and ``asf-names`` (joints named as the ASF bones, with a few
-merged bones).  A user's mapping file is JSON or TOML, a table of canonical
+merged bones), then the rigs of docs/rigs.md (LaFAN1, Mixamo, Rokoko, 3ds Max
+biped, MakeHuman, Unreal, Rigify, Unity/VRM humanoid, VRoid, Reallusion
+Character Creator / iClone ``CC_Base_``).  A user's mapping file is JSON or TOML, a table of canonical
 bone → joint name (or list of names), with an optional ``ends`` table::
 
     root = "Hips"
@@ -249,6 +251,13 @@ SHIPPED = {m.name: m for m in (
                                  ("J_Bip_C_Neck", "J_Bip_C_Neck", "J_Bip_C_Head"),
                                  tuple(f"J_Bip_{{L}}_{n}" for n in ("Shoulder", "UpperArm", "LowerArm", "Hand")),
                                  ("J_Bip_{L}_Middle1", "J_Bip_{L}_Middle2", "J_Bip_{L}_Thumb1"))), {}),
+    Mapping("cc-base", _sides(_rig("CC_Base_Hip", "CC_Base_Pelvis",
+                                   tuple(f"CC_Base_{{L}}_{n}" for n in ("Thigh", "Calf", "Foot", "ToeBase")),
+                                   ("CC_Base_Waist", "CC_Base_Spine01", "CC_Base_Spine02"),
+                                   ("CC_Base_NeckTwist01", "CC_Base_NeckTwist02", "CC_Base_Head"),
+                                   tuple(f"CC_Base_{{L}}_{n}" for n in ("Clavicle", "Upperarm", "Forearm", "Hand")),
+                                   ("CC_Base_{L}_Mid1", "CC_Base_{L}_Mid2", "CC_Base_{L}_Thumb1"))),
+            _sides({"ltoes": "CC_Base_{L}_MidToe1"})),  # the toe base has five toes: end at the middle one
 )}
 AUTO = "auto"
 """The name of the automatic mapping (:mod:`smofinder.kinematics.automap`), found anew each time a file is read."""
@@ -308,6 +317,8 @@ class SkeletonMap:
     substitute: np.ndarray
     description: Skeleton
     normal_sign: float
+    explicit_ends: tuple[str, ...] = ()
+    """The bones whose end the mapping's ``ends`` named (and the skeleton has)."""
     spine: int = -1
     """The canonical point (``1 +`` bone index) whose direction from the root gives,
     with the hip line, the body plane's normal of a rig whose hips are level
@@ -401,13 +412,15 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
                 return s
         return -1
 
-    end = {}
+    end, explicit = {}, []
     for b in BONES:
         if start[b] < 0:
             end[b] = -1
             continue
         e = find(mapping.ends[b], points) if b in mapping.ends else -1  # none of the names: the default rule
-        if e < 0:
+        if e >= 0:
+            explicit.append(b)
+        else:
             e = first_start(b)
             if e < 0:
                 kids = [i for i, j in enumerate(skeleton.joints) if j.parent == start[b]]
@@ -441,7 +454,7 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
     smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
                        tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), 1.0)
-    smap = replace(smap, spine=_spine_point(skeleton, smap, rest))
+    smap = replace(smap, explicit_ends=tuple(explicit), spine=_spine_point(skeleton, smap, rest))
     return replace(smap, normal_sign=_normal_sign(smap, rest))
 
 
@@ -513,10 +526,10 @@ def auto_mapping(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None) -> 
     """The automatic mapping of a humanoid ``skeleton`` (:mod:`smofinder.kinematics.automap`);
     :class:`MappingError` with the reason for a rig it cannot read."""
     try:
-        joints = automap.auto_joints(skeleton, poses(skeleton, motion))
+        joints, ends = automap.auto_joints(skeleton, poses(skeleton, motion))
     except automap.NotHumanoid as e:
         raise MappingError(str(e), ()) from None
-    return Mapping(AUTO, {b: (n,) for b, n in joints.items()}, {})
+    return Mapping(AUTO, {b: (n,) for b, n in joints.items()}, {b: (n,) for b, n in ends.items()})
 
 
 def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMotion | None" = None) -> SkeletonMap:
@@ -560,6 +573,9 @@ def to_toml(skeleton: "BVHSkeleton", smap: SkeletonMap) -> str:
     for b, s, k in zip(BONES, smap.start, smap.kind):
         lines.append(f"{b} = {q(skeleton.joints[s].name)}" if k != "missing"
                      else f"# {b}: no joint (follows its parent bone)")
+    if smap.explicit_ends:
+        lines += ["", "[ends]  # bones that end at a joint the default rule would not take"]
+        lines += [f"{b} = {q(skeleton.joints[smap.end[BONES.index(b)]].name)}" for b in smap.explicit_ends]
     return "\n".join(lines) + "\n"
 
 

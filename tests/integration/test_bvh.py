@@ -27,10 +27,10 @@ READER_CASES = [
     "other/bvh11/131_03.bvh",                            # ZYX and ZXY joints in one file
     "other/iclone-cmu/002_01.bvh",                       # 101 joints
 ]
-# The shared files that no shipped mapping fits (README, "What is refused").
 # The shared files that no shipped mapping fits and the automatic mapping cannot read (docs/bvh.md,
-# "What is refused"; bandai-namco, bvh-python and bvhio are read by the automatic mapping).
-UNMAPPED = {"other/iclone-cmu/002_01.bvh"}
+# "What is refused"): none since the cc-base mapping (bandai-namco, bvh-python, bvhio and pymo are read
+# by the automatic mapping).
+UNMAPPED: set[str] = set()
 # Read by the automatic mapping, their hip joints level with the root: the body plane's normal comes
 # from the hip line and the spine (docs/bvh.md, "Skeleton mapping"); the canonical point used.
 LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh": "thorax", "other/bvhio/example.bvh": "upperback"}
@@ -351,3 +351,23 @@ def test_the_level_hips_normal_points_as_cmus(cmu):
         cos = np.einsum("ni,ni->n", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
         worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
     assert 5 < worst < 25, worst
+
+
+def test_the_iclone_take_maps_as_cc_base_and_so_does_the_automatic_mapping(bvh, monkeypatch):
+    """The real CC_Base rig (101 joints; its rest pose is no figure: every bone along its joint's
+    local y): the shipped cc-base mapping; with the shipped mappings taken away the automatic
+    mapping reads it in its frames (twist bones that start at their joint, the facial bone at the
+    head joint and the five toes are no fingers, head or toe ends) and picks the same joints."""
+    path = bvh / "other/iclone-cmu/002_01.bvh"
+    sk, m = smofinder.read_bvh(path)
+    assert sk.mapping.name == "cc-base" and m.fps == 60.0
+    shipped = features_of(sk, m)
+    monkeypatch.setattr(mapping, "SHIPPED", {})
+    sk2, m2 = smofinder.read_bvh(path)
+    assert sk2.mapping.name == mapping.AUTO
+    assert sk2.mapping.start == sk.mapping.start and sk2.mapping.end == sk.mapping.end
+    np.testing.assert_array_equal(features_of(sk2, m2), shipped)
+
+
+def features_of(sk, m):
+    return np.concatenate([smofinder.features(sk, m, kind) for kind in ("angles28vel", "posH93")], axis=1)

@@ -200,6 +200,29 @@ def test_alignment_is_in_time_across_frame_rates(amc_posh_index, bvh):
     assert np.median(errors[120.0]) >= 2
 
 
+CHAIN = """HIERARCHY
+ROOT a
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+  JOINT b
+  {
+    OFFSET 0 1 0
+    CHANNELS 3 Zrotation Yrotation Xrotation
+    End Site
+    {
+      OFFSET 0 1 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.1
+0 0 0 0 0 0 0 0 0
+0 0 0 0 0 0 0 0 0
+"""
+
+
 def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     lib = tmp_path / "lib"
     (lib / "amc").mkdir(parents=True)
@@ -207,23 +230,25 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
         shutil.copy(cmu / "05" / name, lib / "amc")
     shutil.copy(bvh / "cmu/05/05_01.bvh", lib)
     shutil.copy(bvh / "other/cgspeed-daz/09_01.bvh", lib)
-    shutil.copy(bvh / "other/iclone-cmu/002_01.bvh", lib)
+    shutil.copy(bvh / "other/iclone-cmu/002_01.bvh", lib)  # the cc-base mapping reads it
+    (lib / "chain.bvh").write_text(CHAIN)
     shards = tmp_path / "shards"
     run = CliRunner().invoke(main, ["index", str(lib), "--shards", str(shards), "-q"])
-    assert run.exit_code == 1  # the iClone file is refused (no mapping file), the others indexed
-    assert "002_01.bvh" in run.stderr and "no shipped mapping fits" in run.stderr
-    assert "indexed 4 motions" in run.stdout
+    assert run.exit_code == 1  # the chain is refused (no mapping fits it), the others indexed
+    assert "chain.bvh" in run.stderr and "no shipped mapping fits" in run.stderr and "not a humanoid" in run.stderr
+    assert "indexed 5 motions" in run.stdout
     run = CliRunner().invoke(main, ["stats", "--shards", str(shards)])
-    assert "formats: amc 2, bvh 2" in run.stdout
+    assert "formats: amc 2, bvh 3" in run.stdout
     run = CliRunner().invoke(main, ["query", "--shards", str(shards), str(lib / "05_01.bvh"), "--frames", "42:281"])
     assert run.exit_code == 0, run.output
     lines = run.stdout.splitlines()
     assert "05_01 (bvh)" in lines[1] and "05_01 " in lines[2] and "(bvh)" not in lines[2]
     run = CliRunner().invoke(main, ["reindex", str(lib), "--shards", str(shards)])
-    assert run.stdout.startswith("reindex: no change") and "4 unchanged" in run.stdout
-    run = CliRunner().invoke(main, ["query", "--shards", str(shards), str(lib / "002_01.bvh"),
-                                    "--frames", "1:100"])
+    assert run.stdout.startswith("reindex: no change") and "5 unchanged" in run.stdout
+    run = CliRunner().invoke(main, ["query", "--shards", str(shards), str(lib / "chain.bvh"),
+                                    "--frames", "1:2"])
     assert run.exit_code == 1 and "Error:" in run.output and "--mapping" in run.output
+    assert len(run.output.strip().splitlines()) == 1
 
 
 def test_passages_are_sampled_at_one_rate_in_seconds(mixed_index):
