@@ -235,3 +235,16 @@ def test_hips_level_with_the_root_and_no_spine_is_refused_in_one_line():
     with pytest.raises(MappingError) as info:
         mapping.resolve(sk, mapping.Mapping("flat", table, {}))
     assert "\n" not in str(info.value) and "level with the root" in str(info.value)
+
+
+def test_cli_mapping_prints_the_ends_too(tmp_path):
+    """cc-base ends its toes at the middle toe: the TOML says so, and reads back to the same bones."""
+    path = rigs.write("cc-base", tmp_path)
+    result = CliRunner().invoke(main, ["mapping", str(path)])
+    assert result.exit_code == 0, result.output
+    toml = "\n".join(line for line in result.output.splitlines() if not line.startswith("warning: "))
+    assert '[ends]' in toml and 'ltoes = "CC_Base_L_MidToe1"' in toml
+    (tmp_path / "mine.toml").write_text(toml)
+    shipped = smofinder.read_bvh(path)[0].mapping
+    mine = smofinder.read_bvh(path, mapping_file=tmp_path / "mine.toml")[0].mapping
+    assert mine.name.endswith("mine.toml") and (mine.start, mine.end) == (shipped.start, shipped.end)
