@@ -56,6 +56,13 @@ def _load(path: str):
     return gltf
 
 
+def external_buffers(path: str | Path) -> list[str]:
+    """The URIs of the buffers a glTF file keeps in other files (not a GLB's own
+    binary chunk, not ``data:`` URIs): what reading it would open beside it."""
+    gltf = _load(str(path))
+    return [b.uri for b in gltf.buffers or [] if b.uri and not b.uri.startswith("data:")]
+
+
 def _accessor(gltf, path: str, index: int) -> np.ndarray:
     """An accessor's values ``(count, width)`` as floats (normalized integers scaled)."""
     try:

@@ -17,6 +17,8 @@ only the :data:`KEEP_POSITIONS` most recently used of each.
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import csv
 import io
 import logging
@@ -39,6 +41,7 @@ from smofinder.errors import ExportError, FormatError, SkeletonMismatch
 from smofinder.export import passage_files
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
+from smofinder.formats.gltf import GLTF_SUFFIXES, external_buffers
 from smofinder.load import AnyMotion, AnySkeleton, format_of, read_bvh
 from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
@@ -282,7 +285,7 @@ def _encoded(text: str, field: str) -> bytes:
 
 
 class Uploads:
-    """Uploaded clips (an AMC with its ASF, or a BVH file), read from a private
+    """Uploaded clips (an AMC with its ASF, a BVH file, or a glTF or GLB file), read from a private
     temporary folder; at most ``max_count`` (:data:`MAX_UPLOADS`) holding at
     most ``max_bytes`` (:data:`MAX_UPLOAD_BYTES`) of motion data and joint
     positions are kept (the least recently used is dropped first)."""
@@ -294,22 +297,28 @@ class Uploads:
         self._items: OrderedDict[str, Source] = OrderedDict()
         self._lock = threading.Lock()
 
-    def add(self, name: str, motion_text: str, asf_text: str | None = None, mapping_text: str | None = None,
+    def add(self, name: str, motion_text: str | bytes, asf_text: str | None = None, mapping_text: str | None = None,
             mapping_name: str = "mapping.json") -> Source:
         """Store and read a clip: an AMC text with its ASF text, or (no
-        ``asf_text``) a BVH text, read as :func:`smofinder.read_bvh` reads a file
-        by default (T-pose row, up axis and shipped mapping found), with the
-        mapping file ``mapping_text`` (JSON, or TOML when ``mapping_name`` ends
-        in ``.toml``) tried first when given.  Any failure to read it is a 400
-        (413: too large to keep) with a one-line message naming no path of the
-        server; so is a BVH rig no mapping fits (its query could not work)."""
-        motion_data = _encoded(motion_text, "bvh" if asf_text is None else "amc")
+        ``asf_text``) a BVH text, or the bytes of a glTF or GLB file (GLB when
+        they begin ``glTF``; a ``.gltf`` must embed its buffers as ``data:``
+        URIs: no file beside it is opened), read as :func:`smofinder.read_bvh`
+        reads a file by default (T-pose row, up axis and shipped mapping found),
+        with the mapping file ``mapping_text`` (JSON, or TOML when
+        ``mapping_name`` ends in ``.toml``) tried first when given.  Any failure
+        to read it is a 400 (413: too large to keep) with a one-line message
+        naming no path of the server; so is a rig no mapping fits (its query
+        could not work)."""
+        gltf = isinstance(motion_text, bytes)
+        motion_data = motion_text if gltf else _encoded(motion_text, "bvh" if asf_text is None else "amc")
         asf_data = None if asf_text is None else _encoded(asf_text, "asf")
         mapping_data = None if mapping_text is None else _encoded(mapping_text, "mapping")
         token = secrets.token_hex(8)
         folder = self.folder / token
         folder.mkdir()
-        asf_path, motion_path = folder / "skeleton.asf", folder / ("clip.bvh" if asf_text is None else "clip.amc")
+        clip = ("clip.glb" if motion_data[:4] == b"glTF" else "clip.gltf") if gltf else \
+            "clip.bvh" if asf_text is None else "clip.amc"
+        asf_path, motion_path = folder / "skeleton.asf", folder / clip
         mapping_path = folder / ("mapping.toml" if mapping_name.lower().endswith(".toml") else "mapping.json")
         try:
             motion_path.write_bytes(motion_data)
@@ -341,6 +350,16 @@ class Uploads:
                     text = text.replace(str(path), shown_as)
             return text
 
+        outside = []
+        try:
+            if motion_path.suffix in GLTF_SUFFIXES:
+                outside = external_buffers(motion_path)  # checked before any buffer is read
+        except FormatError as e:
+            raise ApiError(400, f"upload refused: {clean(str(e))}") from None
+        if outside:
+            raise ApiError(400, f"upload refused: {name}: its buffer {shown(outside[0])} is a file of its own, "
+                                "which an upload cannot bring: upload a .glb, or a .gltf with its buffers "
+                                "embedded (data: URIs)")
         try:
             if asf_path is None:
                 skeleton, motion = read_bvh(motion_path, mapping_file=None if mapping is None else mapping[0])
@@ -518,24 +537,35 @@ class App:
     # -- uploads ----------------------------------------------------------
     def upload(self, body: dict) -> dict:
         """Store a clip: ``{"name", "amc", "asf"}`` (an AMC file's text and its
-        ASF skeleton's; ``asf_name`` the ASF file's name) or ``{"name", "bvh"}``
-        (a BVH file's text; ``mapping`` a mapping file's text, ``mapping_name``
-        its name).  ``warnings``: what may be wrong with a clip that was read."""
-        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "mapping", "mapping_name"})
-        is_bvh = "bvh" in body
-        if ("amc" in body or "asf" in body) if is_bvh else not {"amc", "asf"} <= body.keys():
+        ASF skeleton's; ``asf_name`` the ASF file's name), ``{"name", "bvh"}``
+        (a BVH file's text) or ``{"name", "gltf"}`` (a glTF or GLB file's
+        bytes, base64); with a BVH or glTF file, ``mapping`` a mapping file's
+        text and ``mapping_name`` its name.  ``warnings``: what may be wrong
+        with a clip that was read."""
+        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "gltf", "mapping", "mapping_name"})
+        rig = [k for k in ("bvh", "gltf") if k in body]
+        if (len(rig) > 1 or "amc" in body or "asf" in body) if rig else not {"amc", "asf"} <= body.keys():
             raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf'), "
-                                "or of a BVH file ('bvh')")
-        if not is_bvh and ("mapping" in body or "mapping_name" in body):
-            raise ApiError(400, "a mapping file is for a BVH upload; an AMC file's skeleton is its ASF")
-        default = "upload.bvh" if is_bvh else "upload.amc"
+                                "of a BVH file ('bvh'), or the bytes of a glTF or GLB file in base64 ('gltf')")
+        if not rig and ("mapping" in body or "mapping_name" in body):
+            raise ApiError(400, "a mapping file is for a BVH or glTF upload; an AMC file's skeleton is its ASF")
+        default = {"bvh": "upload.bvh", "gltf": "upload.glb"}[rig[0]] if rig else "upload.amc"
         name = os.path.basename(require_str(body.get("name", default), "name", 200)) or default
         warnings = []
-        if is_bvh:
+        if rig:
             mapping_name = os.path.basename(require_str(body.get("mapping_name", "mapping.json"), "mapping_name", 200))
             mapping = require_str(body["mapping"], "mapping", 1 << 20) if "mapping" in body else None
-            source = self.uploads.add(Path(name).stem, require_str(body["bvh"], "bvh", 1 << 30), None,
-                                      mapping, mapping_name or "mapping.json")
+            if rig[0] == "gltf":
+                encoded = require_str(body["gltf"], "gltf", 1 << 30)
+                try:
+                    motion: str | bytes = base64.b64decode(encoded, validate=True)
+                except (binascii.Error, ValueError):
+                    raise ApiError(400, "upload refused: 'gltf' is not base64 (the glTF or GLB file's bytes, "
+                                        "encoded)") from None
+                del encoded
+            else:
+                motion = require_str(body["bvh"], "bvh", 1 << 30)
+            source = self.uploads.add(Path(name).stem, motion, None, mapping, mapping_name or "mapping.json")
         else:
             source = self.uploads.add(Path(name).stem, require_str(body["amc"], "amc", 1 << 30),
                                       require_str(body["asf"], "asf", 1 << 30))
@@ -729,12 +759,12 @@ class App:
         return self.index_status()
 
     def folders(self, limit: int = 500) -> dict:
-        """Folders below the library root (three levels at most) that hold .amc or .bvh files."""
+        """Folders below the library root (three levels at most) that hold .amc, .bvh, .gltf or .glb files."""
         found = []
         for dirpath, dirnames, filenames in os.walk(self.root):
             rel = Path(dirpath).relative_to(self.root)
             dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and len(rel.parts) < 3)
-            if any(f.lower().endswith((".amc", ".bvh")) for f in filenames):
+            if any(f.lower().endswith((".amc", ".bvh") + GLTF_SUFFIXES) for f in filenames):
                 found.append(rel.as_posix())
             if len(found) >= limit:
                 break

@@ -14,7 +14,7 @@ GET         ``/api/motions/ID``                 one indexed motion
 GET         ``/api/motions/ID/positions``       its joint positions (``start``, ``end``, ``step``)
 GET         ``/api/uploads/ID/positions``       the same for an uploaded clip
 GET         ``/api/export``                     a passage as a BVH, AMC or ASF file (an attachment)
-POST        ``/api/uploads``                    upload an AMC with its ASF, or a BVH file
+POST        ``/api/uploads``                    upload an AMC with its ASF, or a BVH, glTF or GLB file
 POST        ``/api/query``                      run a query (its results as JSON, or as a CSV file)
 POST        ``/api/align``                      DTW alignment of the clip and one result
 POST        ``/api/index``                      start building the index from a library folder

@@ -350,7 +350,7 @@ async function listMotions() {
       name.textContent = m.name;
       const desc = document.createElement("span");
       desc.className = "desc";
-      desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : ""}${m.seconds.toFixed(1)} s)`;
+      desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : m.format === "gltf" ? "glTF, " : ""}${m.seconds.toFixed(1)} s)`;
       text.append(name, desc);
       li.append(thumb, text);
       li.addEventListener("click", () => openSource("motion", m.id, true));
@@ -956,18 +956,28 @@ function openExport() {
 }
 
 // --- uploads -----------------------------------------------------------------
+// The bytes of a file as base64 (a glTF or GLB upload), in slices small enough for String.fromCharCode.
+async function base64Of(file) {
+  const bytes = new Uint8Array(await file.arrayBuffer());
+  let text = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) text += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  return btoa(text);
+}
+
 async function upload() {
   const file = $("upload-motion").files[0], asf = $("upload-asf").files[0], mapping = $("upload-mapping").files[0];
-  const isBvh = !!file && file.name.toLowerCase().endsWith(".bvh");
-  if (!file || (!isBvh && !asf)) {
-    setStatus("upload-status", "choose a BVH file, or an AMC file and its ASF skeleton", true);
+  const lower = file ? file.name.toLowerCase() : "";
+  const isBvh = lower.endsWith(".bvh"), isGltf = lower.endsWith(".gltf") || lower.endsWith(".glb");
+  if (!file || (!isBvh && !isGltf && !asf)) {
+    setStatus("upload-status", "choose a BVH, glTF or GLB file, or an AMC file and its ASF skeleton", true);
     return;
   }
   setStatus("upload-status", "uploading…");
   try {
     const body = isBvh ? {name: file.name, bvh: await file.text()}
-                       : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
-    if (isBvh && mapping) Object.assign(body, {mapping: await mapping.text(), mapping_name: mapping.name});
+               : isGltf ? {name: file.name, gltf: await base64Of(file)}
+               : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
+    if ((isBvh || isGltf) && mapping) Object.assign(body, {mapping: await mapping.text(), mapping_name: mapping.name});
     const res = await api("/api/uploads", body);
     const note = res.warnings && res.warnings.length ? ` — ${res.warnings.join("; ")}` : "";
     setStatus("upload-status", `${res.name}: ${res.n_frames} frames${note}`, note ? "warning" : undefined);
