@@ -88,7 +88,9 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
     check_kind(kind)
     if kind in ("angles28", "angles28vel"):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
-        problem = body_plane_problem(described) if not is_bvh(described) else None
+        level = is_bvh(skeleton) and skeleton.mapping is not None and skeleton.mapping.spine >= 0
+        problem = body_plane_problem(described) if not is_bvh(described) and not level else None  # level hips:
+        # the mapping took the plane from the hip line and the spine (kinematics/mapping.py)
         if problem:
             raise SkeletonMismatch(f"{skeleton.path}: {problem}")
     feats = features(skeleton, motion, kind)

@@ -15,6 +15,7 @@ import pytest
 import smofinder
 from smofinder.kinematics import mapping
 from smofinder.errors import FormatError
+from smofinder.feature.kinds import checked_features
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.kinematics.mapping import MappingError
 from tests.oracles import naive_bvh
@@ -200,6 +201,7 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
             if name in LEVEL_HIPS:
                 assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index(LEVEL_HIPS[name])
+                np.testing.assert_array_equal(checked_features(sk, m, "angles28vel")[:, :28], f)  # indexed
             else:
                 assert sk.mapping.spine == -1, name
 
@@ -277,8 +279,12 @@ def test_mapping_file_errors(bvh, tmp_path):
     (tmp_path / "tail.toml").write_text('root = "Hips"\ntail = "Tail"\n')
     with pytest.raises(FormatError, match="unknown canonical bone 'tail'"):
         smofinder.read_bvh(bvh / "cmu/09/09_01.bvh", mapping_file=tmp_path / "tail.toml")
-    (tmp_path / "few.toml").write_text('root = "CC_Base_Hip"\nlfemur = ["LeftThigh", "CC_Base_L_Thigh"]\n')
-    sk, m = smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh", mapping_file=tmp_path / "few.toml")
+    (tmp_path / "few.toml").write_text('root = "a"\nlfemur = ["LeftThigh", "b"]\n')
+    (tmp_path / "chain.bvh").write_text("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Yrotation Xrotation\n"
+                                        " JOINT b\n {\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n"
+                                        "  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n}\nMOTION\nFrames: 1\n"
+                                        "Frame Time: 0.1\n0 0 0 0 0 0\n")  # a rig nothing else maps either
+    sk, m = smofinder.read_bvh(tmp_path / "chain.bvh", mapping_file=tmp_path / "few.toml")
     with pytest.raises(MappingError, match="neither a shipped mapping, the automatic one .* nor the mapping file") as info:
         smofinder.features(sk, m)
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing

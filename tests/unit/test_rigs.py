@@ -13,7 +13,7 @@ from click.testing import CliRunner
 import smofinder
 from smofinder.cli import main
 from smofinder.errors import FormatError
-from smofinder.feature.kinds import features
+from smofinder.feature.kinds import checked_features, features
 from smofinder.formats.bvh import read_bvh_file
 from smofinder.kinematics import mapping
 from smofinder.kinematics.mapping import MappingError
@@ -204,6 +204,7 @@ def test_hips_level_with_the_root_take_the_normal_from_the_spine(tmp_path):
     assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index("upperback")
     level = features(sk, m, "angles28")
     assert np.isfinite(level).all() and np.isfinite(features(sk, m, "angles28vel")).all()
+    np.testing.assert_array_equal(checked_features(sk, m, "angles28"), level)  # what indexing computes
     lowered = tmp_path / "lowered.bvh"
     lowered.write_text(BVHIO.read_text().replace("OFFSET\t 3.91\t 0.00\t 0.00", "OFFSET\t 3.91\t -1.00\t 0.00")
                        .replace("OFFSET\t-3.91\t 0.00\t 0.00", "OFFSET\t-3.91\t -1.00\t 0.00"))
