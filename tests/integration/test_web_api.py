@@ -215,7 +215,7 @@ def test_upload_errors(server, cmu):
     assert "must be a string" in _error(server, "POST", "/api/uploads", 400, {"amc": 5, "asf": asf})
     big = {"name": "big.amc", "amc": "0" * (5 << 20), "asf": asf}
     assert "limit" in _error(server, "POST", "/api/uploads", 413, big)
-    assert "or of a BVH file" in _error(server, "POST", "/api/uploads", 400, {"bvh": "x", "asf": asf})
+    assert "of a BVH file ('bvh'), or the bytes of a glTF" in _error(server, "POST", "/api/uploads", 400, {"bvh": "x", "asf": asf})
     assert "unknown field" in _error(server, "POST", "/api/uploads", 400, {"bvh": "x", "path": "/etc/passwd"})
     message = _error(server, "POST", "/api/uploads", 400, {"name": "bad.bvh", "bvh": "HIERARCHY\nROOT A\n{\n"})
     assert message.startswith("upload refused: bad") and "smofinder-uploads" not in message
