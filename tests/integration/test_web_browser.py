@@ -498,6 +498,19 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
         _query(page, 2, 200, k=2)
         assert page.get_attribute("#query-status", "class") in ("hint", "hint ")
 
+        # A GLB (a cgspeed take written to glTF, its T-pose row kept) goes up in base64, plays and queries.
+        from smofinder.formats.bvh import read_bvh_file
+        from tests.oracles.gltf_writer import write_gltf
+
+        glb = write_gltf(*read_bvh_file(bvh / "cmu" / "02" / "02_01.bvh"), tmp_path / "walk.glb")
+        page.set_input_files("#upload-mapping", [])
+        page.set_input_files("#upload-motion", str(glb))
+        page.click("#upload-button")
+        expect(page.locator("#upload-status")).to_have_text("walk: 344 frames")
+        page.wait_for_selector("#query-view[data-motion='walk'][data-frame]")
+        _query(page, 2, 200, k=2)
+        assert page.get_attribute("#query-status", "class") in ("hint", "hint ")
+
         # An AMC with another subject's ASF: read, but said.
         page.set_input_files("#upload-mapping", [])
         page.set_input_files("#upload-motion", str(cmu / "49/49_07.amc"))
@@ -515,8 +528,9 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
         expect(page.locator("#upload-status")).to_have_text("upload refused: 49_07:30: bone 'lfemur' has 3 values, expected 2 (rx ry)")
 
         # The uploads are listed, tagged, and open again after another motion.
-        expect(page.locator("#upload-list li")).to_have_count(2)
-        assert page.locator("#upload-list li .tag").all_inner_texts() == ["uploaded", "uploaded"]
+        expect(page.locator("#upload-list li")).to_have_count(3)
+        assert page.locator("#upload-list li .tag").all_inner_texts() == ["uploaded"] * 3
+        assert "GLTF, 344 frames" in page.inner_text("#upload-list li[data-name='walk']")
         page.click("#motion-list li[data-name='49_06']")
         page.wait_for_selector("#query-view[data-motion='49_06'][data-frame]")
         page.click("#upload-list li[data-name='rig']")
