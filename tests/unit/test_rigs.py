@@ -205,6 +205,8 @@ def test_hips_level_with_the_root_take_the_normal_from_the_spine(tmp_path):
     level = features(sk, m, "angles28")
     assert np.isfinite(level).all() and np.isfinite(features(sk, m, "angles28vel")).all()
     np.testing.assert_array_equal(checked_features(sk, m, "angles28"), level)  # what indexing computes
+    said = CliRunner().invoke(main, ["mapping", str(BVHIO)]).output
+    assert "# the hip joints are level with the root" in said and "where upperback ends" in said
     lowered = tmp_path / "lowered.bvh"
     lowered.write_text(BVHIO.read_text().replace("OFFSET\t 3.91\t 0.00\t 0.00", "OFFSET\t 3.91\t -1.00\t 0.00")
                        .replace("OFFSET\t-3.91\t 0.00\t 0.00", "OFFSET\t-3.91\t -1.00\t 0.00"))
