@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import pytest
 import smofinder
 from smofinder.kinematics import mapping
 from smofinder.errors import FormatError
+from smofinder.feature.kinds import checked_features
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.kinematics.mapping import MappingError
 from tests.oracles import naive_bvh
@@ -26,13 +28,13 @@ READER_CASES = [
     "other/bvh11/131_03.bvh",                            # ZYX and ZXY joints in one file
     "other/iclone-cmu/002_01.bvh",                       # 101 joints
 ]
-# The shared files that no shipped mapping fits (README, "What is refused").
 # The shared files that no shipped mapping fits and the automatic mapping cannot read (docs/bvh.md,
-# "What is refused"; bandai-namco, bvh-python and bvhio are read by the automatic mapping).
-UNMAPPED = {"other/iclone-cmu/002_01.bvh"}
-# Read by the automatic mapping, but their features are not finite (hip joints level with the root
-# leave the body plane undefined): indexing refuses them (docs/bvh.md).
-NOT_FINITE = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
+# "What is refused"): none since the cc-base mapping (bandai-namco, bvh-python, bvhio and pymo are read
+# by the automatic mapping).
+UNMAPPED: set[str] = set()
+# Read by the automatic mapping, their hip joints level with the root: the body plane's normal comes
+# from the hip line and the spine (docs/bvh.md, "Skeleton mapping"); the canonical point used.
+LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh": "thorax", "other/bvhio/example.bvh": "upperback"}
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
 
@@ -194,11 +196,14 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
             with pytest.raises(MappingError, match="no shipped mapping fits this skeleton") as info:
                 smofinder.features(sk, m)
             assert "no joint for" in str(info.value) and "--mapping" in str(info.value)
-        elif name in NOT_FINITE:
-            assert sk.mapping.name == mapping.AUTO and not np.isfinite(smofinder.features(sk, m)).all()
         else:
             f = smofinder.features(sk, m)
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
+            if name in LEVEL_HIPS:
+                assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index(LEVEL_HIPS[name])
+                np.testing.assert_array_equal(checked_features(sk, m, "angles28vel")[:, :28], f)  # indexed
+            else:
+                assert sk.mapping.spine == -1, name
 
 
 def test_feature_columns_and_weights_are_the_cmu_skeletons(bvh, cmu, hdm05):
@@ -274,8 +279,12 @@ def test_mapping_file_errors(bvh, tmp_path):
     (tmp_path / "tail.toml").write_text('root = "Hips"\ntail = "Tail"\n')
     with pytest.raises(FormatError, match="unknown canonical bone 'tail'"):
         smofinder.read_bvh(bvh / "cmu/09/09_01.bvh", mapping_file=tmp_path / "tail.toml")
-    (tmp_path / "few.toml").write_text('root = "CC_Base_Hip"\nlfemur = ["LeftThigh", "CC_Base_L_Thigh"]\n')
-    sk, m = smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh", mapping_file=tmp_path / "few.toml")
+    (tmp_path / "few.toml").write_text('root = "a"\nlfemur = ["LeftThigh", "b"]\n')
+    (tmp_path / "chain.bvh").write_text("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Yrotation Xrotation\n"
+                                        " JOINT b\n {\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n"
+                                        "  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n}\nMOTION\nFrames: 1\n"
+                                        "Frame Time: 0.1\n0 0 0 0 0 0\n")  # a rig nothing else maps either
+    sk, m = smofinder.read_bvh(tmp_path / "chain.bvh", mapping_file=tmp_path / "few.toml")
     with pytest.raises(MappingError, match="neither a shipped mapping, the automatic one .* nor the mapping file") as info:
         smofinder.features(sk, m)
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing
@@ -324,3 +333,47 @@ def test_indexed_frame_rate(bvh, tmp_path):
     assert motion_fps(bvh / "other/iclone-cmu/002_01.bvh", 120.0) == 60.0
     assert motion_fps(bvh / "other/iclone-cmu/002_01.bvh", 120.0, smofinder.BVHOptions(fps=50)) == 50.0
     assert motion_fps(tmp_path / "any.amc", 100.0, smofinder.BVHOptions(fps=50)) == 100.0
+
+
+def test_the_level_hips_normal_points_as_cmus(cmu):
+    """Where both are defined (CMU takes), the normal from the hip line and a spine point that
+    turns with the root (the lowerback's rest direction turned by the root, as the spine joint
+    of a level-hipped rig moves) points as the CMU normal does: within 24° in every frame
+    (docs/bvh.md, "Hips level with the root")."""
+    import glob
+
+    from smofinder.kinematics.asf import forward
+    from smofinder.load import read_motion
+
+    worst = 0.0
+    for amc in sorted(glob.glob(str(cmu / "*" / "*.amc")))[::15]:
+        sk, m = read_motion(amc, sorted(glob.glob(str(Path(amc).parent / "*.asf")))[0])
+        g, p = forward(sk, m)
+        at = {b: p[:, 1 + sk.bone_index[b]] for b in ("lhipjoint", "rhipjoint")}
+        back = sk.bone("lowerback")
+        spine = p[:, 0] + np.einsum("nij,j->ni", g[:, 0], back.length * np.asarray(back.direction))
+        a = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
+        b = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
+        cos = np.einsum("ni,ni->n", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
+    assert 5 < worst < 25, worst
+
+
+def test_the_iclone_take_maps_as_cc_base_and_so_does_the_automatic_mapping(bvh, monkeypatch):
+    """The real CC_Base rig (101 joints; its rest pose is no figure: every bone along its joint's
+    local y): the shipped cc-base mapping; with the shipped mappings taken away the automatic
+    mapping reads it in its frames (twist bones that start at their joint, the facial bone at the
+    head joint and the five toes are no fingers, head or toe ends) and picks the same joints."""
+    path = bvh / "other/iclone-cmu/002_01.bvh"
+    sk, m = smofinder.read_bvh(path)
+    assert sk.mapping.name == "cc-base" and m.fps == 60.0
+    shipped = features_of(sk, m)
+    monkeypatch.setattr(mapping, "SHIPPED", {})
+    sk2, m2 = smofinder.read_bvh(path)
+    assert sk2.mapping.name == mapping.AUTO
+    assert sk2.mapping.start == sk.mapping.start and sk2.mapping.end == sk.mapping.end
+    np.testing.assert_array_equal(features_of(sk2, m2), shipped)
+
+
+def features_of(sk, m):
+    return np.concatenate([smofinder.features(sk, m, kind) for kind in ("angles28vel", "posH93")], axis=1)

@@ -4,6 +4,7 @@ taken away, picks the same joints; non-humanoids are refused in one line."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,8 @@ from click.testing import CliRunner
 import smofinder
 from smofinder.cli import main
 from smofinder.errors import FormatError
-from smofinder.feature.kinds import features
+from smofinder.feature.kinds import checked_features, features
+from smofinder.formats.bvh import read_bvh_file
 from smofinder.kinematics import mapping
 from smofinder.kinematics.mapping import MappingError
 from tests import rigs
@@ -163,3 +165,89 @@ def test_a_glb_that_is_not_one_is_a_format_error(tmp_path):
     path = _write(tmp_path, "x.glb", "not a glb")
     with pytest.raises(FormatError, match="x.glb"):
         smofinder.read_bvh(path)
+
+
+@pytest.mark.parametrize("interpolation", ["LINEAR", "STEP"])
+@pytest.mark.parametrize("rig", ["mixamo", "unreal"])
+def test_gltf_round_trip_of_a_built_rig(rig, interpolation, tmp_path):
+    """A built rig in a moving pose (every joint turning, the root walking 3 m) written to GLB and
+    read back: the same features to 1e-6 (the keyframes' times have no float32 form: the
+    reader samples the keyframes themselves, not a blend of 1e-5 of the next one)."""
+    from smofinder.formats.bvh import bvh_bytes
+    from tests.oracles.gltf_writer import write_gltf
+
+    sk, m = smofinder.read_bvh(rigs.write(rig, tmp_path, frames=240))
+    t = np.arange(m.n_frames)[:, None] / 120.0
+    rng = np.random.default_rng(7)
+    phase, speed = rng.uniform(0, 2 * np.pi, m.values.shape[1]), rng.uniform(0.5, 3.0, m.values.shape[1])
+    values = m.values + 40.0 * np.sin(speed * 2 * np.pi * t + phase)
+    root = sk.joints[0]
+    values[:, root.column:root.column + 3] = m.values[:, root.column:root.column + 3] + [120.0, 0.0, 300.0] * t
+    path = tmp_path / "moving.bvh"
+    path.write_bytes(bvh_bytes(sk, type(m)(m.path, values, m.fps, m.frame_time)))
+    a = smofinder.read_bvh(path)
+    b = smofinder.read_bvh(write_gltf(*read_bvh_file(path), tmp_path / "moving.glb", interpolation))
+    assert b[0].mapping.name == a[0].mapping.name == rig and b[1].n_frames == a[1].n_frames
+    for kind in ("posH93", "angles28"):
+        np.testing.assert_allclose(features(*b, kind), features(*a, kind), rtol=0, atol=1e-6, err_msg=kind)
+
+
+BVHIO = Path(__file__).resolve().parents[1] / "data" / "bvhio_example.bvh"  # MIT: docs/rigs.md, "Test files"
+
+
+def test_hips_level_with_the_root_take_the_normal_from_the_spine(tmp_path):
+    """bvhio's example (Wasserwecken/bvhio, MIT): LeftUpLeg at (3.91, 0, 0) from Hips, so root
+    and hips are in one line.  The normal comes from the hip line and the spine (Chest, which
+    hangs from Hips); lowering the hips by a unit (the CMU rule then applies, the hips' midpoint
+    straight below the root, as the Chest is straight above it) gives the same angles."""
+    sk, m = smofinder.read_bvh(BVHIO)
+    assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index("upperback")
+    level = features(sk, m, "angles28")
+    assert np.isfinite(level).all() and np.isfinite(features(sk, m, "angles28vel")).all()
+    np.testing.assert_array_equal(checked_features(sk, m, "angles28"), level)  # what indexing computes
+    said = CliRunner().invoke(main, ["mapping", str(BVHIO)]).output
+    assert "# the hip joints are level with the root" in said and "where upperback ends" in said
+    lowered = tmp_path / "lowered.bvh"
+    lowered.write_text(BVHIO.read_text().replace("OFFSET\t 3.91\t 0.00\t 0.00", "OFFSET\t 3.91\t -1.00\t 0.00")
+                       .replace("OFFSET\t-3.91\t 0.00\t 0.00", "OFFSET\t-3.91\t -1.00\t 0.00"))
+    sk2, m2 = smofinder.read_bvh(lowered)
+    assert sk2.mapping.spine == -1 and sk2.mapping.normal_sign == 1.0
+    np.testing.assert_allclose(level, features(sk2, m2, "angles28"), rtol=0, atol=1e-12)
+
+
+def test_hips_level_with_a_shipped_rig_point_backward(tmp_path):
+    """A Mixamo rig whose thighs sit level with Hips: the spine rule, and the normal points
+    backward (against the feet) as CMU's does."""
+    parts = [rigs.Part(p.name, p.parent, (p.offset[0], 0.0, p.offset[2]) if p.name.endswith("UpLeg") else p.offset,
+                       p.drive) for p in rigs.rig_parts("mixamo")[0]]
+    path = _write(tmp_path, "level.bvh", rigs.build_parts(parts, False))
+    sk, m = smofinder.read_bvh(path)
+    assert sk.mapping.name == "mixamo" and sk.mapping.spine == 1 + mapping.BONES.index("lowerback")
+    _, u, p, sign = mapping.canonical_pose(sk, m)
+    col = {b: 1 + mapping.BONES.index(b) for b in ("lhipjoint", "rhipjoint", "lowerback")}
+    r = sign * mapping.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]], p[:, col["lowerback"]])
+    assert (r[:, 2] < 0).all()  # the built rigs face +z
+    assert np.isfinite(features(sk, m, "angles28")).all()
+
+
+def test_hips_level_with_the_root_and_no_spine_is_refused_in_one_line():
+    sk, _ = smofinder.read_bvh(BVHIO)
+    table = {b: (sk.joints[s].name,) for b, s in zip(mapping.BONES, sk.mapping.start) if s >= 0} | {"root": ("Hips",)}
+    for b in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck"):
+        table[b] = ("Hips",)
+    with pytest.raises(MappingError) as info:
+        mapping.resolve(sk, mapping.Mapping("flat", table, {}))
+    assert "\n" not in str(info.value) and "level with the root" in str(info.value)
+
+
+def test_cli_mapping_prints_the_ends_too(tmp_path):
+    """cc-base ends its toes at the middle toe: the TOML says so, and reads back to the same bones."""
+    path = rigs.write("cc-base", tmp_path)
+    result = CliRunner().invoke(main, ["mapping", str(path)])
+    assert result.exit_code == 0, result.output
+    toml = "\n".join(line for line in result.output.splitlines() if not line.startswith("warning: "))
+    assert '[ends]' in toml and 'ltoes = "CC_Base_L_MidToe1"' in toml
+    (tmp_path / "mine.toml").write_text(toml)
+    shipped = smofinder.read_bvh(path)[0].mapping
+    mine = smofinder.read_bvh(path, mapping_file=tmp_path / "mine.toml")[0].mapping
+    assert mine.name.endswith("mine.toml") and (mine.start, mine.end) == (shipped.start, shipped.end)
