@@ -8,7 +8,7 @@
 #   make data                 unpack ../shared/data into data/ (instant the second time)
 #   make bench / bench-quick  the benchmarks (under 20 / 3 minutes); figures appended to bench/RESULTS.md
 #   make serve [SHARDS=shards/] [PORT=8000]   the web app on http://127.0.0.1:PORT/
-#   make browser              install Debian's chromium for the browser test (root, only when missing)
+#   make debs                 install the Debian packages the tests use: chromium, ffmpeg (root, only when missing)
 
 PYTHON ?= python3
 VENV   ?= .venv
@@ -19,7 +19,7 @@ PORT   ?= 8000
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: all venv data demo test test-fast index reindex query stats bench bench-quick clean serve browser
+.PHONY: all venv data demo test test-fast index reindex query stats bench bench-quick clean serve debs browser
 
 all: test
 
@@ -46,16 +46,22 @@ else
 	$(BIN)/smofinder demo --shards $(SHARDS)demo --jobs $(JOBS)
 endif
 
-# The browser test drives Debian's chromium; no test tool ever downloads a browser.
-browser:
-	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+# The Debian packages the tests use: chromium (the browser test drives it; no test tool ever
+# downloads a browser) and ffmpeg (MP4 renders).  Installed only when missing, as root.
+debs:
+	@missing=""; \
+	command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || missing="chromium"; \
+	command -v ffmpeg >/dev/null 2>&1 || missing="$$missing ffmpeg"; \
+	if [ -z "$$missing" ]; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	  echo "installing Debian's chromium for the browser test"; \
-	  { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; } \
-	  || echo "could not install chromium: the browser test will be skipped"; \
-	else echo "no chromium (and no root apt-get to install it): the browser test will be skipped"; fi
+	  echo "installing Debian's $$missing for the tests"; \
+	  { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $$missing >/dev/null; } \
+	  || echo "could not install $$missing: the tests that need it will be skipped"; \
+	else echo "no $$missing (and no root apt-get to install it): the tests that need it will be skipped"; fi
 
-test: $(STAMP) data browser
+browser: debs
+
+test: $(STAMP) data debs
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
