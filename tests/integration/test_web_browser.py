@@ -375,9 +375,13 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     flat = _rows(page)
     assert len(flat) == 20 and [r["rank"] for r in flat] == [str(i) for i in range(1, 21)]
     page.check("#group-results")
-    # The switch leaves the query's own motion out.
+    # The switch leaves the query's own motion out: the page asks again, for k passages of other motions.
     page.uncheck("#own-motion")
-    assert all(r["motion"] != "16_15" for r in _rows(page))
+    page.wait_for_function("() => !document.getElementById('run-query').disabled")
+    page.uncheck("#group-results")
+    others = _rows(page)
+    assert len(others) == 20 and all(r["motion"] != "16_15" for r in others)
+    page.check("#group-results")
     # A mini-timeline shows where the passage lies in its motion.
     first = page.locator("#results tbody tr").first
     left = first.locator(".mini span").evaluate("s => parseFloat(s.style.left)")
@@ -385,6 +389,7 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     assert 0 <= left <= 100 and 0 < width <= 100 and left + width <= 100.01
     # Rows below the fold are reached in the list's own scroll box, the players stay in view.
     page.check("#own-motion")
+    page.wait_for_function("() => !document.getElementById('run-query').disabled")
     page.uncheck("#group-results")
     page.click("#results tbody tr[data-rank='20']")
     page.wait_for_selector("#results tbody tr.selected[data-rank='20']")

@@ -711,6 +711,8 @@ async function runQuery(rank) {
   }
   const body = {start: state.range[0], end: state.range[1], k, epsilon};
   body[sourceField()] = state.source.id;
+  // without its own motion, the server's k results are all of other motions (not fewer than k)
+  if (!$("own-motion").checked && state.source.kind === "motion") body.exclude_motion = true;
   setStatus("query-status", "searching…");
   $("wait").textContent = "";
   $("spinner").hidden = false;
@@ -745,7 +747,8 @@ async function runQuery(rank) {
 }
 
 // The rows shown: one per motion (its best passage; the others when expanded),
-// or every passage; the query's own motion left out if the user says so.
+// or every passage; the query's own motion left out if the user says so (the
+// server leaves it out too, and the switch asks again, so that k others come).
 function displayedRows() {
   let rs = state.results;
   if (!$("own-motion").checked && state.source && state.source.kind === "motion") {
@@ -1115,7 +1118,7 @@ $("prev-n").addEventListener("click", () => shiftResult(-1));
 $("next-n").addEventListener("click", () => shiftResult(1));
 $("sync").addEventListener("change", () => { $("sync").blur(); seek(state.time); });
 $("group-results").addEventListener("change", renderResults);
-$("own-motion").addEventListener("change", renderResults);
+$("own-motion").addEventListener("change", () => { if (state.query) runQuery(); else renderResults(); });
 $("export-button").addEventListener("click", openExport);
 $("export-csv").addEventListener("click", exportCsv);
 $("export-json").addEventListener("click", exportJson);
