@@ -2,7 +2,8 @@
 
 Every figure is the median of fresh processes (5, or 3 with ``--quick``):
 ``smofinder --help``; ``python -c "import smofinder"``; a cold
-``smofinder-query`` on the CMU index (a new process, results printed); and,
+``smofinder-query`` on the CMU index (a new process, results printed), with
+the phases of one in its process; and,
 in one fresh process each, opening the CMU index and a grown index (2.5M
 landmarks, 250k with ``--quick``: ``bench.scale``'s), with the resident
 memory of the process that has opened it beside the shards' bytes on disk.
@@ -24,6 +25,24 @@ from smofinder.pipeline.lifecycle import build_from_records
 
 from .common import DATA, append_results, table
 from .scale import SHARD, _grown_records
+
+_PHASES = r"""
+import contextlib, io, json, sys, time
+t0 = time.perf_counter()
+import numpy, h5py
+t1 = time.perf_counter()
+import click
+from smofinder.cli import query_main
+t2 = time.perf_counter()
+import smofinder.service
+t3 = time.perf_counter()
+with contextlib.redirect_stdout(io.StringIO()):
+    query_main(sys.argv[1:], standalone_mode=False)
+t4 = time.perf_counter()
+print(json.dumps({"numpy and h5py": t1 - t0, "click and smofinder.cli": t2 - t1,
+                  "the library's modules (smofinder.service and below)": t3 - t2,
+                  "open the index, read the clip, query, print": t4 - t3, "numba loaded": "numba" in sys.modules}))
+"""
 
 _OPEN = r"""
 import json, sys, time
@@ -96,6 +115,13 @@ def run(quick: bool = False) -> None:
         ["smofinder-query, cold (CMU index)", f"{_wall([str(bin_dir / 'smofinder-query'), '--shards', str(cmu_shards), *clip], runs):.3f}",
          f"smofinder-query --shards CMU {' '.join(clip)}"],
     ]
+    phases = [json.loads(subprocess.run([sys.executable, "-c", _PHASES, "--shards", str(cmu_shards), *clip],
+                                        capture_output=True, text=True, check=True).stdout) for _ in range(runs)]
+    loaded = {p.pop("numba loaded") for p in phases}
+    profile = table(["phase of a cold smofinder-query (in the process, after Python's own start)", "seconds (median)"],
+                    [[name, f"{statistics.median(p[name] for p in phases):.3f}"] for name in phases[0]])
+    profile += ("\n\nThe query ran the ahead-of-time kernels; numba was never loaded." if loaded == {False} else
+                "\n\nnumba was loaded by the query: the ahead-of-time kernels are missing or stale (python -m smofinder.warmup).")
     rows += _served(bin_dir, cmu_shards, clip, runs)
     size = 250_000 if quick else 2_500_000
     grown = Path(tempfile.mkdtemp(prefix="bench-startup-grown-"))
@@ -107,8 +133,8 @@ def run(quick: bool = False) -> None:
         rows.append([f"open the {name} index", f"{o['seconds']:.3f}", "smofinder.open_index(DIR) in a fresh process"])
         memory.append([name, f"{o['landmarks']:,}", f"{o['bytes'] / 1e6:.1f}", f"{o['rss_mb']:.0f}",
                        f"{o['rss_mb'] * 1e6 / o['bytes']:.1f}x"])
-    body = (table(["what", "seconds (median)", "command"], rows) + "\n\n"
-            "Resident memory of a process that has opened the index (Python, numpy, h5py and numba included), "
+    body = (table(["what", "seconds (median)", "command"], rows) + "\n\n" + profile + "\n\n"
+            "Resident memory of a process that has opened the index (Python, numpy and h5py included; opening loads no numba), "
             "against the shards' bytes on disk:\n\n"
             + table(["index", "landmarks", "shards MB", "RSS MB", "RSS / bytes"], memory))
     append_results("Start-up", body, quick)
