@@ -174,13 +174,15 @@ def _best_phase(a: Alignment, clip: ClipSamples, settings: QuerySettings) -> Ali
     phases = range(min(math.ceil(a.h - 1e-9), a.n_clip))
     head = min(HEAD, *(len(clip(a.h, p)[0]) for p in phases))
     values = a.samples.values
-    trial = [(p, j) for p in phases for j in (a.j - 1, a.j, a.j + 1)
-             if 0 <= j and j + head <= a.count]
-    fit = [np.sqrt(((clip(a.h, p)[0][:head] - values[a.first + j:a.first + j + head]) ** 2).sum(axis=1)).sum()
-           for p, j in trial]
-    if not trial:
+    js = [j for j in (a.j - 1, a.j, a.j + 1) if 0 <= j and j + head <= a.count]
+    if not js:
         return a
-    p, j = trial[int(np.argmin(fit))]
+    heads = np.stack([clip(a.h, p)[0][:head] for p in phases])  # (phases, head, D)
+    windows = np.stack([values[a.first + j:a.first + j + head] for j in js])  # (starts, head, D)
+    # fit[p, j]: the sum of the head's frame distances; the first minimum in (phase, start) order
+    fit = np.sqrt(((heads[:, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
+    best_p, best_j = np.unravel_index(int(np.argmin(fit)), fit.shape)
+    p, j = phases[best_p], js[best_j]
     if (p, j) == (a.phase, a.j):
         return a
     q, last_clip = clip(a.h, p)
