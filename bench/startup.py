@@ -112,6 +112,8 @@ def run(quick: bool = False) -> None:
         ["smofinder --help", f"{_wall([str(bin_dir / 'smofinder'), '--help'], runs):.3f}", f"{bin_dir / 'smofinder'} --help"],
         ['python -c "import smofinder"', f"{_wall([sys.executable, '-c', 'import smofinder'], runs):.3f}",
          f'{sys.executable} -c "import smofinder"'],
+        ['python -c "import numpy, h5py" (what this machine takes for the two, for scale)',
+         f"{_wall([sys.executable, '-c', 'import numpy, h5py'], runs):.3f}", f'{sys.executable} -c "import numpy, h5py"'],
         ["smofinder-query, cold (CMU index)", f"{_wall([str(bin_dir / 'smofinder-query'), '--shards', str(cmu_shards), *clip], runs):.3f}",
          f"smofinder-query --shards CMU {' '.join(clip)}"],
     ]
