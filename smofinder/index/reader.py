@@ -111,7 +111,8 @@ def _inconsistency(shard: Shard) -> str | None:
         return "the landmark frames are not where their spans put them"
     if not (np.isfinite(m["fps"]) & (m["fps"] > 0)).all():
         return "a frame rate is not a positive number"
-    if len(np.unique(m["id"])) != n or (m["id"] < 0).any():
+    ids = np.sort(m["id"])  # (not np.unique: its first call imports numpy.ma, 65 ms of a cold query)
+    if (np.diff(ids) == 0).any() or (ids < 0).any():
         return "its motion ids are not distinct whole numbers"
     if len(set(m["path"])) != n:
         return "it holds a motion path twice"

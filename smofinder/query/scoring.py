@@ -203,7 +203,7 @@ def score_open_end(anchors: list[Anchors], scorers: list, settings: QuerySetting
         batch = order[done:done + size]
         done, size = done + len(batch), min(2 * size, LAST_BATCH)
         jobs = []
-        for i in np.unique(shard_of[batch]):
+        for i in np.flatnonzero(np.bincount(shard_of[batch], minlength=len(anchors))):  # the shards of the batch
             js = np.sort(row_of[batch[shard_of[batch] == i]])
             jobs += [(i, part) for part in np.array_split(js, max(1, min(settings.jobs, len(js) // 32)))]
         results = pool_map(pool, lambda job, limit=limit: scorers[job[0]].score(job[1], limit), jobs)
