@@ -229,11 +229,7 @@ class Index:
         :data:`~smofinder.query.coordinator.REFERENCE_FPS` (every ``step · fps / 120``-th
         frame of each), so motions of different frame rates match in seconds."""
         skeleton, motion = self.load_motion(motion_id)
-        first = motion.first_frame
-        if not first <= start <= end <= first + motion.n_frames - 1:
-            raise QueryError(f"frames {start}:{end} are outside motion {motion_id}'s frames "
-                             f"{first}..{first + motion.n_frames - 1}")
-        passage = features(skeleton, motion.slice(start - first, end - first + 1), self.feature)
+        passage = self.motion_features(skeleton, motion, start, end)  # as the index and the clip have them
         clip_rows = np.arange(0, len(clip_features), step * clip_fps / REFERENCE_FPS).astype(np.int64)
         passage_rows = np.arange(0, len(passage), step * motion.fps / REFERENCE_FPS).astype(np.int64)
         sqrt_w = np.sqrt(self.spec.weights)

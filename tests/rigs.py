@@ -353,3 +353,19 @@ def write(rig: str, folder: str | Path, take: str | Path | None = None, frames: 
     path = Path(folder) / f"{name or rig}.bvh"
     path.write_text(build(rig, take, frames, step))
     return path
+
+
+def chain(names: tuple[str, ...] = ("a", "b", "c"), offsets: tuple[tuple, ...] = ((0, 0, 0), (0, 1, 0), (0, 1, 0)),
+          frames: int = 2) -> str:
+    """A BVH text of one joint chain (three joints by default): a rig that is no
+    humanoid, so that neither a shipped nor the automatic mapping fits it."""
+    lines, depth = ["HIERARCHY"], 0
+    for k, (n, o) in enumerate(zip(names, offsets)):
+        pad = "  " * depth
+        lines += [f"{pad}{'ROOT' if k == 0 else 'JOINT'} {n}", f"{pad}{{", f"{pad}  OFFSET {o[0]} {o[1]} {o[2]}",
+                  f"{pad}  CHANNELS 3 Zrotation Yrotation Xrotation"]
+        depth += 1
+    lines += ["  " * depth + "End Site { OFFSET 0 1 0 }"] + ["  " * d + "}" for d in range(depth - 1, -1, -1)]
+    lines += ["MOTION", f"Frames: {frames}", "Frame Time: 0.1"] + [" ".join(["0"] * 3 * len(names))] * frames
+    return "\n".join(lines) + "\n"
+

@@ -16,6 +16,7 @@ from smofinder.kinematics import mapping
 from smofinder.cli import main
 from smofinder.kinematics.asf import forward
 from smofinder.feature.kinds import bone_directions
+from tests import rigs
 
 LOWER_BODY = ("lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes")
 # the zero-length bones and the joint each starts at, which is where its parent bone ends
@@ -200,29 +201,6 @@ def test_alignment_is_in_time_across_frame_rates(amc_posh_index, bvh):
     assert np.median(errors[120.0]) >= 2
 
 
-CHAIN = """HIERARCHY
-ROOT a
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
-  JOINT b
-  {
-    OFFSET 0 1 0
-    CHANNELS 3 Zrotation Yrotation Xrotation
-    End Site
-    {
-      OFFSET 0 1 0
-    }
-  }
-}
-MOTION
-Frames: 2
-Frame Time: 0.1
-0 0 0 0 0 0 0 0 0
-0 0 0 0 0 0 0 0 0
-"""
-
-
 def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     lib = tmp_path / "lib"
     (lib / "amc").mkdir(parents=True)
@@ -231,7 +209,7 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     shutil.copy(bvh / "cmu/05/05_01.bvh", lib)
     shutil.copy(bvh / "other/cgspeed-daz/09_01.bvh", lib)
     shutil.copy(bvh / "other/iclone-cmu/002_01.bvh", lib)  # the cc-base mapping reads it
-    (lib / "chain.bvh").write_text(CHAIN)
+    (lib / "chain.bvh").write_text(rigs.chain())
     shards = tmp_path / "shards"
     run = CliRunner().invoke(main, ["index", str(lib), "--shards", str(shards), "-q"])
     assert run.exit_code == 1  # the chain is refused (no mapping fits it), the others indexed

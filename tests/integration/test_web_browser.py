@@ -30,6 +30,7 @@ from playwright.sync_api import expect, sync_playwright
 
 import smofinder
 from smofinder.web import App
+from tests import rigs
 from tests.web_helpers import running
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
@@ -416,30 +417,16 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     assert page.errors == []
 
 
-CHAIN_BVH = """HIERARCHY
-ROOT a
-{
-  OFFSET 0 0 0
-  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
-  JOINT b
-  {
-    OFFSET 0 10 0
-    CHANNELS 3 Zrotation Xrotation Yrotation
-    JOINT c
-    {
-      OFFSET 0 10 0
-      CHANNELS 3 Zrotation Xrotation Yrotation
-      End Site
-      {
-        OFFSET 0 10 0
-      }
-    }
-  }
-}
-MOTION
-Frames: 3
-Frame Time: 0.0333333
-""" + "0 0 0 0 0 0 0 0 0 0 0 0\n" * 3
+def _upload_plays_and_queries(page, motion: Path, mapping: Path | None, status: str) -> None:
+    """Upload ``motion`` (with a mapping file, or none), see ``status`` ("NAME: N frames"),
+    then the upload plays and answers a query."""
+    page.set_input_files("#upload-motion", str(motion))
+    page.set_input_files("#upload-mapping", str(mapping) if mapping else [])
+    page.click("#upload-button")
+    expect(page.locator("#upload-status")).to_have_text(status)
+    page.wait_for_selector(f"#query-view[data-motion='{status.split(':')[0]}'][data-frame]")
+    _query(page, 2, 200, k=2)
+    assert page.get_attribute("#query-status", "class") in ("hint", "hint ")
 
 
 def _renamed_bvh(bvh: Path, tmp_path: Path) -> tuple[Path, Path]:
@@ -487,7 +474,7 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
         # A rig no mapping fits (a 3-joint chain: not even the automatic mapping) is refused
         # at upload, in one line naming no server path.
         chain = tmp_path / "chain.bvh"
-        chain.write_text(CHAIN_BVH)
+        chain.write_text(rigs.chain())
         page.set_input_files("#upload-motion", str(chain))
         page.click("#upload-button")
         expect(page.locator("#upload-status")).to_contain_text("no skeleton mapping fits its rig")
@@ -496,26 +483,14 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
         assert "--mapping" not in message and "mapping file" in message
         assert page.locator("#upload-list li").count() == 0
         # A rig of renamed joints with its mapping file uploads, plays and queries.
-        page.set_input_files("#upload-motion", str(clip))
-        page.set_input_files("#upload-mapping", str(mapping_file))
-        page.click("#upload-button")
-        expect(page.locator("#upload-status")).to_have_text("rig: 343 frames")
-        page.wait_for_selector("#query-view[data-motion='rig'][data-frame]")
-        _query(page, 2, 200, k=2)
-        assert page.get_attribute("#query-status", "class") in ("hint", "hint ")
+        _upload_plays_and_queries(page, clip, mapping_file, "rig: 343 frames")
 
         # A GLB (a cgspeed take written to glTF, its T-pose row kept) goes up in base64, plays and queries.
         from smofinder.formats.bvh import read_bvh_file
         from tests.oracles.gltf_writer import write_gltf
 
         glb = write_gltf(*read_bvh_file(bvh / "cmu" / "02" / "02_01.bvh"), tmp_path / "walk.glb")
-        page.set_input_files("#upload-mapping", [])
-        page.set_input_files("#upload-motion", str(glb))
-        page.click("#upload-button")
-        expect(page.locator("#upload-status")).to_have_text("walk: 344 frames")
-        page.wait_for_selector("#query-view[data-motion='walk'][data-frame]")
-        _query(page, 2, 200, k=2)
-        assert page.get_attribute("#query-status", "class") in ("hint", "hint ")
+        _upload_plays_and_queries(page, glb, None, "walk: 344 frames")
 
         # An AMC with another subject's ASF: read, but said.
         page.set_input_files("#upload-mapping", [])

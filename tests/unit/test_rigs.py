@@ -68,22 +68,9 @@ def test_biped_name_variants(variant, tmp_path):
     assert smofinder.read_bvh(path)[0].mapping.name == "biped"
 
 
-def _chain(names: list[str], offsets: list[tuple]) -> str:
-    """A BVH text of one joint chain."""
-    lines, depth = ["HIERARCHY"], 0
-    for k, (n, o) in enumerate(zip(names, offsets)):
-        pad = "  " * depth
-        lines += [f"{pad}{'ROOT' if k == 0 else 'JOINT'} {n}", f"{pad}{{", f"{pad}  OFFSET {o[0]} {o[1]} {o[2]}",
-                  f"{pad}  CHANNELS 3 Zrotation Yrotation Xrotation"]
-        depth += 1
-    lines += ["  " * depth + "End Site { OFFSET 0 1 0 }"] + ["  " * d + "}" for d in range(depth - 1, -1, -1)]
-    return "\n".join(lines + ["MOTION", "Frames: 2", "Frame Time: 0.1", " ".join(["0"] * 3 * len(names))] * 1
-                     + [" ".join(["0"] * 3 * len(names))]) + "\n"
-
-
 def test_a_three_joint_chain_is_refused_in_one_line(tmp_path):
     path = tmp_path / "chain.bvh"
-    path.write_text(_chain(["X_a", "X_b", "X_c"], [(0, 0, 0), (0, 1, 0), (0, 1, 0)]))
+    path.write_text(rigs.chain(("X_a", "X_b", "X_c")))
     sk, m = smofinder.read_bvh(path)
     assert sk.mapping is None
     assert "\n" not in sk.mapping_problem and "not a humanoid" in sk.mapping_problem
@@ -155,7 +142,7 @@ def test_cli_warnings_are_one_plain_line(tmp_path):
 
 
 def test_cli_mapping_refuses_in_one_line(tmp_path):
-    path = _write(tmp_path, "chain.bvh", _chain(["a", "b", "c"], [(0, 0, 0), (0, 1, 0), (0, 1, 0)]))
+    path = _write(tmp_path, "chain.bvh", rigs.chain())
     result = CliRunner().invoke(main, ["mapping", str(path)])
     assert result.exit_code == 1 and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1 and "not a humanoid" in result.output
