@@ -5,8 +5,10 @@ Every figure is the median of fresh processes (5, or 3 with ``--quick``):
 ``smofinder-query`` on the CMU index (a new process, results printed), with
 the phases of one in its process; and,
 in one fresh process each, opening the CMU index and a grown index (2.5M
-landmarks, 250k with ``--quick``: ``bench.scale``'s), with the resident
-memory of the process that has opened it beside the shards' bytes on disk.
+landmarks, 250k with ``--quick``: ``bench.scale``'s), timed after the
+imports (``smofinder.service`` and numpy, h5py beneath it: the cold query's
+figure has them) and with them, with the resident memory of the process that
+has opened it beside the shards' bytes on disk.
 The numba cache is warm (``python -m smofinder.warmup`` runs first), as it is
 after ``make``.
 """
@@ -47,12 +49,13 @@ print(json.dumps({"numpy and h5py": t1 - t0, "click and smofinder.cli": t2 - t1,
 _OPEN = r"""
 import json, sys, time
 t0 = time.perf_counter()
-import smofinder
+import smofinder, smofinder.service  # numpy, h5py and the modules that read an index
+t1 = time.perf_counter()
 index = smofinder.open_index(sys.argv[1])
-seconds = time.perf_counter() - t0
+t2 = time.perf_counter()
 rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmRSS:")) / 1024
-print(json.dumps({"seconds": seconds, "rss_mb": rss, "bytes": index.stats()["bytes"],
-                  "landmarks": index.stats()["landmarks"]}))
+print(json.dumps({"seconds": t2 - t1, "with imports": t2 - t0, "rss_mb": rss, "bytes": index.stats()["bytes"],
+                  "landmarks": index.stats()["landmarks"], "damaged": len(index.damaged)}))
 """
 
 
@@ -68,8 +71,10 @@ def _wall(cmd: list[str], runs: int) -> float:
 def _open(shards: Path, runs: int) -> dict:
     out = [json.loads(subprocess.run([sys.executable, "-c", _OPEN, str(shards)], capture_output=True, text=True,
                                      check=True).stdout) for _ in range(runs)]
-    return {"seconds": statistics.median(o["seconds"] for o in out), "rss_mb": statistics.median(o["rss_mb"] for o in out),
-            "bytes": out[0]["bytes"], "landmarks": out[0]["landmarks"]}
+    assert not any(o["damaged"] for o in out), out
+    return {"seconds": statistics.median(o["seconds"] for o in out),
+            "with imports": statistics.median(o["with imports"] for o in out),
+            "rss_mb": statistics.median(o["rss_mb"] for o in out), "bytes": out[0]["bytes"], "landmarks": out[0]["landmarks"]}
 
 
 def _served(bin_dir: Path, shards: Path, clip: list[str], runs: int) -> list[list]:
@@ -132,11 +137,16 @@ def run(quick: bool = False) -> None:
     memory = []
     for name, shards in (("CMU", cmu_shards), (f"grown, {size:,} landmarks", grown)):
         o = _open(shards, runs)
-        rows.append([f"open the {name} index", f"{o['seconds']:.3f}", "smofinder.open_index(DIR) in a fresh process"])
+        rows.append([f"open the {name} index", f"{o['seconds']:.3f}",
+                     "smofinder.open_index(DIR) in a fresh process, after importing smofinder.service"])
+        rows.append([f"the same, with the imports (python -c 'import smofinder; smofinder.open_index(DIR)')",
+                     f"{o['with imports']:.3f}", "in the same processes"])
         memory.append([name, f"{o['landmarks']:,}", f"{o['bytes'] / 1e6:.1f}", f"{o['rss_mb']:.0f}",
                        f"{o['rss_mb'] * 1e6 / o['bytes']:.1f}x"])
     body = (table(["what", "seconds (median)", "command"], rows) + "\n\n" + profile + "\n\n"
-            "Resident memory of a process that has opened the index (Python, numpy and h5py included; opening loads no numba), "
+            "Resident memory of a process that has opened the index (Python, numpy and h5py included; opening loads no numba; "
+            "the shards are memory-mapped, and their pages count once opening has read them, which checking their "
+            "checksums does: they are the page cache's, shared with other readers and reclaimable), "
             "against the shards' bytes on disk:\n\n"
             + table(["index", "landmarks", "shards MB", "RSS MB", "RSS / bytes"], memory))
     append_results("Start-up", body, quick)

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 
 class Index:
-    """An opened index: every live shard read into memory.
+    """An opened index: every live shard opened (memory-mapped, checked: :mod:`smofinder.index.shard`).
 
     Open with :func:`open_index`; query with :meth:`query` (an AMC file and
     a frame range) or :meth:`query_features` (feature vectors).  A shard that
@@ -45,7 +45,7 @@ class Index:
         self._pool = (backend or Backend("threading", jobs=jobs)).executor()
 
     def close(self) -> None:
-        """Stop the query thread pool (the shards are plain memory)."""
+        """Stop the query thread pool (the shards' memory maps go with the object)."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None

@@ -1,17 +1,24 @@
 """The manifest: the small JSON file that says which shards make the index.
 
-``manifest.json`` beside the shards, format version 1::
+``manifest.json`` beside the shards, format version 2::
 
     {
-      "format": "smofinder-manifest", "format_version": 1,
+      "format": "smofinder-manifest", "format_version": 2,
       "generation": 3,               # +1 at every published change
       "feature": "angles28", "delta": 0.1,
       "next_motion_id": 186,         # motion ids are never reused
       "created": "2026-12-14T05:00:00+00:00",
-      "shards": [{"file": "shard-1a2b3c4d5e6f.h5", "sha256": "…",
+      "shards": [{"file": "shard-1a2b3c4d5e6f.h5", "checksum": "xxh3_128:…",
                   "bytes": 123456, "motions": 186, "landmarks": 13628}],
       "retired": [{"file": "shard-0f1e2d3c4b5a.h5", "since": "2026-12-14T04:00:00+00:00"}]
     }
+
+A shard's ``checksum`` is ``ALGORITHM:HEX`` of the file's bytes:
+``xxh3_128`` (XXH3, 128 bits, the hex digest of the ``xxhash`` package),
+which writers use, or ``sha256``.  Version 1 (still read; written until
+2026-12-17) gave it as ``"sha256": HEX``.  Readers check every byte of a
+shard at open; XXH3 reads at about 8 GB/s on the development machine,
+SHA-256 at 1.2 GB/s (``file_checksum``).
 
 It is replaced atomically (written to a temporary file, flushed, fsynced and
 renamed over the old one), so a reader sees the old index or the new one.
@@ -32,6 +39,7 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import mmap
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,7 +49,10 @@ from smofinder.errors import DamagedManifest, ManifestError, one_line
 from smofinder.faults import crash_point
 
 FORMAT = "smofinder-manifest"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+CHECKSUM = "xxh3_128"  # the algorithm writers use
+ALGORITHMS = ("xxh3_128", "sha256")
 FILENAME = "manifest.json"
 RESERVED = (FILENAME, "writer.lock")  # the index's own files, which no entry may name
 
@@ -49,7 +60,7 @@ RESERVED = (FILENAME, "writer.lock")  # the index's own files, which no entry ma
 @dataclass
 class ShardEntry:
     file: str
-    sha256: str
+    checksum: str  # "ALGORITHM:HEX" of the file's bytes (see the module's docstring)
     bytes: int
     motions: int
     landmarks: int
@@ -73,11 +84,38 @@ class Manifest:
 
 
 def file_sha256(path: str | Path) -> str:
+    """The SHA-256 (hex) of a file's bytes (motion files are known by it)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def file_checksum(path: str | Path, algorithm: str = CHECKSUM) -> str:
+    """``ALGORITHM:HEX`` of a file's bytes (``OSError`` if it cannot be read)."""
+    if algorithm == "sha256":
+        return f"sha256:{file_sha256(path)}"
+    with open(path, "rb") as f:
+        if not os.fstat(f.fileno()).st_size:
+            return checksum_of(b"", algorithm)
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as view:  # hashed in place, no copy
+            return checksum_of(view, algorithm)
+
+
+def checksum_of(data, algorithm: str = CHECKSUM) -> str:
+    """``ALGORITHM:HEX`` of the bytes of a buffer (``bytes``, a memory map …)."""
+    if algorithm == "sha256":
+        return f"sha256:{hashlib.sha256(data).hexdigest()}"
+    import xxhash  # imported here: only readers and writers of shards need it
+
+    return f"{algorithm}:{xxhash.xxh3_128(data).hexdigest()}"
+
+
+def checksum_algorithm(checksum: str) -> str:
+    """The algorithm of an ``ALGORITHM:HEX`` checksum (``""`` if it names none this version knows)."""
+    algorithm = checksum.partition(":")[0]
+    return algorithm if algorithm in ALGORITHMS and ":" in checksum else ""
 
 
 def read_manifest(directory: str | Path) -> Manifest:
@@ -141,11 +179,12 @@ def parse_manifest(raw, path: str | Path) -> Manifest:
     if raw.get("format") != FORMAT:
         raise damaged(f"format is {_show(raw.get('format'))}, not {FORMAT!r}: not a SMoFinder manifest")
     version = raw.get("format_version")
+    readable = " and ".join(map(str, READABLE_VERSIONS))
     if _whole(version) and version > FORMAT_VERSION:
-        raise ManifestError(f"{path}: manifest format version {version}, this SMoFinder reads {FORMAT_VERSION} "
+        raise ManifestError(f"{path}: manifest format version {version}, this SMoFinder reads {readable} "
                             f"(written by a newer SMoFinder: upgrade to read this index)")
-    if version != FORMAT_VERSION or not _whole(version):
-        raise damaged(f"format_version is {_show(version)}, this SMoFinder reads {FORMAT_VERSION}")
+    if version not in READABLE_VERSIONS or not _whole(version):
+        raise damaged(f"format_version is {_show(version)}, this SMoFinder reads {readable}")
 
     def field(obj: dict, key: str, check, want: str, where: str = "", default=None):
         value = obj.get(key, default)
@@ -166,9 +205,13 @@ def parse_manifest(raw, path: str | Path) -> Manifest:
         where = f"shards[{i}]."
         if not isinstance(s, dict):
             raise damaged(f"shards[{i}] is {_show(s)}, not an object")
+        if version == 1:
+            checksum = "sha256:" + field(s, "sha256", lambda v: isinstance(v, str), "a SHA-256", where)
+        else:
+            checksum = field(s, "checksum", lambda v: isinstance(v, str) and bool(checksum_algorithm(v)),
+                             f"ALGORITHM:HEX with ALGORITHM one of {', '.join(ALGORITHMS)}", where)
         live.append(ShardEntry(
-            file=field(s, "file", lambda v: isinstance(v, str), "a file name", where),
-            sha256=field(s, "sha256", lambda v: isinstance(v, str), "a SHA-256", where),
+            file=field(s, "file", lambda v: isinstance(v, str), "a file name", where), checksum=checksum,
             **{k: field(s, k, _counts, "a whole number ≥ 0", where) for k in ("bytes", "motions", "landmarks")}))
     gone = []
     for i, r in enumerate(retired):

@@ -42,14 +42,14 @@ entry_child         int64    (E,)   child node id of a routing entry; -1 for lea
 ==================  =======  =====  =====================================================
 
 An empty tree (n = 0) is a single leaf root with no entries.  The queries run on these
-arrays plus, in memory only, tables derived from them and the points when a tree is built
-or loaded (never stored, so the stored format is unchanged): the *projection tables*, i.e.
-the mean ``mu`` and ``m = min(_N_AXES, d)`` orthonormal principal axes ``U`` (m, d) of a
-random sample of the points (seed 0), every entry's object projected, ``U (o - mu)``
-(float32, (E, m)), and per node the box [lo, hi] (float32, rounded outwards, (N, m)) of
-its subtree's projections; and a copy of the entries' objects in entry order, so that a
-node's points are contiguous rows.  Deriving them costs a few tens of milliseconds per
-100,000 points.
+arrays plus tables derived from them and the points when a tree is built (``TABLE_NAMES``,
+:meth:`MTree.tables`; stored beside the arrays by shards, recomputed by :meth:`from_arrays`
+when they are not given): the *projection tables*, i.e. the mean ``mu`` and
+``m = min(_N_AXES, d)`` orthonormal principal axes ``U`` (m, d) of a random sample of the
+points (seed 0), every entry's object projected, ``U (o - mu)`` (float32, (E, m)), and per
+node the box [lo, hi] (float32, rounded outwards, (N, m)) of its subtree's projections;
+and the entries' objects' points in entry order (:attr:`MTree.entry_points`, (E, d)), so
+that a node's points are contiguous rows (stored by shards too, and memory-mapped).
 
 Bulk loading
 ------------
@@ -143,6 +143,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from functools import cached_property
 
 import numpy as np
 
@@ -206,11 +207,12 @@ class MTree:
 
     n_distances: int
 
-    def __init__(self, points: np.ndarray, arrays: dict[str, np.ndarray]) -> None:
-        """Wrap validated flat arrays (see ``ARRAY_NAMES``); use ``build`` or ``from_arrays``.
-        The tree keeps its own copy of the points, in entry order (:attr:`entry_points`),
-        not ``points`` itself."""
-        self._shape = points.shape
+    def __init__(self, entry_points: np.ndarray, arrays: dict[str, np.ndarray],
+                 row_entry: np.ndarray | None = None) -> None:
+        """Wrap validated flat arrays (see ``ARRAY_NAMES``) and the entries' objects in entry
+        order, ``entry_points`` (E, d) (kept as given, not copied); use ``build`` or
+        ``from_arrays`` (``row_entry``: :attr:`row_entry`, if known)."""
+        self._shape = (int(arrays["meta"][2]), entry_points.shape[1])
         self._capacity = int(arrays["meta"][1])
         self._node_first = arrays["node_first"]
         self._node_count = arrays["node_count"]
@@ -220,17 +222,16 @@ class MTree:
         self._entry_parent_dist = arrays["entry_parent_dist"]
         self._entry_child = arrays["entry_child"]
         self._proj = {name: arrays[name] for name in TABLE_NAMES}
-        self._height = _tree_height(self._node_count, self._entry_child)
-        m = len(self._proj["proj_basis"]) // max(1, points.shape[1])
-        # In memory only: the entries' objects copied in entry order (same dtype, so the
-        # same distances), the routing entry above each node, and 2-D views of the
+        d = entry_points.shape[1]
+        m = len(self._proj["proj_basis"]) // max(1, d)
+        # In memory only: the routing entry above each node, and 2-D views of the
         # projection tables, so that a node's entries are read from contiguous rows.
         node_entry = np.full(len(self._node_first), -1, dtype=np.int64)
         routing = np.flatnonzero(self._entry_child >= 0)
         node_entry[self._entry_child[routing]] = routing
         self._flat = (
-            np.ascontiguousarray(points[self._entry_object]),
-            self._proj["proj_mean"], self._proj["proj_basis"].reshape(m, points.shape[1]),
+            entry_points,
+            self._proj["proj_mean"], self._proj["proj_basis"].reshape(m, d),
             self._node_first, self._node_count, self._node_is_leaf, node_entry,
             self._entry_object, self._entry_radius, self._entry_parent_dist, self._entry_child,
             self._proj["entry_proj"].reshape(len(self._entry_object), m),
@@ -238,9 +239,7 @@ class MTree:
             self._proj["node_proj_hi"].reshape(len(self._node_first), m),
         )
         self.n_distances = 0
-        leaf = np.flatnonzero(self._entry_child < 0)
-        self.row_entry = np.empty(len(points), dtype=np.int64)
-        self.row_entry[self._entry_object[leaf]] = leaf
+        self.row_entry = _row_entry(self._entry_object, self._entry_child, self.size) if row_entry is None else row_entry
 
     @property
     def entry_points(self) -> np.ndarray:
@@ -265,29 +264,48 @@ class MTree:
         x = points.astype(np.float64, copy=False)
         arrays = _bulk_load(x, capacity, np.random.default_rng(seed))
         arrays.update(_projection_arrays(x, arrays, np.random.default_rng(0)))
-        return cls(points, arrays)
+        return cls(np.ascontiguousarray(points[arrays["entry_object"]]), arrays)
 
     @classmethod
-    def from_arrays(cls, points: np.ndarray, arrays: dict[str, np.ndarray]) -> "MTree":
+    def from_arrays(cls, points: np.ndarray | None, arrays: dict[str, np.ndarray]) -> "MTree":
         """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d), with
         the projection tables of :meth:`tables` if ``arrays`` holds them (checked), else
-        recomputed (as ``build`` made them)."""
-        points = _check_points(points)
+        recomputed (as ``build`` made them).  With ``points`` ``None``, ``arrays`` holds
+        the points in entry order as ``entry_points`` (E, d) float32 or float64
+        (:attr:`entry_points`, checked and kept as given: a memory map stays one)."""
         missing = [name for name in ARRAY_NAMES if name not in arrays]
+        if points is None and "entry_points" not in arrays:
+            missing.append("entry_points")
         if missing:
             raise ValueError(f"missing M-tree arrays: {missing}")
-        a = {name: np.asarray(arrays[name]).astype(ARRAY_DTYPES[name]).ravel()
+        a = {name: np.asarray(arrays[name]).astype(ARRAY_DTYPES[name], copy=False).ravel()
              for name in ARRAY_NAMES}
-        _validate(a, len(points))
+        if points is None:
+            entry = np.asarray(arrays["entry_points"])
+            if (entry.ndim != 2 or entry.dtype not in (np.float32, np.float64) or not entry.dtype.isnative
+                    or not entry.flags.c_contiguous or len(entry) != len(a["entry_object"])):
+                raise ValueError(f"M-tree entry_points are {entry.dtype} {entry.shape}, not C-ordered native "
+                                 f"float32 or float64 rows, one per entry ({len(a['entry_object'])})")
+            n = int(a["meta"][2]) if len(a["meta"]) == 3 else -1
+            _validate(a, n)
+            row_entry = _row_entry(a["entry_object"], a["entry_child"], n)
+            _check_routing_points(entry, a, row_entry)
+        else:
+            points = _check_points(points)
+            _validate(a, len(points))
+            entry, row_entry = np.ascontiguousarray(points[a["entry_object"]]), None
+        shape = (int(a["meta"][2]), entry.shape[1])
         if all(name in arrays for name in TABLE_NAMES):
             tables = {name: np.asarray(arrays[name]).astype(TABLE_DTYPES[name], copy=False).ravel()
                       for name in TABLE_NAMES}
-            _validate_tables(tables, a, points.shape)
+            _validate_tables(tables, a, shape)
             a.update(tables)
-        else:
+        elif points is not None:
             a.update(_projection_arrays(points.astype(np.float64, copy=False), a,
                                         np.random.default_rng(0)))
-        return cls(points, a)
+        else:
+            raise ValueError(f"missing M-tree arrays: {[name for name in TABLE_NAMES if name not in arrays]}")
+        return cls(entry, a, row_entry)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Flat arrays describing the tree (names ``ARRAY_NAMES``, dtypes ``ARRAY_DTYPES``)."""
@@ -319,10 +337,10 @@ class MTree:
         """Maximum number of entries per node."""
         return self._capacity
 
-    @property
+    @cached_property
     def height(self) -> int:
         """Number of node levels on the longest root-to-leaf path (1 for a lone leaf root)."""
-        return self._height
+        return _tree_height(self._node_count, self._entry_child)
 
     def reset_counter(self) -> None:
         """Set ``n_distances`` back to 0."""
@@ -990,6 +1008,22 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
+def _row_entry(entry_object: np.ndarray, entry_child: np.ndarray, n: int) -> np.ndarray:
+    """The leaf entry of every point ``(n,)``."""
+    leaf = np.flatnonzero(entry_child < 0)
+    row_entry = np.empty(n, dtype=np.int64)
+    row_entry[entry_object[leaf]] = leaf
+    return row_entry
+
+
+def _check_routing_points(entry_points: np.ndarray, a: dict[str, np.ndarray], row_entry: np.ndarray) -> None:
+    """Stored points in entry order: a routing entry's row is its object's (the leaf entry's) row; raises ValueError."""
+    routing = np.flatnonzero(a["entry_child"] >= 0)
+    leaf_of = row_entry[a["entry_object"][routing]]
+    if not np.array_equal(entry_points[routing], entry_points[leaf_of]):
+        raise ValueError("M-tree entry_points: a routing entry's point is not its object's")
+
+
 def _tree_height(node_count: np.ndarray, entry_child: np.ndarray) -> int:
     """Number of levels, walking breadth-first from the root (contiguous entry layout).
 
@@ -1029,6 +1063,10 @@ def _validate(a: dict[str, np.ndarray], n: int) -> None:
             or not np.array_equal(np.sort(child[~leaf_entry]), np.arange(1, n_nodes)):
         raise ValueError("entry_child does not match node_is_leaf or does not reference "
                          "every non-root node exactly once")
+    # children numbered after their node (breadth-first), so that the nodes make one tree:
+    # each has one parent, of a smaller number, down from the root
+    if (child[~leaf_entry] <= np.repeat(np.arange(n_nodes), counts)[~leaf_entry]).any():
+        raise ValueError("M-tree arrays do not describe a single tree (a child numbered before its node)")
     if ((obj < 0) | (obj >= n)).any() or leaf_entry.sum() != n:
         raise ValueError("entry_object is out of range or leaves do not hold n objects")
 
@@ -1046,3 +1084,4 @@ def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], sh
             raise ValueError(f"M-tree table {name} has {len(tables[name])} values, the tree needs {size}")
     if not all(np.isfinite(tables[name]).all() for name in ("proj_mean", "proj_basis", "entry_proj")):
         raise ValueError("M-tree projection tables are not finite")
+

@@ -13,7 +13,10 @@ earlier shard holds too: readers leave it out (each result is given once),
 """
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import repeat
 from pathlib import Path
 from typing import Iterator
 
@@ -21,18 +24,21 @@ import numpy as np
 
 from smofinder.errors import one_line
 from smofinder.index.manifest import Manifest, ShardEntry, read_manifest
-from smofinder.index.shard import FeatureSpec, Shard, ShardError
+from smofinder.index.shard import FeatureSpec, Shard, ShardError, map_shard
 
 # what reading a damaged file can raise besides ShardError (h5py and numpy on arrays of the wrong shape or type)
 READ_ERRORS = (OSError, KeyError, ValueError, IndexError, TypeError, AttributeError, RuntimeError)
 
 
-def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = None) -> Shard:
+def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = None, mapped=None,
+               pool: Executor | None = None) -> Shard:
     """The shard a manifest entry names, checked against it (checksum, counts),
     in itself (:func:`check_shard`) and, with ``manifest``, against the
     index's feature and δ; :class:`ShardError` naming the file if it is
-    missing or damaged."""
-    shard = read_shard(Path(directory) / entry.file, entry.sha256)
+    missing or damaged (``mapped``: the file as
+    :func:`~smofinder.index.shard.map_shard` mapped it and checked its checksum;
+    ``pool``: see :func:`check_shard`)."""
+    shard = read_shard(Path(directory) / entry.file, entry.checksum, mapped, pool)
     if (shard.n_motions, shard.n_landmarks) != (entry.motions, entry.landmarks):
         raise ShardError(f"{shard.path}: damaged shard: it holds {shard.n_motions} motions and {shard.n_landmarks} "
                          f"landmarks, the manifest says {entry.motions} and {entry.landmarks}")
@@ -42,32 +48,34 @@ def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = N
     return shard
 
 
-def read_shard(path: Path, sha256: str | None = None) -> Shard:
-    """The shard file at ``path`` (its checksum checked first, with ``sha256``),
-    checked in itself (:func:`check_shard`); :class:`ShardError` naming the
+def read_shard(path: Path, checksum: str | None = None, mapped=None, pool: Executor | None = None) -> Shard:
+    """The shard file at ``path`` (its bytes checked first, with ``checksum``, unless
+    ``mapped`` did), checked in itself (:func:`check_shard`); :class:`ShardError` naming the
     file if it is missing or damaged, whatever the damage."""
     try:
-        shard = Shard(path, sha256)
+        shard = Shard(path, checksum, mapped)
     except ShardError:
         raise
     except READ_ERRORS as e:
         raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {one_line(e)})") from None
-    check_shard(shard)
+    check_shard(shard, pool)
     return shard
 
 
-def check_shard(shard: Shard) -> None:
+def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     """:class:`ShardError` naming the file unless the shard's arrays agree with
     each other: every ``/motions`` column one row per motion; ``lm_start`` /
     ``lm_count`` cover ``/landmarks`` exactly, motion after motion, and
     ``/landmarks/motion`` says so; the spans are positive, each motion's add
     up to its ``n_frames`` and its landmark frames are where the spans put
-    them; the features are finite, of the spec's width (checked as the
-    M-tree holds them, scaled: the unscaled ones are not read); ids and paths unique
+    them; the landmarks' points are finite, of the spec's width; ids and paths unique
     (the M-tree's arrays were checked as the shard was read:
-    :meth:`~smofinder.index.mtree.MTree.from_arrays`)."""
+    :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
+    points (most of the shard's bytes) are checked in one of its threads
+    meanwhile."""
+    finite = pool.submit(_finite, shard) if pool is not None else None
     try:
-        problem = _inconsistency(shard)
+        problem = _inconsistency(shard) or (finite.result() if finite is not None else _finite(shard))
     except ShardError:
         raise
     except READ_ERRORS as e:
@@ -76,13 +84,19 @@ def check_shard(shard: Shard) -> None:
         raise ShardError(f"{shard.path}: damaged shard: {problem}")
 
 
+def _finite(shard: Shard) -> str | None:
+    if not (np.isfinite(shard.spec.weights).all() and np.isfinite(shard.tree.entry_points).all()):
+        return "its landmark features or weights are not all finite"
+    return None
+
+
 def _inconsistency(shard: Shard) -> str | None:
     m, n = shard.motions, shard.n_motions
-    lengths = {k: len(v) for k, v in m.items()}
+    lengths = m.lengths
     if any(length != n for length in lengths.values()):
         return f"its /motions columns have {min(lengths.values())}..{max(lengths.values())} rows"
     n_lm = len(shard.frame)
-    points = shard.tree.entry_points  # the scaled features, as the tree holds them (the unscaled ones stay unread)
+    points = shard.tree.entry_points  # the landmarks' points, as the tree holds them
     if not len(shard.motion) == len(shard.span) == n_lm == shard.tree.size:
         return (f"its /landmarks datasets have different lengths (features {shard.tree.size}, motion "
                 f"{len(shard.motion)}, frame {n_lm}, span {len(shard.span)})")
@@ -90,8 +104,6 @@ def _inconsistency(shard: Shard) -> str | None:
     if points.ndim != 2 or points.shape[1] != width or len(shard.spec.weights) != width:
         return (f"its features have {points.shape[1:]} columns, its spec {width} columns and "
                 f"{len(shard.spec.weights)} weights")
-    if not (np.isfinite(shard.spec.weights).all() and np.isfinite(points).all()):
-        return "its landmark features or weights are not all finite"
     start, count = m["lm_start"].astype(np.int64), m["lm_count"].astype(np.int64)
     if (count < 0).any() or not np.array_equal(start, np.cumsum(count) - count) or int(count.sum()) != n_lm:
         return (f"lm_start/lm_count do not cover its {n_lm} landmarks exactly, in order "
@@ -140,40 +152,66 @@ def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
     """Every live entry of ``manifest``, in order, checked (:func:`load_entry`)
     and against the entries before it (the index-wide checks: a file listed
     again, motion paths and ids held by an earlier shard, feature columns
-    and weights of the first sound shard).  One shard is in memory at a time."""
+    and weights of the first sound shard).  Two threads map the files and check
+    their checksums a few shards ahead of the one being read, and check its
+    points meanwhile (both release the GIL)."""
     directory = Path(directory)
     seen: dict[str, int] = {}
     paths: dict[str, str] = {}  # motion path -> file of the first shard holding it
     ids: dict[int, tuple[str, str]] = {}  # motion id -> (path, file)
     spec: tuple[FeatureSpec, str] | None = None
-    for entry in manifest.shards:
-        path = directory / entry.file
-        seen[entry.file] = seen.get(entry.file, 0) + 1
-        if seen[entry.file] > 1:
-            yield Checked(entry, redundant=f"{path}: listed {seen[entry.file]} times in the manifest "
-                                           f"(this entry is ignored)")
-            continue
-        try:
-            shard = load_entry(directory, entry, manifest)
-            _check_ids(shard, manifest, ids)
-            if spec is None:
-                spec = (shard.spec, entry.file)
-            elif not shard.spec.compatible(spec[0]):
-                raise ShardError(f"{path}: damaged shard: its feature columns or weights are not those of "
-                                 f"{spec[1]} (a shard of another index?)")
-        except ShardError as e:
-            yield Checked(entry, damage=str(e))
-            continue
-        table = shard.motions
-        copies = [(p, paths[p]) for p in table["path"] if p in paths]
-        for p, i in zip(table["path"], table["id"]):
-            paths.setdefault(p, entry.file)
-            ids.setdefault(int(i), (p, entry.file))
-        redundant = None
-        if copies:
-            redundant = (f"{path}: holds {len(copies)} motion(s) that an earlier shard holds too "
-                         f"({copies[0][0]} is in {copies[0][1]})")
-        yield Checked(entry, shard, redundant=redundant)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for entry, mapped in _mapped(directory, manifest, pool):
+            path = directory / entry.file
+            seen[entry.file] = seen.get(entry.file, 0) + 1
+            if seen[entry.file] > 1:
+                yield Checked(entry, redundant=f"{path}: listed {seen[entry.file]} times in the manifest "
+                                               f"(this entry is ignored)")
+                continue
+            try:
+                shard = load_entry(directory, entry, manifest, mapped.result(), pool)
+                _check_ids(shard, manifest, ids)
+                if spec is None:
+                    spec = (shard.spec, entry.file)
+                elif not shard.spec.compatible(spec[0]):
+                    raise ShardError(f"{path}: damaged shard: its feature columns or weights are not those of "
+                                     f"{spec[1]} (a shard of another index?)")
+            except ShardError as e:
+                yield Checked(entry, damage=str(e))
+                continue
+            table = shard.motions
+            copies = [(p, paths[p]) for p in table["path"] if p in paths]
+            paths.update(dict.fromkeys(set(table["path"]).difference(paths), entry.file))  # (C loops: 52,117 motions)
+            mine = dict(zip(table["id"].tolist(), zip(table["path"], repeat(entry.file))))
+            for i in [i for i in mine if i in ids]:  # an earlier shard's motions keep their entries
+                del mine[i]
+            ids.update(mine)
+            redundant = None
+            if copies:
+                redundant = (f"{path}: holds {len(copies)} motion(s) that an earlier shard holds too "
+                             f"({copies[0][0]} is in {copies[0][1]})")
+            yield Checked(entry, shard, redundant=redundant)
+
+
+def _mapped(directory: Path, manifest: Manifest, pool: Executor,
+            ahead: int = 4) -> Iterator[tuple[ShardEntry, Future | None]]:
+    """Every live entry with the future of its file's :func:`~smofinder.index.shard.map_shard`
+    (``None`` for a file listed again), run in ``pool`` at most ``ahead`` entries ahead."""
+    entries, submitted, queue = iter(manifest.shards), set(), deque()
+
+    def submit() -> None:
+        entry = next(entries, None)
+        if entry is not None:
+            again = entry.file in submitted
+            submitted.add(entry.file)
+            queue.append((entry, None if again else pool.submit(map_shard, directory / entry.file, entry.checksum)))
+
+    for _ in range(ahead):
+        submit()
+    while queue:
+        item = queue.popleft()
+        submit()
+        yield item
 
 
 def _check_ids(shard: Shard, manifest: Manifest, ids: dict[int, tuple[str, str]]) -> None:
@@ -182,8 +220,9 @@ def _check_ids(shard: Shard, manifest: Manifest, ids: dict[int, tuple[str, str]]
     if over.size:
         raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
                          f"next_motion_id {manifest.next_motion_id} (a shard of another index?)")
-    for p, i in zip(table["path"], table["id"]):
-        other = ids.get(int(i))
+    known = ids.keys() & set(table["id"].tolist())  # ids an earlier shard holds: the same motions, or damage
+    for p, i in zip(table["path"], table["id"].tolist()) if known else ():
+        other = ids.get(i)
         if other is not None and other[0] != p:
             raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other[0]} "
                              f"in {other[1]} (a shard of another index?)")
@@ -196,6 +235,7 @@ def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shar
     newer manifest meanwhile, the newer one is read instead."""
     for _ in range(attempts):
         manifest = read_manifest(directory)
+        room_for_maps(len(manifest.shards))
         shards, damaged = [], []
         for checked in check_entries(directory, manifest):
             if checked.problem:
@@ -206,3 +246,13 @@ def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shar
             break
     return manifest, shards, damaged
 
+
+def room_for_maps(n_shards: int, spare: int = 256) -> None:
+    """Raise this process's limit of open files (its soft limit, up to the hard one) to
+    ``n_shards + spare`` if it is lower: an opened shard's memory map holds a file descriptor."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = n_shards + spare
+    if soft != resource.RLIM_INFINITY and soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want if hard == resource.RLIM_INFINITY else min(want, hard), hard))

@@ -1,12 +1,15 @@
 """HDF5 shards: a set of whole motions, their landmarks and their M-tree.
 
 A shard is written once (:func:`write_shard`, under a temporary name,
-flushed, then renamed) and read whole into memory (:class:`Shard`).  The
-layout, format version 3 (documented in docs/storage.md, which a test keeps in step;
-versions 1, without the projection tables, and 2, without ``/frames``, are still read):
+flushed, then renamed) and opened by :class:`Shard`, which memory-maps its
+large arrays (the M-tree's points and tables, the landmarks' columns) and
+reads the rest.  The layout, format version 4 (documented in docs/storage.md,
+which a test keeps in step; versions 1, without the projection tables, 2,
+without ``/frames``, and 3, with the unscaled ``/landmarks/features``
+instead of ``/mtree/points``, are still read):
 
 Root attributes
-    ``format`` = ``"smofinder-shard"``, ``format_version`` = 3 (int),
+    ``format`` = ``"smofinder-shard"``, ``format_version`` = 4 (int),
     ``delta`` (float64), ``feature`` (str), ``feature_bones`` (str array),
     ``feature_columns`` (str array), ``weights`` (float64 ``(D,)``),
     ``smofinder_version`` (str), ``created`` (ISO 8601 UTC str).
@@ -23,14 +26,16 @@ Root attributes
     ``""``, ``+y``.  For a BVH motion ``path`` and ``skeleton`` are both the
     BVH file, ``first_frame`` is 2 when its T-pose row 1 was dropped.
 ``/landmarks`` — in motion order, so a motion's landmarks are one slice
-    ``features`` float32 ``(n_landmarks, D)`` (unscaled feature vectors),
     ``motion`` int64 (row in ``/motions``), ``frame`` int64 (0-based frame of
-    the motion), ``span`` int64 (frames the landmark stands for).
+    the motion), ``span`` int64 (frames the landmark stands for); up to
+    version 3 also ``features`` float32 ``(n_landmarks, D)`` (unscaled).
 ``/mtree``
-    the datasets of :meth:`MTree.to_arrays` over ``features · sqrt(weights)``
-    and (version 2) of :meth:`MTree.tables`, the projection tables its search
-    prunes with, so that opening a shard computes nothing (see
-    :mod:`smofinder.index.mtree`).
+    the datasets of :meth:`MTree.to_arrays` and of :meth:`MTree.tables` (the
+    projection tables its search prunes with; version 2 on), and (version 4)
+    ``points`` float32 ``(E, D)``: every entry's object, the landmark's
+    *point* ``features · sqrt(weights)`` rounded to float32
+    (:func:`landmark_points`), entry after entry — the one stored copy of the
+    landmarks' features, read by the search and DTW where it lies.
 ``/frames`` (version 3) — every motion's frame features sampled every
     ``stride`` frames (0, stride, 2·stride …), for the query's second stage
     (:mod:`smofinder.query.refine`): ``values`` uint16 ``(n_samples, D)``,
@@ -40,6 +45,13 @@ Root attributes
     :data:`~smofinder.constants.SAMPLE_STEP` frames at 120 Hz in the motion's
     frames (at least 1).
 
+Opening a shard of version 4 computes nothing the build could store: it
+checks the file's checksum, reads the motion table's numbers and paths, maps
+the large arrays and checks them (:func:`~smofinder.index.reader.check_shard`);
+the other string columns are read when first asked for.  A shard of an older
+version is read whole and its points made as version 4 makes them, so both
+answer alike.
+
 Shard files are immutable and uniquely named, so a :class:`Shard` pickles as
 a reference to its file: a worker process (loky, Dask) that receives one reads
 the file itself, once (:func:`shared_shard`).
@@ -47,31 +59,35 @@ the file itself, once (:func:`shared_shard`).
 from __future__ import annotations
 
 import datetime as _dt
+import mmap
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import h5py
 import numpy as np
 
 from smofinder.constants import REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.faults import crash_point
-from smofinder.index.manifest import file_sha256
+from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
 from smofinder.errors import ShardError
 
 FORMAT = "smofinder-shard"
-FORMAT_VERSION = 3  # 2: /mtree holds the projection tables; 3: /frames; 1 and 2 are still read (docs/storage.md)
-READABLE_VERSIONS = (1, 2, 3)
+FORMAT_VERSION = 4  # 2: /mtree holds the projection tables; 3: /frames; 4: /mtree/points; 1-3 are still read (docs/storage.md)
+READABLE_VERSIONS = (1, 2, 3, 4)
 SHARED_CACHE = 256  # shards a worker process keeps in memory
+ALIGNMENT = 64  # bytes: every dataset starts at a multiple of it, so that arrays mapped on the file are aligned
 MOTION_FIELDS = {
     "id": np.int64, "name": str, "path": str, "skeleton": str, "sha256": str, "skeleton_sha256": str,
     "n_frames": np.int64, "first_frame": np.int64, "fps": np.float64,
     "lm_start": np.int64, "lm_count": np.int64, "format": str, "mapping": str, "up": str,
 }
 ADDED_FIELDS = {"skeleton_sha256": "", "format": "amc", "mapping": "", "up": "+y"}  # value in older shards
+EAGER_FIELDS = ("path",)  # string columns read at open (the checks need them), stored fixed-length; the others when asked for
 
 
 @dataclass
@@ -80,7 +96,9 @@ class MotionRecord:
     (``features`` ``(n_landmarks, D)``, ``frames`` and ``spans``
     ``(n_landmarks,)``) and ``samples``, the features of frames 0, s, 2s …
     (``s`` = :func:`sample_stride`), ``(n_samples, D)`` float32 (``None``:
-    not known, from a shard older than format 3)."""
+    not known, from a shard older than format 3).  ``points``: the landmarks'
+    points as a shard stores them (:func:`landmark_points`), when the record
+    was read from one, so that a rewritten shard holds the same bits."""
 
     name: str
     path: str
@@ -97,6 +115,13 @@ class MotionRecord:
     mapping: str = ""
     up: str = "+y"
     samples: np.ndarray | None = None
+    points: np.ndarray | None = None
+
+
+def landmark_points(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Landmark features ``(n, D)`` as the M-tree and DTW read them:
+    ``features · sqrt(weights)``, computed in float64 and rounded to float32."""
+    return (np.asarray(features, dtype=np.float64) * np.sqrt(weights)).astype(np.float32)
 
 
 def sample_stride(fps: float) -> int:
@@ -131,11 +156,12 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
     n_lm = [len(r.frames) for r in records]
     lm_start = np.concatenate(([0], np.cumsum(n_lm)[:-1])).astype(np.int64) if records else np.zeros(0, np.int64)
     dim = len(spec.feature_columns)
-    feats = np.concatenate([r.features for r in records]).astype(np.float32) if records else np.zeros((0, dim), np.float32)
-    tree = MTree.build(feats * np.sqrt(spec.weights), capacity=capacity)
+    points = (np.concatenate([r.points if r.points is not None else landmark_points(r.features, spec.weights)
+                              for r in records]) if records else np.zeros((0, dim), np.float32))
+    tree = MTree.build(points, capacity=capacity)
     str_dt = h5py.string_dtype()
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", alignment_threshold=1, alignment_interval=ALIGNMENT) as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["delta"] = float(spec.delta)
@@ -154,18 +180,21 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
                 data = columns.get(field)
                 if data is None:
                     data = [getattr(r, field) for r in records]
-                if dtype is str:
+                if field in EAGER_FIELDS:  # fixed-length UTF-8, read at open as one array
+                    raw = [v.encode("utf-8") for v in data]
+                    m.create_dataset(field, data=np.array(raw, dtype=h5py.string_dtype("utf-8", max(map(len, raw), default=0) or 1)))
+                elif dtype is str:
                     m.create_dataset(field, data=np.array(data, dtype=object), dtype=str_dt)
                 else:
                     m.create_dataset(field, data=np.array(data, dtype=dtype).reshape(-1))
             lm = f.create_group("landmarks")
-            lm.create_dataset("features", data=feats)
             lm.create_dataset("motion", data=np.repeat(np.arange(len(records)), n_lm).astype(np.int64))
             lm.create_dataset("frame", data=np.concatenate([r.frames for r in records]).astype(np.int64) if records else np.zeros(0, np.int64))
             lm.create_dataset("span", data=np.concatenate([r.spans for r in records]).astype(np.int64) if records else np.zeros(0, np.int64))
             t = f.create_group("mtree")
             for name, arr in {**tree.to_arrays(), **tree.tables()}.items():
                 t.create_dataset(name, data=arr)
+            t.create_dataset("points", data=tree.entry_points)
             if all(r.samples is not None for r in records):
                 _write_frames(f.create_group("frames"), records, dim)
             f.flush()
@@ -211,46 +240,49 @@ class Samples:
 
 
 class Shard:
-    """A shard read into memory.
+    """An opened shard.
 
-    ``motions`` maps each ``/motions`` field to its array; ``features``
-    ``(n_landmarks, D)`` float32, ``motion``, ``frame``, ``span``
-    ``(n_landmarks,)``; ``tree`` the M-tree over ``scaled``
-    (= ``features · sqrt(weights)``).  With ``sha256`` (the manifest's), the
-    file's checksum is checked first; any damage raises :class:`ShardError`
-    naming the file."""
+    ``motions`` maps each ``/motions`` field to its array (a string column
+    other than ``path`` is read when first asked for); ``motion``, ``frame``,
+    ``span`` ``(n_landmarks,)``; ``tree`` the M-tree over the landmarks'
+    points (:func:`landmark_points`), which it holds in entry order
+    (:attr:`MTree.entry_points`, float32, memory-mapped from the file).
+    With ``checksum`` (the manifest's ``ALGORITHM:HEX``), the file's bytes
+    are checked first (``mapped``: the file as :func:`map_shard` mapped and
+    checked it already); any damage raises :class:`ShardError` naming the file."""
 
-    def __init__(self, path: str | Path, sha256: str | None = None):
+    def __init__(self, path: str | Path, checksum: str | None = None, mapped: "_FileMap | None" = None):
         self.path = str(path)
-        self.sha256 = sha256
-        if sha256 is not None:
-            check_checksum(self.path, sha256)
+        self.checksum = checksum
+        self._map = view = mapped if mapped is not None else map_shard(self.path, checksum)
         try:
             with h5py.File(self.path, "r") as f:
                 self.format_version = _check_format(f, self.path)
                 self.spec = _read_spec(f)
-                self.motions = _read_motions(f)
+                self.motions = MotionTable(self.path, f["motions"], view, self._file)
                 lm = f["landmarks"]
-                features = lm["features"][...]
-                self.motion = lm["motion"][...]
-                self.frame = lm["frame"][...]
-                self.span = lm["span"][...]
-                arrays = {k: v[...] for k, v in f["mtree"].items()}
-            # the tree keeps the scaled features (in its entry order); the unscaled ones are
-            # read again only if asked for (:attr:`features`)
-            self.tree = MTree.from_arrays(features.astype(np.float64) * np.sqrt(self.spec.weights), arrays)
-        except (OSError, KeyError, ValueError, IndexError) as e:
+                self.motion, self.frame, self.span = (view.array(lm, k) for k in ("motion", "frame", "span"))
+                g = f["mtree"]
+                arrays = {k: view.array(g, k) for k in g if k != "points"}
+                if self.format_version >= 4:
+                    arrays["entry_points"] = view.array(g, "points")
+                    self.tree = MTree.from_arrays(None, arrays)
+                else:  # the points made as version 4 stores them
+                    self.tree = MTree.from_arrays(landmark_points(lm["features"][...], self.spec.weights), arrays)
+        except (OSError, KeyError, ValueError, IndexError, TypeError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
         self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
 
-    @cached_property
+    def _file(self) -> h5py.File:
+        """The shard file, opened again for what is read after the opening: on its
+        memory map, so that it reads as it was opened even if it is deleted since."""
+        return h5py.File(self._map.map if self._map.map is not None else self.path, "r")
+
+    @property
     def features(self) -> np.ndarray:
-        """The landmarks' unscaled feature vectors ``(n_landmarks, D)`` float32, read from the file when first asked for."""
-        try:
-            with h5py.File(self.path, "r") as f:
-                return f["landmarks"]["features"][...]
-        except (OSError, KeyError) as e:
-            raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
+        """The landmarks' feature vectors ``(n_landmarks, D)`` float32, from their points
+        (``points / sqrt(weights)``: within float32 rounding of the features indexed)."""
+        return (self.scaled.astype(np.float64) / np.sqrt(self.spec.weights)).astype(np.float32)
 
     @cached_property
     def samples(self) -> Samples | None:
@@ -264,7 +296,7 @@ class Shard:
     def _read_frames(self) -> Samples | None:
         """``/frames`` as written (unscaled features), or ``None``."""
         try:
-            with h5py.File(self.path, "r") as f:
+            with self._file() as f:
                 if "frames" not in f:
                     return None
                 g = f["frames"]
@@ -277,7 +309,7 @@ class Shard:
 
     @property
     def scaled(self) -> np.ndarray:
-        """``features · sqrt(weights)`` ``(n_landmarks, D)`` float64, the points of the
+        """The landmarks' points ``(n_landmarks, D)`` float32 in landmark order, those of the
         M-tree and of DTW (a copy made on each access: the query path reads
         :attr:`MTree.entry_points` through :attr:`MTree.row_entry` instead)."""
         return self.tree.entry_points[self.tree.row_entry]
@@ -298,6 +330,7 @@ class Shard:
     def records(self) -> list[MotionRecord]:
         """The shard's motions as :class:`MotionRecord` s (to write them into another shard)."""
         m, samples = self.motions, self._read_frames()
+        points, features = self.scaled, self.features
         out = []
         for i in range(self.n_motions):
             lo = int(m["lm_start"][i])
@@ -308,29 +341,121 @@ class Shard:
             out.append(MotionRecord(
                 name=m["name"][i], path=m["path"][i], skeleton=m["skeleton"][i], sha256=m["sha256"][i],
                 n_frames=int(m["n_frames"][i]), first_frame=int(m["first_frame"][i]), fps=float(m["fps"][i]),
-                features=self.features[lo:hi], frames=self.frame[lo:hi], spans=self.span[lo:hi],
+                features=features[lo:hi], frames=self.frame[lo:hi], spans=self.span[lo:hi],
                 skeleton_sha256=m["skeleton_sha256"][i], format=m["format"][i], mapping=m["mapping"][i],
-                up=m["up"][i], samples=own if samples is not None else None))
+                up=m["up"][i], samples=own if samples is not None else None, points=points[lo:hi]))
         return out
 
     def __reduce__(self):
-        return shared_shard, (self.path, self.sha256)
+        return shared_shard, (self.path, self.checksum)
 
 
 @lru_cache(maxsize=SHARED_CACHE)
-def shared_shard(path: str, sha256: str | None) -> Shard:
+def shared_shard(path: str, checksum: str | None) -> Shard:
     """The :class:`Shard` at ``path``, read once per process (shard files never change)."""
-    return Shard(path, sha256)
+    return Shard(path, checksum)
 
 
-def check_checksum(path: str | Path, sha256: str) -> None:
-    """Raise :class:`ShardError` if the file at ``path`` is missing or its SHA-256 is not ``sha256``."""
+def map_shard(path: str | Path, checksum: str | None = None) -> "_FileMap":
+    """The shard file mapped into memory, its bytes checked against ``checksum`` if given
+    (on the map, whose pages the arrays on it then read without faulting them in again);
+    :class:`ShardError` naming the file if it is missing, unreadable or damaged."""
     try:
-        actual = file_sha256(path)
+        view = _FileMap(str(path))
     except OSError as e:
         raise ShardError(f"{path}: shard file missing or unreadable ({e.strerror or e})") from None
-    if actual != sha256:
-        raise ShardError(f"{path}: damaged shard: its SHA-256 is {actual[:16]}…, the manifest says {sha256[:16]}…")
+    if checksum is not None:
+        check_checksum(path, checksum, view.map if view.map is not None else b"")
+    return view
+
+
+def check_checksum(path: str | Path, checksum: str, data=None) -> None:
+    """Raise :class:`ShardError` if the file at ``path`` (whose bytes are ``data``, a buffer,
+    if given) is missing or its bytes do not have ``checksum`` (``ALGORITHM:HEX``, see
+    :mod:`smofinder.index.manifest`)."""
+    algorithm = checksum_algorithm(checksum) or "sha256"
+    try:
+        actual = file_checksum(path, algorithm) if data is None else checksum_of(data, algorithm)
+    except OSError as e:
+        raise ShardError(f"{path}: shard file missing or unreadable ({e.strerror or e})") from None
+    if actual != checksum:
+        raise ShardError(f"{path}: damaged shard: its checksum is {actual[:25]}…, the manifest says {checksum[:25]}…")
+
+
+class _FileMap:
+    """A shard file mapped into memory (copy on write, so arrays on it are writable like
+    any other; nothing is ever written back), whose contiguous datasets :meth:`array`
+    returns as arrays on the map, read only when touched."""
+
+    def __init__(self, path: str):
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            self.map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size else None
+
+    def array(self, group: h5py.Group, name: str) -> np.ndarray:
+        """The values of dataset ``name`` of ``group``: an array on the map if it is stored
+        contiguously, aligned, in native byte order, else read (chunked or compressed, empty,
+        of variable-length strings, unaligned as shards before format 4 are, or of another
+        byte order).  Opened with h5py's low-level calls, a tenth of
+        the cost of its ``Dataset`` objects (a shard has 30 datasets)."""
+        dsid = h5py.h5d.open(group.id, name.encode())
+        offset, dtype, shape = dsid.get_offset(), dsid.dtype, dsid.shape  # offset: None unless contiguous
+        count = int(np.prod(shape))
+        if (offset is None or self.map is None or not dtype.isnative or dtype.kind not in "biufS"
+                or offset % dtype.alignment or offset + count * dtype.itemsize > len(self.map)):
+            return _read_column(h5py.Dataset(dsid))
+        values = np.frombuffer(self.map, dtype=dtype, count=count, offset=offset).reshape(shape)
+        if dtype.kind == "S":  # fixed-length strings (UTF-8, padded with NULs, which tolist drops)
+            return np.array([v.decode("utf-8") for v in values.reshape(-1).tolist()], dtype=object).reshape(shape)
+        return values
+
+    @staticmethod
+    def length(group: h5py.Group, name: str) -> int:
+        """The first dimension of dataset ``name`` of ``group``, without reading it."""
+        shape = h5py.h5d.open(group.id, name.encode()).shape
+        return shape[0] if shape else 0
+
+
+class MotionTable(Mapping):
+    """The ``/motions`` columns of a shard, field -> array ``(n_motions,)``: the numbers and
+    :data:`EAGER_FIELDS` read at open, the other string columns when first asked for
+    (the fields of :data:`ADDED_FIELDS` absent in older shards read as their value there)."""
+
+    def __init__(self, path: str, group: h5py.Group, view: _FileMap, opener):
+        self.path, self._open = path, opener  # opener(): the shard file, as h5py.File
+        stored = set(group)
+        self._columns = {k: view.array(group, k) for k in MOTION_FIELDS
+                         if k in stored and (MOTION_FIELDS[k] is not str or k in EAGER_FIELDS)}
+        self.lengths = {k: len(self._columns[k]) if k in self._columns else view.length(group, k)
+                        for k in MOTION_FIELDS if k in stored}  # rows of every column, read or not
+        n = self.lengths.get("id", 0)
+        for k in ADDED_FIELDS:
+            if k not in stored:
+                self.lengths[k] = n
+                self._columns[k] = np.full(n, ADDED_FIELDS[k], dtype=object)
+        missing = [k for k in MOTION_FIELDS if k not in self.lengths]
+        if missing:
+            raise KeyError(f"no /motions/{missing[0]}")
+
+    def __getitem__(self, field: str) -> np.ndarray:
+        if field not in self._columns:
+            if field not in MOTION_FIELDS:
+                raise KeyError(field)
+            try:
+                with self._open() as f:
+                    column = _read_column(f["motions"][field])
+            except (OSError, KeyError, ValueError) as e:
+                raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
+            if len(column) != self.lengths[field]:
+                raise ShardError(f"{self.path}: damaged shard: /motions/{field} has changed since it was opened")
+            self._columns[field] = column
+        return self._columns[field]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(MOTION_FIELDS)
+
+    def __len__(self) -> int:
+        return len(MOTION_FIELDS)
 
 
 def _check_format(f: h5py.File, path: str | Path) -> int:
@@ -351,18 +476,6 @@ def _read_spec(f: h5py.File) -> FeatureSpec:
         feature_columns=tuple(str(s) for s in f.attrs["feature_columns"]),
         weights=np.asarray(f.attrs["weights"], dtype=np.float64),
     )
-
-
-def _read_motions(f: h5py.File) -> dict[str, np.ndarray]:
-    """The ``/motions`` columns; those of :data:`ADDED_FIELDS`, absent in older shards, read as their value there."""
-    m = f["motions"]
-    out = {}
-    for k in MOTION_FIELDS:
-        if k in ADDED_FIELDS and k not in m:
-            out[k] = np.full(len(m["id"]), ADDED_FIELDS[k], dtype=object)
-        else:
-            out[k] = _read_column(m[k])
-    return out
 
 
 def _read_column(ds: h5py.Dataset) -> np.ndarray:

@@ -34,7 +34,7 @@ from pathlib import Path
 from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.errors import ShardError
 from smofinder.feature.kinds import default_delta
-from smofinder.index.manifest import FILENAME, Manifest, RetiredShard, ShardEntry, file_sha256, name_problem, outside
+from smofinder.index.manifest import FILENAME, Manifest, RetiredShard, ShardEntry, file_checksum, name_problem, outside
 from smofinder.index.reader import read_shard
 from smofinder.index.shard import FeatureSpec
 from smofinder.pipeline.options import BuildReport, Options
@@ -67,7 +67,7 @@ def recover_manifest(shards_dir: Path, problem: str, opt: Options, report: Build
         m = shard.motions
         if shard.n_motions:
             max_id = max(max_id, int(m["id"].max()))
-        found.append(_Found(ShardEntry(p.name, file_sha256(p), p.stat().st_size, shard.n_motions, shard.n_landmarks),
+        found.append(_Found(ShardEntry(p.name, file_checksum(p), p.stat().st_size, shard.n_motions, shard.n_landmarks),
                             shard.spec, p.stat().st_mtime_ns, set(m["path"])))
     groups: list[list[_Found]] = []
     for f in found:

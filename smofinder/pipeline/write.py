@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from smofinder.faults import crash_point
-from smofinder.index.manifest import Manifest, RetiredShard, ShardEntry, file_sha256
+from smofinder.index.manifest import Manifest, RetiredShard, ShardEntry, file_checksum
 from smofinder.index.shard import FeatureSpec, MotionRecord, Shard, write_shard
 from smofinder.load import load_skeleton
 from smofinder.pipeline.options import BuildReport, Options
@@ -116,7 +116,7 @@ def kept_records(shards_dir: Path, entries: list[ShardEntry], state: State, affe
     out = []
     for e in entries:
         if e.file in affected and e.file in state.tables and keep & set(state.tables[e.file]["path"]):
-            shard = Shard(shards_dir / e.file, e.sha256)
+            shard = Shard(shards_dir / e.file, e.checksum)
             ids = shard.motions["id"]
             out += [(r, int(i)) for row, (r, i) in enumerate(zip(shard.records(), ids))
                     if r.path in keep and state.where[r.path][0] == (e.file, row)]
@@ -146,5 +146,5 @@ def write_shard_entry(shards_dir: Path, records: list[MotionRecord], spec: Featu
     name = f"shard-{uuid.uuid4().hex[:12]}.h5"
     path = shards_dir / name
     write_shard(path, records, spec, ids, capacity)
-    return ShardEntry(file=name, sha256=file_sha256(path), bytes=path.stat().st_size,
+    return ShardEntry(file=name, checksum=file_checksum(path), bytes=path.stat().st_size,
                       motions=len(records), landmarks=sum(len(r.frames) for r in records))

@@ -187,7 +187,7 @@ def test_damaged_shard_is_named_and_the_rest_answer(cmu, lib, tmp_path):
 
     result = cli("verify", "--shards", shards)
     assert result.exit_code == 1
-    assert f"DAMAGED  {victim}: damaged shard: its SHA-256" in result.output
+    assert f"DAMAGED  {victim}: damaged shard: its checksum" in result.output
     assert sum(line.startswith("ok ") for line in result.output.splitlines()) == len(entries) - 1
     index = smofinder.open_index(shards)
     assert len(index.damaged) == 1 and str(victim) in index.damaged[0]

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import xxhash
 
+from smofinder.index.manifest import file_checksum
 from smofinder.index.shard import FORMAT_VERSION, Shard
 
 README = Path(__file__).resolve().parents[2] / "docs" / "storage.md"
@@ -41,16 +43,19 @@ def test_shard_matches_its_documentation(cmu_index):
         for group in ("motions", "landmarks", "mtree"):
             assert set(f[group]) == docs[f"/{group}"], group
         assert f.attrs["format"] == "smofinder-shard" and f.attrs["format_version"] == FORMAT_VERSION
-        # read a motion's landmarks with plain h5py, as docs/storage.md shows
-        names = f["motions/name"].asstr()[...]
         first, count = f["motions/lm_start"][0], f["motions/lm_count"][0]
-        lm = f["landmarks/features"][first:first + count]
-        assert lm.dtype == np.float32 and lm.shape == (count, len(f.attrs["feature_columns"]))
+        names = f["motions/name"].asstr()[...]
         assert (f["landmarks/motion"][first:first + count] == 0).all()
         spans = f["landmarks/span"][first:first + count]
         assert spans.sum() == f["motions/n_frames"][0]
         assert f["motions/sha256"].asstr()[0] and len(names) == len(f["motions/id"])
     shard = Shard(path)
+    # the page's example reads the first motion's landmarks with plain h5py: run it on this shard
+    example = re.search(r"```python\n(.*?)```", README.read_text(), re.S).group(1)
+    seen: dict = {}
+    exec(example.replace("shards/shard-1a2b3c4d5e6f.h5", str(path)), seen)
+    assert seen["landmarks"].dtype == np.float32 and seen["landmarks"].shape == (count, len(shard.spec.weights))
+    np.testing.assert_array_equal(seen["landmarks"], shard.features[first:first + count])
     assert len(shard.spec.feature_bones) == 28 and len(shard.spec.weights) == len(shard.spec.feature_columns)
     np.testing.assert_allclose(shard.spec.weights.sum(), 1.0)
     assert shard.tree.size == shard.n_landmarks
@@ -59,7 +64,11 @@ def test_shard_matches_its_documentation(cmu_index):
 def test_manifest_matches_its_documentation(cmu_index):
     raw = json.loads((cmu_index.directory / "manifest.json").read_text())
     assert set(raw) == _tables()["manifest"]
-    assert raw["format"] == "smofinder-manifest" and raw["format_version"] == 1
+    assert raw["format"] == "smofinder-manifest" and raw["format_version"] == 2
     for entry in raw["shards"]:
-        assert set(entry) == {"file", "sha256", "bytes", "motions", "landmarks"}
+        assert set(entry) == {"file", "checksum", "bytes", "motions", "landmarks"}
         assert (cmu_index.directory / entry["file"]).stat().st_size == entry["bytes"]
+        assert entry["checksum"] == file_checksum(cmu_index.directory / entry["file"])
+        # the page's definition: XXH3-128 of the file's bytes, as the xxhash package writes it
+        digest = xxhash.xxh3_128((cmu_index.directory / entry["file"]).read_bytes()).hexdigest()
+        assert entry["checksum"] == f"xxh3_128:{digest}"

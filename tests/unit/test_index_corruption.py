@@ -23,7 +23,7 @@ from click.testing import CliRunner, Result
 import smofinder
 from smofinder.cli import main, query_main
 from smofinder.errors import DamagedManifest, ManifestError, QueryError
-from smofinder.index.manifest import file_sha256
+from smofinder.index.manifest import FORMAT_VERSION as MANIFEST_VERSION, file_checksum
 from tests.snapshots import contents
 from tests.unit import synth
 
@@ -150,7 +150,7 @@ def fix_checksum(work: Work, file: str) -> None:
     manifest = work.manifest()
     for e in manifest["shards"]:
         if e["file"] == file:
-            e["sha256"], e["bytes"] = file_sha256(work.shards / file), (work.shards / file).stat().st_size
+            e["checksum"], e["bytes"] = file_checksum(work.shards / file), (work.shards / file).stat().st_size
     work.write_manifest(manifest)
 
 
@@ -175,8 +175,8 @@ GARBLED = {
     "not an object": lambda text: "[]",
     "a number": lambda text: "3",
     "wrong format": lambda text: text.replace('"smofinder-manifest"', '"something-else"'),
-    "no format version": lambda text: text.replace('"format_version": 1', '"format_versio": 1'),
-    "version 0": lambda text: text.replace('"format_version": 1', '"format_version": 0'),
+    "no format version": lambda text: text.replace(f'"format_version": {MANIFEST_VERSION}', '"format_versio": 1'),
+    "version 0": lambda text: text.replace(f'"format_version": {MANIFEST_VERSION}', '"format_version": 0'),
     "shards not a list": lambda text: json.dumps({**json.loads(text), "shards": {"a": 1}}),
     "entry not an object": lambda text: json.dumps({**json.loads(text), "shards": ["shard-0.h5"]}),
     "count of the wrong type": lambda text: text.replace('"motions": ', '"motions": "many", "x": ', 1),
@@ -341,7 +341,7 @@ def _name_entry(work: Work, kind: str) -> str:
     if where == "retired":
         manifest["retired"].append({"file": name, "since": OLD})
     else:
-        manifest["shards"].append({"file": name, "sha256": file_sha256(work.outside),
+        manifest["shards"].append({"file": name, "checksum": file_checksum(work.outside),
                                    "bytes": work.outside.stat().st_size, "motions": 2,
                                    "landmarks": int(json.loads((work.built.foreign / "manifest.json").read_text())
                                                     ["shards"][0]["landmarks"])})
@@ -438,9 +438,10 @@ def _frames(f):
 
 
 def _features(f):
-    feats = f["landmarks"]["features"][...]
-    feats[3, 2] = np.nan
-    replace(f["landmarks"], "features", feats)
+    points, objects = f["mtree"]["points"][...], f["mtree"]["entry_object"][...]
+    once = np.flatnonzero(np.bincount(objects)[objects] == 1)  # entries of a landmark no routing entry holds
+    points[once[3], 2] = np.nan
+    replace(f["mtree"], "points", points)
 
 
 def _short_column(f):
@@ -538,7 +539,7 @@ def _flip(path: Path, at: int) -> None:
 def _truncate(work: Work) -> list[str]:
     p = work.shards / work.entry(1)["file"]
     p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
-    return [f"{p}: damaged shard: its SHA-256"]
+    return [f"{p}: damaged shard: its checksum"]
 
 
 def _delete(work: Work) -> list[str]:
@@ -558,7 +559,7 @@ def _delete_all(work: Work) -> list[str]:
 def _flip_shard(work: Work) -> list[str]:
     p = work.shards / work.entry(2)["file"]
     _flip(p, p.stat().st_size // 2)
-    return [f"{p}: damaged shard: its SHA-256"]
+    return [f"{p}: damaged shard: its checksum"]
 
 
 def _flip_manifest_structure(work: Work) -> list[str]:
@@ -569,12 +570,12 @@ def _flip_manifest_structure(work: Work) -> list[str]:
 def _flip_manifest_checksum(work: Work) -> list[str]:
     path = work.shards / "manifest.json"
     text = path.read_bytes()
-    sha = work.entry(1)["sha256"].encode()
-    at = text.index(sha) + 5
+    sha = work.entry(1)["checksum"].encode()
+    at = text.index(sha) + 12  # a hex digit of the checksum, past "xxh3_128:"
     data = bytearray(text)
     data[at] ^= 0x01  # another character, still ASCII: valid JSON, another checksum
     path.write_bytes(bytes(data))
-    return [f"{work.shards / work.entry(1)['file']}: damaged shard: its SHA-256"]
+    return [f"{work.shards / work.entry(1)['file']}: damaged shard: its checksum"]
 
 
 def _flip_manifest_count(work: Work) -> list[str]:

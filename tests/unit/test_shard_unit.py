@@ -18,7 +18,7 @@ import pytest
 
 import smofinder
 from smofinder.constants import DEFAULT_FEATURE
-from smofinder.index.shard import FORMAT_VERSION
+from smofinder.index.shard import FORMAT_VERSION, landmark_points
 from tests.unit import synth
 
 SHARD_LANDMARKS = 80  # the library has a few hundred landmarks: several shards
@@ -65,8 +65,11 @@ def read_shards(shards: Path) -> dict[str, dict]:
             paths = m["path"].asstr()[...]
             n_frames, lm_start, lm_count = m["n_frames"][...], m["lm_start"][...], m["lm_count"][...]
             motion, frame, span = lm["motion"][...], lm["frame"][...], lm["span"][...]
-            feats = lm["features"][...]
-            assert feats.dtype == np.float32 and feats.shape == (len(frame), len(f.attrs["weights"]))
+            t = f["mtree"]  # the points, in the tree's entry order: its leaf entries say whose
+            leaf = t["entry_child"][...] < 0
+            points = np.empty((len(frame), len(f.attrs["weights"])), np.float32)
+            points[t["entry_object"][...][leaf]] = t["points"][...][leaf]
+            assert t["points"].dtype == np.float32 and leaf.sum() == len(frame)
             assert len(motion) == len(frame) == len(span) == entry["landmarks"] == int(lm_count.sum())
             assert len(paths) == entry["motions"]
             # a motion's landmarks are one slice, in motion order
@@ -79,7 +82,7 @@ def read_shards(shards: Path) -> dict[str, dict]:
                     "file": entry["file"], "id": int(m["id"][i]), "name": m["name"].asstr()[i],
                     "format": m["format"].asstr()[i], "n_frames": int(n_frames[i]),
                     "first_frame": int(m["first_frame"][i]), "frame": frame[sl], "span": span[sl],
-                    "features": feats[sl],
+                    "points": points[sl],
                 }
     return out
 
@@ -101,7 +104,7 @@ def check_against_files(shards: Path, files: dict[str, tuple[Path, Path | None]]
         assert np.all(span >= 1) and int(span.sum()) == row["n_frames"], path
         assert span.tolist() == np.diff(np.append(frame, row["n_frames"])).tolist(), path
         assert frame.tolist() == e.frames.tolist() and span.tolist() == e.spans.tolist(), path
-        np.testing.assert_array_equal(row["features"], e.features, err_msg=path)
+        np.testing.assert_array_equal(row["points"], landmark_points(e.features, weights), err_msg=path)
     assert stats["motions"] == len(files)
     assert stats["frames"] == sum(e.n_frames for e in want.values())
     assert stats["landmarks"] == sum(len(e.frames) for e in want.values())
@@ -210,7 +213,7 @@ def test_ingest_adds_one_motion_and_keeps_the_others(built, tmp_path):
     for path, row in before.items():
         kept = after[path]
         assert (kept["id"], kept["file"]) == (row["id"], row["file"])
-        assert kept["features"].tobytes() == row["features"].tobytes()
+        assert kept["points"].tobytes() == row["points"].tobytes()
         assert kept["frame"].tobytes() == row["frame"].tobytes() and kept["span"].tobytes() == row["span"].tobytes()
     assert after[str(new.path.resolve())]["id"] not in {r["id"] for r in before.values()}
     with smofinder.open_index(shards) as index:
@@ -238,7 +241,7 @@ def test_reindex_drops_a_deleted_file(built):
     assert gone not in after
     for path in rest:  # the others keep their ids and landmarks, wherever they are packed now
         assert after[path]["id"] == before[path]["id"]
-        assert after[path]["features"].tobytes() == before[path]["features"].tobytes()
+        assert after[path]["points"].tobytes() == before[path]["points"].tobytes()
         assert after[path]["frame"].tobytes() == before[path]["frame"].tobytes()
     with smofinder.open_index(shards) as index:
         assert gone not in {m["path"] for m in index.motions()}
