@@ -20,14 +20,14 @@ import numpy as np
 
 import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
-from smofinder.constants import DEFAULT_FPS
+from smofinder.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
 from smofinder.index.shard import MotionRecord
 from smofinder.pipeline.lifecycle import build_from_records
 
 from .cmu import _clips
 from .common import DATA, Timer, all_features, append_results, cmu, warped_copy, weights
 
-SHARD = 100_000
+SHARD = DEFAULT_SHARD_LANDMARKS  # the default: the grown index is what a user would build
 
 
 def _grown_records(index, size: int, seed: int = 1) -> list[MotionRecord]:

@@ -59,4 +59,7 @@ ENV_SCHEDULER = "SMOFINDER_SCHEDULER"
 ALIGNMENTS = ("linear", "dtw")
 
 DEFAULT_GRACE = 3600.0  # seconds a retired shard file is kept for readers
-DEFAULT_SHARD_LANDMARKS = 100_000  # landmarks a new shard is filled up to
+# landmarks a new shard is filled up to: on a 2.5M-landmark index, 250k rather than 100k
+# opened in 0.43 s instead of 0.58 s and answered warm queries in 105 ms instead of 160 ms
+# (2026-12-17, docs/lifecycle.md); a reindex then rewrites at most 125k landmarks of small shards
+DEFAULT_SHARD_LANDMARKS = 250_000

@@ -267,10 +267,12 @@ class MTree:
         return cls(np.ascontiguousarray(points[arrays["entry_object"]]), arrays)
 
     @classmethod
-    def from_arrays(cls, points: np.ndarray | None, arrays: dict[str, np.ndarray]) -> "MTree":
+    def from_arrays(cls, points: np.ndarray | None, arrays: dict[str, np.ndarray],
+                    finite_tables: bool = True) -> "MTree":
         """Restore a tree from ``to_arrays()`` output over the same ``points`` (n, d), with
-        the projection tables of :meth:`tables` if ``arrays`` holds them (checked), else
-        recomputed (as ``build`` made them).  With ``points`` ``None``, ``arrays`` holds
+        the projection tables of :meth:`tables` if ``arrays`` holds them (checked; that
+        their values are finite only with ``finite_tables``, else the caller checks it),
+        else recomputed (as ``build`` made them).  With ``points`` ``None``, ``arrays`` holds
         the points in entry order as ``entry_points`` (E, d) float32 or float64
         (:attr:`entry_points`, checked and kept as given: a memory map stays one)."""
         missing = [name for name in ARRAY_NAMES if name not in arrays]
@@ -298,7 +300,7 @@ class MTree:
         if all(name in arrays for name in TABLE_NAMES):
             tables = {name: np.asarray(arrays[name]).astype(TABLE_DTYPES[name], copy=False).ravel()
                       for name in TABLE_NAMES}
-            _validate_tables(tables, a, shape)
+            _validate_tables(tables, a, shape, finite_tables)
             a.update(tables)
         elif points is not None:
             a.update(_projection_arrays(points.astype(np.float64, copy=False), a,
@@ -1071,8 +1073,10 @@ def _validate(a: dict[str, np.ndarray], n: int) -> None:
         raise ValueError("entry_object is out of range or leaves do not hold n objects")
 
 
-def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], shape: tuple[int, int]) -> None:
-    """Stored projection tables of the right sizes for the tree ``a`` over points of ``shape``, finite; raises ValueError."""
+def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], shape: tuple[int, int],
+                     finite: bool = True) -> None:
+    """Stored projection tables of the right sizes for the tree ``a`` over points of ``shape``
+    (and, with ``finite``, finite: :func:`tables_finite`); raises ValueError."""
     n, d = shape
     m = len(tables["proj_basis"]) // max(d, 1)  # the axes: at most _N_AXES, d and n (a small sample has fewer)
     if m > min(_N_AXES, d, n):
@@ -1082,6 +1086,11 @@ def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], sh
     for name, size in want.items():
         if len(tables[name]) != size:
             raise ValueError(f"M-tree table {name} has {len(tables[name])} values, the tree needs {size}")
-    if not all(np.isfinite(tables[name]).all() for name in ("proj_mean", "proj_basis", "entry_proj")):
+    if finite and not tables_finite(tables):
         raise ValueError("M-tree projection tables are not finite")
+
+
+def tables_finite(tables: dict[str, np.ndarray]) -> bool:
+    """Whether the projection tables' values are finite (their boxes may be infinite: an empty node's)."""
+    return all(np.isfinite(tables[name]).all() for name in ("proj_mean", "proj_basis", "entry_proj"))
 

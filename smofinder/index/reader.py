@@ -24,6 +24,7 @@ import numpy as np
 
 from smofinder.errors import one_line
 from smofinder.index.manifest import Manifest, ShardEntry, read_manifest
+from smofinder.index.mtree import tables_finite
 from smofinder.index.shard import FeatureSpec, Shard, ShardError, map_shard
 
 # what reading a damaged file can raise besides ShardError (h5py and numpy on arrays of the wrong shape or type)
@@ -68,7 +69,7 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     ``lm_count`` cover ``/landmarks`` exactly, motion after motion, and
     ``/landmarks/motion`` says so; the spans are positive, each motion's add
     up to its ``n_frames`` and its landmark frames are where the spans put
-    them; the landmarks' points are finite, of the spec's width; ids and paths unique
+    them; the landmarks' points and the M-tree's tables are finite, the points of the spec's width; ids and paths unique
     (the M-tree's arrays were checked as the shard was read:
     :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
     points (most of the shard's bytes) are checked in one of its threads
@@ -85,8 +86,11 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
 
 
 def _finite(shard: Shard) -> str | None:
+    """Whether the shard's weights, points and M-tree tables are finite (most of its bytes)."""
     if not (np.isfinite(shard.spec.weights).all() and np.isfinite(shard.tree.entry_points).all()):
         return "its landmark features or weights are not all finite"
+    if not tables_finite(shard.tree.tables()):
+        return "its M-tree projection tables are not finite"
     return None
 
 
@@ -104,22 +108,22 @@ def _inconsistency(shard: Shard) -> str | None:
     if points.ndim != 2 or points.shape[1] != width or len(shard.spec.weights) != width:
         return (f"its features have {points.shape[1:]} columns, its spec {width} columns and "
                 f"{len(shard.spec.weights)} weights")
-    start, count = m["lm_start"].astype(np.int64), m["lm_count"].astype(np.int64)
+    start, count = m["lm_start"].astype(np.int64, copy=False), m["lm_count"].astype(np.int64, copy=False)
     if (count < 0).any() or not np.array_equal(start, np.cumsum(count) - count) or int(count.sum()) != n_lm:
         return (f"lm_start/lm_count do not cover its {n_lm} landmarks exactly, in order "
                 f"(lm_count adds up to {int(count.sum())})")
     if not np.array_equal(shard.motion, np.repeat(np.arange(n), count)):
         return "/landmarks/motion does not match lm_start/lm_count"
-    span, frame = shard.span.astype(np.int64), shard.frame.astype(np.int64)
+    span, frame = shard.span.astype(np.int64, copy=False), shard.frame.astype(np.int64, copy=False)
     if (span < 1).any():
         return "a landmark span is not positive"
-    frames = np.bincount(shard.motion, weights=span, minlength=n).astype(np.int64) if n else np.zeros(0, np.int64)
+    before = np.concatenate(([0], np.cumsum(span)))  # frames of the shard's landmarks before each (and all)
+    frames = before[start + count] - before[start]  # each motion's
     bad = np.flatnonzero(frames != m["n_frames"])
     if bad.size:
         i = int(bad[0])
         return f"the spans of motion {m['path'][i]} add up to {frames[i]} frames, its n_frames is {m['n_frames'][i]}"
-    before = np.cumsum(span) - span  # frames of the shard's motions before each landmark
-    if n_lm and not np.array_equal(frame, before - before[start[shard.motion]]):
+    if n_lm and not np.array_equal(frame, before[:-1] - np.repeat(before[start], count)):
         return "the landmark frames are not where their spans put them"
     if not (np.isfinite(m["fps"]) & (m["fps"] > 0)).all():
         return "a frame rate is not a positive number"

@@ -266,7 +266,7 @@ class Shard:
                 arrays = {k: view.array(g, k) for k in g if k != "points"}
                 if self.format_version >= 4:
                     arrays["entry_points"] = view.array(g, "points")
-                    self.tree = MTree.from_arrays(None, arrays)
+                    self.tree = MTree.from_arrays(None, arrays, finite_tables=False)  # check_shard's
                 else:  # the points made as version 4 stores them
                     self.tree = MTree.from_arrays(landmark_points(lm["features"][...], self.spec.weights), arrays)
         except (OSError, KeyError, ValueError, IndexError, TypeError) as e:

@@ -444,6 +444,12 @@ def _features(f):
     replace(f["mtree"], "points", points)
 
 
+def _tables_not_finite(f):
+    table = f["mtree"]["entry_proj"][...]
+    table[5] = np.inf
+    replace(f["mtree"], "entry_proj", table)
+
+
 def _short_column(f):
     replace(f["motions"], "fps", f["motions"]["fps"][...][:-1])
 
@@ -462,6 +468,7 @@ INCONSISTENT = {  # kind -> (edit, what verify says)
     "n_frames": (_n_frames, "n_frames"),
     "frame": (_frames, "landmark frames"),
     "features": (_features, "not all finite"),
+    "projection tables": (_tables_not_finite, "projection tables are not finite"),
     "short column": (_short_column, "/motions columns"),
     "ids": (_id_column, "motion ids"),
 }
