@@ -59,6 +59,7 @@ the file itself, once (:func:`shared_shard`).
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import mmap
 import os
 from collections.abc import Mapping
@@ -74,7 +75,7 @@ from smofinder.constants import REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.faults import crash_point
 from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
-from smofinder.errors import ShardError
+from smofinder.errors import ShardError, one_line
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 4  # 2: /mtree holds the projection tables; 3: /frames; 4: /mtree/points; 1-3 are still read (docs/storage.md)
@@ -197,6 +198,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             t.create_dataset("points", data=tree.entry_points)
             if all(r.samples is not None for r in records):
                 _write_frames(f.create_group("frames"), records, dim)
+            f.attrs["layout"] = shard_layout(f)
             f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -205,6 +207,22 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def shard_layout(f: h5py.File) -> str:
+    """The ``layout`` attribute: JSON, dataset path -> ``[byte offset, dtype, shape]`` of its
+    values in the file (offset and dtype ``null`` where they are not stored as one block of
+    fixed-size values), so that a reader maps them without opening each dataset."""
+    layout = {}
+
+    def note(name: str, obj) -> None:
+        if isinstance(obj, h5py.Dataset):
+            offset, dtype = obj.id.get_offset(), obj.dtype
+            block = offset is not None and dtype.kind in "biufS"
+            layout[name] = [int(offset) if block else None, dtype.str if block else None, list(obj.shape)]
+
+    f.visititems(note)
+    return json.dumps(layout, separators=(",", ":"))
 
 
 def _write_frames(g: h5py.Group, records: list[MotionRecord], dim: int) -> None:
@@ -258,6 +276,8 @@ class Shard:
         try:
             with h5py.File(self.path, "r") as f:
                 self.format_version = _check_format(f, self.path)
+                if "layout" in f.attrs:  # (format 4; without it, each dataset is found with h5py)
+                    view.layout = _parse_layout(f.attrs["layout"], len(view.map) if view.map is not None else 0)
                 self.spec = _read_spec(f)
                 self.motions = MotionTable(self.path, f["motions"], view, self._file)
                 lm = f["landmarks"]
@@ -391,29 +411,49 @@ class _FileMap:
         with open(path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
             self.map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY) if size else None
+        self.layout: dict[str, tuple] = {}  # the shard's ``layout`` (format 4), set once it is read
 
     def array(self, group: h5py.Group, name: str) -> np.ndarray:
-        """The values of dataset ``name`` of ``group``: an array on the map if it is stored
-        contiguously, aligned, in native byte order, else read (chunked or compressed, empty,
-        of variable-length strings, unaligned as shards before format 4 are, or of another
-        byte order).  Opened with h5py's low-level calls, a tenth of
-        the cost of its ``Dataset`` objects (a shard has 30 datasets)."""
-        dsid = h5py.h5d.open(group.id, name.encode())
-        offset, dtype, shape = dsid.get_offset(), dsid.dtype, dsid.shape  # offset: None unless contiguous
-        count = int(np.prod(shape))
-        if (offset is None or self.map is None or not dtype.isnative or dtype.kind not in "biufS"
-                or offset % dtype.alignment or offset + count * dtype.itemsize > len(self.map)):
-            return _read_column(h5py.Dataset(dsid))
-        values = np.frombuffer(self.map, dtype=dtype, count=count, offset=offset).reshape(shape)
+        """The values of dataset ``name`` of ``group``: an array on the map if the layout
+        gives it as one block, aligned, in native byte order, else read with h5py (also for a
+        shard before format 4, which has no layout)."""
+        found = self.layout.get(f"{group.name.strip('/')}/{name}")
+        if found is None or found[0] is None or self.map is None:
+            return _read_column(group[name])
+        offset, dtype, shape = found
+        values = np.frombuffer(self.map, dtype=dtype, count=int(np.prod(shape)), offset=offset).reshape(shape)
         if dtype.kind == "S":  # fixed-length strings (UTF-8, padded with NULs, which tolist drops)
             return np.array([v.decode("utf-8") for v in values.reshape(-1).tolist()], dtype=object).reshape(shape)
         return values
 
-    @staticmethod
-    def length(group: h5py.Group, name: str) -> int:
+    def length(self, group: h5py.Group, name: str) -> int:
         """The first dimension of dataset ``name`` of ``group``, without reading it."""
-        shape = h5py.h5d.open(group.id, name.encode()).shape
+        found = self.layout.get(f"{group.name.strip('/')}/{name}")
+        shape = found[2] if found is not None else group[name].shape
         return shape[0] if shape else 0
+
+
+def _parse_layout(text, size: int) -> dict[str, tuple]:
+    """The ``layout`` attribute as dataset path -> ``(offset, np.dtype, shape)`` (offset and
+    dtype ``None`` for a dataset to read with h5py); ``ValueError`` unless every block it
+    gives is of fixed-size values in native byte order, aligned, within the file's ``size`` bytes."""
+    try:
+        raw = json.loads(text)
+        out = {}
+        for name, (offset, dtype, shape) in raw.items():
+            shape = tuple(int(n) for n in shape)
+            if offset is None:
+                out[str(name)] = (None, None, shape)
+                continue
+            dtype = np.dtype(dtype)
+            end = int(offset) + int(np.prod(shape)) * dtype.itemsize
+            if (dtype.kind not in "biufS" or not dtype.isnative or int(offset) < 0 or int(offset) % dtype.alignment
+                    or min(shape, default=0) < 0 or end > size):
+                raise ValueError(f"{name}: {offset}, {dtype}, {shape}")
+            out[str(name)] = (int(offset), dtype, shape)
+        return out
+    except (TypeError, ValueError, KeyError) as e:
+        raise ValueError(f"its layout attribute is not one this version reads ({one_line(e)})") from None
 
 
 class MotionTable(Mapping):

@@ -24,6 +24,7 @@ import smofinder
 from smofinder.cli import main, query_main
 from smofinder.errors import DamagedManifest, ManifestError, QueryError
 from smofinder.index.manifest import FORMAT_VERSION as MANIFEST_VERSION, file_checksum
+from smofinder.index.shard import shard_layout
 from tests.snapshots import contents
 from tests.unit import synth
 
@@ -155,10 +156,12 @@ def fix_checksum(work: Work, file: str) -> None:
 
 
 def edit_shard(work: Work, i: int, edit) -> str:
-    """Change live shard ``i`` with h5py (``edit(file)``) and fix its checksum: damage no checksum shows."""
+    """Change live shard ``i`` with h5py (``edit(file)``), its layout attribute with it, and fix its
+    checksum: damage that neither checksum nor layout shows, as a faulty writer would leave it."""
     file = work.entry(i)["file"]
     with h5py.File(work.shards / file, "r+") as f:
         edit(f)
+        f.attrs["layout"] = shard_layout(f)
     fix_checksum(work, file)
     return file
 

@@ -20,7 +20,7 @@ import pytest
 import smofinder
 from smofinder.index.manifest import file_sha256
 from smofinder.index.mtree import TABLE_NAMES, MTree
-from smofinder.index.shard import FORMAT_VERSION, Shard
+from smofinder.index.shard import FORMAT_VERSION, Shard, shard_layout
 from smofinder.pipeline.lifecycle import build_from_records
 from tests.unit import synth
 
@@ -107,6 +107,7 @@ def test_damaged_stored_tables_are_refused(built, tmp_path):
         data = f["mtree"]["entry_proj"][...]
         del f["mtree"]["entry_proj"]
         f["mtree"]["entry_proj"] = data[:-1]
+        f.attrs["layout"] = shard_layout(f)
     with pytest.raises(smofinder.errors.ShardError, match="damaged shard.*entry_proj"):
         Shard(copy)
 
@@ -163,3 +164,36 @@ def test_paths_are_fixed_length_utf8_and_read_back_as_written(built, tmp_path):
         info = h5py.check_string_dtype(f["motions/path"].dtype)
         assert (info.encoding, info.length) == ("utf-8", len(names[2].encode()))
         assert sorted(f["motions/path"].asstr()[...]) == sorted(names)
+
+
+def test_the_layout_attribute_is_where_hdf5_put_the_datasets(built):
+    """Readers map the datasets through the root attribute ``layout``: it must say what HDF5 says."""
+    _, shards, _ = built
+    for path in sorted(shards.glob("shard-*.h5")):
+        with h5py.File(path) as f:
+            layout = json.loads(f.attrs["layout"])
+            datasets = {}
+            f.visititems(lambda name, obj: datasets.__setitem__(name, obj) if isinstance(obj, h5py.Dataset) else None)
+            assert set(layout) == set(datasets)
+            for name, ds in datasets.items():
+                offset, dtype, shape = layout[name]
+                assert tuple(shape) == ds.shape, name
+                if h5py.check_string_dtype(ds.dtype) is not None and ds.dtype.kind == "O":
+                    assert offset is None and dtype is None, name  # variable-length strings: read with h5py
+                    continue
+                assert (offset, np.dtype(dtype)) == (ds.id.get_offset(), ds.dtype), name
+                values = np.frombuffer(path.read_bytes(), np.dtype(dtype), int(np.prod(shape)), offset).reshape(shape)
+                np.testing.assert_array_equal(values, ds[...], err_msg=name)
+
+
+def test_a_layout_that_points_out_of_the_file_is_damage(built, tmp_path):
+    _, shards, _ = built
+    path = sorted(shards.glob("shard-*.h5"))[0]
+    copy = tmp_path / path.name
+    copy.write_bytes(path.read_bytes())
+    with h5py.File(copy, "r+") as f:
+        layout = json.loads(f.attrs["layout"])
+        layout["mtree/points"][0] = copy.stat().st_size  # past the end
+        f.attrs["layout"] = json.dumps(layout)
+    with pytest.raises(smofinder.errors.ShardError, match="damaged shard.*layout"):
+        Shard(copy)
