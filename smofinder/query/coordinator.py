@@ -118,11 +118,14 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
 
     ``exclude(shard_index, motion_rows) -> bool mask`` may drop motions (for
     leave-one-out evaluation); ``pool`` runs the shard searches and the DTW
-    batches (threads: the compiled kernels release the GIL); ``timings``, if
+    batches (threads: the compiled kernels release the GIL) of an index of
+    several shards; ``timings``, if
     given, receives the seconds spent in ``search`` (clip landmarks and the
     M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
     (scoring and selection)."""
     clock = Clock(timings)
+    if len(shards) < 2:  # one shard's work split over threads costs more than it gains: 56 -> 47 ms on CMU
+        pool = None
     clip_features = np.asarray(clip_features, dtype=np.float64)
     n = len(clip_features)
     if n == 0:
