@@ -2,7 +2,7 @@
 
 The index is grown as in ``bench.index_search`` (time-warped copies of the
 CMU motions' landmark sequences, per-landmark noise and a per-copy style
-offset), written as real shards of 100k landmarks with their M-trees and a
+offset), written as real shards of the default size (250k landmarks) with their M-trees and a
 manifest, and opened with :func:`smofinder.open_index`.  Queries are the 50
 CMU clips of ``bench.cmu`` (1–4 s, seed 1), as features.  The exact
 reference is not run on the grown library (it has no frames, only

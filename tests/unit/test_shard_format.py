@@ -98,17 +98,28 @@ def test_a_new_shard_stores_the_tables_the_search_would_compute(built):
             np.testing.assert_array_equal(a, b)
 
 
-def test_damaged_stored_tables_are_refused(built, tmp_path):
+def _short_tables(f) -> None:
+    data = f["mtree"]["entry_proj"][...]
+    del f["mtree"]["entry_proj"]
+    f["mtree"]["entry_proj"] = data[:-1]
+    f.attrs["layout"] = shard_layout(f)
+
+
+def _layout_past_the_end(f) -> None:
+    layout = json.loads(f.attrs["layout"])
+    layout["mtree/points"][0] = f.id.get_filesize()
+    f.attrs["layout"] = json.dumps(layout)
+
+
+@pytest.mark.parametrize("edit, says", [(_short_tables, "entry_proj"), (_layout_past_the_end, "layout")])
+def test_damaged_stored_tables_or_layout_are_refused(built, tmp_path, edit, says):
     _, shards, _ = built
     path = sorted(shards.glob("shard-*.h5"))[0]
     copy = tmp_path / path.name
     copy.write_bytes(path.read_bytes())
     with h5py.File(copy, "r+") as f:
-        data = f["mtree"]["entry_proj"][...]
-        del f["mtree"]["entry_proj"]
-        f["mtree"]["entry_proj"] = data[:-1]
-        f.attrs["layout"] = shard_layout(f)
-    with pytest.raises(smofinder.errors.ShardError, match="damaged shard.*entry_proj"):
+        edit(f)
+    with pytest.raises(smofinder.errors.ShardError, match=f"damaged shard.*{says}"):
         Shard(copy)
 
 
@@ -184,16 +195,3 @@ def test_the_layout_attribute_is_where_hdf5_put_the_datasets(built):
                 assert (offset, np.dtype(dtype)) == (ds.id.get_offset(), ds.dtype), name
                 values = np.frombuffer(path.read_bytes(), np.dtype(dtype), int(np.prod(shape)), offset).reshape(shape)
                 np.testing.assert_array_equal(values, ds[...], err_msg=name)
-
-
-def test_a_layout_that_points_out_of_the_file_is_damage(built, tmp_path):
-    _, shards, _ = built
-    path = sorted(shards.glob("shard-*.h5"))[0]
-    copy = tmp_path / path.name
-    copy.write_bytes(path.read_bytes())
-    with h5py.File(copy, "r+") as f:
-        layout = json.loads(f.attrs["layout"])
-        layout["mtree/points"][0] = copy.stat().st_size  # past the end
-        f.attrs["layout"] = json.dumps(layout)
-    with pytest.raises(smofinder.errors.ShardError, match="damaged shard.*layout"):
-        Shard(copy)
