@@ -69,8 +69,9 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     ``lm_count`` cover ``/landmarks`` exactly, motion after motion, and
     ``/landmarks/motion`` says so; the spans are positive, each motion's add
     up to its ``n_frames`` and its landmark frames are where the spans put
-    them; the landmarks' points and the M-tree's tables are finite, the points of the spec's width; ids and paths unique
-    (the M-tree's arrays were checked as the shard was read:
+    them; the landmarks' points and the M-tree's tables are finite, the
+    points of the spec's width; ids and paths unique (the M-tree's arrays
+    were checked as the shard was read:
     :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
     points (most of the shard's bytes) are checked in one of its threads
     meanwhile."""
@@ -185,7 +186,8 @@ def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
                 continue
             table = shard.motions
             copies = [(p, paths[p]) for p in table["path"] if p in paths]
-            paths.update(dict.fromkeys(set(table["path"]).difference(paths), entry.file))  # (C loops: 52,117 motions)
+            # set and dict operations rather than a loop: the grown bench index has 52,117 motions
+            paths.update(dict.fromkeys(set(table["path"]).difference(paths), entry.file))
             mine = dict(zip(table["id"].tolist(), zip(table["path"], repeat(entry.file))))
             for i in [i for i in mine if i in ids]:  # an earlier shard's motions keep their entries
                 del mine[i]
@@ -224,8 +226,7 @@ def _check_ids(shard: Shard, manifest: Manifest, ids: dict[int, tuple[str, str]]
     if over.size:
         raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
                          f"next_motion_id {manifest.next_motion_id} (a shard of another index?)")
-    known = ids.keys() & set(table["id"].tolist())  # ids an earlier shard holds: the same motions, or damage
-    for p, i in zip(table["path"], table["id"].tolist()) if known else ():
+    for p, i in zip(table["path"], table["id"].tolist()):
         other = ids.get(i)
         if other is not None and other[0] != p:
             raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other[0]} "

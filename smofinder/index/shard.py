@@ -183,7 +183,8 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
                     data = [getattr(r, field) for r in records]
                 if field in EAGER_FIELDS:  # fixed-length UTF-8, read at open as one array
                     raw = [v.encode("utf-8") for v in data]
-                    m.create_dataset(field, data=np.array(raw, dtype=h5py.string_dtype("utf-8", max(map(len, raw), default=0) or 1)))
+                    width = max(map(len, raw), default=0) or 1
+                    m.create_dataset(field, data=np.array(raw, dtype=h5py.string_dtype("utf-8", width)))
                 elif dtype is str:
                     m.create_dataset(field, data=np.array(data, dtype=object), dtype=str_dt)
                 else:
