@@ -20,7 +20,6 @@
 """
 from __future__ import annotations
 
-import tempfile
 
 import numpy as np
 
@@ -29,7 +28,7 @@ from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.query.reference import FrameLibrary, reference_search
 from smofinder.query.select import overlap_excess
 
-from .common import DATA, Timer, all_features, append_results, cmu, table, weights
+from .common import DATA, Timer, all_features, append_results, cmu, scratch, table, weights
 
 
 def _clips(trials, feats, n: int, seconds: tuple[float, float], seed: int, labelled: bool):
@@ -55,7 +54,7 @@ def run(quick: bool = False) -> None:
     kind = DEFAULT_FEATURE
     feats = all_features(trials, kind)
     w = weights(trials[0], kind)
-    shards = tempfile.mkdtemp(prefix="bench-cmu-")
+    shards = scratch("bench-cmu-")
     report = smofinder.build_index(DATA / "cmu", shards, jobs=2)
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
@@ -144,7 +143,7 @@ def run(quick: bool = False) -> None:
         if kind_q == kind:
             index_q = index
         else:
-            shards_q = tempfile.mkdtemp(prefix="bench-cmu-")
+            shards_q = scratch("bench-cmu-")
             smofinder.build_index(DATA / "cmu", shards_q, jobs=2, feature=kind_q)
             index_q = smofinder.open_index(shards_q)
         for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):

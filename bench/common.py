@@ -1,10 +1,13 @@
 """Shared pieces of the benchmarks: data sets, features, timing, the results file."""
 from __future__ import annotations
 
+import atexit
 import datetime as _dt
 import os
 import platform
+import shutil
 import subprocess
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +21,14 @@ from smofinder.load import load_skeleton
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("SMOFINDER_DATA", ROOT / "data"))
 RESULTS = ROOT / "bench" / "RESULTS.md"
+
+
+def scratch(prefix: str) -> Path:
+    """A new folder under the system's temporary folder for a benchmark's indexes,
+    removed when the benchmark's process exits (a grown index takes 0.8 GB)."""
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
 
 
 @dataclass

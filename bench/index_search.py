@@ -29,7 +29,7 @@ from smofinder.index.mtree import MTree
 from smofinder.constants import FEATURE_DELTAS
 from smofinder.query.settings import DEFAULTS
 
-from .common import DATA, append_results, table, warped_copy
+from .common import DATA, append_results, scratch, table, warped_copy
 
 RADIUS = DEFAULTS.epsilon + FEATURE_DELTAS["angles28"]  # the query path's
 NEAREST = DEFAULTS.n_candidates
@@ -37,8 +37,7 @@ NEAREST = DEFAULTS.n_candidates
 
 def landmarks() -> tuple[list[np.ndarray], np.ndarray]:
     """Scaled landmarks of each CMU motion (train) and of the held-out ones (queries)."""
-    import tempfile
-    shards = tempfile.mkdtemp(prefix="bench-search-")
+    shards = scratch("bench-search-")
     smofinder.build_index(DATA / "cmu", shards, jobs=2)
     index = smofinder.open_index(shards)
     per_motion = []

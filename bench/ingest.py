@@ -16,10 +16,9 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
-from .common import DATA, append_results, table
+from .common import DATA, append_results, scratch, table
 
 _CHILD = r"""
 import json, resource, sys, smofinder
@@ -33,7 +32,7 @@ print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks
 
 
 def build(jobs: int, delta: float, feature: str) -> dict:
-    shards = tempfile.mkdtemp(prefix="bench-ingest-")
+    shards = scratch("bench-ingest-")
     out = subprocess.run([sys.executable, "-c", _CHILD, str(DATA / "cmu"), shards, str(jobs), str(delta), feature],
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])

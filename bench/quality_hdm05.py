@@ -15,7 +15,6 @@ figures quoted in SPEC §3b).
 """
 from __future__ import annotations
 
-import tempfile
 from collections import defaultdict
 
 import numpy as np
@@ -26,7 +25,7 @@ from smofinder.query.dtw import dtw_batch
 from smofinder.feature.kinds import default_delta
 from smofinder.query.reference import FrameLibrary, reference_search
 
-from .common import DATA, Timer, append_results, hdm05, all_features, table, weights
+from .common import DATA, Timer, all_features, append_results, hdm05, scratch, table, weights
 
 K = 60  # results asked for: more than the largest class (52 squats)
 
@@ -66,7 +65,7 @@ def evaluate(rank_fn, clips, queries, cross_actor: bool) -> dict:
 
 def query_path(clips, feats, kind: str, delta: float, **settings):
     """rank_fn of the default query path over an index of all clips."""
-    tmp = tempfile.mkdtemp(prefix="bench-hdm05-")
+    tmp = scratch("bench-hdm05-")
     smofinder.build_index(DATA / "hdm05", tmp, feature=kind, delta=delta, jobs=2)
     index = smofinder.open_index(tmp)
     by_name = {c.name: i for i, c in enumerate(clips)}

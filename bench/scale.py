@@ -12,7 +12,6 @@ sample on the real CMU set, times the grown library's frame count / 4.
 from __future__ import annotations
 
 import resource
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,7 +24,7 @@ from smofinder.index.shard import MotionRecord
 from smofinder.pipeline.lifecycle import build_from_records
 
 from .cmu import _clips
-from .common import DATA, Timer, all_features, append_results, cmu, warped_copy, weights
+from .common import DATA, Timer, all_features, append_results, cmu, scratch, warped_copy, weights
 
 SHARD = DEFAULT_SHARD_LANDMARKS  # the default: the grown index is what a user would build
 
@@ -51,11 +50,11 @@ def _grown_records(index, size: int, seed: int = 1) -> list[MotionRecord]:
 def run(quick: bool = False) -> None:
     size = 250_000 if quick else 2_500_000
     trials = cmu()
-    base = tempfile.mkdtemp(prefix="bench-scale-base-")
+    base = scratch("bench-scale-base-")
     smofinder.build_index(DATA / "cmu", base, jobs=2)
     real = smofinder.open_index(base)
     records = _grown_records(real, size)
-    shards = Path(tempfile.mkdtemp(prefix="bench-scale-"))
+    shards = scratch("bench-scale-")
     t0 = time.perf_counter()
     build_from_records(records, shards, real.shards[0].spec, shard_landmarks=SHARD)
     build = time.perf_counter() - t0

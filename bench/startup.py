@@ -18,14 +18,13 @@ import json
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import smofinder
 from smofinder.pipeline.lifecycle import build_from_records
 
-from .common import DATA, append_results, table
+from .common import DATA, append_results, scratch, table
 from .scale import SHARD, _grown_records
 
 _PHASES = r"""
@@ -110,7 +109,7 @@ def run(quick: bool = False) -> None:
     runs = 3 if quick else 5
     bin_dir = Path(sys.executable).parent
     subprocess.run([sys.executable, "-m", "smofinder.warmup"], capture_output=True, check=True)
-    cmu_shards = Path(tempfile.mkdtemp(prefix="bench-startup-cmu-"))
+    cmu_shards = scratch("bench-startup-cmu-")
     smofinder.build_index(DATA / "cmu", cmu_shards, jobs=2)
     clip = [str(DATA / "cmu" / "16" / "16_15.amc"), "--frames", "100:340"]
     rows = [
@@ -131,7 +130,7 @@ def run(quick: bool = False) -> None:
                 "\n\nnumba was loaded by the query: the ahead-of-time kernels are missing or stale (python -m smofinder.warmup).")
     rows += _served(bin_dir, cmu_shards, clip, runs)
     size = 250_000 if quick else 2_500_000
-    grown = Path(tempfile.mkdtemp(prefix="bench-startup-grown-"))
+    grown = scratch("bench-startup-grown-")
     with smofinder.open_index(cmu_shards) as real:
         build_from_records(_grown_records(real, size), grown, real.shards[0].spec, shard_landmarks=SHARD)
     memory = []

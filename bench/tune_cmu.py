@@ -10,7 +10,6 @@ The clips, the recall rule and the precision rule are those of
 from __future__ import annotations
 
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -19,13 +18,13 @@ import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
 
 from .cmu import _clips, _overlap
-from .common import DATA, all_features, cmu, weights
+from .common import DATA, all_features, cmu, scratch, weights
 
 
 def main(kind: str, delta: float, configs: list[str]) -> None:
     trials = cmu()
     feats, w = all_features(trials, kind), weights(trials[0], kind)
-    shards = tempfile.mkdtemp(prefix="bench-tune-")
+    shards = scratch("bench-tune-")
     smofinder.build_index(DATA / "cmu", shards, jobs=2, feature=kind, delta=delta)
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
