@@ -94,8 +94,6 @@ def file_sha256(path: str | Path) -> str:
 
 def file_checksum(path: str | Path, algorithm: str = CHECKSUM) -> str:
     """``ALGORITHM:HEX`` of a file's bytes (``OSError`` if it cannot be read)."""
-    if algorithm == "sha256":
-        return f"sha256:{file_sha256(path)}"
     with open(path, "rb") as f:
         if not os.fstat(f.fileno()).st_size:
             return checksum_of(b"", algorithm)

@@ -125,6 +125,12 @@ def landmark_points(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return (np.asarray(features, dtype=np.float64) * np.sqrt(weights)).astype(np.float32)
 
 
+def landmark_features(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`landmark_points`: ``points / sqrt(weights)`` ``(n, D)`` float32,
+    within float32 rounding of the features the points were made from."""
+    return (np.asarray(points, dtype=np.float64) / np.sqrt(weights)).astype(np.float32)
+
+
 def sample_stride(fps: float) -> int:
     """Frames between two stored samples of a motion at ``fps``: :data:`SAMPLE_STEP` at 120 Hz."""
     return max(1, round(SAMPLE_STEP * fps / REFERENCE_FPS))
@@ -302,8 +308,8 @@ class Shard:
     @property
     def features(self) -> np.ndarray:
         """The landmarks' feature vectors ``(n_landmarks, D)`` float32, from their points
-        (``points / sqrt(weights)``: within float32 rounding of the features indexed)."""
-        return (self.scaled.astype(np.float64) / np.sqrt(self.spec.weights)).astype(np.float32)
+        (:func:`landmark_features`)."""
+        return landmark_features(self.scaled, self.spec.weights)
 
     @cached_property
     def samples(self) -> Samples | None:
@@ -321,10 +327,10 @@ class Shard:
                 if "frames" not in f:
                     return None
                 g = f["frames"]
-                start, count = g["start"][...], g["count"][...]
+                start, count, stride, offset, scale, codes = (
+                    self._map.array(g, k) for k in ("start", "count", "stride", "offset", "scale", "values"))
                 row_motion = np.repeat(np.arange(len(count)), count)  # the motion of each sample
-                values = g["offset"][...][row_motion] + g["scale"][...][row_motion] * g["values"][...]
-                return Samples(values, start, count, g["stride"][...])
+                return Samples(offset[row_motion] + scale[row_motion] * codes, start, count, stride)
         except (OSError, KeyError, ValueError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
 
@@ -351,7 +357,8 @@ class Shard:
     def records(self) -> list[MotionRecord]:
         """The shard's motions as :class:`MotionRecord` s (to write them into another shard)."""
         m, samples = self.motions, self._read_frames()
-        points, features = self.scaled, self.features
+        points = self.scaled
+        features = landmark_features(points, self.spec.weights)
         out = []
         for i in range(self.n_motions):
             lo = int(m["lm_start"][i])
@@ -418,7 +425,7 @@ class _FileMap:
         """The values of dataset ``name`` of ``group``: an array on the map if the layout
         gives it as one block, aligned, in native byte order, else read with h5py (also for a
         shard before format 4, which has no layout)."""
-        found = self.layout.get(f"{group.name.strip('/')}/{name}")
+        found = self._found(group, name)
         if found is None or found[0] is None or self.map is None:
             return _read_column(group[name])
         offset, dtype, shape = found
@@ -427,9 +434,13 @@ class _FileMap:
             return np.array([v.decode("utf-8") for v in values.reshape(-1).tolist()], dtype=object).reshape(shape)
         return values
 
+    def _found(self, group: h5py.Group, name: str) -> tuple | None:
+        """The layout's ``(offset, dtype, shape)`` of dataset ``name`` of ``group`` (``None``: not in it)."""
+        return self.layout.get(f"{group.name.strip('/')}/{name}")
+
     def length(self, group: h5py.Group, name: str) -> int:
         """The first dimension of dataset ``name`` of ``group``, without reading it."""
-        found = self.layout.get(f"{group.name.strip('/')}/{name}")
+        found = self._found(group, name)
         shape = found[2] if found is not None else group[name].shape
         return shape[0] if shape else 0
 
