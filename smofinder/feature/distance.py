@@ -14,6 +14,11 @@ the distance there is plain L2 (``w = 1``).  Two rounding contracts:
 * **fast** — :func:`frame_distances`, a table of distances for DTW, summed
   with ``fastmath`` (vectorized; the last bit may differ).  DTW costs are
   rankings of sums of many such distances.
+* **table** — :func:`distance_table`, the same table through one matrix
+  product, ``sqrt(‖x‖² + ‖y‖² − 2 x·y)``: several times faster on the query
+  path's large tables, but the expansion cancels where ``x ≈ y``, so a
+  distance may be off by about ``1e-8 · ‖x‖`` (never below 0).  For the first
+  stage's ranking only; reported distances come from the other two.
 """
 from __future__ import annotations
 
@@ -82,3 +87,21 @@ def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarra
                 s += diff * diff
             out[i, j] = math.sqrt(s)
     return out
+
+
+def distance_table(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """L2 distances of every row of ``a`` ``(n, D)`` to every ``b[rows]``,
+    ``(n, len(rows))`` float64, by one matrix product (the table contract:
+    see the module docstring)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    g = np.asarray(b[rows], dtype=np.float64)
+    return _root_of_expansion(a @ g.T, np.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", g, g))
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _root_of_expansion(dot, a_sq, b_sq):
+    """``sqrt(max(0, a_sq[i] + b_sq[j] − 2 dot[i, j]))``, in place of ``dot``."""
+    for i in range(dot.shape[0]):
+        for j in range(dot.shape[1]):
+            dot[i, j] = math.sqrt(max(0.0, a_sq[i] + b_sq[j] - 2.0 * dot[i, j]))
+    return dot

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from smofinder.compiled import njit
-from smofinder.feature.distance import frame_distances
+from smofinder.feature.distance import distance_table, frame_distances
 
 
 
@@ -142,7 +142,7 @@ def _floors(dist):
 
 
 @njit(cache=True, nogil=True)
-def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
+def open_end_passage(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
     """Anchored DTW of a query (the rows of ``dist``) against a passage whose
     frame distances are ``dist[i, cols[j]]``, starting at the passage's first
     frame and ending at any ``j ≥ min_len − 1``: the best ``cost / (n + j + 1)``
@@ -201,6 +201,18 @@ def _open_end(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev
     return cost, end
 
 
+@njit(cache=True, nogil=True, inline="always")
+def row_floors(block_min, lo, hi, floor):
+    """``floor[r]``: the sum over rows ``r …`` of each row's smallest distance
+    in the blocks of columns ``lo … hi`` (``floor[n]`` stays 0): what the rows
+    from ``r`` on add to any passage within those columns, at least."""
+    for r in range(block_min.shape[0] - 1, -1, -1):
+        m = np.inf
+        for b in range(lo // BLOCK, hi // BLOCK + 1):
+            m = min(m, block_min[r, b])
+        floor[r] = floor[r + 1] + m
+
+
 @njit(cache=True, nogil=True)
 def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, cost, end):
     n = dist.shape[0]
@@ -211,14 +223,33 @@ def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, c
     for c in range(offsets.shape[0] - 1):
         passage = cols[offsets[c]:offsets[c + 1]]
         if limit < np.inf and passage.shape[0] > 0:
-            # each row's smallest distance over the blocks of columns the passage spans
-            lo, hi = passage.min() // BLOCK, passage.max() // BLOCK
-            for r in range(n - 1, -1, -1):
-                m = np.inf
-                for b in range(lo, hi + 1):
-                    m = min(m, block_min[r, b])
-                floor[r] = floor[r + 1] + m
-        cost[c], end[c] = _open_end(dist, passage, min_len[c], floor, col_floor, limit, prev, cur)
+            row_floors(block_min, passage.min(), passage.max(), floor)
+        cost[c], end[c] = open_end_passage(dist, passage, min_len[c], floor, col_floor, limit, prev, cur)
+
+
+@njit(cache=True, nogil=True)
+def _best_start(dist, block_min, col_floor, starts, width, stop, min_len, limit):
+    """The cheapest passage of :func:`open_end_passage` that starts at one of table
+    columns ``starts`` (tried in this order) and runs over the next columns,
+    at most ``width`` of them and none from ``stop`` on: ``(cost, i, end)`` with ``starts[i]`` its start
+    (the first in order of equal costs) or ``(inf, -1, -1)`` if none costs
+    less than ``limit``.  Each passage tried is abandoned early against the
+    cheapest so far."""
+    n, u = dist.shape
+    cols = np.arange(u)
+    prev, cur, floor = np.empty(width), np.empty(width), np.zeros(n + 1)
+    best, best_i, best_end = limit, -1, -1
+    for i in range(starts.shape[0]):
+        s = starts[i]
+        passage = cols[s:min(stop, s + width)]
+        if best < np.inf and passage.shape[0] > 0:
+            row_floors(block_min, passage[0], passage[-1], floor)
+        cost, end = open_end_passage(dist, passage, min_len, floor, col_floor, best, prev, cur)
+        if cost < best:
+            best, best_i, best_end = cost, i, end
+    if best_i < 0:
+        return np.inf, -1, -1
+    return best, best_i, best_end
 
 
 class DistanceTable:
@@ -232,9 +263,14 @@ class DistanceTable:
         self.col_floor, self.block_min = _floors(self.dist) if floors is None else floors
 
     @classmethod
-    def between(cls, a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> "DistanceTable":
-        """The table of every row of ``a`` against every ``b[rows]``."""
-        return cls(frame_distances(np.ascontiguousarray(a, dtype=np.float64), b, np.asarray(rows, dtype=np.int64)))
+    def between(cls, a: np.ndarray, b: np.ndarray, rows: np.ndarray, ranking: bool = False) -> "DistanceTable":
+        """The table of every row of ``a`` against every ``b[rows]``; ``ranking``:
+        by :func:`~smofinder.feature.distance.distance_table` (faster, up to
+        about 1e-8 off where rows nearly coincide)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if ranking:
+            return cls(distance_table(a, b, rows))
+        return cls(frame_distances(np.ascontiguousarray(a, dtype=np.float64), b, rows))
 
     def reversed(self) -> "DistanceTable":
         """The table of the query's frames in reverse order (for DTW run backwards)."""
@@ -257,9 +293,19 @@ class DistanceTable:
                         float(limit), cost, end)
         return cost, end
 
-    def fixed(self, cols: np.ndarray, offsets: np.ndarray, limit: float = np.inf) -> np.ndarray:
-        """Costs of DTW with both ends fixed (the whole passage), as :meth:`open_end`."""
-        return self.open_end(cols, offsets, np.diff(offsets), limit)[0]
+    def best_start(self, starts: np.ndarray, width: int, min_len: int, limit: float = np.inf,
+                   stop: int | None = None) -> tuple[float, int, int]:
+        """Of open-end DTW passages starting at columns ``starts`` (tried in
+        order) over the next ``width`` columns at most, none from column
+        ``stop`` on (default: the table's end), the cheapest as ``(cost, i, end)``: ``starts[i]`` its first
+        column, ``end`` the index of its last matched one; the first in order
+        of equal costs; ``(inf, -1, -1)`` if none costs less than ``limit``.
+        The same costs as :meth:`open_end` of each, abandoning early against
+        the cheapest so far."""
+        cost, i, end = _best_start(self.dist, self.block_min, self.col_floor,
+                                   np.ascontiguousarray(starts, dtype=np.int64), int(width),
+                                   self.dist.shape[1] if stop is None else int(stop), int(min_len), float(limit))
+        return float(cost), int(i), int(end)
 
 
 def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:

@@ -54,12 +54,20 @@ def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.nda
     stage's start, then the best of the other phases near it (which moves a
     passage by a few frames and matters most where the distance is near 0).  ``clip_scaled``
     ``(n, D)`` is every frame of the clip, scaled by ``sqrt(weights)``;
-    ``pool_map(fn, items)`` runs the candidates."""
+    ``pool_map(fn, items)`` runs the shards' candidates."""
     clip = ClipSamples(clip_scaled)
-    found = pool_map(lambda c: _best_start(c, shards[c.shard], clip, clip_fps, settings), candidates)
-    chosen = [i for i, a in enumerate(found) if a is not None]
-    for i, a in zip(chosen, pool_map(lambda i: _best_phase(found[i], clip, settings), chosen)):
-        found[i] = a
+    mine = [[i for i, c in enumerate(candidates) if c.shard == s] for s in sorted({c.shard for c in candidates})]
+
+    def one_shard(rows: list[int]) -> list[Alignment | None]:
+        shard = shards[candidates[rows[0]].shard]
+        if shard.samples is None:
+            return [None] * len(rows)
+        return _best_phases(_best_starts(shard, [candidates[i] for i in rows], clip, clip_fps, settings), clip, settings)
+
+    found: list[Alignment | None] = [None] * len(candidates)
+    for rows, aligned in zip(mine, pool_map(one_shard, mine)):
+        for i, a in zip(rows, aligned):
+            found[i] = a
     return [c if a is None else a.candidate() for c, a in zip(candidates, found)]
 
 
@@ -114,14 +122,39 @@ def _lengths(m: int, settings: QuerySettings) -> tuple[int, int]:
     return min_len, max(min_len, math.floor(m * settings.max_stretch))
 
 
-def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
-                settings: QuerySettings) -> Alignment | None:
-    """Open-end DTW of the clip, sampled at the phase that fits the first
-    stage's start, from every sample near that start, the nearest first (its
-    cost abandons the others early)."""
+@dataclass
+class _Plan:
+    """Where :func:`_best_starts` looks for one candidate: the clip's samples
+    ``q`` at ``phase``, passages of ``min_len`` … ``max_len`` samples from the
+    motion's samples ``lo … hi − 1`` (``starts``: those a passage may start at)."""
+
+    of: Candidate
+    phase: int
+    q: np.ndarray
+    last_clip: int
+    min_len: int
+    max_len: int
+    guess: int
+    starts: np.ndarray
+    first: int
+    count: int
+    stride: int
+    h: float
+    rate: float
+    n_frames: int
+
+    @property
+    def lo(self) -> int:
+        return int(self.starts[0])
+
+    @property
+    def hi(self) -> int:
+        return min(self.count, int(self.starts[-1]) + self.max_len)
+
+
+def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settings: QuerySettings) -> _Plan | None:
+    """The sampling phase that fits the first stage's start and the starts near it (``None``: none fits)."""
     samples = shard.samples
-    if samples is None:
-        return None
     fps, n_frames = float(shard.motions["fps"][c.motion]), int(shard.motions["n_frames"][c.motion])
     stride = int(samples.stride[c.motion])
     first, count = int(samples.start[c.motion]), int(samples.count[c.motion])
@@ -137,61 +170,109 @@ def _best_start(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float,
     starts = np.arange(max(0, guess - pad), min(count - min_len, guess + pad) + 1)
     if not len(starts):
         return None
-    lo, hi = int(starts[0]), min(count, int(starts[-1]) + max_len)
-    table = DistanceTable.between(q, samples.values, np.arange(first + lo, first + hi))
+    return _Plan(c, phase, q, last_clip, min_len, max_len, guess, starts, first, count, stride, h, rate, n_frames)
 
-    def from_starts(js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
-        width = np.minimum(max_len, hi - js)
-        offsets = np.concatenate(([0], np.cumsum(width)))
-        cols = np.arange(offsets[-1]) - np.repeat(offsets[:-1] - (js - lo), width)
-        return table.open_end(cols, offsets, min_len, limit)
+
+def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
+                 settings: QuerySettings) -> list[Alignment | None]:
+    """For each candidate of one shard, open-end DTW of the clip, sampled at
+    the phase that fits the first stage's start, from every sample near that
+    start, the nearest first (its cost abandons the others early).  The
+    candidates of one sampling share a distance table: their motions'
+    samples side by side."""
+    plans = [_plan(c, shard, clip, clip_fps, settings) for c in candidates]
+    found: list[Alignment | None] = [None] * len(candidates)
+    groups: dict[tuple[float, int], list[int]] = {}
+    for i, p in enumerate(plans):
+        if p is not None:
+            groups.setdefault((p.h, p.phase), []).append(i)
+    values = shard.samples.values
+    for members in groups.values():
+        group = [plans[i] for i in members]
+        widths = [p.hi - p.lo for p in group]
+        base = np.concatenate(([0], np.cumsum(widths)))  # each candidate's first column in the table
+        table = DistanceTable.between(group[0].q, values, np.concatenate(
+            [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
+        for i, p, col in zip(members, group, base[:-1].tolist()):
+            found[i] = _starts_of(p, table, col, shard.samples, len(clip.frames))
+    return found
+
+
+def _starts_of(p: _Plan, table: DistanceTable, col: int, samples, n_clip: int) -> Alignment | None:
+    """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``."""
+    stop = col + p.hi - p.lo
+
+    def from_starts(js: np.ndarray, limit: float) -> tuple[float, int, int] | None:
+        """The cheapest passage from starts ``js`` below ``limit``: (cost, start, last sample)."""
+        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop)
+        return None if i < 0 else (cost, int(js[i]), int(js[i]) + end)
 
     # the first stage's start first (its cost abandons the others early), then every other
     # start within pad, then the neighbours of the best of those
-    seed = int(starts[np.argmin(np.abs(starts - guess))])
-    cost, end = from_starts(np.array([seed]), math.inf)
-    best = (float(cost[0]), seed, seed + int(end[0]))
-    for js in (starts[((starts - seed) % 2 == 0) & (starts != seed)], None):
-        if js is None:
-            js = np.array([j for j in (best[1] - 1, best[1] + 1) if lo <= j <= int(starts[-1])], dtype=np.int64)
-        if not len(js):
-            continue
-        cost, end = from_starts(js, best[0])
-        b = int(np.argmin(cost))
-        if cost[b] < best[0]:
-            best = (float(cost[b]), int(js[b]), int(js[b] + end[b]))
+    starts = p.starts
+    seed = int(starts[np.argmin(np.abs(starts - p.guess))])
+    best = from_starts(np.array([seed]), math.inf) or (math.inf, seed, seed - 1)
+    best = from_starts(starts[((starts - seed) % 2 == 0) & (starts != seed)], best[0]) or best
+    near = np.array([j for j in (best[1] - 1, best[1] + 1) if p.lo <= j <= int(starts[-1])], dtype=np.int64)
+    best = from_starts(near, best[0]) or best
     if not np.isfinite(best[0]):
         return None
-    return Alignment(c, *best, phase, samples, first, count, stride, h, rate, n_frames, len(clip.frames), last_clip)
+    return Alignment(p.of, *best, p.phase, samples, p.first, p.count, p.stride, p.h, p.rate, p.n_frames,
+                     n_clip, p.last_clip)
 
 
-def _best_phase(a: Alignment, clip: ClipSamples, settings: QuerySettings) -> Alignment:
-    """The clip's sampling phase (and start, one sample either way) whose first
-    :data:`HEAD` samples fit the motion's best, scored by open-end DTW from
-    there: ``a`` moved there if that costs less."""
-    if a.h <= 1:
-        return a
-    phases = range(min(math.ceil(a.h - 1e-9), a.n_clip))
-    head = min(HEAD, *(len(clip(a.h, p)[0]) for p in phases))
-    values = a.samples.values
-    js = [j for j in (a.j - 1, a.j, a.j + 1) if 0 <= j and j + head <= a.count]
-    if not js:
-        return a
-    heads = np.stack([clip(a.h, p)[0][:head] for p in phases])  # (phases, head, D)
-    windows = np.stack([values[a.first + j:a.first + j + head] for j in js])  # (starts, head, D)
-    # fit[p, j]: the sum of the head's frame distances; the first minimum in (phase, start) order
-    fit = np.sqrt(((heads[:, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
-    best_p, best_j = np.unravel_index(int(np.argmin(fit)), fit.shape)
-    p, j = phases[best_p], js[best_j]
-    if (p, j) == (a.phase, a.j):
-        return a
-    q, last_clip = clip(a.h, p)
+def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: QuerySettings) -> list[Alignment | None]:
+    """Of each alignment of one shard, the clip's sampling phase (and start,
+    one sample either way) whose first :data:`HEAD` samples fit the motion's
+    best, scored by open-end DTW from there: the alignment moved there if
+    that costs less."""
+    out = list(found)
+    groups: dict[float, list[int]] = {}
+    for i, a in enumerate(found):
+        if a is not None and a.h > 1:
+            groups.setdefault(a.h, []).append(i)
+    for h, members in groups.items():
+        phases = range(min(math.ceil(h - 1e-9), len(clip.frames)))
+        head = min(HEAD, *(len(clip(h, p)[0]) for p in phases))
+        heads = np.stack([clip(h, p)[0][:head] for p in phases])  # (phases, head, D)
+        al = [found[i] for i in members]
+        js = np.array([a.j for a in al])[:, None] + np.array([-1, 0, 1])  # (C, 3): the starts tried
+        count = np.array([a.count for a in al])[:, None]
+        ok = (js >= 0) & (js + head <= count)
+        rows = np.array([a.first for a in al])[:, None, None] + np.where(ok, js, 0)[:, :, None] + np.arange(head)
+        values = al[0].samples.values
+        windows = values[np.minimum(rows, len(values) - 1)]  # (C, 3, head, D); those not ok are not used
+        # fit[p, c, s]: the sum of the head's frame distances
+        fit = np.sqrt(((heads[:, None, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
+        fit = np.where(ok[None], fit, np.inf)
+        moves: dict[int, list[tuple[int, int]]] = {}  # phase -> (alignment, start) to try
+        for c, (i, a) in enumerate(zip(members, al)):
+            if not ok[c].any():
+                continue
+            best_p, best_s = np.unravel_index(int(np.argmin(fit[:, c])), (len(phases), 3))  # the first in (phase, start) order
+            p, j = phases[best_p], int(js[c, best_s])
+            if (p, j) != (a.phase, a.j):
+                moves.setdefault(p, []).append((i, j))
+        for p, tries in moves.items():
+            for i, a in zip((i for i, _ in tries), _moved([found[i] for i, _ in tries], clip, p, [j for _, j in tries], settings)):
+                out[i] = a
+    return out
+
+
+def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settings: QuerySettings) -> list[Alignment]:
+    """Each alignment ``al[c]`` (of one shard and clip sampling) with the clip
+    sampled at phase ``p`` from the motion's sample ``js[c]``, where that costs less."""
+    q, last_clip = clip(al[0].h, p)
     min_len, max_len = _lengths(len(q), settings)
-    width = min(max_len, a.count - j)
-    if width < min_len:
-        return a
-    table = DistanceTable.between(q, values, np.arange(a.first + j, a.first + j + width))
-    cost, end = table.open_end(np.arange(width), np.array([0, width]), min_len, a.cost)
-    if not cost[0] < a.cost:
-        return a
-    return replace(a, cost=float(cost[0]), j=j, e=j + int(end[0]), phase=p, last_clip=last_clip)
+    widths = [min(max_len, a.count - j) for a, j in zip(al, js)]
+    base = np.concatenate(([0], np.cumsum(widths)))
+    table = DistanceTable.between(q, al[0].samples.values, np.concatenate(
+        [np.arange(a.first + j, a.first + j + w) for a, j, w in zip(al, js, widths)]))
+    out = []
+    for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
+        if w >= min_len:
+            cost, i, end = table.best_start(np.array([col]), w, min_len, a.cost, col + w)
+            if i == 0:
+                a = replace(a, cost=cost, j=j, e=j + end, phase=p, last_clip=last_clip)
+        out.append(a)
+    return out

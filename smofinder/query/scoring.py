@@ -14,7 +14,7 @@ import numpy as np
 from smofinder.compiled import njit
 from smofinder.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard
-from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast
+from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast, open_end_passage, row_floors
 from smofinder.query.select import Source, greedy
 from smofinder.query.settings import QuerySettings
 
@@ -85,23 +85,39 @@ def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
     return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _walk_one(frame, motion, r, origin, forward, step, count, out):
+    """``out[t]``, ``t < count``: the landmark row standing for the passage's
+    sample ``t``, walking from its first (or, backwards, last) landmark row ``r``."""
+    m = motion[r]
+    for t in range(count):
+        shift = int(math.floor(t * step))
+        if forward:
+            f = origin + shift
+            while r + 1 < frame.shape[0] and motion[r + 1] == m and frame[r + 1] <= f:
+                r += 1
+        else:
+            f = origin - 1 - shift
+            while frame[r] > f:
+                r -= 1
+        out[t] = r
+
+
 @njit(cache=True, nogil=True)
 def _walk(frame, motion, first_row, origin, forward, step, offsets, rows):
-    """Landmark rows of every passage's samples, walking from each passage's
-    first (or, backwards, last) landmark row."""
+    """Landmark rows of every passage's samples (:func:`_walk_one` of each)."""
     for p in range(offsets.shape[0] - 1):
-        r, m = first_row[p], motion[first_row[p]]
-        for t in range(offsets[p + 1] - offsets[p]):
-            shift = int(math.floor(t * step[p]))
-            if forward[p]:
-                f = origin[p] + shift
-                while r + 1 < frame.shape[0] and motion[r + 1] == m and frame[r + 1] <= f:
-                    r += 1
-            else:
-                f = origin[p] - 1 - shift
-                while frame[r] > f:
-                    r -= 1
-            rows[offsets[p] + t] = r
+        _walk_one(frame, motion, first_row[p], origin[p], forward[p], step[p], offsets[p + 1] - offsets[p],
+                  rows[offsets[p]:offsets[p + 1]])
+
+
+def _walk_starts(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray, step: np.ndarray,
+                 forward: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of each passage, the number of samples, the frame a walk counts from and the landmark row it starts at."""
+    counts = np.maximum(0, np.ceil((stop - start) / step).astype(np.int64))
+    origin = np.where(forward, start, stop)
+    first_row = np.searchsorted(shard.order_key, shard.key(motion, np.where(forward, start, stop - 1)), side="right") - 1
+    return counts, origin, first_row
 
 
 def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.ndarray,
@@ -114,13 +130,37 @@ def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.n
     motion, start, stop = (np.asarray(x, dtype=np.int64) for x in (motion, start, stop))
     step = np.ascontiguousarray(np.broadcast_to(np.asarray(step, dtype=np.float64), motion.shape))
     forward = np.ascontiguousarray(~np.broadcast_to(np.asarray(backward, dtype=bool), motion.shape))
-    counts = np.maximum(0, np.ceil((stop - start) / step).astype(np.int64))
+    counts, origin, first_row = _walk_starts(shard, motion, start, stop, step, forward)
     offsets = np.concatenate(([0], np.cumsum(counts)))
-    origin = np.where(forward, start, stop)
-    first_row = np.searchsorted(shard.order_key, shard.key(motion, np.where(forward, start, stop - 1)), side="right") - 1
     rows = np.empty(offsets[-1], np.int64)
     _walk(shard.frame, shard.motion, first_row, origin, forward, step, offsets, rows)
     return rows, offsets
+
+
+@njit(cache=True, nogil=True)
+def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_row, origin, forward, step, counts,
+                 min_len, limit, cost, end):
+    """Open-end DTW (:func:`~smofinder.query.dtw.open_end_passage`) of every
+    passage given by its walk (:func:`_walk_one`), its samples' landmark rows
+    ``r`` being table columns ``column[r − row0]``: ``cost``, ``end``."""
+    longest = 0
+    for p in range(counts.shape[0]):
+        longest = max(longest, counts[p])
+    cols, prev, cur, floor = np.empty(longest, np.int64), np.empty(longest), np.empty(longest), np.zeros(dist.shape[0] + 1)
+    for p in range(counts.shape[0]):
+        c = counts[p]
+        if c == 0:
+            cost[p], end[p] = np.inf, -1
+            continue
+        _walk_one(frame, motion, first_row[p], origin[p], forward, step[p], c, cols)
+        lo, hi = dist.shape[1], 0
+        for t in range(c):
+            j = column[cols[t] - row0]
+            cols[t] = j
+            lo, hi = min(lo, j), max(hi, j)
+        if limit < np.inf:
+            row_floors(block_min, lo, hi, floor)
+        cost[p], end[p] = open_end_passage(dist, cols[:c], min_len[p], floor, col_floor, limit, prev, cur)
 
 
 class Scorer:
@@ -138,16 +178,27 @@ class Scorer:
         lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
         hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
         rows = union_of_ranges(lo, hi)  # the landmark rows of the passages, table column by column
-        self.table = DistanceTable.between(query, sh.tree.entry_points, sh.tree.row_entry[rows])
+        self.table = DistanceTable.between(query, sh.tree.entry_points, sh.tree.row_entry[rows], ranking=True)
         self.first_row = int(rows[0]) if len(rows) else 0
         self.column = np.empty(int(rows[-1]) - self.first_row + 1 if len(rows) else 0, np.int64)
         self.column[rows - self.first_row] = np.arange(len(rows))  # landmark row - first_row -> column
         if not anchors.forward.all():  # the reversed query's table, for end anchors
             self.rev_table = self.table.reversed()
 
-    def _columns(self, rows: np.ndarray) -> np.ndarray:
-        """The table columns of landmark rows (rows within the anchors' reach)."""
-        return self.column[rows - self.first_row]
+    def _walks(self, table: DistanceTable, part: np.ndarray, first: np.ndarray, last: np.ndarray, forward: bool,
+               min_len: int | None, limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """Open-end DTW on ``table`` of anchors ``part``'s passages of frames
+        ``first`` … ``last`` (exclusive), sampled from ``first`` (``forward``) or
+        back from ``last``, at least ``min_len`` samples long (``None``: the whole
+        passage): ``(cost, end)`` as :meth:`DistanceTable.open_end`."""
+        a, sh = self.a, self.sh
+        step = a.step[part]
+        counts, origin, first_row = _walk_starts(sh, a.motion[part], first, last, step, forward)
+        cost, end = np.empty(len(part)), np.empty(len(part), np.int64)
+        _score_walks(table.dist, table.block_min, table.col_floor, self.column, self.first_row, sh.frame, sh.motion,
+                     first_row, origin, forward, step, counts,
+                     counts if min_len is None else np.full(len(part), min_len, np.int64), float(limit), cost, end)
+        return cost, end
 
     def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Score anchors ``js``: ``(js, start, stop, cost)`` of the best passage
@@ -160,9 +211,8 @@ class Scorer:
             part = js[sel]
             if not len(part):
                 continue
-            rows, offsets = passage_rows(self.sh, a.motion[part], start[sel], stop[sel], a.step[part], not fwd)
             table = self.table if fwd else self.rev_table
-            cost, end = table.open_end(self._columns(rows), offsets, self.min_len, limit)
+            cost, end = self._walks(table, part, start[sel], stop[sel], fwd, self.min_len, limit)
             ok = end >= 0
             part, cost, end = part[ok], cost[ok], end[ok]
             length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
@@ -171,8 +221,7 @@ class Scorer:
                 last = np.minimum(self.sh.motions["n_frames"][a.motion[part]], a.frame[part] + length)
             else:  # the best start found backwards; the passage is scored forwards
                 first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
-                rows, offsets = passage_rows(self.sh, a.motion[part], first, last, a.step[part])
-                cost = self.table.fixed(self._columns(rows), offsets, limit)
+                cost, _ = self._walks(self.table, part, first, last, True, None, limit)
             out.append((part, first, last, cost))
         return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
 
@@ -205,7 +254,8 @@ def score_open_end(anchors: list[Anchors], scorers: list, settings: QuerySetting
         jobs = []
         for i in np.flatnonzero(np.bincount(shard_of[batch], minlength=len(anchors))):  # the shards of the batch
             js = np.sort(row_of[batch[shard_of[batch] == i]])
-            jobs += [(i, part) for part in np.array_split(js, max(1, min(settings.jobs, len(js) // 32)))]
+            parts = 1 if pool is None else max(1, min(settings.jobs, len(js) // 32))  # a part per thread
+            jobs += [(i, part) for part in np.array_split(js, parts)]
         results = pool_map(pool, lambda job, limit=limit: scorers[job[0]].score(job[1], limit), jobs)
         for (i, _), (js, start, stop, cost) in zip(jobs, results):
             anchors[i].start[js], anchors[i].stop[js], anchors[i].cost[js] = start, stop, cost

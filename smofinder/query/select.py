@@ -9,6 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from smofinder.compiled import njit
+
 
 @dataclass
 class Match:
@@ -95,30 +97,44 @@ def greedy(anchors: list, k: int, below: float = np.inf, per_motion: int | None 
     (of the passages costing less than ``below``: the others cannot be among
     the k best, nor keep one of those out)."""
     scored = [np.flatnonzero(a.cost < below) for a in anchors]
-    shard_of = np.concatenate([np.full(len(r), i) for i, r in enumerate(scored)]).tolist()
-    row_of = np.concatenate(scored).tolist()
+    shard_of = np.concatenate([np.full(len(r), i, np.int64) for i, r in enumerate(scored)])
+    row_of = np.concatenate(scored)
     cost = np.concatenate([a.cost[r] for a, r in zip(anchors, scored)])
-    motion = np.concatenate([a.motion[r] for a, r in zip(anchors, scored)]).tolist()
-    start = np.concatenate([a.start[r] for a, r in zip(anchors, scored)]).tolist()
-    stop = np.concatenate([a.stop[r] for a, r in zip(anchors, scored)]).tolist()
-    taken: dict[tuple[int, int], list[tuple[int, int]]] = {}
-    own, own_taken = (tuple(source[:2]) if source is not None else None), False
-    chosen = []
-    for j in np.argsort(cost, kind="stable").tolist():
-        x, y, key = start[j], stop[j], (shard_of[j], motion[j])
-        before = taken.get(key, ())
-        if per_motion is not None and len(before) >= per_motion:
+    motion, start, stop = (np.concatenate([np.asarray(getattr(a, f))[r] for a, r in zip(anchors, scored)]).astype(np.int64)
+                           for f in ("motion", "start", "stop"))
+    own = (-1, -1, 0, 0) if source is None else (source.shard, source.motion, source.start, source.stop)
+    chosen = np.empty(k, np.int64)
+    count = _greedy(np.argsort(cost, kind="stable"), shard_of, motion, start, stop, k,
+                    0 if per_motion is None else per_motion, *own, chosen)
+    return [(int(shard_of[j]), int(row_of[j]), float(cost[j])) for j in chosen[:count]]
+
+
+@njit(cache=True, nogil=True)
+def _greedy(order, shard, motion, start, stop, k, per_motion, own_shard, own_motion, own_start, own_stop, chosen):
+    """:func:`greedy`'s loop: passages in ``order``, the chosen ones' indices
+    into ``chosen``; returns how many (``per_motion`` 0: no cap; ``own_shard``
+    −1: no clip frames).  The overlap rule is :func:`overlap_excess`, written
+    out (``tests/unit/test_select_unit.py`` holds the two to one rule)."""
+    count, own_taken = 0, False
+    for j in order:
+        x, y = start[j], stop[j]
+        same, overlaps = 0, False
+        for c in range(count):
+            i = chosen[c]
+            if shard[i] == shard[j] and motion[i] == motion[j]:
+                same += 1
+                a, b = start[i], stop[i]
+                if min(y, b) - max(x, a) - min(y - x, b - a) / 2 > 0:
+                    overlaps = True
+                    break
+        if overlaps or (per_motion > 0 and same >= per_motion):
             continue
-        # overlap_excess((x, y), (a, b)) > 0, written out: this loop runs hundreds of
-        # times a query (tests/unit/test_select_unit.py holds the two to one rule)
-        if any(min(y, b) - max(x, a) - min(y - x, b - a) / 2 > 0 for a, b in before):
-            continue
-        if key == own and min(y, source.stop) > max(x, source.start):  # on the clip's own frames
-            if own_taken:
+        if shard[j] == own_shard and motion[j] == own_motion and min(y, own_stop) > max(x, own_start):
+            if own_taken:  # on the clip's own frames: only the first
                 continue
             own_taken = True
-        taken.setdefault(key, []).append((x, y))
-        chosen.append((shard_of[j], row_of[j], float(cost[j])))
-        if len(chosen) == k:
+        chosen[count] = j
+        count += 1
+        if count == k:
             break
-    return chosen
+    return count

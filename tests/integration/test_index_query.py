@@ -239,3 +239,46 @@ def test_one_landmark_clip_matches_single_poses(cmu, cmu_index):
     assert len(matches) == 10 and all(1 <= m.n_frames <= 8 for m in matches)
     assert any(m.motion == "16_15" and abs(m.start - 100) <= 4 for m in matches)
     assert all(a.distance <= b.distance for a, b in zip(matches, matches[1:]))
+
+
+def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
+    """The first stage's compiled walk-and-score (``Scorer.score``) gives what
+    the plain pieces give: each passage's landmark rows by ``passage_rows``,
+    open-end DTW on the table (backwards for end anchors, then the passage
+    found scored forwards with both ends fixed)."""
+    from smofinder.query.scoring import Anchors, Scorer, passage_rows
+    from smofinder.query.settings import DEFAULTS
+
+    sh = cmu_index.shards[0]
+    rng = np.random.default_rng(3)
+    clip = sh.scaled[rng.integers(0, sh.n_landmarks, 40)].astype(np.float64)  # 40 samples of landmark points
+    rows = rng.integers(0, sh.n_landmarks, 120)
+    forward = np.arange(120) < 70
+    anchors = Anchors(sh.motion[rows], sh.frame[rows] + (~forward) * sh.span[rows], forward, np.zeros(120),
+                      np.full(120, 4.0))
+    scorer = Scorer(sh, anchors, clip, DEFAULTS)
+    js = np.arange(120)
+    for limit in (np.inf, float(np.median(scorer.score(js, np.inf)[3]))):  # early abandoning too
+        part, first, last, cost = scorer.score(js, limit)
+        want = {}
+        start, stop = scorer.reach
+        for fwd, table in ((True, scorer.table), (False, scorer.rev_table)):
+            sel = js[forward == fwd]
+            r, offsets = passage_rows(sh, anchors.motion[sel], start[sel], stop[sel], 4.0, not fwd)
+            c, e = table.open_end(scorer.column[r - scorer.first_row], offsets, scorer.min_len, limit)
+            for j, c_j, e_j in zip(sel, c, e):
+                if e_j < 0:
+                    continue
+                length = int(np.ceil((e_j + 1) * 4.0))
+                f = anchors.frame[j]
+                if fwd:
+                    want[j] = (f, min(int(sh.motions["n_frames"][anchors.motion[j]]), f + length), c_j)
+                else:
+                    lo = max(0, f - length)
+                    r2, off2 = passage_rows(sh, anchors.motion[[j]], [lo], [f], 4.0)
+                    fixed, _ = scorer.table.open_end(scorer.column[r2 - scorer.first_row], off2, np.diff(off2), limit)
+                    want[j] = (lo, f, fixed[0])
+        got = {int(j): (int(a), int(b), float(c)) for j, a, b, c in zip(part, first, last, cost)}
+        assert set(got) == set(want) and len(got) > 10
+        for j in got:
+            assert got[j] == (int(want[j][0]), int(want[j][1]), float(want[j][2]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from smofinder.feature.distance import distance_table
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
 from tests.oracles import naive
 
@@ -82,8 +83,42 @@ def test_open_end_equals_the_best_of_every_end():
             assert c == np.inf and e == -1
         else:
             assert c == pytest.approx(want[0], rel=1e-12) and e == want[1]
-    fixed = table.fixed(np.concatenate(rows), offsets)
+    fixed, _ = table.open_end(np.concatenate(rows), offsets, np.diff(offsets))  # min_len = the whole passage
     np.testing.assert_allclose(fixed, [naive.dtw(q, frames[r]) for r in rows], rtol=1e-12)
+
+
+def test_best_start_is_the_cheapest_open_end_passage_first_in_order():
+    rng = np.random.default_rng(8)
+    frames, q = _walk(rng, 300), _walk(rng, 15)
+    table = DistanceTable(frame_distances(q, frames, np.arange(300)))
+    for _ in range(40):
+        stop = int(rng.integers(60, 301))
+        starts = rng.permutation(stop - 5)[:int(rng.integers(1, 30))]
+        width = int(rng.integers(8, 40))
+        ends = np.minimum(stop, starts + width)
+        cols = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends)])
+        cost, end = table.open_end(cols, np.concatenate(([0], np.cumsum(ends - starts))), 8)
+        for limit in (np.inf, float(np.quantile(cost[np.isfinite(cost)], 0.5)) if np.isfinite(cost).any() else np.inf):
+            got = table.best_start(starts, width, 8, limit, stop)
+            ok = cost < limit
+            if not ok.any():
+                assert got == (np.inf, -1, -1)
+                continue
+            i = int(np.flatnonzero(cost == cost[ok].min())[0])  # the first of equal costs
+            assert got == (cost[i], i, end[i])
+
+
+def test_distance_table_is_l2_to_rounding():
+    """The matrix-product table: the same distances as frame_distances to about
+    1e-8 of the rows' norm, 0 where rows coincide at most that far off."""
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(20, 46)) * 3
+    b = np.concatenate((rng.normal(size=(60, 46)) * 3, a[:5])).astype(np.float32)
+    rows = rng.integers(0, len(b), size=70)
+    rows[:5] = np.arange(60, 65)
+    got, want = distance_table(a, b, rows), frame_distances(a, b, rows)
+    assert got.shape == want.shape and np.all(got >= 0)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * np.abs(a).sum(axis=1).max())
 
 
 def test_abandoning_changes_no_cost_below_the_limit():
