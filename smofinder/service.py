@@ -24,6 +24,8 @@ from smofinder.errors import QueryError
 if TYPE_CHECKING:
     from smofinder.export import Exported
 
+ALIGN_STEP = 4  #: :meth:`Index.alignment` samples both passages every 4th frame at 120 fps (30 Hz), for drawing
+
 
 class Index:
     """An opened index: every live shard opened (memory-mapped, checked: :mod:`smofinder.index.shard`).
@@ -221,11 +223,11 @@ class Index:
         return export_motion(skeleton, motion, start, end, out, force=force, data=data, asf_data=asf_data)
 
     def alignment(self, clip_features: np.ndarray, motion_id: int, start: int, end: int,
-                  step: int = DEFAULTS.step, clip_fps: float = REFERENCE_FPS) -> np.ndarray:
+                  step: int = ALIGN_STEP, clip_fps: float = REFERENCE_FPS) -> np.ndarray:
         """For every frame of a clip (its features ``(n, D)`` at ``clip_fps``),
         the frame of the passage ``start..end`` (file numbers) of ``motion_id``
         that exact DTW matches it with: ``(n,)`` file frame numbers.  Both are
-        sampled in time, as the query samples them: every ``step`` frames at
+        sampled in time: every ``step`` frames at
         :data:`~smofinder.query.coordinator.REFERENCE_FPS` (every ``step · fps / 120``-th
         frame of each), so motions of different frame rates match in seconds."""
         skeleton, motion = self.load_motion(motion_id)

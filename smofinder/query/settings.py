@@ -14,7 +14,7 @@ class QuerySettings:
     epsilon: float = 0.4
     n_candidates: int = 600
     max_stretch: float = 2.0
-    step: int = 4
+    step: int = 6  # first-stage samples: every 6th frame at 120 fps (20 Hz; 4 measured no better: docs/method.md)
     dtw: str = "exact"
     band: float = 0.25
     fastdtw_radius: int = 1
