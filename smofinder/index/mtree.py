@@ -1011,10 +1011,13 @@ def _check_points(points: np.ndarray) -> np.ndarray:
 
 
 def _row_entry(entry_object: np.ndarray, entry_child: np.ndarray, n: int) -> np.ndarray:
-    """The leaf entry of every point ``(n,)``."""
+    """The leaf entry of every point ``(n,)``; ValueError unless the leaves hold
+    every point (then, as they hold ``n`` entries, each once)."""
     leaf = np.flatnonzero(entry_child < 0)
-    row_entry = np.empty(n, dtype=np.int64)
+    row_entry = np.full(n, -1, dtype=np.int64)
     row_entry[entry_object[leaf]] = leaf
+    if n and row_entry.min() < 0:
+        raise ValueError(f"M-tree leaves do not hold every point once (point {int(np.argmin(row_entry))} is in none)")
     return row_entry
 
 

@@ -447,6 +447,15 @@ def _features(f):
     replace(f["mtree"], "points", points)
 
 
+def _leaf_object_twice(f):
+    """Two leaf entries of one landmark, so another is in no leaf (its entry would be
+    memory the reader never wrote, read by the compiled search)."""
+    objects, child = f["mtree"]["entry_object"][...], f["mtree"]["entry_child"][...]
+    leaf = np.flatnonzero(child < 0)
+    objects[leaf[7]] = objects[leaf[3]]
+    replace(f["mtree"], "entry_object", objects)
+
+
 def _tables_not_finite(f):
     table = f["mtree"]["entry_proj"][...]
     table[5] = np.inf
@@ -471,6 +480,7 @@ INCONSISTENT = {  # kind -> (edit, what verify says)
     "n_frames": (_n_frames, "n_frames"),
     "frame": (_frames, "landmark frames"),
     "features": (_features, "not all finite"),
+    "leaf objects": (_leaf_object_twice, "leaves do not hold every point once"),
     "projection tables": (_tables_not_finite, "projection tables are not finite"),
     "short column": (_short_column, "/motions columns"),
     "ids": (_id_column, "motion ids"),
