@@ -20,6 +20,7 @@
 """
 from __future__ import annotations
 
+from collections import Counter
 
 import numpy as np
 
@@ -42,6 +43,11 @@ def _clips(trials, feats, n: int, seconds: tuple[float, float], seed: int, label
         start = int(rng.integers(0, len(feats[i]) - length + 1))
         out.append((i, start, start + length))
     return out
+
+
+def class_sizes(trials) -> dict[str, int]:
+    """Trials per label (labelled trials only)."""
+    return dict(Counter(t.label for t in trials if t.label))
 
 
 def _overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
@@ -122,10 +128,7 @@ def run(quick: bool = False) -> None:
     ])
 
     # --- labelled quality, both features --------------------------------------------------
-    sizes: dict[str, int] = {}
-    for t in trials:
-        if t.label:
-            sizes[t.label] = sizes.get(t.label, 0) + 1
+    sizes = class_sizes(trials)
     precision: dict[str, list[float]] = {}
     seen: dict[str, list[float]] = {}
     for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):

@@ -17,7 +17,7 @@ import numpy as np
 import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
 
-from .cmu import _clips, _overlap
+from .cmu import _clips, _overlap, class_sizes
 from .common import DATA, all_features, cmu, scratch, weights
 
 
@@ -32,10 +32,7 @@ def main(kind: str, delta: float, configs: list[str]) -> None:
     clips = _clips(trials, feats, 30, (1, 4), seed=1, labelled=False)
     exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
     labelled = _clips(trials, feats, 40, (2, 4), seed=2, labelled=True)
-    sizes: dict[str, int] = {}
-    for t in trials:
-        if t.label:
-            sizes[t.label] = sizes.get(t.label, 0) + 1
+    sizes = class_sizes(trials)
     for config in configs:
         epsilon, n_candidates = float(config.split(",")[0]), int(config.split(",")[1])
         settings = dict(epsilon=epsilon, n_candidates=n_candidates)

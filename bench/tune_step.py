@@ -21,7 +21,7 @@ from smofinder.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 from smofinder.query.reference import FrameLibrary, reference_search
 
-from .cmu import _clips, _overlap
+from .cmu import _clips, _overlap, class_sizes
 from .common import DATA, all_features, cmu, hdm05, scratch, weights
 from .quality_hdm05 import evaluate, query_path
 
@@ -53,10 +53,7 @@ def cmu_rows(steps: list[int]) -> None:
     clips = _clips(trials, feats, 50, (1, 4), seed=1, labelled=False)
     exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
     labelled = _clips(trials, feats, 60, (2, 4), seed=2, labelled=True)
-    sizes: dict[str, int] = {}
-    for t in trials:
-        if t.label:
-            sizes[t.label] = sizes.get(t.label, 0) + 1
+    sizes = class_sizes(trials)
     for step in steps:
         index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]], step=step)  # warm-up
         recall, ms, own = [], [], []

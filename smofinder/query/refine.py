@@ -71,33 +71,6 @@ def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.nda
     return [c if a is None else a.candidate() for c, a in zip(candidates, found)]
 
 
-@dataclass
-class Alignment:
-    """A candidate's best alignment so far on its motion's samples: cost, first
-    and last sample ``j``/``e`` (of the motion's), the clip's sampling ``phase``,
-    and what turns them into frames."""
-
-    of: Candidate
-    cost: float
-    j: int
-    e: int
-    phase: int
-    samples: object
-    first: int
-    count: int
-    stride: int
-    h: float
-    rate: float
-    n_frames: int
-    n_clip: int
-    last_clip: int
-
-    def candidate(self) -> Candidate:
-        start = max(0, int(round(self.j * self.stride - self.phase * self.rate)))
-        stop = int(round(self.e * self.stride + (self.n_clip - 1 - self.last_clip) * self.rate)) + 1
-        return Candidate(self.of.shard, self.of.motion, start, max(start + 1, min(stop, self.n_frames)), self.cost)
-
-
 class ClipSamples:
     """The clip's frames ``(n, D)`` sampled every ``h`` frames from frame
     ``phase``, each sampling made once per query (candidates share them)."""
@@ -124,9 +97,13 @@ def _lengths(m: int, settings: QuerySettings) -> tuple[int, int]:
 
 @dataclass
 class _Plan:
-    """Where :func:`_best_starts` looks for one candidate: the clip's samples
-    ``q`` at ``phase``, passages of ``min_len`` … ``max_len`` samples from the
-    motion's samples ``lo … hi − 1`` (``starts``: those a passage may start at)."""
+    """One candidate's motion samples and where :func:`_best_starts` looks in
+    them: the clip's samples ``q`` at ``phase``, passages of ``min_len`` …
+    ``max_len`` samples from the motion's samples ``lo … hi − 1``
+    (``starts``: those a passage may start at), and what turns samples into
+    frames (``first``/``count``: the motion's samples in ``samples``;
+    ``stride``: its frames a sample; ``h``: the clip's frames a sample;
+    ``rate``: its frames a clip frame)."""
 
     of: Candidate
     phase: int
@@ -136,12 +113,14 @@ class _Plan:
     max_len: int
     guess: int
     starts: np.ndarray
+    samples: object
     first: int
     count: int
     stride: int
     h: float
     rate: float
     n_frames: int
+    n_clip: int
 
     @property
     def lo(self) -> int:
@@ -150,6 +129,26 @@ class _Plan:
     @property
     def hi(self) -> int:
         return min(self.count, int(self.starts[-1]) + self.max_len)
+
+
+@dataclass
+class Alignment:
+    """A candidate's best alignment so far on its motion's samples (``plan``):
+    cost, first and last sample ``j``/``e`` (of the motion's), the clip's
+    sampling ``phase`` and its last frame sampled."""
+
+    plan: _Plan
+    cost: float
+    j: int
+    e: int
+    phase: int
+    last_clip: int
+
+    def candidate(self) -> Candidate:
+        p = self.plan
+        start = max(0, int(round(self.j * p.stride - self.phase * p.rate)))
+        stop = int(round(self.e * p.stride + (p.n_clip - 1 - self.last_clip) * p.rate)) + 1
+        return Candidate(p.of.shard, p.of.motion, start, max(start + 1, min(stop, p.n_frames)), self.cost)
 
 
 def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settings: QuerySettings) -> _Plan | None:
@@ -170,7 +169,8 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
     starts = np.arange(max(0, guess - pad), min(count - min_len, guess + pad) + 1)
     if not len(starts):
         return None
-    return _Plan(c, phase, q, last_clip, min_len, max_len, guess, starts, first, count, stride, h, rate, n_frames)
+    return _Plan(c, phase, q, last_clip, min_len, max_len, guess, starts, samples, first, count, stride, h, rate,
+                 n_frames, len(clip.frames))
 
 
 def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
@@ -194,11 +194,11 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
         table = DistanceTable.between(group[0].q, values, np.concatenate(
             [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
         for i, p, col in zip(members, group, base[:-1].tolist()):
-            found[i] = _starts_of(p, table, col, shard.samples, len(clip.frames))
+            found[i] = _starts_of(p, table, col)
     return found
 
 
-def _starts_of(p: _Plan, table: DistanceTable, col: int, samples, n_clip: int) -> Alignment | None:
+def _starts_of(p: _Plan, table: DistanceTable, col: int) -> Alignment | None:
     """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``."""
     stop = col + p.hi - p.lo
 
@@ -217,8 +217,7 @@ def _starts_of(p: _Plan, table: DistanceTable, col: int, samples, n_clip: int) -
     best = from_starts(near, best[0]) or best
     if not np.isfinite(best[0]):
         return None
-    return Alignment(p.of, *best, p.phase, samples, p.first, p.count, p.stride, p.h, p.rate, p.n_frames,
-                     n_clip, p.last_clip)
+    return Alignment(p, *best, p.phase, p.last_clip)
 
 
 def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: QuerySettings) -> list[Alignment | None]:
@@ -229,18 +228,18 @@ def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: Que
     out = list(found)
     groups: dict[float, list[int]] = {}
     for i, a in enumerate(found):
-        if a is not None and a.h > 1:
-            groups.setdefault(a.h, []).append(i)
+        if a is not None and a.plan.h > 1:
+            groups.setdefault(a.plan.h, []).append(i)
     for h, members in groups.items():
         phases = range(min(math.ceil(h - 1e-9), len(clip.frames)))
         head = min(HEAD, *(len(clip(h, p)[0]) for p in phases))
         heads = np.stack([clip(h, p)[0][:head] for p in phases])  # (phases, head, D)
         al = [found[i] for i in members]
         js = np.array([a.j for a in al])[:, None] + np.array([-1, 0, 1])  # (C, 3): the starts tried
-        count = np.array([a.count for a in al])[:, None]
+        count = np.array([a.plan.count for a in al])[:, None]
         ok = (js >= 0) & (js + head <= count)
-        rows = np.array([a.first for a in al])[:, None, None] + np.where(ok, js, 0)[:, :, None] + np.arange(head)
-        values = al[0].samples.values
+        rows = np.array([a.plan.first for a in al])[:, None, None] + np.where(ok, js, 0)[:, :, None] + np.arange(head)
+        values = al[0].plan.samples.values
         windows = values[np.minimum(rows, len(values) - 1)]  # (C, 3, head, D); those not ok are not used
         # fit[p, c, s]: the sum of the head's frame distances
         fit = np.sqrt(((heads[:, None, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
@@ -262,12 +261,12 @@ def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: Que
 def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settings: QuerySettings) -> list[Alignment]:
     """Each alignment ``al[c]`` (of one shard and clip sampling) with the clip
     sampled at phase ``p`` from the motion's sample ``js[c]``, where that costs less."""
-    q, last_clip = clip(al[0].h, p)
+    q, last_clip = clip(al[0].plan.h, p)
     min_len, max_len = _lengths(len(q), settings)
-    widths = [min(max_len, a.count - j) for a, j in zip(al, js)]
+    widths = [min(max_len, a.plan.count - j) for a, j in zip(al, js)]
     base = np.concatenate(([0], np.cumsum(widths)))
-    table = DistanceTable.between(q, al[0].samples.values, np.concatenate(
-        [np.arange(a.first + j, a.first + j + w) for a, j, w in zip(al, js, widths)]))
+    table = DistanceTable.between(q, al[0].plan.samples.values, np.concatenate(
+        [np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)]))
     out = []
     for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
         if w >= min_len:
