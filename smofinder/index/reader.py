@@ -70,7 +70,8 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     ``/landmarks/motion`` says so; the spans are positive, each motion's add
     up to its ``n_frames`` and its landmark frames are where the spans put
     them; the landmarks' points and the M-tree's tables are finite, the
-    points of the spec's width; ids and paths unique (the M-tree's arrays
+    points of the spec's width; ``/frames`` (format 3) indexes its samples
+    motion by motion (:func:`_frames_inconsistency`); ids and paths unique (the M-tree's arrays
     were checked as the shard was read:
     :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
     points (most of the shard's bytes) are checked in one of its threads
@@ -128,11 +129,36 @@ def _inconsistency(shard: Shard) -> str | None:
         return "the landmark frames are not where their spans put them"
     if not (np.isfinite(m["fps"]) & (m["fps"] > 0)).all():
         return "a frame rate is not a positive number"
+    problem = _frames_inconsistency(shard, width)
+    if problem:
+        return problem
     ids = np.sort(m["id"])  # (not np.unique: its first call imports numpy.ma, 65 ms of a cold query)
     if (np.diff(ids) == 0).any() or (ids < 0).any():
         return "its motion ids are not distinct whole numbers"
     if len(set(m["path"])) != n:
         return "it holds a motion path twice"
+    return None
+
+
+def _frames_inconsistency(shard: Shard, width: int) -> str | None:
+    """What is wrong with the shard's ``/frames`` index (``None``: nothing, or no ``/frames``):
+    a row per motion, a column per feature, every motion's samples back to back,
+    ⌈n_frames / stride⌉ of them, finite offsets and scales."""
+    fi, n = shard.frames_index, shard.n_motions
+    if fi is None:
+        return None
+    start, count, stride = (np.asarray(x).astype(np.int64, copy=False) for x in (fi.start, fi.count, fi.stride))
+    if (not len(start) == len(count) == len(stride) == n or fi.offset.shape != (n, width) or fi.scale.shape != (n, width)
+            or len(fi.values_shape) != 2 or fi.values_shape[1] != width):
+        return f"its /frames datasets do not hold a row per motion ({n}) and a column per feature ({width})"
+    if (stride < 1).any() or (count < 0).any() or not np.array_equal(start, np.cumsum(count) - count) \
+            or int(count.sum()) != fi.values_shape[0]:
+        return (f"its /frames start/count/stride do not cover its {fi.values_shape[0]} samples exactly, in order, "
+                f"with strides of at least 1")
+    if not np.array_equal(count, -(-shard.motions["n_frames"].astype(np.int64, copy=False) // stride)):
+        return "its /frames counts are not ⌈n_frames / stride⌉ samples a motion"
+    if not (np.isfinite(fi.offset).all() and np.isfinite(fi.scale).all()):
+        return "its /frames offsets or scales are not finite"
     return None
 
 

@@ -253,6 +253,25 @@ def _write_frames(g: h5py.Group, records: list[MotionRecord], dim: int) -> None:
 
 
 @dataclass
+class FramesIndex:
+    """What of ``/frames`` is read at opening, so that the shard check can hold it
+    to the motion table: per motion row ``start``, ``count``, ``stride``,
+    ``offset`` and ``scale`` ``(n_motions, D)``, and the shape of ``values``
+    (the samples themselves are read at a process's first query)."""
+
+    start: np.ndarray
+    count: np.ndarray
+    stride: np.ndarray
+    offset: np.ndarray
+    scale: np.ndarray
+    values_shape: tuple[int, ...]
+
+    @classmethod
+    def read(cls, g: h5py.Group, view: "_FileMap") -> "FramesIndex":
+        return cls(*(view.array(g, k) for k in ("start", "count", "stride", "offset", "scale")), view.shape(g, "values"))
+
+
+@dataclass
 class Samples:
     """A shard's ``/frames``: ``values`` ``(n_samples, D)`` float64, the
     features scaled by ``sqrt(weights)``; per motion row ``start``, ``count``
@@ -296,6 +315,7 @@ class Shard:
                     self.tree = MTree.from_arrays(None, arrays, finite_tables=False)  # check_shard's
                 else:  # the points made as version 4 stores them
                     self.tree = MTree.from_arrays(landmark_points(lm["features"][...], self.spec.weights), arrays)
+                self.frames_index = FramesIndex.read(f["frames"], view) if "frames" in f else None
         except (OSError, KeyError, ValueError, IndexError, TypeError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
         self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
@@ -322,15 +342,14 @@ class Shard:
 
     def _read_frames(self) -> Samples | None:
         """``/frames`` as written (unscaled features), or ``None``."""
+        fi = self.frames_index
+        if fi is None:
+            return None
         try:
             with self._file() as f:
-                if "frames" not in f:
-                    return None
-                g = f["frames"]
-                start, count, stride, offset, scale, codes = (
-                    self._map.array(g, k) for k in ("start", "count", "stride", "offset", "scale", "values"))
-                row_motion = np.repeat(np.arange(len(count)), count)  # the motion of each sample
-                return Samples(offset[row_motion] + scale[row_motion] * codes, start, count, stride)
+                codes = self._map.array(f["frames"], "values")
+            row_motion = np.repeat(np.arange(len(fi.count)), fi.count)  # the motion of each sample
+            return Samples(fi.offset[row_motion] + fi.scale[row_motion] * codes, fi.start, fi.count, fi.stride)
         except (OSError, KeyError, ValueError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
 
@@ -438,10 +457,14 @@ class _FileMap:
         """The layout's ``(offset, dtype, shape)`` of dataset ``name`` of ``group`` (``None``: not in it)."""
         return self.layout.get(f"{group.name.strip('/')}/{name}")
 
+    def shape(self, group: h5py.Group, name: str) -> tuple[int, ...]:
+        """The shape of dataset ``name`` of ``group``, without reading it."""
+        found = self._found(group, name)
+        return tuple(found[2] if found is not None else group[name].shape)
+
     def length(self, group: h5py.Group, name: str) -> int:
         """The first dimension of dataset ``name`` of ``group``, without reading it."""
-        found = self._found(group, name)
-        shape = found[2] if found is not None else group[name].shape
+        shape = self.shape(group, name)
         return shape[0] if shape else 0
 
 

@@ -456,6 +456,31 @@ def _leaf_object_twice(f):
     replace(f["mtree"], "entry_object", objects)
 
 
+def _frames_start(f):
+    """Samples of a motion placed past the end of /frames/values (read there by the compiled second stage)."""
+    start = f["frames"]["start"][...]
+    start[1] += 10 ** 9
+    replace(f["frames"], "start", start)
+
+
+def _frames_stride(f):
+    replace(f["frames"], "stride", np.zeros(len(f["frames"]["stride"]), dtype=np.int64))
+
+
+def _frames_count(f):
+    """Samples back to back, but one moved from a motion to the next: not ⌈n_frames / stride⌉ each."""
+    count = f["frames"]["count"][...]
+    count[0], count[1] = count[0] + 1, count[1] - 1
+    replace(f["frames"], "count", count)
+    replace(f["frames"], "start", np.concatenate(([0], np.cumsum(count)[:-1])))
+
+
+def _frames_scale(f):
+    scale = f["frames"]["scale"][...]
+    scale[2, 3] = np.nan
+    replace(f["frames"], "scale", scale)
+
+
 def _tables_not_finite(f):
     table = f["mtree"]["entry_proj"][...]
     table[5] = np.inf
@@ -481,6 +506,10 @@ INCONSISTENT = {  # kind -> (edit, what verify says)
     "frame": (_frames, "landmark frames"),
     "features": (_features, "not all finite"),
     "leaf objects": (_leaf_object_twice, "leaves do not hold every point once"),
+    "frames start": (_frames_start, "/frames start/count/stride"),
+    "frames stride": (_frames_stride, "/frames start/count/stride"),
+    "frames count": (_frames_count, "/frames counts"),
+    "frames scale": (_frames_scale, "/frames offsets or scales"),
     "projection tables": (_tables_not_finite, "projection tables are not finite"),
     "short column": (_short_column, "/motions columns"),
     "ids": (_id_column, "motion ids"),
