@@ -3,6 +3,7 @@
 
     python -m bench.tune_step cmu|hdm05|both STEP ...
     e.g. python -m bench.tune_step both 4 6 8
+    python -m bench.tune_step costs 4 6   # the second stage's costs of the same passages, step 6 against 4
 
 CMU: the clips and rules of :mod:`bench.cmu` (recall@10 against the exact
 reference and self-match on 50 clips of 1–4 s, labelled precision and P@5 on
@@ -92,9 +93,33 @@ def cmu_rows(steps: list[int]) -> None:
               f"warm p50 {np.median(ms):.1f} ms", flush=True)
 
 
+def cost_rows(steps: list[int]) -> None:
+    """Of the results both steps return on CMU's 110 bench clips (the same motion, overlapping by
+    half), how often the second step's (refined) distance is the same, higher or lower."""
+    trials = cmu()
+    feats = all_features(trials, DEFAULT_FEATURE)
+    shards = scratch("bench-step-")
+    smofinder.build_index(DATA / "cmu", shards, jobs=2)
+    index = smofinder.open_index(shards)
+    clips = _clips(trials, feats, 50, (1, 4), seed=1, labelled=False) + _clips(trials, feats, 60, (2, 4), seed=2, labelled=True)
+    diffs = []
+    for i, a, b in clips:
+        first = {m.motion: m for m in index.query_features(feats[i][a:b], k=10, step=steps[0])}
+        for m in index.query_features(feats[i][a:b], k=10, step=steps[1]):
+            o = first.get(m.motion)
+            if o is not None and min(o.end, m.end) - max(o.start, m.start) >= 0.5 * min(o.n_frames, m.n_frames):
+                diffs.append(m.distance - o.distance)
+    d = np.array(diffs)
+    print(f"CMU, step {steps[1]} against {steps[0]}, {len(d)} passages both return: the same distance {np.sum(np.abs(d) <= 1e-9)}, "
+          f"higher {np.sum(d > 1e-9)}, lower {np.sum(d < -1e-9)}; mean difference {d.mean():+.5f}, "
+          f"largest {d.max():+.4f} / {d.min():+.4f}", flush=True)
+
+
 if __name__ == "__main__":
     which, steps = sys.argv[1], [int(x) for x in sys.argv[2:]]
     if which in ("cmu", "both"):
         cmu_rows(steps)
     if which in ("hdm05", "both"):
         hdm05_rows(steps)
+    if which == "costs":
+        cost_rows(steps)
