@@ -50,6 +50,22 @@ def class_sizes(trials) -> dict[str, int]:
     return dict(Counter(t.label for t in trials if t.label))
 
 
+def recall_at(exact: list, approx: list, by_name: dict[str, int]) -> float:
+    """Share of the exact reference's results that ``approx`` finds (the same motion, overlapping by half)."""
+    found = [m for m in exact if any(by_name[x.motion] == m.motion and _overlap((x.start - 1, x.end), (m.start, m.stop))
+                                     for x in approx)]
+    return len(found) / max(1, len(exact))
+
+
+def seeded_clips(trials, feats, w, n_recall: int, n_labelled: int) -> tuple[list, list, list]:
+    """The bench's seeded clips: ``n_recall`` of 1–4 s (seed 1) with the exact
+    reference's top 10 of each, and ``n_labelled`` labelled ones of 2–4 s (seed 2)."""
+    library = FrameLibrary.from_features([t.name for t in trials], feats, w)
+    clips = _clips(trials, feats, n_recall, (1, 4), seed=1, labelled=False)
+    exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
+    return clips, exacts, _clips(trials, feats, n_labelled, (2, 4), seed=2, labelled=True)
+
+
 def _overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
     """Whether two passages share at least half of the shorter (an approximate result 'finds' an exact one)."""
     return overlap_excess(a, b) >= 0
@@ -80,9 +96,7 @@ def run(quick: bool = False) -> None:
         with Timer() as t:
             exact = reference_search(library, clip, w, k=10)
         ref_times.append(t.seconds)
-        found = [m for m in exact if any(by_name[x.motion] == m.motion and _overlap((x.start - 1, x.end), (m.start, m.stop))
-                                         for x in approx)]
-        recalls.append(len(found) / max(1, len(exact)))
+        recalls.append(recall_at(exact, approx, by_name))
     # --- self-match: the clip's own passage, with and without the second stage ------------
     ids = {m["name"]: m["id"] for m in index.motions()}
     self_rows, stage_ms = [], {}

@@ -138,7 +138,7 @@ def run(quick: bool = False) -> None:
         o = _open(shards, runs)
         rows.append([f"open the {name} index", f"{o['seconds']:.3f}",
                      "smofinder.open_index(DIR) in a fresh process, after importing smofinder.service"])
-        rows.append([f"the same, with the imports (python -c 'import smofinder; smofinder.open_index(DIR)')",
+        rows.append(["the same, with the imports (python -c 'import smofinder; smofinder.open_index(DIR)')",
                      f"{o['with imports']:.3f}", "in the same processes"])
         memory.append([name, f"{o['landmarks']:,}", f"{o['bytes'] / 1e6:.1f}", f"{o['rss_mb']:.0f}",
                        f"{o['rss_mb'] * 1e6 / o['bytes']:.1f}x"])

@@ -15,9 +15,8 @@ import time
 import numpy as np
 
 import smofinder
-from smofinder.query.reference import FrameLibrary, reference_search
 
-from .cmu import _clips, _overlap, class_sizes
+from .cmu import class_sizes, recall_at, seeded_clips
 from .common import DATA, all_features, cmu, scratch, weights
 
 
@@ -28,10 +27,7 @@ def main(kind: str, delta: float, configs: list[str]) -> None:
     smofinder.build_index(DATA / "cmu", shards, jobs=2, feature=kind, delta=delta)
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
-    library = FrameLibrary.from_features([t.name for t in trials], feats, w)
-    clips = _clips(trials, feats, 30, (1, 4), seed=1, labelled=False)
-    exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
-    labelled = _clips(trials, feats, 40, (2, 4), seed=2, labelled=True)
+    clips, exacts, labelled = seeded_clips(trials, feats, w, 30, 40)
     sizes = class_sizes(trials)
     for config in configs:
         epsilon, n_candidates = float(config.split(",")[0]), int(config.split(",")[1])
@@ -41,9 +37,7 @@ def main(kind: str, delta: float, configs: list[str]) -> None:
             t0 = time.perf_counter()
             approx = index.query_features(feats[i][a:b], k=10, **settings)
             seconds.append(time.perf_counter() - t0)
-            found = [m for m in exact if any(by_name[x.motion] == m.motion and _overlap((x.start - 1, x.end), (m.start, m.stop))
-                                             for x in approx)]
-            recall.append(len(found) / len(exact))
+            recall.append(recall_at(exact, approx, by_name))
         for i, a, b in labelled:
             n = min(10, sizes[trials[i].label] - 1)
             if n < 1:

@@ -20,9 +20,8 @@ import numpy as np
 import smofinder
 from smofinder.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
-from smofinder.query.reference import FrameLibrary, reference_search
 
-from .cmu import _clips, _overlap, class_sizes
+from .cmu import _clips, class_sizes, recall_at, seeded_clips
 from .common import DATA, all_features, cmu, hdm05, scratch, weights
 from .quality_hdm05 import evaluate, query_path
 
@@ -50,10 +49,7 @@ def cmu_rows(steps: list[int]) -> None:
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
     ids = {m["name"]: m["id"] for m in index.motions()}
-    library = FrameLibrary.from_features([t.name for t in trials], feats, w)
-    clips = _clips(trials, feats, 50, (1, 4), seed=1, labelled=False)
-    exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
-    labelled = _clips(trials, feats, 60, (2, 4), seed=2, labelled=True)
+    clips, exacts, labelled = seeded_clips(trials, feats, w, 50, 60)
     sizes = class_sizes(trials)
     for step in steps:
         index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]], step=step)  # warm-up
@@ -62,9 +58,7 @@ def cmu_rows(steps: list[int]) -> None:
             t = time.perf_counter()
             approx = index.query_features(feats[i][a:b], k=10, step=step)
             ms.append(1000 * (time.perf_counter() - t))
-            found = [m for m in exact if any(by_name[x.motion] == m.motion and _overlap((x.start - 1, x.end), (m.start, m.stop))
-                                             for x in approx)]
-            recall.append(len(found) / max(1, len(exact)))
+            recall.append(recall_at(exact, approx, by_name))
             top = index.query_features(feats[i][a:b], k=10, source=(ids[trials[i].name], a + 1, b), step=step)[0]
             shared = max(0, min(top.end, b) - max(top.start, a + 1) + 1)
             own.append((top.motion == trials[i].name, shared / (b - a) >= 0.9, abs(top.start - (a + 1)), abs(top.end - b),
