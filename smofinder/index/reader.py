@@ -16,9 +16,8 @@ from __future__ import annotations
 from collections import deque
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from itertools import repeat
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -39,28 +38,45 @@ def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = N
     missing or damaged (``mapped``: the file as
     :func:`~smofinder.index.shard.map_shard` mapped it and checked its checksum;
     ``pool``: see :func:`check_shard`)."""
-    shard = read_shard(Path(directory) / entry.file, entry.checksum, mapped, pool)
+    return _begin_entry(directory, entry, manifest, mapped, pool)()
+
+
+def _begin_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None, mapped,
+                 pool: Executor | None) -> Callable[[], Shard]:
+    """:func:`load_entry` up to the check of the points, which runs in ``pool`` meanwhile:
+    the function returned waits for it and returns the shard (or raises :class:`ShardError`)."""
+    shard, finish = _begin_shard(Path(directory) / entry.file, entry.checksum, mapped, pool)
     if (shard.n_motions, shard.n_landmarks) != (entry.motions, entry.landmarks):
         raise ShardError(f"{shard.path}: damaged shard: it holds {shard.n_motions} motions and {shard.n_landmarks} "
                          f"landmarks, the manifest says {entry.motions} and {entry.landmarks}")
     if manifest is not None and (shard.spec.feature, shard.spec.delta) != (manifest.feature, manifest.delta):
         raise ShardError(f"{shard.path}: damaged shard: its feature is {shard.spec.feature} with δ {shard.spec.delta}, "
                          f"the index's {manifest.feature} with δ {manifest.delta}")
-    return shard
+    return finish
 
 
 def read_shard(path: Path, checksum: str | None = None, mapped=None, pool: Executor | None = None) -> Shard:
     """The shard file at ``path`` (its bytes checked first, with ``checksum``, unless
     ``mapped`` did), checked in itself (:func:`check_shard`); :class:`ShardError` naming the
     file if it is missing or damaged, whatever the damage."""
+    return _begin_shard(path, checksum, mapped, pool)[1]()
+
+
+def _begin_shard(path: Path, checksum: str | None, mapped, pool: Executor | None) -> tuple[Shard, Callable[[], Shard]]:
+    """:func:`read_shard` up to the check of the points: the shard, and the function that
+    waits for that check and returns the shard (or raises :class:`ShardError`)."""
     try:
         shard = Shard(path, checksum, mapped)
     except ShardError:
         raise
     except READ_ERRORS as e:
         raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {one_line(e)})") from None
-    check_shard(shard, pool)
-    return shard
+    finish = _begin_check(shard, pool)
+
+    def checked() -> Shard:
+        finish()
+        return shard
+    return shard, checked
 
 
 def check_shard(shard: Shard, pool: Executor | None = None) -> None:
@@ -76,15 +92,35 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
     points (most of the shard's bytes) are checked in one of its threads
     meanwhile."""
+    _begin_check(shard, pool)()
+
+
+def _begin_check(shard: Shard, pool: Executor | None) -> Callable[[], None]:
+    """:func:`check_shard`: the arrays' agreement now (:class:`ShardError` if they disagree),
+    their finiteness in ``pool`` (or in the function returned, which raises if they are not)."""
     finite = pool.submit(_finite, shard) if pool is not None else None
+
+    def damaged(problem: str) -> ShardError:
+        return ShardError(f"{shard.path}: damaged shard: {problem}")
+
+    def wrong(e: Exception) -> str:
+        return f"arrays of the wrong shape or type ({type(e).__name__}: {one_line(e)})"
+
     try:
-        problem = _inconsistency(shard) or (finite.result() if finite is not None else _finite(shard))
-    except ShardError:
-        raise
+        problem = _inconsistency(shard)
     except READ_ERRORS as e:
-        problem = f"arrays of the wrong shape or type ({type(e).__name__}: {one_line(e)})"
+        problem = wrong(e)
     if problem:
-        raise ShardError(f"{shard.path}: damaged shard: {problem}")
+        raise damaged(problem)
+
+    def finish() -> None:
+        try:
+            problem = finite.result() if finite is not None else _finite(shard)
+        except READ_ERRORS as e:
+            problem = wrong(e)
+        if problem:
+            raise damaged(problem)
+    return finish
 
 
 def _finite(shard: Shard) -> str | None:
@@ -181,48 +217,95 @@ class Checked:
 
 def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
     """Every live entry of ``manifest``, in order, checked (:func:`load_entry`)
-    and against the entries before it (the index-wide checks: a file listed
+    and against the entries before it (the index-wide checks, :class:`_Held`: a file listed
     again, motion paths and ids held by an earlier shard, feature columns
     and weights of the first sound shard).  Two threads map the files and check
     their checksums a few shards ahead of the one being read, and check its
-    points meanwhile (both release the GIL)."""
+    points while the next one is read (both release the GIL)."""
     directory = Path(directory)
     seen: dict[str, int] = {}
-    paths: dict[str, str] = {}  # motion path -> file of the first shard holding it
-    ids: dict[int, tuple[str, str]] = {}  # motion id -> (path, file)
-    spec: tuple[FeatureSpec, str] | None = None
+    held = _Held(manifest)
     with ThreadPoolExecutor(max_workers=2) as pool:
+        before = None  # the entry read last, waiting for the check of its points: (entry, finish or damage)
         for entry, mapped in _mapped(directory, manifest, pool):
-            path = directory / entry.file
             seen[entry.file] = seen.get(entry.file, 0) + 1
             if seen[entry.file] > 1:
-                yield Checked(entry, redundant=f"{path}: listed {seen[entry.file]} times in the manifest "
-                                               f"(this entry is ignored)")
-                continue
-            try:
-                shard = load_entry(directory, entry, manifest, mapped.result(), pool)
-                _check_ids(shard, manifest, ids)
-                if spec is None:
-                    spec = (shard.spec, entry.file)
-                elif not shard.spec.compatible(spec[0]):
-                    raise ShardError(f"{path}: damaged shard: its feature columns or weights are not those of "
-                                     f"{spec[1]} (a shard of another index?)")
-            except ShardError as e:
-                yield Checked(entry, damage=str(e))
-                continue
-            table = shard.motions
-            copies = [(p, paths[p]) for p in table["path"] if p in paths]
-            # set and dict operations rather than a loop: the grown bench index has 52,117 motions
-            paths.update(dict.fromkeys(set(table["path"]).difference(paths), entry.file))
-            mine = dict(zip(table["id"].tolist(), zip(table["path"], repeat(entry.file))))
-            for i in [i for i in mine if i in ids]:  # an earlier shard's motions keep their entries
-                del mine[i]
-            ids.update(mine)
-            redundant = None
-            if copies:
-                redundant = (f"{path}: holds {len(copies)} motion(s) that an earlier shard holds too "
-                             f"({copies[0][0]} is in {copies[0][1]})")
-            yield Checked(entry, shard, redundant=redundant)
+                now = (entry, f"{directory / entry.file}: listed {seen[entry.file]} times in the manifest "
+                              f"(this entry is ignored)")
+            else:
+                try:
+                    now = (entry, _begin_entry(directory, entry, manifest, mapped.result(), pool))
+                except ShardError as e:
+                    now = (entry, e)
+            if before is not None:
+                yield held.check(*before)
+            before = now
+        if before is not None:
+            yield held.check(*before)
+
+
+class _Held:
+    """What the sound shards read so far hold, for :func:`check_entries`' index-wide checks."""
+
+    def __init__(self, manifest: Manifest):
+        self.manifest = manifest
+        self.paths: set[str] = set()
+        self.ids: dict[int, str] = {}  # motion id -> its path
+        self.shards: list[Shard] = []
+        self.spec: FeatureSpec | None = None
+
+    def check(self, entry: ShardEntry, loaded) -> Checked:
+        """The :class:`Checked` of ``entry``, given what reading it gave: the function that
+        finishes its check (:func:`_begin_entry`), the :class:`ShardError` that reading it
+        raised, or why the entry is redundant."""
+        if isinstance(loaded, str):
+            return Checked(entry, redundant=loaded)
+        try:
+            if isinstance(loaded, ShardError):
+                raise loaded
+            shard = loaded()
+            self._check_ids(shard)
+            if self.spec is None:
+                self.spec = shard.spec
+            elif not shard.spec.compatible(self.spec):
+                raise ShardError(f"{shard.path}: damaged shard: its feature columns or weights are not those of "
+                                 f"{Path(self.shards[0].path).name} (a shard of another index?)")
+        except ShardError as e:
+            return Checked(entry, damage=str(e))
+        table = shard.motions
+        paths = list(table["path"])
+        copies = self.paths.intersection(paths)
+        self.paths.update(paths)
+        mine = dict(zip(table["id"].tolist(), paths))
+        if not self.ids.keys().isdisjoint(mine):  # an earlier shard's motions keep their entries
+            mine = {i: p for i, p in mine.items() if i not in self.ids}
+        self.ids.update(mine)
+        self.shards.append(shard)
+        redundant = None
+        if copies:
+            first = next(p for p in paths if p in copies)
+            redundant = (f"{shard.path}: holds {len(copies)} motion(s) that an earlier shard holds too "
+                         f"({first} is in {self._file_holding('path', first)})")
+        return Checked(entry, shard, redundant=redundant)
+
+    def _check_ids(self, shard: Shard) -> None:
+        table = shard.motions
+        over = table["id"][table["id"] >= self.manifest.next_motion_id]
+        if over.size:
+            raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
+                             f"next_motion_id {self.manifest.next_motion_id} (a shard of another index?)")
+        ids = table["id"].tolist()
+        if self.ids.keys().isdisjoint(ids):
+            return
+        for p, i in zip(table["path"], ids):
+            other = self.ids.get(i)
+            if other is not None and other != p:
+                raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other} "
+                                 f"in {self._file_holding('id', i)} (a shard of another index?)")
+
+    def _file_holding(self, field: str, value) -> str:
+        """The file of the first shard read so far whose motions' ``field`` holds ``value``."""
+        return next(Path(sh.path).name for sh in self.shards if value in set(sh.motions[field].tolist()))
 
 
 def _mapped(directory: Path, manifest: Manifest, pool: Executor,
@@ -244,19 +327,6 @@ def _mapped(directory: Path, manifest: Manifest, pool: Executor,
         item = queue.popleft()
         submit()
         yield item
-
-
-def _check_ids(shard: Shard, manifest: Manifest, ids: dict[int, tuple[str, str]]) -> None:
-    table = shard.motions
-    over = table["id"][table["id"] >= manifest.next_motion_id]
-    if over.size:
-        raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
-                         f"next_motion_id {manifest.next_motion_id} (a shard of another index?)")
-    for p, i in zip(table["path"], table["id"].tolist()):
-        other = ids.get(i)
-        if other is not None and other[0] != p:
-            raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other[0]} "
-                             f"in {other[1]} (a shard of another index?)")
 
 
 def open_shards(directory: Path, attempts: int = 5) -> tuple[Manifest, list[Shard], list[str]]:
