@@ -1024,8 +1024,9 @@ def _row_entry(entry_object: np.ndarray, entry_child: np.ndarray, n: int) -> np.
 def _check_routing_points(entry_points: np.ndarray, a: dict[str, np.ndarray], row_entry: np.ndarray) -> None:
     """Stored points in entry order: a routing entry's row is its object's (the leaf entry's) row; raises ValueError."""
     routing = np.flatnonzero(a["entry_child"] >= 0)
-    leaf_of = row_entry[a["entry_object"][routing]]
-    if not np.array_equal(entry_points[routing], entry_points[leaf_of]):
+    leaf_of = np.take(row_entry, np.take(a["entry_object"], routing))
+    # (np.take: a gather of rows two to three times faster than fancy indexing)
+    if not np.array_equal(np.take(entry_points, routing, axis=0), np.take(entry_points, leaf_of, axis=0)):
         raise ValueError("M-tree entry_points: a routing entry's point is not its object's")
 
 
@@ -1047,7 +1048,9 @@ def _tree_height(node_count: np.ndarray, entry_child: np.ndarray) -> int:
 
 
 def _validate(a: dict[str, np.ndarray], n: int) -> None:
-    """Cheap consistency checks of flat arrays against n points; raises ValueError."""
+    """Cheap consistency checks of flat arrays against n points; raises ValueError.
+    (Passes over the entry arrays, which hold about n values, are few and make no masks of
+    them: this runs at every open of a shard.)"""
     meta = a["meta"].tolist()
     if len(meta) != 3 or meta[0] != FORMAT_VERSION or meta[1] < 2 or meta[2] != n:
         raise ValueError(f"M-tree meta {a['meta'].tolist()} does not match format "
@@ -1063,17 +1066,27 @@ def _validate(a: dict[str, np.ndarray], n: int) -> None:
     if not np.array_equal(a["node_first"], np.cumsum(counts) - counts):
         raise ValueError("node entry runs are not laid out back to back")
     child, obj = a["entry_child"], a["entry_object"]
-    leaf_entry = np.repeat(a["node_is_leaf"], counts)
-    if (child[leaf_entry] != -1).any() \
-            or not np.array_equal(np.sort(child[~leaf_entry]), np.arange(1, n_nodes)):
+    inner = np.flatnonzero(~a["node_is_leaf"])
+    routing = _entries_of(a["node_first"], counts, inner)  # the routing entries (of inner nodes)
+    inner_child = np.take(child, routing)
+    # the routing entries reference every non-root node once, so none is -1 and every other entry must be
+    if not np.array_equal(np.sort(inner_child), np.arange(1, n_nodes)) \
+            or np.count_nonzero(child == -1) != n_ent - len(routing):
         raise ValueError("entry_child does not match node_is_leaf or does not reference "
                          "every non-root node exactly once")
     # children numbered after their node (breadth-first), so that the nodes make one tree:
     # each has one parent, of a smaller number, down from the root
-    if (child[~leaf_entry] <= np.repeat(np.arange(n_nodes), counts)[~leaf_entry]).any():
+    if (inner_child <= np.repeat(inner, counts[inner])).any():
         raise ValueError("M-tree arrays do not describe a single tree (a child numbered before its node)")
-    if ((obj < 0) | (obj >= n)).any() or leaf_entry.sum() != n:
+    if (n_ent and (obj.min() < 0 or obj.max() >= n)) or n_ent - len(routing) != n:
         raise ValueError("entry_object is out of range or leaves do not hold n objects")
+
+
+def _entries_of(node_first: np.ndarray, node_count: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """The entries of ``nodes`` (node numbers, in order), node after node ``(sum of their counts,)``."""
+    count = node_count[nodes]
+    run_start = np.cumsum(count) - count  # where each node's entries start in the output
+    return np.arange(int(count.sum()), dtype=np.int64) + np.repeat(node_first[nodes] - run_start, count)
 
 
 def _validate_tables(tables: dict[str, np.ndarray], a: dict[str, np.ndarray], shape: tuple[int, int],

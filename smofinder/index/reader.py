@@ -161,7 +161,8 @@ def _inconsistency(shard: Shard) -> str | None:
     if bad.size:
         i = int(bad[0])
         return f"the spans of motion {m['path'][i]} add up to {frames[i]} frames, its n_frames is {m['n_frames'][i]}"
-    if n_lm and not np.array_equal(frame, before[:-1] - np.repeat(before[start], count)):
+    expected = np.repeat(before[start], count)  # the frames before each landmark's motion, then its own frame:
+    if n_lm and not np.array_equal(frame, np.subtract(before[:-1], expected, out=expected)):
         return "the landmark frames are not where their spans put them"
     if not (np.isfinite(m["fps"]) & (m["fps"] > 0)).all():
         return "a frame rate is not a positive number"

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import mmap
 import os
 from collections.abc import Mapping
@@ -448,9 +449,9 @@ class _FileMap:
         if found is None or found[0] is None or self.map is None:
             return _read_column(group[name])
         offset, dtype, shape = found
-        values = np.frombuffer(self.map, dtype=dtype, count=int(np.prod(shape)), offset=offset).reshape(shape)
+        values = np.frombuffer(self.map, dtype=dtype, count=math.prod(shape), offset=offset).reshape(shape)
         if dtype.kind == "S":  # fixed-length strings (UTF-8, padded with NULs, which tolist drops)
-            return np.array([v.decode("utf-8") for v in values.reshape(-1).tolist()], dtype=object).reshape(shape)
+            return np.array(list(map(bytes.decode, values.reshape(-1).tolist())), dtype=object).reshape(shape)
         return values
 
     def _found(self, group: h5py.Group, name: str) -> tuple | None:
@@ -481,7 +482,7 @@ def _parse_layout(text, size: int) -> dict[str, tuple]:
                 out[str(name)] = (None, None, shape)
                 continue
             dtype = np.dtype(dtype)
-            end = int(offset) + int(np.prod(shape)) * dtype.itemsize
+            end = int(offset) + math.prod(shape) * dtype.itemsize
             if (dtype.kind not in "biufS" or not dtype.isnative or int(offset) < 0 or int(offset) % dtype.alignment
                     or min(shape, default=0) < 0 or end > size):
                 raise ValueError(f"{name}: {offset}, {dtype}, {shape}")
