@@ -1012,22 +1012,46 @@ def _check_points(points: np.ndarray) -> np.ndarray:
 
 def _row_entry(entry_object: np.ndarray, entry_child: np.ndarray, n: int) -> np.ndarray:
     """The leaf entry of every point ``(n,)``; ValueError unless the leaves hold
-    every point (then, as they hold ``n`` entries, each once)."""
-    leaf = np.flatnonzero(entry_child < 0)
+    every point (then, as they hold ``n`` entries, each once).  Written run of leaf
+    entries by run of leaf entries (a few runs, breadth-first), from views: no
+    temporary arrays of the entries' size, whose fresh memory costs more than the work."""
+    leaf = (entry_child < 0).view(np.int8)
+    edges = np.flatnonzero(np.diff(leaf, prepend=np.int8(0), append=np.int8(0)))  # where runs start and end
     row_entry = np.full(n, -1, dtype=np.int64)
-    row_entry[entry_object[leaf]] = leaf
+    entries = _iota(len(entry_object))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist()):
+        row_entry[entry_object[a:b]] = entries[a:b]
     if n and row_entry.min() < 0:
         raise ValueError(f"M-tree leaves do not hold every point once (point {int(np.argmin(row_entry))} is in none)")
     return row_entry
 
 
-def _check_routing_points(entry_points: np.ndarray, a: dict[str, np.ndarray], row_entry: np.ndarray) -> None:
-    """Stored points in entry order: a routing entry's row is its object's (the leaf entry's) row; raises ValueError."""
+_IOTA = np.arange(0, dtype=np.int64)
+
+
+def _iota(n: int) -> np.ndarray:
+    """``np.arange(n)`` (int64, read-only), a view of one array kept for the process."""
+    global _IOTA
+    if len(_IOTA) < n:
+        _IOTA = np.arange(max(n, 2 * len(_IOTA)), dtype=np.int64)
+        _IOTA.flags.writeable = False
+    return _IOTA[:n]
+
+
+def _check_routing_points(entry_points: np.ndarray, a: dict[str, np.ndarray], row_entry: np.ndarray,
+                          chunk: int = 1024) -> None:
+    """Stored points in entry order: a routing entry's row is its object's (the leaf entry's) row; raises ValueError.
+    (Rows gathered ``chunk`` at a time into two small buffers: gathering them all at once
+    costs more in fresh memory than in reading.)"""
     routing = np.flatnonzero(a["entry_child"] >= 0)
     leaf_of = np.take(row_entry, np.take(a["entry_object"], routing))
-    # (np.take: a gather of rows two to three times faster than fancy indexing)
-    if not np.array_equal(np.take(entry_points, routing, axis=0), np.take(entry_points, leaf_of, axis=0)):
-        raise ValueError("M-tree entry_points: a routing entry's point is not its object's")
+    mine, theirs = (np.empty((min(chunk, len(routing)), entry_points.shape[1]), entry_points.dtype) for _ in range(2))
+    for i in range(0, len(routing), chunk):
+        m = min(chunk, len(routing) - i)
+        np.take(entry_points, routing[i:i + m], axis=0, out=mine[:m])
+        np.take(entry_points, leaf_of[i:i + m], axis=0, out=theirs[:m])
+        if not np.array_equal(mine[:m], theirs[:m]):
+            raise ValueError("M-tree entry_points: a routing entry's point is not its object's")
 
 
 def _tree_height(node_count: np.ndarray, entry_child: np.ndarray) -> int:

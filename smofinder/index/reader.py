@@ -246,12 +246,13 @@ def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
 
 
 class _Held:
-    """What the sound shards read so far hold, for :func:`check_entries`' index-wide checks."""
+    """What the sound shards read so far hold, for :func:`check_entries`' index-wide checks
+    (sets of their paths and ids; which shard holds one is looked up only for a message)."""
 
     def __init__(self, manifest: Manifest):
         self.manifest = manifest
         self.paths: set[str] = set()
-        self.ids: dict[int, str] = {}  # motion id -> its path
+        self.ids: set[int] = set()
         self.shards: list[Shard] = []
         self.spec: FeatureSpec | None = None
 
@@ -277,16 +278,14 @@ class _Held:
         paths = list(table["path"])
         copies = self.paths.intersection(paths)
         self.paths.update(paths)
-        mine = dict(zip(table["id"].tolist(), paths))
-        if not self.ids.keys().isdisjoint(mine):  # an earlier shard's motions keep their entries
-            mine = {i: p for i, p in mine.items() if i not in self.ids}
-        self.ids.update(mine)
+        self.ids.update(table["id"].tolist())
         self.shards.append(shard)
         redundant = None
         if copies:
             first = next(p for p in paths if p in copies)
+            held = self._first_holding("path", first)
             redundant = (f"{shard.path}: holds {len(copies)} motion(s) that an earlier shard holds too "
-                         f"({first} is in {self._file_holding('path', first)})")
+                         f"({first} is in {Path(held.path).name})")
         return Checked(entry, shard, redundant=redundant)
 
     def _check_ids(self, shard: Shard) -> None:
@@ -296,17 +295,19 @@ class _Held:
             raise ShardError(f"{shard.path}: damaged shard: motion id {int(over[0])} is not below the index's "
                              f"next_motion_id {self.manifest.next_motion_id} (a shard of another index?)")
         ids = table["id"].tolist()
-        if self.ids.keys().isdisjoint(ids):
+        if self.ids.isdisjoint(ids):
             return
-        for p, i in zip(table["path"], ids):
-            other = self.ids.get(i)
-            if other is not None and other != p:
-                raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other} "
-                                 f"in {self._file_holding('id', i)} (a shard of another index?)")
+        for p, i in zip(table["path"], ids):  # an id held before must be the same motion's
+            if i in self.ids:
+                held = self._first_holding("id", i)
+                other = held.motions["path"][held.motions["id"].tolist().index(i)]
+                if other != p:
+                    raise ShardError(f"{shard.path}: damaged shard: motion id {int(i)} of {p} is the id of {other} "
+                                     f"in {Path(held.path).name} (a shard of another index?)")
 
-    def _file_holding(self, field: str, value) -> str:
-        """The file of the first shard read so far whose motions' ``field`` holds ``value``."""
-        return next(Path(sh.path).name for sh in self.shards if value in set(sh.motions[field].tolist()))
+    def _first_holding(self, field: str, value) -> Shard:
+        """The first shard read so far whose motions' ``field`` holds ``value``."""
+        return next(sh for sh in self.shards if value in set(sh.motions[field].tolist()))
 
 
 def _mapped(directory: Path, manifest: Manifest, pool: Executor,

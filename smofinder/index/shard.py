@@ -319,7 +319,6 @@ class Shard:
                 self.frames_index = FramesIndex.read(f["frames"], view) if "frames" in f else None
         except (OSError, KeyError, ValueError, IndexError, TypeError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
-        self.order_key = self.key(self.motion, self.frame)  # increasing: landmarks are in motion order
 
     def _file(self) -> h5py.File:
         """The shard file, opened again for what is read after the opening: on its
@@ -360,6 +359,12 @@ class Shard:
         M-tree and of DTW (a copy made on each access: the query path reads
         :attr:`MTree.entry_points` through :attr:`MTree.row_entry` instead)."""
         return self.tree.entry_points[self.tree.row_entry]
+
+    @cached_property
+    def order_key(self) -> np.ndarray:
+        """:meth:`key` of every landmark ``(n_landmarks,)``, increasing (landmarks are in motion
+        order); made when a query first asks for it, not at open."""
+        return self.key(self.motion, self.frame)
 
     @staticmethod
     def key(motion, frame):
