@@ -316,6 +316,23 @@ def test_a_motion_held_by_two_shards_is_kept_once(work):
     assert_restored(work)
 
 
+def test_a_damaged_shard_holds_none_of_its_motions_for_a_later_copy(work):
+    """The points of a shard are checked while the next shard is read: a shard found
+    damaged by that check must not keep its motions from a later, sound copy of it."""
+    manifest = work.manifest()
+    copy = dict(manifest["shards"][0], file="shard-0123456789ab.h5")
+    shutil.copy(work.shards / manifest["shards"][0]["file"], work.shards / copy["file"])
+    manifest["shards"].insert(1, copy)
+    work.write_manifest(manifest)
+    damaged = edit_shard(work, 0, _features)  # NaN in a point: found by the check of the points
+
+    with smofinder.open_index(work.shards) as index:
+        assert [Path(p.split(":")[0]).name for p in index.damaged] == [damaged]
+        assert index.stats()["motions"] == 8 and copy["file"] in {Path(s.path).name for s in index.shards}
+    problems = smofinder.verify_index(work.shards).problems
+    assert "not all finite" in problems[damaged] and not problems[copy["file"]]
+
+
 # ----------------------------------------------------------------------- 8: file names outside the index folder
 
 def _name_cases(work: Work) -> dict[str, tuple[str, str]]:
