@@ -37,12 +37,13 @@ SAMPLE_STEP = 8
 
 #: Feature kinds (:mod:`smofinder.feature`); the default of a new index; its δ by feature
 #: (SPEC §5): angles28 in radians (weighted); angles28vel adds velocities in leg lengths
-#: per second (weighted a tenth as much), and measured best on HDM05 and CMU together
+#: per second (weighted a tenth as much), angles28up to those the posture columns
+#: (radians and leg lengths), measured best on HDM05 and CMU together
 #: (docs/method.md, bench/RESULTS.md); posH93 counts in leg lengths, and 0.05 measured
 #: better there on HDM05 and CMU alike; posH93rel shares its units.
-FEATURE_KINDS = ("angles28vel", "angles28", "posH93", "posH93rel")
-DEFAULT_FEATURE = "angles28vel"
-FEATURE_DELTAS = {"angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
+FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
+DEFAULT_FEATURE = "angles28up"
+FEATURE_DELTAS = {"angles28up": 0.2, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
 
 #: How the query path scores passages (:mod:`smofinder.query.dtw`).
 DTW_KINDS = ("exact", "banded", "fastdtw")

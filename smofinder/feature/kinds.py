@@ -5,12 +5,18 @@
     except the hip joints, the angle in radians ``[0, π]`` between the bone's
     world direction and the normal of the body plane.  ``(n_frames, 28)`` for
     a CMU/HDM05 skeleton, columns :attr:`Skeleton.feature_bones`.
-``angles28vel`` (the default)
+``angles28vel``
     ``angles28`` and, after its columns, how fast the root, the toes, the
     hands and the head move in the heading frame, in leg lengths per second
     (:func:`~smofinder.feature.positions.heading_velocities`): ``(n_frames,
     46)``.  The speed tells a kick from a step and a run from a walk, which
     the pose alone does not (measured: bench/RESULTS.md, docs/method.md).
+``angles28up`` (the default)
+    ``angles28vel`` and, after its columns, how the body stands to the
+    world's vertical (:mod:`~smofinder.feature.posture`: the spine's and the
+    body plane's angles to it, the root's height over the toes): ``(n_frames,
+    49)``.  The angles, all taken to the body plane, read lying on the back as
+    standing and a crouch as a straight stance.
 ``posH93``, ``posH93rel``
     The root and every bone end in the heading frame, in leg lengths
     (:mod:`smofinder.feature.positions`): ``(n_frames, 93)``.
@@ -31,6 +37,7 @@ from smofinder.constants import FEATURE_DELTAS
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import VELOCITY_BONES, heading_positions, heading_velocities, velocity_lag
+from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import forward, unit_directions
@@ -47,13 +54,18 @@ def default_delta(feature: str) -> float:
 def context_frames(feature: str, fps: float) -> int:
     """Frames either side of a frame that its feature reads (velocities span
     some): a clip's features are computed with that much of its motion around it."""
-    return velocity_lag(fps) if feature == "angles28vel" else 0
+    return velocity_lag(fps) if feature in ("angles28vel", "angles28up") else 0
 
 
 def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
     missing = [b for b in bones if b not in skeleton.bone_index]
     if missing:
         raise SkeletonMismatch(f"{skeleton.path}: the {kind} feature needs bone(s) {', '.join(missing)}")
+
+
+def _bones_of(kind: str) -> tuple[str, ...]:
+    """The bones (besides the hip joints) that ``angles28vel`` / ``angles28up`` read."""
+    return ("lfemur", "ltibia", *VELOCITY_BONES, *(POSTURE_BONES if kind == "angles28up" else ()))
 
 
 def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
@@ -69,11 +81,14 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
         angles, degenerate = plane_angles(skeleton, motion)
         _warn_degenerate(skeleton, degenerate)
         return angles
-    if kind == "angles28vel":
-        _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
+    if kind in ("angles28vel", "angles28up"):
+        _require(skeleton, _bones_of(kind), kind)
         angles, degenerate, points = plane_angles(skeleton, motion, with_points=True)  # one compiled pass
         _warn_degenerate(skeleton, degenerate)
-        return np.concatenate([angles, heading_velocities(skeleton, points, motion.fps)], axis=1)
+        columns = [angles, heading_velocities(skeleton, points, motion.fps)]
+        if kind == "angles28up":
+            columns.append(posture(skeleton, points))
+        return np.concatenate(columns, axis=1)
     g, p = forward(skeleton, motion)
     return pose_features(skeleton, None, p, kind)
 
@@ -86,7 +101,7 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
     are not finite (numbers so large that the pose overflows or loses its
     precision)."""
     check_kind(kind)
-    if kind in ("angles28", "angles28vel"):
+    if kind in ("angles28", "angles28vel", "angles28up"):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
         level = is_bvh(skeleton) and skeleton.mapping is not None and skeleton.mapping.spine >= 0
         problem = body_plane_problem(described) if not is_bvh(described) and not level else None  # level hips:
@@ -149,17 +164,19 @@ def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.
     normal round and ``spine`` ≥ 0 takes it from the hip line and that point
     of ``points`` (a rig whose hips are level with its root; both: see
     :mod:`smofinder.kinematics.mapping`); ``fps`` the frame rate
-    (``angles28vel`` needs it)."""
+    (``angles28vel`` and ``angles28up`` need it)."""
     check_kind(kind)
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
         return pose_angles(skeleton, directions, points, normal_sign, spine)
-    if kind == "angles28vel":
+    if kind in ("angles28vel", "angles28up"):
         if fps is None:
-            raise ValueError("angles28vel needs the frame rate (fps)")
-        _require(skeleton, ("lfemur", "ltibia", *VELOCITY_BONES), kind)
-        return np.concatenate([pose_angles(skeleton, directions, points, normal_sign, spine),
-                               heading_velocities(skeleton, points, fps)], axis=1)
+            raise ValueError(f"{kind} needs the frame rate (fps)")
+        _require(skeleton, _bones_of(kind), kind)
+        columns = [pose_angles(skeleton, directions, points, normal_sign, spine), heading_velocities(skeleton, points, fps)]
+        if kind == "angles28up":
+            columns.append(posture(skeleton, points, normal_sign, spine))
+        return np.concatenate(columns, axis=1)
     _require(skeleton, ("lfemur", "ltibia"), kind)
     return heading_positions(skeleton, points, relative=(kind == "posH93rel"))
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from smofinder.constants import FEATURE_KINDS
 from smofinder.feature.positions import VELOCITY_BONES
+from smofinder.feature.posture import POSTURE_COLUMNS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
 from smofinder.kinematics.mapping import CMU
@@ -35,17 +36,24 @@ def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:
 #: The share of the velocity columns in the weights of ``angles28vel`` (the angles' is
 #: 1 − this): 0.1 / 1.1, chosen on HDM05 and CMU (docs/method.md).
 VELOCITY_SHARE = 0.1 / 1.1
+#: The share of the posture columns in the weights of ``angles28up`` (``angles28vel``'s
+#: columns keep their proportions in the rest), chosen on HDM05 and CMU (docs/method.md).
+POSTURE_SHARE = 0.45
 
 
 def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:
     """Column names: the feature bones for ``angles28`` (and ``angles28vel``,
-    then ``root.vx`` … of its velocities), ``joint.x`` … for the others."""
+    then ``root.vx`` … of its velocities; ``angles28up``, then
+    :data:`~smofinder.feature.posture.POSTURE_COLUMNS`), ``joint.x`` … for the others."""
     check_kind(kind)
     skeleton = _topology(skeleton)
     if kind == "angles28":
         return skeleton.feature_bones
+    velocities = tuple(f"{j}.v{c}" for j in ("root", *VELOCITY_BONES) for c in "xyz")
     if kind == "angles28vel":
-        return skeleton.feature_bones + tuple(f"{j}.v{c}" for j in ("root", *VELOCITY_BONES) for c in "xyz")
+        return skeleton.feature_bones + velocities
+    if kind == "angles28up":
+        return skeleton.feature_bones + velocities + POSTURE_COLUMNS
     return tuple(f"{j}.{c}" for j in skeleton.joint_names for c in "xyz")
 
 
@@ -54,11 +62,15 @@ def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") ->
     check_kind(kind)
     skeleton = _topology(skeleton)
     sizes = skeleton.chain_sizes
-    if kind in ("angles28", "angles28vel"):
+    if kind in ("angles28", "angles28vel", "angles28up"):
         c = np.array([sizes[b] for b in skeleton.feature_bones], dtype=np.float64)
         if kind == "angles28vel":  # the angles' chain weights, then the velocities' share, evenly
             n_vel = 3 * (1 + len(VELOCITY_BONES))
             return np.concatenate([(1 - VELOCITY_SHARE) * c / c.sum(), np.full(n_vel, VELOCITY_SHARE / n_vel)])
+        if kind == "angles28up":  # angles28vel's, then the posture columns' share, evenly
+            n_up = len(POSTURE_COLUMNS)
+            return np.concatenate([(1 - POSTURE_SHARE) * feature_weights(skeleton, "angles28vel"),
+                                   np.full(n_up, POSTURE_SHARE / n_up)])
     else:
         root = 1 + max(sizes[b] for b in skeleton.children.get("root", []))
         c = np.repeat([root] + [sizes[b] for b in skeleton.bone_names], 3).astype(np.float64)

@@ -131,6 +131,9 @@ def test_against_per_frame_loops(request, dataset, amc, asf):
     m = smofinder.read_amc(root / f"{amc}.amc", sk).slice(0, 40)
     np.testing.assert_allclose(smofinder.positions(sk, m), naive.positions(sk, m), atol=1e-9)
     np.testing.assert_allclose(smofinder.features(sk, m), naive.angles28(sk, m), atol=1e-9)
+    up = smofinder.features(sk, m, "angles28up")  # angles28vel's columns, then the posture's
+    np.testing.assert_array_equal(up[:, :46], smofinder.features(sk, m, "angles28vel"))
+    np.testing.assert_allclose(up[:, 46:], naive.posture(sk, m), atol=1e-9)
 
 
 def test_features_invariant_to_place_and_heading(cmu):
@@ -144,7 +147,7 @@ def test_features_invariant_to_place_and_heading(cmu):
     root[:, 0] += 100.0
     root[:, 2] -= 40.0
     moved.values["root"] = root
-    for kind in ("angles28", "posH93"):
+    for kind in ("angles28", "angles28up", "posH93"):
         np.testing.assert_allclose(smofinder.features(sk, moved, kind), smofinder.features(sk, m, kind), atol=1e-9)
     # root 'ry' is applied last in the order rx ry rz... so rotate the whole pose instead:
     p = smofinder.positions(sk, m)

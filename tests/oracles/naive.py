@@ -97,6 +97,22 @@ def angles28(skeleton, motion) -> np.ndarray:
     return out
 
 
+def posture(skeleton, motion) -> np.ndarray:
+    """The posture columns of ``angles28up``, frame by frame from :func:`pose`: the angles of
+    the spine (root to the end of upperneck) and of the body plane's normal to the up axis
+    (y), and the root's height above the lower toe's end in leg lengths."""
+    out = np.zeros((motion.n_frames, 3))
+    leg = skeleton.bone("lfemur").length + skeleton.bone("ltibia").length
+    for t in range(motion.n_frames):
+        _, p = pose(skeleton, motion, t)
+        r = np.cross(p["lhipjoint"] - p["root"], p["rhipjoint"] - p["root"])
+        spine = p["upperneck"] - p["root"]
+        out[t, 0] = math.acos(max(-1.0, min(1.0, float(spine[1] / np.linalg.norm(spine)))))
+        out[t, 1] = math.acos(max(-1.0, min(1.0, float(r[1] / np.linalg.norm(r)))))
+        out[t, 2] = (p["root"][1] - min(p["ltoes"][1], p["rtoes"][1])) / leg
+    return out
+
+
 def chain_size(skeleton, name: str) -> int:
     kids = [c for c, p in skeleton.parent.items() if p == name]
     return 1 + max((chain_size(skeleton, k) for k in kids), default=0)

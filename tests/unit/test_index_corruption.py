@@ -577,9 +577,10 @@ def test_a_query_with_every_shard_gone_fails(work):
 
 
 def test_a_query_with_every_shard_damaged_names_the_damage(work):
-    for i in range(len(work.manifest()["shards"])):
+    n = len(work.manifest()["shards"])
+    for i in range(n):
         edit_shard(work, i, _span)
-    one_line_error(query(work), "no shard of the index could be read", "spans of motion", "(and 3 more)")
+    one_line_error(query(work), "no shard of the index could be read", "spans of motion", f"(and {n - 1} more)")
 
 
 def test_an_empty_index_answers_nothing(work, tmp_path):

@@ -175,13 +175,15 @@ def test_shard_attributes_describe_the_features(built):
             assert f.attrs["smofinder_version"] == smofinder.__version__
             assert f.attrs["feature"] == DEFAULT_FEATURE and float(f.attrs["delta"]) == manifest(shards)["delta"]
             weights = np.asarray(f.attrs["weights"])
-            assert weights.shape == (46,) and np.all(weights > 0) and weights.sum() == pytest.approx(1.0)
+            assert weights.shape == (49,) and np.all(weights > 0) and weights.sum() == pytest.approx(1.0)
             bones = [str(b) for b in f.attrs["feature_bones"]]
             assert bones == [b for b in synth.BONE_NAMES if b not in ("lhipjoint", "rhipjoint")]
             sk = smofinder.read_asf(next(iter(files.values()))[1])
-            # the angles' chain weights, a tenth as much again for the 18 velocity columns
-            np.testing.assert_allclose(weights[:28], smofinder.chain_weights(sk) * 10 / 11)
-            np.testing.assert_allclose(weights[28:], 1 / 11 / 18)
+            # the angles' chain weights, a tenth as much again for the 18 velocity columns, all
+            # of it 0.55 of the weight; the three posture columns the other 0.45, evenly
+            np.testing.assert_allclose(weights[:28], smofinder.chain_weights(sk) * 10 / 11 * 0.55)
+            np.testing.assert_allclose(weights[28:46], 1 / 11 / 18 * 0.55)
+            np.testing.assert_allclose(weights[46:], 0.15)
 
 
 def test_a_bvh_clip_finds_itself(built):
