@@ -53,12 +53,23 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndar
     """``(n_frames, 18)``: the velocities of the root and of the ends of
     :data:`VELOCITY_BONES`, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the
-    ends), turned into frame ``t``'s heading frame, in leg lengths per second."""
+    ends), turned into frame ``t``'s heading frame, in leg lengths per second.
+    (:func:`heading_frame` written out: its x axis ``a`` is horizontal, so ``Hᵀ v`` is
+    ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
     rows = [0] + [1 + skeleton.bone_index[b] for b in VELOCITY_BONES]
     lag = velocity_lag(fps)
     q = p[:, rows]
     n = len(q)
-    ahead, behind = q[np.minimum(np.arange(n) + lag, n - 1)], q[np.maximum(np.arange(n) - lag, 0)]
-    v = (ahead - behind) * (fps / (2 * lag))
-    local = np.einsum("nij,npi->npj", heading_frame(skeleton, p), v)
-    return (local / skeleton.leg_length).reshape(n, -1)
+    padded = np.concatenate((np.repeat(q[:1], lag, axis=0), q, np.repeat(q[-1:], lag, axis=0)))
+    v = (padded[2 * lag:] - padded[:n]) * (fps / (2 * lag) / skeleton.leg_length)
+    hips = p[:, 1 + skeleton.bone_index["lhipjoint"]] - p[:, 1 + skeleton.bone_index["rhipjoint"]]
+    ax, az = hips[:, 0], hips[:, 2]
+    norm = np.sqrt(ax * ax + az * az)
+    level = norm < 1e-6  # hips one above the other: the x axis is x (as heading_frame takes it)
+    safe = np.where(level, 1.0, norm)
+    ax, az = (np.where(level, 1.0, ax / safe)[:, None], np.where(level, 0.0, az / safe)[:, None])
+    out = np.empty_like(v)
+    out[..., 0] = v[..., 0] * ax + v[..., 2] * az
+    out[..., 1] = v[..., 1]
+    out[..., 2] = v[..., 2] * ax - v[..., 0] * az
+    return out.reshape(n, -1)
