@@ -46,6 +46,10 @@ from smofinder.load import AnyMotion, AnySkeleton, is_bvh
 
 
 
+#: The kinds that add velocities (and so read frames around each frame) to the angles.
+WITH_VELOCITIES = ("angles28vel", "angles28up")
+
+
 def default_delta(feature: str) -> float:
     """The δ a new index of ``feature`` gets unless told otherwise."""
     return FEATURE_DELTAS[feature]
@@ -54,7 +58,7 @@ def default_delta(feature: str) -> float:
 def context_frames(feature: str, fps: float) -> int:
     """Frames either side of a frame that its feature reads (velocities span
     some): a clip's features are computed with that much of its motion around it."""
-    return velocity_lag(fps) if feature in ("angles28vel", "angles28up") else 0
+    return velocity_lag(fps) if feature in WITH_VELOCITIES else 0
 
 
 def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
@@ -66,6 +70,16 @@ def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
 def _bones_of(kind: str) -> tuple[str, ...]:
     """The bones (besides the hip joints) that ``angles28vel`` / ``angles28up`` read."""
     return ("lfemur", "ltibia", *VELOCITY_BONES, *(POSTURE_BONES if kind == "angles28up" else ()))
+
+
+def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fps: float, kind: str,
+                  normal_sign: float = 1.0, spine: int = -1) -> np.ndarray:
+    """``angles28vel`` / ``angles28up`` from the angles and the points ``(n_frames, 1 + n_bones, 3)``:
+    the angles, the velocities, and for ``angles28up`` the posture columns."""
+    columns = [angles, heading_velocities(skeleton, points, fps)]
+    if kind == "angles28up":
+        columns.append(posture(skeleton, points, normal_sign, spine))
+    return np.concatenate(columns, axis=1)
 
 
 def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
@@ -81,14 +95,11 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
         angles, degenerate = plane_angles(skeleton, motion)
         _warn_degenerate(skeleton, degenerate)
         return angles
-    if kind in ("angles28vel", "angles28up"):
+    if kind in WITH_VELOCITIES:
         _require(skeleton, _bones_of(kind), kind)
         angles, degenerate, points = plane_angles(skeleton, motion, with_points=True)  # one compiled pass
         _warn_degenerate(skeleton, degenerate)
-        columns = [angles, heading_velocities(skeleton, points, motion.fps)]
-        if kind == "angles28up":
-            columns.append(posture(skeleton, points))
-        return np.concatenate(columns, axis=1)
+        return _after_angles(skeleton, angles, points, motion.fps, kind)
     g, p = forward(skeleton, motion)
     return pose_features(skeleton, None, p, kind)
 
@@ -101,7 +112,7 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
     are not finite (numbers so large that the pose overflows or loses its
     precision)."""
     check_kind(kind)
-    if kind in ("angles28", "angles28vel", "angles28up"):
+    if kind in ("angles28", *WITH_VELOCITIES):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
         level = is_bvh(skeleton) and skeleton.mapping is not None and skeleton.mapping.spine >= 0
         problem = body_plane_problem(described) if not is_bvh(described) and not level else None  # level hips:
@@ -169,14 +180,12 @@ def pose_features(skeleton: Skeleton, directions: np.ndarray | None, points: np.
     _require(skeleton, ("lhipjoint", "rhipjoint"), kind)
     if kind == "angles28":
         return pose_angles(skeleton, directions, points, normal_sign, spine)
-    if kind in ("angles28vel", "angles28up"):
+    if kind in WITH_VELOCITIES:
         if fps is None:
             raise ValueError(f"{kind} needs the frame rate (fps)")
         _require(skeleton, _bones_of(kind), kind)
-        columns = [pose_angles(skeleton, directions, points, normal_sign, spine), heading_velocities(skeleton, points, fps)]
-        if kind == "angles28up":
-            columns.append(posture(skeleton, points, normal_sign, spine))
-        return np.concatenate(columns, axis=1)
+        return _after_angles(skeleton, pose_angles(skeleton, directions, points, normal_sign, spine), points, fps,
+                             kind, normal_sign, spine)
     _require(skeleton, ("lfemur", "ltibia"), kind)
     return heading_positions(skeleton, points, relative=(kind == "posH93rel"))
 

@@ -23,13 +23,24 @@ VELOCITY_BONES = ("ltoes", "rtoes", "lhand", "rhand", "head")
 VELOCITY_LAG = 1 / 30
 
 
-def heading_frame(skeleton: Skeleton, p: np.ndarray) -> np.ndarray:
-    """Each frame's heading frame ``H`` ``(n_frames, 3, 3)``, its axes as columns,
+def heading_axis(skeleton: Skeleton, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each frame's heading x axis, the horizontal unit direction from the right hip joint
+    to the left (x when the hips are one above the other): its x and z ``(n_frames,)``,
     from the points ``p`` ``(n_frames, 1 + n_bones, 3)``, y up."""
-    a = p[:, 1 + skeleton.bone_index["lhipjoint"]] - p[:, 1 + skeleton.bone_index["rhipjoint"]]
-    a[:, 1] = 0.0
-    norm = np.linalg.norm(a, axis=1, keepdims=True)
-    a = np.where(norm < 1e-6, np.array([1.0, 0.0, 0.0]), a / np.where(norm < 1e-6, 1.0, norm))
+    hips = p[:, 1 + skeleton.bone_index["lhipjoint"]] - p[:, 1 + skeleton.bone_index["rhipjoint"]]
+    ax, az = hips[:, 0], hips[:, 2]
+    norm = np.sqrt(ax * ax + az * az)
+    level = norm < 1e-6
+    safe = np.where(level, 1.0, norm)
+    return np.where(level, 1.0, ax / safe), np.where(level, 0.0, az / safe)
+
+
+def heading_frame(skeleton: Skeleton, p: np.ndarray) -> np.ndarray:
+    """Each frame's heading frame ``H`` ``(n_frames, 3, 3)``, its axes as columns
+    (:func:`heading_axis`, up, their cross product), from the points ``p``
+    ``(n_frames, 1 + n_bones, 3)``, y up."""
+    ax, az = heading_axis(skeleton, p)
+    a = np.stack([ax, np.zeros_like(ax), az], axis=1)
     up = np.array([0.0, 1.0, 0.0])
     return np.stack([a, np.broadcast_to(up, a.shape), np.cross(a, up)], axis=2)
 
@@ -54,20 +65,15 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndar
     :data:`VELOCITY_BONES`, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the
     ends), turned into frame ``t``'s heading frame, in leg lengths per second.
-    (:func:`heading_frame` written out: its x axis ``a`` is horizontal, so ``Hᵀ v`` is
-    ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
+    (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
+    horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
     rows = [0] + [1 + skeleton.bone_index[b] for b in VELOCITY_BONES]
     lag = velocity_lag(fps)
     q = p[:, rows]
     n = len(q)
     padded = np.concatenate((np.repeat(q[:1], lag, axis=0), q, np.repeat(q[-1:], lag, axis=0)))
     v = (padded[2 * lag:] - padded[:n]) * (fps / (2 * lag) / skeleton.leg_length)
-    hips = p[:, 1 + skeleton.bone_index["lhipjoint"]] - p[:, 1 + skeleton.bone_index["rhipjoint"]]
-    ax, az = hips[:, 0], hips[:, 2]
-    norm = np.sqrt(ax * ax + az * az)
-    level = norm < 1e-6  # hips one above the other: the x axis is x (as heading_frame takes it)
-    safe = np.where(level, 1.0, norm)
-    ax, az = (np.where(level, 1.0, ax / safe)[:, None], np.where(level, 0.0, az / safe)[:, None])
+    ax, az = (c[:, None] for c in heading_axis(skeleton, p))
     out = np.empty_like(v)
     out[..., 0] = v[..., 0] * ax + v[..., 2] * az
     out[..., 1] = v[..., 1]
