@@ -289,9 +289,9 @@ class MTree:
                 raise ValueError(f"M-tree entry_points are {entry.dtype} {entry.shape}, not C-ordered native "
                                  f"float32 or float64 rows, one per entry ({len(a['entry_object'])})")
             n = int(a["meta"][2]) if len(a["meta"]) == 3 else -1
-            _validate(a, n)
+            routing = _validate(a, n)
             row_entry = _row_entry(a["entry_object"], a["entry_child"], n)
-            _check_routing_points(entry, a, row_entry)
+            _check_routing_points(entry, a, row_entry, routing)
         else:
             points = _check_points(points)
             _validate(a, len(points))
@@ -1039,11 +1039,10 @@ def _iota(n: int) -> np.ndarray:
 
 
 def _check_routing_points(entry_points: np.ndarray, a: dict[str, np.ndarray], row_entry: np.ndarray,
-                          chunk: int = 1024) -> None:
-    """Stored points in entry order: a routing entry's row is its object's (the leaf entry's) row; raises ValueError.
-    (Rows gathered ``chunk`` at a time into two small buffers: gathering them all at once
-    costs more in fresh memory than in reading.)"""
-    routing = np.flatnonzero(a["entry_child"] >= 0)
+                          routing: np.ndarray, chunk: int = 1024) -> None:
+    """Stored points in entry order: a routing entry's row (``routing``: :func:`_validate`'s) is
+    its object's (the leaf entry's) row; raises ValueError.  (Rows gathered ``chunk`` at a time
+    into two small buffers: gathering them all at once costs more in fresh memory than in reading.)"""
     leaf_of = np.take(row_entry, np.take(a["entry_object"], routing))
     mine, theirs = (np.empty((min(chunk, len(routing)), entry_points.shape[1]), entry_points.dtype) for _ in range(2))
     for i in range(0, len(routing), chunk):
@@ -1071,8 +1070,9 @@ def _tree_height(node_count: np.ndarray, entry_child: np.ndarray) -> int:
     return height
 
 
-def _validate(a: dict[str, np.ndarray], n: int) -> None:
-    """Cheap consistency checks of flat arrays against n points; raises ValueError.
+def _validate(a: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """Cheap consistency checks of flat arrays against n points; raises ValueError.  Returns
+    the routing entries (those of the inner nodes), in order.
     (Passes over the entry arrays, which hold about n values, are few and make no masks of
     them: this runs at every open of a shard.)"""
     meta = a["meta"].tolist()
@@ -1104,6 +1104,7 @@ def _validate(a: dict[str, np.ndarray], n: int) -> None:
         raise ValueError("M-tree arrays do not describe a single tree (a child numbered before its node)")
     if (n_ent and (obj.min() < 0 or obj.max() >= n)) or n_ent - len(routing) != n:
         raise ValueError("entry_object is out of range or leaves do not hold n objects")
+    return routing
 
 
 def _entries_of(node_first: np.ndarray, node_count: np.ndarray, nodes: np.ndarray) -> np.ndarray:

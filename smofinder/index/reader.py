@@ -30,22 +30,16 @@ from smofinder.index.shard import FeatureSpec, Shard, ShardError, map_shard
 READ_ERRORS = (OSError, KeyError, ValueError, IndexError, TypeError, AttributeError, RuntimeError)
 
 
-def load_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None = None, mapped=None,
-               pool: Executor | None = None) -> Shard:
-    """The shard a manifest entry names, checked against it (checksum, counts),
-    in itself (:func:`check_shard`) and, with ``manifest``, against the
-    index's feature and δ; :class:`ShardError` naming the file if it is
-    missing or damaged (``mapped``: the file as
-    :func:`~smofinder.index.shard.map_shard` mapped it and checked its checksum;
-    ``pool``: see :func:`check_shard`)."""
-    return _begin_entry(directory, entry, manifest, mapped, pool)()
-
-
 def _begin_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None, mapped,
                  pool: Executor | None) -> Callable[[], Shard]:
-    """:func:`load_entry` up to the check of the points, which runs in ``pool`` meanwhile:
-    the function returned waits for it and returns the shard (or raises :class:`ShardError`)."""
-    shard, finish = _begin_shard(Path(directory) / entry.file, entry.checksum, mapped, pool)
+    """The shard a manifest entry names, checked against it (checksum, counts),
+    in itself (:func:`check_shard`) and, with ``manifest``, against the
+    index's feature and δ, but for the check of its points, which runs in ``pool`` meanwhile:
+    the function returned waits for it and returns the shard.  :class:`ShardError` naming
+    the file if it is missing or damaged (``mapped``: the file as
+    :func:`~smofinder.index.shard.map_shard` mapped it and checked its checksum)."""
+    shard = _open_shard(Path(directory) / entry.file, entry.checksum, mapped)
+    finish = _begin_check(shard, pool)
     if (shard.n_motions, shard.n_landmarks) != (entry.motions, entry.landmarks):
         raise ShardError(f"{shard.path}: damaged shard: it holds {shard.n_motions} motions and {shard.n_landmarks} "
                          f"landmarks, the manifest says {entry.motions} and {entry.landmarks}")
@@ -55,32 +49,25 @@ def _begin_entry(directory: Path, entry: ShardEntry, manifest: Manifest | None, 
     return finish
 
 
-def read_shard(path: Path, checksum: str | None = None, mapped=None, pool: Executor | None = None) -> Shard:
+def read_shard(path: Path, checksum: str | None = None, mapped=None) -> Shard:
     """The shard file at ``path`` (its bytes checked first, with ``checksum``, unless
     ``mapped`` did), checked in itself (:func:`check_shard`); :class:`ShardError` naming the
     file if it is missing or damaged, whatever the damage."""
-    return _begin_shard(path, checksum, mapped, pool)[1]()
+    return check_shard(_open_shard(path, checksum, mapped))
 
 
-def _begin_shard(path: Path, checksum: str | None, mapped, pool: Executor | None) -> tuple[Shard, Callable[[], Shard]]:
-    """:func:`read_shard` up to the check of the points: the shard, and the function that
-    waits for that check and returns the shard (or raises :class:`ShardError`)."""
+def _open_shard(path: Path, checksum: str | None, mapped) -> Shard:
+    """:class:`~smofinder.index.shard.Shard` ``(path, checksum, mapped)``, any error reading it a :class:`ShardError`."""
     try:
-        shard = Shard(path, checksum, mapped)
+        return Shard(path, checksum, mapped)
     except ShardError:
         raise
     except READ_ERRORS as e:
         raise ShardError(f"{path}: damaged shard, cannot read it ({type(e).__name__}: {one_line(e)})") from None
-    finish = _begin_check(shard, pool)
-
-    def checked() -> Shard:
-        finish()
-        return shard
-    return shard, checked
 
 
-def check_shard(shard: Shard, pool: Executor | None = None) -> None:
-    """:class:`ShardError` naming the file unless the shard's arrays agree with
+def check_shard(shard: Shard) -> Shard:
+    """``shard``, or :class:`ShardError` naming the file unless the shard's arrays agree with
     each other: every ``/motions`` column one row per motion; ``lm_start`` /
     ``lm_count`` cover ``/landmarks`` exactly, motion after motion, and
     ``/landmarks/motion`` says so; the spans are positive, each motion's add
@@ -89,15 +76,14 @@ def check_shard(shard: Shard, pool: Executor | None = None) -> None:
     points of the spec's width; ``/frames`` (format 3) indexes its samples
     motion by motion (:func:`_frames_inconsistency`); ids and paths unique (the M-tree's arrays
     were checked as the shard was read:
-    :meth:`~smofinder.index.mtree.MTree.from_arrays`).  With ``pool``, the
-    points (most of the shard's bytes) are checked in one of its threads
-    meanwhile."""
-    _begin_check(shard, pool)()
+    :meth:`~smofinder.index.mtree.MTree.from_arrays`)."""
+    return _begin_check(shard, None)()
 
 
-def _begin_check(shard: Shard, pool: Executor | None) -> Callable[[], None]:
-    """:func:`check_shard`: the arrays' agreement now (:class:`ShardError` if they disagree),
-    their finiteness in ``pool`` (or in the function returned, which raises if they are not)."""
+def _begin_check(shard: Shard, pool: Executor | None) -> Callable[[], Shard]:
+    """:func:`check_shard` in two halves: the arrays' agreement now (:class:`ShardError` if
+    they disagree), their finiteness (most of the shard's bytes) in ``pool`` meanwhile; the
+    function returned waits for that and returns the shard (or raises if they are not finite)."""
     finite = pool.submit(_finite, shard) if pool is not None else None
 
     def damaged(problem: str) -> ShardError:
@@ -113,13 +99,14 @@ def _begin_check(shard: Shard, pool: Executor | None) -> Callable[[], None]:
     if problem:
         raise damaged(problem)
 
-    def finish() -> None:
+    def finish() -> Shard:
         try:
             problem = finite.result() if finite is not None else _finite(shard)
         except READ_ERRORS as e:
             problem = wrong(e)
         if problem:
             raise damaged(problem)
+        return shard
     return finish
 
 
@@ -217,7 +204,7 @@ class Checked:
 
 
 def check_entries(directory: Path, manifest: Manifest) -> Iterator[Checked]:
-    """Every live entry of ``manifest``, in order, checked (:func:`load_entry`)
+    """Every live entry of ``manifest``, in order, checked (:func:`_begin_entry`)
     and against the entries before it (the index-wide checks, :class:`_Held`: a file listed
     again, motion paths and ids held by an earlier shard, feature columns
     and weights of the first sound shard).  Two threads map the files and check
