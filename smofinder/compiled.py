@@ -20,9 +20,11 @@ entry for the call's argument types (dtype, dimensions, layout, writability
 of each array; type of each scalar).
 
 ``SMOFINDER_COMPILED=jit`` (or ``aot``) forces one way for every process;
-``auto`` (the default) is as above.  Nothing here changes a result: both ways
-compile the same functions, and ``tests/unit/test_compiled.py`` runs a query
-both ways.
+``auto`` (the default) is as above.  Both ways compile the same functions,
+so they give the same answers; a distance may differ in its last bit, because
+the kernels compiled with ``fastmath`` (:mod:`smofinder.feature.distance`)
+are vectorized for this processor by the JIT and for any of its architecture
+ahead of time.  ``tests/unit/test_compiled.py`` runs a query both ways.
 """
 from __future__ import annotations
 

@@ -77,7 +77,10 @@ def test_a_query_gives_the_same_answer_ahead_of_time_as_with_the_jit(built, demo
     aot, jit = json.loads(_run(code, "auto")), json.loads(_run(code, "jit"))
     assert (aot["mode"], aot["numba"]) == ("aot", False)  # a fresh process never loads numba
     assert (jit["mode"], jit["numba"]) == ("jit", True)
-    assert aot["matches"] == jit["matches"] and len(aot["matches"]) == 5
+    assert len(aot["matches"]) == 5
+    assert [m[:3] for m in aot["matches"]] == [m[:3] for m in jit["matches"]]  # motions and frames
+    # fastmath kernels (feature/distance.py) may round the last bit differently for other processors
+    assert [m[3] for m in aot["matches"]] == pytest.approx([m[3] for m in jit["matches"]], rel=1e-12, abs=1e-15)
 
 
 def test_a_call_the_build_did_not_see_goes_to_the_jit(built):
