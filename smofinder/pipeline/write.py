@@ -33,7 +33,8 @@ def write_shards(mode: str, shards_dir: Path, old: Manifest | None, state: State
         affected = {e.file for e in entries}
     elif mode == "reindex":
         affected |= set(state.damaged) | state.outdated  # rewritten in the current format
-        affected |= to_compact(entries, state, affected, bool(records), opt.shard_landmarks)
+        moving = any(state.where[p][0][0] in affected for p in keep if p in state.where)  # as kept_records moves
+        affected |= to_compact(entries, state, affected, bool(records) or moving, opt.shard_landmarks)
     processed = {r.path for r in records}
     report.replaced = len(leaving & processed)
     report.added = len(records) - report.replaced
@@ -88,8 +89,12 @@ def common_spec(records: list[MotionRecord], reference: FeatureSpec | None, feat
         against = "the index's"
     kept = []
     for r in records:
-        if specs[r.skeleton].compatible(reference):
+        spec = specs[r.skeleton]
+        if spec.compatible(reference):
             kept.append(r)
+        elif spec.feature_columns == reference.feature_columns and spec.feature == reference.feature:
+            report.failures.append(f"{r.path}: the index's {reference.feature} weights are not this version's "
+                                   f"(an index built by an earlier SMoFinder); build a new index with 'smofinder index'")
         else:
             report.failures.append(f"{r.path}: skeleton {r.skeleton} has other feature bones than {against}")
     records[:] = kept
@@ -99,9 +104,12 @@ def common_spec(records: list[MotionRecord], reference: FeatureSpec | None, feat
 def to_compact(entries: list[ShardEntry], state: State, affected: set[str], writing: bool,
                 limit: int) -> set[str]:
     """The small shards (under ``limit / 2`` landmarks) to merge: all of them when
-    shards are being written anyway, else only if merging them saves a shard."""
+    shards are being written anyway (``writing``: new motions, or kept ones moving
+    out of ``affected`` shards), else only if merging them saves a shard (a shard
+    that only loses motions is dropped without a write, and a lone small shard
+    is not written again as it was)."""
     small = [e for e in entries if e.file in state.tables and e.file not in affected and e.landmarks < limit / 2]
-    if affected or writing:
+    if writing:
         return {e.file for e in small}
     sizes = [int(n) for e in small for n in state.tables[e.file]["lm_count"]]
     if len(small) >= 2 and len(pack(sizes, limit)) < len(small):
