@@ -26,6 +26,7 @@ import numpy as np
 
 import smofinder
 from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
+from smofinder.feature.kinds import default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search
 from smofinder.query.select import overlap_excess
 
@@ -57,12 +58,13 @@ def recall_at(exact: list, approx: list, by_name: dict[str, int]) -> float:
     return len(found) / max(1, len(exact))
 
 
-def seeded_clips(trials, feats, w, n_recall: int, n_labelled: int) -> tuple[list, list, list]:
+def seeded_clips(trials, feats, w, kind: str, n_recall: int, n_labelled: int) -> tuple[list, list, list]:
     """The bench's seeded clips: ``n_recall`` of 1–4 s (seed 1) with the exact
-    reference's top 10 of each, and ``n_labelled`` labelled ones of 2–4 s (seed 2)."""
+    reference's top 10 of each (features ``feats`` of ``kind``, weights ``w``), and
+    ``n_labelled`` labelled ones of 2–4 s (seed 2)."""
     library = FrameLibrary.from_features([t.name for t in trials], feats, w)
     clips = _clips(trials, feats, n_recall, (1, 4), seed=1, labelled=False)
-    exacts = [reference_search(library, feats[i][a:b], w, k=10) for i, a, b in clips]
+    exacts = [reference_search(library, feats[i][a:b], w, k=10, warp_penalty=default_warp_penalty(kind)) for i, a, b in clips]
     return clips, exacts, _clips(trials, feats, n_labelled, (2, 4), seed=2, labelled=True)
 
 
@@ -94,7 +96,7 @@ def run(quick: bool = False) -> None:
         warm.append(t.seconds)
         phases.append([timings.get(p, 0.0) for p in ("search", "candidates", "dtw", "refine")])
         with Timer() as t:
-            exact = reference_search(library, clip, w, k=10)
+            exact = reference_search(library, clip, w, k=10, warp_penalty=default_warp_penalty(kind))
         ref_times.append(t.seconds)
         recalls.append(recall_at(exact, approx, by_name))
     # --- self-match: the clip's own passage, with and without the second stage ------------
@@ -167,7 +169,7 @@ def run(quick: bool = False) -> None:
             label = trials[i].label
             clip = feats_q[i][a:b]
             approx = [by_name[m.motion] for m in index_q.query_features(clip, k=40)]
-            exact = [m.motion for m in reference_search(lib_q, clip, w_q, k=40)]
+            exact = [m.motion for m in reference_search(lib_q, clip, w_q, k=40, warp_penalty=default_warp_penalty(kind_q))]
             for cross in (False, True):
                 pool = [j for j, t in enumerate(trials) if j != i and t.label and (not cross or t.actor != trials[i].actor)]
                 n = min(10, sum(trials[j].label == label for j in pool))

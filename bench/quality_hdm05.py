@@ -22,7 +22,7 @@ import numpy as np
 import smofinder
 from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.query.dtw import dtw_batch
-from smofinder.feature.kinds import default_delta
+from smofinder.feature.kinds import default_delta, default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search
 
 from .common import DATA, Timer, all_features, append_results, hdm05, scratch, table, weights
@@ -92,11 +92,11 @@ def whole_clip(feats, w, step=4, band=0.25):
     return rank
 
 
-def subsequence_reference(clips, feats, w):
+def subsequence_reference(clips, feats, w, warp_penalty: float):
     lib = FrameLibrary.from_features([c.name for c in clips], feats, w)
 
     def rank(q, excluded):
-        return [m.motion for m in reference_search(lib, feats[q], w, k=K, exclude=excluded)]
+        return [m.motion for m in reference_search(lib, feats[q], w, k=K, exclude=excluded, warp_penalty=warp_penalty)]
     return rank
 
 
@@ -128,7 +128,7 @@ def run(quick: bool = False) -> None:
     for kind in kinds:
         feats, w = feats_of[kind], weights(clips[0], kind)
         for name, rank in (("exact whole-clip DTW", whole_clip(feats, w)),
-                           ("exact subsequence reference", subsequence_reference(clips, feats, w))):
+                           ("exact subsequence reference", subsequence_reference(clips, feats, w, default_warp_penalty(kind)))):
             for cross in (False, True):
                 with Timer() as t:
                     r = evaluate(rank, clips, queries, cross)

@@ -19,6 +19,7 @@ import numpy as np
 import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
 from smofinder.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
+from smofinder.feature.kinds import default_warp_penalty
 from smofinder.index.shard import MotionRecord
 from smofinder.pipeline.lifecycle import build_from_records
 
@@ -76,7 +77,7 @@ def run(quick: bool = False) -> None:
     library = FrameLibrary.from_features([t.name for t in trials], feats, w)
     with Timer() as t:
         for i, a, b in clips[:10]:
-            reference_search(library, feats[i][a:b], w, k=10)
+            reference_search(library, feats[i][a:b], w, k=10, warp_penalty=default_warp_penalty(kind))
     per_sample = t.seconds / 10 / len(library.samples)
     grown_samples = sum(r.n_frames for r in records) / 4
     ms = 1000 * np.array(times)

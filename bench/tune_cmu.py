@@ -27,7 +27,7 @@ def main(kind: str, delta: float, configs: list[str]) -> None:
     smofinder.build_index(DATA / "cmu", shards, jobs=2, feature=kind, delta=delta)
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
-    clips, exacts, labelled = seeded_clips(trials, feats, w, 30, 40)
+    clips, exacts, labelled = seeded_clips(trials, feats, w, kind, 30, 40)
     sizes = class_sizes(trials)
     for config in configs:
         epsilon, n_candidates = float(config.split(",")[0]), int(config.split(",")[1])

@@ -49,7 +49,7 @@ def cmu_rows(steps: list[int]) -> None:
     index = smofinder.open_index(shards)
     by_name = {t.name: i for i, t in enumerate(trials)}
     ids = {m["name"]: m["id"] for m in index.motions()}
-    clips, exacts, labelled = seeded_clips(trials, feats, w, 50, 60)
+    clips, exacts, labelled = seeded_clips(trials, feats, w, DEFAULT_FEATURE, 50, 60)
     sizes = class_sizes(trials)
     for step in steps:
         index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]], step=step)  # warm-up

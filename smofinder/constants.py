@@ -43,7 +43,11 @@ SAMPLE_STEP = 8
 #: better there on HDM05 and CMU alike; posH93rel shares its units.
 FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
-FEATURE_DELTAS = {"angles28up": 0.2, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
+FEATURE_DELTAS = {"angles28up": 0.25, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
+#: What DTW adds for each horizontal or vertical step (:mod:`smofinder.query.dtw`), by feature, in
+#: the units of its weighted frame distance: a passage pays for the frames it holds while the
+#: clip moves on, and the other way round (measured on HDM05 and CMU: docs/method.md).
+WARP_PENALTIES = {"angles28up": 0.2, "angles28vel": 0.15, "angles28": 0.15, "posH93": 0.08, "posH93rel": 0.06}
 
 #: How the query path scores passages (:mod:`smofinder.query.dtw`).
 DTW_KINDS = ("exact", "banded", "fastdtw")

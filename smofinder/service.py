@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from smofinder.constants import REFERENCE_FPS
-from smofinder.feature.kinds import context_frames, features
+from smofinder.feature.kinds import context_frames, default_warp_penalty, features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.index.reader import open_shards
 from smofinder.load import AnyMotion, AnySkeleton, read_clip, read_indexed
@@ -168,6 +168,9 @@ class Index:
                 more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
                 raise QueryError(f"no shard of the index could be read: {self.damaged[0]}{more}")
             return []  # an empty index
+        settings.setdefault("warp_penalty", None)
+        if settings["warp_penalty"] is None:
+            settings["warp_penalty"] = default_warp_penalty(self.feature)
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
@@ -235,7 +238,8 @@ class Index:
         clip_rows = np.arange(0, len(clip_features), step * clip_fps / REFERENCE_FPS).astype(np.int64)
         passage_rows = np.arange(0, len(passage), step * motion.fps / REFERENCE_FPS).astype(np.int64)
         sqrt_w = np.sqrt(self.spec.weights)
-        path, _ = dtw_path(clip_features[clip_rows] * sqrt_w, passage[passage_rows] * sqrt_w, DEFAULTS.band)
+        path, _ = dtw_path(clip_features[clip_rows] * sqrt_w, passage[passage_rows] * sqrt_w, DEFAULTS.band,
+                           default_warp_penalty(self.feature))
         rows, inverse = np.unique(path[:, 0], return_inverse=True)
         matched = np.bincount(inverse, weights=passage_rows[path[:, 1]]) / np.bincount(inverse)
         frames = np.interp(np.arange(len(clip_features)), clip_rows[rows], matched)

@@ -12,10 +12,11 @@
     46)``.  The speed tells a kick from a step and a run from a walk, which
     the pose alone does not (measured: bench/RESULTS.md, docs/method.md).
 ``angles28up`` (the default)
-    ``angles28vel`` and, after its columns, how the body stands to the
-    world's vertical (:mod:`~smofinder.feature.posture`: the spine's and the
-    body plane's angles to it, the root's height over the toes): ``(n_frames,
-    49)``.  The angles, all taken to the body plane, read lying on the back as
+    ``angles28`` and, after its columns, how fast the root, the ankles, the
+    wrists and the head move (as ``angles28vel``'s, :data:`UP_VELOCITY_BONES`),
+    then how the body stands to the world's vertical
+    (:mod:`~smofinder.feature.posture`: the spine's and the body plane's
+    angles to it, the root's height over the toes): ``(n_frames, 49)``.  The angles, all taken to the body plane, read lying on the back as
     standing and a crouch as a straight stance.
 ``posH93``, ``posH93rel``
     The root and every bone end in the heading frame, in leg lengths
@@ -33,10 +34,11 @@ import warnings
 
 import numpy as np
 
-from smofinder.constants import FEATURE_DELTAS
+from smofinder.constants import FEATURE_DELTAS, WARP_PENALTIES
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
-from smofinder.feature.positions import VELOCITY_BONES, heading_positions, heading_velocities, velocity_lag
+from smofinder.feature.positions import (UP_VELOCITY_BONES, VELOCITY_BONES, heading_positions, heading_velocities,
+                                         velocity_lag)
 from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
@@ -55,6 +57,12 @@ def default_delta(feature: str) -> float:
     return FEATURE_DELTAS[feature]
 
 
+def default_warp_penalty(feature: str) -> float:
+    """What the query's DTW adds per horizontal or vertical step for ``feature``
+    unless told otherwise (:data:`~smofinder.constants.WARP_PENALTIES`)."""
+    return WARP_PENALTIES[feature]
+
+
 def context_frames(feature: str, fps: float) -> int:
     """Frames either side of a frame that its feature reads (velocities span
     some): a clip's features are computed with that much of its motion around it."""
@@ -67,16 +75,21 @@ def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
         raise SkeletonMismatch(f"{skeleton.path}: the {kind} feature needs bone(s) {', '.join(missing)}")
 
 
+def velocity_bones(kind: str) -> tuple[str, ...]:
+    """The bones whose ends' velocities ``angles28vel`` / ``angles28up`` have (with the root's)."""
+    return UP_VELOCITY_BONES if kind == "angles28up" else VELOCITY_BONES
+
+
 def _bones_of(kind: str) -> tuple[str, ...]:
     """The bones (besides the hip joints) that ``angles28vel`` / ``angles28up`` read."""
-    return ("lfemur", "ltibia", *VELOCITY_BONES, *(POSTURE_BONES if kind == "angles28up" else ()))
+    return ("lfemur", "ltibia", *velocity_bones(kind), *(POSTURE_BONES if kind == "angles28up" else ()))
 
 
 def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fps: float, kind: str,
                   normal_sign: float = 1.0, spine: int = -1) -> np.ndarray:
     """``angles28vel`` / ``angles28up`` from the angles and the points ``(n_frames, 1 + n_bones, 3)``:
     the angles, the velocities, and for ``angles28up`` the posture columns."""
-    columns = [angles, heading_velocities(skeleton, points, fps)]
+    columns = [angles, heading_velocities(skeleton, points, fps, velocity_bones(kind))]
     if kind == "angles28up":
         columns.append(posture(skeleton, points, normal_sign, spine))
     return np.concatenate(columns, axis=1)

@@ -19,6 +19,11 @@ from smofinder.formats.asf import Skeleton
 
 #: The bones whose ends' velocities ``angles28vel`` adds to the angles (with the root's).
 VELOCITY_BONES = ("ltoes", "rtoes", "lhand", "rhand", "head")
+#: ``angles28up``'s: the ankles and the wrists (the ends of the shins and forearms) for the
+#: toes and the hands, whose ends rigs place differently (a BVH take and its AMC twin
+#: differed by 0.24–0.33 leg lengths per second at the hands, 0.12–0.15 at the wrists), and which
+#: measured better on HDM05 and CMU too (docs/method.md).
+UP_VELOCITY_BONES = ("ltibia", "rtibia", "lradius", "rradius", "head")
 #: Seconds either side of a frame over which its velocity is taken (a centred difference).
 VELOCITY_LAG = 1 / 30
 
@@ -60,14 +65,15 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
-def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndarray:
-    """``(n_frames, 18)``: the velocities of the root and of the ends of
-    :data:`VELOCITY_BONES`, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
+def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float,
+                       bones: tuple[str, ...] = VELOCITY_BONES) -> np.ndarray:
+    """``(n_frames, 3 · (1 + len(bones)))``: the velocities of the root and of the ends of
+    ``bones``, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the
     ends), turned into frame ``t``'s heading frame, in leg lengths per second.
     (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
     horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
-    rows = [0] + [1 + skeleton.bone_index[b] for b in VELOCITY_BONES]
+    rows = [0] + [1 + skeleton.bone_index[b] for b in bones]
     lag = velocity_lag(fps)
     q = p[:, rows]
     n = len(q)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from smofinder.constants import FEATURE_KINDS
-from smofinder.feature.positions import VELOCITY_BONES
+from smofinder.feature.positions import UP_VELOCITY_BONES, VELOCITY_BONES
 from smofinder.feature.posture import POSTURE_COLUMNS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
@@ -36,9 +36,10 @@ def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:
 #: The share of the velocity columns in the weights of ``angles28vel`` (the angles' is
 #: 1 − this): 0.1 / 1.1, chosen on HDM05 and CMU (docs/method.md).
 VELOCITY_SHARE = 0.1 / 1.1
-#: The share of the posture columns in the weights of ``angles28up`` (``angles28vel``'s
-#: columns keep their proportions in the rest), chosen on HDM05 and CMU (docs/method.md).
-POSTURE_SHARE = 0.45
+#: The shares of ``angles28up``'s weights: its angles (in their chain proportions), its
+#: velocities and its posture columns (each of those evenly), chosen on HDM05 and CMU
+#: with the query's warping penalty (docs/method.md).
+UP_SHARES = {"angles": 0.25, "velocities": 0.15, "posture": 0.60}
 
 
 def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:
@@ -49,12 +50,15 @@ def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") ->
     skeleton = _topology(skeleton)
     if kind == "angles28":
         return skeleton.feature_bones
-    velocities = tuple(f"{j}.v{c}" for j in ("root", *VELOCITY_BONES) for c in "xyz")
     if kind == "angles28vel":
-        return skeleton.feature_bones + velocities
+        return skeleton.feature_bones + _velocity_columns(VELOCITY_BONES)
     if kind == "angles28up":
-        return skeleton.feature_bones + velocities + POSTURE_COLUMNS
+        return skeleton.feature_bones + _velocity_columns(UP_VELOCITY_BONES) + POSTURE_COLUMNS
     return tuple(f"{j}.{c}" for j in skeleton.joint_names for c in "xyz")
+
+
+def _velocity_columns(bones: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(f"{j}.v{c}" for j in ("root", *bones) for c in "xyz")
 
 
 def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> np.ndarray:
@@ -67,10 +71,10 @@ def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") ->
         if kind == "angles28vel":  # the angles' chain weights, then the velocities' share, evenly
             n_vel = 3 * (1 + len(VELOCITY_BONES))
             return np.concatenate([(1 - VELOCITY_SHARE) * c / c.sum(), np.full(n_vel, VELOCITY_SHARE / n_vel)])
-        if kind == "angles28up":  # angles28vel's, then the posture columns' share, evenly
-            n_up = len(POSTURE_COLUMNS)
-            return np.concatenate([(1 - POSTURE_SHARE) * feature_weights(skeleton, "angles28vel"),
-                                   np.full(n_up, POSTURE_SHARE / n_up)])
+        if kind == "angles28up":  # the angles' chain weights, the velocities' and the posture's shares, evenly
+            n_vel, n_up = 3 * (1 + len(UP_VELOCITY_BONES)), len(POSTURE_COLUMNS)
+            return np.concatenate([UP_SHARES["angles"] * c / c.sum(), np.full(n_vel, UP_SHARES["velocities"] / n_vel),
+                                   np.full(n_up, UP_SHARES["posture"] / n_up)])
     else:
         root = 1 + max(sizes[b] for b in skeleton.children.get("root", []))
         c = np.repeat([root] + [sizes[b] for b in skeleton.bone_names], 3).astype(np.float64)

@@ -22,7 +22,9 @@
    end anywhere that keeps its length within ``max_stretch`` of the clip's;
    the end with the smallest normalized cost is the anchor's passage (for an
    end anchor the same backwards: the best start; the passage found is then
-   scored forwards).  This is the exact reference's DTW (no band, lengths
+   scored forwards).  Every horizontal and vertical step of the warping path
+   costs ``warp_penalty`` more (:attr:`QuerySettings.warp_penalty`; the
+   feature's :data:`~smofinder.constants.WARP_PENALTIES` by default).  This is the exact reference's DTW (no band, lengths
    bounded by the stretch), run on landmarks and only from the anchors.
    Anchors are scored nearest first, in growing batches in a thread pool;
    once ``k`` results are known, a passage is abandoned as soon as row and
@@ -123,6 +125,8 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     given, receives the seconds spent in ``search`` (clip landmarks and the
     M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
     (scoring and selection)."""
+    if settings.warp_penalty is None:
+        raise ValueError("run_query needs settings.warp_penalty (the feature's: smofinder.feature.kinds.default_warp_penalty)")
     clock = Clock(timings)
     if len(shards) < 2:  # one shard's work split over threads costs more than it gains: 56 -> 47 ms on CMU
         pool = None

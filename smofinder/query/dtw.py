@@ -5,7 +5,10 @@ the frame distance is plain L2.  The cost is the symmetric step pattern —
 diagonal steps weigh 2, horizontal and vertical steps 1, the first cell 2 —
 divided by ``n + m``: every warping path then has total weight ``n + m``, so
 the cost is a weighted mean of frame distances and passages of different
-lengths compare fairly.
+lengths compare fairly.  Every horizontal and vertical step also adds a
+``penalty`` (in the units of the frame distance; 0 is the plain pattern),
+so that a path pays for each frame it holds while the other sequence moves:
+the query path's is the feature's :data:`~smofinder.constants.WARP_PENALTIES`.
 
 * :func:`dtw_exact` — exact DTW in a slanted Sakoe–Chiba band (compiled with
   numba); ``band`` is the radius as a fraction of the longer sequence.
@@ -30,14 +33,14 @@ from smofinder.feature.distance import distance_table, frame_distances
 # --- the recurrence, once: every DTW below fills its table with _step -------------------------
 
 @njit(cache=True, nogil=True, inline="always")
-def _step(d: float, left: float, up: float, diag: float) -> float:
+def _step(d: float, left: float, up: float, diag: float, penalty: float) -> float:
     """The accumulated cost of a cell of frame distance ``d`` (the symmetric step
-    pattern): the cheapest of a horizontal step (``left + d``), a vertical one
-    (``up + d``) and a diagonal one, which weighs 2 (``diag + 2 d``).  A path's
-    first cell weighs 2 too (:func:`_first`); a missing neighbour is ``inf``."""
-    best = up + d  # first the step that does not wait for this row's previous cell
-    if left + d < best:
-        best = left + d
+    pattern): the cheapest of a horizontal step (``left + d + penalty``), a vertical
+    one (``up + d + penalty``) and a diagonal one, which weighs 2 (``diag + 2 d``).
+    A path's first cell weighs 2 too (:func:`_first`); a missing neighbour is ``inf``."""
+    best = up + d + penalty  # first the step that does not wait for this row's previous cell
+    if left + d + penalty < best:
+        best = left + d + penalty
     if diag + 2.0 * d < best:
         best = diag + 2.0 * d
     return best
@@ -66,7 +69,7 @@ def _band(i: int, n: int, m: int, r: float) -> tuple[int, int]:
 
 
 @njit(cache=True, nogil=True)
-def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
+def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float, penalty: float) -> float:
     """Banded symmetric DTW of a query against a passage whose frame distances
     are ``dist[i, cols[j]]``, normalized by n + m."""
     n, m = dist.shape[0], cols.shape[0]
@@ -86,28 +89,29 @@ def _dtw_table(dist: np.ndarray, cols: np.ndarray, band: float) -> float:
             left = cur[j - 1] if j > lo else np.inf
             up = prev[j] if i > 0 and prev_lo <= j <= prev_hi else np.inf
             diag = prev[j - 1] if i > 0 and j > 0 and prev_lo <= j - 1 <= prev_hi else np.inf
-            cur[j] = _step(d, left, up, diag)
+            cur[j] = _step(d, left, up, diag, penalty)
         prev, cur = cur, prev
         prev_lo, prev_hi = lo, hi
     return prev[m - 1] / (n + m)
 
 
-def dtw_exact(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> float:
+def dtw_exact(a: np.ndarray, b: np.ndarray, band: float = 0.25, penalty: float = 0.0) -> float:
     """Exact banded DTW cost of ``a`` ``(n, D)`` and ``b`` ``(m, D)``."""
     a = np.ascontiguousarray(a, dtype=np.float64)
     b = np.ascontiguousarray(b, dtype=np.float64)
     cols = np.arange(len(b))
-    return float(_dtw_table(frame_distances(a, b, cols), cols, float(band)))
+    return float(_dtw_table(frame_distances(a, b, cols), cols, float(band), float(penalty)))
 
 
 @njit(cache=True, nogil=True)
-def _dtw_batch(a, frames, unique, cols, offsets, band, out):
+def _dtw_batch(a, frames, unique, cols, offsets, band, penalty, out):
     dist = frame_distances(a, frames, unique)
     for c in range(offsets.shape[0] - 1):
-        out[c] = _dtw_table(dist, cols[offsets[c]:offsets[c + 1]], band)
+        out[c] = _dtw_table(dist, cols[offsets[c]:offsets[c + 1]], band, penalty)
 
 
-def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.ndarray, band: float = 0.25) -> np.ndarray:
+def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.ndarray, band: float = 0.25,
+              penalty: float = 0.0) -> np.ndarray:
     """Exact DTW of ``a`` ``(n, D)`` against passages ``frames[rows[offsets[c]:offsets[c+1]]]``
     for every candidate ``c``: ``(len(offsets) - 1,)`` costs.
 
@@ -116,7 +120,8 @@ def dtw_batch(a: np.ndarray, frames: np.ndarray, rows: np.ndarray, offsets: np.n
     out = np.empty(len(offsets) - 1)
     unique, cols = np.unique(np.asarray(rows, dtype=np.int64), return_inverse=True)
     _dtw_batch(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(frames), unique,
-               cols.astype(np.int64).reshape(-1), np.ascontiguousarray(offsets, dtype=np.int64), float(band), out)
+               cols.astype(np.int64).reshape(-1), np.ascontiguousarray(offsets, dtype=np.int64), float(band),
+               float(penalty), out)
     return out
 
 
@@ -142,7 +147,7 @@ def _floors(dist):
 
 
 @njit(cache=True, nogil=True)
-def open_end_passage(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur):
+def open_end_passage(dist, cols, min_len: int, row_floor, col_floor, limit: float, prev, cur, penalty: float):
     """Anchored DTW of a query (the rows of ``dist``) against a passage whose
     frame distances are ``dist[i, cols[j]]``, starting at the passage's first
     frame and ending at any ``j ≥ min_len − 1``: the best ``cost / (n + j + 1)``
@@ -155,8 +160,9 @@ def open_end_passage(dist, cols, min_len: int, row_floor, col_floor, limit: floa
     (n + j + 1)``, where ``row_floor[r]`` bounds from below what rows ``r …
     n − 1`` add and ``G(j', j)`` is the sum of ``col_floor`` (each column's
     smallest distance) over columns ``j' + 1 … j``; before row 0 the bound is
-    ``(row_floor[0] + G(−1, j)) / (n + j + 1)``.  ``prev``/``cur``: scratch
-    rows of at least the passage's length."""
+    ``(row_floor[0] + G(−1, j)) / (n + j + 1)`` (the ``penalty`` of
+    :func:`_step` only adds to a path, so the bounds hold with it).
+    ``prev``/``cur``: scratch rows of at least the passage's length."""
     n, w = dist.shape[0], cols.shape[0]
     if w < min_len or n == 0:
         return np.inf, -1
@@ -179,14 +185,14 @@ def open_end_passage(dist, cols, min_len: int, row_floor, col_floor, limit: floa
         if r == 0:
             cur[0] = _first(dist[0, cols[0]])
             for j in range(1, w):
-                cur[j] = cur[j - 1] + dist[0, cols[j]]
+                cur[j] = cur[j - 1] + dist[0, cols[j]] + penalty
         else:
-            cur[0] = prev[0] + dist[r, cols[0]]
+            cur[0] = prev[0] + dist[r, cols[0]] + penalty
             for j in range(1, w):
                 d = dist[r, cols[j]]
-                best = prev[j] + d
-                if cur[j - 1] + d < best:
-                    best = cur[j - 1] + d
+                best = prev[j] + d + penalty
+                if cur[j - 1] + d + penalty < best:
+                    best = cur[j - 1] + d + penalty
                 if prev[j - 1] + 2.0 * d < best:
                     best = prev[j - 1] + 2.0 * d
                 cur[j] = best
@@ -214,7 +220,7 @@ def row_floors(block_min, lo, hi, floor):
 
 
 @njit(cache=True, nogil=True)
-def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, cost, end):
+def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, penalty, cost, end):
     n = dist.shape[0]
     longest = 0
     for c in range(offsets.shape[0] - 1):
@@ -224,11 +230,11 @@ def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, c
         passage = cols[offsets[c]:offsets[c + 1]]
         if limit < np.inf and passage.shape[0] > 0:
             row_floors(block_min, passage.min(), passage.max(), floor)
-        cost[c], end[c] = open_end_passage(dist, passage, min_len[c], floor, col_floor, limit, prev, cur)
+        cost[c], end[c] = open_end_passage(dist, passage, min_len[c], floor, col_floor, limit, prev, cur, penalty)
 
 
 @njit(cache=True, nogil=True)
-def _best_start(dist, block_min, col_floor, starts, width, stop, min_len, limit):
+def _best_start(dist, block_min, col_floor, starts, width, stop, min_len, limit, penalty):
     """The cheapest passage of :func:`open_end_passage` that starts at one of table
     columns ``starts`` (tried in this order) and runs over the next columns,
     at most ``width`` of them and none from ``stop`` on: ``(cost, i, end)`` with ``starts[i]`` its start
@@ -244,7 +250,7 @@ def _best_start(dist, block_min, col_floor, starts, width, stop, min_len, limit)
         passage = cols[s:min(stop, s + width)]
         if best < np.inf and passage.shape[0] > 0:
             row_floors(block_min, passage[0], passage[-1], floor)
-        cost, end = open_end_passage(dist, passage, min_len, floor, col_floor, best, prev, cur)
+        cost, end = open_end_passage(dist, passage, min_len, floor, col_floor, best, prev, cur, penalty)
         if cost < best:
             best, best_i, best_end = cost, i, end
     if best_i < 0:
@@ -277,24 +283,25 @@ class DistanceTable:
         return DistanceTable(self.dist[::-1], (self.col_floor, np.ascontiguousarray(self.block_min[::-1])))
 
     def open_end(self, cols: np.ndarray, offsets: np.ndarray, min_len: int | np.ndarray,
-                 limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+                 limit: float = np.inf, penalty: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Open-end DTW of passages whose frame ``j`` is column ``cols[offsets[c] + j]``
         of the table, each anchored at its first frame and ending anywhere from
         its ``min_len``-th frame on (``min_len``: one, or one per passage):
         ``(cost, end)``, both ``(len(offsets) − 1,)``, ``end`` the index of the
         passage's last matched frame.  Passages that cannot cost less than
         ``limit`` are abandoned early (cost ``inf``, end −1); this changes no
-        cost below ``limit``.  No band: the passage's length bounds the warping."""
+        cost below ``limit``.  No band: the passage's length bounds the warping;
+        ``penalty``: :func:`_step`'s."""
         cost = np.empty(len(offsets) - 1)
         end = np.empty(len(offsets) - 1, dtype=np.int64)
         min_len = np.ascontiguousarray(np.broadcast_to(np.asarray(min_len, dtype=np.int64), cost.shape))
         _open_end_batch(self.dist, self.block_min, np.ascontiguousarray(cols, dtype=np.int64),
                         np.ascontiguousarray(offsets, dtype=np.int64), min_len, self.col_floor,
-                        float(limit), cost, end)
+                        float(limit), float(penalty), cost, end)
         return cost, end
 
     def best_start(self, starts: np.ndarray, width: int, min_len: int, limit: float = np.inf,
-                   stop: int | None = None) -> tuple[float, int, int]:
+                   stop: int | None = None, penalty: float = 0.0) -> tuple[float, int, int]:
         """Of open-end DTW passages starting at columns ``starts`` (tried in
         order) over the next ``width`` columns at most, none from column
         ``stop`` on (default: the table's end), the cheapest as ``(cost, i, end)``: ``starts[i]`` its first
@@ -304,13 +311,14 @@ class DistanceTable:
         the cheapest so far."""
         cost, i, end = _best_start(self.dist, self.block_min, self.col_floor,
                                    np.ascontiguousarray(starts, dtype=np.int64), int(width),
-                                   self.dist.shape[1] if stop is None else int(stop), int(min_len), float(limit))
+                                   self.dist.shape[1] if stop is None else int(stop), int(min_len), float(limit),
+                                   float(penalty))
         return float(cost), int(i), int(end)
 
 
-def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
+def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1, penalty: float = 0.0) -> float:
     """FastDTW cost of ``a`` and ``b``, its path re-scored with the symmetric
-    step weights and divided by ``n + m``."""
+    step weights (and ``penalty`` per horizontal or vertical step) and divided by ``n + m``."""
     from fastdtw import fastdtw
 
     a = np.asarray(a, dtype=np.float64)
@@ -321,12 +329,12 @@ def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1) -> float:
     path = np.asarray(path)
     d = np.sqrt(((a[path[:, 0]] - b[path[:, 1]]) ** 2).sum(axis=1))
     steps = np.diff(path, axis=0)
-    weight = np.concatenate(([2.0], np.where((steps == 1).all(axis=1), 2.0, 1.0)))
-    return float((weight * d).sum() / (len(a) + len(b)))
+    diagonal = np.concatenate(([True], (steps == 1).all(axis=1)))  # the first cell weighs 2, as a diagonal step
+    return float(np.where(diagonal, 2.0 * d, d + penalty).sum() / (len(a) + len(b)))
 
 
 @njit(cache=True, nogil=True)
-def _dtw_path(a, b, band):
+def _dtw_path(a, b, band, penalty):
     n, m = a.shape[0], b.shape[0]
     r = _band_radius(n, m, band)
     d = frame_distances(a, b, np.arange(m))
@@ -338,7 +346,7 @@ def _dtw_path(a, b, band):
                 acc[0, 0] = _first(d[0, 0])
                 continue
             acc[i, j] = _step(d[i, j], acc[i, j - 1] if j > 0 else np.inf, acc[i - 1, j] if i > 0 else np.inf,
-                              acc[i - 1, j - 1] if i > 0 and j > 0 else np.inf)
+                              acc[i - 1, j - 1] if i > 0 and j > 0 else np.inf, penalty)
     path = np.empty((n + m, 2), np.int64)
     i, j, count = n - 1, m - 1, 0
     while True:
@@ -347,8 +355,8 @@ def _dtw_path(a, b, band):
         if i == 0 and j == 0:
             break
         diag = acc[i - 1, j - 1] + 2.0 * d[i, j] if i > 0 and j > 0 else np.inf
-        up = acc[i - 1, j] + d[i, j] if i > 0 else np.inf
-        left = acc[i, j - 1] + d[i, j] if j > 0 else np.inf
+        up = acc[i - 1, j] + d[i, j] + penalty if i > 0 else np.inf
+        left = acc[i, j - 1] + d[i, j] + penalty if j > 0 else np.inf
         if diag <= up and diag <= left:
             i, j = i - 1, j - 1
         elif up <= left:
@@ -358,7 +366,7 @@ def _dtw_path(a, b, band):
     return path[:count][::-1].copy(), acc[n - 1, m - 1] / (n + m)
 
 
-def dtw_path(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> tuple[np.ndarray, float]:
+def dtw_path(a: np.ndarray, b: np.ndarray, band: float = 0.25, penalty: float = 0.0) -> tuple[np.ndarray, float]:
     """The warping path of :func:`dtw_exact` and its cost: ``path`` ``(L, 2)``
     holds the matched ``(i, j)`` rows of ``a`` and ``b``, from ``(0, 0)`` to
     ``(n - 1, m - 1)``."""
@@ -366,5 +374,5 @@ def dtw_path(a: np.ndarray, b: np.ndarray, band: float = 0.25) -> tuple[np.ndarr
     b = np.ascontiguousarray(b, dtype=np.float64)
     if len(a) == 0 or len(b) == 0:
         raise ValueError("dtw_path needs two non-empty sequences")
-    path, cost = _dtw_path(a, b, float(band))
+    path, cost = _dtw_path(a, b, float(band), float(penalty))
     return path, float(cost)

@@ -3,7 +3,8 @@
 Subsequence DTW of the clip's every ``step``-th frame against every motion's
 every ``step``-th frame (all frames, not landmarks), open begin and open end,
 with the frame distance and normalization of the query path (symmetric steps,
-diagonal 2, first cell 2, divided by ``n + m``), passage length within
+diagonal 2, first cell 2, a penalty per horizontal or vertical step, divided
+by ``n + m``: :mod:`smofinder.query.dtw`), passage length within
 ``max_stretch`` of the clip's, and the top ``k`` passages that do not overlap
 another of the same motion by more than half.
 
@@ -60,8 +61,11 @@ class ReferenceMatch:
 
 
 def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarray, k: int = 10,
-                     max_stretch: float = 2.0, exclude: set[int] | None = None) -> list[ReferenceMatch]:
-    """The exact top ``k`` passages of ``library`` for a clip's features ``(n_frames, D)``."""
+                     max_stretch: float = 2.0, exclude: set[int] | None = None,
+                     warp_penalty: float = 0.0) -> list[ReferenceMatch]:
+    """The exact top ``k`` passages of ``library`` for a clip's features ``(n_frames, D)``
+    (``warp_penalty``: DTW's per horizontal or vertical step; the query path's is
+    the feature's :data:`~smofinder.constants.WARP_PENALTIES`)."""
     q = np.ascontiguousarray(clip[::library.step] * np.sqrt(weights))
     n = len(q)
     min_len = max(1, math.ceil(n / max_stretch))
@@ -85,7 +89,7 @@ def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarra
             offsets = np.concatenate(([0], np.cumsum(width)))
             cols = np.arange(offsets[-1]) - np.repeat(offsets[:-1] - starts, width)
             limit = matches[-1].distance if len(matches) == k else np.inf
-            cost, end = table.open_end(cols, offsets, min_len, limit)
+            cost, end = table.open_end(cols, offsets, min_len, limit, warp_penalty)
             ok = np.flatnonzero(np.isfinite(cost))
             found = [ReferenceMatch(i, int(s) * library.step, (int(e) + 1) * library.step, float(c))
                      for s, e, c in zip(starts[ok], starts[ok] + end[ok], cost[ok])]

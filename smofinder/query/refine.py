@@ -103,7 +103,7 @@ class _Plan:
     (``starts``: those a passage may start at), and what turns samples into
     frames (``first``/``count``: the motion's samples in ``samples``;
     ``stride``: its frames a sample; ``h``: the clip's frames a sample;
-    ``rate``: its frames a clip frame)."""
+    ``rate``: its frames a clip frame; ``penalty``: DTW's per warping step)."""
 
     of: Candidate
     phase: int
@@ -121,6 +121,7 @@ class _Plan:
     rate: float
     n_frames: int
     n_clip: int
+    penalty: float
 
     @property
     def lo(self) -> int:
@@ -170,7 +171,7 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
     if not len(starts):
         return None
     return _Plan(c, phase, q, last_clip, min_len, max_len, guess, starts, samples, first, count, stride, h, rate,
-                 n_frames, len(clip.frames))
+                 n_frames, len(clip.frames), settings.warp_penalty)
 
 
 def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
@@ -204,7 +205,7 @@ def _starts_of(p: _Plan, table: DistanceTable, col: int) -> Alignment | None:
 
     def from_starts(js: np.ndarray, limit: float) -> tuple[float, int, int] | None:
         """The cheapest passage from starts ``js`` below ``limit``: (cost, start, last sample)."""
-        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop)
+        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop, p.penalty)
         return None if i < 0 else (cost, int(js[i]), int(js[i]) + end)
 
     # the first stage's start first (its cost abandons the others early), then every other
@@ -270,7 +271,7 @@ def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settin
     out = []
     for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
         if w >= min_len:
-            cost, i, end = table.best_start(np.array([col]), w, min_len, a.cost, col + w)
+            cost, i, end = table.best_start(np.array([col]), w, min_len, a.cost, col + w, settings.warp_penalty)
             if i == 0:
                 a = replace(a, cost=cost, j=j, e=j + end, phase=p, last_clip=last_clip)
         out.append(a)

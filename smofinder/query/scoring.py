@@ -139,10 +139,11 @@ def passage_rows(shard: Shard, motion: np.ndarray, start: np.ndarray, stop: np.n
 
 @njit(cache=True, nogil=True)
 def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_row, origin, forward, step, counts,
-                 min_len, limit, cost, end):
+                 min_len, limit, penalty, cost, end):
     """Open-end DTW (:func:`~smofinder.query.dtw.open_end_passage`) of every
     passage given by its walk (:func:`_walk_one`), its samples' landmark rows
-    ``r`` being table columns ``column[r − row0]``: ``cost``, ``end``."""
+    ``r`` being table columns ``column[r − row0]``: ``cost``, ``end``
+    (``penalty``: the warping steps', :func:`~smofinder.query.dtw.open_end_passage`)."""
     longest = 0
     for p in range(counts.shape[0]):
         longest = max(longest, counts[p])
@@ -160,7 +161,7 @@ def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_
             lo, hi = min(lo, j), max(hi, j)
         if limit < np.inf:
             row_floors(block_min, lo, hi, floor)
-        cost[p], end[p] = open_end_passage(dist, cols[:c], min_len[p], floor, col_floor, limit, prev, cur)
+        cost[p], end[p] = open_end_passage(dist, cols[:c], min_len[p], floor, col_floor, limit, prev, cur, penalty)
 
 
 class Scorer:
@@ -170,6 +171,7 @@ class Scorer:
 
     def __init__(self, sh: Shard, anchors: Anchors, query: np.ndarray, settings: QuerySettings):
         self.sh, self.a, self.query = sh, anchors, query
+        self.penalty = float(settings.warp_penalty)
         n = len(query)
         self.min_len = max(1, math.ceil(n / settings.max_stretch))
         self.max_len = max(self.min_len, math.floor(n * settings.max_stretch))
@@ -197,7 +199,8 @@ class Scorer:
         cost, end = np.empty(len(part)), np.empty(len(part), np.int64)
         _score_walks(table.dist, table.block_min, table.col_floor, self.column, self.first_row, sh.frame, sh.motion,
                      first_row, origin, forward, step, counts,
-                     counts if min_len is None else np.full(len(part), min_len, np.int64), float(limit), cost, end)
+                     counts if min_len is None else np.full(len(part), min_len, np.int64), float(limit),
+                     self.penalty, cost, end)
         return cost, end
 
     def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -273,14 +276,14 @@ def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySetting
     rows, offsets = passage_rows(sh, a.motion, a.start, a.stop, a.step)
     if settings.dtw == "fastdtw":
         points = sh.tree.entry_points[sh.tree.row_entry[rows]]
-        a.cost = np.array([dtw_fast(query, points[offsets[i]:offsets[i + 1]], settings.fastdtw_radius)
+        a.cost = np.array([dtw_fast(query, points[offsets[i]:offsets[i + 1]], settings.fastdtw_radius, settings.warp_penalty)
                            for i in range(len(a.motion))])
         return
     n_chunks = max(1, min(settings.jobs, len(a.motion) // 64))
     bounds = np.linspace(0, len(a.motion), n_chunks + 1).astype(int)
     chunks = [(rows[offsets[lo]:offsets[hi]], offsets[lo:hi + 1] - offsets[lo]) for lo, hi in zip(bounds, bounds[1:])]
     a.cost = np.concatenate(pool_map(pool, lambda ch: dtw_batch(query, sh.tree.entry_points, sh.tree.row_entry[ch[0]], ch[1],
-                                                              settings.band), chunks))
+                                                              settings.band, settings.warp_penalty), chunks))
 
 
 def pool_map(pool: Executor | None, fn, items: list) -> list:

@@ -21,6 +21,7 @@ class QuerySettings:
     jobs: int = 2
     per_motion: int | None = None  # at most this many passages of one motion (None: no cap)
     refine: bool = True  # the second stage (smofinder.query.refine) after exact open-end DTW
+    warp_penalty: float | None = None  # DTW's per horizontal or vertical step (None: the feature's WARP_PENALTIES)
 
     @property
     def shortlist(self) -> int:
@@ -44,6 +45,8 @@ class QuerySettings:
             raise ValueError(f"dtw must be one of {', '.join(DTW_KINDS)}, got {self.dtw!r}")
         if self.per_motion is not None and self.per_motion < 1:
             raise ValueError(f"per_motion must be at least 1, got {self.per_motion}")
+        if self.warp_penalty is not None and not self.warp_penalty >= 0:
+            raise ValueError(f"warp_penalty must be >= 0, got {self.warp_penalty}")
         if self.step < 1 or self.max_stretch < 1:
             raise ValueError("step must be >= 1 and max_stretch >= 1")
 

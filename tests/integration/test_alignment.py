@@ -7,19 +7,20 @@ import pytest
 from smofinder.query.dtw import dtw_exact, dtw_path
 
 
+@pytest.mark.parametrize("penalty", (0.0, 0.5))
 @pytest.mark.parametrize("n, m", [(1, 1), (1, 9), (9, 1), (12, 12), (15, 31), (40, 22)])
-def test_path_cost_is_dtw_exact_and_path_is_a_warping_path(n, m):
+def test_path_cost_is_dtw_exact_and_path_is_a_warping_path(n, m, penalty):
     rng = np.random.default_rng(n * 7 + m)
     a, b = np.cumsum(rng.normal(size=(n, 4)), 0), np.cumsum(rng.normal(size=(m, 4)), 0)
-    path, cost = dtw_path(a, b)
-    assert cost == pytest.approx(dtw_exact(a, b), rel=1e-12)
+    path, cost = dtw_path(a, b, 0.25, penalty)
+    assert cost == pytest.approx(dtw_exact(a, b, 0.25, penalty), rel=1e-12)
     assert tuple(path[0]) == (0, 0) and tuple(path[-1]) == (n - 1, m - 1)
     steps = np.diff(path, axis=0)
     assert np.all((steps >= 0) & (steps <= 1)) and np.all(steps.sum(axis=1) >= 1)
-    # Re-scoring the path with the step weights gives its cost.
+    # Re-scoring the path with the step weights and the penalty gives its cost.
     d = np.linalg.norm(a[path[:, 0]] - b[path[:, 1]], axis=1)
-    weight = np.concatenate(([2.0], np.where(steps.sum(axis=1) == 2, 2.0, 1.0)))
-    assert (weight * d).sum() / (n + m) == pytest.approx(cost, rel=1e-12)
+    diagonal = np.concatenate(([True], steps.sum(axis=1) == 2))
+    assert np.where(diagonal, 2.0 * d, d + penalty).sum() / (n + m) == pytest.approx(cost, rel=1e-12)
 
 
 def test_path_of_a_stretched_copy_follows_the_stretch():

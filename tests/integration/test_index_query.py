@@ -9,7 +9,7 @@ import pytest
 
 import smofinder
 from smofinder.constants import DEFAULT_FEATURE
-from smofinder.feature.kinds import default_delta
+from smofinder.feature.kinds import default_delta, default_warp_penalty
 from smofinder.service import QueryError
 from smofinder.formats.library import SkeletonFinder
 from smofinder.index.manifest import ManifestError
@@ -218,7 +218,8 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
         length = min(int(rng.integers(120, 481)), len(f) - 1)
         start = int(rng.integers(0, len(f) - length))
         clip = f[start:start + length]
-        exact = reference_search(library, clip, cmu_index.spec.weights, k=10)
+        exact = reference_search(library, clip, cmu_index.spec.weights, k=10,
+                                 warp_penalty=default_warp_penalty(DEFAULT_FEATURE))
         approx = cmu_index.query_features(clip, k=10)
         for m in exact:
             total += 1
@@ -247,6 +248,8 @@ def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
     the plain pieces give: each passage's landmark rows by ``passage_rows``,
     open-end DTW on the table (backwards for end anchors, then the passage
     found scored forwards with both ends fixed)."""
+    from dataclasses import replace
+
     from smofinder.query.scoring import Anchors, Scorer, passage_rows
     from smofinder.query.settings import DEFAULTS
 
@@ -257,7 +260,8 @@ def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
     forward = np.arange(120) < 70
     anchors = Anchors(sh.motion[rows], sh.frame[rows] + (~forward) * sh.span[rows], forward, np.zeros(120),
                       np.full(120, 4.0))
-    scorer = Scorer(sh, anchors, clip, DEFAULTS)
+    penalty = default_warp_penalty(DEFAULT_FEATURE)
+    scorer = Scorer(sh, anchors, clip, replace(DEFAULTS, warp_penalty=penalty))
     js = np.arange(120)
     for limit in (np.inf, float(np.median(scorer.score(js, np.inf)[3]))):  # early abandoning too
         part, first, last, cost = scorer.score(js, limit)
@@ -266,7 +270,7 @@ def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
         for fwd, table in ((True, scorer.table), (False, scorer.rev_table)):
             sel = js[forward == fwd]
             r, offsets = passage_rows(sh, anchors.motion[sel], start[sel], stop[sel], 4.0, not fwd)
-            c, e = table.open_end(scorer.column[r - scorer.first_row], offsets, scorer.min_len, limit)
+            c, e = table.open_end(scorer.column[r - scorer.first_row], offsets, scorer.min_len, limit, penalty)
             for j, c_j, e_j in zip(sel, c, e):
                 if e_j < 0:
                     continue
@@ -277,7 +281,8 @@ def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
                 else:
                     lo = max(0, f - length)
                     r2, off2 = passage_rows(sh, anchors.motion[[j]], [lo], [f], 4.0)
-                    fixed, _ = scorer.table.open_end(scorer.column[r2 - scorer.first_row], off2, np.diff(off2), limit)
+                    fixed, _ = scorer.table.open_end(scorer.column[r2 - scorer.first_row], off2, np.diff(off2), limit,
+                                                     penalty)
                     want[j] = (lo, f, fixed[0])
         got = {int(j): (int(a), int(b), float(c)) for j, a, b, c in zip(part, first, last, cost)}
         assert set(got) == set(want) and len(got) > 10

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.feature.positions import UP_VELOCITY_BONES, VELOCITY_BONES, velocity_lag
 from tests.oracles import naive
 
 TINY_ASF = """# a tiny skeleton with hand-checkable poses
@@ -131,8 +132,13 @@ def test_against_per_frame_loops(request, dataset, amc, asf):
     m = smofinder.read_amc(root / f"{amc}.amc", sk).slice(0, 40)
     np.testing.assert_allclose(smofinder.positions(sk, m), naive.positions(sk, m), atol=1e-9)
     np.testing.assert_allclose(smofinder.features(sk, m), naive.angles28(sk, m), atol=1e-9)
-    up = smofinder.features(sk, m, "angles28up")  # angles28vel's columns, then the posture's
-    np.testing.assert_array_equal(up[:, :46], smofinder.features(sk, m, "angles28vel"))
+    lag = velocity_lag(m.fps)
+    vel = smofinder.features(sk, m, "angles28vel")  # the angles, then the velocities
+    np.testing.assert_array_equal(vel[:, :28], smofinder.features(sk, m))
+    np.testing.assert_allclose(vel[:, 28:], naive.velocities(sk, m, VELOCITY_BONES, lag), atol=1e-9)
+    up = smofinder.features(sk, m, "angles28up")  # the angles, other velocities, then the posture
+    np.testing.assert_array_equal(up[:, :28], vel[:, :28])
+    np.testing.assert_allclose(up[:, 28:46], naive.velocities(sk, m, UP_VELOCITY_BONES, lag), atol=1e-9)
     np.testing.assert_allclose(up[:, 46:], naive.posture(sk, m), atol=1e-9)
 
 

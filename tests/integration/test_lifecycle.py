@@ -349,3 +349,21 @@ def test_the_cron_job(lib, tmp_path):
     with writer_lock(shards, "test holder"):
         done = subprocess.run([script, lib, shards], capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == EXIT_BUSY and done.stdout == "" and "another writer" in done.stderr
+
+
+def test_an_index_of_other_feature_weights_refuses_new_motions_and_says_why(cmu, tmp_path, monkeypatch):
+    """An index keeps the weights it was built with; motions of a version whose
+    weights for that feature differ are refused with the reason, and the index
+    keeps what it had."""
+    from smofinder.feature import weights
+
+    lib, shards = tmp_path / "lib", tmp_path / "shards"
+    copy_trials(cmu, lib, "09")
+    assert cli("index", lib, "--shards", shards, "--backend", "threading").exit_code == 0
+    before = contents(shards)
+    copy_trials(cmu, lib, "10")
+    monkeypatch.setitem(weights.UP_SHARES, "angles", weights.UP_SHARES["angles"] / 2)  # as another version's
+    result = cli("ingest", lib, "--shards", shards, "--backend", "threading")
+    assert f"the index's {DEFAULT_FEATURE} weights are not this version's" in result.output, result.output
+    assert "build a new index with 'smofinder index'" in result.output
+    assert contents(shards) == before

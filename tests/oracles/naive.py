@@ -113,6 +113,27 @@ def posture(skeleton, motion) -> np.ndarray:
     return out
 
 
+def velocities(skeleton, motion, bones, lag: int) -> np.ndarray:
+    """The velocity columns of ``angles28vel`` / ``angles28up``, frame by frame
+    from :func:`pose`: the root and each bone end of ``bones``, ``(p[t + lag]
+    − p[t − lag]) · fps / (2 lag)`` (frames clamped to the motion), in leg
+    lengths per second, in frame ``t``'s heading frame (x the horizontal
+    direction from the right hip joint to the left, y up, z = x × y)."""
+    n = motion.n_frames
+    leg = skeleton.bone("lfemur").length + skeleton.bone("ltibia").length
+    poses = [pose(skeleton, motion, t)[1] for t in range(n)]
+    out = np.zeros((n, 3 * (1 + len(bones))))
+    for t in range(n):
+        hips = poses[t]["lhipjoint"] - poses[t]["rhipjoint"]
+        x = np.array([hips[0], 0.0, hips[2]]) / math.hypot(hips[0], hips[2])
+        z = np.cross(x, [0.0, 1.0, 0.0])
+        ahead, behind = poses[min(n - 1, t + lag)], poses[max(0, t - lag)]
+        for k, name in enumerate(("root", *bones)):
+            v = (ahead[name] - behind[name]) * motion.fps / (2 * lag) / leg
+            out[t, 3 * k:3 * k + 3] = (x @ v, v[1], z @ v)
+    return out
+
+
 def chain_size(skeleton, name: str) -> int:
     kids = [c for c, p in skeleton.parent.items() if p == name]
     return 1 + max((chain_size(skeleton, k) for k in kids), default=0)
@@ -131,8 +152,9 @@ def segment(feats, w, delta):
     return frames, spans
 
 
-def dtw(a, b) -> float:
-    """Plain O(nm) symmetric DTW (diagonal weight 2, first cell 2), / (n + m)."""
+def dtw(a, b, penalty: float = 0.0) -> float:
+    """Plain O(nm) symmetric DTW (diagonal weight 2, first cell 2, ``penalty``
+    added by every horizontal and vertical step), / (n + m)."""
     n, m = len(a), len(b)
     D = np.full((n, m), np.inf)
     for i in range(n):
@@ -143,21 +165,21 @@ def dtw(a, b) -> float:
                 continue
             best = math.inf
             if i > 0:
-                best = min(best, D[i - 1, j] + d)
+                best = min(best, D[i - 1, j] + d + penalty)
             if j > 0:
-                best = min(best, D[i, j - 1] + d)
+                best = min(best, D[i, j - 1] + d + penalty)
             if i > 0 and j > 0:
                 best = min(best, D[i - 1, j - 1] + 2 * d)
             D[i, j] = best
     return D[n - 1, m - 1] / (n + m)
 
 
-def dtw_open_end(a, b, min_len: int) -> tuple[float, int]:
+def dtw_open_end(a, b, min_len: int, penalty: float = 0.0) -> tuple[float, int]:
     """The best ``dtw(a, b[:j + 1])`` over ``j >= min_len - 1``, and that ``j``
     (one plain DTW per end: slow and obvious)."""
     best = (math.inf, -1)
     for j in range(min_len - 1, len(b)):
-        c = dtw(a, b[:j + 1])
+        c = dtw(a, b[:j + 1], penalty)
         if c < best[0]:
             best = (c, j)
     return best

@@ -13,11 +13,25 @@ def _walk(rng, n, d=5):
     return np.cumsum(rng.normal(size=(n, d)), axis=0) * 0.1
 
 
+PENALTIES = (0.0, 0.3)  # the plain step pattern, and one that pays for every warping step
+
+
+@pytest.mark.parametrize("penalty", PENALTIES)
 @pytest.mark.parametrize("n, m", [(1, 1), (1, 7), (7, 1), (10, 10), (13, 29), (40, 22), (2, 50)])
-def test_exact_equals_naive_with_a_wide_band(n, m):
+def test_exact_equals_naive_with_a_wide_band(n, m, penalty):
     rng = np.random.default_rng(n * 100 + m)
     a, b = _walk(rng, n), _walk(rng, m)
-    assert dtw_exact(a, b, band=10.0) == pytest.approx(naive.dtw(a, b), rel=1e-12)
+    assert dtw_exact(a, b, 10.0, penalty) == pytest.approx(naive.dtw(a, b, penalty), rel=1e-12)
+
+
+def test_the_penalty_charges_each_warping_step():
+    """A sequence against itself at half speed: the plain pattern matches it
+    for nothing, the penalty charges the m − n steps that hold a frame."""
+    rng = np.random.default_rng(12)
+    a = _walk(rng, 30)
+    slow = np.repeat(a, 2, axis=0)
+    assert dtw_exact(a, slow, 0.5, 0.3) == pytest.approx(0.3 * 30 / 90, rel=1e-12)
+    assert dtw_exact(a, a, 0.25, 0.3) == 0.0  # the diagonal pays none
 
 
 def test_band_only_ever_raises_the_cost_and_is_finite():
@@ -43,24 +57,26 @@ def test_identity_and_time_warp():
     assert dtw_exact(still, still[:17] + 1.0) == pytest.approx(np.sqrt(5.0))  # the mean frame distance
 
 
-def test_fastdtw_is_a_valid_path():
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_fastdtw_is_a_valid_path(penalty):
     """FastDTW's path is a warping path, so its re-scored cost is never below the optimum."""
     rng = np.random.default_rng(3)
     for _ in range(10):
         a, b = _walk(rng, int(rng.integers(5, 40))), _walk(rng, int(rng.integers(5, 40)))
-        assert dtw_fast(a, b) >= naive.dtw(a, b) - 1e-12
+        assert dtw_fast(a, b, 1, penalty) >= naive.dtw(a, b, penalty) - 1e-12
     a = _walk(rng, 25)
     assert dtw_fast(a, a) == 0.0
 
 
-def test_batch_equals_one_by_one():
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_batch_equals_one_by_one(penalty):
     rng = np.random.default_rng(4)
     frames = _walk(rng, 300).astype(np.float32)
     q = _walk(rng, 20)
     rows = [np.arange(s, s + ln) for s, ln in [(0, 20), (50, 35), (100, 12), (290, 10)]]
     offsets = np.concatenate(([0], np.cumsum([len(r) for r in rows])))
-    got = dtw_batch(q, frames, np.concatenate(rows), offsets, 0.25)
-    want = [dtw_exact(q, frames[r].astype(np.float64), 0.25) for r in rows]
+    got = dtw_batch(q, frames, np.concatenate(rows), offsets, 0.25, penalty)
+    want = [dtw_exact(q, frames[r].astype(np.float64), 0.25, penalty) for r in rows]
     np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
@@ -71,23 +87,25 @@ def _passages(rng, frames: int, count: int, longest: int):
     return rows, np.concatenate(([0], np.cumsum(lengths)))
 
 
-def test_open_end_equals_the_best_of_every_end():
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_open_end_equals_the_best_of_every_end(penalty):
     rng = np.random.default_rng(5)
     frames, q = _walk(rng, 200), _walk(rng, 12)
     rows, offsets = _passages(rng, 200, 25, 30)
     table = DistanceTable(frame_distances(q, frames, np.arange(200)))
-    cost, end = table.open_end(np.concatenate(rows), offsets, 6)
+    cost, end = table.open_end(np.concatenate(rows), offsets, 6, penalty=penalty)
     for r, c, e in zip(rows, cost, end):
-        want = naive.dtw_open_end(q, frames[r], 6)
+        want = naive.dtw_open_end(q, frames[r], 6, penalty)
         if len(r) < 6:
             assert c == np.inf and e == -1
         else:
             assert c == pytest.approx(want[0], rel=1e-12) and e == want[1]
-    fixed, _ = table.open_end(np.concatenate(rows), offsets, np.diff(offsets))  # min_len = the whole passage
-    np.testing.assert_allclose(fixed, [naive.dtw(q, frames[r]) for r in rows], rtol=1e-12)
+    fixed, _ = table.open_end(np.concatenate(rows), offsets, np.diff(offsets), penalty=penalty)  # the whole passage
+    np.testing.assert_allclose(fixed, [naive.dtw(q, frames[r], penalty) for r in rows], rtol=1e-12)
 
 
-def test_best_start_is_the_cheapest_open_end_passage_first_in_order():
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_best_start_is_the_cheapest_open_end_passage_first_in_order(penalty):
     rng = np.random.default_rng(8)
     frames, q = _walk(rng, 300), _walk(rng, 15)
     table = DistanceTable(frame_distances(q, frames, np.arange(300)))
@@ -97,9 +115,9 @@ def test_best_start_is_the_cheapest_open_end_passage_first_in_order():
         width = int(rng.integers(8, 40))
         ends = np.minimum(stop, starts + width)
         cols = np.concatenate([np.arange(s, e) for s, e in zip(starts, ends)])
-        cost, end = table.open_end(cols, np.concatenate(([0], np.cumsum(ends - starts))), 8)
+        cost, end = table.open_end(cols, np.concatenate(([0], np.cumsum(ends - starts))), 8, penalty=penalty)
         for limit in (np.inf, float(np.quantile(cost[np.isfinite(cost)], 0.5)) if np.isfinite(cost).any() else np.inf):
-            got = table.best_start(starts, width, 8, limit, stop)
+            got = table.best_start(starts, width, 8, limit, stop, penalty)
             ok = cost < limit
             if not ok.any():
                 assert got == (np.inf, -1, -1)
@@ -121,7 +139,8 @@ def test_distance_table_is_l2_to_rounding():
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * np.abs(a).sum(axis=1).max())
 
 
-def test_abandoning_changes_no_cost_below_the_limit():
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_abandoning_changes_no_cost_below_the_limit(penalty):
     """Early abandoning (row and column lower bounds) drops only passages that
     cannot cost less than the limit, and every other cost is unchanged."""
     rng = np.random.default_rng(6)
@@ -129,9 +148,9 @@ def test_abandoning_changes_no_cost_below_the_limit():
     rows, offsets = _passages(rng, 2000, 300, 80)
     cols = np.concatenate(rows)
     table = DistanceTable(frame_distances(q, frames, np.arange(2000)))
-    full, full_end = table.open_end(cols, offsets, 20)
+    full, full_end = table.open_end(cols, offsets, 20, penalty=penalty)
     for limit in np.quantile(full[np.isfinite(full)], [0.05, 0.3, 0.9]):
-        cost, end = table.open_end(cols, offsets, 20, limit)
+        cost, end = table.open_end(cols, offsets, 20, limit, penalty)
         below = full < limit
         np.testing.assert_array_equal(cost[below], full[below])
         np.testing.assert_array_equal(end[below], full_end[below])

@@ -248,12 +248,18 @@ def test_query_features_of_a_clip_without_motion(index, motions, k):
     """A clip that does not move is one landmark: start anchors only, each
     passage within twice the clip's length either way (60 frames: 120 at
     most, and at least half of 60 less one 8-frame sample of the second stage).  A held pose of an indexed
-    motion is found there first; a clip of all-zero angles (no body moves
-    like that) may find nothing; either way at most k, well formed."""
-    m = motions[0]
-    sk = smofinder.read_asf(m.skeleton)
-    pose = smofinder.features(sk, smofinder.read_amc(m.path, sk), index.feature)[40]
-    pose[[i for i, c in enumerate(index.spec.feature_columns) if ".v" in c]] = 0.0  # held: no velocity
+    motion (the stillest frame of all, its velocities set to 0) is found
+    there first; a clip of all-zero angles (no body moves like that) may find
+    nothing; either way at most k, well formed."""
+    speed = [i for i, c in enumerate(index.spec.feature_columns) if ".v" in c]
+    stillest = []
+    for m in motions:
+        sk = smofinder.read_asf(m.skeleton)
+        feats = smofinder.features(sk, smofinder.read_amc(m.path, sk), index.feature)
+        moving = np.abs(feats[:, speed]).sum(axis=1)
+        stillest.append((float(moving.min()), m, feats[int(np.argmin(moving))]))
+    _, m, pose = min(stillest, key=lambda s: s[0])
+    pose[speed] = 0.0  # held: no velocity
     held = np.repeat(pose[None, :], 60, axis=0)
     matches = index.query_features(held, k=k)
     check_matches(index, matches, k)

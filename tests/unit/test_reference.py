@@ -8,13 +8,14 @@ from smofinder.query.reference import FrameLibrary, reference_search
 from tests.oracles import naive
 
 
-def test_reference_equals_brute_force_over_all_subsequences():
+@pytest.mark.parametrize("penalty", (0.0, 0.2))
+def test_reference_equals_brute_force_over_all_subsequences(penalty):
     rng = np.random.default_rng(5)
     w = np.full(3, 1 / 3)
     motions = [np.cumsum(rng.normal(size=(n, 3)), 0) * 0.2 for n in (40, 55, 23)]
     clip = motions[1][12:28] + rng.normal(scale=0.01, size=(16, 3))
     lib = FrameLibrary.from_features(["a", "b", "c"], motions, w, step=1)
-    got = reference_search(lib, clip, w, k=1)
+    got = reference_search(lib, clip, w, k=1, warp_penalty=penalty)
     q = clip * np.sqrt(w)
     best = (np.inf, None)
     for i, m in enumerate(motions):
@@ -23,7 +24,7 @@ def test_reference_equals_brute_force_over_all_subsequences():
             for e in range(s, len(x)):
                 length = e - s + 1
                 if 8 <= length <= 32:
-                    c = naive.dtw(q, x[s:e + 1])
+                    c = naive.dtw(q, x[s:e + 1], penalty)
                     if c < best[0]:
                         best = (c, (i, s, e + 1))
     assert got[0].distance == pytest.approx(best[0], rel=1e-9)
