@@ -39,7 +39,7 @@ VELOCITY_SHARE = 0.1 / 1.1
 #: The shares of ``angles28up``'s weights: its angles (in their chain proportions), its
 #: velocities and its posture columns (each of those evenly), chosen on HDM05 and CMU
 #: with the query's warping penalty (docs/method.md).
-UP_SHARES = {"angles": 0.25, "velocities": 0.15, "posture": 0.60}
+UP_SHARES = {"angles": 0.35, "velocities": 0.15, "posture": 0.50}
 
 
 def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:
