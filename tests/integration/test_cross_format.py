@@ -113,9 +113,10 @@ def test_a_clip_finds_its_twin_in_the_other_format(mixed_index, bvh, cmu):
     """A 3 s clip of a BVH take finds its AMC twin first (the two best results
     are the clip's own file and its twin, in either order), at the same time
     (covering at least 80 % of the passage found in its own file, one row
-    later in the BVH), and the reverse; queried from the BVH and from the AMC, the same
-    clip's three best results are of trials among the other's four best (the
-    twins' features differ by about 0.05, so a near tie at the third may swap)."""
+    later in the BVH), and the reverse; queried from the BVH and from the AMC, each
+    of the same clip's three best results is of a trial that the other query
+    finds within 0.01 of its own third distance (the twins' frames differ by
+    about that much, so near ties may swap places)."""
     takes = [(b, amc) for b, amc, _ in _takes(bvh, cmu) if mixed_index.indexed(amc)["n_frames"] >= CLIP + 80]
     assert len(takes) >= 20
     first = 41  # AMC frame 41 is BVH row 42
@@ -129,7 +130,11 @@ def test_a_clip_finds_its_twin_in_the_other_format(mixed_index, bvh, cmu):
             shared = min(other.end, own.end + rows) - max(other.start, own.start + rows) + 1
             assert shared >= 0.8 * own.n_frames, (own, other)
         for one, other in ((from_bvh, from_amc), (from_amc, from_bvh)):
-            assert {m.motion for m in one[:3]} <= {m.motion for m in other[:4]}, (b.name, from_bvh, from_amc)
+            nearest: dict[str, float] = {}
+            for m in other:
+                nearest.setdefault(m.motion, m.distance)
+            for m in one[:3]:
+                assert nearest.get(m.motion, np.inf) <= other[2].distance + 0.01, (b.name, from_bvh, from_amc)
 
 
 @pytest.fixture(scope="module")
