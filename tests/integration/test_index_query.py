@@ -197,7 +197,7 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
     SPEC §7 (all frames of every motion) on seeded clips of real motions: a
     reference result is found when a returned passage of the same motion
     overlaps it by at least half of the shorter.  (bench/cmu.py measures the
-    same over 50 clips: 0.724 with the warping penalty at δ 0.25, 0.764
+    same over 50 clips: 0.764 with the warping penalty at δ 0.25 (2026-12-17 14:01), 0.764
     without it at δ 0.2; these 6 clips give 44/60 now, 50/60 at δ 0.2, whose
     index is over 1/25 of the AMC; 47/60 before the penalty.)"""
     from joblib import Parallel, delayed
