@@ -168,8 +168,7 @@ class Index:
                 more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
                 raise QueryError(f"no shard of the index could be read: {self.damaged[0]}{more}")
             return []  # an empty index
-        settings.setdefault("warp_penalty", None)
-        if settings["warp_penalty"] is None:
+        if settings.get("warp_penalty") is None:  # the feature's
             settings["warp_penalty"] = default_warp_penalty(self.feature)
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)

@@ -13,7 +13,8 @@
     the pose alone does not (measured: bench/RESULTS.md, docs/method.md).
 ``angles28up`` (the default)
     ``angles28`` and, after its columns, how fast the root, the ankles, the
-    wrists and the head move (as ``angles28vel``'s, :data:`UP_VELOCITY_BONES`),
+    wrists and the head move (as ``angles28vel``'s,
+    :data:`~smofinder.feature.positions.UP_VELOCITY_BONES`),
     then how the body stands to the world's vertical
     (:mod:`~smofinder.feature.posture`: the spine's and the body plane's
     angles to it, the root's height over the toes): ``(n_frames, 49)``.  The angles, all taken to the body plane, read lying on the back as
@@ -37,8 +38,7 @@ import numpy as np
 from smofinder.constants import FEATURE_DELTAS, WARP_PENALTIES
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
-from smofinder.feature.positions import (UP_VELOCITY_BONES, VELOCITY_BONES, heading_positions, heading_velocities,
-                                         velocity_lag)
+from smofinder.feature.positions import heading_positions, heading_velocities, velocity_bones, velocity_lag
 from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
@@ -73,11 +73,6 @@ def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:
     missing = [b for b in bones if b not in skeleton.bone_index]
     if missing:
         raise SkeletonMismatch(f"{skeleton.path}: the {kind} feature needs bone(s) {', '.join(missing)}")
-
-
-def velocity_bones(kind: str) -> tuple[str, ...]:
-    """The bones whose ends' velocities ``angles28vel`` / ``angles28up`` have (with the root's)."""
-    return UP_VELOCITY_BONES if kind == "angles28up" else VELOCITY_BONES
 
 
 def _bones_of(kind: str) -> tuple[str, ...]:

@@ -2,9 +2,9 @@
 the root and every bone end — position on the floor and heading removed,
 height kept (``posH93rel``: the root's height removed too) — divided by the
 leg length ``length_lfemur + length_ltibia``: ``(n_frames, 93)``, x, y, z per
-point; and the velocity columns of ``angles28vel``: how fast the root and
-the ends of :data:`VELOCITY_BONES` move, in the frame's heading frame, in
-leg lengths per second: ``(n_frames, 18)``.
+point; and the velocity columns of ``angles28vel`` and ``angles28up``: how
+fast the root and the ends of :func:`velocity_bones` move, in the frame's
+heading frame, in leg lengths per second: ``(n_frames, 18)``.
 
 The heading frame's x axis is the horizontal direction from the right hip
 joint to the left (x when the hips are level with each other), y is up, z
@@ -24,6 +24,12 @@ VELOCITY_BONES = ("ltoes", "rtoes", "lhand", "rhand", "head")
 #: differed by 0.24–0.33 leg lengths per second at the hands, 0.12–0.15 at the wrists), and which
 #: measured better on HDM05 and CMU too (docs/method.md).
 UP_VELOCITY_BONES = ("ltibia", "rtibia", "lradius", "rradius", "head")
+
+
+def velocity_bones(kind: str) -> tuple[str, ...]:
+    """The bones whose ends' velocities ``angles28vel`` / ``angles28up`` have (with the root's)."""
+    return UP_VELOCITY_BONES if kind == "angles28up" else VELOCITY_BONES
+
 #: Seconds either side of a frame over which its velocity is taken (a centred difference).
 VELOCITY_LAG = 1 / 30
 
@@ -65,8 +71,7 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
-def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float,
-                       bones: tuple[str, ...] = VELOCITY_BONES) -> np.ndarray:
+def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tuple[str, ...]) -> np.ndarray:
     """``(n_frames, 3 · (1 + len(bones)))``: the velocities of the root and of the ends of
     ``bones``, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from smofinder.constants import FEATURE_KINDS
-from smofinder.feature.positions import UP_VELOCITY_BONES, VELOCITY_BONES
+from smofinder.feature.positions import velocity_bones
 from smofinder.feature.posture import POSTURE_COLUMNS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
@@ -50,15 +50,10 @@ def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") ->
     skeleton = _topology(skeleton)
     if kind == "angles28":
         return skeleton.feature_bones
-    if kind == "angles28vel":
-        return skeleton.feature_bones + _velocity_columns(VELOCITY_BONES)
-    if kind == "angles28up":
-        return skeleton.feature_bones + _velocity_columns(UP_VELOCITY_BONES) + POSTURE_COLUMNS
+    if kind in ("angles28vel", "angles28up"):
+        velocities = tuple(f"{j}.v{c}" for j in ("root", *velocity_bones(kind)) for c in "xyz")
+        return skeleton.feature_bones + velocities + (POSTURE_COLUMNS if kind == "angles28up" else ())
     return tuple(f"{j}.{c}" for j in skeleton.joint_names for c in "xyz")
-
-
-def _velocity_columns(bones: tuple[str, ...]) -> tuple[str, ...]:
-    return tuple(f"{j}.v{c}" for j in ("root", *bones) for c in "xyz")
 
 
 def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> np.ndarray:
@@ -68,11 +63,11 @@ def feature_weights(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") ->
     sizes = skeleton.chain_sizes
     if kind in ("angles28", "angles28vel", "angles28up"):
         c = np.array([sizes[b] for b in skeleton.feature_bones], dtype=np.float64)
+        n_vel = 3 * (1 + len(velocity_bones(kind)))
         if kind == "angles28vel":  # the angles' chain weights, then the velocities' share, evenly
-            n_vel = 3 * (1 + len(VELOCITY_BONES))
             return np.concatenate([(1 - VELOCITY_SHARE) * c / c.sum(), np.full(n_vel, VELOCITY_SHARE / n_vel)])
         if kind == "angles28up":  # the angles' chain weights, the velocities' and the posture's shares, evenly
-            n_vel, n_up = 3 * (1 + len(UP_VELOCITY_BONES)), len(POSTURE_COLUMNS)
+            n_up = len(POSTURE_COLUMNS)
             return np.concatenate([UP_SHARES["angles"] * c / c.sum(), np.full(n_vel, UP_SHARES["velocities"] / n_vel),
                                    np.full(n_up, UP_SHARES["posture"] / n_up)])
     else:

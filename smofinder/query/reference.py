@@ -61,11 +61,12 @@ class ReferenceMatch:
 
 
 def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarray, k: int = 10,
-                     max_stretch: float = 2.0, exclude: set[int] | None = None,
-                     warp_penalty: float = 0.0) -> list[ReferenceMatch]:
+                     max_stretch: float = 2.0, exclude: set[int] | None = None, *,
+                     warp_penalty: float) -> list[ReferenceMatch]:
     """The exact top ``k`` passages of ``library`` for a clip's features ``(n_frames, D)``
-    (``warp_penalty``: DTW's per horizontal or vertical step; the query path's is
-    the feature's :data:`~smofinder.constants.WARP_PENALTIES`)."""
+    (``warp_penalty``: DTW's per horizontal or vertical step, asked for so that no caller
+    measures the query path against another cost by leaving it out; the query
+    path's is the feature's :data:`~smofinder.constants.WARP_PENALTIES`)."""
     q = np.ascontiguousarray(clip[::library.step] * np.sqrt(weights))
     n = len(q)
     min_len = max(1, math.ceil(n / max_stretch))

@@ -103,7 +103,7 @@ class _Plan:
     (``starts``: those a passage may start at), and what turns samples into
     frames (``first``/``count``: the motion's samples in ``samples``;
     ``stride``: its frames a sample; ``h``: the clip's frames a sample;
-    ``rate``: its frames a clip frame; ``penalty``: DTW's per warping step)."""
+    ``rate``: its frames a clip frame)."""
 
     of: Candidate
     phase: int
@@ -121,7 +121,6 @@ class _Plan:
     rate: float
     n_frames: int
     n_clip: int
-    penalty: float
 
     @property
     def lo(self) -> int:
@@ -171,7 +170,7 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
     if not len(starts):
         return None
     return _Plan(c, phase, q, last_clip, min_len, max_len, guess, starts, samples, first, count, stride, h, rate,
-                 n_frames, len(clip.frames), settings.warp_penalty)
+                 n_frames, len(clip.frames))
 
 
 def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
@@ -195,17 +194,18 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
         table = DistanceTable.between(group[0].q, values, np.concatenate(
             [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
         for i, p, col in zip(members, group, base[:-1].tolist()):
-            found[i] = _starts_of(p, table, col)
+            found[i] = _starts_of(p, table, col, settings.warp_penalty)
     return found
 
 
-def _starts_of(p: _Plan, table: DistanceTable, col: int) -> Alignment | None:
-    """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``."""
+def _starts_of(p: _Plan, table: DistanceTable, col: int, penalty: float) -> Alignment | None:
+    """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``
+    (``penalty``: DTW's per horizontal or vertical step)."""
     stop = col + p.hi - p.lo
 
     def from_starts(js: np.ndarray, limit: float) -> tuple[float, int, int] | None:
         """The cheapest passage from starts ``js`` below ``limit``: (cost, start, last sample)."""
-        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop, p.penalty)
+        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop, penalty)
         return None if i < 0 else (cost, int(js[i]), int(js[i]) + end)
 
     # the first stage's start first (its cost abandons the others early), then every other

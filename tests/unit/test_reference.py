@@ -36,10 +36,10 @@ def test_reference_results_do_not_overlap_and_respect_exclude():
     w = np.full(2, 0.5)
     motion = np.cumsum(rng.normal(size=(400, 2)), 0) * 0.1
     lib = FrameLibrary.from_features(["m", "n"], [motion, motion[::-1].copy()], w, step=2)
-    got = reference_search(lib, motion[100:160], w, k=6)
+    got = reference_search(lib, motion[100:160], w, k=6, warp_penalty=0.0)
     assert got[0].motion == 0 and abs(got[0].start - 100) <= 2 and got[0].distance < 1e-6
     for i, a in enumerate(got):
         for b in got[i + 1:]:
             if a.motion == b.motion:
                 assert min(a.stop, b.stop) - max(a.start, b.start) <= min(a.stop - a.start, b.stop - b.start) / 2
-    assert all(m.motion == 1 for m in reference_search(lib, motion[100:160], w, k=3, exclude={0}))
+    assert all(m.motion == 1 for m in reference_search(lib, motion[100:160], w, k=3, exclude={0}, warp_penalty=0.0))
