@@ -212,6 +212,8 @@ def _write_index(verb: str, *args, jobs, backend, scheduler, wait, quiet, label,
         click.echo(f"damaged: {problem}", err=True)
     for failure in report.failures:
         click.echo(f"skipped: {failure}", err=True)
+    for note in report.notes:
+        click.echo(f"note: {note}", err=True)
     return report
 
 
@@ -602,7 +604,7 @@ def mapping_cmd(motion, mapping):
     if not is_bvh(skeleton):
         raise click.ClickException(f"{motion}: not a BVH or glTF file (an AMC file's skeleton is its ASF file)")
     if skeleton.mapping is None:
-        raise click.ClickException(skeleton.mapping_problem)
+        raise click.ClickException(skeleton.mapping_detail or skeleton.mapping_problem)
     click.echo(to_toml(skeleton, skeleton.mapping), nl=False)
 
 

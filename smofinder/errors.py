@@ -67,6 +67,7 @@ class MappingError(SkeletonMismatch):
     def __init__(self, message: str, missing: tuple[str, ...] = ()):
         super().__init__(message)
         self.missing = missing
+        self.detail = message  # the whole story (every mapping tried): what 'smofinder mapping' prints
 
 
 class ShardError(RuntimeError):

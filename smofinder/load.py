@@ -9,9 +9,12 @@ BVH: :class:`~smofinder.formats.bvh.BVHSkeleton` and
 A new format is a reader in :mod:`smofinder.formats`, its forward kinematics in
 :mod:`smofinder.kinematics`, and a branch in each function here.
 
-A glTF file (``.gltf``, ``.glb``) is read into the BVH shapes
-(:mod:`smofinder.formats.gltf`): the same kinematics, mappings and up-axis
-rules; ``format`` stays ``"gltf"`` in the index, so that it is read again as glTF.
+A glTF file (``.gltf``, ``.glb``) or an FBX file is read into the BVH shapes
+(:mod:`smofinder.formats.gltf`, :mod:`smofinder.formats.fbx`): the same
+kinematics, mappings and up-axis rules; ``format`` stays ``"gltf"`` or
+``"fbx"`` in the index, so that it is read again as such.  Each of their
+takes that moves is a motion (:func:`takes`): the motion path ``FILE:TAKE``
+of :mod:`smofinder.formats.library` where the file has several.
 
 BVH reading settles three things the format leaves open (docs/bvh.md):
 
@@ -27,6 +30,7 @@ BVH reading settles three things the format leaves open (docs/bvh.md):
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import asdict, replace
 from functools import lru_cache
 from pathlib import Path
@@ -38,8 +42,7 @@ from smofinder.errors import FormatError
 from smofinder.formats.amc import Motion, read_amc
 from smofinder.formats.asf import Skeleton, read_asf
 from smofinder.formats.bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
-from smofinder.formats.gltf import read_gltf_file
-from smofinder.formats.library import SELF_CONTAINED, SkeletonFinder, motion_format
+from smofinder.formats.library import MULTI_TAKE, SELF_CONTAINED, SkeletonFinder, file_of, motion_format, split_take
 from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping
 
 AnySkeleton = Skeleton | BVHSkeleton
@@ -65,17 +68,19 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
         raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
     up_axis = None if up == "auto" else mapping.parse_up(up)
     chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
-    gltf = motion_format(path) == "gltf"
-    skeleton, motion = (read_gltf_file if gltf else read_bvh_file)(path, fps)
-    if tpose == "drop" or (tpose == "auto" and not gltf and bvh_kinematics.has_tpose_row(skeleton, motion)):
+    kind = motion_format(path)
+    skeleton, motion = _read_self_contained(path, fps)
+    if tpose == "drop" or (tpose == "auto" and kind == "bvh" and bvh_kinematics.has_tpose_row(skeleton, motion)):
         if motion.n_frames < 2:
             raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
         motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
+    if kind == "bvh":
+        motion = _offsets_for_broken_positions(skeleton, motion)
     try:
         skeleton.mapping = mapping.choose(skeleton, chosen, motion)
         mapping.warn_substitutes(skeleton)
     except mapping.MappingError as e:
-        skeleton.mapping_problem = str(e)
+        skeleton.mapping_problem, skeleton.mapping_detail = str(e), e.detail
     if up_axis is not None:
         skeleton.up = up_axis
     elif skeleton.mapping is not None:
@@ -83,17 +88,65 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
     return skeleton, motion
 
 
+def _read_self_contained(path: str, fps: float | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """A BVH, glTF or FBX motion (a take path for a take of a file that has several) as it is written."""
+    kind = motion_format(path)
+    file, take = split_take(path)
+    if kind == "bvh":
+        return read_bvh_file(file, fps)
+    if kind == "gltf":
+        from smofinder.formats.gltf import read_gltf_file
+        skeleton, motion = read_gltf_file(file, fps, take)
+    else:
+        from smofinder.formats.fbx import read_fbx_file
+        skeleton, motion = read_fbx_file(file, fps, take)
+    skeleton.path = path
+    return skeleton, replace(motion, path=path)
+
+
+def takes(path: str | Path, moving: bool = True) -> list[str]:
+    """The takes of a motion file (glTF animations, FBX stacks) that move (``moving``; else all),
+    in file order; ``[]`` for a format of one take a file (AMC, BVH)."""
+    kind = motion_format(path)
+    if kind not in MULTI_TAKE:
+        return []
+    if kind == "gltf":
+        from smofinder.formats.gltf import gltf_takes
+        return gltf_takes(path, moving)
+    from smofinder.formats.fbx import fbx_takes
+    return fbx_takes(path, moving)
+
+
+def _offsets_for_broken_positions(skeleton: BVHSkeleton, motion: BVHMotion) -> BVHMotion:
+    """``motion`` with the position channels that break the body (``unusable_positions``)
+    replaced by their joints' offsets, said once per file."""
+    broken = bvh_kinematics.unusable_positions(skeleton, motion)
+    if not broken:
+        return motion
+    values = motion.values.copy()
+    for k in broken:
+        joint = skeleton.joints[k]
+        for c, channel in enumerate(joint.channels):
+            if channel.endswith("position"):
+                values[:, joint.column + c] = joint.offset["XYZ".index(channel[0])]
+    said = ", ".join(f"{skeleton.joints[k].name} ({why})" for k, why in broken.items())
+    warnings.warn(f"{motion.path}: the position channels of {said} would break the bones: "
+                  "their OFFSETs are used instead", stacklevel=3)
+    return replace(motion, values=values)
+
+
 @lru_cache(maxsize=64)
 def _skeleton(path: str, mtime: float) -> AnySkeleton:
     kind = motion_format(path)
-    return read_bvh_header(path)[0] if kind == "bvh" else read_gltf_file(path)[0] if kind == "gltf" else read_asf(path)
+    return (read_bvh_header(path)[0] if kind == "bvh" else _read_self_contained(path)[0] if kind in MULTI_TAKE
+            else read_asf(path))
 
 
 def load_skeleton(path: str | Path) -> AnySkeleton:
-    """``read_asf`` (for a BVH file: its hierarchy) with a per-process cache
-    keyed by path and modification time."""
+    """``read_asf`` (for a BVH file: its hierarchy; a glTF or FBX take: its nodes) with a
+    per-process cache keyed by path and modification time."""
     path = str(path)
-    return _skeleton(path, os.path.getmtime(path))
+    return _skeleton(path, os.path.getmtime(file_of(path)))
 
 
 def read_motion(path: str | Path, skeleton: str | Path | None, fps: float = DEFAULT_FPS,
@@ -121,7 +174,7 @@ def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> f
     if bvh is not None and bvh.fps is not None:
         return float(bvh.fps)
     try:
-        return read_bvh_header(path)[1] if kind == "bvh" else read_gltf_file(path)[1].fps
+        return read_bvh_header(path)[1] if kind == "bvh" else _read_self_contained(str(path))[1].fps
     except Exception:  # FormatError, OSError, or a reader bug: the file's own error, when it is processed
         return float("nan")
 
@@ -156,7 +209,7 @@ def read_indexed(row: dict) -> tuple[AnySkeleton, AnyMotion]:
 
 
 def format_of(skeleton: AnySkeleton) -> str:
-    """``"amc"``, ``"bvh"`` or ``"gltf"``: the format a skeleton was read from."""
+    """``"amc"``, ``"bvh"``, ``"gltf"`` or ``"fbx"``: the format a skeleton was read from."""
     return motion_format(skeleton.path) if is_bvh(skeleton) else "amc"
 
 

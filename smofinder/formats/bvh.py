@@ -84,7 +84,10 @@ class BVHSkeleton:
     :func:`smofinder.positions` is ``joints[i]``.  ``up`` is the file's up
     axis (``"+y"``, ``"+z"`` …).  ``mapping`` is the resolved
     :class:`smofinder.kinematics.mapping.SkeletonMap` of the canonical CMU bones, or
-    ``None`` with the reason in ``mapping_problem``."""
+    ``None`` with the reason in ``mapping_problem``.  ``rest``: a row of
+    channel values ``(n_channels,)`` that gives the rest pose where the file
+    has one apart from its offsets (glTF and FBX: the nodes' rest
+    rotations); ``None`` for a BVH file, whose rest pose is every rotation 0."""
 
     path: str
     joints: list[Joint]
@@ -92,6 +95,8 @@ class BVHSkeleton:
     up: str = "+y"
     mapping: "SkeletonMap | None" = None
     mapping_problem: str = ""
+    mapping_detail: str = ""  # every mapping tried, and why none fits
+    rest: np.ndarray | None = None
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -6,7 +6,9 @@ some of them as keyframes in seconds (``LINEAR``, ``STEP`` or
 ``CUBICSPLINE``).  The skeleton read is the first skin's joints with every
 node above them up to the top of the scene (an armature node's rotation and
 scale included); without a skin, the animated nodes and the nodes above
-them; and the plain nodes below these (bone ends; not meshes or cameras).  The first animation is read.
+them; and the plain nodes below these (bone ends; not meshes or cameras).  Each
+animation that moves is a take (:func:`gltf_takes`; named by its ``name``, else
+``animation<i>``); the first that moves is read unless another is asked for.
 
 It is read into the BVH reader's :class:`~smofinder.formats.bvh.BVHSkeleton`
 and :class:`~smofinder.formats.bvh.BVHMotion`, so that the BVH forward
@@ -23,7 +25,10 @@ times' float32 rounding (or a thousandth of a sample step) takes that
 keyframe's value as it is: ``k / 120`` s has no float32 form, and
 interpolating from the keyframe before would blend in up to 1e-5 of the
 next frame (an error of ~5e-6 rad in a fast motion; with ``STEP``, the whole
-previous frame).  A node scale other than uniform, or an animated scale, is refused.
+previous frame).  A node scale other than uniform (beyond :data:`UNIFORM` of its
+size: exporters write 0.99999875 for 1), or an animated scale, is refused.  The
+skeleton's :attr:`~smofinder.formats.bvh.BVHSkeleton.rest` row is the nodes'
+rest translations and rotations.
 
 The reader is `pygltflib` (imported when a glTF file is read).
 """
@@ -42,6 +47,8 @@ POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _NORMALIZE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+#: A node scale whose components differ by less than this fraction is uniform (their mean).
+UNIFORM = 1e-4
 
 
 def _load(path: str):
@@ -160,8 +167,33 @@ def _rate(steps: np.ndarray) -> float:
     return float(whole) if whole > 0 and abs(rate - whole) <= 1e-3 * whole else rate
 
 
-def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkeleton, BVHMotion]:
-    """The skeleton and the sampled first animation of a glTF or GLB file (module docstring)."""
+def _take_names(gltf) -> list[str]:
+    return [a.name or f"animation{i}" for i, a in enumerate(gltf.animations or [])]
+
+
+def _moves(gltf, path: str, anim) -> bool:
+    """Whether an animation changes any node's translation or rotation."""
+    for ch in anim.channels:
+        if ch.target.path in ("translation", "rotation") and ch.target.node is not None:
+            values = _accessor(gltf, path, anim.samplers[ch.sampler].output)
+            if len(values) > 1 and float(np.ptp(values, axis=0).max()) > 1e-7:
+                return True
+    return False
+
+
+def gltf_takes(path: str | Path, moving: bool = True) -> list[str]:
+    """The names of the animations of a glTF or GLB file that move (``moving``; else all),
+    in file order (module docstring)."""
+    path = str(path)
+    gltf = _load(path)
+    return [name for name, a in zip(_take_names(gltf), gltf.animations or [])
+            if not moving or _moves(gltf, path, a)]
+
+
+def read_gltf_file(path: str | Path, fps: float | None = None,
+                   take: str | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """The skeleton and the sampled animation ``take`` (default: the first that moves)
+    of a glTF or GLB file (module docstring)."""
     path = str(path)
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps}")
@@ -169,7 +201,13 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
     nodes = gltf.nodes or []
     if not gltf.animations:
         raise FormatError(path, None, "no animation in the file")
-    anim = gltf.animations[0]
+    take_names = _take_names(gltf)
+    if take is None:
+        anim = next((a for a in gltf.animations if _moves(gltf, path, a)), gltf.animations[0])
+    elif take in take_names:
+        anim = gltf.animations[take_names.index(take)]
+    else:
+        raise FormatError(path, None, f"no animation {take!r} (the file has {', '.join(map(repr, take_names))})")
     parent = {c: i for i, n in enumerate(nodes) for c in (n.children or [])}
     if gltf.skins:
         wanted = set(gltf.skins[0].joints or [])
@@ -208,7 +246,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
         values = _accessor(gltf, path, sampler.output)
         channels[node, what] = (keys, values, sampler.interpolation or "LINEAR")
     if not any(what != "scale" for _, what in channels):
-        raise FormatError(path, None, "the first animation moves no node of the skeleton")
+        raise FormatError(path, None, f"animation {take_names[gltf.animations.index(anim)]!r} moves no node of the skeleton")
     for (node, what), (_, values, how) in channels.items():
         if what == "scale" and not np.allclose(values[1::3] if how == "CUBICSPLINE" else values, 1.0, atol=1e-6):
             raise FormatError(path, None, f"node {_name(nodes, node)!r} has an animated scale (not supported)")
@@ -219,7 +257,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
     times = start + np.arange(int(np.floor((end - start) * rate + 1e-3)) + 1) / rate
 
-    joints, columns, scale = [], [], {}
+    joints, columns, rest, scale = [], [], [], {}
     column = 0
     for k, i in enumerate(order):
         node = nodes[i]
@@ -229,8 +267,10 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
         else:
             t = np.array(node.translation if node.translation is not None else (0.0, 0.0, 0.0), dtype=np.float64)
             r = np.array(node.rotation if node.rotation is not None else (0.0, 0.0, 0.0, 1.0), dtype=np.float64)
-        if not np.allclose(s, s[0], rtol=1e-6):
-            raise FormatError(path, None, f"node {_name(nodes, i)!r} has a non-uniform scale {tuple(s)} (not supported)")
+        if not np.all(np.abs(s - s.mean()) <= UNIFORM * np.abs(s).max()):
+            raise FormatError(path, None, f"node {_name(nodes, i)!r} has a non-uniform scale "
+                                          f"({', '.join(f'{v:.9g}' for v in s)}; not supported)")
+        s = np.full(3, s.mean())
         up = parent.get(i) if k else None
         factor = scale.get(up, 1.0)  # the scales of the nodes above this one
         scale[i] = factor * float(s[0])
@@ -242,6 +282,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
         rot = (_sample(_snap(times, channels[i, "rotation"][0], 1.0 / rate), *channels[i, "rotation"], True)
                if (i, "rotation") in channels else np.repeat(r[None], len(times), axis=0))
         columns.append(np.concatenate(([pos] if moved else []) + [zyx_degrees(_quat_matrix(rot))], axis=1))
+        rest.append(np.concatenate(([t * factor] if moved else []) + [zyx_degrees(_quat_matrix(r[None]))[0]]))
         column += len(names)
     seen: set[str] = set()
     for j in joints:
@@ -251,7 +292,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
     values = np.concatenate(columns, axis=1)
     if not np.all(np.isfinite(values)):
         raise FormatError(path, None, "non-finite values in the animation")
-    skeleton = BVHSkeleton(path, joints, column)
+    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest))
     return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
 
 

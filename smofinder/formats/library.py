@@ -9,14 +9,21 @@ An AMC file's skeleton is, in this order of preference:
 3. the same rule over every ``.asf`` below the library folder;
 4. the only ``.asf`` of the AMC's folder, if there is exactly one.
 
-A BVH or glTF (``.gltf``, ``.glb``) file holds its own skeleton: its
+A BVH, glTF (``.gltf``, ``.glb``) or FBX file holds its own skeleton: its
 "skeleton file" is itself.
 Extensions are matched without regard to case.
+
+A glTF or FBX file may hold several *takes* (glTF animations, FBX animation
+stacks).  A take of a file that has several is the motion path
+``FILE:TAKE`` (:func:`take_path`, :func:`split_take`), named ``STEM:TAKE``;
+a file with one take is its plain path.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+import re
 
 from smofinder.errors import FormatError
 
@@ -28,19 +35,40 @@ def _files(folder: Path, ext: str, recursive: bool) -> list[Path]:
     return sorted(p for p in it if p.suffix.lower() == ext and p.is_file())
 
 
-MOTION_SUFFIXES = (".amc", ".bvh", ".gltf", ".glb")
-SELF_CONTAINED = ("bvh", "gltf")
+MOTION_SUFFIXES = (".amc", ".bvh", ".gltf", ".glb", ".fbx")
+SELF_CONTAINED = ("bvh", "gltf", "fbx")
 """The formats whose files hold their own skeleton."""
+MULTI_TAKE = ("gltf", "fbx")
+"""The formats whose files may hold several takes."""
+_TAKE = re.compile(r"^(.*?\.(?:fbx|glb|gltf)):(.*)$", re.I | re.S)
+
+
+def split_take(path: str | Path) -> tuple[str, str | None]:
+    """``(file, take)`` of a motion path: ``("a/Robot.fbx", "Dance")`` for ``a/Robot.fbx:Dance``,
+    ``(path, None)`` for a plain file path."""
+    m = _TAKE.match(str(path))
+    return (m.group(1), m.group(2)) if m else (str(path), None)
+
+
+def take_path(file: str | Path, take: str | None) -> str:
+    """The motion path of take ``take`` of ``file`` (``file`` itself for ``None``)."""
+    return str(file) if take is None else f"{file}:{take}"
+
+
+def file_of(path: str | Path) -> str:
+    """The file a motion path is in (:func:`split_take`)."""
+    return split_take(path)[0]
 
 
 def motion_format(path: str | Path) -> str:
-    """``"amc"``, ``"bvh"`` or ``"gltf"`` (``.gltf``, ``.glb``), from the file name (any other name is taken as AMC)."""
-    suffix = Path(path).suffix.lower()
-    return "bvh" if suffix == ".bvh" else "gltf" if suffix in (".gltf", ".glb") else "amc"
+    """``"amc"``, ``"bvh"``, ``"gltf"`` (``.gltf``, ``.glb``) or ``"fbx"``, from the file name of a
+    motion path (any other name is taken as AMC)."""
+    suffix = Path(file_of(path)).suffix.lower()
+    return {".bvh": "bvh", ".gltf": "gltf", ".glb": "gltf", ".fbx": "fbx"}.get(suffix, "amc")
 
 
 def find_motion_files(root: str | Path) -> list[Path]:
-    """Every ``.amc``, ``.bvh``, ``.gltf`` and ``.glb`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
+    """Every ``.amc``, ``.bvh``, ``.gltf``, ``.glb`` and ``.fbx`` file below ``root`` (or ``root`` itself if it is a file), sorted."""
     root = Path(root)
     if root.is_file():
         return [root]
@@ -57,7 +85,7 @@ def _longest_prefix(amc: Path, candidates: list[Path]) -> Path | None:
 
 class SkeletonFinder:
     """Pairs AMC files with their ASF skeleton (rules in the module docstring);
-    a BVH or glTF file is its own skeleton file."""
+    a BVH, glTF or FBX motion is its own skeleton file."""
 
     def __init__(self, root: str | Path | None = None, asf_dir: str | Path | None = None):
         self.asf_dir = _files(Path(asf_dir), ".asf", recursive=False) if asf_dir else []
@@ -80,5 +108,8 @@ class SkeletonFinder:
 
 
 def relative_name(path: str | Path) -> str:
-    """The motion's name: its file name without extension (``16_01``)."""
-    return os.path.splitext(os.path.basename(str(path)))[0]
+    """The motion's name: its file name without extension (``16_01``), and its take if it has one
+    (``Robot:Dance``)."""
+    file, take = split_take(path)
+    stem = os.path.splitext(os.path.basename(file))[0]
+    return stem if take is None else f"{stem}:{take}"

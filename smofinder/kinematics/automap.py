@@ -49,8 +49,10 @@ if TYPE_CHECKING:
 
 _THUMB = re.compile(r"thumb|finger0$|finger1-1|finger1metacarpal", re.I)
 _END_NAME = re.compile(r"(end|nub|tip|top)$", re.I)
-_LEFT = re.compile(r"(^|[^a-z])(l|left)([^a-z]|$)|^left|left$|^l(?=[A-Z])|(?<=[a-z])Left", re.I)
-_RIGHT = re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])|(?<=[a-z])Right", re.I)
+_LEFT = re.compile(r"(^|[^a-z])(l|left|gauche|links|izquierd[oa]|sinistr[oa])([^a-z]|$)|^left|left$|^l(?=[A-Z])"
+                   r"|(?<=[a-z])Left", re.I)
+_RIGHT = re.compile(r"(^|[^a-z])(r|right|droite?|rechts|derech[oa]|destr[oa])([^a-z]|$)|^right|right$|^r(?=[A-Z])"
+                    r"|(?<=[a-z])Right", re.I)
 SIMILAR = 0.75  # shorter / longer of two chains that may be a pair of legs or arms
 STEEP = 0.7  # a thigh goes down at least this steeply (cosine to the down direction)
 ANKLE = 0.2  # the ankle is the first leg joint below this fraction of the hip's height
@@ -121,18 +123,20 @@ class _Tree:
         return [c for c in chain if not self.end[c]]
 
 
-def _find_body(t: _Tree) -> tuple[int, int, tuple[int, int], int, int, tuple[int, int], int]:
-    """``(root, leg base, legs, spine child, chest, arms, neck child)`` by topology
-    alone: the legs branch at the leg base; the spine at it or at a joint above it
-    (the root; iClone's hip and pelvis)."""
+def _find_bodies(t: _Tree) -> list[tuple[int, int, tuple[int, int], int, int, tuple[int, int], int]]:
+    """Every ``(root, leg base, legs, spine child, chest, arms, neck child)`` the topology
+    allows, the likeliest first (the one whose root holds the most joints): the legs
+    branch at the leg base; the spine at it or at a joint above it (the root; iClone's
+    hip and pelvis).  A pair of IK control chains beside the real legs is a candidate
+    too; the pose rules out what does not stand as a body (:func:`auto_joints`)."""
     def reach(x: int) -> float:
         return t.reach[x] + t.seg(x)
 
-    found = None
+    found = []
     for v in range(len(t.joints)):
         if t.end[v]:
             continue
-        for legs in sorted(t.pairs(v, 3), key=lambda pair: -reach(pair[0])):
+        for legs in sorted(t.pairs(v, 2), key=lambda pair: -reach(pair[0])):
             r, spines = v, []
             while r >= 0 and not spines:
                 spines = [c for c in t.branches(r) if c not in legs and not _descendant(t, v, c)]
@@ -142,14 +146,12 @@ def _find_body(t: _Tree) -> tuple[int, int, tuple[int, int], int, int, tuple[int
                     arms = sorted(t.pairs(u, 2), key=lambda pair: -reach(pair[0]))
                     necks = [n for n in t.branches(u) if arms and n not in arms[0]]
                     if arms and necks:
-                        cand = (r, v, legs, c, u, arms[0], max(necks, key=reach))
-                        if found is None or t.size[r] > t.size[found[0]]:
-                            found = cand
+                        found.append((r, v, legs, c, u, arms[0], max(necks, key=reach)))
                         break
-    if found is None:
+    if not found:
         raise NotHumanoid("not a humanoid: no joint where two leg chains and a spine meet, "
                           "the spine reaching two arm chains and a neck")
-    return found
+    return sorted(found, key=lambda body: -t.size[body[0]])
 
 
 def _descendant(t: _Tree, node: int, of: int) -> bool:
@@ -171,7 +173,9 @@ def _leg(t: _Tree, v: int, child: int, up: np.ndarray) -> dict[str, int]:
         raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
     ankle = next((k for k in range(hip + 2, len(chain)) if h[k] < ANKLE * h[hip]), None)
     if ankle is None or t.end[chain[ankle]]:
-        ankle = max(k for k in range(len(chain)) if not t.end[chain[k]])
+        last = max(k for k in range(len(chain)) if not t.end[chain[k]])
+        # a leg of thigh and shin only (its foot an IK bone elsewhere): the ankle is where the shin ends
+        ankle = last if last >= hip + 2 or len(chain) <= hip + 2 or t.joints[chain[-1]].end_site else len(chain) - 1
     if ankle < hip + 2:
         raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
     half = t.arc(chain, hip, ankle) / 2
@@ -281,11 +285,27 @@ def _spine(t: _Tree, v: int, c: int, u: int, neck: int) -> dict[str, int]:
 
 
 def _facing(t: _Tree, legs: list[dict[str, int]], up: np.ndarray) -> np.ndarray:
-    """The forward direction (unit, orthogonal to ``up``; 0 if the feet do not say)."""
-    f = sum(t.p[leg["_end"]] - t.p[leg["foot"]] for leg in legs)
-    f = f - (f @ up) * up
-    n = np.linalg.norm(f)
-    return f / n if n > 1e-3 * t.scale else np.zeros(3)
+    """The forward direction (unit, orthogonal to ``up``; 0 if the body does not say): where
+    the feet point (ankle to toe tip), and where the knees bend (the knee off the line from
+    hip to ankle, counted where it is off by over 2 % of the figure's size).
+    :class:`NotHumanoid` when the two disagree (a rig whose feet point backwards is no
+    humanoid to guess the sides of)."""
+    def flat(v: np.ndarray) -> np.ndarray:
+        return v - (v @ up) * up
+
+    feet = flat(sum(t.p[leg["_end"]] - t.p[leg["foot"]] for leg in legs))
+    knees = np.zeros(3)
+    for leg in legs:
+        hip, knee, ankle = (t.p[leg[k]] for k in ("femur", "tibia", "foot"))
+        line = ankle - hip
+        off = knee - hip - line * ((knee - hip) @ line) / max(line @ line, 1e-12)
+        if np.linalg.norm(off) > 0.02 * t.scale:
+            knees += off
+    knees = flat(knees)
+    cues = [v / np.linalg.norm(v) for v in (feet, knees) if np.linalg.norm(v) > 1e-3 * t.scale]
+    if len(cues) == 2 and cues[0] @ cues[1] < 0:
+        raise NotHumanoid("cannot tell the left from the right: the feet point one way and the knees bend the other")
+    return cues[0] if cues else np.zeros(3)
 
 
 def _order(t: _Tree, at: tuple[int, int], left: np.ndarray, what: str) -> tuple[int, int]:
@@ -308,15 +328,17 @@ def auto_joints(skeleton: "BVHSkeleton", poses: list[np.ndarray]) -> tuple[dict[
     with several toes: the middle one): the body found in the first of
     ``poses`` (the rest pose, then frames; each ``(n_nodes, 3)``), read in the
     first pose in which the figure stands; :class:`NotHumanoid` else."""
-    body = _find_body(_Tree(skeleton, poses[0]))
+    trees = [_Tree(skeleton, pose) for pose in poses]
     problem = None
-    for pose in poses:
-        try:
-            joints, ends = _assign(_Tree(skeleton, pose), *body)
+    for body in _find_bodies(trees[0]):
+        for t in trees:
+            try:
+                joints, ends = _assign(t, *body)
+            except NotHumanoid as e:
+                problem = problem or e
+                continue
             name = lambda j: skeleton.joints[j].name  # noqa: E731
             return {b: name(j) for b, j in joints.items()}, {b: name(j) for b, j in ends.items()}
-        except NotHumanoid as e:
-            problem = problem or e
     raise problem
 
 

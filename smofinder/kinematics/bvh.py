@@ -97,6 +97,73 @@ def positions(skeleton: "BVHSkeleton", motion: "BVHMotion") -> np.ndarray:
     return forward(skeleton, motion)[1]
 
 
+def unusable_positions(skeleton: "BVHSkeleton", motion: "BVHMotion") -> dict[int, str]:
+    """The joints below the top whose position channels break the body, each with why:
+    channels near zero where the ``OFFSET`` is not (offsets the channels were meant to add
+    to), or channels that hold world positions (they follow the top joint's position
+    channels rather than staying near the joint's parent).  Their offsets are the bones."""
+    top = skeleton.joints[0]
+    top_pos = _position_columns(top)
+    out = {}
+    for k, joint in enumerate(skeleton.joints[1:], 1):
+        cols = _position_columns(joint)
+        if cols is None or not motion.n_frames:
+            continue
+        t = motion.values[:, cols]
+        length = float(np.median(np.linalg.norm(t, axis=1)))
+        offset = float(np.linalg.norm(joint.offset))
+        if offset > 0 and length < 0.05 * offset:
+            out[k] = "near zero"
+        elif top_pos is not None and length > 2 * offset:
+            apart = float(np.median(np.linalg.norm(t - motion.values[:, top_pos], axis=1)))
+            if apart < 0.5 * length:
+                out[k] = "world positions"
+    return out
+
+
+def _position_columns(joint) -> list[int] | None:
+    """The columns of a joint's X, Y and Z position channels, ``None`` unless it has all three."""
+    cols = {c[0]: joint.column + i for i, c in enumerate(joint.channels) if c.endswith("position")}
+    return [cols[a] for a in "XYZ"] if len(cols) == 3 else None
+
+
+def rest_pose(skeleton: "BVHSkeleton") -> np.ndarray:
+    """Points of every node ``(n_nodes, 3)`` in the skeleton's rest pose, as a body is judged
+    from it: the file's rest row where it has one (:attr:`BVHSkeleton.rest`, glTF and FBX),
+    else every rotation 0 with each joint at its ``OFFSET``, except a joint below the top
+    with position channels that carries a third of the skeleton or more and whose ``OFFSET``
+    is longer than the whole of the skeleton below it: the channels override that offset in
+    every frame, and such a joint (the hips under a root on the ground, exported with the
+    first frame's place) is put at its parent."""
+    if skeleton.rest is not None:
+        return forward_row(skeleton, skeleton.rest)
+    p = rest_positions(skeleton)
+    n = len(skeleton.joints)
+    low, high = p.copy(), p.copy()
+    for k in range(n - 1, 0, -1):  # the extent of each subtree, children after parents
+        q = skeleton.joints[k].parent
+        low[q], high[q] = np.minimum(low[q], low[k]), np.maximum(high[q], high[k])
+    offsets = np.array([j.offset for j in skeleton.joints], dtype=np.float64).reshape(n, 3)
+    size = np.ones(n, dtype=int)
+    for k in range(n - 1, 0, -1):
+        size[skeleton.joints[k].parent] += size[k]
+    for k, joint in enumerate(skeleton.joints[1:], 1):
+        if (_position_columns(joint) is not None and 3 * size[k] >= n
+                and np.linalg.norm(joint.offset) > np.ptp(np.stack([low[k], high[k]]), axis=0).max()):
+            offsets[k] = 0.0
+    out = np.zeros((n, 3))
+    for k, joint in enumerate(skeleton.joints):
+        out[k] = offsets[k] + (out[joint.parent] if joint.parent >= 0 else 0.0)
+    return out
+
+
+def forward_row(skeleton: "BVHSkeleton", row: np.ndarray) -> np.ndarray:
+    """Points of every node ``(n_nodes, 3)`` for one row of channel values ``(n_channels,)``."""
+    g, p = np.empty((1, len(skeleton.joints), 3, 3)), np.empty((1, len(skeleton.joints), 3))
+    _forward(np.ascontiguousarray(np.asarray(row, dtype=np.float64)[None]), *_tables(skeleton), g, p)
+    return p[0]
+
+
 def rest_positions(skeleton: "BVHSkeleton") -> np.ndarray:
     """Points of every node ``(n_nodes, 3)`` with all rotations 0 and every
     joint at its ``OFFSET``."""

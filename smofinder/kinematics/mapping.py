@@ -89,7 +89,7 @@ import numpy as np
 from smofinder.constants import CANONICAL_BONES
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.kinematics import automap
-from smofinder.kinematics.bvh import forward, rest_positions
+from smofinder.kinematics.bvh import forward, rest_pose, rest_positions
 from smofinder.errors import FormatError, MappingError
 
 if TYPE_CHECKING:
@@ -384,7 +384,8 @@ def _lookup(skeleton: "BVHSkeleton", end_sites: bool) -> list[dict[str, int]]:
 
 
 def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
-    """Resolve ``mapping`` on ``skeleton`` (rules in the module docstring)."""
+    """Resolve ``mapping`` on ``skeleton`` (rules in the module docstring; the body is judged in
+    its rest pose, :func:`~smofinder.kinematics.bvh.rest_pose`)."""
     index, points = _lookup(skeleton, False), _lookup(skeleton, True)  # End Sites too, for ends
 
     def find(names: tuple[str, ...], among: list = index) -> int:
@@ -454,8 +455,9 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
     smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
                        tuple(kind), substitute, _description(skeleton.path, mapping.name, vectors), 1.0)
-    smap = replace(smap, explicit_ends=tuple(explicit), spine=_spine_point(skeleton, smap, rest))
-    return replace(smap, normal_sign=_normal_sign(smap, rest))
+    body = rest_pose(skeleton)  # the figure at rest, rest rotations applied
+    smap = replace(smap, explicit_ends=tuple(explicit), spine=_spine_point(skeleton, smap, body))
+    return replace(smap, normal_sign=_normal_sign(smap, body))
 
 
 def _spine_point(skeleton: "BVHSkeleton", smap: SkeletonMap, rest: np.ndarray) -> int:
@@ -505,7 +507,7 @@ def _stands(smap: SkeletonMap, pose: np.ndarray) -> bool:
 
 def poses(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None, frames: int = 5) -> list[np.ndarray]:
     """The rest pose, then up to ``frames`` frames spread over ``motion``: points ``(n_nodes, 3)`` each."""
-    out = [rest_positions(skeleton)]
+    out = [rest_pose(skeleton)]
     if motion is not None and motion.n_frames:
         rows = np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).astype(int))
         out += list(forward(skeleton, replace(motion, values=motion.values[rows]))[1])
@@ -555,11 +557,20 @@ def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMot
     if user:
         _, m, closest = failures[0]
         what = f"neither a shipped mapping, the automatic one ({auto}) nor the mapping file {m.name} fits ({closest})"
+        short = what  # the user's own file: say all
     else:
         _, m, closest = min(failures, key=lambda f: f[0])
         what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}{said}) "
                 f"and the automatic mapping cannot read it ({auto}); give a mapping file (--mapping, see docs/rigs.md)")
-    raise MappingError(f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}", closest.missing)
+        short = _clip(auto, 110)
+    error = MappingError(f"{skeleton.path}: no skeleton mapping: {short}" +
+                         ("" if user else "; 'smofinder mapping FILE' says why (a mapping file: --mapping)"), closest.missing)
+    error.detail = f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}"
+    raise error
+
+
+def _clip(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n - 1] + "…"
 
 
 def to_toml(skeleton: "BVHSkeleton", smap: SkeletonMap) -> str:
@@ -702,8 +713,17 @@ def canonical_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[Skelet
 
 
 def detect_up(skeleton: "BVHSkeleton", motion: "BVHMotion", samples: int = 200) -> str:
-    """The axis from the ankles to the top of the neck, averaged over up to
-    ``samples`` frames spread over the motion: ``"+y"``, ``"+z"`` …"""
+    """The axis from the ankles to the top of the neck: in the file's rest pose where it has
+    one (glTF, FBX: in the file's axes) and the figure stands in it, so that every take of a
+    rig gets one axis, a take lying down included; else averaged over up to ``samples``
+    frames spread over the motion (a BVH file's offsets need not face the way its frames
+    do): ``"+y"``, ``"+z"`` …"""
+    rest = rest_pose(skeleton)
+    if skeleton.rest is not None and _stands(skeleton.mapping, rest):  # one axis for every take of a rig
+        neck, left, right = (_at(skeleton.mapping, b, rest) for b in ("upperneck", "ltibia", "rtibia"))
+        v = neck - (left + right) / 2
+        axis = int(np.argmax(np.abs(v)))
+        return ("+" if v[axis] > 0 else "-") + "xyz"[axis]
     rows = np.unique(np.linspace(0, motion.n_frames - 1, min(samples, motion.n_frames)).astype(int))
     sampled = replace(motion, values=motion.values[rows])
     _, points = _file_pose(skeleton, sampled)

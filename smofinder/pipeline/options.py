@@ -48,7 +48,8 @@ class BuildReport:
     index after the run; ``failures`` lists each bad file as
     ``file:line: reason``; ``damaged`` each damaged shard found (and each
     repair of the manifest: a damaged manifest rebuilt, entries dropped, a
-    file listed twice, motions held by two shards)."""
+    file listed twice, motions held by two shards); ``notes`` what was left
+    out without being an error (a take of a file that does not move)."""
 
     motions: int = 0
     frames: int = 0
@@ -70,6 +71,7 @@ class BuildReport:
     repaired: int = 0  # manifest repairs that rewrite no shard (entries dropped, the manifest rebuilt)
     failures: list[str] = field(default_factory=list)
     damaged: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what was left out on purpose (a take that does not move)
 
     @property
     def changed(self) -> bool:

@@ -11,12 +11,12 @@ from smofinder.errors import DamagedManifest, FormatError, ManifestError, Settin
 from smofinder.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 from smofinder.formats.bvh import BVHOptions
-from smofinder.formats.library import SkeletonFinder, find_motion_files
+from smofinder.formats.library import MULTI_TAKE, SkeletonFinder, file_of, find_motion_files, motion_format, take_path
 from smofinder.index.manifest import FILENAME, Manifest, file_sha256, load_manifest
 from smofinder.index.reader import check_entries
 from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
 from smofinder.index.shard import FeatureSpec
-from smofinder.load import motion_fps
+from smofinder.load import motion_fps, takes
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.recover import recover_manifest
 
@@ -121,19 +121,34 @@ def read_state(shards_dir: Path, old: Manifest) -> State:
 
 
 def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> list[File]:
-    """Every AMC and BVH file below ``roots``, paired with its skeleton, once each, sorted by path."""
+    """Every motion below ``roots`` (each take of a glTF or FBX file that has several:
+    :func:`~smofinder.load.takes`), paired with its skeleton, once each, sorted by path."""
     files: dict[str, File] = {}
     for root in roots:
         finder = SkeletonFinder(root if Path(root).is_dir() else None, asf_dir)
         for motion in find_motion_files(root):
             path = str(motion.resolve())
-            if path not in files:
-                try:
-                    files[path] = File(path, str(finder(motion).resolve()))
-                except FormatError as e:
-                    files[path] = File(path, error=str(e))
+            if path in files or any(k.startswith(path + ":") for k in files):
+                continue
+            try:
+                for take in _takes(path, report):
+                    files[take] = File(take, take if take != path else str(finder(motion).resolve()))
+            except FormatError as e:
+                files[path] = File(path, error=str(e))
     report.checked = len(files)
     return [files[p] for p in sorted(files)]
+
+
+def _takes(path: str, report: BuildReport) -> list[str]:
+    """The motion paths of a file: itself, or one per take that moves where it has several;
+    each take that does not move goes to ``report.notes``."""
+    if motion_format(path) not in MULTI_TAKE:
+        return [path]
+    moving, listed = takes(path), takes(path, moving=False)
+    report.notes += [f"{path}: take {name!r} does not move: not indexed" for name in listed if name not in moving]
+    if not moving:
+        raise FormatError(path, None, "no take of the file moves (nothing to index)")
+    return [path] if len(moving) == 1 else [take_path(path, name) for name in moving]
 
 
 def plan(mode: str, files: list[File], state: State, fps: float,
@@ -150,8 +165,9 @@ def plan(mode: str, files: list[File], state: State, fps: float,
             continue
         try:
             if f.skeleton not in skeleton_sha:
-                skeleton_sha[f.skeleton] = file_sha256(f.skeleton)
-            f.key = (file_sha256(f.path) if mode != "index" else "", f.skeleton, skeleton_sha[f.skeleton], motion_fps(f.path, fps, bvh))
+                skeleton_sha[f.skeleton] = file_sha256(file_of(f.skeleton))
+            f.key = (file_sha256(file_of(f.path)) if mode != "index" else "", f.skeleton, skeleton_sha[f.skeleton],
+                     motion_fps(f.path, fps, bvh))
         except OSError as e:
             report.failures.append(f"{e.filename}: cannot read it ({e.strerror or e})")
             continue

@@ -193,9 +193,9 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
         assert m.fps == pytest.approx(round(float(r["fps"])), abs=1e-9), name
         if name in UNMAPPED:
             assert sk.mapping is None
-            with pytest.raises(MappingError, match="no shipped mapping fits this skeleton") as info:
+            with pytest.raises(MappingError, match="no skeleton mapping") as info:
                 smofinder.features(sk, m)
-            assert "no joint for" in str(info.value) and "--mapping" in str(info.value)
+            assert "no joint for" in info.value.detail and "--mapping" in info.value.detail
         else:
             f = smofinder.features(sk, m)
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name

@@ -220,7 +220,7 @@ def test_a_mixed_library_from_the_command_line(bvh, cmu, tmp_path):
     shards = tmp_path / "shards"
     run = CliRunner().invoke(main, ["index", str(lib), "--shards", str(shards), "-q"])
     assert run.exit_code == 1  # the chain is refused (no mapping fits it), the others indexed
-    assert "chain.bvh" in run.stderr and "no shipped mapping fits" in run.stderr and "not a humanoid" in run.stderr
+    assert "chain.bvh" in run.stderr and "no skeleton mapping" in run.stderr and "not a humanoid" in run.stderr
     assert "indexed 5 motions" in run.stdout
     run = CliRunner().invoke(main, ["stats", "--shards", str(shards)])
     assert "formats: amc 2, bvh 3" in run.stdout

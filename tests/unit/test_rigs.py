@@ -74,7 +74,8 @@ def test_a_three_joint_chain_is_refused_in_one_line(tmp_path):
     sk, m = smofinder.read_bvh(path)
     assert sk.mapping is None
     assert "\n" not in sk.mapping_problem and "not a humanoid" in sk.mapping_problem
-    assert "every joint name begins with 'X_'" in sk.mapping_problem  # the prefix is named
+    assert len(sk.mapping_problem) - len(str(path)) < 200  # one short line; the whole story in mapping_detail
+    assert "every joint name begins with 'X_'" in sk.mapping_detail  # the prefix is named
     with pytest.raises(MappingError, match="not a humanoid"):
         features(sk, m, "angles28")
 

@@ -1,0 +1,232 @@
+"""Reader for FBX files (binary 7.x, and ASCII where the loader reads it).
+
+The loader is `ufbx <https://github.com/ufbx/ufbx>`_ (pip ``ufbx``, imported
+when an FBX file is read), given the file's bytes: no other file is ever
+opened (no external textures, caches or videos).  It evaluates an animation
+stack at a time as FBX does, with every node's pre- and post-rotation,
+pivots, scaling and inherit mode.
+
+The skeleton read is every bone of the file (a node with a ``LimbNode``
+attribute) with every node above it up to the scene root (an ``Armature``
+null and its unit scale included), one tree: where bones hang from several
+top nodes, the top that holds the most bones.  Each *animation stack that
+moves* is a take (:func:`fbx_takes`); a stack whose bones stay put (the
+static ``Take 001`` some exporters write beside the real one) is none.
+
+Each stack is sampled like a BVH file, at the file's frame rate (or ``fps``)
+from the stack's start to its end, in the file's own units and axes, and
+read into the BVH reader's shapes (:class:`~smofinder.formats.bvh.BVHSkeleton`,
+:class:`~smofinder.formats.bvh.BVHMotion`), so that the BVH kinematics,
+mappings and up-axis rules apply unchanged.  Each node's world matrix is
+taken apart into a world position and a world rotation (the nearest
+rotation, so that scales and shears of the file never reach the angles),
+and each node gets the rotation and the translation that put it there from
+its parent's: ``Zrotation Yrotation Xrotation`` always, ``X/Y/Zposition``
+where that translation changes during the stack (the top node always);
+its ``OFFSET`` is its translation in the first frame.  The forward
+kinematics of the result gives the loader's world positions to rounding.
+The skeleton's :attr:`~smofinder.formats.bvh.BVHSkeleton.rest` row is the
+file's rest pose (the nodes as the file lists them, before any stack).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from smofinder.errors import FormatError
+from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
+from smofinder.formats.gltf import POSITION_CHANNELS, ROTATION_CHANNELS, zyx_degrees
+
+FBX_SUFFIXES = (".fbx",)
+#: A take whose bones move less than this fraction of the figure's size is static (no motion).
+STILL = 1e-4
+#: The most frames a stack is sampled into: a longer one is refused (a stack end far past its keys).
+MAX_FRAMES = 1_000_000
+
+
+class _Scene:
+    """A loaded FBX scene and every wrapper object fetched from it.
+
+    The ``ufbx`` bindings (0.0.x) crash when an element is fetched again after
+    the Python object first fetched for it was released, so each wrapper is
+    fetched once and kept (``self.keep``) for as long as the scene lives."""
+
+    def __init__(self, path: str):
+        import ufbx  # lazily: only reading an FBX file needs it
+
+        self.path = path
+        data = Path(path).read_bytes()
+        try:
+            self.scene = ufbx.load_memory(data, ignore_geometry=True, ignore_embedded=True,
+                                          load_external_files=False)
+        except ufbx.UfbxError as e:
+            raise FormatError(path, None, f"not a readable FBX file ({str(e).splitlines()[0] or type(e).__name__})") from None
+        self.keep: list = []
+        settings = self._k(self.scene.settings)
+        self.fps = float(settings.frames_per_second)
+        nodes = self._k(self.scene.nodes)
+        self.nodes = [self._k(nodes[i]) for i in range(len(nodes))]
+        self.parent = [self._index(self._k(n.parent)) for n in self.nodes]
+        self.is_bone = [self._k(n.bone) is not None for n in self.nodes]
+        stacks = self._k(self.scene.anim_stacks)
+        self.stacks = [self._k(stacks[i]) for i in range(len(stacks))]
+        self.anims = [self._k(s.anim) for s in self.stacks]
+        self.stack_names = [s.name for s in self.stacks]
+
+    def _k(self, x):
+        self.keep.append(x)
+        return x
+
+    def _index(self, node) -> int:
+        return -1 if node is None or node.is_root else int(node.typed_id)
+
+    def world(self, stack: int | None, times: np.ndarray, nodes: list[int]) -> np.ndarray:
+        """World matrices ``(len(times), len(nodes), 4, 3)`` (columns x, y, z, translation) of ``nodes``
+        at ``times`` (seconds) of stack ``stack``; ``None``: as the file lists them (the rest pose)."""
+        out = np.empty((len(times), len(nodes), 4, 3))
+        for f, t in enumerate(times):
+            if stack is None:
+                scene = self.nodes
+            else:
+                evaluated = self.scene.evaluate(self.anims[stack], float(t))
+                listed = evaluated.nodes
+                scene = [listed[i] for i in nodes]  # fetched once each, released with the evaluated scene
+            for k, i in enumerate(nodes):
+                out[f, k] = (self.nodes[i] if stack is None else scene[k]).node_to_world
+        return out
+
+
+def _skeleton_nodes(scene: _Scene) -> list[int]:
+    """The nodes of the skeleton (module docstring), parents before children, children in file order."""
+    bones = [i for i, b in enumerate(scene.is_bone) if b]
+    if not bones:
+        raise FormatError(scene.path, None, "no skeleton: the file has no bones (LimbNode)")
+    keep: set[int] = set()
+    for i in bones:
+        while i >= 0 and i not in keep:
+            keep.add(i)
+            i = scene.parent[i]
+    children: dict[int, list[int]] = {}
+    for i in sorted(keep):
+        children.setdefault(scene.parent[i], []).append(i)
+    tops = children.get(-1, [])
+
+    def below(top: int) -> list[int]:
+        order, stack = [], [top]
+        while stack:
+            i = stack.pop()
+            order.append(i)
+            stack.extend(reversed(children.get(i, [])))
+        return order
+
+    trees = [below(t) for t in tops]
+    return max(trees, key=lambda tree: sum(scene.is_bone[i] for i in tree))
+
+
+def _times(scene: _Scene, stack: int, fps: float) -> np.ndarray:
+    s = scene.stacks[stack]
+    start, end = float(s.time_begin), float(s.time_end)
+    n = int(np.floor((end - start) * fps + 1e-3)) + 1
+    if not (np.isfinite(n) and 0 < n <= MAX_FRAMES):
+        raise FormatError(scene.path, None, f"stack {s.name!r} lasts {end - start:g} s: over {MAX_FRAMES} frames")
+    return start + np.arange(n) / fps
+
+
+def _rate(scene: _Scene, fps: float | None) -> float:
+    if fps is not None:
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps}")
+        return float(fps)
+    rate = scene.fps if np.isfinite(scene.fps) and scene.fps > 0 else 30.0
+    whole = round(rate)
+    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
+
+
+def _moves(scene: _Scene, stack: int, nodes: list[int]) -> bool:
+    s = scene.stacks[stack]
+    times = np.linspace(float(s.time_begin), float(s.time_end), 9)
+    p = scene.world(stack, times, nodes)[:, :, 3]
+    size = float(np.ptp(p[0], axis=0).max()) or 1.0
+    return bool(np.abs(p - p[:1]).max() > STILL * size)
+
+
+def fbx_takes(path: str | Path, moving: bool = True) -> list[str]:
+    """The names of the animation stacks of an FBX file that move (``moving``; else all),
+    in file order (module docstring)."""
+    scene = _Scene(str(path))
+    nodes = _skeleton_nodes(scene)
+    return [name for k, name in enumerate(scene.stack_names) if not moving or _moves(scene, k, nodes)]
+
+
+def _rotations(m: np.ndarray) -> np.ndarray:
+    """The nearest rotations ``(..., 3, 3)`` to matrices ``(..., 3, 3)`` (polar decomposition;
+    a mirroring matrix gives the rotation of its mirror image through the smallest axis)."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[..., :, 2] *= d[..., None]
+    return u @ vt
+
+
+def read_fbx_file(path: str | Path, fps: float | None = None,
+                  take: str | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+    """The skeleton and the sampled animation stack ``take`` (default: the first that moves)
+    of an FBX file (module docstring)."""
+    path = str(path)
+    scene = _Scene(path)
+    nodes = _skeleton_nodes(scene)
+    if not scene.stacks:
+        raise FormatError(path, None, "no animation stack in the file")
+    if take is None:
+        moving = [k for k in range(len(scene.stacks)) if _moves(scene, k, nodes)]
+        if not moving:
+            raise FormatError(path, None, f"no animation stack moves the skeleton ({', '.join(scene.stack_names)})")
+        stack = moving[0]
+    elif take in scene.stack_names:
+        stack = scene.stack_names.index(take)
+    else:
+        raise FormatError(path, None, f"no animation stack {take!r} (the file has {', '.join(map(repr, scene.stack_names))})")
+    rate = _rate(scene, fps)
+    times = _times(scene, stack, rate)
+    world = scene.world(stack, times, nodes)
+    rest = scene.world(None, np.zeros(1), nodes)
+    index = {n: k for k, n in enumerate(nodes)}
+    parent = np.array([index.get(scene.parent[n], -1) for n in nodes])
+    local_r, local_t = _local(world, parent)
+    rest_r, rest_t = _local(rest, parent)
+    size = float(np.ptp(world[0, :, 3], axis=0).max()) or 1.0
+    moved = np.ptp(local_t, axis=0).max(axis=1) > 1e-9 * size
+    moved[0] = True
+    joints, columns, rest_columns, names = [], [], [], set()
+    column = 0
+    for k, n in enumerate(nodes):
+        name = scene.nodes[n].name or f"node{n}"
+        if name in names:
+            raise FormatError(path, None, f"node name {name!r} used twice in the skeleton")
+        names.add(name)
+        channels = (POSITION_CHANNELS if moved[k] else ()) + ROTATION_CHANNELS
+        joints.append(Joint(name, int(parent[k]), local_t[0, k].copy(), channels, column, 0))
+        angles = zyx_degrees(local_r[:, k])
+        columns.append(np.concatenate([local_t[:, k], angles], axis=1) if moved[k] else angles)
+        rest_angles = zyx_degrees(rest_r[:, k])
+        rest_columns.append(np.concatenate([rest_t[:, k], rest_angles], axis=1) if moved[k] else rest_angles)
+        column += len(channels)
+    values = np.concatenate(columns, axis=1)
+    if not np.all(np.isfinite(values)):
+        raise FormatError(path, None, f"non-finite values in stack {scene.stack_names[stack]!r}")
+    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest_columns, axis=1)[0])
+    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+
+
+def _local(world: np.ndarray, parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations ``(n, J, 3, 3)`` and translations ``(n, J, 3)`` of nodes whose world matrices are
+    ``world`` ``(n, J, 4, 3)``: the rotation and translation that take each node from its parent."""
+    r = _rotations(np.swapaxes(world[:, :, :3], -1, -2))  # columns of the matrices are the rows given
+    p = world[:, :, 3]
+    has = parent >= 0
+    up = np.where(has, parent, 0)
+    pr = np.where(has[None, :, None, None], r[:, up], np.eye(3))
+    pp = np.where(has[None, :, None], p[:, up], 0.0)
+    local_r = np.swapaxes(pr, -1, -2) @ r
+    local_t = np.einsum("njba,njb->nja", pr, p - pp)
+    return local_r, local_t
