@@ -55,14 +55,17 @@ def is_bvh(skeleton: AnySkeleton) -> bool:
 
 
 def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto", up: str = "auto",
-             mapping_file: str | Path | None = None) -> tuple[BVHSkeleton, BVHMotion]:
+             mapping_file: str | Path | None = None, joint_positions: str = "auto") -> tuple[BVHSkeleton, BVHMotion]:
     """Read a BVH file, its T-pose row, mapping and up axis settled.
 
     ``fps`` replaces the ``Frame Time`` header; ``tpose`` is ``auto``,
     ``keep`` or ``drop`` (row 1, see the module docstring); ``up`` is
     ``auto`` or an axis (``y``, ``z``, ``-z`` …); ``mapping_file`` a JSON or
     TOML mapping of canonical bones to joints, tried before the shipped
-    mappings (see :mod:`smofinder.kinematics.mapping`)."""
+    mappings (see :mod:`smofinder.kinematics.mapping`); ``joint_positions``
+    ``auto`` replaces the position channels of joints below the top that
+    break the body by the joints' offsets, with a warning
+    (:func:`~smofinder.kinematics.bvh.unusable_positions`), ``keep`` keeps them."""
     path = str(path)
     if tpose not in TPOSE_CHOICES:
         raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
@@ -74,7 +77,9 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
         if motion.n_frames < 2:
             raise FormatError(path, None, "cannot drop the T-pose row: the file has a single frame")
         motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
-    if kind == "bvh":
+    if joint_positions not in ("auto", "keep"):
+        raise ValueError(f"joint_positions must be auto or keep, got {joint_positions!r}")
+    if kind == "bvh" and joint_positions == "auto":
         motion = _offsets_for_broken_positions(skeleton, motion)
     try:
         skeleton.mapping = mapping.choose(skeleton, chosen, motion)

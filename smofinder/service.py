@@ -14,6 +14,7 @@ import numpy as np
 from smofinder.constants import REFERENCE_FPS
 from smofinder.feature.kinds import context_frames, default_warp_penalty, features
 from smofinder.formats.bvh import BVHOptions
+from smofinder.formats.library import file_of, resolved
 from smofinder.index.reader import open_shards
 from smofinder.load import AnyMotion, AnySkeleton, read_clip, read_indexed
 from smofinder.pipeline.backend import Backend
@@ -91,8 +92,8 @@ class Index:
         }
 
     def indexed(self, path: str | Path) -> dict | None:
-        """The motion-table row of an indexed motion file, if it is indexed."""
-        path = str(Path(path).resolve())
+        """The motion-table row of an indexed motion (a file, or a take ``FILE:TAKE``), if it is indexed."""
+        path = resolved(path)
         for sh in self.shards:
             hit = np.flatnonzero(sh.motions["path"] == path)
             if hit.size:
@@ -103,10 +104,9 @@ class Index:
                   bvh: BVHOptions | None = None) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of a clip's file, read as the index read it if it
         is indexed (:func:`smofinder.load.read_clip`)."""
-        path = Path(path)
-        if not path.is_file():
+        if not Path(file_of(path)).is_file():
             raise QueryError(f"no such motion file: {path}")
-        return read_clip(path, self.indexed(path), asf, fps, bvh)
+        return read_clip(str(path), self.indexed(path), asf, fps, bvh)
 
     def clip_features(self, path: str | Path, start: int, end: int, asf: str | Path | None = None, *,
                       fps: float | None = None, bvh: BVHOptions | None = None) -> np.ndarray:
@@ -195,7 +195,7 @@ class Index:
         (:class:`QueryError` if it is gone or has changed since)."""
         rec = self.motion(motion_id)
         try:
-            data = Path(rec["path"]).read_bytes()
+            data = Path(file_of(rec["path"])).read_bytes()
         except OSError as e:
             raise QueryError(f"{rec['path']}: cannot read the indexed motion ({e.strerror or e})") from None
         if hashlib.sha256(data).hexdigest() != rec["sha256"]:

@@ -34,6 +34,12 @@ def bvh() -> Path:
 
 
 @pytest.fixture(scope="session")
+def rig_dir() -> Path:
+    """The multi-rig set (BVH, glTF/GLB, FBX of many rigs)."""
+    return _need("rigs")
+
+
+@pytest.fixture(scope="session")
 def cmu_index(cmu, tmp_path_factory):
     """An index of the whole shared CMU set, built once per test session
     (small shards, so that the fan-out over shards is exercised)."""

@@ -148,6 +148,7 @@ class BVHOptions:
     tpose: str = "auto"
     up: str = "auto"
     mapping_file: str | None = None
+    joint_positions: str = "auto"
 
 
 def read_bvh_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkeleton, BVHMotion]:

@@ -164,7 +164,7 @@ def _snap(times: np.ndarray, keys: np.ndarray, step: float) -> np.ndarray:
 def _rate(steps: np.ndarray) -> float:
     rate = 1.0 / float(np.median(steps))
     whole = round(rate)
-    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-3 * whole else rate
+    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate  # 0.01 %, as BVH's
 
 
 def _take_names(gltf) -> list[str]:

@@ -60,6 +60,12 @@ def file_of(path: str | Path) -> str:
     return split_take(path)[0]
 
 
+def resolved(path: str | Path) -> str:
+    """A motion path with its file's path made absolute (as an index stores it)."""
+    file, take = split_take(path)
+    return take_path(Path(file).resolve(), take)
+
+
 def motion_format(path: str | Path) -> str:
     """``"amc"``, ``"bvh"``, ``"gltf"`` (``.gltf``, ``.glb``) or ``"fbx"``, from the file name of a
     motion path (any other name is taken as AMC)."""

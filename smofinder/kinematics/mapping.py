@@ -516,12 +516,54 @@ def poses(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None, frames: in
 
 def _upright(skeleton: "BVHSkeleton", smap: SkeletonMap, pose_list: list[np.ndarray]) -> SkeletonMap:
     """``smap`` with its body-plane normal decided in the first pose where the
-    figure stands; :class:`MappingError` if it stands in none (a quadruped named like a biped)."""
-    pose = next((p for p in pose_list if _stands(smap, p)), None)
-    if pose is None:
+    figure stands; :class:`MappingError` if it stands in none (a quadruped named like a biped),
+    or if its left leg is on the body's right (:func:`_mirrored`: names that lie)."""
+    standing = [p for p in pose_list if _stands(smap, p)]
+    if not standing:
         raise MappingError(f"the {smap.name} mapping does not give an upright figure: the neck is not above the "
                            "hips in the rest pose or the frames looked at (not a humanoid?)", ())
-    return replace(smap, normal_sign=_normal_sign(smap, pose))
+    if _mirrored(smap, standing):
+        raise MappingError(f"the {smap.name} mapping puts the left leg on the body's right (the feet and knees "
+                           "say so): its names are mirrored", ())
+    return replace(smap, normal_sign=_normal_sign(smap, standing[0]))
+
+
+def _mirrored(smap: SkeletonMap, standing: list[np.ndarray]) -> bool:
+    """Whether the body says, in any of the ``standing`` poses, that ``smap``'s left leg is on
+    the right, and in none of them that it is on the left: the left is up × forward, forward
+    where the feet point (ankle to toe) and the knees bend (a knee off the line from its hip
+    to its ankle by over 2 % of the leg's length); a pose where the two cues disagree, or are
+    both too small, says nothing."""
+    said = set()
+    for pose in standing:
+        hips = {s: pose[smap.start[BONES.index(s + "femur")]] for s in "lr"}
+        knees = {s: _at(smap, s + "femur", pose) for s in "lr"}
+        ankles = {s: _at(smap, s + "tibia", pose) for s in "lr"}
+        up = pose[smap.root] - (ankles["l"] + ankles["r"]) / 2
+        if np.linalg.norm(up) == 0:
+            continue
+        up = up / np.linalg.norm(up)
+        length = float(np.linalg.norm(knees["l"] - hips["l"]) + np.linalg.norm(ankles["l"] - knees["l"])) or 1.0
+        cues = []
+        feet = sum((_at(smap, s + "foot", pose) - ankles[s] for s in "lr"
+                    if smap.kind[BONES.index(s + "foot")] == "bone"), np.zeros(3))
+        bend = np.zeros(3)
+        for s in "lr":
+            line = ankles[s] - hips[s]
+            off = knees[s] - hips[s] - line * ((knees[s] - hips[s]) @ line) / max(line @ line, 1e-12)
+            if np.linalg.norm(off) > 0.02 * length:
+                bend += off
+        for v in (feet, bend):
+            v = v - (v @ up) * up
+            if np.linalg.norm(v) > 0.02 * length:
+                cues.append(v / np.linalg.norm(v))
+        if not cues or (len(cues) == 2 and cues[0] @ cues[1] < 0):
+            continue
+        left = np.cross(up, cues[0])
+        gap = (hips["l"] - hips["r"]) @ left
+        if abs(gap) > 0.05 * length:
+            said.add(gap < 0)
+    return said == {True}
 
 
 def auto_mapping(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None) -> Mapping:

@@ -22,7 +22,7 @@ from smofinder.feature.kinds import checked_features, require_finite
 from smofinder.feature.segment import segment
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.formats.bvh import BVHOptions
-from smofinder.formats.library import file_of, relative_name, split_take, take_path
+from smofinder.formats.library import file_of, relative_name, resolved
 from smofinder.index.shard import FeatureSpec, MotionRecord, sample_stride
 from smofinder.load import AnySkeleton, read_motion, stored_fields
 from smofinder.pipeline.backend import Backend
@@ -55,17 +55,11 @@ def process_motion(path: str, skeleton: str, feature: str, delta: float, fps: fl
     require_finite(landmarks, motion, "landmark features (float32)", rows=frames)  # what the shard stores
     clock.lap("segment")
     return MotionRecord(
-        name=relative_name(path), path=_resolved(path), skeleton=_resolved(skeleton),
+        name=relative_name(path), path=resolved(path), skeleton=resolved(skeleton),
         sha256=sha256, n_frames=motion.n_frames, first_frame=motion.first_frame,
         fps=float(motion.fps), features=landmarks, frames=frames, spans=spans, **stored_fields(sk),
         samples=feats[::sample_stride(motion.fps)].astype(np.float32),
     )
-
-
-def _resolved(path: str) -> str:
-    """A motion path with its file's path made absolute."""
-    file, take = split_take(path)
-    return take_path(Path(file).resolve(), take)
 
 
 def process_safely(path: str, skeleton: str | None, feature: str, delta: float, fps: float,

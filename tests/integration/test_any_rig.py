@@ -1,0 +1,195 @@
+"""Every rig of the shared multi-rig set (../shared/data/rigs): FBX read as ufbx
+reads it, every take a motion, every humanoid mapped without a mapping file,
+no mapping mirrored (docs/rigs.md)."""
+from __future__ import annotations
+
+import csv
+import json
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+import smofinder
+from smofinder.errors import MappingError
+from smofinder.formats.bvh import read_bvh_file
+from smofinder.formats.fbx import read_fbx_file
+from smofinder.formats.library import take_path
+from smofinder.kinematics import mapping
+from smofinder.load import takes
+from tests import rigs
+
+#: The files of rigs/ that are no humanoid: refused, in one short line.
+NOT_HUMANOID = {"pan_Dog_example.bvh": "dog mocap with biped joint names", "quat_Dog.fbx": "quadruped",
+                "assimp_animation_with_skeleton.fbx": "two chains of 8 bones (a rope)"}
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _oracles(rig_dir):
+    return sorted((rig_dir / "fbx_oracle").glob("*.fbx.json"))
+
+
+def test_fbx_positions_equal_the_ufbx_oracle(rig_dir):
+    """Every FBX of rigs/, every stack: the forward kinematics of what the reader gives equals
+    ufbx's own world positions to 1e-5 of the figure's height (read at the file's frame rate,
+    so that frames fall on the oracle's times)."""
+    checked = 0
+    for path in _oracles(rig_dir):
+        ref = json.loads(path.read_text())
+        fbx = rig_dir / "files" / ref["file"]
+        stacks = ref.get("all_stacks") or [{"name": ref["stack_used"], "times": ref["times"],
+                                             "positions": ref["positions"]}]
+        begin = {s["name"]: s["time_begin"] for s in ref["anim_stacks"]}
+        for stack in stacks:
+            sk, m = read_fbx_file(fbx, fps=ref["frames_per_second"], take=stack["name"])
+            p = smofinder.positions(sk, m)
+            cols = [sk.joint_names.index(b) for b in ref["bones"]]
+            want = np.array(stack["positions"])
+            height = np.ptp(want[0], axis=0).max()
+            for t, expected in zip(stack["times"], want):
+                row = min(int(round((t - begin[stack["name"]]) * m.fps)), m.n_frames - 1)
+                assert np.abs(p[row, cols] - expected).max() <= 1e-5 * height, (ref["file"], stack["name"], t)
+            checked += 1
+    assert checked >= 40  # 18 files, 45 stacks
+
+
+def _twin_source(rig_dir, twin):
+    return rig_dir / "files" / (re.sub(r"_(leafbones|zup)$", "", twin.stem[3:]) + ".bvh")
+
+
+def _fit(a, b):
+    """Scale, rotation and shift that best take points ``a`` onto ``b`` (Kabsch)."""
+    ca, cb = a.mean(0), b.mean(0)
+    s = np.sqrt(((b - cb) ** 2).sum() / ((a - ca) ** 2).sum())
+    u, _, vt = np.linalg.svd((b - cb).T @ (a - ca))
+    r = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return s, r, cb - s * ca @ r.T
+
+
+@pytest.mark.parametrize("suffix, bound", [(".glb", 2e-3), (".fbx", 2e-2)])
+def test_blender_twins_follow_their_bvh_source(rig_dir, suffix, bound):
+    """The bl_* conversions: their joints are the BVH's in the same frames, the BVH's units x 100
+    (FBX) or x 1 (GLB) and turned by a rotation only.  Not to rounding: Blender's exporters
+    thin out the baked keys (what the files hold, as ufbx and Blender read them back), so the
+    bound is the files' own difference (docs/rigs.md)."""
+    twins = sorted((rig_dir / "files").glob(f"bl_*{suffix}"))
+    assert twins
+    for twin in twins:
+        sk0, m0 = smofinder.read_bvh(_twin_source(rig_dir, twin), joint_positions="keep")
+        sk1, m1 = smofinder.read_bvh(twin)
+        common = [n for n in sk0.joint_names if n in sk1.joint_names and not n.endswith(":end")]
+        p0 = smofinder.positions(sk0, m0)[:, [sk0.joint_names.index(n) for n in common]]
+        p1 = smofinder.positions(sk1, m1)[:, [sk1.joint_names.index(n) for n in common]]
+        assert abs(len(p0) - len(p1)) <= 1, twin.name
+        n = min(len(p0), len(p1))
+        s, r, t = _fit(p0[0], p1[0])
+        assert s == pytest.approx(100.0 if suffix == ".fbx" else 1.0, rel=1e-4), twin.name
+        height = np.ptp(p1[0], axis=0).max()
+        assert np.abs(s * p0[:n] @ r.T + t - p1[:n]).max() <= bound * height, twin.name
+
+
+def _labels(rig_dir):
+    with open(rig_dir / "labels.tsv", newline="") as f:
+        return {row["file"].removeprefix("files/"): row for row in csv.DictReader(f, delimiter="\t")}
+
+
+def test_every_humanoid_take_is_indexed_without_a_mapping_file(rig_dir, tmp_path):
+    report = smofinder.build_index(rig_dir / "files", tmp_path / "idx", jobs=1)
+    failed = {re.match(r"(.*?\.(?:bvh|fbx|glb|gltf))", f.split("/")[-1]).group(1): f for f in report.failures}
+    assert set(failed) == set(NOT_HUMANOID), failed
+    for name in NOT_HUMANOID:
+        message = failed[name]
+        assert "not a humanoid" in message and "\n" not in message
+        assert len(message.split(": ", 1)[1]) < 200 or len(message) - message.find(name) < 260, message
+    index = smofinder.open_index(tmp_path / "idx")
+    names = {m["name"] for m in index.motions()}
+    for file, row in _labels(rig_dir).items():
+        if file in NOT_HUMANOID:
+            continue
+        stem = file.rsplit(".", 1)[0]
+        moving = takes(rig_dir / "files" / file)
+        if len(moving) > 1:  # every take that moves, named FILE:TAKE
+            assert {f"{stem}:{t}" for t in moving} <= names, file
+        else:
+            assert stem in names, file
+    assert "quat_Robot:RobotArmature|Robot_Walking" in names and "quat_Male_Casual:HumanArmature|Man_Run" in names
+
+
+def test_a_take_is_queried_and_read_by_its_path(rig_dir, tmp_path):
+    robot = rig_dir / "files" / "quat_Robot.fbx"
+    walk = take_path(robot, "RobotArmature|Robot_Walking")
+    smofinder.build_index(robot, tmp_path / "idx", jobs=1)
+    index = smofinder.open_index(tmp_path / "idx")
+    sk, m = smofinder.read_bvh(walk)
+    assert m.n_frames == 24 and sk.mapping is not None
+    matches = index.query(walk, 1, m.n_frames, k=3)
+    assert matches[0].motion == "quat_Robot:RobotArmature|Robot_Walking" and matches[0].distance < 1e-3
+
+
+def _swap_sides(text: str) -> str:
+    """Every left/right word of a BVH hierarchy swapped (``Left``/``Right``, ``_l``/``_r``, ``.L``/``.R``, ``L ``…)."""
+    pairs = [("Left", "Right"), ("left", "right"), ("LEFT", "RIGHT")]
+    out = text
+    for a, b in pairs:
+        out = out.replace(a, "\0").replace(b, a).replace("\0", b)
+    out = re.sub(r"(?<=[_ .:])([LRlr])(?=[_ .\s]|$)", lambda m: {"L": "R", "R": "L", "l": "r", "r": "l"}[m.group(1)],
+                 out, flags=re.M)
+    out = re.sub(r"(?<![A-Za-z])([LR])(?=[A-Z][a-z])", lambda m: {"L": "R", "R": "L"}[m.group(1)], out)
+    return out
+
+
+@pytest.mark.parametrize("rig", rigs.RIGS)
+def test_a_mirrored_rig_is_mapped_by_its_body_or_refused(rig, bvh, tmp_path):
+    """Each shipped rig, driven by a CMU walk, with every L/R in its names swapped: the left
+    leg of the mapping is the body's left leg (the joint now named as the right one), or the
+    rig is refused; never the names' left."""
+    take = bvh / "cmu" / "02" / "02_01.bvh"
+    plain = tmp_path / "plain.bvh"
+    plain.write_text(rigs.build(rig, take, frames=60, step=4))
+    sk, _ = smofinder.read_bvh(plain)
+    assert sk.mapping is not None
+    left = {b: sk.joints[sk.mapping.start[mapping.BONES.index(b)]].name for b in ("lfemur", "lhumerus")}
+    mirrored = tmp_path / "mirrored.bvh"
+    mirrored.write_text(_swap_sides(plain.read_text()))
+    sk2, _ = smofinder.read_bvh(mirrored)
+    if sk2.mapping is None:
+        assert sk2.mapping_problem
+        return
+    for bone in ("lfemur", "lhumerus"):
+        got = sk2.joints[sk2.mapping.start[mapping.BONES.index(bone)]].name
+        assert got == _swap_sides(left[bone]) != left[bone], (rig, bone, got)
+
+
+def test_the_dog_is_refused_in_one_short_line(rig_dir):
+    sk, m = smofinder.read_bvh(rig_dir / "files" / "pan_Dog_example.bvh")
+    assert sk.mapping is None
+    short = sk.mapping_problem.removeprefix(str(rig_dir / "files" / "pan_Dog_example.bvh"))
+    assert "not a humanoid" in short and len(short) < 200 and "\n" not in short
+    with pytest.raises(MappingError):
+        smofinder.features(sk, m)
+    assert "no shipped mapping fits" in sk.mapping_detail  # the whole story, for smofinder mapping
+
+
+def test_world_positions_in_joint_channels_are_replaced_by_offsets(rig_dir):
+    """ad_asf_frontkick001.bvh holds world positions in its thorax and head channels: read as
+    they are, the head stands over two leg lengths above the pelvis; by default their OFFSETs
+    are used (a warning says so) and the head is where a head is."""
+    path = rig_dir / "files" / "ad_asf_frontkick001.bvh"
+    with pytest.warns(UserWarning, match="thorax .world positions."):
+        sk, m = smofinder.read_bvh(path)
+    raw_sk, raw = smofinder.read_bvh(path, joint_positions="keep")
+    names = sk.joint_names
+    for s, mo, far in ((sk, m, False), (raw_sk, raw, True)):
+        p = smofinder.positions(s, mo)
+        leg = np.linalg.norm(p[0, names.index("lfemur")] - p[0, names.index("lfoot")])
+        head = np.linalg.norm(p[:, names.index("head")] - p[:, names.index("pelvis")], axis=1)
+        assert (np.median(head) > 2 * leg) == far
+    raw_values = read_bvh_file(path)[1].values
+    np.testing.assert_array_equal(raw.values, raw_values)
