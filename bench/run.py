@@ -2,19 +2,19 @@
 
 Each benchmark prints its figures and appends them, with machine, date and
 commit, to ``bench/RESULTS.md``.  Names: ingest, dtw, search, cmu, hdm05,
-parse, scale, startup (default: all).  ``--quick`` runs smaller versions of each (for a smoke test).
+parse, scale, startup, cross_rig (default: all).  ``--quick`` runs smaller versions of each (for a smoke test).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from . import cmu, dtw_kernels, index_search, ingest, parse_speed, quality_hdm05, scale, startup
+from . import cmu, cross_rig, dtw_kernels, index_search, ingest, parse_speed, quality_hdm05, scale, startup
 from .common import DATA
 
 BENCHMARKS = {"ingest": ingest.run, "dtw": dtw_kernels.run, "search": index_search.run,
               "cmu": cmu.run, "hdm05": quality_hdm05.run, "parse": parse_speed.run,
-              "scale": scale.run, "startup": startup.run}
+              "scale": scale.run, "startup": startup.run, "cross_rig": cross_rig.run}
 
 
 def main(argv: list[str]) -> int:

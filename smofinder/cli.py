@@ -34,6 +34,22 @@ MAPPING_HELP = "Skeleton mapping (JSON or TOML: canonical bone = joint name) for
 EXIT_BUSY = 75  # EX_TEMPFAIL: another writer holds the lock and --no-wait was given
 
 
+class MotionPath(click.Path):
+    """A motion file, or a take of one (``FILE:TAKE``, docs/rigs.md): the file must exist."""
+
+    name = "motion"
+
+    def __init__(self):
+        super().__init__(exists=True, dir_okay=False, path_type=Path)
+
+    def convert(self, value, param, ctx):
+        from smofinder.formats.library import split_take
+
+        file, take = split_take(value)
+        checked = super().convert(file, param, ctx)
+        return checked if take is None else Path(f"{checked}:{take}")
+
+
 def _shards_option(default: str = "shards"):
     return click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default=default,
                         show_default=True, help=SHARDS_HELP)
@@ -245,7 +261,7 @@ def _changes(verb: str, report, shards: Path) -> str:
 @_writer_options
 @_fail_cleanly
 def index_cmd(data_dir, shards, delta, feature, quiet, **options):
-    """Index every .amc and .bvh file below DATA_DIR.
+    """Index every .amc, .bvh, .gltf, .glb and .fbx file below DATA_DIR (every take of a glTF or FBX file).
 
     Each AMC file is paired with the .asf in its folder whose name begins the
     AMC's name (16.asf for 16_01.amc), else with one in --asf-dir, else with
@@ -280,7 +296,7 @@ _new_index_options = _apply(_NEW_INDEX_OPTIONS)
 @_writer_options
 @_fail_cleanly
 def ingest_cmd(paths, shards, **options):
-    """Add the .amc and .bvh files PATHS (files, or folders of them) to the index.
+    """Add the motion files PATHS (.amc, .bvh, .gltf, .glb, .fbx; files, or folders of them) to the index.
 
     New files go into a new shard; a file indexed with the same content is
     skipped; a changed file replaces its old version.  Queries see the new
@@ -300,7 +316,7 @@ def ingest_cmd(paths, shards, **options):
 def reindex_cmd(data_dir, shards, **options):
     """Make the index match DATA_DIR (made for cron).
 
-    Ingests new and changed .amc and .bvh files, drops the motions of deleted ones,
+    Ingests new and changed motion files, drops the motions of deleted ones,
     rebuilds damaged shards from the files and compacts small shards; a run
     with nothing to do parses nothing and writes nothing.  Prints one summary
     line on stdout and the problems on stderr; the exit status is 1 if a file
@@ -338,7 +354,7 @@ def verify_cmd(shards):
 def _query_options(fn):
     options = [
         _shards_option(),
-        click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path)),
+        click.argument("motion", type=MotionPath()),
         click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                      help="Skeleton of MOTION (default: the one it was indexed with, or the .asf beside it)."),
         click.option("--frames", "frames", required=True, callback=_frames, metavar="START:END",
@@ -459,7 +475,7 @@ def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
 @_fail_cleanly
 def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
               **clip):
-    """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file)."""
+    """Find the passages of the index that move like frames START:END of MOTION (an .amc, .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE)."""
     _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
                **clip)
 
@@ -469,7 +485,8 @@ def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out,
 @_fail_cleanly
 def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
                **clip):
-    """Find the passages of the index that move like frames START:END of MOTION (an .amc or .bvh file).
+    """Find the passages of the index that move like frames START:END of MOTION (an .amc, .bvh, .gltf, .glb
+    or .fbx file, or a take FILE:TAKE).
 
     Example: smofinder-query --shards shards data/cmu/16/16_15.amc --frames 100:340"""
     from smofinder.compiled import prefer_ahead_of_time
@@ -520,7 +537,7 @@ def demo_cmd(data_dir, shards, jobs):
 
 
 @main.command("render")
-@click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("motion", type=MotionPath())
 @click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
               help="Frames to draw: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -533,7 +550,7 @@ def demo_cmd(data_dir, shards, jobs):
 @click.option("--poses", type=click.IntRange(min=1, max=50), default=6, show_default=True, help="Poses on a contact sheet.")
 @_fail_cleanly
 def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses):
-    """Draw frames of MOTION (an .amc or .bvh file) as a stick figure."""
+    """Draw frames of MOTION (an .amc, .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE) as a stick figure."""
     from smofinder.formats.bvh import BVHOptions
     from smofinder.formats.library import SkeletonFinder
     from smofinder.load import read_motion
@@ -548,7 +565,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 
 
 @main.command("export")
-@click.argument("source", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("source", type=MotionPath())
 @click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
               help="Frames to export: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
@@ -561,7 +578,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 @click.option("--force", is_flag=True, help="Replace OUT (and OUT.asf) if they exist; the source's own files are never replaced.")
 @_fail_cleanly
 def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
-    """Write frames START:END of SOURCE (an .amc or .bvh file) as a motion file of their own.
+    """Write frames START:END of SOURCE (an .amc, .bvh, .gltf, .glb or .fbx file, or a take) as a motion file of their own.
 
     The exported file holds just those frames, numbered from 1, and the
     skeleton unchanged.  Same format: the frames' lines are copied as
@@ -588,11 +605,11 @@ def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
 
 
 @main.command("mapping")
-@click.argument("motion", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("motion", type=MotionPath())
 @_apply(_bvh_options(as_indexed=False)[2:])
 @_fail_cleanly
 def mapping_cmd(motion, mapping):
-    """Print the skeleton mapping of MOTION (a .bvh, .gltf or .glb file) as TOML.
+    """Print the skeleton mapping of MOTION (a .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE) as TOML.
 
     The mapping is the one indexing would use: --mapping's, else the first
     shipped one that fits, else the automatic one.  Edit the output and give
@@ -602,7 +619,7 @@ def mapping_cmd(motion, mapping):
 
     skeleton, _ = read_motion(motion, motion, bvh=_bvh_reading(None, None, mapping))
     if not is_bvh(skeleton):
-        raise click.ClickException(f"{motion}: not a BVH or glTF file (an AMC file's skeleton is its ASF file)")
+        raise click.ClickException(f"{motion}: not a BVH, glTF or FBX file (an AMC file's skeleton is its ASF file)")
     if skeleton.mapping is None:
         raise click.ClickException(skeleton.mapping_detail or skeleton.mapping_problem)
     click.echo(to_toml(skeleton, skeleton.mapping), nl=False)

@@ -81,7 +81,7 @@ class Index:
         read = {Path(sh.path).name for sh in self.shards}
         return {
             "motions": sum(sh.n_motions for sh in self.shards),
-            "formats": {f: formats.count(f) for f in ("amc", "bvh", "gltf") if f != "gltf" or f in formats},
+            "formats": {f: formats.count(f) for f in ("amc", "bvh", "gltf", "fbx") if f in ("amc", "bvh") or f in formats},
             "frames": int(sum(sh.motions["n_frames"].sum() for sh in self.shards)),
             "landmarks": sum(sh.n_landmarks for sh in self.shards),
             "shards": len(self.shards),

@@ -122,9 +122,10 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
     check_kind(kind)
     if kind in ("angles28", *WITH_VELOCITIES):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
-        level = is_bvh(skeleton) and skeleton.mapping is not None and skeleton.mapping.spine >= 0
-        problem = body_plane_problem(described) if not is_bvh(described) and not level else None  # level hips:
-        # the mapping took the plane from the hip line and the spine (kinematics/mapping.py)
+        own = is_bvh(skeleton) and skeleton.mapping is not None and (skeleton.mapping.spine >= 0
+                                                                       or skeleton.mapping.hips is not None)
+        problem = body_plane_problem(described) if not is_bvh(described) and not own else None  # the mapping
+        # took the plane through CMU's hip points, or from the hip line and the spine (kinematics/mapping.py)
         if problem:
             raise SkeletonMismatch(f"{skeleton.path}: {problem}")
     feats = features(skeleton, motion, kind)

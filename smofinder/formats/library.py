@@ -16,7 +16,9 @@ Extensions are matched without regard to case.
 A glTF or FBX file may hold several *takes* (glTF animations, FBX animation
 stacks).  A take of a file that has several is the motion path
 ``FILE:TAKE`` (:func:`take_path`, :func:`split_take`), named ``STEM:TAKE``;
-a file with one take is its plain path.
+a file with one take is its plain path.  Such a motion is named with its
+file's extension (``Robot.fbx:Dance``, ``walk.glb``): a BVH file and its GLB
+conversion are two motions.
 """
 from __future__ import annotations
 
@@ -114,8 +116,10 @@ class SkeletonFinder:
 
 
 def relative_name(path: str | Path) -> str:
-    """The motion's name: its file name without extension (``16_01``), and its take if it has one
-    (``Robot:Dance``)."""
+    """The motion's name: an AMC or BVH file's name without extension (``16_01``); a glTF or FBX
+    file's name, with its take where it has several (``Robot.fbx:Dance``), so that it is told
+    apart from the BVH it was made from and from its other takes."""
     file, take = split_take(path)
-    stem = os.path.splitext(os.path.basename(file))[0]
-    return stem if take is None else f"{stem}:{take}"
+    base = os.path.basename(file)
+    name = base if motion_format(file) in MULTI_TAKE else os.path.splitext(base)[0]
+    return name if take is None else f"{name}:{take}"

@@ -72,7 +72,7 @@ from typing import Iterator, Sequence
 import h5py
 import numpy as np
 
-from smofinder.constants import REFERENCE_FPS, SAMPLE_STEP, VERSION
+from smofinder.constants import FEATURE_REVISION, REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.faults import crash_point
 from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
@@ -146,10 +146,11 @@ class FeatureSpec:
     feature_bones: tuple[str, ...]
     feature_columns: tuple[str, ...]
     weights: np.ndarray
+    revision: int = FEATURE_REVISION
 
     def compatible(self, other: "FeatureSpec") -> bool:
         return (self.feature == other.feature and self.delta == other.delta
-                and self.feature_columns == other.feature_columns
+                and self.feature_columns == other.feature_columns and self.revision == other.revision
                 and np.allclose(self.weights, other.weights))
 
 
@@ -177,6 +178,7 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             f.attrs["feature_bones"] = np.array(spec.feature_bones, dtype=str_dt)
             f.attrs["feature_columns"] = np.array(spec.feature_columns, dtype=str_dt)
             f.attrs["weights"] = np.asarray(spec.weights, dtype=np.float64)
+            f.attrs["feature_revision"] = int(spec.revision)
             f.attrs["smofinder_version"] = VERSION
             f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
             m = f.create_group("motions")
@@ -556,6 +558,7 @@ def _read_spec(f: h5py.File) -> FeatureSpec:
         feature_bones=tuple(str(s) for s in f.attrs["feature_bones"]),
         feature_columns=tuple(str(s) for s in f.attrs["feature_columns"]),
         weights=np.asarray(f.attrs["weights"], dtype=np.float64),
+        revision=int(f.attrs.get("feature_revision", 1)),
     )
 
 

@@ -48,7 +48,8 @@ if TYPE_CHECKING:
     from smofinder.formats.bvh import BVHSkeleton
 
 _THUMB = re.compile(r"thumb|finger0$|finger1-1|finger1metacarpal", re.I)
-_END_NAME = re.compile(r"(end|nub|tip|top)$", re.I)
+END_NAME = re.compile(r"(end|nub|tip|top)$", re.I)
+"""A joint named like this, with nothing but End Sites below it, is a bone end (``HeadTop_End``, ``Bip01_HeadNub``)."""
 _LEFT = re.compile(r"(^|[^a-z])(l|left|gauche|links|izquierd[oa]|sinistr[oa])([^a-z]|$)|^left|left$|^l(?=[A-Z])"
                    r"|(?<=[a-z])Left", re.I)
 _RIGHT = re.compile(r"(^|[^a-z])(r|right|droite?|rechts|derech[oa]|destr[oa])([^a-z]|$)|^right|right$|^r(?=[A-Z])"
@@ -80,7 +81,7 @@ class _Tree:
             if j.parent >= 0:
                 self.children[j.parent].append(i)
         self.end = [j.end_site or (not any(not self.joints[c].end_site for c in self.children[i])
-                                   and bool(_END_NAME.search(j.name))) for i, j in enumerate(self.joints)]
+                                   and bool(END_NAME.search(j.name))) for i, j in enumerate(self.joints)]
         self.size = np.zeros(n, dtype=int)  # joints (not ends) in the subtree
         self.reach = np.zeros(n)  # longest distance along the tree to a leaf
         for i in range(n - 1, -1, -1):  # children come after parents

@@ -157,11 +157,17 @@ def rest_pose(skeleton: "BVHSkeleton") -> np.ndarray:
     return out
 
 
+def forward_rows(skeleton: "BVHSkeleton", values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forward` of rows of channel values ``(n, n_channels)``."""
+    values = np.ascontiguousarray(np.asarray(values, dtype=np.float64).reshape(-1, skeleton.n_channels))
+    g, p = np.empty((len(values), len(skeleton.joints), 3, 3)), np.empty((len(values), len(skeleton.joints), 3))
+    _forward(values, *_tables(skeleton), g, p)
+    return g, p
+
+
 def forward_row(skeleton: "BVHSkeleton", row: np.ndarray) -> np.ndarray:
     """Points of every node ``(n_nodes, 3)`` for one row of channel values ``(n_channels,)``."""
-    g, p = np.empty((1, len(skeleton.joints), 3, 3)), np.empty((1, len(skeleton.joints), 3))
-    _forward(np.ascontiguousarray(np.asarray(row, dtype=np.float64)[None]), *_tables(skeleton), g, p)
-    return p[0]
+    return forward_rows(skeleton, row)[1][0]
 
 
 def rest_positions(skeleton: "BVHSkeleton") -> np.ndarray:

@@ -89,7 +89,7 @@ import numpy as np
 from smofinder.constants import CANONICAL_BONES
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.kinematics import automap
-from smofinder.kinematics.bvh import forward, rest_pose, rest_positions
+from smofinder.kinematics.bvh import forward, forward_rows, rest_pose, rest_positions
 from smofinder.errors import FormatError, MappingError
 
 if TYPE_CHECKING:
@@ -323,7 +323,20 @@ class SkeletonMap:
     """The canonical point (``1 +`` bone index) whose direction from the root gives,
     with the hip line, the body plane's normal of a rig whose hips are level
     with its root (module docstring); -1: the CMU rule."""
+    hips: np.ndarray | None = None
+    """``(2, 3)``: where the left and right hip-joint bones end, from the root in the root
+    joint's own frame, placed as CMU's (:data:`CMU_HIPS`) in the figure's standing pose: the
+    points the body plane is taken through, so that it lies in every rig as in CMU's
+    (module docstring); ``None``: the rig's own hip joints."""
 
+
+CMU_HIPS = np.array([[0.108, -0.117, 0.052], [-0.108, -0.117, 0.052]])
+"""Where CMU's hip joints end from the root (left, right), in leg lengths along the figure's
+left (from the right hip to the left), up (from the ankles to the root) and left × up:
+medians over the frames of walks of three CMU subjects (02_01, 05_01, 16_15; each within
+0.01).  A rig's body plane is taken through hip points placed so (:func:`_cmu_hips`): rigs put
+their hip joints level with the root, below it or behind it, and the plane through the root
+and the rig's own hips would tilt every angle of the feature by as much."""
 
 LEVEL_HIPS = 0.05
 """Below this ``|l × r| / (|l| |r|)`` (``l``, ``r`` the hip joints from the root, at rest)
@@ -426,7 +439,10 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             if e < 0:
                 kids = [i for i, j in enumerate(skeleton.joints) if j.parent == start[b]]
                 sites = [i for i in kids if skeleton.joints[i].end_site]
-                e = sites[0] if len(sites) == 1 else kids[0] if len(kids) == 1 else -1
+                named = [i for i in kids if automap.END_NAME.search(skeleton.joints[i].name)
+                         and not any(j.parent == i and not j.end_site for j in skeleton.joints)]
+                e = (sites[0] if len(sites) == 1 else kids[0] if len(kids) == 1
+                     else named[0] if len(named) == 1 else -1)  # Mixamo's HeadTop_End beside the eyes
         if e >= 0 and not _descendant(skeleton, e, start[b]):
             raise MappingError(f"{b} would end at "
                                f"{skeleton.joints[e].name!r}, which is not below {skeleton.joints[start[b]].name!r}", (b,))
@@ -488,8 +504,11 @@ def _at(smap: SkeletonMap, bone: str, pose: np.ndarray) -> np.ndarray:
 
 
 def _normal_sign(smap: SkeletonMap, pose: np.ndarray) -> float:
-    """−1 when the body plane's normal must be turned round (module docstring), decided in ``pose``."""
+    """−1 when the body plane's normal must be turned round (module docstring), decided in ``pose``
+    (with the hip points of :func:`_with_hips` where ``smap`` has them)."""
     lhip, rhip, neck = (_at(smap, b, pose) - pose[smap.root] for b in ("lhipjoint", "rhipjoint", "upperneck"))
+    if smap.hips is not None:
+        lhip, rhip = pose[-2] - pose[smap.root], pose[-1] - pose[smap.root]
     spine = _at(smap, BONES[smap.spine - 1], pose) - pose[smap.root] if smap.spine >= 0 else None
     normal = body_normal(np.zeros(3), lhip, rhip, spine)
     return -1.0 if normal @ np.cross(lhip - rhip, neck) > 0 else 1.0
@@ -514,18 +533,60 @@ def poses(skeleton: "BVHSkeleton", motion: "BVHMotion | None" = None, frames: in
     return out
 
 
-def _upright(skeleton: "BVHSkeleton", smap: SkeletonMap, pose_list: list[np.ndarray]) -> SkeletonMap:
-    """``smap`` with its body-plane normal decided in the first pose where the
-    figure stands; :class:`MappingError` if it stands in none (a quadruped named like a biped),
-    or if its left leg is on the body's right (:func:`_mirrored`: names that lie)."""
-    standing = [p for p in pose_list if _stands(smap, p)]
+def _upright(skeleton: "BVHSkeleton", smap: SkeletonMap, pose_list: list[np.ndarray],
+             motion: "BVHMotion | None" = None) -> SkeletonMap:
+    """``smap`` with CMU's hip points (:func:`_cmu_hips`) and its body-plane normal decided
+    in the first pose where the figure stands; :class:`MappingError` if it stands in none
+    (a quadruped named like a biped), or if its left leg is on the body's right
+    (:func:`_mirrored`: names that lie)."""
+    standing = [k for k, p in enumerate(pose_list) if _stands(smap, p)]
     if not standing:
         raise MappingError(f"the {smap.name} mapping does not give an upright figure: the neck is not above the "
                            "hips in the rest pose or the frames looked at (not a humanoid?)", ())
-    if _mirrored(smap, standing):
+    if _mirrored(smap, [pose_list[k] for k in standing]):
         raise MappingError(f"the {smap.name} mapping puts the left leg on the body's right (the feet and knees "
                            "say so): its names are mirrored", ())
-    return replace(smap, normal_sign=_normal_sign(smap, standing[0]))
+    pose = pose_list[standing[0]]
+    smap = replace(smap, hips=_cmu_hips(smap, pose, _pose_rotation(skeleton, motion, standing[0], smap.root)),
+                   spine=-1)
+    return replace(smap, normal_sign=_normal_sign(smap, _with_hips(smap, pose[None], _pose_rotation(
+        skeleton, motion, standing[0], smap.root)[None])[0]))
+
+
+def _pose_rotation(skeleton: "BVHSkeleton", motion: "BVHMotion | None", k: int, node: int) -> np.ndarray:
+    """The world rotation ``(3, 3)`` of ``node`` in pose ``k`` of :func:`poses`."""
+    if k == 0:
+        if skeleton.rest is None:
+            return np.eye(3)
+        return forward_rows(skeleton, skeleton.rest)[0][0, node]
+    rows = np.unique(np.linspace(0, motion.n_frames - 1, min(5, motion.n_frames)).astype(int))
+    return forward_rows(skeleton, motion.values[rows[k - 1]])[0][0, node]
+
+
+def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
+    """:attr:`SkeletonMap.hips`: CMU's hip points (:data:`CMU_HIPS`) placed on the figure standing
+    in ``pose`` (its left from the rig's hip line, its leg length from its thigh and shin), in
+    the root's frame (``root_rotation``: the root joint's world rotation in ``pose``)."""
+    root = pose[smap.root]
+    hips = {side: pose[smap.start[BONES.index(side + "femur")]] for side in "lr"}
+    knee, ankle = _at(smap, "lfemur", pose), _at(smap, "ltibia", pose)
+    up = root - (ankle + _at(smap, "rtibia", pose)) / 2
+    up /= np.linalg.norm(up)
+    left = hips["l"] - hips["r"]
+    left -= (left @ up) * up
+    left /= max(np.linalg.norm(left), 1e-12)
+    leg = float(np.linalg.norm(knee - hips["l"]) + np.linalg.norm(ankle - knee))
+    frame = np.stack([left, up, np.cross(left, up)])  # rows: the figure's left, up and forward
+    return (leg * CMU_HIPS @ frame) @ root_rotation  # world offsets turned into the root's frame
+
+
+def _with_hips(smap: SkeletonMap, p: np.ndarray, g_root: np.ndarray) -> np.ndarray:
+    """Points ``p`` ``(n, nodes, 3)`` with the hip-joint ends of ``smap`` (if it has
+    :attr:`~SkeletonMap.hips`) appended as nodes ``-2`` and ``-1``; ``g_root`` ``(n, 3, 3)``."""
+    if smap.hips is None:
+        return p
+    extra = p[:, smap.root, None] + np.einsum("nab,kb->nka", g_root, smap.hips)
+    return np.concatenate([p, extra], axis=1)
 
 
 def _mirrored(smap: SkeletonMap, standing: list[np.ndarray]) -> bool:
@@ -586,11 +647,11 @@ def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMot
     for m in ([user] if user else []) + list(SHIPPED.values()):
         try:
             smap = resolve(skeleton, m)
-            return smap if m is user else _upright(skeleton, smap, pose_list)
+            return smap if m is user else _upright(skeleton, smap, pose_list, motion)
         except MappingError as e:
             failures.append((len(e.missing) or len(BONES), m, e))
     try:
-        return _upright(skeleton, resolve(skeleton, auto_mapping(skeleton, motion)), pose_list)
+        return _upright(skeleton, resolve(skeleton, auto_mapping(skeleton, motion)), pose_list, motion)
     except MappingError as e:
         auto = str(e)
     prefix = common_prefix(skeleton)
@@ -718,6 +779,9 @@ def up_rotation(up: str) -> np.ndarray:
     return np.array(images).T  # columns: where x, y and z go
 
 
+HIP_ENDS = ("lhipjoint", "rhipjoint")
+
+
 def _file_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray, np.ndarray]:
     """Canonical bone directions ``(n, 30, 3)`` and points ``(n, 31, 3)`` in the file's axes."""
     m = skeleton.mapping
@@ -734,6 +798,8 @@ def _file_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray
             continue
         s, e = m.start[i], m.end[i]
         points[:, 1 + i] = p[:, e] if e >= 0 else p[:, s]
+        if m.hips is not None and b in HIP_ENDS:  # the body plane through CMU's hip points
+            points[:, 1 + i] = p[:, m.root] + g[:, m.root] @ m.hips[HIP_ENDS.index(b)]
         if m.kind[i] == "bone":
             d = p[:, e] - p[:, s]
             norm = np.linalg.norm(d, axis=1, keepdims=True)

@@ -93,8 +93,9 @@ def common_spec(records: list[MotionRecord], reference: FeatureSpec | None, feat
         if spec.compatible(reference):
             kept.append(r)
         elif spec.feature_columns == reference.feature_columns and spec.feature == reference.feature:
-            report.failures.append(f"{r.path}: the index's {reference.feature} weights are not this version's "
-                                   f"(an index built by an earlier SMoFinder); build a new index with 'smofinder index'")
+            report.failures.append(f"{r.path}: the index's {reference.feature} weights or feature revision are not "
+                                   f"this version's (an index built by an earlier SMoFinder); build a new index "
+                                   f"with 'smofinder index'")
         else:
             report.failures.append(f"{r.path}: skeleton {r.skeleton} has other feature bones than {against}")
     records[:] = kept

@@ -113,13 +113,13 @@ def test_every_humanoid_take_is_indexed_without_a_mapping_file(rig_dir, tmp_path
     for file, row in _labels(rig_dir).items():
         if file in NOT_HUMANOID:
             continue
-        stem = file.rsplit(".", 1)[0]
+        stem = file if file.endswith((".fbx", ".glb", ".gltf")) else file.rsplit(".", 1)[0]
         moving = takes(rig_dir / "files" / file)
         if len(moving) > 1:  # every take that moves, named FILE:TAKE
             assert {f"{stem}:{t}" for t in moving} <= names, file
         else:
             assert stem in names, file
-    assert "quat_Robot:RobotArmature|Robot_Walking" in names and "quat_Male_Casual:HumanArmature|Man_Run" in names
+    assert "quat_Robot.fbx:RobotArmature|Robot_Walking" in names and "quat_Male_Casual.fbx:HumanArmature|Man_Run" in names
 
 
 def test_a_take_is_queried_and_read_by_its_path(rig_dir, tmp_path):
@@ -130,7 +130,7 @@ def test_a_take_is_queried_and_read_by_its_path(rig_dir, tmp_path):
     sk, m = smofinder.read_bvh(walk)
     assert m.n_frames == 24 and sk.mapping is not None
     matches = index.query(walk, 1, m.n_frames, k=3)
-    assert matches[0].motion == "quat_Robot:RobotArmature|Robot_Walking" and matches[0].distance < 1e-3
+    assert matches[0].motion == "quat_Robot.fbx:RobotArmature|Robot_Walking" and matches[0].distance < 1e-3
 
 
 def _swap_sides(text: str) -> str:
@@ -193,3 +193,47 @@ def test_world_positions_in_joint_channels_are_replaced_by_offsets(rig_dir):
         assert (np.median(head) > 2 * leg) == far
     raw_values = read_bvh_file(path)[1].values
     np.testing.assert_array_equal(raw.values, raw_values)
+
+
+def _with_takes(src, out, names):
+    """``src`` (a GLB of one animation) written to ``out`` with the animations ``names``: ``"still:NAME"``
+    holds every channel at its first keyframe (one keyframe each), ``"NAME"`` is the animation as it is."""
+    import copy
+
+    import pygltflib
+
+    gltf = pygltflib.GLTF2().load(str(src))
+    anim = gltf.animations[0]
+    made = []
+    for name in names:
+        a = copy.deepcopy(anim)
+        a.name = name.removeprefix("still:")
+        if name.startswith("still:"):
+            for sampler in a.samplers:
+                for what in ("input", "output"):
+                    acc = copy.deepcopy(gltf.accessors[getattr(sampler, what)])
+                    acc.count, acc.min, acc.max = 1, None, None
+                    gltf.accessors.append(acc)
+                    setattr(sampler, what, len(gltf.accessors) - 1)
+        made.append(a)
+    gltf.animations = made
+    gltf.save(str(out))
+
+
+def test_a_take_that_does_not_move_is_noted_not_indexed(bvh, tmp_path):
+    from tests.oracles.gltf_writer import write_gltf
+
+    sk, m = read_bvh_file(bvh / "cmu" / "05" / "05_01.bvh")
+    write_gltf(sk, m, tmp_path / "one.glb")
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    _with_takes(tmp_path / "one.glb", lib / "still_first.glb", ["still:Take 001", "Walk"])
+    _with_takes(tmp_path / "one.glb", lib / "two.glb", ["Walk", "still:Pose", "Again"])
+    _with_takes(tmp_path / "one.glb", lib / "none.glb", ["still:Pose"])
+    assert takes(lib / "two.glb") == ["Walk", "Again"] and takes(lib / "two.glb", moving=False) == ["Walk", "Pose", "Again"]
+    report = smofinder.build_index(lib, tmp_path / "idx", jobs=1)
+    assert any("still_first.glb: take 'Take 001' does not move" in n for n in report.notes), report.notes
+    assert any("two.glb: take 'Pose' does not move" in n for n in report.notes), report.notes
+    assert [f for f in report.failures if "none.glb" in f and "no take of the file moves" in f], report.failures
+    names = sorted(x["name"] for x in smofinder.open_index(tmp_path / "idx").motions())
+    assert names == ["still_first.glb", "two.glb:Again", "two.glb:Walk"]

@@ -364,6 +364,6 @@ def test_an_index_of_other_feature_weights_refuses_new_motions_and_says_why(cmu,
     copy_trials(cmu, lib, "10")
     monkeypatch.setitem(weights.UP_SHARES, "angles", weights.UP_SHARES["angles"] / 2)  # as another version's
     result = cli("ingest", lib, "--shards", shards, "--backend", "threading")
-    assert f"the index's {DEFAULT_FEATURE} weights are not this version's" in result.output, result.output
+    assert f"the index's {DEFAULT_FEATURE} weights or feature revision are not this version's" in result.output, result.output
     assert "build a new index with 'smofinder index'" in result.output
     assert contents(shards) == before
