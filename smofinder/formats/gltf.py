@@ -55,12 +55,37 @@ def _load(path: str):
     import pygltflib  # lazily: only reading a glTF file needs it
 
     try:
+        _refuse_version_1(path)
+    except OSError:
+        pass  # the loader says why the file cannot be read
+    try:
         gltf = pygltflib.GLTF2().load(path)
     except Exception as e:  # the library's own errors: JSON, missing buffer, bad GLB header
         raise FormatError(path, None, f"not a readable glTF file: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     if gltf is None:
         raise FormatError(path, None, "not a readable glTF file")
+    version = str(getattr(gltf.asset, "version", "") or "")
+    if version and not version.startswith("2"):
+        raise FormatError(path, None, f"glTF {version} is not read (glTF 2.0 only; re-export the file as glTF 2.0)")
     return gltf
+
+
+def _refuse_version_1(path: str) -> None:
+    """:class:`FormatError` saying so when ``path`` is a glTF 1.0 file (GLB header version 1, or
+    ``asset.version`` 1.x), which pygltflib misreads rather than refuses."""
+    import json
+
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if head[:4] == b"glTF":
+            version = f"{int.from_bytes(head[4:8], 'little')}.0 (binary)"
+        else:
+            try:
+                version = str(json.loads(head + f.read(1 << 20)).get("asset", {}).get("version", ""))
+            except (ValueError, AttributeError):
+                return
+    if version.startswith("1"):
+        raise FormatError(path, None, f"glTF {version} is not read (glTF 2.0 only; re-export the file as glTF 2.0)")
 
 
 def external_buffers(path: str | Path) -> list[str]:

@@ -237,3 +237,13 @@ def test_a_take_that_does_not_move_is_noted_not_indexed(bvh, tmp_path):
     assert [f for f in report.failures if "none.glb" in f and "no take of the file moves" in f], report.failures
     names = sorted(x["name"] for x in smofinder.open_index(tmp_path / "idx").motions())
     assert names == ["still_first.glb", "two.glb:Again", "two.glb:Walk"]
+
+
+def test_gltf_1_is_refused_saying_so(tmp_path):
+    from smofinder.errors import FormatError
+
+    (tmp_path / "old.gltf").write_text(json.dumps({"asset": {"version": "1.0"}, "nodes": {"a": {}}, "animations": {}}))
+    (tmp_path / "old.glb").write_bytes(b"glTF" + (1).to_bytes(4, "little") + (20).to_bytes(4, "little") + bytes(8))
+    for name in ("old.gltf", "old.glb"):
+        with pytest.raises(FormatError, match=r"glTF 1\.0.* is not read \(glTF 2\.0 only"):
+            smofinder.read_bvh(tmp_path / name)
