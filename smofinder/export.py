@@ -15,7 +15,10 @@ unchanged:
 * BVH → BVH: the source's hierarchy text and its rows as written, under
   ``Frames:`` the number of rows and ``Frame Time:`` the source's;
 * AMC → BVH and BVH → AMC + ASF: converted (:mod:`smofinder.kinematics.convert`),
-  the joints in the same places in every frame.
+  the joints in the same places in every frame;
+* a glTF or FBX take → BVH (or AMC + ASF): the skeleton and frames it is
+  read into (the BVH shapes, :mod:`smofinder.formats.gltf`, :mod:`smofinder.formats.fbx`),
+  written as a BVH file (or converted as a BVH file is).
 
 Files are written atomically (:func:`smofinder.formats.textfile.write_atomic`):
 a reader never sees half a file, and a failed export changes nothing.  An
@@ -34,6 +37,7 @@ from smofinder.formats.asf import asf_text
 from smofinder.formats.bvh import BVHOptions, bvh_bytes
 from smofinder.formats.textfile import write_atomic
 from smofinder.kinematics.convert import asf_to_bvh, bvh_to_asf
+from smofinder.formats.library import MULTI_TAKE, file_of
 from smofinder.load import AnyMotion, AnySkeleton, format_of, read_clip
 
 #: Output suffix -> the format written.
@@ -85,6 +89,8 @@ def passage_files(skeleton: AnySkeleton, motion: AnyMotion, start: int, end: int
     skeleton file: a same-format export copies their text (without, it
     writes the parsed values, the same numbers)."""
     source = format_of(skeleton)
+    if source in MULTI_TAKE:  # a glTF or FBX take, read into the BVH shapes: written as a BVH file would be
+        source, data = "bvh", None
     if (source, fmt) not in CONVERSIONS:
         raise ExportError(f"unknown export format {fmt!r} (exports: "
                           + ", ".join(f"{a.upper()} to {b.upper()}" for a, b in CONVERSIONS) + ")")
@@ -142,7 +148,7 @@ def export_motion(skeleton: AnySkeleton, motion: AnyMotion, start: int | None, e
         write_atomic({paths[kind]: files[kind] for kind in paths})
     except OSError as e:
         raise ExportError(f"cannot write {out}: {e.strerror or e}") from None
-    return Exported(tuple(paths.values()), fmt, start, end, converted=fmt != format_of(skeleton))
+    return Exported(tuple(paths.values()), fmt, start, end, converted=fmt != format_of(skeleton))  # glTF, FBX: always
 
 
 def export_passage(source: str | Path, start: int | None, end: int | None, out: str | Path,
@@ -158,7 +164,7 @@ def export_passage(source: str | Path, start: int | None, end: int | None, out: 
     source = Path(source)
     output_paths(out)  # a bad suffix is said before the source is read
     try:
-        data = source.read_bytes()
+        data = Path(file_of(source)).read_bytes()
     except OSError as e:
         raise ExportError(f"cannot read {source}: {e.strerror or e}") from None
     skeleton, motion = read_clip(source, None, asf, fps, bvh)

@@ -20,10 +20,12 @@ read into the BVH reader's shapes (:class:`~smofinder.formats.bvh.BVHSkeleton`,
 mappings and up-axis rules apply unchanged.  Each node's world matrix is
 taken apart into a world position and a world rotation (the nearest
 rotation, so that scales and shears of the file never reach the angles),
-and each node gets the rotation and the translation that put it there from
-its parent's: ``Zrotation Yrotation Xrotation`` always, ``X/Y/Zposition``
-where that translation changes during the stack (the top node always);
-its ``OFFSET`` is its translation in the first frame.  The forward
+the rotation taken relative to the node's own at rest (so that, as in a BVH
+file, every joint's frame is the world's at rest and the offsets are the
+rest pose), and each node gets the rotation and the translation that put it
+there from its parent's: ``Zrotation Yrotation Xrotation`` always,
+``X/Y/Zposition`` where that translation changes during the stack (the top
+node always); its ``OFFSET`` is its translation in the first frame.  The forward
 kinematics of the result gives the loader's world positions to rounding.
 The skeleton's :attr:`~smofinder.formats.bvh.BVHSkeleton.rest` row is the
 file's rest pose (the nodes as the file lists them, before any stack).
@@ -192,8 +194,9 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
     rest = scene.world(None, np.zeros(1), nodes)
     index = {n: k for k, n in enumerate(nodes)}
     parent = np.array([index.get(scene.parent[n], -1) for n in nodes])
-    local_r, local_t = _local(world, parent)
-    rest_r, rest_t = _local(rest, parent)
+    aligned = _rotations(np.swapaxes(rest[0, :, :3], -1, -2))  # each node's world rotation at rest
+    local_r, local_t = _local(world, parent, aligned)
+    rest_r, rest_t = _local(rest, parent, aligned)
     size = float(np.ptp(world[0, :, 3], axis=0).max()) or 1.0
     moved = np.ptp(local_t, axis=0).max(axis=1) > 1e-9 * size
     moved[0] = True
@@ -218,10 +221,12 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
     return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
 
 
-def _local(world: np.ndarray, parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _local(world: np.ndarray, parent: np.ndarray, aligned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations ``(n, J, 3, 3)`` and translations ``(n, J, 3)`` of nodes whose world matrices are
-    ``world`` ``(n, J, 4, 3)``: the rotation and translation that take each node from its parent."""
-    r = _rotations(np.swapaxes(world[:, :, :3], -1, -2))  # columns of the matrices are the rows given
+    ``world`` ``(n, J, 4, 3)``: the rotation and translation that take each node from its parent, each
+    node's frame turned by its rest world rotation ``aligned`` ``(J, 3, 3)`` so that at rest every
+    node's frame is the world's (as a BVH file's joints are: its offsets the rest pose)."""
+    r = _rotations(np.swapaxes(world[:, :, :3], -1, -2)) @ np.swapaxes(aligned, -1, -2)
     p = world[:, :, 3]
     has = parent >= 0
     up = np.where(has, parent, 0)

@@ -338,6 +338,10 @@ medians over the frames of walks of three CMU subjects (02_01, 05_01, 16_15; eac
 their hip joints level with the root, below it or behind it, and the plane through the root
 and the rig's own hips would tilt every angle of the feature by as much."""
 
+CMU_LIKE = 0.03
+"""Hip joints within this many leg lengths of :data:`CMU_HIPS` (every coordinate, both sides)
+are CMU's shape: a rig that has them (a CMU take as BVH) keeps its own."""
+
 LEVEL_HIPS = 0.05
 """Below this ``|l × r| / (|l| |r|)`` (``l``, ``r`` the hip joints from the root, at rest)
 the hips are level with the root: the normal comes from the hip line and the spine."""
@@ -547,10 +551,11 @@ def _upright(skeleton: "BVHSkeleton", smap: SkeletonMap, pose_list: list[np.ndar
         raise MappingError(f"the {smap.name} mapping puts the left leg on the body's right (the feet and knees "
                            "say so): its names are mirrored", ())
     pose = pose_list[standing[0]]
-    smap = replace(smap, hips=_cmu_hips(smap, pose, _pose_rotation(skeleton, motion, standing[0], smap.root)),
-                   spine=-1)
-    return replace(smap, normal_sign=_normal_sign(smap, _with_hips(smap, pose[None], _pose_rotation(
-        skeleton, motion, standing[0], smap.root)[None])[0]))
+    rotation = _pose_rotation(skeleton, motion, standing[0], smap.root)
+    hips = _cmu_hips(smap, pose, rotation)
+    if hips is not None:
+        smap = replace(smap, hips=hips, spine=-1)
+    return replace(smap, normal_sign=_normal_sign(smap, _with_hips(smap, pose[None], rotation[None])[0]))
 
 
 def _pose_rotation(skeleton: "BVHSkeleton", motion: "BVHMotion | None", k: int, node: int) -> np.ndarray:
@@ -566,7 +571,8 @@ def _pose_rotation(skeleton: "BVHSkeleton", motion: "BVHMotion | None", k: int, 
 def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
     """:attr:`SkeletonMap.hips`: CMU's hip points (:data:`CMU_HIPS`) placed on the figure standing
     in ``pose`` (its left from the rig's hip line, its leg length from its thigh and shin), in
-    the root's frame (``root_rotation``: the root joint's world rotation in ``pose``)."""
+    the root's frame (``root_rotation``: the root joint's world rotation in ``pose``); ``None``
+    where the rig's own hip joints lie within :data:`CMU_LIKE` of them."""
     root = pose[smap.root]
     hips = {side: pose[smap.start[BONES.index(side + "femur")]] for side in "lr"}
     knee, ankle = _at(smap, "lfemur", pose), _at(smap, "ltibia", pose)
@@ -577,6 +583,9 @@ def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) ->
     left /= max(np.linalg.norm(left), 1e-12)
     leg = float(np.linalg.norm(knee - hips["l"]) + np.linalg.norm(ankle - knee))
     frame = np.stack([left, up, np.cross(left, up)])  # rows: the figure's left, up and forward
+    own = np.stack([_at(smap, b, pose) - root for b in HIP_ENDS]) @ frame.T / leg
+    if np.abs(own - CMU_HIPS).max() <= CMU_LIKE:
+        return None  # hips of CMU's shape (a CMU skeleton as BVH): its own, as the paper takes them
     return (leg * CMU_HIPS @ frame) @ root_rotation  # world offsets turned into the root's frame
 
 

@@ -247,3 +247,16 @@ def test_gltf_1_is_refused_saying_so(tmp_path):
     for name in ("old.gltf", "old.glb"):
         with pytest.raises(FormatError, match=r"glTF 1\.0.* is not read \(glTF 2\.0 only"):
             smofinder.read_bvh(tmp_path / name)
+
+
+def test_a_take_exports_to_bvh_with_the_same_joints_and_features(rig_dir, tmp_path):
+    """An FBX take exported to BVH: the joints in the same places in every frame, the rig mapped
+    the same way (its joints' frames are the world's at rest, as a BVH file's), the same features."""
+    take = take_path(rig_dir / "files" / "quat_Robot.fbx", "RobotArmature|Robot_Walking")
+    done = smofinder.export_passage(take, 1, 24, tmp_path / "walk.bvh")
+    assert done.converted and done.format == "bvh"
+    a, b = smofinder.read_bvh(take), smofinder.read_bvh(tmp_path / "walk.bvh", tpose="keep")
+    pa, pb = smofinder.positions(*a), smofinder.positions(*b)
+    assert np.abs(pa - pb).max() <= 1e-9 * np.ptp(pa[0], axis=0).max()
+    assert b[0].mapping is not None and b[0].mapping.name == a[0].mapping.name == mapping.AUTO
+    np.testing.assert_allclose(smofinder.features(*a, "angles28up"), smofinder.features(*b, "angles28up"), atol=1e-6)
