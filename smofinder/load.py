@@ -64,7 +64,7 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
     TOML mapping of canonical bones to joints, tried before the shipped
     mappings (see :mod:`smofinder.kinematics.mapping`); ``joint_positions``
     ``auto`` replaces the position channels of joints below the top that
-    break the body by the joints' offsets, with a warning
+    break the body by the joints' offsets (a glTF or FBX node's rest translation), with a warning
     (:func:`~smofinder.kinematics.bvh.unusable_positions`), ``keep`` keeps them."""
     path = str(path)
     if tpose not in TPOSE_CHOICES:
@@ -79,7 +79,7 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
         motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
     if joint_positions not in ("auto", "keep"):
         raise ValueError(f"joint_positions must be auto or keep, got {joint_positions!r}")
-    if kind == "bvh" and joint_positions == "auto":
+    if joint_positions == "auto":
         motion = _offsets_for_broken_positions(skeleton, motion)
     try:
         skeleton.mapping = mapping.choose(skeleton, chosen, motion)
@@ -125,19 +125,25 @@ def takes(path: str | Path, moving: bool = True) -> list[str]:
 def _offsets_for_broken_positions(skeleton: BVHSkeleton, motion: BVHMotion) -> BVHMotion:
     """``motion`` with the position channels that break the body (``unusable_positions``)
     replaced by their joints' offsets, said once per file."""
-    broken = bvh_kinematics.unusable_positions(skeleton, motion)
+    broken: dict[int, str] = {}
+    for _ in range(len(skeleton.joints)):  # a joint's channels are judged with its parents' put right
+        found = {k: why for k, why in bvh_kinematics.unusable_positions(skeleton, motion).items() if k not in broken}
+        if not found:
+            break
+        broken.update(found)
+        values = motion.values.copy()
+        for k in found:
+            joint = skeleton.joints[k]
+            for c, channel in enumerate(joint.channels):
+                if channel.endswith("position"):
+                    values[:, joint.column + c] = joint.offset["XYZ".index(channel[0])]
+        motion = replace(motion, values=values)
     if not broken:
         return motion
-    values = motion.values.copy()
-    for k in broken:
-        joint = skeleton.joints[k]
-        for c, channel in enumerate(joint.channels):
-            if channel.endswith("position"):
-                values[:, joint.column + c] = joint.offset["XYZ".index(channel[0])]
     said = ", ".join(f"{skeleton.joints[k].name} ({why})" for k, why in broken.items())
     warnings.warn(f"{motion.path}: the position channels of {said} would break the bones: "
                   "their OFFSETs are used instead", stacklevel=3)
-    return replace(motion, values=values)
+    return motion
 
 
 @lru_cache(maxsize=64)

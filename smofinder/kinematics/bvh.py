@@ -100,23 +100,26 @@ def positions(skeleton: "BVHSkeleton", motion: "BVHMotion") -> np.ndarray:
 def unusable_positions(skeleton: "BVHSkeleton", motion: "BVHMotion") -> dict[int, str]:
     """The joints below the top whose position channels break the body, each with why:
     channels near zero where the ``OFFSET`` is not (offsets the channels were meant to add
-    to), or channels that hold world positions (they follow the top joint's position
-    channels rather than staying near the joint's parent).  Their offsets are the bones."""
-    top = skeleton.joints[0]
-    top_pos = _position_columns(top)
+    to), or channels that hold world positions (over twice the ``OFFSET``, and nearer the
+    parent's world place than their own length: a thorax written where the pelvis is in the
+    world).  Their offsets are the bones.  Medians over the frames."""
+    found = [(k, cols) for k, joint in enumerate(skeleton.joints[1:], 1)
+             if (cols := _position_columns(joint)) is not None]
+    if not found or not motion.n_frames:
+        return {}
+    p = None
     out = {}
-    for k, joint in enumerate(skeleton.joints[1:], 1):
-        cols = _position_columns(joint)
-        if cols is None or not motion.n_frames:
-            continue
+    for k, cols in found:
+        joint = skeleton.joints[k]
         t = motion.values[:, cols]
         length = float(np.median(np.linalg.norm(t, axis=1)))
         offset = float(np.linalg.norm(joint.offset))
         if offset > 0 and length < 0.05 * offset:
             out[k] = "near zero"
-        elif top_pos is not None and length > 2 * offset:
-            apart = float(np.median(np.linalg.norm(t - motion.values[:, top_pos], axis=1)))
-            if apart < 0.5 * length:
+        elif length > 2 * offset:
+            if p is None:
+                p = forward(skeleton, motion)[1]
+            if float(np.median(np.linalg.norm(t - p[:, joint.parent], axis=1))) < 0.5 * length:
                 out[k] = "world positions"
     return out
 

@@ -326,8 +326,9 @@ class SkeletonMap:
     hips: np.ndarray | None = None
     """``(2, 3)``: where the left and right hip-joint bones end, from the root in the root
     joint's own frame, placed as CMU's (:data:`CMU_HIPS`) in the figure's standing pose: the
-    points the body plane is taken through, so that it lies in every rig as in CMU's
-    (module docstring); ``None``: the rig's own hip joints."""
+    points the body plane is taken through, so that it lies in every rig as in CMU's, and
+    the root point of the features is put where CMU's root is from the middle of the rig's
+    own hip joints (its height, its speed); ``None``: the rig's own hip joints and root."""
 
 
 CMU_HIPS = np.array([[0.108, -0.117, 0.052], [-0.108, -0.117, 0.052]])
@@ -569,7 +570,8 @@ def _pose_rotation(skeleton: "BVHSkeleton", motion: "BVHMotion | None", k: int, 
 
 
 def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
-    """:attr:`SkeletonMap.hips`: CMU's hip points (:data:`CMU_HIPS`) placed on the figure standing
+    """:attr:`SkeletonMap.hips`: CMU's hip points (:data:`CMU_HIPS`, from CMU's root, which is placed
+    where CMU's is from the middle of the rig's own hip joints: :func:`_file_pose`) on the figure standing
     in ``pose`` (its left from the rig's hip line, its leg length from its thigh and shin), in
     the root's frame (``root_rotation``: the root joint's world rotation in ``pose``); ``None``
     where the rig's own hip joints lie within :data:`CMU_LIKE` of them."""
@@ -799,6 +801,9 @@ def _file_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray
     points = np.empty((n, 1 + len(BONES), 3))
     u = np.zeros((n, len(BONES), 3))
     points[:, 0] = p[:, m.root]
+    if m.hips is not None:  # CMU's root: where CMU's is from the middle of the rig's own hip joints
+        mid = (p[:, m.start[BONES.index("lfemur")]] + p[:, m.start[BONES.index("rfemur")]]) / 2
+        points[:, 0] = mid - g[:, m.root] @ m.hips.mean(axis=0)
     for i, b in enumerate(BONES):
         parent = 0 if PARENT[b] == "root" else 1 + BONES.index(PARENT[b])
         if m.kind[i] == "missing":
@@ -808,7 +813,7 @@ def _file_pose(skeleton: "BVHSkeleton", motion: "BVHMotion") -> tuple[np.ndarray
         s, e = m.start[i], m.end[i]
         points[:, 1 + i] = p[:, e] if e >= 0 else p[:, s]
         if m.hips is not None and b in HIP_ENDS:  # the body plane through CMU's hip points
-            points[:, 1 + i] = p[:, m.root] + g[:, m.root] @ m.hips[HIP_ENDS.index(b)]
+            points[:, 1 + i] = points[:, 0] + g[:, m.root] @ m.hips[HIP_ENDS.index(b)]
         if m.kind[i] == "bone":
             d = p[:, e] - p[:, s]
             norm = np.linalg.norm(d, axis=1, keepdims=True)
