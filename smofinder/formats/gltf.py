@@ -78,7 +78,7 @@ def _refuse_version_1(path: str) -> None:
     with open(path, "rb") as f:
         head = f.read(12)
         if head[:4] == b"glTF":
-            version = f"{int.from_bytes(head[4:8], 'little')}.0 (binary)"
+            version = "1.0 (binary)" if int.from_bytes(head[4:8], "little") == 1 else ""
         else:
             try:
                 version = str(json.loads(head + f.read(1 << 20)).get("asset", {}).get("version", ""))

@@ -695,7 +695,10 @@ def to_toml(skeleton: "BVHSkeleton", smap: SkeletonMap) -> str:
     lines = [f"# skeleton mapping of {skeleton.path} (found: {smap.name}); "
              "canonical bone = the joint it starts at (docs/bvh.md)",
              f"root = {q(skeleton.joints[smap.root].name)}"]
-    if smap.spine >= 0:
+    if smap.hips is not None:
+        lines.insert(1, "# the body plane is taken through CMU's hip points, placed on this figure (docs/rigs.md, "
+                        "'The body plane across rigs')")
+    elif smap.spine >= 0:
         lines.insert(1, f"# the hip joints are level with the root: the body plane's normal comes from the hip line "
                         f"and where {BONES[smap.spine - 1]} ends (docs/bvh.md)")
     for b, s, k in zip(BONES, smap.start, smap.kind):

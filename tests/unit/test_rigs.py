@@ -183,39 +183,54 @@ def test_gltf_round_trip_of_a_built_rig(rig, interpolation, tmp_path):
 BVHIO = Path(__file__).resolve().parents[1] / "data" / "bvhio_example.bvh"  # MIT: docs/rigs.md, "Test files"
 
 
-def test_hips_level_with_the_root_take_the_normal_from_the_spine(tmp_path):
+def test_hips_level_with_the_root_take_the_plane_through_cmus_hip_points(tmp_path):
     """bvhio's example (Wasserwecken/bvhio, MIT): LeftUpLeg at (3.91, 0, 0) from Hips, so root
-    and hips are in one line.  The normal comes from the hip line and the spine (Chest, which
-    hangs from Hips); lowering the hips by a unit (the CMU rule then applies, the hips' midpoint
-    straight below the root, as the Chest is straight above it) gives the same angles."""
+    and hips are in one line.  The plane goes through CMU's hip points placed on the figure
+    (docs/rigs.md, 'The body plane across rigs'); lowering the hips by a unit moves CMU's
+    root and hips with them and gives the same angles."""
     sk, m = smofinder.read_bvh(BVHIO)
-    assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index("upperback")
+    assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == -1 and sk.mapping.hips is not None
     level = features(sk, m, "angles28")
     assert np.isfinite(level).all() and np.isfinite(features(sk, m, "angles28vel")).all()
     np.testing.assert_array_equal(checked_features(sk, m, "angles28"), level)  # what indexing computes
     said = CliRunner().invoke(main, ["mapping", str(BVHIO)]).output
-    assert "# the hip joints are level with the root" in said and "where upperback ends" in said
+    assert "# the body plane is taken through CMU's hip points" in said
     lowered = tmp_path / "lowered.bvh"
     lowered.write_text(BVHIO.read_text().replace("OFFSET\t 3.91\t 0.00\t 0.00", "OFFSET\t 3.91\t -1.00\t 0.00")
                        .replace("OFFSET\t-3.91\t 0.00\t 0.00", "OFFSET\t-3.91\t -1.00\t 0.00"))
     sk2, m2 = smofinder.read_bvh(lowered)
-    assert sk2.mapping.spine == -1 and sk2.mapping.normal_sign == 1.0
-    np.testing.assert_allclose(level, features(sk2, m2, "angles28"), rtol=0, atol=1e-12)
+    assert sk2.mapping.hips is not None and sk2.mapping.normal_sign == sk.mapping.normal_sign
+    np.testing.assert_allclose(level, features(sk2, m2, "angles28"), rtol=0, atol=1e-9)
 
 
 def test_hips_level_with_a_shipped_rig_point_backward(tmp_path):
-    """A Mixamo rig whose thighs sit level with Hips: the spine rule, and the normal points
-    backward (against the feet) as CMU's does."""
+    """A Mixamo rig whose thighs sit level with Hips: the plane through CMU's hip points, and the
+    normal points backward (against the feet) as CMU's does."""
     parts = [rigs.Part(p.name, p.parent, (p.offset[0], 0.0, p.offset[2]) if p.name.endswith("UpLeg") else p.offset,
                        p.drive) for p in rigs.rig_parts("mixamo")[0]]
     path = _write(tmp_path, "level.bvh", rigs.build_parts(parts, False))
     sk, m = smofinder.read_bvh(path)
-    assert sk.mapping.name == "mixamo" and sk.mapping.spine == 1 + mapping.BONES.index("lowerback")
+    assert sk.mapping.name == "mixamo" and sk.mapping.hips is not None
     _, u, p, sign = mapping.canonical_pose(sk, m)
-    col = {b: 1 + mapping.BONES.index(b) for b in ("lhipjoint", "rhipjoint", "lowerback")}
-    r = sign * mapping.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]], p[:, col["lowerback"]])
+    col = {b: 1 + mapping.BONES.index(b) for b in ("lhipjoint", "rhipjoint")}
+    r = sign * mapping.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]])
     assert (r[:, 2] < 0).all()  # the built rigs face +z
     assert np.isfinite(features(sk, m, "angles28")).all()
+
+
+def test_a_rig_reads_as_cmu_does_whatever_its_hip_joints(tmp_path):
+    """The same moving pose on the Mixamo rig with its thighs level with Hips, 6 units below it
+    and as built: angles28 within 1e-9 (the plane is CMU's, whatever the rig's hip joints)."""
+    out = []
+    for drop in (0.0, -6.0, None):
+        parts = [rigs.Part(p.name, p.parent, (p.offset[0], drop, p.offset[2])
+                           if drop is not None and p.name.endswith("UpLeg") else p.offset, p.drive)
+                 for p in rigs.rig_parts("mixamo")[0]]
+        sk, m = smofinder.read_bvh(_write(tmp_path, f"rig{drop}.bvh", rigs.build_parts(parts, False)))
+        assert sk.mapping.hips is not None, drop
+        out.append(features(sk, m, "angles28"))
+    for f in out[1:]:
+        np.testing.assert_allclose(f, out[0], rtol=0, atol=1e-9)
 
 
 def test_hips_level_with_the_root_and_no_spine_is_refused_in_one_line():
