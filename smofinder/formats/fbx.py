@@ -25,7 +25,8 @@ file, every joint's frame is the world's at rest and the offsets are the
 rest pose), and each node gets the rotation and the translation that put it
 there from its parent's: ``Zrotation Yrotation Xrotation`` always,
 ``X/Y/Zposition`` where that translation changes during the stack (the top
-node always); its ``OFFSET`` is its translation at rest.  The forward
+node always); its ``OFFSET`` is its translation: the stack's where it does
+not change, else the rest pose's.  The forward
 kinematics of the result gives the loader's world positions to rounding.
 The skeleton's :attr:`~smofinder.formats.bvh.BVHSkeleton.rest` row is the
 file's rest pose (the nodes as the file lists them, before any stack).
@@ -208,7 +209,8 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
             raise FormatError(path, None, f"node name {name!r} used twice in the skeleton")
         names.add(name)
         channels = (POSITION_CHANNELS if moved[k] else ()) + ROTATION_CHANNELS
-        joints.append(Joint(name, int(parent[k]), rest_t[0, k].copy(), channels, column, 0))
+        offset = rest_t[0, k] if moved[k] else local_t[0, k]  # a fixed translation: the stack's own
+        joints.append(Joint(name, int(parent[k]), offset.copy(), channels, column, 0))
         angles = zyx_degrees(local_r[:, k])
         columns.append(np.concatenate([local_t[:, k], angles], axis=1) if moved[k] else angles)
         rest_angles = zyx_degrees(rest_r[:, k])
