@@ -365,7 +365,8 @@ def _query_options(fn):
         click.option("--server", metavar="URL",
                      help="Ask a running 'smofinder serve' (e.g. http://127.0.0.1:8000) instead of opening the index: "
                           "the same answer without the start-up, for many queries from a script (--shards is then the "
-                          "server's; MOTION must be an indexed motion or a file in the server's --library)."),
+                          "server's; MOTION must be an indexed motion or a file in the server's --library; results name "
+                          "their files relative to the library; a server that asks for a token gets $SMOFINDER_TOKEN)."),
     ]
     return _apply(options)(fn)
 
@@ -400,9 +401,12 @@ MATCH_FIELDS = ("rank", "motion", "path", "start", "end", "distance", "fps", "mo
 def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping,
                   per_motion, others) -> list:
     """The matches of ``POST /api/query-file`` on a running ``smofinder serve``, as :class:`Match`-like objects."""
+    import os
     import urllib.error
     import urllib.request
     from types import SimpleNamespace
+
+    from smofinder.web.server import TOKEN_HEADER
 
     body = {"path": str(motion.resolve()), "start": frames[0], "end": frames[1], "k": k, "epsilon": epsilon, "dtw": dtw,
             "exclude_motion": others}
@@ -411,7 +415,9 @@ def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, 
                                                ("tpose", tpose), ("up", up),
                                                ("mapping", str(mapping.resolve()) if mapping else None)) if value is not None})
     request = urllib.request.Request(server.rstrip("/") + "/api/query-file", data=json.dumps(body).encode(),
-                                     headers={"Content-Type": "application/json"}, method="POST")
+                                     headers={"Content-Type": "application/json",
+                                              **({TOKEN_HEADER: token} if (token := os.environ.get("SMOFINDER_TOKEN")) else {})},
+                                     method="POST")
     try:
         with urllib.request.urlopen(request, timeout=600) as response:
             results = json.loads(response.read())["results"]
@@ -425,8 +431,9 @@ def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, 
         reason = getattr(e, "reason", e)
         raise click.ClickException(f"no SMoFinder server answers at {server} ({reason}); start one with "
                                    f"'smofinder serve --shards DIR'") from None
-    return [SimpleNamespace(**{f: r[f] for f in MATCH_FIELDS}, seconds=((r["start"] - 1) / r["fps"], r["end"] / r["fps"]),
-                            to_dict=lambda r=r: {f: r[f] for f in MATCH_FIELDS}) for r in results]
+    rows = [{f: r["file"] if f == "path" else r[f] for f in MATCH_FIELDS} for r in results]  # no server path: its file's name
+    return [SimpleNamespace(**row, seconds=((row["start"] - 1) / row["fps"], row["end"] / row["fps"]),
+                            to_dict=lambda row=row: dict(row)) for row in rows]
 
 
 def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
@@ -619,8 +626,15 @@ def mapping_cmd(motion, mapping):
                    "beside the indexed motions or up to three folders above them.")
 @_jobs_option("Worker processes of a build.")
 @click.option("--max-upload-mb", type=click.FloatRange(min=0.01), default=64, show_default=True, help="Largest request body (uploads).")
+@click.option("--allow-host", "allow_hosts", multiple=True, metavar="NAME",
+              help="Also answer requests whose Host is NAME (the name or address clients use to reach this machine; "
+                   "repeatable). Always answered: the --host address, localhost, 127.0.0.1 and ::1.")
+@click.option("--token", metavar="TOKEN",
+              help="Require this token (8-256 letters, digits or . _ ~ -) of every request: the page is opened "
+                   "at URL/?token=TOKEN (a cookie keeps it), scripts send the X-SMoFinder-Token header. "
+                   "Default with a --host other than loopback: a random one, printed at start.")
 @_fail_cleanly
-def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):
+def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb, allow_hosts, token):
     """Serve the web app: browse, play and query the index in a browser."""
     import logging
     import threading
@@ -633,9 +647,19 @@ def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb):
     threading.Thread(target=warm, name="warmup", daemon=True).start()
     app = App(shards, library, jobs=jobs, trials=trials)
     stats = app.index_status()["stats"]
+
+    def ready(server) -> None:
+        if not server.loopback:
+            click.echo(f"warning: listening on {host}, not on loopback: anyone who can reach this machine can ask "
+                       f"this server; every request needs its token, and only the Host names "
+                       f"{', '.join(sorted(server.allowed_hosts))} are answered (add --allow-host NAME)", err=True)
+        click.echo(f"SMoFinder on {server.page_url} — index {shards}: "
+                   f"{stats['motions'] if stats else 'none yet'} motions; Ctrl-C stops")
+
     try:
-        serve(app, host, port, max_body=int(max_upload_mb * (1 << 20)),
-              ready=lambda url: click.echo(f"SMoFinder on {url} — index {shards}: "
-                                           f"{stats['motions'] if stats else 'none yet'} motions; Ctrl-C stops"))
+        serve(app, host, port, max_body=int(max_upload_mb * (1 << 20)), ready=ready, allow_hosts=allow_hosts,
+              token=token)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
     except OSError as e:
         raise click.ClickException(f"cannot listen on {host}:{port}: {e.strerror or e}") from None

@@ -65,7 +65,8 @@ UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
 EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
 RESULT_FORMATS = ("json", "csv")  # POST /api/query
 CSV_FIELDS = ("rank", "motion", "motion_id", "start", "end", "start_seconds", "end_seconds", "distance", "fps",
-              "description", "path")
+              "description", "file")
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what makes a spreadsheet run a cell (OWASP's list)
 
 log = logging.getLogger("smofinder.web")
 _REPR = reprlib.Repr()
@@ -176,15 +177,21 @@ def file_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "motion"
 
 
-def results_csv(answer: dict) -> bytes:
-    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
+def csv_bytes(header, rows) -> bytes:
+    """A CSV file (UTF-8, CRLF) of a header row and ``rows``, every text cell that begins with
+    :data:`FORMULA_START` prefixed with ``'`` so that a spreadsheet shows it and never runs it
+    (the one writer of every CSV the app makes)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\r\n")
-    writer.writerow(CSV_FIELDS)
-    for r in answer["results"]:
-        row = dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1])
-        writer.writerow([row.get(f, "") for f in CSV_FIELDS])
+    for row in (header, *rows):
+        writer.writerow(["'" + v if isinstance(v, str) and v.startswith(FORMULA_START) else v for v in row])
     return out.getvalue().encode("utf-8")
+
+
+def results_csv(answer: dict) -> bytes:
+    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
+    rows = (dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1]) for r in answer["results"])
+    return csv_bytes(CSV_FIELDS, ([row.get(f, "") for f in CSV_FIELDS] for row in rows))
 
 
 @dataclass
@@ -264,6 +271,11 @@ def trim(items: OrderedDict, max_count: int, max_bytes: int) -> list:
         total -= old.nbytes()
         dropped.append(key)
     return dropped
+
+
+def gone(name: str) -> ApiError:
+    """The 410 of an indexed motion whose file is no longer what was indexed (no path in it)."""
+    return ApiError(410, f"{name}: its file has changed since it was indexed, or is gone; rebuild the index")
 
 
 def one_line_short(text: str, limit: int = 300) -> str:
@@ -452,8 +464,27 @@ class App:
         with self._lock:
             index = self.index
         if index is None:
-            raise ApiError(409, f"there is no index in {self.shards} yet: build one first")
+            raise ApiError(409, "there is no index yet: build one first")
         return index
+
+    # -- what answers may say of the server's files ----------------------
+    def relative(self, path: str | Path) -> str:
+        """A file's name for a client: its path relative to the library root (its
+        name alone when it lies outside the root)."""
+        path = Path(path)
+        return path.relative_to(self.root).as_posix() if path.is_relative_to(self.root) else path.name
+
+    def scrub(self, text: str) -> str:
+        """``text`` with the server's folders (library root, index folder, uploads)
+        replaced by what a client may see: files below the root by their relative names."""
+        folders = [(self.uploads.folder, "uploads"), (self.shards.resolve(), "the index folder"),
+                   (self.shards, "the index folder")]
+        if len(self.root.parts) > 1:  # a root of "/" is every path: no name to hide
+            folders.append((self.root, "the library root"))
+        for folder, shown_as in folders:
+            text = text.replace(f"{folder}{os.sep}", "" if shown_as == "the library root" else f"{shown_as}/")
+            text = text.replace(str(folder), shown_as)
+        return text
 
     # -- motions ----------------------------------------------------------
     def _entry(self, m: dict) -> dict:
@@ -490,8 +521,8 @@ class App:
             skeleton, motion = index.load_motion(motion_id)
         except KeyError:
             raise ApiError(404, f"no motion {motion_id} in the index") from None
-        except (QueryError, FormatError) as e:
-            raise ApiError(410, str(e)) from None
+        except (QueryError, FormatError):
+            raise gone(rec["name"]) from None
         source = Source(f"m{motion_id}", rec["name"], skeleton, motion, self.descriptions.get(rec["name"], ""))
         with self._lock:
             if self.index is index:
@@ -617,7 +648,7 @@ class App:
                                            source=own, **rules)
         results = []
         for m in matches:
-            r = m.to_dict()
+            r = self._match(m)
             r["description"] = self.descriptions.get(m.motion, "")
             r["seconds"] = list(m.seconds)
             rec = index.motion(m.motion_id)
@@ -654,8 +685,8 @@ class App:
                     asf_data = Path(index.motion(motion_id)["skeleton"]).read_bytes()
             except KeyError:
                 raise ApiError(404, f"no motion {motion_id} in the index") from None
-            except QueryError as e:
-                raise ApiError(410, str(e)) from None
+            except QueryError:
+                raise gone(source.name) from None
             except OSError as e:
                 raise ApiError(410, f"{source.name}: cannot read its skeleton file ({e.strerror or e})") from None
         try:
@@ -666,9 +697,10 @@ class App:
 
     def query_file(self, body: dict) -> dict:
         """A query on a motion file of this machine, as ``smofinder-query --server`` sends it:
-        ``{"path", "start", "end"}`` (an absolute path: an indexed motion or a file in the
-        library), optionally ``k``, ``epsilon``, ``dtw``, ``asf``, ``fps``, ``tpose``, ``up``,
-        ``mapping`` as on the command line.  The answer is :meth:`Index.query`'s matches."""
+        ``{"path", "start", "end"}`` (absolute, or relative to the library root), optionally
+        ``k``, ``epsilon``, ``dtw``, ``asf``, ``fps``, ``tpose``, ``up``, ``mapping`` as on the
+        command line; every file it names must be one the server may read (:meth:`_local_file`).
+        The answer is :meth:`Index.query`'s matches, each file named by :meth:`relative`."""
         from smofinder.formats.bvh import BVHOptions
 
         _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
@@ -676,31 +708,42 @@ class App:
         k, epsilon, dtw, rules = _query_knobs(body)
         start, end = require_int(body.get("start"), "start"), require_int(body.get("end"), "end")
         fps = require_float(body["fps"], "fps", 1e-3, 1e5) if "fps" in body else None
-        files = {key: self._local_file(body[key], key) for key in ("path", "asf", "mapping") if key in body}
         reading = {key: require_str(body[key], key, 10) for key in ("tpose", "up") if key in body}
-        bvh = None
-        if reading or "mapping" in files:
-            bvh = BVHOptions(None, reading.get("tpose", "auto"), reading.get("up", "auto"),
-                             str(files["mapping"]) if "mapping" in files else None)
         t0 = time.perf_counter()
         with self._query_lock:
             index = self._index()
-            if index.indexed(files["path"]) is None and not files["path"].is_relative_to(self.root):
-                raise ApiError(403, f"{files['path']} is neither an indexed motion nor a file in the library {self.root}")
+            files = {key: self._local_file(index, body[key], key) for key in ("path", "asf", "mapping") if key in body}
+            if "path" not in files:
+                raise ApiError(400, "give the motion file's path ('path')")
+            bvh = None
+            if reading or "mapping" in files:
+                bvh = BVHOptions(None, reading.get("tpose", "auto"), reading.get("up", "auto"),
+                                 str(files["mapping"]) if "mapping" in files else None)
             matches = index.query(files["path"], start, end, k=k, asf=files.get("asf"), epsilon=epsilon, dtw=dtw,
                                   fps=fps, bvh=bvh, **rules)
-        return {"results": [m.to_dict() for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
+        return {"results": [self._match(m) for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
 
-    def _local_file(self, value, name: str) -> Path:
-        """An absolute path of an existing file on this machine, from a request."""
+    def _match(self, match) -> dict:
+        """A match as an answer gives it: ``file`` (:meth:`relative`) instead of the server's ``path``."""
+        r = match.to_dict()
+        r["file"] = self.relative(r.pop("path"))
+        return r
+
+    def _local_file(self, index, value, name: str) -> Path:
+        """A file a request names (absolute, or relative to the library root) that the server
+        may read: one below the library root (symbolic links followed), or for ``path`` an
+        indexed motion.  Any other name, of a missing file or of one outside, is the same 403,
+        which tells nothing of the files outside."""
         text = require_str(value, name, 4096)
         try:
-            path = Path(text).resolve()
-            ok = Path(text).is_absolute() and "\x00" not in text and path.is_file()
+            path = Path(os.path.realpath(self.root / text)) if "\x00" not in text else None
+            ok = path is not None and (path.is_relative_to(self.root)
+                                       or (name == "path" and index.indexed(path) is not None)) and path.is_file()
         except (OSError, ValueError):
             ok = False
         if not ok:
-            raise ApiError(400, f"{name} must be the absolute path of a file on the server's machine, got {shown(text)}")
+            raise ApiError(403, f"{name}: no such file in the library (the server reads only the files below its "
+                                f"library root, and indexed motions)")
         return path
 
     def align(self, body: dict) -> dict:
@@ -723,10 +766,16 @@ class App:
 
     # -- index ------------------------------------------------------------
     def index_status(self) -> dict:
+        """The index's figures and the build's state, naming no folder of the server
+        (the build's folder relative to the library root)."""
         with self._lock:
             index = self.index
-        return {"shards": str(self.shards), "root": str(self.root),
-                "stats": index.stats() if index else None, "build": self.builder.status()}
+        build = self.builder.status()
+        if build["folder"] is not None:
+            build["folder"] = Path(build["folder"]).relative_to(self.root).as_posix()
+        build["message"] = self.scrub(build["message"])
+        build["failures"] = [self.scrub(f) for f in build["failures"]]
+        return {"stats": index.stats() if index else None, "build": build}
 
     def library_folder(self, folder: str) -> Path:
         """A folder a client names, relative to the library root; never outside it."""
@@ -740,9 +789,9 @@ class App:
         except (OSError, ValueError) as e:  # a name the system cannot take: not Unicode, too long …
             raise ApiError(400, f"folder {shown(folder)} is not a folder name ({type(e).__name__})") from None
         if not inside:
-            raise ApiError(400, f"folder {shown(folder)} is outside the library root {self.root}")
+            raise ApiError(400, f"folder {shown(folder)} is outside the library root")
         if not found:
-            raise ApiError(400, f"no folder {shown(folder)} in the library root {self.root}")
+            raise ApiError(400, f"no folder {shown(folder)} in the library root")
         return path
 
     def build(self, body: dict) -> dict:
@@ -759,7 +808,8 @@ class App:
         return self.index_status()
 
     def folders(self, limit: int = 500) -> dict:
-        """Folders below the library root (three levels at most) that hold .amc, .bvh, .gltf or .glb files."""
+        """Folders below the library root (three levels at most, relative to it) that hold .amc,
+        .bvh, .gltf or .glb files."""
         found = []
         for dirpath, dirnames, filenames in os.walk(self.root):
             rel = Path(dirpath).relative_to(self.root)
@@ -770,7 +820,7 @@ class App:
                 break
         # A folder whose subfolders hold motions is a library too.
         libraries = sorted({"/".join(Path(f).parts[:i]) or "." for f in found for i in range(len(Path(f).parts) + 1)})
-        return {"root": str(self.root), "folders": libraries[:limit]}
+        return {"folders": libraries[:limit]}
 
 
 def _query_knobs(body: dict) -> tuple[int, float, str, dict]:

@@ -20,11 +20,15 @@ POST        ``/api/align``                      DTW alignment of the clip and on
 POST        ``/api/index``                      start building the index from a library folder
 ==========  ==================================  ===============================================
 
-Requests must name this machine in their ``Host`` header when the server
-listens on a loopback address (so that a web page elsewhere cannot reach it
-through DNS rebinding), POST bodies must be JSON (``Content-Type:
-application/json``, which a page elsewhere cannot send without the browser
-asking first) of at most ``max_body`` bytes.
+Requests must name the server in their ``Host`` header (the address it
+listens on, ``localhost``, ``127.0.0.1``, ``::1`` or one of ``allow_hosts``:
+a web page elsewhere cannot reach it through DNS rebinding); an API request
+a page of another site made (its ``Sec-Fetch-Site`` or ``Origin`` says so) is
+refused; with a ``token`` (required on an address other than loopback) every
+request must carry it, as the ``X-SMoFinder-Token`` header, ``Authorization:
+Bearer`` or the cookie ``GET /?token=…`` sets; POST bodies must be JSON
+(``Content-Type: application/json``, which a page elsewhere cannot send
+without the browser asking first) of at most ``max_body`` bytes.
 
 Every request is answered with a status and a one-line JSON error, never a
 traceback; the server bounds what clients can hold: ``max_connections``
@@ -39,11 +43,14 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gzip
+import hmac
+import http.cookies
 import io
 import ipaddress
 import json
 import logging
 import re
+import secrets
 import socket
 import sys
 import threading
@@ -62,6 +69,10 @@ CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; c
                  ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}
 PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 LOCAL_NAMES = {"localhost", "127.0.0.1", "::1"}
+TOKEN_HEADER = "X-SMoFinder-Token"
+TOKEN_COOKIE = "smofinder_token"
+TOKEN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
+SAME_SITE = {"same-origin", "none"}  # Sec-Fetch-Site of the server's own page, and of an address typed or bookmarked
 DEFAULT_MAX_BODY = 64 << 20
 DEFAULT_TIMEOUT = 20.0
 DEFAULT_MAX_CONNECTIONS = 32
@@ -174,7 +185,16 @@ class Server(ThreadingHTTPServer):
 
     def __init__(self, app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
                  timeout: float = DEFAULT_TIMEOUT, max_connections: int = DEFAULT_MAX_CONNECTIONS,
-                 max_reading: int | None = None):
+                 max_reading: int | None = None, allow_hosts=(), token: str | None = None):
+        names = {h: host_name(f"[{h}]" if ":" in h else h) for h in (host, *allow_hosts)}
+        bad = [h for h, name in names.items() if name is None]
+        if bad:
+            raise ValueError(f"not a host name or address: {shown(bad[0])}")
+        if token is not None and not TOKEN.fullmatch(token):
+            raise ValueError("a token must be 8 to 256 letters, digits or . _ ~ -")
+        self.allowed_hosts = LOCAL_NAMES | set(names.values())
+        self.loopback = _is_loopback(host)
+        self.token = token if token is not None or self.loopback else secrets.token_urlsafe(18)
         self.app = app
         self.max_body = max_body
         self.request_timeout = float(timeout)
@@ -184,7 +204,6 @@ class Server(ThreadingHTTPServer):
         self._reading = 0
         self._reading_lock = threading.Lock()
         self.static = load_static()
-        self.loopback_only = _is_loopback(host)
         if ":" in host:
             self.address_family = socket.AF_INET6
         super().__init__((host, port), Handler)
@@ -247,6 +266,11 @@ class Server(ThreadingHTTPServer):
     def url(self) -> str:
         host, port = self.server_address[:2]
         return f"http://{'[' + host + ']' if ':' in host else host}:{port}/"
+
+    @property
+    def page_url(self) -> str:
+        """The address to open the page at: :attr:`url`, with ``?token=`` when the server has one."""
+        return self.url + (f"?token={self.token}" if self.token else "")
 
 
 def _params(query: str, allowed: set[str]) -> dict[str, str]:
@@ -336,23 +360,66 @@ class Handler(BaseHTTPRequestHandler):
                     "Cache-Control": "no-store"})
 
     def _error(self, status: int, message: str) -> None:
-        headers = {"Retry-After": "1"} if status == 503 else {}
+        headers = {"Retry-After": "1"} if status == 503 else {"WWW-Authenticate": "Bearer"} if status == 401 else {}
         if self.close_connection:
             headers["Connection"] = "close"
-        self._json(status, {"error": one_line(message), "status": status}, headers)
+        self._json(status, {"error": one_line(self.server.app.scrub(message)), "status": status}, headers)
 
     def _check_host(self) -> None:
-        """A 400 for a malformed or repeated ``Host``; a 403 for one that is not this
-        machine, when the server listens on a loopback address."""
+        """A 400 for a malformed or repeated ``Host``; a 403 for a name the server does not
+        answer to (:attr:`Server.allowed_hosts`)."""
         hosts = self.headers.get_all("Host") or []
         if len(hosts) > 1:
             raise ApiError(400, "the request has more than one Host header")
         name = host_name(hosts[0].strip()) if hosts else None
         if hosts and name is None:
             raise ApiError(400, f"Host {shown(hosts[0])} is not a host[:port]")
-        if self.server.loopback_only and name not in LOCAL_NAMES:
+        if name not in self.server.allowed_hosts:
             raise ApiError(403, f"Host {shown(hosts[0]) if hosts else '(none)'} is not this server "
-                                f"(use {self.server.url})")
+                                f"(use {self.server.url}, or start it with --allow-host NAME)")
+
+    def _check_site(self) -> None:
+        """A 403 for a request a page of another site made: its ``Sec-Fetch-Site`` is neither
+        ``same-origin`` nor ``none``, or its ``Origin`` is not the ``Host`` it asks."""
+        site = self.headers.get("Sec-Fetch-Site")
+        if site is not None and site.strip().lower() not in SAME_SITE:
+            raise ApiError(403, f"cross-site request refused (Sec-Fetch-Site: {shown(site)}): only the server's own "
+                                f"page may use its API")
+        origin = self.headers.get("Origin")
+        if origin is not None:
+            url = urllib.parse.urlsplit(origin.strip())
+            if url.scheme not in ("http", "https") or url.netloc.lower() != self.headers.get("Host", "").strip().lower():
+                raise ApiError(403, f"cross-site request refused (Origin {shown(origin)} is not this server): only "
+                                    f"the server's own page may use its API")
+
+    def _check_token(self, path: str, query: str) -> bool:
+        """Whether the request carries the server's token (a header, or the cookie), when it
+        has one; ``GET /?token=TOKEN`` sets the cookie and is sent on to ``/`` (``False``:
+        answered); anything else is a 401."""
+        token = self.server.token
+        if token is None:
+            return True
+        if path == "/" and query:
+            given = urllib.parse.parse_qs(query).get("token", [""])[-1]
+            if hmac.compare_digest(given.encode(), token.encode()):
+                self.send_response(303)
+                self.send_header("Location", "/")
+                self.send_header("Set-Cookie", f"{TOKEN_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict")
+                self.send_header("Content-Length", "0")
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+                return False
+        auth = self.headers.get("Authorization", "")
+        given = [self.headers.get(TOKEN_HEADER, ""), auth[7:] if auth[:7].lower() == "bearer " else ""]
+        try:
+            cookie = http.cookies.SimpleCookie(self.headers.get("Cookie", ""))
+            given.append(cookie[TOKEN_COOKIE].value if TOKEN_COOKIE in cookie else "")
+        except http.cookies.CookieError:
+            pass
+        if any(g and hmac.compare_digest(g.strip().encode(), token.encode()) for g in given):
+            return True
+        raise ApiError(401, f"this server needs its token: open the address it printed at start (…/?token=…), "
+                            f"or send it as the {TOKEN_HEADER} header")
 
     def _content_length(self) -> int:
         """The length of a JSON body to read: 415 (not JSON), 411 (no length), 400, 413 (too large)."""
@@ -419,6 +486,10 @@ class Handler(BaseHTTPRequestHandler):
                 raise ApiError(400, f"the request target must be a path, not {shown(self.path)}")
             url = urllib.parse.urlsplit(self.path)
             path = urllib.parse.unquote(url.path)
+            if path.startswith("/api/"):
+                self._check_site()
+            if not self._check_token(path, url.query):
+                return
             for pattern, handler in routes:
                 match = re.fullmatch(pattern, path)
                 if match:
@@ -537,12 +608,13 @@ POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: ha
 
 
 def serve(app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
-          ready=None, **limits) -> None:
-    """Serve ``app`` until interrupted; ``ready(url)`` is called once it listens
-    (``limits``: ``timeout``, ``max_connections``, ``max_reading`` of :class:`Server`)."""
-    server = Server(app, host, port, max_body, **limits)
+          ready=None, **options) -> None:
+    """Serve ``app`` until interrupted; ``ready(server)`` is called once it listens
+    (``options``: ``timeout``, ``max_connections``, ``max_reading``, ``allow_hosts``, ``token``
+    of :class:`Server`)."""
+    server = Server(app, host, port, max_body, **options)
     if ready:
-        ready(server.url)
+        ready(server)
     try:
         server.serve_forever()
     except KeyboardInterrupt:

@@ -463,8 +463,9 @@ def test_index_panel_and_uploads_that_do_not_fit(browser, cmu, bvh, tmp_path):
     clip, mapping_file = _renamed_bvh(bvh, tmp_path)
     # No --library: the root is the folder the index was built from, and the panel says what it is for.
     with _open(browser, App(tmp_path / "shards")) as page:
-        expect(page.locator("#index-info")).to_contain_text(f"Library root {(lib / '49').resolve()}")
+        expect(page.locator("#index-info")).to_contain_text("library root")
         expect(page.locator("#index-info")).to_contain_text("--library")
+        assert str(tmp_path) not in page.inner_text("#index-info")  # no folder of the server's
         page.fill("#build-folder", ".")
         page.click("#build-button")
         expect(page.locator("#build-status")).to_contain_text(re.compile(r"indexed \d+ motions \("), timeout=120_000)

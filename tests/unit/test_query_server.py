@@ -3,6 +3,7 @@ what the same query prints without it."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -23,6 +24,11 @@ def demo(tmp_path_factory):
     return library, shards
 
 
+def _relative(matches: list[dict], library) -> list[dict]:
+    """The matches of a local query as the server gives them: files relative to its library root."""
+    return [dict(m, path=Path(m["path"]).relative_to(library.resolve()).as_posix()) for m in matches]
+
+
 def test_the_server_answers_as_the_local_query_does(demo):
     library, shards = demo
     clip = [str(library / "49" / "49_06.amc"), "--frames", "120:360", "-k", "4", "--json"]
@@ -32,7 +38,7 @@ def test_the_server_answers_as_the_local_query_does(demo):
         url = server.url
         served = CliRunner().invoke(query_main, ["--server", url, *clip])
         assert served.exit_code == 0, served.output
-        assert json.loads(served.output) == json.loads(local.output)
+        assert json.loads(served.output) == _relative(json.loads(local.output), library)
         table = CliRunner().invoke(query_main, ["--server", url, *clip[:-1]])
         assert table.exit_code == 0 and "49_06" in table.output and "rank" in table.output
         bad = CliRunner().invoke(query_main, ["--server", url, str(library / "49" / "49_06.amc"), "--frames", "1:99999"])
@@ -51,7 +57,7 @@ def test_per_motion_and_others_reach_the_server_and_the_page_s_api(demo):
             served = CliRunner().invoke(query_main, ["--server", server.url, *clip, *extra])
             assert local.exit_code == 0 and served.exit_code == 0, (local.output, served.output)
             matches = json.loads(local.output)
-            assert json.loads(served.output) == matches
+            assert json.loads(served.output) == _relative(matches, library)
             names = [m["motion"] for m in matches]
             if extra == ["--others"]:
                 assert "16_15" not in names
@@ -78,4 +84,5 @@ def test_the_server_reads_only_indexed_or_library_files(demo, tmp_path):
         url = server.url
         result = CliRunner().invoke(query_main, ["--server", url, str(outside), "--frames", "1:100",
                                                  "--asf", str(library / "49" / "49.asf")])
-        assert result.exit_code == 1 and "neither an indexed motion nor a file in the library" in result.output
+        assert result.exit_code == 1 and "no such file in the library" in result.output
+        assert str(outside) not in result.output and str(library) not in result.output

@@ -1021,8 +1021,8 @@ async function refreshIndex() {
     const s = res.stats, b = res.build;
     $("index-stats").textContent = s ? `${s.motions} motions, ${s.frames} frames, ${s.landmarks} landmarks (generation ${s.generation})`
                                      : "no index yet: build one below";
-    $("index-info").textContent = `Index folder ${res.shards}. Library root ${res.root}: builds read only this folder ` +
-      `and those below it (name one relative to it; "." is the root). Start the server with ` +
+    $("index-info").textContent = `Builds read only the server's library root and the folders below it ` +
+      `(name one relative to it; "." is the root). Start the server with ` +
       `smofinder serve --library DIR for another; by default it is the folder the index was built from.`;
     const running = b.state === "running";
     $("build-button").disabled = running;
