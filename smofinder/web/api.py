@@ -60,6 +60,8 @@ MAX_UPLOAD_BYTES = 256 << 20  # parsed motions and joint positions of all upload
 MAX_SOURCES = 32
 MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
 KEEP_POSITIONS = 4  # of each: uploads, indexed motions
+POSITIONS_BUDGET = 1_000_000  # joint positions (frames × joints) of one positions answer
+MAX_UPLOAD_WORK = 4_000_000  # frames × joints of an upload's motion (what its positions and features cost)
 MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
 UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
 EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
@@ -343,6 +345,10 @@ class Uploads:
                                           None if mapping_data is None else (mapping_path, mapping_name))
         finally:
             shutil.rmtree(folder, ignore_errors=True)
+        work = motion.n_frames * len(skeleton.joint_names)
+        if work > MAX_UPLOAD_WORK:
+            raise ApiError(413, f"upload refused: {name} has {motion.n_frames:,} frames of {len(skeleton.joint_names):,} "
+                                f"joints ({work:,} joint positions); an upload may have at most {MAX_UPLOAD_WORK:,}")
         source = Source(token, name, skeleton, motion)
         if source.values_nbytes > self.max_bytes // 2:
             raise ApiError(413, f"upload refused: {name}'s motion data take {_mb(source.values_nbytes)}; "
@@ -545,12 +551,22 @@ class App:
 
     def positions(self, source: Source, start: int | None, end: int | None, step: int | None) -> dict:
         """Joint positions (y up, file units) of frames ``start..end`` (file
-        numbers) every ``step``-th frame, with what a viewer needs to draw them."""
+        numbers) every ``step``-th frame, with what a viewer needs to draw them;
+        ``positions`` is the array ``(frames, joints, 3)`` (the server streams it
+        as a flat list).  At most :data:`POSITIONS_BUDGET` joint positions: the
+        default step grows to stay within it, a given one above it is a 413."""
         m = source.motion
         start = m.first_frame if start is None else start
         end = source.last_frame if end is None else end
         source.check_range(start, end)
-        step = max(1, round(m.fps / 30)) if step is None else step
+        joints, frames = len(source.figure.joints), end - start + 1
+        least = -(-frames * joints // POSITIONS_BUDGET)  # the smallest step within the budget
+        if step is None:
+            step = max(1, round(m.fps / 30), least)
+        elif step < least:
+            raise ApiError(413, f"{frames} frames of {joints} joints every {step} frame(s) are more than the "
+                                f"{POSITIONS_BUDGET:,} joint positions an answer may hold: ask for a step of at least "
+                                f"{least}, or fewer frames")
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
         points, fig = source.points, source.figure
         self._trim_caches()
@@ -562,7 +578,7 @@ class App:
             "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(points),
             "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], fig.hips),
             "elevation": round(float(ELEVATION), 6),
-            "positions": np.round(part.reshape(-1), 3).tolist(),
+            "positions": part,
         }
 
     # -- uploads ----------------------------------------------------------

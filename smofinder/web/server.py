@@ -32,9 +32,12 @@ without the browser asking first) of at most ``max_body`` bytes.
 
 Every request is answered with a status and a one-line JSON error, never a
 traceback; the server bounds what clients can hold: ``max_connections``
-connections at a time (beyond them a 503 at once), ``timeout`` seconds for a
-request's line and headers (and for every read and write: a client that
-stalls is dropped, with a 408 when its body stalls), and at most
+connections at a time (one more makes room by dropping the connection that
+has waited longest for its client's bytes, a 503 at once when none waits),
+``timeout`` seconds for a request's line and headers in all, a body that
+must keep arriving at :data:`MIN_BODY_RATE` after ``timeout`` seconds of
+grace (a 408 otherwise), a refused body read for at most
+:data:`DRAIN_SECONDS`, answers written at the same rate, and at most
 ``max_reading`` bytes of request bodies being read and worked on at once (a
 503 beyond them).
 """
@@ -56,8 +59,11 @@ import sys
 import threading
 import time
 import urllib.parse
+import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+
+import numpy as np
 
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
@@ -74,10 +80,12 @@ TOKEN_COOKIE = "smofinder_token"
 TOKEN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
 SAME_SITE = {"same-origin", "none"}  # Sec-Fetch-Site of the server's own page, and of an address typed or bookmarked
 DEFAULT_MAX_BODY = 64 << 20
-DEFAULT_TIMEOUT = 20.0
-DEFAULT_MAX_CONNECTIONS = 32
-MIN_BODY_RATE = 1 << 20  # bytes/s a body must arrive at, after the timeout's grace
-DRAIN_LIMIT = 1 << 30
+DEFAULT_TIMEOUT = 10.0
+DEFAULT_MAX_CONNECTIONS = 64
+MIN_BODY_RATE = 1 << 20  # bytes/s a body must keep arriving at (and an answer be read at), after the timeout's grace
+BODY_CHUNK = 1 << 16  # a body is read in these, each with its deadline
+STREAM_BLOCK = 1 << 15  # numbers of a streamed answer made and written at a time
+DRAIN_SECONDS = 2.0  # how long a refused body is read and dropped (so that its client sees the answer)
 HOST = re.compile(r"(?:\[([0-9A-Fa-f:.]{2,45})\]|([A-Za-z0-9.-]{1,253}))(?::([0-9]{1,5}))?")
 CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
 
@@ -129,7 +137,9 @@ class _Reader(io.RawIOBase):
             raise TimeoutError("timed out")
         sock = self.handler.connection
         sock.settimeout(min(left, self.handler.server.request_timeout))
-        return sock.recv_into(buffer)
+        n = sock.recv_into(buffer)
+        self.handler.last_read = time.monotonic()
+        return n
 
 
 class _Writer(io.BufferedIOBase):
@@ -200,7 +210,9 @@ class Server(ThreadingHTTPServer):
         self.request_timeout = float(timeout)
         self.max_connections = max_connections
         self.max_reading = 2 * max_body if max_reading is None else max_reading
-        self._slots = threading.BoundedSemaphore(max_connections)
+        self._open = 0  # connections accepted and not yet closed
+        self._waiting: set[Handler] = set()  # of them, those waiting for their client's bytes
+        self._open_lock = threading.Lock()
         self._reading = 0
         self._reading_lock = threading.Lock()
         self.static = load_static()
@@ -210,20 +222,51 @@ class Server(ThreadingHTTPServer):
 
     # -- bounds on what clients hold --------------------------------------
     def process_request(self, request, client_address) -> None:
-        """A thread for the connection, or a 503 at once when ``max_connections`` are open."""
-        if not self._slots.acquire(blocking=False):
+        """A thread for the connection; when ``max_connections`` are open, room made by
+        dropping the one that has waited longest for its client (a slow or idle one), or a 503
+        at once when every connection is being answered."""
+        with self._open_lock:
+            if self._open >= self.max_connections and not self._drop_slowest():
+                busy = True
+            else:
+                busy, self._open = False, self._open + 1
+        if busy:
             return self._busy(request, client_address)
         try:
             super().process_request(request, client_address)
         except BaseException:
-            self._slots.release()
+            self._closed()
             raise
 
     def process_request_thread(self, request, client_address) -> None:
         try:
             super().process_request_thread(request, client_address)
         finally:
-            self._slots.release()
+            self._closed()
+
+    def _closed(self) -> None:
+        with self._open_lock:
+            self._open -= 1
+
+    def waiting(self, handler: "Handler", waits: bool) -> None:
+        """Whether ``handler``'s connection waits for its client's bytes (and may be dropped for a new one)."""
+        with self._open_lock:
+            (self._waiting.add if waits else self._waiting.discard)(handler)
+
+    def _drop_slowest(self) -> bool:
+        """Shut the waiting connection whose client sent nothing for the longest (the lock held);
+        ``False`` when none waits.  Its thread ends as its next read finds the connection closed."""
+        if not self._waiting:
+            return False
+        slowest = min(self._waiting, key=lambda h: h.last_read)
+        self._waiting.discard(slowest)
+        log.info("%s: dropped: the connection that waited longest (%.1f s) of %d, for a new one",
+                 slowest.client_address[0], time.monotonic() - slowest.last_read, self._open)
+        try:
+            slowest.connection.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        return True
 
     def _busy(self, request, client_address) -> None:
         log.warning("%s: refused: %d connections are open", client_address[0], self.max_connections)
@@ -306,12 +349,19 @@ class Handler(BaseHTTPRequestHandler):
     def setup(self) -> None:
         """The connection's files: reads bounded by :attr:`deadline`, writes by the timeout."""
         self.connection = self.request
-        self.deadline = time.monotonic() + self.server.request_timeout
+        self.deadline = self.last_read = time.monotonic()
         self.rfile = io.BufferedReader(_Reader(self), 1 << 16)
         self.wfile = _Writer(self)
 
+    def finish(self) -> None:
+        self.server.waiting(self, False)
+        super().finish()
+
     def handle_one_request(self) -> None:
-        self.deadline = time.monotonic() + self.server.request_timeout  # for the request line and headers
+        """One request: its line and headers within the timeout (waiting, the connection may be
+        dropped for a new one), then its answer."""
+        self.deadline = time.monotonic() + self.server.request_timeout
+        self.server.waiting(self, True)
         super().handle_one_request()
 
     def log_message(self, format: str, *args) -> None:
@@ -351,6 +401,38 @@ class Handler(BaseHTTPRequestHandler):
     def _json(self, status: int, payload, headers: dict[str, str] | None = None) -> None:
         self._send(status, json.dumps(payload, separators=(",", ":")).encode(), "application/json",
                    {"Cache-Control": "no-store", **(headers or {})})
+
+    def _stream_json(self, answer: dict, key: str) -> None:
+        """A 200 JSON answer whose ``answer[key]`` (an array) is written as a flat list of numbers
+        (3 decimals) while it is made, a block of frames at a time, gzipped when the client
+        accepts it: no ``Content-Length``, the connection's end is the answer's."""
+        array = answer[key]
+        gzipped = "gzip" in self.headers.get("Accept-Encoding", "")
+        self.close_connection = True
+        self.send_response(200)
+        for header, value in (("Content-Type", "application/json"), ("X-Content-Type-Options", "nosniff"),
+                              ("Cache-Control", "no-store"), ("Connection", "close")) + \
+                (("Content-Encoding", "gzip"),) * gzipped:
+            self.send_header(header, value)
+        self.end_headers()
+        if self.command == "HEAD":
+            return
+        head = {k: v for k, v in answer.items() if k != key}
+        rows = max(1, STREAM_BLOCK // max(1, array[0].size if len(array) else 1))
+
+        def pieces():
+            yield json.dumps(head, separators=(",", ":"))[:-1] + f',"{key}":['
+            for i in range(0, len(array), rows):
+                numbers = json.dumps(np.round(array[i:i + rows], 3).reshape(-1).tolist(), separators=(",", ":"))
+                yield ("," if i else "") + numbers[1:-1]
+            yield "]}"
+
+        packer = zlib.compressobj(5, zlib.DEFLATED, 31) if gzipped else None
+        for piece in pieces():
+            data = piece.encode()
+            self.wfile.write(packer.compress(data) if packer else data)
+        if packer:
+            self.wfile.write(packer.flush())
 
     def _download(self, download: Download) -> None:
         """A file to save: ``Content-Disposition: attachment`` with its name."""
@@ -443,17 +525,28 @@ class Handler(BaseHTTPRequestHandler):
         return length
 
     def _read_body(self, length: int) -> dict:
-        """The JSON object of ``length`` bytes, arriving within the timeout (plus a second per MB)."""
-        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
+        """The JSON object of ``length`` bytes, arriving at :data:`MIN_BODY_RATE` at least
+        after the timeout's grace (each :data:`BODY_CHUNK` by its deadline)."""
+        data, got = bytearray(length), 0
+        start = time.monotonic()
+        self.server.waiting(self, True)
         try:
-            data = self.rfile.read(length)
+            with memoryview(data) as view:
+                while got < length:
+                    self.deadline = start + self.server.request_timeout + (got + BODY_CHUNK) / MIN_BODY_RATE
+                    n = self.rfile.readinto(view[got:got + BODY_CHUNK])
+                    if not n:
+                        break
+                    got += n
         except TimeoutError:
             self.close_connection = True
-            raise ApiError(408, f"the request body did not arrive in time (the server waits "
-                                f"{self.server.request_timeout:g} s for each read)") from None
-        if len(data) < length:
+            raise ApiError(408, f"the request body did not arrive in time (after {self.server.request_timeout:g} s "
+                                f"it must keep coming at {MIN_BODY_RATE >> 10} kB/s)") from None
+        finally:
+            self.server.waiting(self, False)
+        if got < length:
             self.close_connection = True
-            raise ApiError(400, f"the request body ended after {len(data)} of its {length} bytes")
+            raise ApiError(400, f"the request body ended after {got} of its {length} bytes")
         try:
             body = json.loads(data)
         except RecursionError:
@@ -465,11 +558,10 @@ class Handler(BaseHTTPRequestHandler):
         return body
 
     def _drain(self, length: int) -> None:
-        """Read and drop a refused body, so the client sees the answer (not a reset)."""
+        """Read and drop a refused body for at most :data:`DRAIN_SECONDS`, so that a client
+        that sends it fast sees the answer (not a reset); the connection is closed after it."""
         self.close_connection = True
-        if length > DRAIN_LIMIT:
-            return
-        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
+        self.deadline = time.monotonic() + DRAIN_SECONDS
         try:
             while length > 0:
                 chunk = self.rfile.read(min(length, 1 << 20))
@@ -480,6 +572,7 @@ class Handler(BaseHTTPRequestHandler):
             pass
 
     def _dispatch(self, routes) -> None:
+        self.server.waiting(self, False)
         try:
             self._check_host()
             if not self.path.startswith("/") or self.path.startswith("//"):
@@ -553,8 +646,8 @@ class Handler(BaseHTTPRequestHandler):
 
     def _positions(self, query: str, source) -> None:
         p = _params(query, {"start", "end", "step"})
-        self._json(200, self.server.app.positions(source, _optional_int(p, "start"), _optional_int(p, "end"),
-                                                  _optional_int(p, "step", 1, MAX_STEP)))
+        self._stream_json(self.server.app.positions(source, _optional_int(p, "start"), _optional_int(p, "end"),
+                                                    _optional_int(p, "step", 1, MAX_STEP)), "positions")
 
     def get_motion_positions(self, query: str, motion_id: str) -> None:
         self._positions(query, self.server.app.indexed_source(_motion_id(motion_id)))

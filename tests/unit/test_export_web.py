@@ -100,7 +100,7 @@ def test_web_query_results_as_csv(served):
     assert status == 200 and headers["Content-Type"] == "text/csv; charset=utf-8"
     assert 'filename="07_01_20-140_results.csv"' in headers["Content-Disposition"]
     rows = body.decode().splitlines()
-    assert rows[0] == "rank,motion,motion_id,start,end,start_seconds,end_seconds,distance,fps,description,path"
+    assert rows[0] == "rank,motion,motion_id,start,end,start_seconds,end_seconds,distance,fps,description,file"
     assert len(rows) == 1 + len(answer["results"]) and rows[1].startswith(f"1,{answer['results'][0]['motion']},")
     status, _, bad = call(server, "POST", "/api/query", dict(clip, format="xml"))
     assert status == 400 and "format must be one of 'json', 'csv'" in bad["error"]

@@ -356,24 +356,40 @@ def test_a_trickled_request_is_dropped_at_its_deadline(timed_server):
     assert closed and time.monotonic() - t0 < TIMEOUT + 3
 
 
-def test_connections_beyond_the_cap_get_a_quick_503(fresh_app):
+def test_a_connection_beyond_the_cap_drops_the_one_that_waited_longest(fresh_app):
+    """Four stalled connections fill a cap of 4: a fifth is answered at once, the stalled one
+    that sent nothing for the longest is closed."""
     with running(fresh_app, timeout=5.0, max_connections=4) as server:
         stalled = [_connect(server) for _ in range(4)]
         try:
             for sock in stalled:
                 sock.sendall(b"GET /api/index HTTP/1.1\r\n")
+                time.sleep(0.1)
             time.sleep(0.3)
+            t0 = time.monotonic()
+            assert exchange(server, get("/api/index"))[0] == 200 and time.monotonic() - t0 < 1.5
+            stalled[0].settimeout(2)
+            assert stalled[0].recv(100) == b""  # the oldest was dropped
+        finally:
+            for sock in stalled:
+                sock.close()
+
+
+def test_connections_beyond_the_cap_all_being_answered_get_a_quick_503(fresh_app, monkeypatch):
+    release = threading.Event()
+    status_of = fresh_app.index_status
+    monkeypatch.setattr(fresh_app, "index_status", lambda: (release.wait(10), status_of())[1])
+    with running(fresh_app, timeout=5.0, max_connections=4) as server:
+        with ThreadPoolExecutor(4) as pool:
+            busy = [pool.submit(exchange, server, get("/api/index")) for _ in range(4)]
+            time.sleep(0.5)
             t0 = time.monotonic()
             status, headers, payload = exchange(server, get("/api/index"))
             assert status == 503 and headers.get("Retry-After") == "1" and "busy" in assert_one_line_error(status, payload, 503, 503)
             assert time.monotonic() - t0 < 1.5
-        finally:
-            for sock in stalled:
-                sock.close()
-        deadline, status = time.monotonic() + 5, 0
-        while time.monotonic() < deadline and status != 200:
-            status = exchange(server, get("/api/index"))[0]
-        assert status == 200
+            release.set()
+            assert [f.result()[0] for f in busy] == [200] * 4
+        assert exchange(server, get("/api/index"))[0] == 200
 
 
 def test_bodies_being_read_are_bounded(fresh_app):

@@ -1,0 +1,211 @@
+"""Slow and many clients cannot starve the web server, and answers are bounded.
+
+A real :class:`smofinder.web.Server` on 127.0.0.1 over an index of the demo
+library: slowloris clients (headers a byte at a time, reconnecting when
+dropped) and slow bodies (a byte at a time, some declaring 1 GB) while normal
+queries must all be answered; a slow body is cut off after the grace, a
+refused one is not read for long; positions answers stay within their budget
+and are streamed; an upload's motion is bounded by its frames × joints.  All
+traffic stays on 127.0.0.1; every loop is bounded in count and time.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+import smofinder
+from smofinder.demo import unpack_demo_library
+from smofinder.web import App
+from smofinder.web import api as web_api
+from smofinder.web.server import DRAIN_SECONDS
+from tests.unit.test_server_robust import _connect, _parse, _read_answer, exchange, get, post, post_json
+from tests.web_helpers import call, running
+
+GRACE = 2.0  # the servers' timeout here (the default is 10 s)
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory):
+    root = tmp_path_factory.mktemp("slow")
+    lib = unpack_demo_library(root)
+    smofinder.build_index(lib, root / "shards", jobs=1)
+    app = App(root / "shards", lib, jobs=1)
+    yield app
+    app.close()
+
+
+@pytest.fixture(scope="module")
+def texts(app) -> dict[str, str]:
+    return {"amc": (app.root / "49/49_06.amc").read_text(encoding="latin-1"),
+            "asf": (app.root / "49/49.asf").read_text(encoding="latin-1")}
+
+
+class Slow:
+    """Connections that send their request a byte at a time (``head``, then ``trickle``
+    forever), opened again when the server drops them (at most ``reopen`` times)."""
+
+    def __init__(self, server, head: bytes, trickle: bytes, count: int, reopen: int = 0):
+        self.server, self.head, self.trickle, self.reopen = server, head, trickle, reopen
+        self.socks = [self._open() for _ in range(count)]
+        self.dropped = 0
+        self.answers: list[bytes] = []
+
+    def _open(self) -> socket.socket | None:
+        try:
+            sock = _connect(self.server, 5)
+            sock.sendall(self.head)
+            sock.setblocking(False)
+            return sock
+        except OSError:
+            return None
+
+    def tick(self) -> None:
+        """One byte more on every connection; a closed one counted (and opened again while allowed)."""
+        for i, sock in enumerate(self.socks):
+            if sock is None:
+                continue
+            try:
+                answer = sock.recv(1 << 16)
+                closed = True
+                if answer:
+                    self.answers.append(answer)
+            except BlockingIOError:
+                closed = False
+            except OSError:
+                closed = True
+            if not closed:
+                try:
+                    sock.send(self.trickle)
+                except BlockingIOError:
+                    pass
+                except OSError:
+                    closed = True
+            if closed:
+                sock.close()
+                self.dropped += 1
+                self.socks[i] = self._open() if self.reopen > 0 else None
+                self.reopen -= 1
+
+    def close(self) -> None:
+        for sock in self.socks:
+            if sock is not None:
+                sock.close()
+
+
+def test_normal_queries_are_all_answered_beside_200_slowloris_and_32_slow_bodies(app):
+    """(issue 33) 200 slowloris clients used to leave 3 of 118 normal queries answered, 32 slow
+    bodies 0 of 297."""
+    normal = [get("/api/index"), get("/api/motions?q=walk"), get("/api/motions/2"),
+              get("/api/motions/4/positions?start=1&end=60"),
+              post_json("/api/query", {"motion_id": 7, "start": 1, "end": 40, "k": 2})]
+    with running(app, timeout=GRACE) as server:
+        for data in normal:  # caches and the index warm before the attack
+            assert exchange(server, data)[0] == 200
+        t0 = time.monotonic()
+        loris = Slow(server, b"GET /api/index HTTP/1.1\r\nHost: 127.0.0.1\r\n", b"X", 200, reopen=2000)
+        bodies = Slow(server, post("/api/query", b"", length=b"1000000") + b"{", b" ", 16)
+        huge = Slow(server, post("/api/uploads", b"", length=str(1 << 30).encode()) + b"{", b" ", 16)
+        attackers = (loris, bodies, huge)
+        statuses: list[int] = []
+
+        def one(i: int) -> int:
+            return exchange(server, normal[i % len(normal)], timeout=20)[0]
+
+        with ThreadPoolExecutor(8) as pool:
+            pending = [pool.submit(one, i) for i in range(100)]
+            while not all(f.done() for f in pending) and time.monotonic() - t0 < 90:
+                for a in attackers:
+                    a.tick()
+                time.sleep(0.2)
+            statuses = [f.result(timeout=30) for f in pending]
+        took = time.monotonic() - t0
+        # Keep trickling until every slow body has been cut off (bounded in time).
+        while (bodies.dropped < 16 or huge.dropped < 16) and time.monotonic() - t0 < took + GRACE + 10:
+            bodies.tick()
+            huge.tick()
+            time.sleep(0.2)
+        for a in attackers:
+            a.close()
+        assert statuses == [200] * 100, statuses
+        assert took < 60, took
+        assert loris.dropped > 100  # the slow ones made room for the others
+        assert bodies.dropped == 16 and huge.dropped == 16
+        codes = [_parse(a)[0] for a in bodies.answers + huge.answers]
+        assert set(codes) <= {408, 413} and codes.count(413) == 16, codes
+        assert exchange(server, get("/api/index"), timeout=5)[0] == 200
+
+
+def test_a_slow_body_is_cut_off_after_the_grace(app):
+    with running(app, timeout=GRACE) as server:
+        t0 = time.monotonic()
+        with _connect(server) as sock:
+            sock.sendall(post("/api/query", b"", length=b"4000000") + b"{")
+            sock.settimeout(0.25)
+            answer = b""
+            for _ in range(int((GRACE + 5) / 0.25)):  # a byte every 0.25 s
+                try:
+                    sock.send(b" ")
+                    answer = sock.recv(1 << 16)
+                    break
+                except socket.timeout:
+                    continue
+                except OSError:
+                    break
+            answer += _read_answer(sock, 2)
+        status, _, payload = _parse(answer)
+        assert status == 408 and "did not arrive in time" in payload["error"]
+        assert GRACE <= time.monotonic() - t0 < GRACE + 2
+
+
+def test_a_refused_body_is_not_read_for_long(app):
+    """A 1 GB body used to be drained for 20 s + a second per MB."""
+    with running(app, timeout=GRACE) as server, _connect(server) as sock:
+        t0 = time.monotonic()
+        sock.sendall(post("/api/uploads", b"", length=str(1 << 30).encode()) + b"{" + b" " * 1000)
+        status, _, payload = _parse(_read_answer(sock, 10))
+        assert status == 413 and "limit" in payload["error"]
+        assert time.monotonic() - t0 < DRAIN_SECONDS + 1.5
+
+
+def test_positions_answers_stay_within_their_budget_and_are_streamed(app, monkeypatch):
+    monkeypatch.setattr(web_api, "POSITIONS_BUDGET", 3100)  # 100 frames of 31 joints
+    with running(app) as server:
+        mid = next(m["id"] for m in app.index.motions() if m["name"] == "49_06")  # 481 frames, 31 joints, 120 fps
+        status, headers, pos = call(server, "GET", f"/api/motions/{mid}/positions")
+        assert status == 200 and "Content-Length" not in headers and headers["Connection"] == "close"
+        assert pos["step"] == 5 and len(pos["frames"]) * len(pos["joints"]) <= 3100  # 4 (30 fps) grew to 5
+        assert len(pos["positions"]) == len(pos["frames"]) * len(pos["joints"]) * 3
+        expect = app.indexed_source(mid).points[::5]
+        assert np.allclose(np.reshape(pos["positions"], expect.shape), expect, atol=6e-4)
+        status, _, payload = call(server, "GET", f"/api/motions/{mid}/positions?step=1")
+        assert status == 413 and "step of at least 5" in payload["error"]
+        status, _, pos = call(server, "GET", f"/api/motions/{mid}/positions?start=1&end=100&step=1")
+        assert status == 200 and pos["frames"] == list(range(1, 101))
+        # gzipped as it is made, and the same numbers
+        import gzip
+        import http.client
+
+        conn = http.client.HTTPConnection(*server.server_address[:2], timeout=30)
+        conn.request("GET", f"/api/motions/{mid}/positions", headers={"Accept-Encoding": "gzip"})
+        r = conn.getresponse()
+        zipped = json.loads(gzip.decompress(r.read()))
+        conn.close()
+        assert r.getheader("Content-Encoding") == "gzip" and zipped == call(server, "GET", f"/api/motions/{mid}/positions")[2]
+        with _connect(server) as sock:
+            sock.sendall(f"HEAD /api/motions/{mid}/positions HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+            head, _, body = _read_answer(sock).partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.0 200") and body == b""
+
+
+def test_an_upload_is_bounded_by_its_frames_times_joints(app, texts, monkeypatch):
+    monkeypatch.setattr(web_api, "MAX_UPLOAD_WORK", 10_000)  # 49_06: 481 frames of 31 points
+    with running(app) as server:
+        before = len(app.uploads._items)
+        status, _, payload = call(server, "POST", "/api/uploads", {"name": "big.amc", **texts})
+        assert status == 413 and "481 frames of 31 joints" in payload["error"] and "10,000" in payload["error"]
+        assert len(app.uploads._items) == before and not any(app.uploads.folder.iterdir())
