@@ -31,7 +31,7 @@ from playwright.sync_api import expect, sync_playwright
 import smofinder
 from smofinder.web import App
 from tests import rigs
-from tests.web_helpers import running
+from tests.web_helpers import call, running
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -573,3 +573,118 @@ def test_export_the_clip_and_a_result_passage_as_bvh_and_amc(page):
     assert ":version" in files["result", "asf"] and ":bonedata" in files["result", "asf"]
     assert len(re.findall(r"(?m)^\d+\s*$", files["result", "amc"])) == hi - lo + 1
     assert page.errors == []
+
+
+ATTACK_PAGE = """<!doctype html><meta charset="utf-8"><title>attack</title><body><script>
+const results = [];
+let target = "";
+async function attempt(what, run) {
+  try { results.push([`${what} ${target}`, await run()]); } catch (e) { results.push([`${what} ${target}`, "failed: " + e.name]); }
+}
+async function attack(app) {
+  target = app;
+  const clip = JSON.stringify({motion_id: MID, start: 1, end: 100});
+  await attempt("read index", async () => JSON.stringify(await (await fetch(app + "/api/index")).json()));
+  await attempt("read positions", async () => (await fetch(app + "/api/motions/MID/positions")).text());
+  await attempt("positions no-cors", async () => (await fetch(app + "/api/motions/MID/positions?step=1&start=1&end=400",
+                                                            {mode: "no-cors"})).type);
+  await attempt("query json", async () => (await fetch(app + "/api/query", {method: "POST", body: clip,
+                                                        headers: {"Content-Type": "application/json"}})).text());
+  await attempt("build text/plain", async () => (await fetch(app + "/api/index", {method: "POST", mode: "no-cors",
+                                                  headers: {"Content-Type": "text/plain"}, body: '{"folder": "."}'})).type);
+  await attempt("upload no-cors", async () => (await fetch(app + "/api/uploads", {method: "POST", mode: "no-cors",
+                                                 body: JSON.stringify({name: "x.bvh", bvh: "HIERARCHY"})})).type);
+  await attempt("query-file no-cors", async () => (await fetch(app + "/api/query-file", {method: "POST",
+                                                   mode: "no-cors", body: '{"path": "/etc/passwd"}'})).type);
+  await attempt("export img", () => new Promise((done) => {
+    const img = new Image(); img.onload = () => done("loaded"); img.onerror = () => done("error");
+    img.src = app + "/api/export?motion_id=MID&format=bvh";
+  }));
+  for (const route of ["/api/index", "/api/uploads"]) {  // a form post, as a page can make without asking
+    await attempt("form " + route, () => new Promise((done) => {
+      const frame = document.createElement("iframe"); frame.name = "f" + results.length;
+      document.body.append(frame);
+      const form = document.createElement("form");
+      Object.assign(form, {method: "POST", action: app + route, enctype: "text/plain", target: frame.name});
+      const input = document.createElement("input");
+      input.name = '{"folder": ".", "name": "x.bvh", "bvh": "'; input.value = '"}';
+      form.append(input); document.body.append(form);
+      frame.onload = () => done("sent"); form.submit(); setTimeout(() => done("timeout"), 3000);
+    }));
+  }
+}
+(async () => { for (const app of TARGETS) await attack(app); window.attackDone = results; })();
+</script>"""
+
+
+def test_a_page_of_another_origin_gets_no_data_and_causes_no_build_or_upload(browser, cmu, cmu_index, tmp_path):
+    """A page served from another port (and, through ``localhost``, another site) tries
+    what a page can do without asking the user: reads, no-cors fetches, a JSON POST (its
+    preflight), form POSTs and an image; it reads nothing, and the server builds, uploads,
+    queries, exports and computes positions for none of them."""
+    import http.server
+    import logging
+    import threading
+
+    app = App(cmu_index.directory, library_root=cmu)
+    calls = []
+    for action in ("build", "upload", "query", "query_file", "export", "positions", "align"):
+        original = getattr(app, action)
+        setattr(app, action, lambda *a, _name=action, _f=original, **k: (calls.append(_name), _f(*a, **k))[1])
+    lines = []
+    handler = logging.Handler()
+    handler.emit = lambda record: lines.append(record.getMessage())
+    weblog = logging.getLogger("smofinder.web")
+    level = weblog.level
+    weblog.addHandler(handler)
+    weblog.setLevel(logging.INFO)  # the answers' request lines and statuses
+    try:
+        with running(app) as server:
+            port = server.server_address[1]
+            mid = next(m["id"] for m in app.index.motions() if m["name"] == "49_06")
+            (tmp_path / "attack.html").write_text(
+                ATTACK_PAGE.replace("MID", str(mid))
+                .replace("TARGETS", json.dumps([f"http://127.0.0.1:{port}", f"http://localhost:{port}"])))
+            class Quiet(http.server.SimpleHTTPRequestHandler):
+                def log_message(self, *args):
+                    pass
+
+            evil = http.server.ThreadingHTTPServer(("127.0.0.1", 0), lambda *a: Quiet(*a, directory=str(tmp_path)))
+            threading.Thread(target=evil.serve_forever, daemon=True).start()
+            try:
+                with _page(browser, f"http://127.0.0.1:{evil.server_address[1]}/attack.html") as page:
+                    page.wait_for_function("window.attackDone", timeout=60_000)
+                    results = dict(page.evaluate("window.attackDone"))
+                    time.sleep(0.5)  # the last answers logged
+                    answered = [line for line in lines if re.search(r'"(GET|POST|OPTIONS) /api/', line)]
+            finally:
+                evil.shutdown()
+                evil.server_close()
+            assert call(server, "GET", "/api/index")[0] == 200  # the server's own requests still work
+    finally:
+        weblog.removeHandler(handler)
+        weblog.setLevel(level)
+        app.close()
+    assert len(results) == 20, results
+    for what, got in results.items():
+        if what.startswith(("read", "query json")):
+            assert got.startswith("failed"), (what, got)  # nothing read
+    assert calls == [], calls  # no build, upload, query, export or positions
+    assert not app.uploads._items and app.builder.status()["state"] == "idle"
+    assert len(answered) == 20 and all(re.search(r'" (403|405) ', line) for line in answered), answered
+    assert any("/api/index" in line and '" 403 ' in line for line in answered)
+
+
+def test_a_server_with_a_token_opens_at_its_address_and_the_page_works(browser, cmu, cmu_index):
+    """``/?token=…`` sets the cookie and goes on to ``/``: the page's requests carry it; without
+    the token the page is a 401."""
+    app = App(cmu_index.directory, library_root=cmu)
+    with running(app, token="page-token-1234") as server:
+        with _page(browser, server.url) as page:
+            assert "token" in page.inner_text("body")  # the 401's message
+        with _page(browser, server.page_url) as page:
+            assert page.url == server.url  # sent on to / (the token is not left in the address)
+            _open_motion(page, "49_06", "cartwheel")
+            _query(page, 120, 360, k=3)
+            assert page.errors == []
+    app.close()
