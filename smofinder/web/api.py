@@ -62,6 +62,8 @@ MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
 KEEP_POSITIONS = 4  # of each: uploads, indexed motions
 POSITIONS_BUDGET = 1_000_000  # joint positions (frames × joints) of one positions answer
 MAX_UPLOAD_WORK = 4_000_000  # frames × joints of an upload's motion (what its positions and features cost)
+KEEP_POINTS = MAX_UPLOAD_WORK  # frames × joints of a motion whose joint positions are computed whole and kept
+POINTS_BLOCK = 1 << 20  # joint positions computed at once for a larger one
 MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
 UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
 EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
@@ -229,6 +231,17 @@ class Source:
     def values_nbytes(self) -> int:
         values = self.motion.values
         return sum(v.nbytes for v in values.values()) if isinstance(values, dict) else values.nbytes
+
+    def rows_points(self, rows: np.ndarray) -> np.ndarray:
+        """The figure's points of array rows ``rows`` (ascending, evenly spaced), computed a
+        block of about :data:`POINTS_BLOCK` joint positions at a time (none kept)."""
+        step = int(rows[1] - rows[0]) if len(rows) > 1 else 1
+        per_block = max(1, POINTS_BLOCK // (len(self.skeleton.joint_names) * step))
+        blocks = []
+        for i in range(0, len(rows), per_block):
+            first, last = int(rows[i]), int(rows[min(i + per_block, len(rows)) - 1])
+            blocks.append(self.figure.points(self.skeleton, self.motion.slice(first, last + 1))[::step])
+        return np.concatenate(blocks)
 
     def nbytes(self) -> int:
         """Bytes of the motion's values and, once computed, of its joint positions."""
@@ -568,15 +581,20 @@ class App:
                                 f"{POSITIONS_BUDGET:,} joint positions an answer may hold: ask for a step of at least "
                                 f"{least}, or fewer frames")
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
-        points, fig = source.points, source.figure
-        self._trim_caches()
-        part = points[rows]
+        fig = source.figure
+        if m.n_frames * joints <= KEEP_POINTS:  # all its points, kept: the floor of the whole motion
+            points = source.points
+            self._trim_caches()
+            part, ground, view = points[rows], points, points[start - m.first_frame:end - m.first_frame + 1]
+        else:  # only the frames sent are computed, a block at a time
+            part = source.rows_points(rows)
+            ground = view = part
         return {
             "name": source.name, "description": source.description, "format": source.format, "fps": m.fps,
             "first_frame": m.first_frame, "n_frames": m.n_frames, "start": start, "end": end, "step": step,
             "frames": (rows + m.first_frame).tolist(), "joints": list(fig.joints),
-            "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(points),
-            "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], fig.hips),
+            "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(ground),
+            "azimuth": view_azimuth(view, fig.hips),
             "elevation": round(float(ELEVATION), 6),
             "positions": part,
         }

@@ -209,3 +209,22 @@ def test_an_upload_is_bounded_by_its_frames_times_joints(app, texts, monkeypatch
         status, _, payload = call(server, "POST", "/api/uploads", {"name": "big.amc", **texts})
         assert status == 413 and "481 frames of 31 joints" in payload["error"] and "10,000" in payload["error"]
         assert len(app.uploads._items) == before and not any(app.uploads.folder.iterdir())
+
+
+def test_a_long_motion_s_positions_are_computed_for_the_frames_sent_only(app, monkeypatch):
+    """Above :data:`KEEP_POINTS` a motion's joint positions are not computed whole: the
+    frames sent are, a block at a time, and they are the same numbers."""
+    mid = next(m["id"] for m in app.index.motions() if m["name"] == "49_06")
+    source = app.indexed_source(mid)
+    whole = source.points
+    with running(app) as server:
+        kept = call(server, "GET", f"/api/motions/{mid}/positions?start=7&end=400&step=3")[2]
+        monkeypatch.setattr(web_api, "KEEP_POINTS", 1000)
+        monkeypatch.setattr(web_api, "POINTS_BLOCK", 31 * 3 * 10)  # ten frames sent per block
+        source.drop_points()
+        blocks = call(server, "GET", f"/api/motions/{mid}/positions?start=7&end=400&step=3")[2]
+        assert "points" not in source.__dict__  # nothing computed whole, nothing kept
+    assert blocks["frames"] == kept["frames"] == list(range(7, 401, 3))
+    assert np.allclose(blocks["positions"], kept["positions"], atol=1e-9)
+    assert np.allclose(np.reshape(blocks["positions"], (-1, 31, 3)), np.round(whole[6:400:3], 3), atol=1e-9)
+    assert blocks["ground"] >= kept["ground"]  # the floor of the frames sent
