@@ -6,8 +6,10 @@ index builder.  Each endpoint is one method taking plain values (parsed from
 the URL or the JSON body by :mod:`smofinder.web.server`) and returning a
 JSON-ready dict; bad input raises :class:`ApiError` with an HTTP status and a
 one-line message.  Motions are addressed only by their index motion id, or by
-the id of an upload: no path from a client is ever opened, except the
-library folder of a build, which must lie inside the server's library root.
+the id of an upload: no path from a client is ever opened but a library folder
+to build and the files of ``query-file``, which must lie inside the server's
+library root; no answer names a folder of the server's (:meth:`App.scrub`,
+:meth:`App.relative`).
 
 What the app keeps is bounded: at most :data:`MAX_UPLOADS` uploads holding
 at most :data:`MAX_UPLOAD_BYTES` of parsed motion data and joint positions
@@ -582,7 +584,7 @@ class App:
                                 f"{least}, or fewer frames")
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
         fig = source.figure
-        if m.n_frames * joints <= KEEP_POINTS:  # all its points, kept: the floor of the whole motion
+        if m.n_frames * len(source.skeleton.joint_names) <= KEEP_POINTS:  # all its points, kept (the floor: the motion's)
             points = source.points
             self._trim_caches()
             part, ground, view = points[rows], points, points[start - m.first_frame:end - m.first_frame + 1]
