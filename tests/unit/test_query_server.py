@@ -86,3 +86,13 @@ def test_the_server_reads_only_indexed_or_library_files(demo, tmp_path):
                                                  "--asf", str(library / "49" / "49.asf")])
         assert result.exit_code == 1 and "no such file in the library" in result.output
         assert str(outside) not in result.output and str(library) not in result.output
+
+
+def test_a_server_with_a_token_is_asked_with_smofinder_token(demo):
+    library, shards = demo
+    clip = [str(library / "49" / "49_06.amc"), "--frames", "120:360", "-k", "2", "--json"]
+    with running(App(shards, library), token="cli-token-123") as server:
+        refused = CliRunner().invoke(query_main, ["--server", server.url, *clip])
+        assert refused.exit_code == 1 and "needs its token" in refused.output
+        served = CliRunner().invoke(query_main, ["--server", server.url, *clip], env={"SMOFINDER_TOKEN": "cli-token-123"})
+        assert served.exit_code == 0 and json.loads(served.output)[0]["path"] == "49/49_06.amc", served.output

@@ -315,3 +315,32 @@ def test_query_file_opens_nothing_outside_the_library_and_tells_nothing_of_it(se
     finally:
         _OPENED = None
         (lib / "49" / "link.asf").unlink()
+
+
+def test_serve_on_a_network_address_warns_and_prints_the_address_with_its_token(library, monkeypatch):
+    """``smofinder serve --host 0.0.0.0``: a warning naming the Host names answered, and the
+    address to open with the token; ``--allow-host`` and ``--token`` reach the server (its
+    listening is faked here: nothing listens beyond loopback)."""
+    from types import SimpleNamespace
+
+    from click.testing import CliRunner
+
+    import smofinder.web
+    from smofinder.cli import main
+
+    _, lib, shards, _ = library
+    given = {}
+
+    def fake_serve(app, host, port, max_body, ready, **options):
+        given.update(options, host=host)
+        app.close()
+        ready(SimpleNamespace(loopback=False, allowed_hosts={"localhost", "0.0.0.0", "studio.lan"},
+                              page_url=f"http://0.0.0.0:{port}/?token=made-at-start"))
+
+    monkeypatch.setattr(smofinder.web, "serve", fake_serve)
+    result = CliRunner().invoke(main, ["serve", "--shards", str(shards), "--library", str(lib), "--host", "0.0.0.0",
+                                       "--allow-host", "studio.lan", "--allow-host", "10.0.0.2"])
+    assert result.exit_code == 0, result.output
+    assert given == {"host": "0.0.0.0", "allow_hosts": ("studio.lan", "10.0.0.2"), "token": None}
+    assert "warning: listening on 0.0.0.0, not on loopback" in result.output and "studio.lan" in result.output
+    assert "SMoFinder on http://0.0.0.0:8000/?token=made-at-start" in result.output
