@@ -143,8 +143,9 @@ class _Reader(io.RawIOBase):
 
 
 class _Writer(io.BufferedIOBase):
-    """Writes that send everything (or fail), each within the server's timeout
-    (plus a second per MB)."""
+    """Writes that send everything (or fail), the whole answer by its deadline: the
+    server's timeout after it began, plus a second per MB sent (a client that reads
+    it slowly, a piece at a time, is dropped as one that stalls)."""
 
     def __init__(self, handler: "Handler"):
         self.handler = handler
@@ -153,9 +154,13 @@ class _Writer(io.BufferedIOBase):
         return True
 
     def write(self, data) -> int:
-        sock = self.handler.connection
+        handler, sock = self.handler, self.handler.connection
         with memoryview(data) as view:
-            sock.settimeout(self.handler.server.request_timeout + view.nbytes / MIN_BODY_RATE)
+            handler.sent += view.nbytes
+            left = handler.answer_start + handler.server.request_timeout + handler.sent / MIN_BODY_RATE - time.monotonic()
+            if left <= 0:
+                raise TimeoutError("timed out")
+            sock.settimeout(left)
             sock.sendall(view)
             return view.nbytes
 
@@ -349,7 +354,8 @@ class Handler(BaseHTTPRequestHandler):
     def setup(self) -> None:
         """The connection's files: reads bounded by :attr:`deadline`, writes by the timeout."""
         self.connection = self.request
-        self.deadline = self.last_read = time.monotonic()
+        self.deadline = self.last_read = self.answer_start = time.monotonic()
+        self.sent = 0  # bytes of the answer written
         self.rfile = io.BufferedReader(_Reader(self), 1 << 16)
         self.wfile = _Writer(self)
 
@@ -363,6 +369,11 @@ class Handler(BaseHTTPRequestHandler):
         self.deadline = time.monotonic() + self.server.request_timeout
         self.server.waiting(self, True)
         super().handle_one_request()
+
+    def send_response(self, code: int, message: str | None = None) -> None:
+        """The status line, which starts the answer's write deadline (:class:`_Writer`)."""
+        self.answer_start, self.sent = time.monotonic(), 0
+        super().send_response(code, message)
 
     def log_message(self, format: str, *args) -> None:
         log.info("%s %s", self.address_string(), one_line(format % args))

@@ -22,8 +22,8 @@ import smofinder
 from smofinder.demo import unpack_demo_library
 from smofinder.web import App
 from smofinder.web import api as web_api
-from smofinder.web.server import DRAIN_SECONDS
-from tests.unit.test_server_robust import _connect, _parse, _read_answer, exchange, get, post, post_json
+from smofinder.web.server import DRAIN_SECONDS, Handler
+from tests.unit.test_server_robust import _connect, _parse, _read_answer, exchange, get, post, post_json, weblog  # noqa: F401
 from tests.web_helpers import call, running
 
 GRACE = 2.0  # the servers' timeout here (the default is 10 s)
@@ -228,3 +228,39 @@ def test_a_long_motion_s_positions_are_computed_for_the_frames_sent_only(app, mo
     assert np.allclose(blocks["positions"], kept["positions"], atol=1e-9)
     assert np.allclose(np.reshape(blocks["positions"], (-1, 31, 3)), np.round(whole[6:400:3], 3), atol=1e-9)
     assert blocks["ground"] >= kept["ground"]  # the floor of the frames sent
+
+
+def test_an_answer_read_slowly_is_cut_off_at_its_deadline(app, weblog, monkeypatch):
+    """The whole answer must go out within the timeout plus a second per MB (it was: each
+    piece of it, so that a reader that takes a piece just in time held the connection for
+    as many timeouts as the answer has pieces).  The sockets' buffers are made small, as
+    on a network where an answer is much larger than they are."""
+    setup = Handler.setup
+
+    def small_buffers(handler):
+        setup(handler)
+        handler.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8192)
+
+    monkeypatch.setattr(Handler, "setup", small_buffers)
+    with running(app, timeout=1.0) as server:
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
+        sock.connect(server.server_address[:2])
+        t0 = time.monotonic()
+        sock.sendall(get("/api/motions/3/positions?step=1"))  # 1854 frames of 31 joints: about 1.2 MB
+        got, ended = 0, False
+        with sock:
+            sock.settimeout(5)
+            while time.monotonic() - t0 < 30:  # at most 32 kB every 0.1 s: each 230 kB piece in time, not all
+                try:
+                    chunk = sock.recv(1 << 15)
+                except OSError:
+                    chunk = b""
+                if not chunk:
+                    ended = True
+                    break
+                got += len(chunk)
+                time.sleep(0.1)
+        assert ended and got < 1_000_000, got  # cut off, not all of it
+        assert time.monotonic() - t0 < 1.0 + 1.2 + 3
+    assert any("connection dropped (TimeoutError" in line for line in weblog.lines), weblog.lines
