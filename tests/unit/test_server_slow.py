@@ -251,7 +251,7 @@ def test_an_answer_read_slowly_is_cut_off_at_its_deadline(app, weblog, monkeypat
         got, ended = 0, False
         with sock:
             sock.settimeout(5)
-            while time.monotonic() - t0 < 30:  # at most 32 kB every 0.1 s: each 230 kB piece in time, not all
+            while time.monotonic() - t0 < 30:  # at most 32 kB every 0.1 s: each piece in time, not all
                 try:
                     chunk = sock.recv(1 << 15)
                 except OSError:
@@ -264,3 +264,29 @@ def test_an_answer_read_slowly_is_cut_off_at_its_deadline(app, weblog, monkeypat
         assert ended and got < 1_000_000, got  # cut off, not all of it
         assert time.monotonic() - t0 < 1.0 + 1.2 + 3
     assert any("connection dropped (TimeoutError" in line for line in weblog.lines), weblog.lines
+
+
+def test_a_streamed_answer_is_never_held_whole(app):
+    """The 1.2 MB positions answer of 02_05 (172,000 numbers) is made a block at a time: the
+    server's allocations while answering (about 4 MB, most of them the frames' array and
+    the camera's sums) stay far below those of the whole answer's list of numbers and its
+    text (12.6 MB when it was made at once)."""
+    import tracemalloc
+
+    with running(app) as server:
+        path = "/api/motions/3/positions?step=1"
+        whole = call(server, "GET", path)[2]  # the motion read and its positions kept
+        assert len(whole["positions"]) == 1854 * 31 * 3
+        tracemalloc.start()
+        try:
+            with _connect(server) as sock:
+                sock.sendall(get(path))
+                chunks = []
+                while chunk := sock.recv(1 << 16):
+                    chunks.append(chunk)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+    status, _, body = _parse(b"".join(chunks))
+    assert status == 200 and body == whole
+    assert peak < 6 << 20, peak  # the client's 1.2 MB of chunks included
