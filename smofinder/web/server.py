@@ -76,7 +76,7 @@ CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; c
 PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 LOCAL_NAMES = {"localhost", "127.0.0.1", "::1"}
 TOKEN_HEADER = "X-SMoFinder-Token"
-TOKEN_COOKIE = "smofinder_token"
+TOKEN_COOKIE = "smofinder_token_{port}"  # one per port: a browser sends a host's cookies to all its ports
 TOKEN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
 SAME_SITE = {"same-origin", "none"}  # Sec-Fetch-Site of the server's own page, and of an address typed or bookmarked
 DEFAULT_MAX_BODY = 64 << 20
@@ -492,12 +492,13 @@ class Handler(BaseHTTPRequestHandler):
         token = self.server.token
         if token is None:
             return True
+        name = TOKEN_COOKIE.format(port=self.server.server_address[1])
         if path == "/" and query:
             given = urllib.parse.parse_qs(query).get("token", [""])[-1]
             if hmac.compare_digest(given.encode(), token.encode()):
                 self.send_response(303)
                 self.send_header("Location", "/")
-                self.send_header("Set-Cookie", f"{TOKEN_COOKIE}={token}; Path=/; HttpOnly; SameSite=Strict")
+                self.send_header("Set-Cookie", f"{name}={token}; Path=/; HttpOnly; SameSite=Strict")
                 self.send_header("Content-Length", "0")
                 self.send_header("Cache-Control", "no-store")
                 self.end_headers()
@@ -506,7 +507,7 @@ class Handler(BaseHTTPRequestHandler):
         given = [self.headers.get(TOKEN_HEADER, ""), auth[7:] if auth[:7].lower() == "bearer " else ""]
         try:
             cookie = http.cookies.SimpleCookie(self.headers.get("Cookie", ""))
-            given.append(cookie[TOKEN_COOKIE].value if TOKEN_COOKIE in cookie else "")
+            given.append(cookie[name].value if name in cookie else "")
         except http.cookies.CookieError:
             pass
         if any(g and hmac.compare_digest(g.strip().encode(), token.encode()) for g in given):

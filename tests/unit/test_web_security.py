@@ -273,14 +273,15 @@ def test_with_a_token_every_request_carries_it(library):
                 assert headers.get("WWW-Authenticate") == "Bearer"
             assert app.builder.status()["state"] == "idle"
             for headers in ({"X-SMoFinder-Token": token}, {"Authorization": f"Bearer {token}"},
-                            {"Cookie": f"other=1; smofinder_token={token}"}):
+                            {"Cookie": f"other=1; smofinder_token_{srv.server_address[1]}={token}"}):
                 assert call(srv, "GET", "/api/index", headers=headers)[0] == 200, headers
             status, headers, _ = call(srv, "GET", f"/?token={token}")
             assert status == 303 and headers["Location"] == "/"
             cookie = headers["Set-Cookie"]
-            assert cookie.startswith(f"smofinder_token={token};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+            assert cookie.startswith(f"smofinder_token_{srv.server_address[1]}={token};") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
             assert call(srv, "GET", "/", headers={"Cookie": cookie.split(";")[0]})[0] == 200
-            for bad in ({"X-SMoFinder-Token": token[:-1]}, {"Cookie": "smofinder_token=" + token + "x"},
+            for bad in ({"X-SMoFinder-Token": token[:-1]}, {"Cookie": f"smofinder_token_{srv.server_address[1]}={token}x"},
+                        {"Cookie": f"smofinder_token_1={token}"},
                         {"Authorization": f"Basic {token}"}):
                 assert call(srv, "GET", "/api/index", headers=bad)[0] == 401, bad
         with pytest.raises(ValueError, match="token"):
