@@ -1,10 +1,10 @@
 """The web app's HTTP server: the page, its static files and the JSON API.
 
 The standard library's :class:`~http.server.ThreadingHTTPServer` (one thread
-per request, no dependency); :class:`~smofinder.web.api.App` does the work.
+per connection, no dependency); :class:`~smofinder.web.api.App` does the work.
 Routes (docs/web-api.md documents each):
 
-==========  ==================================  ===============================================
+==========  ==================================  ===================================================================
 GET         ``/``                               the page
 GET         ``/static/NAME``                    the page's files (only those the package ships)
 GET         ``/api/index``                      index figures and build progress
@@ -18,7 +18,8 @@ POST        ``/api/uploads``                    upload an AMC with its ASF, or a
 POST        ``/api/query``                      run a query (its results as JSON, or as a CSV file)
 POST        ``/api/align``                      DTW alignment of the clip and one result
 POST        ``/api/index``                      start building the index from a library folder
-==========  ==================================  ===============================================
+POST        ``/api/query-file``                 a query on a file below the library root (``smofinder-query --server``)
+==========  ==================================  ===================================================================
 
 Requests must name the server in their ``Host`` header (the address it
 listens on, ``localhost``, ``127.0.0.1``, ``::1`` or one of ``allow_hosts``:
