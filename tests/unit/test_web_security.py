@@ -194,7 +194,7 @@ def test_an_app_without_an_index_names_no_folder(tmp_path):
 
 
 # -- Host, Origin, Sec-Fetch-Site --------------------------------------------
-def test_the_host_allow_list_holds_whatever_the_bind_address(library):
+def test_the_host_allow_list_holds_whatever_the_bind_address(library, monkeypatch):
     _, lib, shards, _ = library
     app = App(shards, lib, jobs=1)
     try:
@@ -205,11 +205,13 @@ def test_the_host_allow_list_holds_whatever_the_bind_address(library):
                 assert got == status, (host, payload)
         with pytest.raises(ValueError, match="not a host name"):
             Server(app, "127.0.0.1", 0, allow_hosts=("evil.com/x",))
-        # Another address than loopback: the names it answers to are still listed, and a token is made.
-        wide = Server(app, "0.0.0.0", 0)
+        # An address other than loopback (taken for one here: nothing listens beyond loopback)
+        # answers the same names, and a token is made.
+        monkeypatch.setattr(web_server, "_is_loopback", lambda host: False)
+        wide = Server(app, "127.0.0.1", 0, allow_hosts=("studio.lan",))
         try:
             assert not wide.loopback and wide.token and len(wide.token) >= 20
-            assert wide.allowed_hosts == {"localhost", "127.0.0.1", "::1", "0.0.0.0"}
+            assert wide.allowed_hosts == {"localhost", "127.0.0.1", "::1", "studio.lan"}
             assert wide.page_url.endswith(f"/?token={wide.token}")
         finally:
             wide.server_close()
