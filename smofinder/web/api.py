@@ -6,8 +6,10 @@ index builder.  Each endpoint is one method taking plain values (parsed from
 the URL or the JSON body by :mod:`smofinder.web.server`) and returning a
 JSON-ready dict; bad input raises :class:`ApiError` with an HTTP status and a
 one-line message.  Motions are addressed only by their index motion id, or by
-the id of an upload: no path from a client is ever opened, except the
-library folder of a build, which must lie inside the server's library root.
+the id of an upload: no path from a client is ever opened but a library folder
+to build and the files of ``query-file``, which must lie inside the server's
+library root; no answer names a folder of the server's (:meth:`App.scrub`,
+:meth:`App.relative`).
 
 What the app keeps is bounded: at most :data:`MAX_UPLOADS` uploads holding
 at most :data:`MAX_UPLOAD_BYTES` of parsed motion data and joint positions
@@ -60,12 +62,17 @@ MAX_UPLOAD_BYTES = 256 << 20  # parsed motions and joint positions of all upload
 MAX_SOURCES = 32
 MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
 KEEP_POSITIONS = 4  # of each: uploads, indexed motions
+POSITIONS_BUDGET = 1_000_000  # joint positions (frames × joints) of one positions answer
+MAX_UPLOAD_WORK = 4_000_000  # frames × joints of an upload's motion (what its positions and features cost)
+KEEP_POINTS = MAX_UPLOAD_WORK  # frames × joints of a motion whose joint positions are computed whole and kept
+POINTS_BLOCK = 1 << 20  # joint positions computed at once for a larger one
 MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
 UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
 EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
 RESULT_FORMATS = ("json", "csv")  # POST /api/query
 CSV_FIELDS = ("rank", "motion", "motion_id", "start", "end", "start_seconds", "end_seconds", "distance", "fps",
-              "description", "path")
+              "description", "file")
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what makes a spreadsheet run a cell (OWASP's list)
 
 log = logging.getLogger("smofinder.web")
 _REPR = reprlib.Repr()
@@ -176,15 +183,21 @@ def file_stem(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "motion"
 
 
-def results_csv(answer: dict) -> bytes:
-    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
+def csv_bytes(header, rows) -> bytes:
+    """A CSV file (UTF-8, CRLF) of a header row and ``rows``, every text cell that begins with
+    :data:`FORMULA_START` prefixed with ``'`` so that a spreadsheet shows it and never runs it
+    (the one writer of every CSV the app makes)."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\r\n")
-    writer.writerow(CSV_FIELDS)
-    for r in answer["results"]:
-        row = dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1])
-        writer.writerow([row.get(f, "") for f in CSV_FIELDS])
+    for row in (header, *rows):
+        writer.writerow(["'" + v if isinstance(v, str) and v.startswith(FORMULA_START) else v for v in row])
     return out.getvalue().encode("utf-8")
+
+
+def results_csv(answer: dict) -> bytes:
+    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
+    rows = (dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1]) for r in answer["results"])
+    return csv_bytes(CSV_FIELDS, ([row.get(f, "") for f in CSV_FIELDS] for row in rows))
 
 
 @dataclass
@@ -220,6 +233,17 @@ class Source:
     def values_nbytes(self) -> int:
         values = self.motion.values
         return sum(v.nbytes for v in values.values()) if isinstance(values, dict) else values.nbytes
+
+    def rows_points(self, rows: np.ndarray) -> np.ndarray:
+        """The figure's points of array rows ``rows`` (ascending, evenly spaced), computed a
+        block of about :data:`POINTS_BLOCK` joint positions at a time (none kept)."""
+        step = int(rows[1] - rows[0]) if len(rows) > 1 else 1
+        per_block = max(1, POINTS_BLOCK // (len(self.skeleton.joint_names) * step))
+        blocks = []
+        for i in range(0, len(rows), per_block):
+            first, last = int(rows[i]), int(rows[min(i + per_block, len(rows)) - 1])
+            blocks.append(self.figure.points(self.skeleton, self.motion.slice(first, last + 1))[::step])
+        return np.concatenate(blocks)
 
     def nbytes(self) -> int:
         """Bytes of the motion's values and, once computed, of its joint positions."""
@@ -264,6 +288,11 @@ def trim(items: OrderedDict, max_count: int, max_bytes: int) -> list:
         total -= old.nbytes()
         dropped.append(key)
     return dropped
+
+
+def gone(name: str) -> ApiError:
+    """The 410 of an indexed motion whose file is no longer what was indexed (no path in it)."""
+    return ApiError(410, f"{name}: its file has changed since it was indexed, or is gone; rebuild the index")
 
 
 def one_line_short(text: str, limit: int = 300) -> str:
@@ -331,6 +360,10 @@ class Uploads:
                                           None if mapping_data is None else (mapping_path, mapping_name))
         finally:
             shutil.rmtree(folder, ignore_errors=True)
+        work = motion.n_frames * len(skeleton.joint_names)
+        if work > MAX_UPLOAD_WORK:
+            raise ApiError(413, f"upload refused: {name} has {motion.n_frames:,} frames of {len(skeleton.joint_names):,} "
+                                f"joints ({work:,} joint positions); an upload may have at most {MAX_UPLOAD_WORK:,}")
         source = Source(token, name, skeleton, motion)
         if source.values_nbytes > self.max_bytes // 2:
             raise ApiError(413, f"upload refused: {name}'s motion data take {_mb(source.values_nbytes)}; "
@@ -452,8 +485,27 @@ class App:
         with self._lock:
             index = self.index
         if index is None:
-            raise ApiError(409, f"there is no index in {self.shards} yet: build one first")
+            raise ApiError(409, "there is no index yet: build one first")
         return index
+
+    # -- what answers may say of the server's files ----------------------
+    def relative(self, path: str | Path) -> str:
+        """A file's name for a client: its path relative to the library root (its
+        name alone when it lies outside the root)."""
+        path = Path(path)
+        return path.relative_to(self.root).as_posix() if path.is_relative_to(self.root) else path.name
+
+    def scrub(self, text: str) -> str:
+        """``text`` with the server's folders (library root, index folder, uploads)
+        replaced by what a client may see: files below the root by their relative names."""
+        folders = [(self.uploads.folder, "uploads"), (self.shards.resolve(), "the index folder"),
+                   (self.shards, "the index folder")]
+        if len(self.root.parts) > 1:  # a root of "/" is every path: no name to hide
+            folders.append((self.root, "the library root"))
+        for folder, shown_as in folders:
+            text = text.replace(f"{folder}{os.sep}", "" if shown_as == "the library root" else f"{shown_as}/")
+            text = text.replace(str(folder), shown_as)
+        return text
 
     # -- motions ----------------------------------------------------------
     def _entry(self, m: dict) -> dict:
@@ -490,8 +542,8 @@ class App:
             skeleton, motion = index.load_motion(motion_id)
         except KeyError:
             raise ApiError(404, f"no motion {motion_id} in the index") from None
-        except (QueryError, FormatError) as e:
-            raise ApiError(410, str(e)) from None
+        except (QueryError, FormatError):
+            raise gone(rec["name"]) from None
         source = Source(f"m{motion_id}", rec["name"], skeleton, motion, self.descriptions.get(rec["name"], ""))
         with self._lock:
             if self.index is index:
@@ -514,24 +566,39 @@ class App:
 
     def positions(self, source: Source, start: int | None, end: int | None, step: int | None) -> dict:
         """Joint positions (y up, file units) of frames ``start..end`` (file
-        numbers) every ``step``-th frame, with what a viewer needs to draw them."""
+        numbers) every ``step``-th frame, with what a viewer needs to draw them;
+        ``positions`` is the array ``(frames, joints, 3)`` (the server streams it
+        as a flat list).  At most :data:`POSITIONS_BUDGET` joint positions: the
+        default step grows to stay within it, a given one above it is a 413."""
         m = source.motion
         start = m.first_frame if start is None else start
         end = source.last_frame if end is None else end
         source.check_range(start, end)
-        step = max(1, round(m.fps / 30)) if step is None else step
+        joints, frames = len(source.figure.joints), end - start + 1
+        least = -(-frames * joints // POSITIONS_BUDGET)  # the smallest step within the budget
+        if step is None:
+            step = max(1, round(m.fps / 30), least)
+        elif step < least:
+            raise ApiError(413, f"{frames} frames of {joints} joints every {step} frame(s) are more than the "
+                                f"{POSITIONS_BUDGET:,} joint positions an answer may hold: ask for a step of at least "
+                                f"{least}, or fewer frames")
         rows = np.arange(start - m.first_frame, end - m.first_frame + 1, step)
-        points, fig = source.points, source.figure
-        self._trim_caches()
-        part = points[rows]
+        fig = source.figure
+        if m.n_frames * len(source.skeleton.joint_names) <= KEEP_POINTS:  # all its points, kept (the floor: the motion's)
+            points = source.points
+            self._trim_caches()
+            part, ground, view = points[rows], points, points[start - m.first_frame:end - m.first_frame + 1]
+        else:  # only the frames sent are computed, a block at a time
+            part = source.rows_points(rows)
+            ground = view = part
         return {
             "name": source.name, "description": source.description, "format": source.format, "fps": m.fps,
             "first_frame": m.first_frame, "n_frames": m.n_frames, "start": start, "end": end, "step": step,
             "frames": (rows + m.first_frame).tolist(), "joints": list(fig.joints),
-            "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(points),
-            "azimuth": view_azimuth(points[start - m.first_frame:end - m.first_frame + 1], fig.hips),
+            "edges": fig.edges.tolist(), "sides": fig.sides, "ground": ground_level(ground),
+            "azimuth": view_azimuth(view, fig.hips),
             "elevation": round(float(ELEVATION), 6),
-            "positions": np.round(part.reshape(-1), 3).tolist(),
+            "positions": part,
         }
 
     # -- uploads ----------------------------------------------------------
@@ -617,7 +684,7 @@ class App:
                                            source=own, **rules)
         results = []
         for m in matches:
-            r = m.to_dict()
+            r = self._match(m)
             r["description"] = self.descriptions.get(m.motion, "")
             r["seconds"] = list(m.seconds)
             rec = index.motion(m.motion_id)
@@ -654,8 +721,8 @@ class App:
                     asf_data = Path(index.motion(motion_id)["skeleton"]).read_bytes()
             except KeyError:
                 raise ApiError(404, f"no motion {motion_id} in the index") from None
-            except QueryError as e:
-                raise ApiError(410, str(e)) from None
+            except QueryError:
+                raise gone(source.name) from None
             except OSError as e:
                 raise ApiError(410, f"{source.name}: cannot read its skeleton file ({e.strerror or e})") from None
         try:
@@ -666,9 +733,10 @@ class App:
 
     def query_file(self, body: dict) -> dict:
         """A query on a motion file of this machine, as ``smofinder-query --server`` sends it:
-        ``{"path", "start", "end"}`` (an absolute path: an indexed motion or a file in the
-        library), optionally ``k``, ``epsilon``, ``dtw``, ``asf``, ``fps``, ``tpose``, ``up``,
-        ``mapping`` as on the command line.  The answer is :meth:`Index.query`'s matches."""
+        ``{"path", "start", "end"}`` (absolute, or relative to the library root), optionally
+        ``k``, ``epsilon``, ``dtw``, ``asf``, ``fps``, ``tpose``, ``up``, ``mapping`` as on the
+        command line; every file it names must be one the server may read (:meth:`_local_file`).
+        The answer is :meth:`Index.query`'s matches, each file named by :meth:`relative`."""
         from smofinder.formats.bvh import BVHOptions
 
         _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
@@ -676,31 +744,42 @@ class App:
         k, epsilon, dtw, rules = _query_knobs(body)
         start, end = require_int(body.get("start"), "start"), require_int(body.get("end"), "end")
         fps = require_float(body["fps"], "fps", 1e-3, 1e5) if "fps" in body else None
-        files = {key: self._local_file(body[key], key) for key in ("path", "asf", "mapping") if key in body}
         reading = {key: require_str(body[key], key, 10) for key in ("tpose", "up") if key in body}
-        bvh = None
-        if reading or "mapping" in files:
-            bvh = BVHOptions(None, reading.get("tpose", "auto"), reading.get("up", "auto"),
-                             str(files["mapping"]) if "mapping" in files else None)
         t0 = time.perf_counter()
         with self._query_lock:
             index = self._index()
-            if index.indexed(files["path"]) is None and not files["path"].is_relative_to(self.root):
-                raise ApiError(403, f"{files['path']} is neither an indexed motion nor a file in the library {self.root}")
+            files = {key: self._local_file(index, body[key], key) for key in ("path", "asf", "mapping") if key in body}
+            if "path" not in files:
+                raise ApiError(400, "give the motion file's path ('path')")
+            bvh = None
+            if reading or "mapping" in files:
+                bvh = BVHOptions(None, reading.get("tpose", "auto"), reading.get("up", "auto"),
+                                 str(files["mapping"]) if "mapping" in files else None)
             matches = index.query(files["path"], start, end, k=k, asf=files.get("asf"), epsilon=epsilon, dtw=dtw,
                                   fps=fps, bvh=bvh, **rules)
-        return {"results": [m.to_dict() for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
+        return {"results": [self._match(m) for m in matches], "elapsed": round(time.perf_counter() - t0, 4)}
 
-    def _local_file(self, value, name: str) -> Path:
-        """An absolute path of an existing file on this machine, from a request."""
+    def _match(self, match) -> dict:
+        """A match as an answer gives it: ``file`` (:meth:`relative`) instead of the server's ``path``."""
+        r = match.to_dict()
+        r["file"] = self.relative(r.pop("path"))
+        return r
+
+    def _local_file(self, index, value, name: str) -> Path:
+        """A file a request names (absolute, or relative to the library root) that the server
+        may read: one below the library root (symbolic links followed), or for ``path`` an
+        indexed motion.  Any other name, of a missing file or of one outside, is the same 403,
+        which tells nothing of the files outside."""
         text = require_str(value, name, 4096)
         try:
-            path = Path(text).resolve()
-            ok = Path(text).is_absolute() and "\x00" not in text and path.is_file()
+            path = Path(os.path.realpath(self.root / text)) if "\x00" not in text else None
+            ok = path is not None and (path.is_relative_to(self.root)
+                                       or (name == "path" and index.indexed(path) is not None)) and path.is_file()
         except (OSError, ValueError):
             ok = False
         if not ok:
-            raise ApiError(400, f"{name} must be the absolute path of a file on the server's machine, got {shown(text)}")
+            raise ApiError(403, f"{name}: no such file in the library (the server reads only the files below its "
+                                f"library root, and indexed motions)")
         return path
 
     def align(self, body: dict) -> dict:
@@ -723,10 +802,16 @@ class App:
 
     # -- index ------------------------------------------------------------
     def index_status(self) -> dict:
+        """The index's figures and the build's state, naming no folder of the server
+        (the build's folder relative to the library root)."""
         with self._lock:
             index = self.index
-        return {"shards": str(self.shards), "root": str(self.root),
-                "stats": index.stats() if index else None, "build": self.builder.status()}
+        build = self.builder.status()
+        if build["folder"] is not None:
+            build["folder"] = Path(build["folder"]).relative_to(self.root).as_posix()
+        build["message"] = self.scrub(build["message"])
+        build["failures"] = [self.scrub(f) for f in build["failures"]]
+        return {"stats": index.stats() if index else None, "build": build}
 
     def library_folder(self, folder: str) -> Path:
         """A folder a client names, relative to the library root; never outside it."""
@@ -740,9 +825,9 @@ class App:
         except (OSError, ValueError) as e:  # a name the system cannot take: not Unicode, too long …
             raise ApiError(400, f"folder {shown(folder)} is not a folder name ({type(e).__name__})") from None
         if not inside:
-            raise ApiError(400, f"folder {shown(folder)} is outside the library root {self.root}")
+            raise ApiError(400, f"folder {shown(folder)} is outside the library root")
         if not found:
-            raise ApiError(400, f"no folder {shown(folder)} in the library root {self.root}")
+            raise ApiError(400, f"no folder {shown(folder)} in the library root")
         return path
 
     def build(self, body: dict) -> dict:
@@ -759,7 +844,8 @@ class App:
         return self.index_status()
 
     def folders(self, limit: int = 500) -> dict:
-        """Folders below the library root (three levels at most) that hold .amc, .bvh, .gltf or .glb files."""
+        """Folders below the library root (three levels at most, relative to it) that hold .amc,
+        .bvh, .gltf or .glb files."""
         found = []
         for dirpath, dirnames, filenames in os.walk(self.root):
             rel = Path(dirpath).relative_to(self.root)
@@ -770,7 +856,7 @@ class App:
                 break
         # A folder whose subfolders hold motions is a library too.
         libraries = sorted({"/".join(Path(f).parts[:i]) or "." for f in found for i in range(len(Path(f).parts) + 1)})
-        return {"root": str(self.root), "folders": libraries[:limit]}
+        return {"folders": libraries[:limit]}
 
 
 def _query_knobs(body: dict) -> tuple[int, float, str, dict]:

@@ -1,10 +1,10 @@
 """The web app's HTTP server: the page, its static files and the JSON API.
 
 The standard library's :class:`~http.server.ThreadingHTTPServer` (one thread
-per request, no dependency); :class:`~smofinder.web.api.App` does the work.
+per connection, no dependency); :class:`~smofinder.web.api.App` does the work.
 Routes (docs/web-api.md documents each):
 
-==========  ==================================  ===============================================
+==========  ==================================  ===================================================================
 GET         ``/``                               the page
 GET         ``/static/NAME``                    the page's files (only those the package ships)
 GET         ``/api/index``                      index figures and build progress
@@ -18,19 +18,27 @@ POST        ``/api/uploads``                    upload an AMC with its ASF, or a
 POST        ``/api/query``                      run a query (its results as JSON, or as a CSV file)
 POST        ``/api/align``                      DTW alignment of the clip and one result
 POST        ``/api/index``                      start building the index from a library folder
-==========  ==================================  ===============================================
+POST        ``/api/query-file``                 a query on a file below the library root (``smofinder-query --server``)
+==========  ==================================  ===================================================================
 
-Requests must name this machine in their ``Host`` header when the server
-listens on a loopback address (so that a web page elsewhere cannot reach it
-through DNS rebinding), POST bodies must be JSON (``Content-Type:
-application/json``, which a page elsewhere cannot send without the browser
-asking first) of at most ``max_body`` bytes.
+Requests must name the server in their ``Host`` header (the address it
+listens on, ``localhost``, ``127.0.0.1``, ``::1`` or one of ``allow_hosts``:
+a web page elsewhere cannot reach it through DNS rebinding); an API request
+a page of another site made (its ``Sec-Fetch-Site`` or ``Origin`` says so) is
+refused; with a ``token`` (required on an address other than loopback) every
+request must carry it, as the ``X-SMoFinder-Token`` header, ``Authorization:
+Bearer`` or the cookie ``GET /?token=…`` sets; POST bodies must be JSON
+(``Content-Type: application/json``, which a page elsewhere cannot send
+without the browser asking first) of at most ``max_body`` bytes.
 
 Every request is answered with a status and a one-line JSON error, never a
 traceback; the server bounds what clients can hold: ``max_connections``
-connections at a time (beyond them a 503 at once), ``timeout`` seconds for a
-request's line and headers (and for every read and write: a client that
-stalls is dropped, with a 408 when its body stalls), and at most
+connections at a time (one more makes room by dropping the connection that
+has waited longest for its client's bytes, a 503 at once when none waits),
+``timeout`` seconds for a request's line and headers in all, a body that
+must keep arriving at :data:`MIN_BODY_RATE` after ``timeout`` seconds of
+grace (a 408 otherwise), a refused body read for at most
+:data:`DRAIN_SECONDS`, answers written at the same rate, and at most
 ``max_reading`` bytes of request bodies being read and worked on at once (a
 503 beyond them).
 """
@@ -39,18 +47,24 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gzip
+import hmac
+import http.cookies
 import io
 import ipaddress
 import json
 import logging
 import re
+import secrets
 import socket
 import sys
 import threading
 import time
 import urllib.parse
+import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+
+import numpy as np
 
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
@@ -62,11 +76,17 @@ CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; c
                  ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}
 PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 LOCAL_NAMES = {"localhost", "127.0.0.1", "::1"}
+TOKEN_HEADER = "X-SMoFinder-Token"
+TOKEN_COOKIE = "smofinder_token_{port}"  # one per port: a browser sends a host's cookies to all its ports
+TOKEN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
+SAME_SITE = {"same-origin", "none"}  # Sec-Fetch-Site of the server's own page, and of an address typed or bookmarked
 DEFAULT_MAX_BODY = 64 << 20
-DEFAULT_TIMEOUT = 20.0
-DEFAULT_MAX_CONNECTIONS = 32
-MIN_BODY_RATE = 1 << 20  # bytes/s a body must arrive at, after the timeout's grace
-DRAIN_LIMIT = 1 << 30
+DEFAULT_TIMEOUT = 10.0
+DEFAULT_MAX_CONNECTIONS = 64
+MIN_BODY_RATE = 1 << 20  # bytes/s a body must keep arriving at (and an answer be read at), after the timeout's grace
+BODY_CHUNK = 1 << 16  # a body is read in these, each with its deadline
+STREAM_BLOCK = 1 << 13  # numbers of a streamed answer made and written at a time
+DRAIN_SECONDS = 2.0  # how long a refused body is read and dropped (so that its client sees the answer)
 HOST = re.compile(r"(?:\[([0-9A-Fa-f:.]{2,45})\]|([A-Za-z0-9.-]{1,253}))(?::([0-9]{1,5}))?")
 CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
 
@@ -118,12 +138,15 @@ class _Reader(io.RawIOBase):
             raise TimeoutError("timed out")
         sock = self.handler.connection
         sock.settimeout(min(left, self.handler.server.request_timeout))
-        return sock.recv_into(buffer)
+        n = sock.recv_into(buffer)
+        self.handler.last_read = time.monotonic()
+        return n
 
 
 class _Writer(io.BufferedIOBase):
-    """Writes that send everything (or fail), each within the server's timeout
-    (plus a second per MB)."""
+    """Writes that send everything (or fail), the whole answer by its deadline: the
+    server's timeout after it began, plus a second per MB sent (a client that reads
+    it slowly, a piece at a time, is dropped as one that stalls)."""
 
     def __init__(self, handler: "Handler"):
         self.handler = handler
@@ -132,9 +155,13 @@ class _Writer(io.BufferedIOBase):
         return True
 
     def write(self, data) -> int:
-        sock = self.handler.connection
+        handler, sock = self.handler, self.handler.connection
         with memoryview(data) as view:
-            sock.settimeout(self.handler.server.request_timeout + view.nbytes / MIN_BODY_RATE)
+            handler.sent += view.nbytes
+            left = handler.answer_start + handler.server.request_timeout + handler.sent / MIN_BODY_RATE - time.monotonic()
+            if left <= 0:
+                raise TimeoutError("timed out")
+            sock.settimeout(left)
             sock.sendall(view)
             return view.nbytes
 
@@ -174,37 +201,78 @@ class Server(ThreadingHTTPServer):
 
     def __init__(self, app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
                  timeout: float = DEFAULT_TIMEOUT, max_connections: int = DEFAULT_MAX_CONNECTIONS,
-                 max_reading: int | None = None):
+                 max_reading: int | None = None, allow_hosts=(), token: str | None = None):
+        names = {h: host_name(f"[{h}]" if ":" in h else h) for h in (host, *allow_hosts)}
+        bad = [h for h, name in names.items() if name is None]
+        if bad:
+            raise ValueError(f"not a host name or address: {shown(bad[0])}")
+        if token is not None and not TOKEN.fullmatch(token):
+            raise ValueError("a token must be 8 to 256 letters, digits or . _ ~ -")
+        self.allowed_hosts = LOCAL_NAMES | set(names.values())
+        self.loopback = _is_loopback(host)
+        self.token = token if token is not None or self.loopback else secrets.token_urlsafe(18)
         self.app = app
         self.max_body = max_body
         self.request_timeout = float(timeout)
         self.max_connections = max_connections
         self.max_reading = 2 * max_body if max_reading is None else max_reading
-        self._slots = threading.BoundedSemaphore(max_connections)
+        self._open = 0  # connections accepted and not yet closed
+        self._waiting: set[Handler] = set()  # of them, those waiting for their client's bytes
+        self._open_lock = threading.Lock()
         self._reading = 0
         self._reading_lock = threading.Lock()
         self.static = load_static()
-        self.loopback_only = _is_loopback(host)
         if ":" in host:
             self.address_family = socket.AF_INET6
         super().__init__((host, port), Handler)
 
     # -- bounds on what clients hold --------------------------------------
     def process_request(self, request, client_address) -> None:
-        """A thread for the connection, or a 503 at once when ``max_connections`` are open."""
-        if not self._slots.acquire(blocking=False):
+        """A thread for the connection; when ``max_connections`` are open, room made by
+        dropping the one that has waited longest for its client (a slow or idle one), or a 503
+        at once when every connection is being answered."""
+        with self._open_lock:
+            if self._open >= self.max_connections and not self._drop_slowest():
+                busy = True
+            else:
+                busy, self._open = False, self._open + 1
+        if busy:
             return self._busy(request, client_address)
         try:
             super().process_request(request, client_address)
         except BaseException:
-            self._slots.release()
+            self._closed()
             raise
 
     def process_request_thread(self, request, client_address) -> None:
         try:
             super().process_request_thread(request, client_address)
         finally:
-            self._slots.release()
+            self._closed()
+
+    def _closed(self) -> None:
+        with self._open_lock:
+            self._open -= 1
+
+    def waiting(self, handler: "Handler", waits: bool) -> None:
+        """Whether ``handler``'s connection waits for its client's bytes (and may be dropped for a new one)."""
+        with self._open_lock:
+            (self._waiting.add if waits else self._waiting.discard)(handler)
+
+    def _drop_slowest(self) -> bool:
+        """Shut the waiting connection whose client sent nothing for the longest (the lock held);
+        ``False`` when none waits.  Its thread ends as its next read finds the connection closed."""
+        if not self._waiting:
+            return False
+        slowest = min(self._waiting, key=lambda h: h.last_read)
+        self._waiting.discard(slowest)
+        log.info("%s: dropped: the connection that waited longest (%.1f s) of %d, for a new one",
+                 slowest.client_address[0], time.monotonic() - slowest.last_read, self._open)
+        try:
+            slowest.connection.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        return True
 
     def _busy(self, request, client_address) -> None:
         log.warning("%s: refused: %d connections are open", client_address[0], self.max_connections)
@@ -248,6 +316,11 @@ class Server(ThreadingHTTPServer):
         host, port = self.server_address[:2]
         return f"http://{'[' + host + ']' if ':' in host else host}:{port}/"
 
+    @property
+    def page_url(self) -> str:
+        """The address to open the page at: :attr:`url`, with ``?token=`` when the server has one."""
+        return self.url + (f"?token={self.token}" if self.token else "")
+
 
 def _params(query: str, allowed: set[str]) -> dict[str, str]:
     """Query-string parameters, each at most once, none unknown."""
@@ -282,13 +355,26 @@ class Handler(BaseHTTPRequestHandler):
     def setup(self) -> None:
         """The connection's files: reads bounded by :attr:`deadline`, writes by the timeout."""
         self.connection = self.request
-        self.deadline = time.monotonic() + self.server.request_timeout
+        self.deadline = self.last_read = self.answer_start = time.monotonic()
+        self.sent = 0  # bytes of the answer written
         self.rfile = io.BufferedReader(_Reader(self), 1 << 16)
         self.wfile = _Writer(self)
 
+    def finish(self) -> None:
+        self.server.waiting(self, False)
+        super().finish()
+
     def handle_one_request(self) -> None:
-        self.deadline = time.monotonic() + self.server.request_timeout  # for the request line and headers
+        """One request: its line and headers within the timeout (waiting, the connection may be
+        dropped for a new one), then its answer."""
+        self.deadline = time.monotonic() + self.server.request_timeout
+        self.server.waiting(self, True)
         super().handle_one_request()
+
+    def send_response(self, code: int, message: str | None = None) -> None:
+        """The status line, which starts the answer's write deadline (:class:`_Writer`)."""
+        self.answer_start, self.sent = time.monotonic(), 0
+        super().send_response(code, message)
 
     def log_message(self, format: str, *args) -> None:
         log.info("%s %s", self.address_string(), one_line(format % args))
@@ -328,6 +414,38 @@ class Handler(BaseHTTPRequestHandler):
         self._send(status, json.dumps(payload, separators=(",", ":")).encode(), "application/json",
                    {"Cache-Control": "no-store", **(headers or {})})
 
+    def _stream_json(self, answer: dict, key: str) -> None:
+        """A 200 JSON answer whose ``answer[key]`` (an array) is written as a flat list of numbers
+        (3 decimals) while it is made, a block of frames at a time, gzipped when the client
+        accepts it: no ``Content-Length``, the connection's end is the answer's."""
+        array = answer[key]
+        gzipped = "gzip" in self.headers.get("Accept-Encoding", "")
+        self.close_connection = True
+        self.send_response(200)
+        for header, value in (("Content-Type", "application/json"), ("X-Content-Type-Options", "nosniff"),
+                              ("Cache-Control", "no-store"), ("Connection", "close")) + \
+                (("Content-Encoding", "gzip"),) * gzipped:
+            self.send_header(header, value)
+        self.end_headers()
+        if self.command == "HEAD":
+            return
+        head = {k: v for k, v in answer.items() if k != key}
+        rows = max(1, STREAM_BLOCK // max(1, array[0].size if len(array) else 1))
+
+        def pieces():
+            yield json.dumps(head, separators=(",", ":"))[:-1] + f',"{key}":['
+            for i in range(0, len(array), rows):
+                numbers = json.dumps(np.round(array[i:i + rows], 3).reshape(-1).tolist(), separators=(",", ":"))
+                yield ("," if i else "") + numbers[1:-1]
+            yield "]}"
+
+        packer = zlib.compressobj(5, zlib.DEFLATED, 31) if gzipped else None
+        for piece in pieces():
+            data = piece.encode()
+            self.wfile.write(packer.compress(data) if packer else data)
+        if packer:
+            self.wfile.write(packer.flush())
+
     def _download(self, download: Download) -> None:
         """A file to save: ``Content-Disposition: attachment`` with its name."""
         name = download.filename
@@ -336,23 +454,67 @@ class Handler(BaseHTTPRequestHandler):
                     "Cache-Control": "no-store"})
 
     def _error(self, status: int, message: str) -> None:
-        headers = {"Retry-After": "1"} if status == 503 else {}
+        headers = {"Retry-After": "1"} if status == 503 else {"WWW-Authenticate": "Bearer"} if status == 401 else {}
         if self.close_connection:
             headers["Connection"] = "close"
-        self._json(status, {"error": one_line(message), "status": status}, headers)
+        self._json(status, {"error": one_line(self.server.app.scrub(message)), "status": status}, headers)
 
     def _check_host(self) -> None:
-        """A 400 for a malformed or repeated ``Host``; a 403 for one that is not this
-        machine, when the server listens on a loopback address."""
+        """A 400 for a malformed or repeated ``Host``; a 403 for a name the server does not
+        answer to (:attr:`Server.allowed_hosts`)."""
         hosts = self.headers.get_all("Host") or []
         if len(hosts) > 1:
             raise ApiError(400, "the request has more than one Host header")
         name = host_name(hosts[0].strip()) if hosts else None
         if hosts and name is None:
             raise ApiError(400, f"Host {shown(hosts[0])} is not a host[:port]")
-        if self.server.loopback_only and name not in LOCAL_NAMES:
+        if name not in self.server.allowed_hosts:
             raise ApiError(403, f"Host {shown(hosts[0]) if hosts else '(none)'} is not this server "
-                                f"(use {self.server.url})")
+                                f"(use {self.server.url}, or start it with --allow-host NAME)")
+
+    def _check_site(self) -> None:
+        """A 403 for a request a page of another site made: its ``Sec-Fetch-Site`` is neither
+        ``same-origin`` nor ``none``, or its ``Origin`` is not the ``Host`` it asks."""
+        site = self.headers.get("Sec-Fetch-Site")
+        if site is not None and site.strip().lower() not in SAME_SITE:
+            raise ApiError(403, f"cross-site request refused (Sec-Fetch-Site: {shown(site)}): only the server's own "
+                                f"page may use its API")
+        origin = self.headers.get("Origin")
+        if origin is not None:
+            url = urllib.parse.urlsplit(origin.strip())
+            if url.scheme not in ("http", "https") or url.netloc.lower() != self.headers.get("Host", "").strip().lower():
+                raise ApiError(403, f"cross-site request refused (Origin {shown(origin)} is not this server): only "
+                                    f"the server's own page may use its API")
+
+    def _check_token(self, path: str, query: str) -> bool:
+        """Whether the request carries the server's token (a header, or the cookie), when it
+        has one; ``GET /?token=TOKEN`` sets the cookie and is sent on to ``/`` (``False``:
+        answered); anything else is a 401."""
+        token = self.server.token
+        if token is None:
+            return True
+        name = TOKEN_COOKIE.format(port=self.server.server_address[1])
+        if path == "/" and query:
+            given = urllib.parse.parse_qs(query).get("token", [""])[-1]
+            if hmac.compare_digest(given.encode(), token.encode()):
+                self.send_response(303)
+                self.send_header("Location", "/")
+                self.send_header("Set-Cookie", f"{name}={token}; Path=/; HttpOnly; SameSite=Strict")
+                self.send_header("Content-Length", "0")
+                self.send_header("Cache-Control", "no-store")
+                self.end_headers()
+                return False
+        auth = self.headers.get("Authorization", "")
+        given = [self.headers.get(TOKEN_HEADER, ""), auth[7:] if auth[:7].lower() == "bearer " else ""]
+        try:
+            cookie = http.cookies.SimpleCookie(self.headers.get("Cookie", ""))
+            given.append(cookie[name].value if name in cookie else "")
+        except http.cookies.CookieError:
+            pass
+        if any(g and hmac.compare_digest(g.strip().encode(), token.encode()) for g in given):
+            return True
+        raise ApiError(401, f"this server needs its token: open the address it printed at start (…/?token=…), "
+                            f"or send it as the {TOKEN_HEADER} header")
 
     def _content_length(self) -> int:
         """The length of a JSON body to read: 415 (not JSON), 411 (no length), 400, 413 (too large)."""
@@ -376,17 +538,28 @@ class Handler(BaseHTTPRequestHandler):
         return length
 
     def _read_body(self, length: int) -> dict:
-        """The JSON object of ``length`` bytes, arriving within the timeout (plus a second per MB)."""
-        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
+        """The JSON object of ``length`` bytes, arriving at :data:`MIN_BODY_RATE` at least
+        after the timeout's grace (each :data:`BODY_CHUNK` by its deadline)."""
+        data, got = bytearray(length), 0
+        start = time.monotonic()
+        self.server.waiting(self, True)
         try:
-            data = self.rfile.read(length)
+            with memoryview(data) as view:
+                while got < length:
+                    self.deadline = start + self.server.request_timeout + (got + BODY_CHUNK) / MIN_BODY_RATE
+                    n = self.rfile.readinto(view[got:got + BODY_CHUNK])
+                    if not n:
+                        break
+                    got += n
         except TimeoutError:
             self.close_connection = True
-            raise ApiError(408, f"the request body did not arrive in time (the server waits "
-                                f"{self.server.request_timeout:g} s for each read)") from None
-        if len(data) < length:
+            raise ApiError(408, f"the request body did not arrive in time (after {self.server.request_timeout:g} s "
+                                f"it must keep coming at {MIN_BODY_RATE >> 10} kB/s)") from None
+        finally:
+            self.server.waiting(self, False)
+        if got < length:
             self.close_connection = True
-            raise ApiError(400, f"the request body ended after {len(data)} of its {length} bytes")
+            raise ApiError(400, f"the request body ended after {got} of its {length} bytes")
         try:
             body = json.loads(data)
         except RecursionError:
@@ -398,11 +571,10 @@ class Handler(BaseHTTPRequestHandler):
         return body
 
     def _drain(self, length: int) -> None:
-        """Read and drop a refused body, so the client sees the answer (not a reset)."""
+        """Read and drop a refused body for at most :data:`DRAIN_SECONDS`, so that a client
+        that sends it fast sees the answer (not a reset); the connection is closed after it."""
         self.close_connection = True
-        if length > DRAIN_LIMIT:
-            return
-        self.deadline = time.monotonic() + self.server.request_timeout + length / MIN_BODY_RATE
+        self.deadline = time.monotonic() + DRAIN_SECONDS
         try:
             while length > 0:
                 chunk = self.rfile.read(min(length, 1 << 20))
@@ -413,12 +585,17 @@ class Handler(BaseHTTPRequestHandler):
             pass
 
     def _dispatch(self, routes) -> None:
+        self.server.waiting(self, False)
         try:
             self._check_host()
             if not self.path.startswith("/") or self.path.startswith("//"):
                 raise ApiError(400, f"the request target must be a path, not {shown(self.path)}")
             url = urllib.parse.urlsplit(self.path)
             path = urllib.parse.unquote(url.path)
+            if path.startswith("/api/"):
+                self._check_site()
+            if not self._check_token(path, url.query):
+                return
             for pattern, handler in routes:
                 match = re.fullmatch(pattern, path)
                 if match:
@@ -482,8 +659,8 @@ class Handler(BaseHTTPRequestHandler):
 
     def _positions(self, query: str, source) -> None:
         p = _params(query, {"start", "end", "step"})
-        self._json(200, self.server.app.positions(source, _optional_int(p, "start"), _optional_int(p, "end"),
-                                                  _optional_int(p, "step", 1, MAX_STEP)))
+        self._stream_json(self.server.app.positions(source, _optional_int(p, "start"), _optional_int(p, "end"),
+                                                    _optional_int(p, "step", 1, MAX_STEP)), "positions")
 
     def get_motion_positions(self, query: str, motion_id: str) -> None:
         self._positions(query, self.server.app.indexed_source(_motion_id(motion_id)))
@@ -537,12 +714,13 @@ POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: ha
 
 
 def serve(app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,
-          ready=None, **limits) -> None:
-    """Serve ``app`` until interrupted; ``ready(url)`` is called once it listens
-    (``limits``: ``timeout``, ``max_connections``, ``max_reading`` of :class:`Server`)."""
-    server = Server(app, host, port, max_body, **limits)
+          ready=None, **options) -> None:
+    """Serve ``app`` until interrupted; ``ready(server)`` is called once it listens
+    (``options``: ``timeout``, ``max_connections``, ``max_reading``, ``allow_hosts``, ``token``
+    of :class:`Server`)."""
+    server = Server(app, host, port, max_body, **options)
     if ready:
-        ready(server.url)
+        ready(server)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
