@@ -136,12 +136,24 @@ def word_stem(word: str) -> str:
     return w
 
 
+# Past forms that no ending rule reaches: "ran" finds "run", "running" and "runs".
+IRREGULAR = {"ran": "run", "threw": "throw", "thrown": "throw", "sat": "sit", "stood": "stand", "fell": "fall",
+             "fallen": "fall", "swam": "swim", "leapt": "leap", "went": "go", "rode": "ride", "spun": "spin",
+             "caught": "catch", "struck": "strike", "got": "get", "drank": "drink", "ate": "eat"}
+
+
 def matches_words(text: str, words: list[str]) -> bool:
-    """Whether every word of a filter is in ``text``: as a part of it (``49_0``), or
-    in another form of a word of it (``jumps`` finds "jump", "jumping" finds "jumps")."""
+    """Whether every word of a filter is in ``text``: as the start of a word of it
+    (``49_0``, ``cart``; "ran" does not match "tourrant"), or in another form of a
+    word of it (``jumps`` finds "jump", "jumping" finds "jumps", "ran" finds "run")."""
     text = text.lower()
     stems = {word_stem(w) for w in _WORD.findall(text)}
-    return all(w in text or word_stem(w) in stems for w in words)
+
+    def found(w: str) -> bool:
+        if re.search(r"(?<![a-z0-9])" + re.escape(w), text):
+            return True
+        return word_stem(w) in stems or word_stem(IRREGULAR.get(w, w)) in stems
+    return all(found(w) for w in words)
 
 
 def require_float(value, name: str, lo: float, hi: float) -> float:

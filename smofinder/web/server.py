@@ -371,8 +371,8 @@ class Handler(BaseHTTPRequestHandler):
         length = int(length)
         if length > self.server.max_body:
             self._drain(length)
-            raise ApiError(413, f"the request body has {length} bytes; the limit is {self.server.max_body} "
-                                f"(start the server with a larger --max-upload-mb)")
+            raise ApiError(413, f"the request body has {length} bytes, over this server's limit of "
+                                f"{self.server.max_body} bytes for one request (its --max-upload-mb)")
         return length
 
     def _read_body(self, length: int) -> dict:
@@ -464,7 +464,7 @@ class Handler(BaseHTTPRequestHandler):
     # -- API ----------------------------------------------------------------
     def get_index(self, query: str) -> None:
         _params(query, set())
-        self._json(200, self.server.app.index_status())
+        self._json(200, {**self.server.app.index_status(), "max_body": self.server.max_body})
 
     def get_folders(self, query: str) -> None:
         _params(query, set())

@@ -57,6 +57,7 @@ def test_index_status_and_motion_list(server, cmu_index):
     status, _, res = call(server, "GET", "/api/index")
     assert status == 200 and res["stats"]["motions"] == cmu_index.stats()["motions"] == 186
     assert res["build"]["state"] == "idle"
+    assert res["max_body"] == server.max_body > 0  # the page checks an upload's size against it before sending
     _, _, res = call(server, "GET", "/api/motions?q=cartwheel")
     assert [m["name"] for m in res["motions"]] == ["05_06", "49_06", "49_07"]
     assert res["motions"][1]["description"] == "cartwheel" and res["motions"][1]["n_frames"] == 481
@@ -64,6 +65,12 @@ def test_index_status_and_motion_list(server, cmu_index):
     assert res["total"] == 8 and all(m["name"].startswith("49_0") for m in res["motions"])
     _, _, res = call(server, "GET", "/api/motions?q=DANCE%20arabesque")  # every word, any case
     assert res["total"] >= 2 and all("arabesque" in m["description"] for m in res["motions"])
+    # A word matches at the start of a word ("ran" is not in "jete en tourant"), or in another form: ran, run.
+    _, _, res = call(server, "GET", "/api/motions?q=ran")
+    descriptions = [m["description"] for m in res["motions"]]
+    assert "run" in descriptions and "run/jog" in descriptions and not any("tourant" in d for d in descriptions)
+    _, _, res = call(server, "GET", "/api/motions?q=tour")
+    assert res["total"] >= 4 and all("tourant" in m["description"] for m in res["motions"])
     _, _, page = call(server, "GET", "/api/motions?limit=5&offset=10")
     assert page["total"] == 186 and len(page["motions"]) == 5
 
