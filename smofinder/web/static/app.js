@@ -9,34 +9,106 @@
 
 const $ = (id) => document.getElementById(id);
 
+// A request that gets no answer within this time counts as a server unreachable
+// (a test may set window.SMOFINDER_REQUEST_TIMEOUT_MS before the page loads).
+const REQUEST_TIMEOUT_MS = window.SMOFINDER_REQUEST_TIMEOUT_MS || 20000;
+
+// An error of a request that never got an answer: the server is stopped, frozen or gone.
+class Unreachable extends Error {
+  constructor(why) {
+    super(`server unreachable (${why})`);
+    this.unreachable = true;
+  }
+}
+
 async function api(path, body) {
-  const options = body === undefined ? {} : {
-    method: "POST", headers: {"Content-Type": "application/json"}, body: JSON.stringify(body),
+  const controller = new AbortController();
+  const timer = setTimeout(() => controller.abort(), REQUEST_TIMEOUT_MS);
+  const options = body === undefined ? {signal: controller.signal} : {
+    method: "POST", headers: {"Content-Type": "application/json"}, body: JSON.stringify(body), signal: controller.signal,
   };
-  const response = await fetch(path, options);
-  const payload = await response.json();
-  if (!response.ok) throw new Error(payload.error || response.statusText);
+  let response, payload;
+  try {
+    response = await fetch(path, options);
+    payload = await response.json().catch(() => null);
+  } catch (e) {
+    throw new Unreachable(controller.signal.aborted ? `no answer in ${REQUEST_TIMEOUT_MS / 1000} s` : "no connection");
+  } finally {
+    clearTimeout(timer);
+  }
+  noteReachable();
+  if (!response.ok || payload === null) {
+    throw new Error((payload && payload.error) || `the server answered ${response.status} ${response.statusText}`);
+  }
   return payload;
+}
+
+// --- the server unreachable: one banner, and a retry of whatever failed -------
+const retries = new Map();  // what to do again, by name
+
+// Show the banner for error `e` if the server was unreachable (and keep `again` to retry);
+// true when it was, so that the caller does not print the error itself.
+function unreachable(e, name, again) {
+  if (!e || !e.unreachable) return false;
+  retries.set(name, again);
+  $("offline-text").textContent = `${e.message[0].toUpperCase()}${e.message.slice(1)} — is smofinder serve still running?`;
+  $("offline").hidden = false;
+  return true;
+}
+
+function noteReachable() {
+  if (!retries.size) $("offline").hidden = true;
+}
+
+function retryAll() {
+  const again = [...retries.values()];
+  retries.clear();
+  $("offline").hidden = true;
+  for (const f of again) f();
 }
 
 const COLOURS = {l: "#2864cd", r: "#d23c32", c: "#3c3c3c"};
 const DEFAULT_ELEVATION = 12 * Math.PI / 180;  // render.py's ELEVATION, until the server says
 const FOOT = /^(l|r)(foot|toes)$|^(left|right).*(foot|toe)|^(l|r)_?(foot|toe|ankle)|_(l|r)_(foot|toe)/i;
 
+// A canvas's size in CSS pixels, its backing store made that size times the
+// screen's devicePixelRatio (sharp on HiDPI and 4K screens) and its context
+// scaled so that drawing is in CSS pixels.  A canvas outside the page (a
+// thumbnail's tile) keeps its size and is drawn at `ratio` device pixels per unit.
+function fitCanvas(canvas, ctx, ratio = 1) {
+  const w = canvas.clientWidth, h = canvas.clientHeight;
+  if (w && h) {
+    const dpr = window.devicePixelRatio || 1;
+    const pw = Math.round(w * dpr), ph = Math.round(h * dpr);
+    if (canvas.width !== pw || canvas.height !== ph) { canvas.width = pw; canvas.height = ph; }
+    ctx.setTransform(pw / w, 0, 0, ph / h, 0, 0);
+    return {w, h};
+  }
+  ctx.setTransform(ratio, 0, 0, ratio, 0, 0);
+  return {w: canvas.width / ratio, h: canvas.height / ratio};
+}
+
 // One canvas showing one motion's stick figure at any of its frames.
 class Viewer {
-  constructor(canvas, lockBox, interactive = true) {
+  constructor(canvas, lockBox, interactive = true, ratio = 1) {
     this.canvas = canvas;
     this.lockBox = lockBox;
     this.ctx = canvas.getContext("2d");
+    this.ratio = ratio;
     this.data = null;
     this.label = interactive;
     this.resetCamera();
     if (!interactive) return;
+    // Mouse, pen or finger: drag to turn (a finger's vertical swipe still scrolls the page).
     let drag = null;
-    canvas.addEventListener("mousedown", (e) => { drag = {x: e.clientX, y: e.clientY}; });
-    window.addEventListener("mouseup", () => { drag = null; });
-    window.addEventListener("mousemove", (e) => {
+    canvas.addEventListener("pointerdown", (e) => {
+      drag = {x: e.clientX, y: e.clientY};
+      canvas.setPointerCapture(e.pointerId);
+    });
+    const end = () => { drag = null; };
+    canvas.addEventListener("pointerup", end);
+    canvas.addEventListener("pointercancel", end);
+    canvas.addEventListener("pointermove", (e) => {
       if (!drag) return;
       this.turn += (e.clientX - drag.x) * 0.01;
       this.elevation = Math.max(-0.2, Math.min(1.4, this.elevation + (e.clientY - drag.y) * 0.01));
@@ -151,8 +223,8 @@ class Viewer {
     const right = [-Math.cos(az), 0, Math.sin(az)];
     const up = [Math.sin(el) * forward[0], Math.cos(el), Math.sin(el) * forward[2]];
     const tx = this.track[2 * this.row], tz = this.track[2 * this.row + 1], ty = d.ground + this.height / 2;
-    const scale = Math.min(this.canvas.width, this.canvas.height) / (2.2 * this.radius) * this.zoom;
-    return {right, up, scale, tx, ty, tz, cx: this.canvas.width / 2, cy: this.canvas.height / 2};
+    const scale = Math.min(this.w, this.h) / (2.2 * this.radius) * this.zoom;
+    return {right, up, scale, tx, ty, tz, cx: this.w / 2, cy: this.h / 2};
   }
 
   screen(cam, p) {
@@ -167,7 +239,9 @@ class Viewer {
   }
 
   redraw() {
-    const ctx = this.ctx, w = this.canvas.width, h = this.canvas.height;
+    const ctx = this.ctx, {w, h} = fitCanvas(this.canvas, ctx, this.ratio);
+    this.w = w;
+    this.h = h;
     ctx.fillStyle = "#fafaf7";
     ctx.fillRect(0, 0, w, h);
     if (!this.data) return;
@@ -269,7 +343,12 @@ function urlParams() {
   if (state.range) { p.set("start", state.range[0]); p.set("end", state.range[1]); }
   p.set("k", $("k").value);
   p.set("eps", $("epsilon").value);
-  if (state.result && state.results.length) p.set("result", state.result.match.rank);
+  if (!$("own-motion").checked) p.set("own", "0");
+  if (state.result && state.results.length) {
+    p.set("result", state.result.match.rank);
+    const shift = state.result.window[0] - state.result.match.start;
+    if (shift) p.set("shift", shift);
+  }
   if (!state.playing) p.set("frame", Math.round(state.time));
   return p;
 }
@@ -298,6 +377,7 @@ async function restoreFromUrl() {
     if (!state.source || state.source.kind !== kind || state.source.id !== id) {
       if (!await openSource(kind, id)) return;
     }
+    $("own-motion").checked = p.get("own") !== "0";
     if (p.has("k")) $("k").value = p.get("k");
     if (p.has("eps")) $("epsilon").value = p.get("eps");
     if (p.has("start") && p.has("end")) {
@@ -312,8 +392,10 @@ async function restoreFromUrl() {
     if (p.has("result") && state.range) {
       const rank = Number(p.get("result"));
       const key = queryKey();
-      if (key === state.queryKey && state.results.some((r) => r.rank === rank)) await selectResult(rank);
-      else await runQuery(rank);
+      if (key !== state.queryKey || !state.results.some((r) => r.rank === rank)) await runQuery(rank);
+      else if (!state.result || state.result.match.rank !== rank) await selectResult(rank);
+      // The result's window as shifted by "previous" / "next" (0: its passage).
+      if (state.result && state.result.match.rank === rank) setWindow(Number(p.get("shift")) || 0);
     } else if (state.results.length) {
       clearResults();
     }
@@ -338,11 +420,7 @@ async function listMotions() {
       li.dataset.id = m.id;
       li.dataset.name = m.name;
       li.dataset.frames = m.n_frames;
-      const thumb = document.createElement("canvas");
-      thumb.className = "thumb";
-      thumb.width = 96;
-      thumb.height = 32;
-      thumbnails.observe(thumb);
+      const thumb = poseStrip(m.id, m.first_frame, m.first_frame + m.n_frames - 1, motionThumbs);
       const text = document.createElement("span");
       text.className = "text";
       const name = document.createElement("span");
@@ -361,18 +439,36 @@ async function listMotions() {
     list.dataset.q = $("filter").value.trim();
   } catch (e) {
     $("motion-list").replaceChildren();
+    unreachable(e, "motions", listMotions);
     setStatus("motion-count", e.message, true);
   }
 }
 
-// Thumbnails: a strip of five poses of each motion in view, drawn when it scrolls in.
-const thumbnails = new IntersectionObserver((entries) => {
-  for (const entry of entries) {
-    if (!entry.isIntersecting) continue;
-    thumbnails.unobserve(entry.target);
-    drawThumbnail(entry.target).catch(() => {});
-  }
-}, {root: $("motion-list")});
+// Thumbnails: a strip of five poses of a motion (or of one passage of it), drawn
+// when it scrolls into view of its list (`observer`).
+function thumbObserver(root) {
+  const observer = new IntersectionObserver((entries) => {
+    for (const entry of entries) {
+      if (!entry.isIntersecting) continue;
+      observer.unobserve(entry.target);
+      drawThumbnail(entry.target).catch(() => {});
+    }
+  }, {root});
+  return observer;
+}
+const motionThumbs = thumbObserver($("motion-list"));
+const resultThumbs = thumbObserver($("results-box"));
+
+function poseStrip(motionId, start, end, observer) {
+  const thumb = document.createElement("canvas");
+  thumb.className = "thumb";
+  const dpr = window.devicePixelRatio || 1;
+  thumb.width = Math.round(96 * dpr);
+  thumb.height = Math.round(32 * dpr);
+  Object.assign(thumb.dataset, {motionId, start, end});
+  observer.observe(thumb);
+  return thumb;
+}
 
 const thumbQueue = [];
 let thumbBusy = false;
@@ -380,13 +476,14 @@ function drawThumbnail(canvas) {
   return new Promise((resolve, reject) => {
     thumbQueue.push(async () => {
       try {
-        const li = canvas.closest("li"), n = 5;
-        const step = Math.max(1, Math.min(120, Math.floor(Number(li.dataset.frames) / n)));
-        const data = await api(`/api/motions/${li.dataset.id}/positions?step=${step}`);
-        const tile = document.createElement("canvas");
-        tile.width = canvas.width / n;
+        if (!canvas.isConnected) { resolve(); return; }  // a list redrawn meanwhile
+        const n = 5, {motionId, start, end} = canvas.dataset;
+        const step = Math.max(1, Math.min(120, Math.floor((end - start + 1) / n)));
+        const data = await api(`/api/motions/${motionId}/positions?start=${start}&end=${end}&step=${step}`);
+        const tile = document.createElement("canvas"), ratio = canvas.width / 96;
+        tile.width = Math.floor(canvas.width / n);
         tile.height = canvas.height;
-        const view = new Viewer(tile, null, false);
+        const view = new Viewer(tile, null, false, ratio);
         view.setData(data);
         const ctx = canvas.getContext("2d"), count = Math.min(n, data.frames.length);
         for (let i = 0; i < count; i++) {
@@ -449,7 +546,8 @@ async function openSource(kind, id, push) {
     if (push) writeUrl(true);
     return true;
   } catch (e) {
-    setStatus("query-status", e.message, true);
+    const gone = unreachable(e, "open", () => openSource(kind, id, push));
+    setStatus("query-status", gone ? `${e.message} — retry when it is back` : e.message, true);
     return false;
   }
 }
@@ -532,18 +630,35 @@ function timelineFrame(x) {
   return Math.round(first() + u * (last() - first()));
 }
 
+// Labels along a timeline, each at its tick unless it would run into the one
+// before it or off the right end (then it is left out: the tick stays).
+function labeller(ctx, width) {
+  let right = -Infinity;
+  const boxes = [];
+  return {
+    put(text, px, y) {
+      const w = ctx.measureText(text).width, x = Math.min(width - w - 1, px + 2);
+      if (x < right + 6 || x < px + 2 - w / 2) return false;
+      ctx.fillText(text, x, y);
+      right = x + w;
+      boxes.push([Math.round(x), Math.round(x + w)]);
+      return true;
+    },
+    boxes,
+  };
+}
+
 // The query motion's timeline: frame numbers above, seconds below, the marked
 // range, and the current frame.
 function drawTimeline() {
-  const c = $("timeline"), ctx = c.getContext("2d");
-  c.width = c.clientWidth || c.width;
-  ctx.clearRect(0, 0, c.width, c.height);
+  const c = $("timeline"), ctx = c.getContext("2d"), {w: width} = fitCanvas(c, ctx);
+  ctx.clearRect(0, 0, width, c.height);
   if (!state.source) return;
   const d = state.source.data, lo = first(), hi = last();
-  const x = (f) => (f - lo) / Math.max(1, hi - lo) * c.width;
-  const pxPerFrame = c.width / Math.max(1, hi - lo);
+  const x = (f) => (f - lo) / Math.max(1, hi - lo) * width;
+  const pxPerFrame = width / Math.max(1, hi - lo);
   ctx.fillStyle = "#e8e8e3";
-  ctx.fillRect(0, 14, c.width, 14);
+  ctx.fillRect(0, 14, width, 14);
   if (state.range) {
     ctx.fillStyle = "#7fb0e0";
     ctx.fillRect(x(state.range[0]), 12, Math.max(2, x(state.range[1]) - x(state.range[0])), 18);
@@ -555,52 +670,50 @@ function drawTimeline() {
   // Frame ticks: minor at least 6 px apart, labelled at least 60 px apart.
   const minor = NICE.find((n) => n * pxPerFrame >= 6) || NICE[NICE.length - 1];
   const major = NICE.find((n) => n * pxPerFrame >= 60 && n % minor === 0) || NICE[NICE.length - 1];
-  const frameLabels = [];
+  const frameLabels = [], above = labeller(ctx, width);
   ctx.beginPath();
   for (let f = Math.ceil(lo / minor) * minor; f <= hi; f += minor) {
     const big = f % major === 0;
     ctx.moveTo(x(f) + 0.5, big ? 6 : 10);
     ctx.lineTo(x(f) + 0.5, 14);
-    if (big) { ctx.fillText(String(f), Math.min(c.width - 24, x(f) + 2), 8); frameLabels.push(f); }
+    if (big && above.put(String(f), x(f), 8)) frameLabels.push(f);
   }
   // Second ticks below the bar, labelled.
   const pxPerSecond = pxPerFrame * d.fps;
   const sec = NICE_SECONDS.find((s) => s * pxPerSecond >= 50) || 3600;
-  const secondLabels = [];
+  const secondLabels = [], below = labeller(ctx, width);
   const t0 = (lo - 1) / d.fps, t1 = hi / d.fps;
   for (let k = Math.ceil(t0 / sec); k * sec <= t1 + 1e-9; k++) {
     const s = k * sec, px = x(1 + s * d.fps);
     ctx.moveTo(px + 0.5, 28);
     ctx.lineTo(px + 0.5, 34);
-    const label = `${+s.toFixed(1)} s`;
-    ctx.fillText(label, Math.min(c.width - 30, px + 2), 44);
-    secondLabels.push(+s.toFixed(1));
+    if (below.put(`${+s.toFixed(1)} s`, px, 44)) secondLabels.push(+s.toFixed(1));
   }
   ctx.stroke();
   c.dataset.frameTicks = frameLabels.join(" ");
   c.dataset.secondTicks = secondLabels.join(" ");
+  c.dataset.labelBoxes = JSON.stringify([above.boxes, below.boxes]);
   ctx.fillStyle = "#b00020";
   ctx.fillRect(x(state.time) - 1, 10, 2, 22);
 }
 
 // The result motion's timeline: where the result passage lies, the window shown, the frame.
 function drawResultTimeline() {
-  const c = $("result-timeline"), ctx = c.getContext("2d");
-  c.width = c.clientWidth || c.width;
-  ctx.clearRect(0, 0, c.width, c.height);
+  const c = $("result-timeline"), ctx = c.getContext("2d"), {w: width, h: height} = fitCanvas(c, ctx);
+  ctx.clearRect(0, 0, width, height);
   const r = state.result;
   if (!r) { delete c.dataset.window; return; }
   const lo = r.data.first_frame, hi = r.data.first_frame + r.data.n_frames - 1;
-  const x = (f) => (f - lo) / Math.max(1, hi - lo) * c.width;
+  const x = (f) => (f - lo) / Math.max(1, hi - lo) * width;
   ctx.fillStyle = "#e8e8e3";
-  ctx.fillRect(0, 4, c.width, 10);
+  ctx.fillRect(0, 4, width, 10);
   ctx.fillStyle = "#bcd3ea";
   ctx.fillRect(x(r.match.start), 2, Math.max(2, x(r.match.end) - x(r.match.start)), 14);
   ctx.fillStyle = "#2864cd";
   ctx.fillRect(x(r.window[0]), 6, Math.max(2, x(r.window[1]) - x(r.window[0])), 6);
   if (resultView.data && resultView.frame !== undefined) {
     ctx.fillStyle = "#b00020";
-    ctx.fillRect(x(resultView.frame) - 1, 0, 2, c.height);
+    ctx.fillRect(x(resultView.frame) - 1, 0, 2, height);
   }
   c.dataset.window = `${r.window[0]}-${r.window[1]}`;
 }
@@ -649,19 +762,25 @@ function markEnd() {
   if (state.source) setRange(state.range ? state.range[0] : first(), Math.round(state.time));
 }
 
+// Mouse, pen or finger (pointer events; the timeline takes touches, the page does not scroll on it).
 (function timelineEvents() {
   const c = $("timeline");
   let down = null;
-  c.addEventListener("mousedown", (e) => { if (state.source) down = {x: e.clientX, frame: timelineFrame(e.clientX)}; });
-  window.addEventListener("mousemove", (e) => {
+  c.addEventListener("pointerdown", (e) => {
+    if (!state.source) return;
+    down = {x: e.clientX, frame: timelineFrame(e.clientX)};
+    c.setPointerCapture(e.pointerId);
+  });
+  c.addEventListener("pointermove", (e) => {
     if (down && Math.abs(e.clientX - down.x) > 3) setRange(down.frame, timelineFrame(e.clientX));
   });
-  window.addEventListener("mouseup", (e) => {
+  c.addEventListener("pointerup", (e) => {
     if (!down) return;
     if (Math.abs(e.clientX - down.x) <= 3) seek(down.frame);
     else { setRange(down.frame, timelineFrame(e.clientX)); seek(state.range[0]); }
     down = null;
   });
+  c.addEventListener("pointercancel", () => { down = null; });
 })();
 
 // --- query and results -----------------------------------------------------
@@ -726,8 +845,10 @@ async function runQuery(rank) {
     state.result = null;
     renderResults();
     setStatus("query-status", `${res.results.length} passage${res.results.length === 1 ? "" : "s"} in ${res.elapsed.toFixed(2)} s`);
-    const rows = displayedRows();
-    const target = rank !== undefined && state.results.some((r) => r.rank === rank) ? rank : rows.length ? rows[0].r.rank : null;
+    // Open on the best result that is not the clip itself (which stays listed, marked).
+    const rows = displayedRows(), other = rows.find((row) => !isClipItself(row.r));
+    const target = rank !== undefined && state.results.some((r) => r.rank === rank) ? rank
+                 : other ? other.r.rank : rows.length ? rows[0].r.rank : null;
     if (target !== null) {
       state.wait = {start: asked, ready: false};
       await selectResult(target);
@@ -740,10 +861,21 @@ async function runQuery(rank) {
     clearResults();  // a failed query leaves no results of an earlier one
     state.wait = null;
     $("spinner").hidden = true;
-    setStatus("query-status", `query failed: ${err.message}`, true);
+    const gone = unreachable(err, "query", () => runQuery(rank));
+    setStatus("query-status", gone ? `${err.message} — retry when it is back` : `query failed: ${err.message}`, true);
   } finally {
     $("run-query").disabled = false;
   }
+}
+
+// Whether result `r` is the query's own passage (of its motion, covering at least
+// half of the marked range): found at distance 0, it tells nothing new.
+function isClipItself(r) {
+  const s = state.query && state.query.source;
+  if (!s || s.kind !== "motion" || r.motion_id !== s.id || state.query.start === undefined) return false;
+  const a = state.query.start, b = state.query.end;
+  const overlap = Math.min(b, r.end) - Math.max(a, r.start) + 1;
+  return overlap >= (b - a + 1) / 2;
 }
 
 // The rows shown: one per motion (its best passage; the others when expanded),
@@ -769,6 +901,7 @@ function displayedRows() {
 }
 
 function renderResults() {
+  preview.hide();
   const rows = displayedRows();
   $("results").tBodies[0].replaceChildren(...rows.map(({r, sub, more}) => {
     const tr = document.createElement("tr");
@@ -801,6 +934,19 @@ function renderResults() {
       const td = document.createElement("td");
       td.textContent = v;
       if (k === 0 || k === 5) td.className = "num";
+      if (k === 4) td.className = "seconds";
+      if (k === 1) {  // the motion: its name over five poses of the passage
+        td.className = "motion";
+        td.replaceChildren(poseStrip(r.motion_id, r.start, r.end, resultThumbs), document.createElement("br"), v);
+        if (isClipItself(r)) {
+          const tag = document.createElement("span");
+          tag.className = "tag self";
+          tag.textContent = "the clip itself";
+          tag.title = "the query's own passage: listed, but the page opens on the best other result";
+          td.append(tag);
+          tr.classList.add("self");
+        }
+      }
       tr.append(td);
     });
     // Where the passage lies in its motion.
@@ -815,6 +961,8 @@ function renderResults() {
     where.append(mini);
     tr.append(where);
     tr.addEventListener("click", () => selectResult(r.rank, true));
+    tr.addEventListener("mouseenter", () => preview.show(r, tr));
+    tr.addEventListener("mouseleave", () => preview.hide());
     return tr;
   }));
   const shown = new Set(rows.map((row) => row.r.motion_id)).size;
@@ -823,6 +971,42 @@ function renderResults() {
   $("export-button").disabled = !state.source;
   markSelectedRow();
 }
+
+// A hover preview: the passage of the result row under the mouse plays in a small
+// figure above the row, after a moment (a row merely crossed fetches nothing).
+const preview = {
+  canvas: $("preview"), view: new Viewer($("preview"), null, false), timer: null, anim: null, token: 0,
+  show(r, tr) {
+    this.hide();
+    const mine = this.token;
+    this.timer = setTimeout(async () => {
+      try {
+        const step = Math.max(1, Math.round((r.end - r.start + 1) / 90));
+        const data = await api(`/api/motions/${r.motion_id}/positions?start=${r.start}&end=${r.end}&step=${step}`);
+        if (mine !== this.token) return;
+        const c = this.canvas, box = tr.getBoundingClientRect();
+        c.hidden = false;
+        c.style.left = `${Math.max(4, Math.min(innerWidth - c.offsetWidth - 4, box.left + box.width * 0.4))}px`;
+        c.style.top = `${box.top > c.offsetHeight + 8 ? box.top - c.offsetHeight - 4 : box.bottom + 4}px`;
+        this.view.setData(data);
+        c.dataset.motion = r.motion;
+        c.dataset.rank = r.rank;
+        let i = 0;
+        const next = () => { this.view.show(data.frames[i++ % data.frames.length]); };
+        next();
+        this.anim = setInterval(next, 1000 * data.step / data.fps);
+      } catch (e) { /* no preview, nothing else lost */ }
+    }, 250);
+  },
+  hide() {
+    this.token++;
+    clearTimeout(this.timer);
+    clearInterval(this.anim);
+    this.canvas.hidden = true;
+    delete this.canvas.dataset.motion;
+    delete this.canvas.dataset.rank;
+  },
+};
 
 function markSelectedRow() {
   const rank = state.result ? state.result.match.rank : null;
@@ -859,7 +1043,8 @@ async function selectResult(rank, push) {
   } catch (e) {
     state.wait = null;
     $("spinner").hidden = true;
-    setStatus("query-status", e.message, true);
+    const gone = unreachable(e, "result", () => selectResult(rank, push));
+    setStatus("query-status", gone ? `${e.message} — retry when it is back` : e.message, true);
   }
 }
 
@@ -878,15 +1063,23 @@ function showResultTitle() {
     `frames ${w0}–${w1}${offset ? ` (${offset > 0 ? "+" : ""}${offset})` : ""}, distance ${m.distance.toFixed(4)}`;
 }
 
+// Show the result's window `shift` frames from its passage (kept within its motion).
+function setWindow(shift) {
+  const r = state.result;
+  const lo = r.data.start, hi = r.data.end, length = r.match.end - r.match.start;
+  const w0 = Math.max(lo, Math.min(hi - length, r.match.start + shift));
+  if (w0 === r.window[0]) return;
+  r.window = [w0, w0 + length];
+  showResultTitle();
+  seek(state.range[0]);
+}
+
 function shiftResult(direction) {
   const r = state.result;
   if (!r) return;
   const n = Math.max(1, Math.round(Number($("nav-n").value) || 200));
-  const lo = r.data.start, hi = r.data.end, length = r.window[1] - r.window[0];
-  const w0 = Math.max(lo, Math.min(hi - length, r.window[0] + direction * n));
-  r.window = [w0, w0 + length];
-  showResultTitle();
-  seek(state.range[0]);
+  setWindow(r.window[0] - r.match.start + direction * n);
+  writeUrl(true);
 }
 
 // --- export ------------------------------------------------------------------
@@ -967,29 +1160,119 @@ async function base64Of(file) {
   return btoa(text);
 }
 
+// What a file's first bytes say it is not, in the words the server would use; "" when it may be right.
+async function wrongFile(file, kind) {
+  const head = new Uint8Array(await file.slice(0, 4096).arrayBuffer());
+  const stem = file.name.replace(/\.[^.]*$/, "");
+  if (kind === "glb" || kind === "gltf") {
+    const text = new TextDecoder().decode(head);
+    if (text.startsWith("glTF") || /^\s*\{/.test(text.replace(/^\uFEFF/, ""))) return "";
+    return `upload refused: ${stem}: not a glTF or GLB file (a GLB begins with the bytes "glTF", a .gltf with "{")`;
+  }
+  if (head.includes(0)) return `upload refused: ${stem}: binary data, not a${kind === "bvh" ? " BVH" : "n AMC"} text file`;
+  const text = new TextDecoder().decode(head).replace(/^\uFEFF/, "").trimStart();
+  if (kind === "bvh" && !/^HIERARCHY\b/i.test(text)) {
+    return `upload refused: ${stem}:1: not a BVH file: it does not start with HIERARCHY`;
+  }
+  return "";
+}
+
+function megabytes(n) { return `${(n / (1 << 20)).toFixed(n < 10 << 20 ? 2 : 1)} MB`; }
+
+// The bytes an upload sends (its JSON body), without reading the files: text as is
+// (at least; a non-ASCII character takes more), a glTF or GLB in base64.
+function uploadBytes(file, kind, others) {
+  const motion = kind === "glb" || kind === "gltf" ? Math.ceil(file.size / 3) * 4 : file.size;
+  return others.reduce((n, f) => n + (f ? f.size : 0), motion);
+}
+
+let uploading = null, uploadCancelled = false;  // the XMLHttpRequest under way; the user said stop
+
+// POST `body` (a Blob of JSON) to /api/uploads with its progress shown; the answer, or an error.
+function sendUpload(body) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    uploading = xhr;
+    xhr.open("POST", "/api/uploads");
+    xhr.setRequestHeader("Content-Type", "application/json");
+    xhr.responseType = "json";
+    xhr.timeout = REQUEST_TIMEOUT_MS + body.size / 1000;  // the server's own bound: a second per MB
+    xhr.upload.onprogress = (e) => {
+      if (!e.lengthComputable) return;
+      $("upload-progress").max = e.total;
+      $("upload-progress").value = e.loaded;
+      setStatus("upload-status", e.loaded < e.total ? `uploading ${Math.floor(100 * e.loaded / e.total)}% of ${megabytes(e.total)}…`
+                                                     : "sent: the server reads the file…");
+    };
+    xhr.onload = () => {
+      const payload = xhr.response;
+      if (xhr.status >= 200 && xhr.status < 300 && payload) resolve(payload);
+      else reject(new Error((payload && payload.error) || `the server answered ${xhr.status} ${xhr.statusText}`));
+    };
+    xhr.onerror = () => reject(new Unreachable("no connection"));
+    xhr.ontimeout = () => reject(new Unreachable(`no answer in ${Math.round(xhr.timeout / 1000)} s`));
+    xhr.onabort = () => reject(Object.assign(new Error("upload cancelled"), {cancelled: true}));
+    xhr.send(body);
+  });
+}
+
+function uploadBusy(on) {
+  $("upload-button").disabled = on;
+  $("upload-cancel").hidden = !on;
+  $("upload-progress").hidden = !on;
+  if (on) $("upload-progress").removeAttribute("value");  // indeterminate while the files are read
+}
+
 async function upload() {
   const file = $("upload-motion").files[0], asf = $("upload-asf").files[0], mapping = $("upload-mapping").files[0];
   const lower = file ? file.name.toLowerCase() : "";
-  const isBvh = lower.endsWith(".bvh"), isGltf = lower.endsWith(".gltf") || lower.endsWith(".glb");
+  const kind = lower.endsWith(".bvh") ? "bvh" : lower.endsWith(".gltf") ? "gltf" : lower.endsWith(".glb") ? "glb" : "amc";
+  const isBvh = kind === "bvh", isGltf = kind === "gltf" || kind === "glb";
   if (!file || (!isBvh && !isGltf && !asf)) {
     setStatus("upload-status", "choose a BVH, glTF or GLB file, or an AMC file and its ASF skeleton", true);
     return;
   }
-  setStatus("upload-status", "uploading…");
+  // Checked here before anything is sent: what the file is, and its size against the server's limit.
+  const wrong = await wrongFile(file, kind);
+  if (wrong) { setStatus("upload-status", wrong, true); return; }
+  const bytes = uploadBytes(file, kind, [isBvh || isGltf ? mapping : asf]);
+  if (state.maxBody && bytes > state.maxBody) {
+    setStatus("upload-status", `upload refused before sending: ${file.name} makes a request of ${megabytes(bytes)}` +
+              `${isGltf ? " (in base64)" : ""}; this server takes at most ${megabytes(state.maxBody)} in one request ` +
+              `(whoever runs it can raise that with smofinder serve --max-upload-mb)`, true);
+    return;
+  }
+  uploadBusy(true);
+  uploadCancelled = false;
+  setStatus("upload-status", "reading the file…");
   try {
-    const body = isBvh ? {name: file.name, bvh: await file.text()}
-               : isGltf ? {name: file.name, gltf: await base64Of(file)}
-               : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
-    if ((isBvh || isGltf) && mapping) Object.assign(body, {mapping: await mapping.text(), mapping_name: mapping.name});
-    const res = await api("/api/uploads", body);
+    const fields = isBvh ? {name: file.name, bvh: await file.text()}
+                 : isGltf ? {name: file.name, gltf: await base64Of(file)}
+                 : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
+    if ((isBvh || isGltf) && mapping) Object.assign(fields, {mapping: await mapping.text(), mapping_name: mapping.name});
+    if (uploadCancelled) throw Object.assign(new Error("upload cancelled"), {cancelled: true});
+    const body = new Blob([JSON.stringify(fields)], {type: "application/json"});
+    if (state.maxBody && body.size > state.maxBody) {
+      throw new Error(`upload refused before sending: the request would have ${megabytes(body.size)}; this server ` +
+                      `takes at most ${megabytes(state.maxBody)} in one request`);
+    }
+    const res = await sendUpload(body);
     const note = res.warnings && res.warnings.length ? ` — ${res.warnings.join("; ")}` : "";
     setStatus("upload-status", `${res.name}: ${res.n_frames} frames${note}`, note ? "warning" : undefined);
     state.uploads = [res, ...state.uploads.filter((u) => u.id !== res.id)];
     renderUploads();
     await openSource("upload", res.id, true);
   } catch (e) {
-    setStatus("upload-status", e.message, true);
+    setStatus("upload-status", e.message, !e.cancelled);
+  } finally {
+    uploading = null;
+    uploadBusy(false);
   }
+}
+
+function cancelUpload() {
+  uploadCancelled = true;  // while the files are read
+  if (uploading) uploading.abort();
 }
 
 function renderUploads() {
@@ -1019,6 +1302,8 @@ async function refreshIndex() {
   try {
     const res = await api("/api/index");
     const s = res.stats, b = res.build;
+    state.maxBody = res.max_body || null;
+    $("upload-limit").textContent = state.maxBody ? `this server takes files up to about ${megabytes(state.maxBody)}` : "";
     $("index-stats").textContent = s ? `${s.motions} motions, ${s.frames} frames, ${s.landmarks} landmarks (generation ${s.generation})`
                                      : "no index yet: build one below";
     $("index-info").textContent = `Index folder ${res.shards}. Library root ${res.root}: builds read only this folder ` +
@@ -1036,6 +1321,7 @@ async function refreshIndex() {
     wasBuilding = running;
     if (running) setTimeout(refreshIndex, 500);
   } catch (e) {
+    unreachable(e, "index", refreshIndex);
     setStatus("build-status", e.message, true);
   }
 }
@@ -1059,6 +1345,29 @@ async function listFolders() {
       return o;
     }));
   } catch (e) { /* the build form still takes a typed folder */ }
+}
+
+// --- the link ------------------------------------------------------------------
+// The address of what is shown, the current frame too (also while playing), to the clipboard.
+async function copyLink() {
+  const p = urlParams();
+  if (state.source) p.set("frame", Math.round(state.time));
+  const link = `${location.origin}${location.pathname}${p.toString() ? "#" + p : ""}`;
+  let copied = false;
+  try {
+    await navigator.clipboard.writeText(link);
+    copied = true;
+  } catch (e) {  // no clipboard API (not a secure context): the old way, through a selected text box
+    const box = document.createElement("textarea");
+    box.value = link;
+    document.body.append(box);
+    box.select();
+    try { copied = document.execCommand("copy"); } catch (e2) { copied = false; }
+    box.remove();
+  }
+  $("copy-link").dataset.link = link;
+  $("copy-status").textContent = copied ? "link copied" : `copy this link: ${link}`;
+  setTimeout(() => { if ($("copy-link").dataset.link === link) $("copy-status").textContent = ""; }, 4000);
 }
 
 // --- keys ----------------------------------------------------------------------
@@ -1118,14 +1427,21 @@ $("prev-n").addEventListener("click", () => shiftResult(-1));
 $("next-n").addEventListener("click", () => shiftResult(1));
 $("sync").addEventListener("change", () => { $("sync").blur(); seek(state.time); });
 $("group-results").addEventListener("change", renderResults);
-$("own-motion").addEventListener("change", () => { if (state.query) runQuery(); else renderResults(); });
+$("own-motion").addEventListener("change", () => {
+  if (state.query) runQuery();
+  else { renderResults(); writeUrl(false); }
+});
+$("copy-link").addEventListener("click", copyLink);
+$("upload-cancel").addEventListener("click", cancelUpload);
+$("retry").addEventListener("click", retryAll);
 $("export-button").addEventListener("click", openExport);
 $("export-csv").addEventListener("click", exportCsv);
 $("export-json").addEventListener("click", exportJson);
 $("show-keys").addEventListener("click", toggleKeys);
 $("upload-button").addEventListener("click", upload);
 $("build-button").addEventListener("click", build);
-window.addEventListener("resize", () => { drawTimeline(); drawResultTimeline(); });
+// A new window size (or a window moved to a screen of another pixel ratio): everything redrawn to fit.
+window.addEventListener("resize", () => { drawTimeline(); drawResultTimeline(); queryView.redraw(); resultView.redraw(); });
 // Restores one at a time, each of the address of its moment; one that a later
 // Back/Forward makes stale is skipped.
 let restores = Promise.resolve(), restoreSeq = 0;
