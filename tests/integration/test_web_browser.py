@@ -164,12 +164,21 @@ def test_find_a_cartwheel_mark_it_and_watch_the_results(page):
     motions = [row.get_attribute("data-motion") for row in page.locator("#results tbody tr").all()]
     assert motions[:2] == ["49_06", "49_07"]
 
-    # The top result plays beside the clip, within its passage, in step with it.
-    page.wait_for_selector("#result-view[data-motion='49_06'][data-frame]")
-    top = page.locator("#results tbody tr").first
+    # The top result is the clip itself, listed and marked; the best other one plays beside the
+    # clip, within its passage, in step with it.
+    assert page.inner_text("#results tbody tr:first-child .tag") == "the clip itself"
+    page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
+    top = page.locator("#results tbody tr.selected")
+    assert top.get_attribute("data-rank") == "2" and top.get_attribute("data-motion") == "49_07"
     lo, hi = int(top.get_attribute("data-start")), int(top.get_attribute("data-end"))
     played = _frames_played(page, "#result-view")
     assert len(set(played)) > 3 and all(lo <= f <= hi for f in played)
+    # The clip itself plays when asked for.
+    page.click("#results tbody tr[data-rank='1']")
+    page.wait_for_selector("#result-view[data-motion='49_06']")
+    lo1, hi1 = int(page.get_attribute("#results tbody tr[data-rank='1']", "data-start")), int(page.get_attribute("#results tbody tr[data-rank='1']", "data-end"))
+    played = _frames_played(page, "#result-view", 0.8)
+    assert all(lo1 <= f <= hi1 for f in played)
 
     # Click the other cartwheel: it plays beside the clip.
     page.click("#results tbody tr[data-motion='49_07']")
@@ -293,13 +302,12 @@ def test_keys_and_links_reload_and_walk_back_and_forward(page):
     page.keyboard.press("]")  # the other key for the end
     assert int(page.input_value("#range-end")) == end - 1
     page.keyboard.press("Enter")
-    page.wait_for_selector("#results tbody tr.selected[data-rank='1']")
+    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")  # the best other result
     # N / P walk the rows.
-    page.keyboard.press("n")
-    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")
     page.keyboard.press("p")
     page.wait_for_selector("#results tbody tr.selected[data-rank='1']")
     page.keyboard.press("n")
+    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")
     page.wait_for_selector("#result-view[data-motion='49_07']")
     # ? shows the keys.
     page.keyboard.press("?")
@@ -337,7 +345,7 @@ def test_keys_and_links_reload_and_walk_back_and_forward(page):
     page.wait_for_selector(f"#results tbody tr.selected[data-rank='{rank}']")
     page.wait_for_selector("#result-view[data-motion='49_07']")
     # Back to before the query (the range marked, which replaces the address, not adds to it): no results.
-    for _ in range(4):
+    for _ in range(3):
         page.go_back()
     expect(page.locator("#results tbody tr")).to_have_count(0)
     assert "result" not in _hash(page) and page.get_attribute("#result-view", "data-motion") is None

@@ -638,7 +638,7 @@ function labeller(ctx, width) {
   return {
     put(text, px, y) {
       const w = ctx.measureText(text).width, x = Math.min(width - w - 1, px + 2);
-      if (x < right + 6 || x < px + 2 - w / 2) return false;
+      if (x < right + 6) return false;
       ctx.fillText(text, x, y);
       right = x + w;
       boxes.push([Math.round(x), Math.round(x + w)]);
