@@ -746,12 +746,15 @@ function checkRange() {
 function setRange(a, b) {
   if (!state.source) return;
   const s = Math.max(first(), Math.min(a, b)), e = Math.min(last(), Math.max(a, b));
+  const changed = !state.range || state.range[0] !== s || state.range[1] !== e;
   state.range = [s, e];
   $("range-start").value = s;
   $("range-end").value = e;
   setStatus("query-status", `query: frames ${s}–${e} (${((e - s + 1) / state.source.data.fps).toFixed(2)} s)`);
   drawTimeline();
-  writeUrl(false);
+  // A new range replaces the address's (the same range checked again before a query must not:
+  // the address is still that of the results shown, a setting changed since not in it).
+  if (changed) writeUrl(false);
 }
 
 function markStart() {
