@@ -8,7 +8,9 @@ queries and writes:
 
 * ``docs/web-app.png``: the results list (one row per motion) beside the players;
 * ``docs/web-export.png``: the export dialog;
-* ``docs/web-link.png``: the link of the second result, reloaded in a new page.
+* ``docs/web-link.png``: the link of the second result, reloaded in a new page;
+* ``docs/web-phone.png``: the same on a 390×844 phone (touch, pixel ratio 2), scrolled to the figures;
+* ``docs/web-4k.png``: a 3840×2160 screen (its canvases drawn at full size), saved at half size.
 """
 from __future__ import annotations
 
@@ -24,6 +26,48 @@ sys.path.insert(0, str(ROOT))
 DOCS = ROOT / "docs"
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking",
          "--disable-component-update", "--disable-sync"]
+
+
+def _cartwheel(page, click=None) -> None:
+    """Open 49_06, mark 120-360 and query: the page opens on the other cartwheel, 49_07."""
+    click = click or page.click
+    page.fill("#filter", "cartwheel")
+    page.wait_for_selector("#motion-list[data-q='cartwheel'] li[data-name='49_06']")
+    click("#motion-list li[data-name='49_06']")
+    page.wait_for_selector("#query-view[data-motion='49_06'][data-frame]")
+    page.fill("#range-start", "120")
+    page.fill("#range-end", "360")
+    click("#run-query")
+    page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
+    page.wait_for_selector("#results canvas.thumb[data-poses]")
+    page.wait_for_selector("#motion-list canvas.thumb[data-poses]")
+
+
+def _devices(pw, chromium: str, url: str) -> None:
+    from PIL import Image
+
+    browser = pw.chromium.launch(executable_path=chromium, headless=True, args=FLAGS)
+    phone = browser.new_context(viewport={"width": 390, "height": 844}, device_scale_factor=2,
+                                has_touch=True, is_mobile=True)
+    page = phone.new_page()
+    page.goto(url)
+    _cartwheel(page, page.tap)
+    page.evaluate("document.getElementById('query-view').scrollIntoView()")
+    time.sleep(1.2)
+    page.screenshot(path=str(DOCS / "web-phone.png"))
+    phone.close()
+    big = browser.new_context(viewport={"width": 3840, "height": 2160})
+    page = big.new_page()
+    page.goto(url)
+    _cartwheel(page)
+    page.fill("#filter", "")  # a tall screen lists many motions
+    page.wait_for_selector("#motion-list[data-q=''] li:nth-child(30) canvas.thumb[data-poses]")
+    time.sleep(1.2)
+    page.screenshot(path=str(DOCS / "web-4k.png"))
+    big.close()
+    browser.close()
+    image = Image.open(DOCS / "web-4k.png")  # half size: the docs need not carry 8 megapixels
+    image.resize((image.width // 2, image.height // 2), Image.LANCZOS).save(DOCS / "web-4k.png", optimize=True)
 
 
 def main() -> None:
@@ -43,17 +87,9 @@ def main() -> None:
                                                         args=FLAGS, viewport={"width": 1400, "height": 950})
         page = browser.new_page()
         page.goto(server.url)
-        page.fill("#filter", "cartwheel")
-        page.click("#motion-list li[data-name='49_06']")
-        page.wait_for_selector("#query-view[data-motion='49_06'][data-frame]")
-        page.fill("#range-start", "120")
-        page.fill("#range-end", "360")
-        page.click("#run-query")
-        page.wait_for_selector("#results tbody tr.selected")
-        page.click("#results tbody tr[data-motion='49_07']")
-        page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
-        page.wait_for_selector("#motion-list canvas.thumb[data-poses]")
+        _cartwheel(page)
         time.sleep(1.2)
+        page.mouse.move(2, 2)  # no hover preview over the list
         page.keyboard.press(" ")  # paused: the frame goes into the link
         time.sleep(0.5)
         page.screenshot(path=str(DOCS / "web-app.png"))
@@ -68,8 +104,10 @@ def main() -> None:
         again.wait_for_selector("#motion-list canvas.thumb[data-poses]")
         time.sleep(0.8)
         again.screenshot(path=str(DOCS / "web-link.png"))
-        print(f"wrote docs/web-app.png, docs/web-export.png, docs/web-link.png (link {link.split('/', 3)[-1]})")
         browser.close()
+        _devices(pw, args.chromium, server.url)
+        print(f"wrote docs/web-app.png, docs/web-export.png, docs/web-link.png, docs/web-phone.png, docs/web-4k.png "
+              f"(link {link.split('/', 3)[-1]})")
     app.close()
 
 
