@@ -459,14 +459,22 @@ function thumbObserver(root) {
 const motionThumbs = thumbObserver($("motion-list"));
 const resultThumbs = thumbObserver($("results-box"));
 
+// The result rows' strips, kept while the results stay (a list redrawn, e.g. a motion's
+// passages shown, reuses them instead of asking the server again).
+const resultStrips = new Map();
+
 function poseStrip(motionId, start, end, observer) {
+  const key = `${motionId}/${start}/${end}`;
+  if (observer === resultThumbs && resultStrips.has(key)) return resultStrips.get(key);
   const thumb = document.createElement("canvas");
   thumb.className = "thumb";
   const dpr = window.devicePixelRatio || 1;
   thumb.width = Math.round(96 * dpr);
   thumb.height = Math.round(32 * dpr);
   Object.assign(thumb.dataset, {motionId, start, end});
+  thumb.observer = observer;
   observer.observe(thumb);
+  if (observer === resultThumbs) resultStrips.set(key, thumb);
   return thumb;
 }
 
@@ -476,7 +484,11 @@ function drawThumbnail(canvas) {
   return new Promise((resolve, reject) => {
     thumbQueue.push(async () => {
       try {
-        if (!canvas.isConnected) { resolve(); return; }  // a list redrawn meanwhile
+        if (!canvas.isConnected) {  // a list redrawn meanwhile: drawn when (if) it shows again
+          canvas.observer.observe(canvas);
+          resolve();
+          return;
+        }
         const n = 5, {motionId, start, end} = canvas.dataset;
         const step = Math.max(1, Math.min(120, Math.floor((end - start + 1) / n)));
         const data = await api(`/api/motions/${motionId}/positions?start=${start}&end=${end}&step=${step}`);
@@ -804,6 +816,7 @@ function queryKey() {
 }
 
 function clearResults() {
+  resultStrips.clear();
   state.results = [];
   state.query = null;
   state.queryKey = null;
@@ -841,6 +854,7 @@ async function runQuery(rank) {
   $("run-query").disabled = true;
   try {
     const res = await api("/api/query", body);
+    resultStrips.clear();
     state.results = res.results;
     state.query = {...res.query, elapsed: res.elapsed, source: {kind: state.source.kind, id: state.source.id}};
     state.queryKey = queryKey();
@@ -964,8 +978,8 @@ function renderResults() {
     where.append(mini);
     tr.append(where);
     tr.addEventListener("click", () => selectResult(r.rank, true));
-    tr.addEventListener("mouseenter", () => preview.show(r, tr));
-    tr.addEventListener("mouseleave", () => preview.hide());
+    tr.addEventListener("pointerenter", (e) => { if (e.pointerType === "mouse") preview.show(r, tr); });  // not a tap
+    tr.addEventListener("pointerleave", () => preview.hide());
     return tr;
   }));
   const shown = new Set(rows.map((row) => row.r.motion_id)).size;
