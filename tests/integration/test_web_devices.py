@@ -114,14 +114,16 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         _open(page, "49_06", "cartwheel", tap=True)
         # Nothing wider than the screen; the panels one above the other.
         assert page.evaluate("document.documentElement.scrollWidth") <= 390
-        boxes = page.evaluate("""() => Object.fromEntries(['sidebar', 'stage', 'query-view', 'result-view', 'timeline',
+        boxes = page.evaluate("""() => Object.fromEntries(['library', 'stage', 'upload-panel', 'build-panel', 'query-view', 'result-view', 'timeline',
             'query-panel', 'results-box', 'transport'].map((id) => {
               const r = document.getElementById(id).getBoundingClientRect();
               return [id, {left: r.left, right: r.right, top: r.top + scrollY, bottom: r.bottom + scrollY, width: r.width, height: r.height}];
             }))""")
         for name, box in boxes.items():
             assert box["left"] >= 0 and box["right"] <= 390, (name, box)
-        assert boxes["sidebar"]["bottom"] <= boxes["stage"]["top"]
+        # The motions, then the figures and results, then the upload and index panels.
+        assert boxes["library"]["bottom"] <= boxes["stage"]["top"] < boxes["stage"]["bottom"] <= boxes["upload-panel"]["top"]
+        assert boxes["upload-panel"]["bottom"] <= boxes["build-panel"]["top"]
         assert boxes["query-view"]["bottom"] <= boxes["result-view"]["top"]
         # Figures of a usable size (not 14×11 px), drawn at the phone's pixel ratio.
         for view in ("query-view", "result-view"):

@@ -1213,7 +1213,7 @@ function sendUpload(body) {
     xhr.open("POST", "/api/uploads");
     xhr.setRequestHeader("Content-Type", "application/json");
     xhr.responseType = "json";
-    xhr.timeout = REQUEST_TIMEOUT_MS + body.size / 1000;  // the server's own bound: a second per MB
+    xhr.timeout = 2 * REQUEST_TIMEOUT_MS + body.size / 500;  // sending (the server waits a second per MB), then reading
     xhr.upload.onprogress = (e) => {
       if (!e.lengthComputable) return;
       $("upload-progress").max = e.total;
