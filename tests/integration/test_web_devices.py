@@ -412,6 +412,11 @@ def test_uploads_are_checked_before_sending_and_can_be_cancelled(chromium, serve
         expect(page.locator("#upload-status")).to_contain_text(
             "upload refused before sending: 02_01.bvh makes a request of 0.25 MB; this server takes at most 0.19 MB")
         assert sent == [] and "error" in page.get_attribute("#upload-status", "class")
+        # A file over the limit that is no BVH at all gets that reason, not the size (nor advice about it).
+        page.set_input_files("#upload-motion", str(junk))
+        page.click("#upload-button")
+        expect(page.locator("#upload-status")).to_have_text("upload refused: junk: binary data, not a BVH text file")
+        assert sent == []
         # One within the limit goes.
         page.set_input_files("#upload-motion", str(bvh / "cmu" / "02" / "02_03.bvh"))
         page.click("#upload-button")
