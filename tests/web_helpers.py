@@ -3,11 +3,26 @@ from __future__ import annotations
 
 import http.client
 import json
+import os
+import shutil
 import threading
 from contextlib import contextmanager
 from typing import Iterator
 
 from smofinder.web import App, Server
+
+# The browsers the real-browser tests drive (Debian's chromium; never one a test tool downloads).
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def chromium_path() -> str | None:
+    """``$SMOFINDER_CHROMIUM``, else the first of :data:`CHROMIUM_NAMES` on the PATH; ``None``: no chromium."""
+    given = os.environ.get("SMOFINDER_CHROMIUM")
+    if given:
+        return given
+    return next((path for path in map(shutil.which, CHROMIUM_NAMES) if path), None)
 
 
 @contextmanager

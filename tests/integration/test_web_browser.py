@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -31,25 +30,15 @@ from playwright.sync_api import expect, sync_playwright
 import smofinder
 from smofinder.web import App
 from tests import rigs
-from tests.web_helpers import running
+from tests.web_helpers import CHROMIUM_FLAGS, CHROMIUM_NAMES, chromium_path, running
 
-CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 DEFAULT_CAMERA = "0.000 0.209 1.000"  # turn, elevation (render.py's 12°), zoom
-
-
-def _chromium() -> str | None:
-    given = os.environ.get("SMOFINDER_CHROMIUM")
-    if given:
-        return given
-    return next((path for path in map(shutil.which, CHROMIUM_NAMES) if path), None)
 
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
     """Headless chromium (a fresh profile); skips only when there is no chromium at all."""
-    executable = _chromium()
+    executable = chromium_path()
     if executable is None:
         pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
                     "'make test' installs Debian's chromium when run as root")

@@ -34,14 +34,13 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from smofinder.web import App
-from tests.integration.test_web_browser import CHROMIUM_FLAGS, CHROMIUM_NAMES, _chromium
-from tests.web_helpers import running
+from tests.web_helpers import CHROMIUM_FLAGS, CHROMIUM_NAMES, chromium_path, running
 
 
 @pytest.fixture(scope="module")
 def chromium():
     """A headless chromium for contexts of their own (viewport, pixel ratio, touch)."""
-    executable = _chromium()
+    executable = chromium_path()
     if executable is None:
         pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
                     "'make test' installs Debian's chromium when run as root")
