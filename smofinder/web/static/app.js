@@ -1323,7 +1323,9 @@ async function refreshIndex() {
     $("upload-limit").textContent = state.maxBody ? `this server takes files up to about ${megabytes(state.maxBody)}` : "";
     $("index-stats").textContent = s ? `${s.motions} motions, ${s.frames} frames, ${s.landmarks} landmarks (generation ${s.generation})`
                                      : "no index yet: build one below";
-    $("index-info").textContent = `Index folder ${res.shards}. Library root ${res.root}: builds read only this folder ` +
+    // (a server that names no folders of its own in its answers leaves them out)
+    $("index-info").textContent = `${res.shards ? `Index folder ${res.shards}. ` : ""}Library root` +
+      `${res.root ? ` ${res.root}` : ""}: builds read only this folder ` +
       `and those below it (name one relative to it; "." is the root). Start the server with ` +
       `smofinder serve --library DIR for another; by default it is the folder the index was built from.`;
     const running = b.state === "running";
