@@ -66,8 +66,9 @@ def _devices(pw, chromium: str, url: str) -> None:
     page.screenshot(path=str(DOCS / "web-4k.png"))
     big.close()
     browser.close()
-    image = Image.open(DOCS / "web-4k.png")  # half size: the docs need not carry 8 megapixels
-    image.resize((image.width // 2, image.height // 2), Image.LANCZOS).save(DOCS / "web-4k.png", optimize=True)
+    image = Image.open(DOCS / "web-4k.png").convert("RGB")  # half size, 256 colours: the docs need not carry 8 megapixels
+    half = image.resize((image.width // 2, image.height // 2), Image.LANCZOS)
+    half.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(DOCS / "web-4k.png", optimize=True)
 
 
 def main() -> None:
