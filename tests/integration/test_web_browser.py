@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -31,25 +30,15 @@ from playwright.sync_api import expect, sync_playwright
 import smofinder
 from smofinder.web import App
 from tests import rigs
-from tests.web_helpers import call, running
+from tests.web_helpers import CHROMIUM_FLAGS, CHROMIUM_NAMES, call, chromium_path, running
 
-CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 DEFAULT_CAMERA = "0.000 0.209 1.000"  # turn, elevation (render.py's 12°), zoom
-
-
-def _chromium() -> str | None:
-    given = os.environ.get("SMOFINDER_CHROMIUM")
-    if given:
-        return given
-    return next((path for path in map(shutil.which, CHROMIUM_NAMES) if path), None)
 
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
     """Headless chromium (a fresh profile); skips only when there is no chromium at all."""
-    executable = _chromium()
+    executable = chromium_path()
     if executable is None:
         pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
                     "'make test' installs Debian's chromium when run as root")
@@ -164,12 +153,21 @@ def test_find_a_cartwheel_mark_it_and_watch_the_results(page):
     motions = [row.get_attribute("data-motion") for row in page.locator("#results tbody tr").all()]
     assert motions[:2] == ["49_06", "49_07"]
 
-    # The top result plays beside the clip, within its passage, in step with it.
-    page.wait_for_selector("#result-view[data-motion='49_06'][data-frame]")
-    top = page.locator("#results tbody tr").first
+    # The top result is the clip itself, listed and marked; the best other one plays beside the
+    # clip, within its passage, in step with it.
+    assert page.inner_text("#results tbody tr:first-child .tag") == "the clip itself"
+    page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
+    top = page.locator("#results tbody tr.selected")
+    assert top.get_attribute("data-rank") == "2" and top.get_attribute("data-motion") == "49_07"
     lo, hi = int(top.get_attribute("data-start")), int(top.get_attribute("data-end"))
     played = _frames_played(page, "#result-view")
     assert len(set(played)) > 3 and all(lo <= f <= hi for f in played)
+    # The clip itself plays when asked for.
+    page.click("#results tbody tr[data-rank='1']")
+    page.wait_for_selector("#result-view[data-motion='49_06']")
+    lo1, hi1 = int(page.get_attribute("#results tbody tr[data-rank='1']", "data-start")), int(page.get_attribute("#results tbody tr[data-rank='1']", "data-end"))
+    played = _frames_played(page, "#result-view", 0.8)
+    assert all(lo1 <= f <= hi1 for f in played)
 
     # Click the other cartwheel: it plays beside the clip.
     page.click("#results tbody tr[data-motion='49_07']")
@@ -293,13 +291,12 @@ def test_keys_and_links_reload_and_walk_back_and_forward(page):
     page.keyboard.press("]")  # the other key for the end
     assert int(page.input_value("#range-end")) == end - 1
     page.keyboard.press("Enter")
-    page.wait_for_selector("#results tbody tr.selected[data-rank='1']")
+    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")  # the best other result
     # N / P walk the rows.
-    page.keyboard.press("n")
-    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")
     page.keyboard.press("p")
     page.wait_for_selector("#results tbody tr.selected[data-rank='1']")
     page.keyboard.press("n")
+    page.wait_for_selector("#results tbody tr.selected[data-motion='49_07']")
     page.wait_for_selector("#result-view[data-motion='49_07']")
     # ? shows the keys.
     page.keyboard.press("?")
@@ -337,7 +334,7 @@ def test_keys_and_links_reload_and_walk_back_and_forward(page):
     page.wait_for_selector(f"#results tbody tr.selected[data-rank='{rank}']")
     page.wait_for_selector("#result-view[data-motion='49_07']")
     # Back to before the query (the range marked, which replaces the address, not adds to it): no results.
-    for _ in range(4):
+    for _ in range(3):
         page.go_back()
     expect(page.locator("#results tbody tr")).to_have_count(0)
     assert "result" not in _hash(page) and page.get_attribute("#result-view", "data-motion") is None
@@ -413,6 +410,11 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
     assert data["query"]["start"] == 100 and data["query"]["end"] == 340 and len(data["results"]) == 20
     assert [r["rank"] for r in data["results"]] == [int(r["rank"]) for r in table]
     assert all("path" not in r for r in data["results"])  # no file of the server's
+    # a name or description a spreadsheet would run as a formula is written with a ' first
+    cells = page.evaluate("""['=HYPERLINK("http://evil.example","x")', '+1', '-2', '@SUM(A1)', '\\tx', 'ok', 3, -4]
+                             .map(csvCell)""")
+    assert cells == ['"\'=HYPERLINK(""http://evil.example"",""x"")"', '"\'+1"', '"\'-2"', '"\'@SUM(A1)"', '"\'\tx"',
+                     "ok", "3", "-4"]
     page.keyboard.press("Escape")
     assert page.errors == []
 
