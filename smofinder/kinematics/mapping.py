@@ -339,9 +339,10 @@ medians over the frames of walks of three CMU subjects (02_01, 05_01, 16_15; eac
 their hip joints level with the root, below it or behind it, and the plane through the root
 and the rig's own hips would tilt every angle of the feature by as much."""
 
-CMU_LIKE = 0.03
+CMU_LIKE = 0.06
 """Hip joints within this many leg lengths of :data:`CMU_HIPS` (every coordinate, both sides)
-are CMU's shape: a rig that has them (a CMU take as BVH) keeps its own."""
+are CMU's shape: a rig that has them (a CMU or HDM05 take as BVH) keeps its own.  The 16 ASF
+skeletons of the shared CMU and HDM05 sets, exported as BVH, lie within 0.047 (HDM_bk)."""
 
 LEVEL_HIPS = 0.05
 """Below this ``|l × r| / (|l| |r|)`` (``l``, ``r`` the hip joints from the root, at rest)

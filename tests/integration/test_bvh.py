@@ -32,9 +32,11 @@ READER_CASES = [
 # "What is refused"): none since the cc-base mapping (bandai-namco, bvh-python, bvhio and pymo are read
 # by the automatic mapping).
 UNMAPPED: set[str] = set()
-# Read by the automatic mapping, their hip joints level with the root: the body plane's normal comes
-# from the hip line and the spine (docs/bvh.md, "Skeleton mapping"); the canonical point used.
-LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh": "thorax", "other/bvhio/example.bvh": "upperback"}
+# Read by the automatic mapping, their hip joints level with the root: the body plane goes through
+# CMU's hip points placed on the figure (docs/rigs.md, "The body plane across rigs").
+LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
+# Takes of CMU's own skeleton: their hip joints are CMU's shape and keep their own (mapping.CMU_LIKE).
+CMU_SHAPED = ("cmu/", "other/przestr-asfnames/", "other/bvh11/")
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
 
@@ -199,11 +201,12 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
         else:
             f = smofinder.features(sk, m)
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
+            assert sk.mapping.spine == -1, name
             if name in LEVEL_HIPS:
-                assert sk.mapping.name == mapping.AUTO and sk.mapping.spine == 1 + mapping.BONES.index(LEVEL_HIPS[name])
+                assert sk.mapping.name == mapping.AUTO and sk.mapping.hips is not None
                 np.testing.assert_array_equal(checked_features(sk, m, "angles28vel")[:, :28], f)  # indexed
-            else:
-                assert sk.mapping.spine == -1, name
+            elif name.startswith(CMU_SHAPED):
+                assert sk.mapping.hips is None, name
 
 
 def test_feature_columns_and_weights_are_the_cmu_skeletons(bvh, cmu, hdm05):
@@ -222,7 +225,7 @@ def test_shipped_mappings_and_their_substitutes(bvh):
     expect = {
         "cmu/05/05_01.bvh": ("cgspeed-mb", (), ("thorax", "lwrist", "rwrist"), 1.0),
         "other/bvh11/131_03.bvh": ("cgspeed-3dsmax", (), ("thorax", "lwrist", "rwrist"), 1.0),
-        "other/cgspeed-daz/05_01.bvh": ("cgspeed-daz", ("ltoes", "rtoes"), ("lowerneck", "head", "lwrist", "rwrist"), -1.0),
+        "other/cgspeed-daz/05_01.bvh": ("cgspeed-daz", ("ltoes", "rtoes"), ("lowerneck", "head", "lwrist", "rwrist"), 1.0),
         "other/przestr-asfnames/16_01.bvh": ("asf-names", (), ("thorax", "lwrist", "rwrist"), 1.0),
     }
     for name, (mapped, missing, zero, sign) in expect.items():

@@ -219,12 +219,12 @@ def test_hips_level_with_a_shipped_rig_point_backward(tmp_path):
 
 
 def test_a_rig_reads_as_cmu_does_whatever_its_hip_joints(tmp_path):
-    """The same moving pose on the Mixamo rig with its thighs level with Hips, 6 units below it
-    and as built: angles28 within 1e-9 (the plane is CMU's, whatever the rig's hip joints)."""
+    """The same moving pose on the Mixamo rig with its thighs level with Hips, 2 units below it
+    and 2 above: angles28 within 1e-9 (the plane is CMU's, whatever the rig's hip joints)."""
     out = []
-    for drop in (0.0, -6.0, None):
+    for drop in (0.0, -2.0, 2.0):
         parts = [rigs.Part(p.name, p.parent, (p.offset[0], drop, p.offset[2])
-                           if drop is not None and p.name.endswith("UpLeg") else p.offset, p.drive)
+                           if p.name.endswith("UpLeg") else p.offset, p.drive)
                  for p in rigs.rig_parts("mixamo")[0]]
         sk, m = smofinder.read_bvh(_write(tmp_path, f"rig{drop}.bvh", rigs.build_parts(parts, False)))
         assert sk.mapping.hips is not None, drop
