@@ -64,7 +64,7 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
     TOML mapping of canonical bones to joints, tried before the shipped
     mappings (see :mod:`smofinder.kinematics.mapping`); ``joint_positions``
     ``auto`` replaces the position channels of joints below the top that
-    break the body by the joints' offsets (a glTF or FBX node's rest translation), with a warning
+    break the body by the joints' offsets, with a warning
     (:func:`~smofinder.kinematics.bvh.unusable_positions`), ``keep`` keeps them."""
     path = str(path)
     if tpose not in TPOSE_CHOICES:
@@ -79,7 +79,7 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
         motion = replace(motion.slice(1, motion.n_frames), tpose_dropped=True)
     if joint_positions not in ("auto", "keep"):
         raise ValueError(f"joint_positions must be auto or keep, got {joint_positions!r}")
-    if joint_positions == "auto":
+    if kind == "bvh" and joint_positions == "auto":  # glTF and FBX translations are the nodes' own, by their specs
         motion = _offsets_for_broken_positions(skeleton, motion)
     try:
         skeleton.mapping = mapping.choose(skeleton, chosen, motion)

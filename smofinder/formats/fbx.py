@@ -33,6 +33,7 @@ file's rest pose (the nodes as the file lists them, before any stack).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -51,9 +52,14 @@ MAX_FRAMES = 1_000_000
 class _Scene:
     """A loaded FBX scene and every wrapper object fetched from it.
 
-    The ``ufbx`` bindings (0.0.x) crash when an element is fetched again after
-    the Python object first fetched for it was released, so each wrapper is
-    fetched once and kept (``self.keep``) for as long as the scene lives."""
+    The ``ufbx`` bindings (0.0.x) crash (a segmentation fault) when an element
+    is fetched after the Python object fetched for it before was released, and
+    also when a scene loaded after another one was freed puts its elements
+    where the old ones were.  So each wrapper of the scene is fetched once and
+    kept (``self.keep``), each evaluated frame's nodes fetched once, and a scene
+    is only ever loaded in a process of its own (:func:`_isolated`) that ends
+    when the file is read: should the loader still crash, only that process
+    dies, and the file is refused with the reason."""
 
     def __init__(self, path: str):
         import ufbx  # lazily: only reading an FBX file needs it
@@ -90,13 +96,13 @@ class _Scene:
         out = np.empty((len(times), len(nodes), 4, 3))
         for f, t in enumerate(times):
             if stack is None:
-                scene = self.nodes
+                scene = [self.nodes[i] for i in nodes]
             else:
                 evaluated = self.scene.evaluate(self.anims[stack], float(t))
                 listed = evaluated.nodes
-                scene = [listed[i] for i in nodes]  # fetched once each, released with the evaluated scene
-            for k, i in enumerate(nodes):
-                out[f, k] = (self.nodes[i] if stack is None else scene[k]).node_to_world
+                scene = [listed[i] for i in nodes]  # each fetched once, released with its evaluated scene
+            for k, node in enumerate(scene):
+                out[f, k] = node.node_to_world
         return out
 
 
@@ -157,9 +163,59 @@ def _moves(scene: _Scene, stack: int, nodes: list[int]) -> bool:
 def fbx_takes(path: str | Path, moving: bool = True) -> list[str]:
     """The names of the animation stacks of an FBX file that move (``moving``; else all),
     in file order (module docstring)."""
-    scene = _Scene(str(path))
+    return _isolated(_takes_of, str(path), moving)
+
+
+def _takes_of(path: str, moving: bool) -> list[str]:
+    scene = _Scene(path)
     nodes = _skeleton_nodes(scene)
     return [name for k, name in enumerate(scene.stack_names) if not moving or _moves(scene, k, nodes)]
+
+
+def _isolated(fn, path: str, *args):
+    """``fn(path, *args)`` in a forked child process (:class:`_Scene`), its answer (plain data)
+    sent back through a pipe; a :class:`FormatError` raised there is raised here, and a child
+    that dies (the loader crashing on the file, or running out of memory) is this file's
+    FormatError.  Where there is no ``fork``, in this process."""
+    if not hasattr(os, "fork"):
+        return fn(path, *args)
+    import pickle
+    import signal
+    import warnings
+
+    read_end, write_end = os.pipe()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # fork with threads: the child only reads the file
+        pid = os.fork()
+    if pid == 0:  # the child: answer, and end without running the parent's clean-up
+        code = 0
+        try:
+            os.close(read_end)
+            try:
+                answer = ("ok", fn(path, *args))
+            except FormatError as e:
+                answer = ("format", (e.path, e.line, e.problem))
+            except Exception as e:  # noqa: BLE001  one strange file is its own error, never the caller's crash
+                answer = ("error", f"{type(e).__name__}: {e}")
+            with os.fdopen(write_end, "wb") as out:
+                pickle.dump(answer, out, protocol=pickle.HIGHEST_PROTOCOL)
+        except BaseException:  # noqa: BLE001
+            code = 1
+        os._exit(code)
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as answer_pipe:
+        data = answer_pipe.read()
+    _, status = os.waitpid(pid, 0)
+    if not data:
+        how = (f"signal {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
+               else f"exit status {os.waitstatus_to_exitcode(status)}")
+        raise FormatError(path, None, f"the FBX loader (ufbx) failed on this file ({how})")
+    kind, value = pickle.loads(data)
+    if kind == "format":
+        raise FormatError(*value)
+    if kind == "error":
+        raise FormatError(path, None, f"cannot read it ({value})")
+    return value
 
 
 def _rotations(m: np.ndarray) -> np.ndarray:
@@ -176,6 +232,42 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
     """The skeleton and the sampled animation stack ``take`` (default: the first that moves)
     of an FBX file (module docstring)."""
     path = str(path)
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps}")
+    names, parents, rate, world, rest = _isolated(_sample, path, fps, take)
+    index = {n: k for k, n in enumerate(parents)}
+    parent = np.array([index.get(q, -1) for q in parents.values()])
+    aligned = _rotations(np.swapaxes(rest[0, :, :3], -1, -2))  # each node's world rotation at rest
+    local_r, local_t = _local(world, parent, aligned)
+    rest_r, rest_t = _local(rest, parent, aligned)
+    size = float(np.ptp(world[0, :, 3], axis=0).max()) or 1.0
+    moved = np.ptp(local_t, axis=0).max(axis=1) > 1e-9 * size
+    moved[0] = True
+    joints, columns, rest_columns, seen = [], [], [], set()
+    column = 0
+    for k, name in enumerate(names):
+        if name in seen:
+            raise FormatError(path, None, f"node name {name!r} used twice in the skeleton")
+        seen.add(name)
+        channels = (POSITION_CHANNELS if moved[k] else ()) + ROTATION_CHANNELS
+        offset = rest_t[0, k] if moved[k] else local_t[0, k]  # a fixed translation: the stack's own
+        joints.append(Joint(name, int(parent[k]), offset.copy(), channels, column, 0))
+        angles = zyx_degrees(local_r[:, k])
+        columns.append(np.concatenate([local_t[:, k], angles], axis=1) if moved[k] else angles)
+        rest_angles = zyx_degrees(rest_r[:, k])
+        rest_columns.append(np.concatenate([rest_t[:, k], rest_angles], axis=1) if moved[k] else rest_angles)
+        column += len(channels)
+    values = np.concatenate(columns, axis=1)
+    if not np.all(np.isfinite(values)):
+        raise FormatError(path, None, f"non-finite values in stack {take or 'the first that moves'!r}")
+    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest_columns, axis=1)[0])
+    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+
+
+def _sample(path: str, fps: float | None, take: str | None):
+    """What :func:`read_fbx_file` needs of the loader, as plain data (run by :func:`_isolated`):
+    the skeleton's node names, ``{node: parent node}`` in order, the rate, and the world matrices
+    of its nodes in every sampled frame and at rest."""
     scene = _Scene(path)
     nodes = _skeleton_nodes(scene)
     if not scene.stacks:
@@ -191,36 +283,9 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
         raise FormatError(path, None, f"no animation stack {take!r} (the file has {', '.join(map(repr, scene.stack_names))})")
     rate = _rate(scene, fps)
     times = _times(scene, stack, rate)
-    world = scene.world(stack, times, nodes)
-    rest = scene.world(None, np.zeros(1), nodes)
-    index = {n: k for k, n in enumerate(nodes)}
-    parent = np.array([index.get(scene.parent[n], -1) for n in nodes])
-    aligned = _rotations(np.swapaxes(rest[0, :, :3], -1, -2))  # each node's world rotation at rest
-    local_r, local_t = _local(world, parent, aligned)
-    rest_r, rest_t = _local(rest, parent, aligned)
-    size = float(np.ptp(world[0, :, 3], axis=0).max()) or 1.0
-    moved = np.ptp(local_t, axis=0).max(axis=1) > 1e-9 * size
-    moved[0] = True
-    joints, columns, rest_columns, names = [], [], [], set()
-    column = 0
-    for k, n in enumerate(nodes):
-        name = scene.nodes[n].name or f"node{n}"
-        if name in names:
-            raise FormatError(path, None, f"node name {name!r} used twice in the skeleton")
-        names.add(name)
-        channels = (POSITION_CHANNELS if moved[k] else ()) + ROTATION_CHANNELS
-        offset = rest_t[0, k] if moved[k] else local_t[0, k]  # a fixed translation: the stack's own
-        joints.append(Joint(name, int(parent[k]), offset.copy(), channels, column, 0))
-        angles = zyx_degrees(local_r[:, k])
-        columns.append(np.concatenate([local_t[:, k], angles], axis=1) if moved[k] else angles)
-        rest_angles = zyx_degrees(rest_r[:, k])
-        rest_columns.append(np.concatenate([rest_t[:, k], rest_angles], axis=1) if moved[k] else rest_angles)
-        column += len(channels)
-    values = np.concatenate(columns, axis=1)
-    if not np.all(np.isfinite(values)):
-        raise FormatError(path, None, f"non-finite values in stack {scene.stack_names[stack]!r}")
-    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest_columns, axis=1)[0])
-    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+    names = [scene.nodes[n].name or f"node{n}" for n in nodes]
+    return names, {n: scene.parent[n] for n in nodes}, rate, scene.world(stack, times, nodes), \
+        scene.world(None, np.zeros(1), nodes)
 
 
 def _local(world: np.ndarray, parent: np.ndarray, aligned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -260,3 +260,30 @@ def test_a_take_exports_to_bvh_with_the_same_joints_and_features(rig_dir, tmp_pa
     assert np.abs(pa - pb).max() <= 1e-9 * np.ptp(pa[0], axis=0).max()
     assert b[0].mapping is not None and b[0].mapping.name == a[0].mapping.name == mapping.AUTO
     np.testing.assert_allclose(smofinder.features(*a, "angles28up"), smofinder.features(*b, "angles28up"), atol=1e-6)
+
+
+def test_fbx_files_are_read_one_after_another_in_one_process(rig_dir):
+    """The ufbx bindings crash when a scene is loaded after another was freed; each file is read in a
+    process of its own (fbx._isolated), so a whole folder of FBX files reads, twice over, in this one."""
+    files = sorted((rig_dir / "files").glob("*.fbx"))
+    for _ in range(2):
+        for f in files:
+            for take in takes(f, moving=False):
+                sk, m = read_fbx_file(f, take=take)
+                assert m.n_frames >= 1 and len(sk.joints) >= 2
+
+
+def test_a_loader_that_dies_is_the_files_error(rig_dir):
+    import os
+    import signal
+
+    from smofinder.errors import FormatError
+    from smofinder.formats import fbx
+
+    def crash(path):
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+    with pytest.raises(FormatError, match=r"quat_Robot\.fbx: the FBX loader \(ufbx\) failed on this file \(signal SIGSEGV\)"):
+        fbx._isolated(crash, str(rig_dir / "files" / "quat_Robot.fbx"))
+    with pytest.raises(FormatError, match="not a readable FBX file"):
+        read_fbx_file(rig_dir / "labels.tsv")
