@@ -29,7 +29,9 @@ The reader is `pygltflib` (imported when a glTF file is read).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from urllib.parse import unquote
 
 import numpy as np
 
@@ -42,6 +44,11 @@ POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _NORMALIZE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+#: The most frames an animation is sampled into; and, sampled at most this many frames per keyframe
+#: time it holds (beyond :data:`FREE_FRAMES`), so that a few keyframes far apart are no bomb.
+MAX_FRAMES = 1_000_000
+FRAMES_PER_KEYFRAME = 100
+FREE_FRAMES = 10_000
 
 
 def _load(path: str):
@@ -53,7 +60,136 @@ def _load(path: str):
         raise FormatError(path, None, f"not a readable glTF file: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     if gltf is None:
         raise FormatError(path, None, "not a readable glTF file")
+    _check_uris(gltf, path)
     return gltf
+
+
+def _check_uris(gltf, path: str) -> None:
+    """Refuse a buffer or image URI that is absolute or leaves the file's folder
+    (symbolic links followed): a glTF file reads nothing outside its folder."""
+    folder = os.path.realpath(os.path.dirname(os.path.abspath(path)))
+    for what, items in (("buffer", gltf.buffers), ("image", gltf.images)):
+        for k, item in enumerate(items or []):
+            uri = getattr(item, "uri", None)
+            if not isinstance(uri, str) or not uri or uri.startswith("data:"):
+                continue
+            name = unquote(uri)
+            target = os.path.realpath(os.path.join(folder, name))
+            if os.path.isabs(name) or ":" in name.split("/")[0] or os.path.commonpath([folder, target]) != folder:
+                raise FormatError(path, None, f"{what} {k} URI {uri[:80]!r} is outside the file's folder (refused)")
+
+
+def _index(value, n: int) -> bool:
+    """Whether ``value`` is an index into a list of ``n`` (an int, not a bool)."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < n
+
+
+def _numbers(value, n: int) -> bool:
+    """Whether ``value`` is ``n`` finite numbers."""
+    return (isinstance(value, (list, tuple)) and len(value) == n
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value))
+
+
+def _check_graph(gltf, path: str) -> None:
+    """Refuse, before any walk of the node tree, what would make one loop, fail
+    or read out of bounds: children, skin joints, channel targets, samplers and
+    accessors out of range; a node that is its own child, has two parents or
+    lies on a cycle; a node translation, rotation, scale or matrix that is not
+    finite numbers, a zero scale; an accessor of an animation whose values do
+    not fit in its buffer view, or a view not in its buffer (as declared)."""
+    nodes = gltf.nodes or []
+    n = len(nodes)
+    parent: dict[int, int] = {}
+    for i, node in enumerate(nodes):
+        for c in node.children or []:
+            if not _index(c, n):
+                raise FormatError(path, None, f"node {_name(nodes, i)!r} lists child {str(c)[:20]}, not a node "
+                                              f"of the file's {n}")
+            if c == i:
+                raise FormatError(path, None, f"node {_name(nodes, i)!r} lists itself as a child")
+            if c in parent:
+                raise FormatError(path, None, f"node {_name(nodes, c)!r} has two parents, "
+                                              f"{_name(nodes, parent[c])!r} and {_name(nodes, i)!r}")
+            parent[c] = i
+        for what, width in (("translation", 3), ("rotation", 4), ("scale", 3), ("matrix", 16)):
+            value = getattr(node, what)
+            if value is not None and not _numbers(value, width):
+                raise FormatError(path, None, f"node {_name(nodes, i)!r}: its {what} is not {width} finite numbers")
+        if node.scale is not None and 0.0 in node.scale:
+            raise FormatError(path, None, f"node {_name(nodes, i)!r} has a zero scale {tuple(node.scale)}")
+        if node.matrix is not None and not np.all(np.linalg.norm(np.reshape(node.matrix, (4, 4))[:3, :3], axis=1) > 0):
+            raise FormatError(path, None, f"node {_name(nodes, i)!r} has a matrix of zero scale")
+    done: set[int] = set()
+    for i in range(n):  # one parent each: a cycle is a walk up that comes back
+        walk, on_walk, k = [], set(), i
+        while k is not None and k not in done:
+            if k in on_walk:
+                raise FormatError(path, None, f"node {_name(nodes, k)!r} lies on a cycle of the node tree "
+                                              f"({' → '.join(_name(nodes, j) for j in walk[walk.index(k):] + [k])[:200]})")
+            walk.append(k)
+            on_walk.add(k)
+            k = parent.get(k)
+        done.update(walk)
+    for k, skin in enumerate(gltf.skins or []):
+        for j in list(skin.joints or []) + ([skin.skeleton] if skin.skeleton is not None else []):
+            if not _index(j, n):
+                raise FormatError(path, None, f"skin {k} names joint {str(j)[:20]}, not a node of the file's {n}")
+    for a, anim in enumerate(gltf.animations or []):
+        samplers = anim.samplers or []
+        for ch in anim.channels or []:
+            if not _index(ch.sampler, len(samplers)):
+                raise FormatError(path, None, f"animation {a}: a channel names sampler {str(ch.sampler)[:20]}, "
+                                              f"not one of its {len(samplers)}")
+            if ch.target is None or (ch.target.node is not None and not _index(ch.target.node, n)):
+                raise FormatError(path, None, f"animation {a}: a channel targets node "
+                                              f"{str(getattr(ch.target, 'node', None))[:20]}, not a node of the file's {n}")
+        for k, sampler in enumerate(samplers):
+            for which in (sampler.input, sampler.output):
+                _check_accessor(gltf, path, which, f"animation {a} sampler {k}")
+
+
+def _check_accessor(gltf, path: str, index, user: str) -> None:
+    """Refuse accessor ``index`` (read by ``user``) if it is not one of the file's, or its
+    values do not lie inside its buffer view and the view inside its buffer (as declared)."""
+    accessors, views, buffers = gltf.accessors or [], gltf.bufferViews or [], gltf.buffers or []
+    if not _index(index, len(accessors)):
+        raise FormatError(path, None, f"{user} reads accessor {str(index)[:20]}, not one of the file's {len(accessors)}")
+    acc = accessors[index]
+    if not _index(acc.bufferView, len(views)):
+        raise FormatError(path, None, f"accessor {index} has buffer view {str(acc.bufferView)[:20]}, "
+                                      f"not one of the file's {len(views)}")
+    view = views[acc.bufferView]
+    if acc.componentType not in _COMPONENTS or acc.type not in _WIDTH:
+        raise FormatError(path, None, f"accessor {index}: unknown component type or type "
+                                      f"({str(acc.componentType)[:20]}, {str(acc.type)[:20]})")
+    if not _index(view.buffer, len(buffers)):
+        raise FormatError(path, None, f"buffer view {acc.bufferView} has buffer {str(view.buffer)[:20]}, "
+                                      f"not one of the file's {len(buffers)}")
+    size = np.dtype(_COMPONENTS[acc.componentType]).itemsize * _WIDTH[acc.type]
+    fields = (acc.count, acc.byteOffset or 0, view.byteOffset or 0, view.byteLength, view.byteStride or size,
+              buffers[view.buffer].byteLength)
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in fields) or acc.count < 1:
+        raise FormatError(path, None, f"accessor {index}: its count, offsets, lengths or stride are not whole numbers "
+                                      f"(count {str(acc.count)[:30]})")
+    count, offset, view_offset, length, stride, buffer_length = fields
+    if offset + stride * (count - 1) + size > length or view_offset + length > buffer_length:
+        raise FormatError(path, None, f"accessor {index}: {count} values do not fit in buffer view {acc.bufferView} "
+                                      f"({length} bytes) of buffer {view.buffer} ({buffer_length} bytes)")
+
+
+def _frame_count(path: str, span: float, rate: float, n_keys: int) -> int:
+    """The frames sampling ``span`` seconds at ``rate`` Hz gives, refused above
+    :data:`MAX_FRAMES` or :data:`FRAMES_PER_KEYFRAME` per one of the ``n_keys``
+    keyframe times beyond :data:`FREE_FRAMES`."""
+    frames = span * rate + 1e-3
+    if not np.isfinite(frames) or frames < 0:
+        raise FormatError(path, None, f"keyframe times not finite numbers (span {span} s at {rate} Hz)")
+    limit = min(MAX_FRAMES, max(FREE_FRAMES, FRAMES_PER_KEYFRAME * n_keys))
+    if frames + 1 > limit:
+        raise FormatError(path, None, f"the animation would be sampled into {frames + 1:,.0f} frames "
+                                      f"({span:.6g} s at {rate:.6g} Hz from {n_keys} keyframe times): "
+                                      f"at most {limit:,} (docs/rigs.md)")
+    return int(np.floor(frames)) + 1
 
 
 def external_buffers(path: str | Path) -> list[str]:
@@ -68,7 +204,8 @@ def _accessor(gltf, path: str, index: int) -> np.ndarray:
     try:
         acc = gltf.accessors[index]
         view = gltf.bufferViews[acc.bufferView]
-        data = gltf.get_data_from_buffer_uri(gltf.buffers[view.buffer].uri) if gltf.buffers[view.buffer].uri \
+        uri = gltf.buffers[view.buffer].uri
+        data = gltf.get_data_from_buffer_uri(uri if uri.startswith("data:") else unquote(uri)) if uri \
             else gltf.binary_blob()
         dtype = np.dtype(_COMPONENTS[acc.componentType])
         width = _WIDTH[acc.type]
@@ -77,8 +214,8 @@ def _accessor(gltf, path: str, index: int) -> np.ndarray:
         raw = np.frombuffer(data, dtype=np.uint8, count=stride * (acc.count - 1) + dtype.itemsize * width, offset=start)
         rows = np.lib.stride_tricks.as_strided(raw, shape=(acc.count, dtype.itemsize * width), strides=(stride, 1))
         values = np.ascontiguousarray(rows).view(dtype).reshape(acc.count, width).astype(np.float64)
-    except (IndexError, KeyError, ValueError, TypeError, AttributeError) as e:
-        raise FormatError(path, None, f"accessor {index} cannot be read ({e})") from None
+    except (IndexError, KeyError, ValueError, TypeError, AttributeError, OSError) as e:
+        raise FormatError(path, None, f"accessor {index} cannot be read ({str(e)[:120]})") from None
     if acc.normalized and dtype.type in _NORMALIZE:
         values = np.maximum(values / _NORMALIZE[dtype.type], -1.0)
     return values
@@ -166,6 +303,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps}")
     gltf = _load(path)
+    _check_graph(gltf, path)
     nodes = gltf.nodes or []
     if not gltf.animations:
         raise FormatError(path, None, "no animation in the file")
@@ -217,7 +355,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkele
     steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
     steps = steps[steps > 1e-9]
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
-    times = start + np.arange(int(np.floor((end - start) * rate + 1e-3)) + 1) / rate
+    times = start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
 
     joints, columns, scale = [], [], {}
     column = 0
