@@ -54,6 +54,10 @@ _FRAMES = re.compile(r"^frames\s*:?\s*(\S*)\s*$", re.I)
 _FRAME_TIME = re.compile(r"^frame\s*time\s*:?\s*(\S*)\s*$", re.I)
 #: The highest frame rate a ``Frame Time`` may give (Hz): a shorter frame time is a broken header.
 MAX_RATE = 100_000.0
+#: The most nodes (End Sites included) a hierarchy may have, and the longest joint name (characters).
+MAX_NODES = 10_000
+MAX_NAME = 256
+_LONE_CR = re.compile(rb"\r(?!\n)")
 
 
 @dataclass(frozen=True)
@@ -168,9 +172,7 @@ def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
 def _parse(path: str, fps_given: bool, data: bytes | None = None) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
     """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``
     of the file ``path`` (``data``: its bytes, if read already)."""
-    data = read_text_bytes(path, "BVH", data)
-    if b"\n" not in data:
-        data = data.replace(b"\r", b"\n")  # CR-only line ends
+    data = _line_feeds(read_text_bytes(path, "BVH", data))
     m = _MOTION.search(data)
     header = data[: m.start()] if m else data
     lines = [ln.decode("latin-1") for ln in header.split(b"\n")]  # the lines line0 counts (not str.splitlines')
@@ -178,6 +180,12 @@ def _parse(path: str, fps_given: bool, data: bytes | None = None) -> tuple[BVHSk
     line0 = header.count(b"\n") + 1  # line of MOTION
     frames, frame_time, body_line, body = _read_motion_header(data[m.start():], line0, path, fps_given)
     return BVHSkeleton(path, joints, n_channels), frames, frame_time, body_line, body
+
+
+def _line_feeds(data: bytes) -> bytes:
+    """``data`` with each CR that ends a line alone (not before an LF) an LF: CR-only
+    lines, in the hierarchy, the rows or both, count as lines, and CRLF as one."""
+    return _LONE_CR.sub(b"\n", data) if b"\r" in data else data
 
 
 def _rate(frame_time: float) -> float:
@@ -220,7 +228,10 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
                                   if not stack else "ROOT inside a joint")
             if word == "JOINT" and not stack:
                 raise FormatError(path, no, "JOINT outside the ROOT's braces")
-            pending = (" ".join(names), no, False)
+            name = " ".join(names)
+            if len(name) > MAX_NAME:
+                raise FormatError(path, no, f"{tok} name {shown(name)}: at most {MAX_NAME} characters")
+            pending = (name, no, False)
             continue
         if word == "END":
             rest, i = line_rest(i)
@@ -237,6 +248,8 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
             parent = stack[-1][0] if stack else -1
             if parent >= 0 and nodes[parent]["end_site"]:
                 raise FormatError(path, decl, "an End Site cannot have children")
+            if len(nodes) == MAX_NODES:
+                raise FormatError(path, decl, f"more than {MAX_NODES:,} nodes (End Sites included) in the hierarchy")
             nodes.append(dict(name=name, parent=parent, offset=None, channels=(), column=column, line=decl,
                               end_site=end_site))
             stack.append((len(nodes) - 1, no))
@@ -493,8 +506,7 @@ def _cut_rows(skeleton: BVHSkeleton, motion: BVHMotion, data: bytes, frame_time:
         return None
     if parsed.n_channels != skeleton.n_channels:
         return None
-    if b"\n" not in data:
-        data = data.replace(b"\r", b"\n")
+    data = _line_feeds(data)
     header = data[:_MOTION.search(data).start()]
     newline = b"\r\n" if b"\r\n" in header else b"\n"
     rows = [line.rstrip(b"\r") for line in body.split(b"\n") if line.strip()]

@@ -54,6 +54,7 @@ _RIGHT = re.compile(r"(^|[^a-z])(r|right)([^a-z]|$)|^right|right$|^r(?=[A-Z])|(?
 SIMILAR = 0.75  # shorter / longer of two chains that may be a pair of legs or arms
 STEEP = 0.7  # a thigh goes down at least this steeply (cosine to the down direction)
 ANKLE = 0.2  # the ankle is the first leg joint below this fraction of the hip's height
+MAX_BRANCHES = 16  # a joint with more limb-sized branches than this is no hip or chest (bounds the pairs tried)
 
 
 class NotHumanoid(ValueError):
@@ -79,6 +80,9 @@ class _Tree:
                 self.children[j.parent].append(i)
         self.end = [j.end_site or (not any(not self.joints[c].end_site for c in self.children[i])
                                    and bool(_END_NAME.search(j.name))) for i, j in enumerate(self.joints)]
+        parents = np.array([max(j.parent, 0) for j in self.joints], dtype=int)
+        self._seg = np.where([j.parent >= 0 for j in self.joints], np.linalg.norm(pose - pose[parents], axis=1), 0.0)
+        self._memo: dict[tuple, object] = {}  # branches, pairs and main children, asked for again and again
         self.size = np.zeros(n, dtype=int)  # joints (not ends) in the subtree
         self.reach = np.zeros(n)  # longest distance along the tree to a leaf
         for i in range(n - 1, -1, -1):  # children come after parents
@@ -87,11 +91,16 @@ class _Tree:
         self.scale = float(np.ptp(pose, axis=0).max()) or 1.0
 
     def seg(self, i: int) -> float:
-        return float(np.linalg.norm(self.p[i] - self.p[self.joints[i].parent])) if self.joints[i].parent >= 0 else 0.0
+        return float(self._seg[i])
+
+    def _memoized(self, key: tuple, compute):
+        if key not in self._memo:
+            self._memo[key] = compute()
+        return self._memo[key]
 
     def main_child(self, i: int) -> int:
         kids = self.children[i]
-        return max(kids, key=lambda c: self.reach[c] + self.seg(c)) if kids else -1
+        return self._memoized(("main", i), lambda: max(kids, key=lambda c: self.reach[c] + self.seg(c)) if kids else -1)
 
     def chain(self, i: int) -> list[int]:
         out = [i]
@@ -101,10 +110,17 @@ class _Tree:
 
     def branches(self, i: int) -> list[int]:
         """Children whose branch is long enough to be a limb, neck or spine."""
-        return [c for c in self.children[i] if self.reach[c] + self.seg(c) > 0.08 * self.scale and self.size[c] > 0]
+        return self._memoized(("branches", i), lambda: [c for c in self.children[i] if self.reach[c] + self.seg(c)
+                                                         > 0.08 * self.scale and self.size[c] > 0])
 
     def pairs(self, i: int, min_size: int) -> list[tuple[int, int]]:
+        """Pairs of similar branches of ``i`` (none above :data:`MAX_BRANCHES` branches)."""
+        return self._memoized(("pairs", i, min_size), lambda: self._pairs(i, min_size))
+
+    def _pairs(self, i: int, min_size: int) -> list[tuple[int, int]]:
         kids = self.branches(i)
+        if len(kids) > MAX_BRANCHES:
+            return []
         out = []
         for k, a in enumerate(kids):
             for b in kids[k + 1:]:

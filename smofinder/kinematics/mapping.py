@@ -76,6 +76,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import re
 import string
 import tomllib
@@ -263,13 +264,61 @@ AUTO = "auto"
 """The name of the automatic mapping (:mod:`smofinder.kinematics.automap`), found anew each time a file is read."""
 
 
+MAX_MAPPING_BYTES = 256 * 1024
+MAX_MAPPING_NESTING = 8
+"""The largest mapping file (bytes), and the deepest nesting of its tables, arrays and dotted keys
+(a mapping needs 2: ``[ends]``, a list of names), checked before the file is parsed."""
+
+
+def _nesting(text: str, toml: bool) -> tuple[int, int]:
+    """The deepest nesting of ``[``/``{`` in ``text`` and its line (1-based), strings
+    skipped; in TOML, ``#`` comments skipped and a dotted key's parts counting as levels."""
+    deepest, where, depth, dots, line = 0, 1, 0, 0, 1
+    k, n = 0, len(text)
+    while k < n:
+        ch = text[k]
+        if ch in "\"'":
+            quote = text[k:k + 3] if text[k:k + 3] in ('"""', "'''") else ch
+            k += len(quote)
+            while k < n and not text.startswith(quote, k):
+                line += text[k] == "\n"
+                k += 2 if text[k] == "\\" and quote[0] == '"' else 1
+            k += len(quote)
+            continue
+        if ch == "#" and toml:
+            k = text.find("\n", k)
+            k = n if k < 0 else k
+            continue
+        if ch == "\n":
+            line, dots = line + 1, 0
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
+        elif ch == "." and toml:
+            dots += 1
+        if depth + dots > deepest:
+            deepest, where = depth + dots, line
+        k += 1
+    return deepest, where
+
+
 def load_mapping(path: str | Path) -> Mapping:
-    """Read a user's mapping file (JSON, or TOML for ``.toml``; see the module docstring)."""
+    """Read a user's mapping file (JSON, or TOML for ``.toml``; see the module docstring), of at most
+    :data:`MAX_MAPPING_BYTES` and nested at most :data:`MAX_MAPPING_NESTING` deep."""
     path = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_MAPPING_BYTES + 1)
+        if len(raw) > MAX_MAPPING_BYTES:
+            raise FormatError(path, None, f"a mapping file of over {MAX_MAPPING_BYTES:,} bytes (not a mapping)")
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise FormatError(path, None, f"cannot read mapping: {getattr(e, 'strerror', None) or e}") from None
+    deepest, line = _nesting(text, path.lower().endswith(".toml"))
+    if deepest > MAX_MAPPING_NESTING:
+        raise FormatError(path, line, f"nested {deepest} deep (tables, arrays, dotted keys): "
+                                      f"a mapping is at most {MAX_MAPPING_NESTING} deep")
     try:
         data = tomllib.loads(text) if path.lower().endswith(".toml") else json.loads(text)
     except json.JSONDecodeError as e:
@@ -356,10 +405,7 @@ def common_prefix(skeleton: "BVHSkeleton") -> str:
     names = [j.name for j in skeleton.joints if not j.end_site]
     if len(names) < 2:
         return ""
-    prefix = names[0]
-    for n in names[1:]:
-        while not n.startswith(prefix):
-            prefix = prefix[:-1]
+    prefix = os.path.commonprefix(names)  # linear: the first and last names in sort order
     cut = max(prefix.rfind(c) for c in _SEPARATORS)
     return prefix[:cut + 1] if cut > 0 and all(len(n) > cut + 1 for n in names) else ""
 
@@ -446,6 +492,9 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
         if kind[BONES.index(hip)] != "bone":
             raise MappingError(f"{hip} has zero length "
                                "(the hip joints define the body plane of the features)", (hip,))
+    if kind[BONES.index("lfemur")] != "bone" and kind[BONES.index("ltibia")] != "bone":
+        raise MappingError("lfemur and ltibia have zero length (the leg length is the unit of the features)",
+                           ("lfemur", "ltibia"))
     substitute = np.zeros((len(BONES), 3))
     for i, b in enumerate(BONES):  # parents come first in BONES
         if kind[i] == "zero" and PARENT[b] != "root":
@@ -542,11 +591,12 @@ def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMot
     for m in ([user] if user else []) + list(SHIPPED.values()):
         try:
             smap = resolve(skeleton, m)
-            return smap if m is user else _upright(skeleton, smap, pose_list)
+            return smap if m is user else _unfit_user(skeleton, user, failures, _upright(skeleton, smap, pose_list))
         except MappingError as e:
             failures.append((len(e.missing) or len(BONES), m, e))
     try:
-        return _upright(skeleton, resolve(skeleton, auto_mapping(skeleton, motion)), pose_list)
+        return _unfit_user(skeleton, user, failures,
+                           _upright(skeleton, resolve(skeleton, auto_mapping(skeleton, motion)), pose_list))
     except MappingError as e:
         auto = str(e)
     prefix = common_prefix(skeleton)
@@ -560,6 +610,14 @@ def choose(skeleton: "BVHSkeleton", user: Mapping | None = None, motion: "BVHMot
         what = (f"no shipped mapping fits this skeleton (closest: {m.name}: {closest}{said}) "
                 f"and the automatic mapping cannot read it ({auto}); give a mapping file (--mapping, see docs/rigs.md)")
     raise MappingError(f"{skeleton.path} (root {skeleton.joints[0].name!r}): {what}", closest.missing)
+
+
+def _unfit_user(skeleton: "BVHSkeleton", user: Mapping | None, failures: list, smap: SkeletonMap) -> SkeletonMap:
+    """``smap``, with a warning when it was found because the ``user``'s mapping file did not fit."""
+    if user:
+        warnings.warn(f"{skeleton.path}: the mapping file {user.name} does not fit this skeleton ({failures[0][2]}); "
+                      f"read with the {smap.name} mapping instead", stacklevel=3)
+    return smap
 
 
 def to_toml(skeleton: "BVHSkeleton", smap: SkeletonMap) -> str:

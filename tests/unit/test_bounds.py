@@ -18,7 +18,9 @@ import pytest
 from smofinder import load
 from smofinder.errors import FormatError
 from smofinder.formats import gltf as gltf_reader
+from smofinder.formats import bvh
 from smofinder.formats.gltf import read_gltf_file
+from tests.unit import synth
 
 
 @pytest.fixture(autouse=True)
@@ -188,3 +190,170 @@ def test_a_keyframe_far_away_is_no_bomb(tmp_path):
     assert gltf_reader.FRAMES_PER_KEYFRAME == 100 and gltf_reader.FREE_FRAMES == 10_000
     sk, motion = read_gltf_file(write_glb(tmp_path, *gltf_doc(np.arange(200) / 120), name="ok.glb"), fps=1200)
     assert motion.n_frames == 1991
+
+
+# ------------------------------------------------------------------------------------------------ BVH
+
+def _bvh_with(insert: str = "", rename: bool = False, under: str = "JOINT") -> str:
+    """A synthetic BVH walk with ``insert`` placed after the CHANNELS line of the
+    ROOT or the first JOINT (extra children of it, no channels), every joint renamed ``q0 …``
+    when ``rename`` (so that no shipped mapping fits and the automatic one runs)."""
+    import re
+    head, motion = synth.bvh_text("walk", 10, 1).split("MOTION")
+    at = head.index("\n", head.index("CHANNELS", head.index(under))) + 1
+    head = head[:at] + insert + head[at:]
+    if rename:
+        count = iter(range(10 ** 6))
+        head = re.sub(r"(ROOT|JOINT) (\S+)", lambda m: f"{m.group(1)} q{next(count)}", head)
+    return head + "MOTION" + motion
+
+
+def _timed_read(path: Path, seconds: float):
+    t0 = time.perf_counter()
+    try:
+        return load.read_bvh(path)
+    finally:
+        assert time.perf_counter() - t0 < seconds, f"{path.name} took {time.perf_counter() - t0:.1f} s"
+
+
+def test_a_long_root_name_is_refused_at_once(tmp_path):
+    """A ROOT name of 400,000 characters took minutes (a quadratic common prefix):
+    names are at most MAX_NAME characters."""
+    text = _bvh_with()
+    root = text.split("ROOT ")[1].split()[0]
+    path = tmp_path / "long.bvh"
+    path.write_text(text.replace("ROOT " + root, "ROOT " + "x" * 400_000, 1))
+    with pytest.raises(FormatError, match=r":2: ROOT name 'x+…' \(400000 characters\): at most 256 characters"):
+        _timed_read(path, 5)
+    path.write_text(text.replace("ROOT " + root, "ROOT " + "x" * bvh.MAX_NAME, 1))
+    assert _timed_read(path, 10)[0].joints[0].name == "x" * bvh.MAX_NAME
+
+
+def test_the_common_prefix_is_linear():
+    """``common_prefix`` of names of 400,000 characters (as a caller may build a skeleton) in well under a second."""
+    from smofinder.formats.bvh import BVHSkeleton, Joint
+    from smofinder.kinematics.mapping import common_prefix
+    long = "a" * 200_000 + ":"
+    joints = [Joint(long + "x" * 200_000, -1, np.zeros(3), (), 0, 1), Joint(long + "y", 0, np.zeros(3), (), 0, 2),
+              Joint("b" * 400_000, 1, np.zeros(3), (), 0, 3)]
+    t0 = time.perf_counter()
+    assert common_prefix(BVHSkeleton("x.bvh", joints[:2], 0)) == long
+    assert common_prefix(BVHSkeleton("x.bvh", joints, 0)) == ""
+    assert time.perf_counter() - t0 < 0.5
+
+
+def test_twenty_thousand_nodes_are_refused(tmp_path):
+    """A 1 MB BVH of 20,000 zero-channel nodes was read (and its positions were 231 MB of JSON)."""
+    n = 20_000
+    path = tmp_path / "nodes.bvh"
+    path.write_text(_bvh_with("".join(f"JOINT z{i}\n{{\nOFFSET 0 0 0\n" for i in range(n))
+                              + "End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * n))
+    with pytest.raises(FormatError, match=r"more than 10,000 nodes \(End Sites included\) in the hierarchy"):
+        _timed_read(path, 5)
+    assert bvh.MAX_NODES == 10_000
+
+
+@pytest.mark.parametrize("children", [400, 4000])
+def test_a_joint_with_thousands_of_children_is_mapped_in_seconds(tmp_path, children):
+    """The automatic mapping tried every pair of a joint's branches: a joint with 400 leg-like
+    chains (or 4,000 End Sites) took minutes; now the humanoid is found in seconds."""
+    if children == 400:
+        one = "JOINT c{i}a\n{{\nOFFSET 1 -1 0\nJOINT c{i}b\n{{\nOFFSET 0 -2 0\nJOINT c{i}c\n{{\nOFFSET 0 -2 0\n" \
+              "End Site\n{{\nOFFSET 0 -1 0\n}}\n}}\n}}\n}}\n"
+    else:
+        one = "JOINT k{i}\n{{\nOFFSET 0 0 0\nEnd Site\n{{\nOFFSET 0 1 0\n}}\n}}\n"
+    path = tmp_path / "children.bvh"
+    path.write_text(_bvh_with("".join(one.format(i=i) for i in range(children)), rename=True,
+                              under="JOINT" if children == 400 else "ROOT"))
+    sk, motion = _timed_read(path, 20)
+    if children == 400:  # 400 chains like legs below the left hip: no humanoid, said in one line
+        assert sk.mapping is None and "not a humanoid" in sk.mapping_problem
+    else:  # 4,000 short bones on the root: the humanoid as before
+        assert sk.mapping is not None and sk.mapping.name == "auto"
+
+
+def test_cr_only_hierarchy_with_lf_rows_is_read(tmp_path):
+    """CR-only hierarchy lines and LF motion lines were refused ("OFFSET needs 3 numbers, found 13")."""
+    text = _bvh_with()
+    head, motion = text.split("MOTION")
+    plain = tmp_path / "plain.bvh"
+    plain.write_text(text)
+    mixed = tmp_path / "mixed.bvh"
+    mixed.write_bytes((head.replace("\n", "\r") + "MOTION" + motion).encode())
+    a, b = load.read_bvh(plain), load.read_bvh(mixed)
+    assert np.array_equal(a[1].values, b[1].values) and a[0].joint_names == b[0].joint_names
+    broken = tmp_path / "broken.bvh"
+    broken.write_bytes((head.replace("\n", "\r") + "MOTION" + motion.replace("Frames", "Framez")).encode())
+    with pytest.raises(FormatError, match=r"broken.bvh:%d: expected Frames:" % (head.count("\n") + 2)):
+        load.read_bvh(broken)
+
+
+# ------------------------------------------------------------------------------------------------ mapping files
+
+def _synth_bvh(tmp_path: Path, name: str = "walk.bvh", text: str | None = None) -> Path:
+    path = tmp_path / name
+    path.write_text(text or _bvh_with())
+    return path
+
+
+@pytest.mark.parametrize("suffix, text, words", [
+    (".toml", "a." * 20_000 + "b = 1\n", "nested 20000 deep"),
+    (".toml", "root = " + "[" * 5000 + "]" * 5000 + "\n", "nested 5000 deep"),
+    (".json", '{"root": ' + "[" * 5000 + "]" * 5000 + "}", "nested 5001 deep"),
+    (".toml", "root = 'x'\n# " + "y" * 300_000 + "\n", "over 262,144 bytes"),
+])
+def test_a_bomb_of_a_mapping_file_is_refused_before_parsing(tmp_path, suffix, text, words):
+    """20,000-deep dotted keys took 11 s and 1.6 GB; deep arrays raised RecursionError."""
+    from smofinder.kinematics.mapping import load_mapping
+    path = tmp_path / f"map{suffix}"
+    path.write_text(text)
+    t0 = time.perf_counter()
+    with pytest.raises(FormatError) as info:
+        load_mapping(path)
+    assert time.perf_counter() - t0 < 2
+    assert info.value.path == str(path) and words in info.value.problem, str(info.value)
+
+
+def test_an_ordinary_mapping_file_loads(tmp_path):
+    from smofinder.kinematics.mapping import load_mapping
+    shipped = Path(__file__).resolve().parents[1] / "data" / "iclone_cc_base.toml"
+    assert load_mapping(shipped).joints["root"]
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"root": "Hips.001", "lfemur": ["A.B[1]", "C"], "ends": {"head": "{x}"}}))
+    m = load_mapping(path)
+    assert m.joints["lfemur"] == ("A.B[1]", "C") and m.ends["head"] == ("{x}",)
+    (tmp_path / "m.toml").write_text('root = "Hips"\n"lfemur" = [\n  "a.b", # a comment [[[[\n  \'c.d\']\n[ends]\nhead = "T"\n')
+    assert load_mapping(tmp_path / "m.toml").joints["lfemur"] == ("a.b", "c.d")
+
+
+def test_a_zero_leg_length_is_a_mapping_error(tmp_path):
+    """A skeleton whose left thigh and shin have no length divided by zero in the features."""
+    import smofinder
+    text = _bvh_with()
+    lines = text.split("\n")
+    for joint in ("JOINT LeftLeg", "JOINT LeftFoot"):
+        at = next(k for k, line in enumerate(lines) if line.strip() == joint)
+        lines[at + 2] = lines[at + 2].split("OFFSET")[0] + "OFFSET 0 0 0"
+    from smofinder.kinematics.mapping import to_toml
+    good = load.read_bvh(_synth_bvh(tmp_path, "good.bvh"))[0]
+    (tmp_path / "m.toml").write_text(to_toml(good, good.mapping))
+    sk, motion = load.read_bvh(_synth_bvh(tmp_path, text="\n".join(lines)), mapping_file=tmp_path / "m.toml")
+    assert sk.mapping is None and "lfemur and ltibia have zero length (the leg length" in sk.mapping_problem
+    with pytest.raises(ValueError, match="leg length"):
+        smofinder.features(sk, motion)
+
+
+def test_a_mapping_file_that_does_not_fit_is_said(tmp_path):
+    """A ``--mapping`` that does not fit was dropped without a word (a shipped mapping read the file)."""
+    path = _synth_bvh(tmp_path)
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text('root = "NoSuchJoint"\n')
+    with warnings.catch_warnings(record=True) as said:
+        warnings.simplefilter("always")
+        sk, _ = load.read_bvh(path, mapping_file=wrong)
+    assert sk.mapping.name == "cgspeed-mb"
+    lines = [str(w.message) for w in said if "does not fit" in str(w.message)]
+    assert len(lines) == 1 and "\n" not in lines[0]
+    assert lines[0].startswith(f"{path}: the mapping file {wrong.resolve()} does not fit this skeleton (no joint for "
+                               "root (NoSuchJoint); lhipjoint;")
+    assert lines[0].endswith("); read with the cgspeed-mb mapping instead")
