@@ -44,6 +44,7 @@ POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _NORMALIZE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+_PATH_TYPE = {"translation": "VEC3", "rotation": "VEC4", "scale": "VEC3"}
 #: The most frames an animation is sampled into; and, sampled at most this many frames per keyframe
 #: time it holds (beyond :data:`FREE_FRAMES`), so that a few keyframes far apart are no bomb.
 MAX_FRAMES = 1_000_000
@@ -146,6 +147,22 @@ def _check_graph(gltf, path: str) -> None:
         for k, sampler in enumerate(samplers):
             for which in (sampler.input, sampler.output):
                 _check_accessor(gltf, path, which, f"animation {a} sampler {k}")
+            if sampler.interpolation not in (None, "LINEAR", "STEP", "CUBICSPLINE"):
+                raise FormatError(path, None, f"animation {a} sampler {k}: unknown interpolation "
+                                              f"{str(sampler.interpolation)[:20]!r}")
+            keys, values = gltf.accessors[sampler.input], gltf.accessors[sampler.output]
+            per_key = 3 if sampler.interpolation == "CUBICSPLINE" else 1
+            if keys.type != "SCALAR" or values.count != per_key * keys.count:
+                raise FormatError(path, None, f"animation {a} sampler {k}: {values.count} values for {keys.count} "
+                                              f"keyframe times of type {keys.type} (want SCALAR times, "
+                                              f"{'3 values' if per_key == 3 else 'a value'} per time)")
+        for ch in anim.channels or []:
+            want = _PATH_TYPE.get(getattr(ch.target, "path", None))
+            got = gltf.accessors[samplers[ch.sampler].output].type
+            if want and got != want:
+                raise FormatError(path, None, f"animation {a}: the {ch.target.path} of node "
+                                              f"{_name(nodes, ch.target.node) if ch.target.node is not None else None!r} "
+                                              f"has values of type {got} (want {want})")
 
 
 def _check_accessor(gltf, path: str, index, user: str) -> None:

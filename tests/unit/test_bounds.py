@@ -156,6 +156,10 @@ def _graph(doc: dict, how: str) -> None:
         doc["accessors"][1]["count"] = 10 ** 20
     elif how == "too many":
         doc["accessors"][1]["count"] = 4
+    elif how == "type":
+        doc["accessors"][1]["type"] = "SCALAR"
+    elif how == "values":
+        doc["accessors"][2]["count"] = 2
     elif how == "scale":
         nodes[1]["scale"] = [0, 0, 0]
     elif how == "nan":
@@ -166,7 +170,8 @@ def _graph(doc: dict, how: str) -> None:
     ("self", ("'spine' lists itself",)), ("cycle", ("cycle", "hips")), ("two parents", ("'head' has two parents",)),
     ("child", ("'spine' lists child 7",)), ("skin", ("skin 0", "joint 99")), ("sampler", ("sampler 5",)),
     ("target", ("node -1",)), ("accessor", ("accessor 9",)), ("view", ("buffer view 4",)),
-    ("count", ("accessor 1", "do not fit")), ("too many", ("4 values do not fit",)), ("scale", ("'spine' has a zero scale",)),
+    ("count", ("accessor 1", "do not fit")), ("type", ("rotation of node 'hips'", "type SCALAR (want VEC4)")),
+    ("values", ("sampler 1: 2 values for 3 keyframe times",)), ("too many", ("4 values do not fit",)), ("scale", ("'spine' has a zero scale",)),
     ("nan", ("'spine'", "translation")),
 ])
 def test_a_broken_node_graph_is_one_named_error(tmp_path, how, words):
