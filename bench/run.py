@@ -2,24 +2,24 @@
 
 Each benchmark prints its figures and appends them, with machine, date and
 commit, to ``bench/RESULTS.md``.  Names: ingest, dtw, search, cmu, hdm05,
-parse, scale, startup (default: all).  ``--quick`` runs smaller versions of each (for a smoke test).
+parse, scale, startup (default: all), fuzz (run only when named: ~40 minutes).  ``--quick`` runs smaller versions of each (for a smoke test).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from . import cmu, dtw_kernels, index_search, ingest, parse_speed, quality_hdm05, scale, startup
+from . import cmu, dtw_kernels, fuzz, index_search, ingest, parse_speed, quality_hdm05, scale, startup
 from .common import DATA
 
 BENCHMARKS = {"ingest": ingest.run, "dtw": dtw_kernels.run, "search": index_search.run,
               "cmu": cmu.run, "hdm05": quality_hdm05.run, "parse": parse_speed.run,
-              "scale": scale.run, "startup": startup.run}
+              "scale": scale.run, "startup": startup.run, "fuzz": fuzz.run}
 
 
 def main(argv: list[str]) -> int:
     quick = "--quick" in argv
-    names = [a for a in argv if not a.startswith("-")] or list(BENCHMARKS)
+    names = [a for a in argv if not a.startswith("-")] or [n for n in BENCHMARKS if n != "fuzz"]
     unknown = [n for n in names if n not in BENCHMARKS]
     if unknown:
         print(f"unknown benchmark(s): {', '.join(unknown)} (choose from {', '.join(BENCHMARKS)})", file=sys.stderr)
