@@ -19,13 +19,13 @@ from smofinder.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEFAULT_
                                  DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
                                  FEATURE_KINDS, TPOSE_CHOICES)
 from smofinder.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
-                              SettingsMismatch, ShardError, SkeletonMismatch)
+                              SettingsMismatch, ShardError, SkeletonMismatch, WriteError)
 from smofinder.query.settings import DEFAULTS
 
 DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
 
 USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError, RenderError,
-               BackendError, SettingsMismatch)
+               BackendError, SettingsMismatch, WriteError)
 SHARDS_HELP = "Folder of the index (manifest.json and shard files)."
 UP_CHOICES = ("auto", "y", "z", "x", "-y", "-z", "-x")
 TPOSE_HELP = "BVH row 1: drop the T-pose that cgspeed conversions add (auto: when it is detected), keep it, or drop it."

@@ -9,6 +9,7 @@ names the file, the 1-based line and the problem, as ``path:line: problem``.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -67,6 +68,26 @@ class MappingError(SkeletonMismatch):
     def __init__(self, message: str, missing: tuple[str, ...] = ()):
         super().__init__(message)
         self.missing = missing
+
+
+class WriteError(RuntimeError):
+    """A file of the index that cannot be written: no space left, a quota or file
+    size limit, a read-only folder (:func:`writing`); the previous index stays as it was."""
+
+
+@contextmanager
+def writing(path: str | Path):
+    """Turn an ``OSError`` of writing ``path`` inside the block into one line, a :class:`WriteError`."""
+    import errno
+
+    try:
+        yield
+    except OSError as e:
+        path = Path(path)
+        reason = e.strerror or type(e).__name__
+        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+            raise WriteError(f"no space left on {path.parent} while writing {path.name} ({reason})") from None
+        raise WriteError(f"cannot write {path.name} in {path.parent} ({reason})") from None
 
 
 class ShardError(RuntimeError):

@@ -45,7 +45,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from smofinder.constants import FEATURE_KINDS
-from smofinder.errors import DamagedManifest, ManifestError, one_line
+from smofinder.errors import DamagedManifest, ManifestError, WriteError, one_line, writing
 from smofinder.faults import crash_point
 
 FORMAT = "smofinder-manifest"
@@ -279,11 +279,15 @@ def write_manifest(directory: str | Path, manifest: Manifest) -> None:
     manifest.created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     body = {"format": FORMAT, "format_version": FORMAT_VERSION, **asdict(manifest)}
     tmp = directory / f".{FILENAME}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(body, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with writing(directory / FILENAME), open(tmp, "w") as f:
+            json.dump(body, f, indent=2)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+    except WriteError:
+        tmp.unlink(missing_ok=True)
+        raise
     crash_point("manifest-temp")
     os.replace(tmp, directory / FILENAME)
     fsync_dir(directory)

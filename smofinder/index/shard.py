@@ -59,6 +59,7 @@ the file itself, once (:func:`shared_shard`).
 from __future__ import annotations
 
 import datetime as _dt
+import io
 import json
 import math
 import mmap
@@ -76,7 +77,7 @@ from smofinder.constants import REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.faults import crash_point
 from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
-from smofinder.errors import ShardError, one_line
+from smofinder.errors import ShardError, one_line, writing
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 4  # 2: /mtree holds the projection tables; 3: /frames; 4: /mtree/points; 1-3 are still read (docs/storage.md)
@@ -168,8 +169,9 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
                               for r in records]) if records else np.zeros((0, dim), np.float32))
     tree = MTree.build(points, capacity=capacity)
     str_dt = h5py.string_dtype()
+    image = io.BytesIO()  # built in memory, written by plain writes: a full disk is an OSError, not an h5py crash
     try:
-        with h5py.File(tmp, "w", alignment_threshold=1, alignment_interval=ALIGNMENT) as f:
+        with h5py.File(image, "w", alignment_threshold=1, alignment_interval=ALIGNMENT) as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["delta"] = float(spec.delta)
@@ -207,8 +209,9 @@ def write_shard(path: str | Path, records: list[MotionRecord], spec: FeatureSpec
             if all(r.samples is not None for r in records):
                 _write_frames(f.create_group("frames"), records, dim)
             f.attrs["layout"] = shard_layout(f)
-            f.flush()
-        with open(tmp, "rb+") as fh:
+        with writing(path), open(tmp, "wb") as fh:
+            fh.write(image.getbuffer())
+            fh.flush()
             os.fsync(fh.fileno())
         crash_point("shard-temp")
         os.replace(tmp, path)

@@ -22,7 +22,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
-from smofinder.errors import LockBusy, ManifestError
+from smofinder.errors import LockBusy, ManifestError, writing
 
 LOCK_FILE = "writer.lock"
 POLL_SECONDS = 0.2
@@ -70,7 +70,8 @@ def writer_lock(directory: str | Path, command: str, wait: float | None = None,
         since = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}, '{command}' since {since}\n".encode())
+        with writing(directory / LOCK_FILE):
+            os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}, '{command}' since {since}\n".encode())
         try:
             yield
         finally:

@@ -2,6 +2,8 @@
 holds now, which files there are, and which of them must be processed."""
 from __future__ import annotations
 
+import os
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -129,11 +131,31 @@ def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> 
             path = str(motion.resolve())
             if path not in files:
                 try:
-                    files[path] = File(path, str(finder(motion).resolve()))
+                    files[path] = File(path, _utf8(str(finder(motion).resolve())))
                 except FormatError as e:
                     files[path] = File(path, error=str(e))
+                if files[path].error is None and not _utf8(path):
+                    files[path] = File(path, error=f"{_escaped(path)}: the file name is not UTF-8 (the index stores "
+                                                   "names as UTF-8): rename it to index it")
+                elif files[path].skeleton is None and files[path].error is None:
+                    files[path] = File(path, error=f"{path}: the name of its skeleton file is not UTF-8 (the index "
+                                                   "stores names as UTF-8): rename it to index the motion")
     report.checked = len(files)
     return [files[p] for p in sorted(files)]
+
+
+def _utf8(name: str) -> str | None:
+    """``name`` if it can be written as UTF-8 (a name of bytes that are not UTF-8 decodes to surrogates), else None."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return None
+    return name
+
+
+def _escaped(name: str) -> str:
+    """A file name with each byte that is not UTF-8 shown as ``\\xNN``."""
+    return os.fsencode(name).decode("utf-8", "backslashreplace")
 
 
 def plan(mode: str, files: list[File], state: State, fps: float,
