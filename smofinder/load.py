@@ -170,7 +170,9 @@ def stored_fields(skeleton: AnySkeleton) -> dict[str, str]:
 def positions(skeleton: AnySkeleton, motion: AnyMotion) -> np.ndarray:
     """World points ``(n_frames, n_points, 3)``: an ASF skeleton's root and
     bone ends (ASF length units, :attr:`Skeleton.joint_names`); a BVH
-    skeleton's every node (file units and axes, :attr:`BVHSkeleton.joint_names`)."""
-    if is_bvh(skeleton):
-        return bvh_kinematics.positions(skeleton, motion)
-    return asf_kinematics.positions(skeleton, motion)
+    skeleton's every node (file units and axes, :attr:`BVHSkeleton.joint_names`);
+    all finite, or :class:`FormatError` naming the motion file and its first bad frames."""
+    from smofinder.feature.kinds import require_finite  # (the features module imports this one)
+    points = bvh_kinematics.positions(skeleton, motion) if is_bvh(skeleton) else asf_kinematics.positions(skeleton, motion)
+    require_finite(points, motion, "positions")
+    return points

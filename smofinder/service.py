@@ -172,6 +172,7 @@ class Index:
             settings["warp_penalty"] = default_warp_penalty(self.feature)
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
+        check_clip(np.asarray(clip_features), clip_fps, s.step)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
                          pool=self._pool, timings=timings, clip_fps=clip_fps, source=source,
                          exclude_motion=exclude_motion)
@@ -243,6 +244,23 @@ class Index:
         matched = np.bincount(inverse, weights=passage_rows[path[:, 1]]) / np.bincount(inverse)
         frames = np.interp(np.arange(len(clip_features)), clip_rows[rows], matched)
         return start + np.minimum(np.rint(frames).astype(np.int64), end - start)
+
+
+def min_clip_frames(clip_fps: float, step: int) -> int:
+    """The fewest frames at ``clip_fps`` a query clip may have: two samples of the first
+    stage (``step`` frames at 120 Hz apart) and two frames more (8 at 120 Hz, step 6),
+    below which a clip finds its own passage first only at some starts (1 frame: 5 of 40)."""
+    return int(np.ceil(step * clip_fps / REFERENCE_FPS - 1e-9)) + 2
+
+
+def check_clip(clip_features: np.ndarray, clip_fps: float, step: int) -> None:
+    """:class:`QueryError` for a clip shorter than :func:`min_clip_frames` or with features not finite."""
+    n, need = len(clip_features), min_clip_frames(clip_fps, step)
+    if n < need:
+        raise QueryError(f"a clip of {n} frame(s) at {clip_fps:g} Hz is too short: a query needs at least {need} "
+                         f"({need / clip_fps:.3g} s)")
+    if not np.isfinite(clip_features).all():
+        raise QueryError("the clip's features are not finite")
 
 
 def open_index(directory: str | Path = "shards", jobs: int = 2, backend: Backend | None = None) -> Index:

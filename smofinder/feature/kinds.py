@@ -92,7 +92,16 @@ def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fp
 
 def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
     """Feature vectors of every frame: ``(n_frames, n_columns)`` float64,
-    columns as :func:`~smofinder.feature.weights.feature_columns`."""
+    columns as :func:`~smofinder.feature.weights.feature_columns`; all finite, or
+    :class:`FormatError` naming the motion file and its first bad frames (:func:`require_finite`)."""
+    feats = _features(skeleton, motion, kind)
+    if not np.isfinite(feats).all():
+        _check_plane(skeleton, kind)  # the reason, when the body plane is undefined
+        require_finite(feats, motion, "features")
+    return feats
+
+
+def _features(skeleton: AnySkeleton, motion: AnyMotion, kind: str) -> np.ndarray:
     check_kind(kind)
     if is_bvh(skeleton):
         description, directions, points, sign = canonical_pose(skeleton, motion)
@@ -113,13 +122,16 @@ def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -
 
 
 def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
-    """:func:`features`, all finite, or a per-file error (what the ingest
-    worker indexes): :class:`SkeletonMismatch` naming the skeleton file when
-    its body plane is undefined (``angles28``; :func:`body_plane_problem`),
-    :class:`FormatError` naming the motion file when some frames' features
-    are not finite (numbers so large that the pose overflows or loses its
-    precision)."""
+    """:func:`features` (all finite, or a per-file error) for the ingest
+    worker: also :class:`SkeletonMismatch` naming the skeleton file when
+    its body plane is undefined (``angles28``; :func:`body_plane_problem`)."""
     check_kind(kind)
+    _check_plane(skeleton, kind)
+    return features(skeleton, motion, kind)
+
+
+def _check_plane(skeleton: AnySkeleton, kind: str) -> None:
+    """:class:`SkeletonMismatch` naming the skeleton file if ``kind`` needs its body plane and it is undefined."""
     if kind in ("angles28", *WITH_VELOCITIES):
         described = skeleton.mapping.description if is_bvh(skeleton) and skeleton.mapping is not None else skeleton
         level = is_bvh(skeleton) and skeleton.mapping is not None and skeleton.mapping.spine >= 0
@@ -127,9 +139,6 @@ def checked_features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angl
         # the mapping took the plane from the hip line and the spine (kinematics/mapping.py)
         if problem:
             raise SkeletonMismatch(f"{skeleton.path}: {problem}")
-    feats = features(skeleton, motion, kind)
-    require_finite(feats, motion, "features")
-    return feats
 
 
 def require_finite(values: np.ndarray, motion: AnyMotion, what: str, rows: np.ndarray | None = None) -> None:

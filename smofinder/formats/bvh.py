@@ -57,6 +57,9 @@ MAX_RATE = 100_000.0
 #: The most nodes (End Sites included) a hierarchy may have, and the longest joint name (characters).
 MAX_NODES = 10_000
 MAX_NAME = 256
+#: The largest magnitude of a frame row's value (file units or degrees): beyond it, a pose's
+#: arithmetic overflows or loses all precision (1e154 squared is not finite).
+MAX_VALUE = 1e9
 _LONE_CR = re.compile(rb"\r(?!\n)")
 
 
@@ -159,6 +162,7 @@ def read_bvh_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkelet
         raise ValueError(f"fps must be a positive number, got {fps}")
     skeleton, frames, frame_time, body_line, body = _parse(path, fps is not None)
     values = _read_rows(body, body_line, skeleton.n_channels, frames, path)
+    _check_magnitude(values, skeleton, body, body_line)
     return skeleton, BVHMotion(path, values, float(fps) if fps is not None else _rate(frame_time), frame_time)
 
 
@@ -412,6 +416,19 @@ def _read_rows(body: bytes, line0: int, n_channels: int, frames: tuple[int, int]
         warnings.warn(f"{path}: {len(values) - frames} row(s) after the {frames} of Frames: are ignored")
         values = values[:frames]
     return values
+
+
+def _check_magnitude(values: np.ndarray, skeleton: BVHSkeleton, body: bytes, line0: int) -> None:
+    """Refuse a row value beyond :data:`MAX_VALUE`, naming its line, row, joint and channel."""
+    big = np.abs(values) > MAX_VALUE
+    if not big.any():
+        return
+    row, column = (int(k) for k in np.argwhere(big)[0])
+    joint = next(j for j in skeleton.joints if j.column <= column < j.column + len(j.channels))
+    rows = (no for no, raw in enumerate(body.split(b"\n"), line0) if raw.strip())
+    line = next(no for k, no in enumerate(rows) if k == row)
+    raise FormatError(skeleton.path, line, f"{joint.channels[column - joint.column]} of {joint.name!r} in frame row "
+                                           f"{row + 1} is {values[row, column]:.6g}: beyond ±{MAX_VALUE:.0e}")
 
 
 def _rows_fast(body: bytes, n_channels: int) -> np.ndarray | None:

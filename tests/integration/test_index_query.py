@@ -231,16 +231,14 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
     assert found / total >= 0.7, (found, total)
 
 
-def test_one_landmark_clip_matches_single_poses(cmu, cmu_index):
-    """A clip short enough to be one landmark (a held pose) has start anchors
-    only, and its passages are at most twice its length."""
+def test_a_short_clip_finds_itself_or_is_refused(cmu, cmu_index):
+    """A clip of one landmark (a held pose) of 4 frames is refused, the minimum said
+    (issue 33); one of the minimum's 8 frames finds its own passage first."""
     amc = cmu / "16" / "16_15.amc"
-    sk = smofinder.read_asf(cmu / "16" / "16.asf")
-    feats = smofinder.features(sk, smofinder.read_amc(amc, sk), cmu_index.feature)[99:103]
-    assert len(smofinder.segment(feats, cmu_index.spec.weights, cmu_index.delta)[0]) == 1
-    matches = cmu_index.query(amc, 100, 103, k=10)
-    assert len(matches) == 10 and all(1 <= m.n_frames <= 8 for m in matches)
-    assert any(m.motion == "16_15" and abs(m.start - 100) <= 4 for m in matches)
+    with pytest.raises(QueryError, match="a clip of 4 frame"):
+        cmu_index.query(amc, 100, 103, k=10)
+    matches = cmu_index.query(amc, 100, 107, k=10)
+    assert (matches[0].motion, matches[0].start, matches[0].end) == ("16_15", 100, 107)
     assert all(a.distance <= b.distance for a, b in zip(matches, matches[1:]))
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import base64
 import copy
 import json
+import re
 import struct
 import time
 import warnings
@@ -362,3 +363,159 @@ def test_a_mapping_file_that_does_not_fit_is_said(tmp_path):
     assert lines[0].startswith(f"{path}: the mapping file {wrong.resolve()} does not fit this skeleton (no joint for "
                                "root (NoSuchJoint); lhipjoint;")
     assert lines[0].endswith("); read with the cgspeed-mb mapping instead")
+
+
+# ------------------------------------------------------------------------------------------------ numbers
+
+@pytest.mark.parametrize("value", ["1e154", "1e300", "-2e9"])
+def test_an_extreme_root_translation_is_refused_naming_the_channel(tmp_path, value):
+    """Root translations of 1e154–1e300 gave NaN features from ``smofinder.features()``."""
+    text = _bvh_with()
+    lines = text.split("\n")
+    row = next(k for k, line in enumerate(lines) if line.startswith("Frame Time")) + 3  # frame row 3
+    numbers = lines[row].split()
+    numbers[1] = value
+    lines[row] = " ".join(numbers)
+    path = _synth_bvh(tmp_path, text="\n".join(lines))
+    with pytest.raises(FormatError, match=rf"walk.bvh:{row + 1}: Yposition of 'Hips' in frame row 3 is "
+                                          rf"{re.escape(f'{float(value):.6g}')}: beyond ±1e\+09"):
+        load.read_bvh(path)
+
+
+def test_features_refuse_what_is_not_finite(tmp_path):
+    """``smofinder.features()`` (and ``positions``) gave NaN with no word, where indexing refused the file."""
+    import smofinder
+    sk, motion = load.read_bvh(_synth_bvh(tmp_path))
+    motion.values[4:6, :3] = 1e154  # past the reader's check, as a caller may build a motion
+    for kind in ("angles28", "angles28up"):
+        with pytest.raises(FormatError, match=r"walk.bvh: features are not finite in 2 of 10 frame\(s\) \(frame 5, 6\)"):
+            smofinder.features(sk, motion, kind)
+    assert np.isfinite(smofinder.positions(sk, motion)).all()  # 1e154 is a place
+    motion.values[4:6, 0] = np.inf
+    with pytest.raises(FormatError, match=r"walk.bvh: positions are not finite in 2 of 10 frame\(s\) \(frame 5, 6\)"):
+        smofinder.positions(sk, motion)
+
+
+def test_features_refuse_a_zero_length_hip(tmp_path):
+    """A zero-length hip gave NaN in every value from ``features()``, with no warning."""
+    import smofinder
+    from smofinder.errors import SkeletonMismatch
+    from smofinder.formats.amc import read_amc
+    from smofinder.formats.asf import read_asf
+    asf = synth.write_asf(tmp_path / "s.asf")
+    text = asf.read_text()
+    at = text.index("name lhipjoint")
+    length = text.index("length", at)
+    end = text.index("\n", length)
+    asf.write_text(text[:length] + "length 0" + text[end:])
+    sk = read_asf(asf)
+    motion = read_amc(synth.write_amc(tmp_path / "s.amc", "walk", 10, 1), sk)
+    with pytest.raises(SkeletonMismatch, match=r"s.asf: lhipjoint has zero length: the body plane is undefined"):
+        smofinder.features(sk, motion)
+
+
+@pytest.mark.parametrize("frame_time", ["0.00001", "0.0083333"])
+def test_a_clip_shorter_than_two_samples_is_refused_with_the_minimum(tmp_path, frame_time):
+    """1-frame clips found their own frame first 5 of 40 times (2 frames 10 of 40 …, 8 frames 40 of 40);
+    at a Frame Time of 0.00001 (100 kHz) a take did not find itself: a clip must span two
+    first-stage samples and two frames (8 frames at 120 Hz, 5,002 at 100 kHz)."""
+    import smofinder
+    from smofinder.errors import QueryError
+    from smofinder.service import min_clip_frames
+    library = tmp_path / "lib"
+    library.mkdir()
+    for k, kind in enumerate(("walk", "run", "wave")):
+        (library / f"{kind}.bvh").write_text(synth.bvh_text(kind, 120, k, frame_time=frame_time))
+    smofinder.build_index(library, tmp_path / "shards")
+    fps = 1 / float(frame_time) if frame_time == "0.00001" else 120.0
+    need = min_clip_frames(fps, 6)
+    assert need == (5002 if frame_time == "0.00001" else 8)
+    with smofinder.open_index(tmp_path / "shards") as index:
+        for n in sorted({1, 2, min(need - 1, 80)}):
+            with pytest.raises(QueryError, match=rf"a clip of {n} frame\(s\) at {fps:g} Hz is too short: "
+                                                 rf"a query needs at least {need} "):
+                index.query(library / "walk.bvh", 40, 40 + n - 1)
+        if need < 120:
+            for start in range(10, 60, 7):
+                best = index.query(library / "walk.bvh", start, start + need - 1, k=1)[0]
+                assert (best.motion, best.start, best.end) == ("walk", start, start + need - 1)
+
+
+# ------------------------------------------------------------------------------------------------ the build
+
+def _cli(*args: str, file_limit: int | None = None):
+    """``smofinder ARGS`` in a subprocess, its files limited to ``file_limit`` bytes
+    (``ulimit -f``; SIGXFSZ ignored, so that a write past it fails with EFBIG as on a full disk)."""
+    import os
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_limit, file_limit))
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    return subprocess.run([sys.executable, "-c", "from smofinder.cli import main; main()", *args], capture_output=True, text=True, env=env,
+                          cwd=root, timeout=600, preexec_fn=limit if file_limit is not None else None)
+
+
+@pytest.fixture
+def built(tmp_path):
+    """A library of three BVH takes and its index (built without limits)."""
+    library = tmp_path / "lib"
+    library.mkdir()
+    for k, kind in enumerate(("walk", "run", "wave")):
+        synth.write_bvh(library / f"{kind}.bvh", kind, 60, k)
+    out = _cli("index", str(library), "--shards", str(tmp_path / "shards"), "--jobs", "1")
+    assert out.returncode == 0, out.stderr
+    return library, tmp_path / "shards"
+
+
+@pytest.mark.parametrize("command", ["index", "ingest", "reindex"])
+def test_a_full_disk_is_one_line_and_the_index_stays(built, command):
+    """``ulimit -f`` mid-shard: ingest and reindex died by SIGSEGV after ~28 h5py tracebacks,
+    index by a RuntimeError traceback; now one line, exit 1, the previous generation as it was."""
+    library, shards = built
+    synth.write_bvh(library / "squat.bvh", "squat", 200, 7)
+    manifest = (shards / "manifest.json").read_bytes()
+    target = [str(library / "squat.bvh")] if command == "ingest" else [str(library)]
+    out = _cli(command, *target, "--shards", str(shards), "--jobs", "2", file_limit=4096)
+    assert out.returncode == 1, (out.returncode, out.stderr[-2000:])
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    assert re.fullmatch(rf"Error: no space left on {re.escape(str(shards))} while writing shard-\w+\.h5 "
+                        r"\(File too large\)", lines[0]), lines[0]
+    assert (shards / "manifest.json").read_bytes() == manifest
+    assert sorted(p.name for p in shards.iterdir() if p.name.startswith(".")) == []  # no temporary file left
+    verify = _cli("verify", "--shards", str(shards))
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+
+
+def test_no_room_even_for_the_writer_lock_is_one_line(built):
+    library, shards = built
+    (shards / "writer.lock").unlink()
+    out = _cli("reindex", str(library), "--shards", str(shards), file_limit=0)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip() == f"Error: no space left on {shards} while writing writer.lock (File too large)"
+
+
+@pytest.mark.parametrize("command", ["index", "reindex"])
+def test_a_file_name_that_is_not_utf8_is_skipped(built, command):
+    """A motion file whose name is not UTF-8 made index and reindex fail as a whole
+    (UnicodeEncodeError, no index written)."""
+    import os
+    library, shards = built
+    bad = os.path.join(os.fsencode(library), b"take\xff\xfe.bvh")
+    with open(bad, "wb") as f:
+        f.write((library / "walk.bvh").read_bytes())
+    synth.write_bvh(library / "squat.bvh", "squat", 60, 7)
+    out = _cli(command, str(library), "--shards", str(shards))
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip() == (f"skipped: {library}/take\\xff\\xfe.bvh: the file name is not UTF-8 (the index "
+                                  "stores names as UTF-8): rename it to index it")
+    with __import__("smofinder").open_index(shards) as index:
+        assert sorted(m["name"] for m in index.motions()) == ["run", "squat", "walk", "wave"]

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.errors import QueryError
 from tests.unit import synth
 
 SHARD_LANDMARKS = 120  # the library has about 500 landmarks: several shards
@@ -202,17 +203,13 @@ def test_the_answer_does_not_depend_on_the_shards(index, library, motions, tmp_p
 
 
 @pytest.mark.parametrize("where", ["first", "middle", "last"])
-def test_a_one_frame_clip(index, motions, where):
-    """One frame is one landmark: start anchors only, passages of one or two
-    30 Hz samples (4 to 8 frames at 120 fps); the frame's own landmark is
-    within δ of it, so the best passage is too."""
+def test_a_one_frame_clip_is_refused_with_the_minimum(index, motions, where):
+    """A clip of fewer frames than two first-stage samples and two more found its own
+    frames first at only some starts (issue 33: 1 frame, 4 of 40): refused, the minimum said."""
     m = motions[6]
     frame = {"first": 1, "middle": m.n_frames // 2, "last": m.n_frames}[where]
-    matches = index.query(m.path, frame, frame, k=5)
-    check_matches(index, matches, 5)
-    assert matches
-    assert all(1 <= x.n_frames <= 8 for x in matches), matches  # shorter only where a motion ends
-    assert matches[0].distance < index.delta
+    with pytest.raises(QueryError, match=r"a clip of 1 frame\(s\) at 120 Hz is too short: a query needs at least 8 "):
+        index.query(m.path, frame, frame, k=5)
 
 
 @pytest.mark.parametrize("start, end, word", [(200, 100, "reversed"), (0, 50, "outside"), (5, None, "outside"),

@@ -192,7 +192,7 @@ def test_collinear_hips_are_a_clear_error(tmp_path):
 
 def test_bvh_whose_features_overflow_is_refused(tmp_path):
     """An OFFSET of 1e308 overflows the rest pose; a root position of 1e300
-    leaves the hips on the root in floating point: either way no NaN features."""
+    (beyond the reader's ±1e9) is refused naming its line and channel: either way no NaN features."""
     text = synth.bvh_text("walk", 20, 1)
     offset = tmp_path / "offset.bvh"
     offset.write_text(text.replace("\tOFFSET 0.000000 0.000000 0.000000", "\tOFFSET 1e308 1e308 1e308", 1))
@@ -205,11 +205,9 @@ def test_bvh_whose_features_overflow_is_refused(tmp_path):
         lines[i] = "1e300 1e300 1e300 " + lines[i].split(" ", 3)[3]
     far = tmp_path / "far.bvh"
     far.write_text("\n".join(lines) + "\n")
-    sk, m = load.read_bvh(far)  # the file reads ...
-    assert not np.isfinite(smofinder.features(sk, m)).all()
-    with pytest.raises(FormatError) as info:  # ... but is not indexed
+    _refused(lambda: load.read_bvh(far), far, rows_at + 1, "Xposition of 'Hips' in frame row 2 is 1e+300")
+    with pytest.raises(FormatError, match="beyond"):  # ... and is not indexed
         process_motion(str(far), str(far), "angles28", 0.1, 120.0)
-    assert str(far) in str(info.value) and "not finite" in str(info.value)
 
 
 def test_bvh_with_zero_length_hips_is_refused(tmp_path):
