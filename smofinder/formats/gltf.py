@@ -36,7 +36,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from smofinder.errors import FormatError
-from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
+from smofinder.formats.bvh import MAX_RATE, BVHMotion, BVHSkeleton, Joint
 
 GLTF_SUFFIXES = (".gltf", ".glb")
 ROTATION_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
@@ -98,6 +98,11 @@ def _check_graph(gltf, path: str) -> None:
     lies on a cycle; a node translation, rotation, scale or matrix that is not
     finite numbers, a zero scale; an accessor of an animation whose values do
     not fit in its buffer view, or a view not in its buffer (as declared)."""
+    for what in ("nodes", "accessors", "bufferViews", "buffers", "skins", "animations"):
+        _no_nulls(path, what, getattr(gltf, what))
+    for a, anim in enumerate(gltf.animations or []):
+        _no_nulls(path, f"animation {a}'s channels", anim.channels)
+        _no_nulls(path, f"animation {a}'s samplers", anim.samplers)
     nodes = gltf.nodes or []
     n = len(nodes)
     parent: dict[int, int] = {}
@@ -165,6 +170,17 @@ def _check_graph(gltf, path: str) -> None:
                                               f"has values of type {got} (want {want})")
 
 
+def _no_nulls(path: str, what: str, items) -> None:
+    """Refuse a list of the file (``what``) that is not a list of objects (a ``null`` in it)."""
+    if items is None:
+        return
+    if not isinstance(items, list):
+        raise FormatError(path, None, f"the file's {what} are not a list")
+    for k, item in enumerate(items):
+        if item is None or isinstance(item, (bool, int, float, str, list, dict)):
+            raise FormatError(path, None, f"the file's {what} hold {str(item)[:20]} at {k}, not an object")
+
+
 def _check_accessor(gltf, path: str, index, user: str) -> None:
     """Refuse accessor ``index`` (read by ``user``) if it is not one of the file's, or its
     values do not lie inside its buffer view and the view inside its buffer (as declared)."""
@@ -197,10 +213,13 @@ def _check_accessor(gltf, path: str, index, user: str) -> None:
 def _frame_count(path: str, span: float, rate: float, n_keys: int) -> int:
     """The frames sampling ``span`` seconds at ``rate`` Hz gives, refused above
     :data:`MAX_FRAMES` or :data:`FRAMES_PER_KEYFRAME` per one of the ``n_keys``
-    keyframe times beyond :data:`FREE_FRAMES`."""
+    keyframe times beyond :data:`FREE_FRAMES`, or at a rate above the BVH reader's ``MAX_RATE``."""
     frames = span * rate + 1e-3
     if not np.isfinite(frames) or frames < 0:
         raise FormatError(path, None, f"keyframe times not finite numbers (span {span} s at {rate} Hz)")
+    if rate > MAX_RATE:
+        raise FormatError(path, None, f"keyframes {1 / rate:.3g} s apart are a rate of over {MAX_RATE:,.0f} Hz "
+                                      "(give the rate with --bvh-fps)")
     limit = min(MAX_FRAMES, max(FREE_FRAMES, FRAMES_PER_KEYFRAME * n_keys))
     if frames + 1 > limit:
         raise FormatError(path, None, f"the animation would be sampled into {frames + 1:,.0f} frames "

@@ -161,6 +161,8 @@ def _graph(doc: dict, how: str) -> None:
         doc["accessors"][1]["type"] = "SCALAR"
     elif how == "values":
         doc["accessors"][2]["count"] = 2
+    elif how == "null":
+        doc["accessors"].insert(1, None)
     elif how == "scale":
         nodes[1]["scale"] = [0, 0, 0]
     elif how == "nan":
@@ -172,7 +174,7 @@ def _graph(doc: dict, how: str) -> None:
     ("child", ("'spine' lists child 7",)), ("skin", ("skin 0", "joint 99")), ("sampler", ("sampler 5",)),
     ("target", ("node -1",)), ("accessor", ("accessor 9",)), ("view", ("buffer view 4",)),
     ("count", ("accessor 1", "do not fit")), ("type", ("rotation of node 'hips'", "type SCALAR (want VEC4)")),
-    ("values", ("sampler 1: 2 values for 3 keyframe times",)), ("too many", ("4 values do not fit",)), ("scale", ("'spine' has a zero scale",)),
+    ("values", ("sampler 1: 2 values for 3 keyframe times",)), ("null", ("accessors hold None at 1, not an object",)), ("too many", ("4 values do not fit",)), ("scale", ("'spine' has a zero scale",)),
     ("nan", ("'spine'", "translation")),
 ])
 def test_a_broken_node_graph_is_one_named_error(tmp_path, how, words):
