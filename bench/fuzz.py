@@ -151,9 +151,13 @@ def _gltf_structure(rng: random.Random, doc: dict) -> None:
         doc["skins"] = [{"joints": [rng.choice((0, 1, len(nodes), -5, 10**12)) for _ in range(rng.randint(1, 5))]}]
     elif kind == 8 and nodes:  # a cycle: a node becomes the child of a node below it
         chain = [0]
-        while nodes[chain[-1]].get("children") and len(chain) < 50:
-            chain.append(nodes[chain[-1]]["children"][0])
-        nodes[chain[-1]]["children"] = [rng.choice(chain)]
+        while len(chain) < 50 and isinstance(nodes[chain[-1]], dict):
+            kids = nodes[chain[-1]].get("children")
+            if not (isinstance(kids, list) and kids and isinstance(kids[0], int) and 0 <= kids[0] < len(nodes)):
+                break
+            chain.append(kids[0])
+        if isinstance(nodes[chain[-1]], dict):
+            nodes[chain[-1]]["children"] = [rng.choice(chain)]
     else:  # any value
         places = _json_places(doc, [])
         if places:
@@ -242,9 +246,12 @@ class Worker:
         self.gltf = json.loads((src / "take.gltf").read_text())
         uri = self.gltf["buffers"][0]["uri"]
         self.blob = base64.b64decode(uri.split(",", 1)[1])
-        for reader in READERS:  # every reader and lazy import once, before the audit hook
-            self.case(reader, 0)
+        for reader in READERS:  # every reader and lazy import once, the sources unchanged, before the audit hook
+            folder = self.base / f"warm-up-{reader}"
+            folder.mkdir()
+            assert self.run(reader, self.source(reader, folder), folder) == "accepted", reader
         self.allowed = tuple({os.path.realpath(p) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix)})
+        self.package = os.path.realpath(ROOT / "smofinder") + os.sep
         sys.addaudithook(self._audit)
         vm = int(next(line.split()[1] for line in open("/proc/self/status") if line.startswith("VmSize"))) * 1024
         resource.setrlimit(resource.RLIMIT_AS, (vm + CASE_BYTES, vm + CASE_BYTES))
@@ -256,9 +263,21 @@ class Worker:
         if event != "open" or not self.folder or not isinstance(args[0], (str, bytes)):
             return
         path = os.path.realpath(os.fsdecode(args[0]))
-        if not path.startswith(self.folder + os.sep) and not path.startswith(self.allowed) \
-                and not path.endswith((".nbi", ".nbc")):  # numba's cache of the compiled code
-            self.outside.append(path)
+        if path.startswith(self.folder + os.sep) or path.startswith(self.allowed):
+            return
+        if path.startswith(self.package) and (path.endswith(".py") or f"{os.sep}__pycache__" in path):
+            return  # numba compiling or caching a kernel for a new type (its source and cache files)
+        self.outside.append(path)
+
+    def source(self, reader: str, folder: Path) -> Path:
+        """The files of ``reader``'s source as they are, written to ``folder``; the file to read first."""
+        main = folder / {"bvh": "case.bvh", "asf": "case.asf", "amc": "case.amc", "gltf": "case.glb",
+                         "mapping": "case.toml"}[reader]
+        main.write_bytes({"bvh": self.bvhs[0].encode(), "asf": self.asf, "amc": self.amc,
+                          "gltf": glb_bytes(_without_uri(self.gltf), self.blob), "mapping": _toml(self.mapping).encode()}[reader])
+        (folder / "good.amc").write_bytes(self.amc)
+        (folder / "take.bvh").write_bytes(self.take)
+        return main
 
     def files(self, reader: str, number: int, folder: Path) -> tuple[Path, dict[Path, bytes]]:
         """Case ``number`` of ``reader``: its files, written to ``folder``; the file to read first."""
