@@ -61,7 +61,6 @@ def _load(path: str):
         raise FormatError(path, None, f"not a readable glTF file: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     if gltf is None:
         raise FormatError(path, None, "not a readable glTF file")
-    _check_uris(gltf, path)
     return gltf
 
 
@@ -97,7 +96,9 @@ def _check_graph(gltf, path: str) -> None:
     accessors out of range; a node that is its own child, has two parents or
     lies on a cycle; a node translation, rotation, scale or matrix that is not
     finite numbers, a zero scale; an accessor of an animation whose values do
-    not fit in its buffer view, or a view not in its buffer (as declared)."""
+    not fit in its buffer view, or a view not in its buffer (as declared); a URI
+    outside the file's folder (:func:`_check_uris`)."""
+    _check_uris(gltf, path)
     for what in ("nodes", "accessors", "bufferViews", "buffers", "skins", "animations"):
         _no_nulls(path, what, getattr(gltf, what))
     for a, anim in enumerate(gltf.animations or []):

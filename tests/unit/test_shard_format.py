@@ -154,7 +154,7 @@ def test_an_index_of_more_shards_than_the_open_files_limit_opens(built, tmp_path
     many = tmp_path / "many"
     build_from_records(copies, many, first.spec, shard_landmarks=1)  # one motion a shard
     script = ("import resource, numpy, smofinder; resource.setrlimit(resource.RLIMIT_NOFILE, (40, resource.getrlimit("
-              "resource.RLIMIT_NOFILE)[1])); ix = smofinder.open_index(%r); clip = ix.shards[0].features[:4]; "
+              "resource.RLIMIT_NOFILE)[1])); ix = smofinder.open_index(%r); clip = ix.shards[0].features[:8]; "
               "print(len(ix.shards), len(ix.damaged), len(ix.query_features(clip.astype(float), k=3)))") % str(many)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["60", "0", "3"]
