@@ -24,7 +24,8 @@ and not refused), *hang* (over :data:`CASE_SECONDS`; a worker silent for
 :data:`KILL_SECONDS` is killed), *memory* (``MemoryError`` under the
 :data:`CASE_BYTES` limit above the worker's size after its warm-up).
 *Outside*: cases in which a file outside the case's folder was opened (the
-audit hook, installed after the warm-up; Python's own files excepted).
+audit hook, installed after the warm-up; Python's own files, and numba's
+reads of the package's sources and kernel cache, excepted).
 """
 from __future__ import annotations
 
