@@ -488,7 +488,7 @@ def summary(results: list[dict]) -> dict[str, dict]:
         s["outside"] += bool(r["outside"])
         s["slowest"] = max(s["slowest"], r["seconds"])
         if r["outcome"] not in ("accepted", "refused") or r["outside"]:
-            s["kinds"][r["outcome"] + " " + r["kind"][:60]] += 1
+            s["kinds"][("opened outside, " if r["outside"] else "") + r["outcome"] + " " + r["kind"][:60]] += 1
             if len(s["examples"]) < 10:
                 s["examples"].append(f"{r['reader']}#{r['number']}: {r['outcome']} {r['kind'][:200]} {r['outside']}")
     return out
