@@ -301,7 +301,10 @@ class Worker:
                 doc["buffers"][0]["uri"] = "take.bin"
                 out[folder / "take.bin"] = self.blob
             for _ in range(rng.choice((1, 1, 1, 2))):
-                _gltf_structure(rng, doc)
+                try:
+                    _gltf_structure(rng, doc)
+                except (TypeError, KeyError, AttributeError, IndexError, ValueError):
+                    pass  # a mutation that does not fit what an earlier one left (a list made a number)
             blob = self.blob
             if form == "glb" and rng.random() < 0.3:
                 blob = self.fuzz.mutate(rng, blob)[0]
