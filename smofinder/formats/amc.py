@@ -28,7 +28,7 @@ from smofinder.compiled import njit
 from smofinder.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import (POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, number_text,
+from smofinder.formats.textfile import (MAX_VALUE, POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, number_text,
                                         read_text_bytes, scan_number, shown, to_float, to_whole)
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
@@ -83,9 +83,21 @@ def read_amc(path: str | Path, skeleton: Skeleton, fps: float = DEFAULT_FPS, dat
         values = _read_fast(data, m, chans)
         if values is not None:
             first, values = values
+            _check_magnitude(values, chans, first, path)
             return Motion(path, values, unit or skeleton.angle_unit, first, fps)
     first, values, unit = _read_lines(data, chans, path)
+    _check_magnitude(values, chans, first, path)
     return Motion(path, values, unit or skeleton.angle_unit, first, fps)
+
+
+def _check_magnitude(values: dict[str, np.ndarray], chans: dict[str, tuple[str, ...]], first: int, path: str) -> None:
+    """Refuse a value beyond :data:`~smofinder.formats.textfile.MAX_VALUE`, naming its frame, bone and channel."""
+    for bone, array in values.items():
+        big = np.abs(array) > MAX_VALUE
+        if big.any():
+            row, column = (int(k) for k in np.argwhere(big)[0])
+            raise FormatError(path, None, f"{bone} {chans[bone][column]} in frame {first + row} is "
+                                          f"{array[row, column]:.6g}: beyond ±{MAX_VALUE:.0e}")
 
 
 def _header_unit(lines: list[str], path: str, offset: int = 0) -> str | None:

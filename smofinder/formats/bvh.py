@@ -40,8 +40,8 @@ import numpy as np
 
 from smofinder.constants import CANONICAL_BONES, HIP_BONES
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import (is_whole, number_text, parse_numbers, read_text_bytes, shown, to_float,
-                                        to_whole)
+from smofinder.formats.textfile import (MAX_VALUE, is_whole, number_text, parse_numbers, read_text_bytes, shown,
+                                        to_float, to_whole)
 
 if TYPE_CHECKING:
     from smofinder.kinematics.mapping import SkeletonMap
@@ -57,9 +57,6 @@ MAX_RATE = 100_000.0
 #: The most nodes (End Sites included) a hierarchy may have, and the longest joint name (characters).
 MAX_NODES = 10_000
 MAX_NAME = 256
-#: The largest magnitude of a frame row's value (file units or degrees): beyond it, a pose's
-#: arithmetic overflows or loses all precision (1e154 squared is not finite).
-MAX_VALUE = 1e9
 _LONE_CR = re.compile(rb"\r(?!\n)")
 
 

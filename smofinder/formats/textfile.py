@@ -47,6 +47,9 @@ _NUMBER_BYTES = re.compile(_NUMBER.pattern.encode())
 _NON_FINITE = frozenset(("nan", "inf", "infinity"))
 #: The most digits of a whole number (a frame number or a count): 10^18 fits in 64 bits.
 MAX_WHOLE_DIGITS = 18
+#: The largest magnitude of a motion value (file units or angle units) the BVH and AMC readers take:
+#: beyond it a pose's arithmetic overflows or loses all precision (1e154 squared is not finite).
+MAX_VALUE = 1e9
 
 
 def is_number(token: str | bytes) -> bool:

@@ -521,3 +521,21 @@ def test_a_file_name_that_is_not_utf8_is_skipped(built, command):
                                   "stores names as UTF-8): rename it to index it")
     with __import__("smofinder").open_index(shards) as index:
         assert sorted(m["name"] for m in index.motions()) == ["run", "squat", "walk", "wave"]
+
+
+def test_an_extreme_amc_root_translation_is_refused_naming_the_channel(tmp_path):
+    """The same for AMC: a root translation of 1e154 in frame 3 gave NaN features."""
+    from smofinder.formats.amc import read_amc
+    from smofinder.formats.asf import read_asf
+    sk = read_asf(synth.write_asf(tmp_path / "s.asf"))
+    path = synth.write_amc(tmp_path / "s.amc", "walk", 10, 1)
+    lines = path.read_text().split("\n")
+    at = lines.index("3") + 1
+    assert lines[at].startswith("root ")
+    words = lines[at].split()
+    words[2] = "1e154"  # the root's second channel
+    lines[at] = " ".join(words)
+    path.write_text("\n".join(lines))
+    channel = sk.joint_channels[0][1][1]
+    with pytest.raises(FormatError, match=rf"s.amc: root {channel} in frame 3 is 1e\+154: beyond ±1e\+09"):
+        read_amc(path, sk)
