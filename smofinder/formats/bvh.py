@@ -40,8 +40,8 @@ import numpy as np
 
 from smofinder.constants import CANONICAL_BONES, HIP_BONES
 from smofinder.errors import FormatError
-from smofinder.formats.textfile import (is_whole, number_text, parse_numbers, read_text_bytes, shown, to_float,
-                                        to_whole)
+from smofinder.formats.textfile import (MAX_VALUE, is_whole, number_text, parse_numbers, read_text_bytes, shown,
+                                        to_float, to_whole)
 
 if TYPE_CHECKING:
     from smofinder.kinematics.mapping import SkeletonMap
@@ -54,6 +54,10 @@ _FRAMES = re.compile(r"^frames\s*:?\s*(\S*)\s*$", re.I)
 _FRAME_TIME = re.compile(r"^frame\s*time\s*:?\s*(\S*)\s*$", re.I)
 #: The highest frame rate a ``Frame Time`` may give (Hz): a shorter frame time is a broken header.
 MAX_RATE = 100_000.0
+#: The most nodes (End Sites included) a hierarchy may have, and the longest joint name (characters).
+MAX_NODES = 10_000
+MAX_NAME = 256
+_LONE_CR = re.compile(rb"\r(?!\n)")
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,7 @@ def read_bvh_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkelet
         raise ValueError(f"fps must be a positive number, got {fps}")
     skeleton, frames, frame_time, body_line, body = _parse(path, fps is not None)
     values = _read_rows(body, body_line, skeleton.n_channels, frames, path)
+    _check_magnitude(values, skeleton, body, body_line)
     return skeleton, BVHMotion(path, values, float(fps) if fps is not None else _rate(frame_time), frame_time)
 
 
@@ -174,9 +179,7 @@ def read_bvh_header(path: str | Path) -> tuple[BVHSkeleton, float]:
 def _parse(path: str, fps_given: bool, data: bytes | None = None) -> tuple[BVHSkeleton, tuple[int, int], float, int, bytes]:
     """``(skeleton, (Frames:, its line), Frame Time, line of the first row, the rows' bytes)``
     of the file ``path`` (``data``: its bytes, if read already)."""
-    data = read_text_bytes(path, "BVH", data)
-    if b"\n" not in data:
-        data = data.replace(b"\r", b"\n")  # CR-only line ends
+    data = _line_feeds(read_text_bytes(path, "BVH", data))
     m = _MOTION.search(data)
     header = data[: m.start()] if m else data
     lines = [ln.decode("latin-1") for ln in header.split(b"\n")]  # the lines line0 counts (not str.splitlines')
@@ -184,6 +187,12 @@ def _parse(path: str, fps_given: bool, data: bytes | None = None) -> tuple[BVHSk
     line0 = header.count(b"\n") + 1  # line of MOTION
     frames, frame_time, body_line, body = _read_motion_header(data[m.start():], line0, path, fps_given)
     return BVHSkeleton(path, joints, n_channels), frames, frame_time, body_line, body
+
+
+def _line_feeds(data: bytes) -> bytes:
+    """``data`` with each CR that ends a line alone (not before an LF) an LF: CR-only
+    lines, in the hierarchy, the rows or both, count as lines, and CRLF as one."""
+    return _LONE_CR.sub(b"\n", data) if b"\r" in data else data
 
 
 def _rate(frame_time: float) -> float:
@@ -226,7 +235,10 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
                                   if not stack else "ROOT inside a joint")
             if word == "JOINT" and not stack:
                 raise FormatError(path, no, "JOINT outside the ROOT's braces")
-            pending = (" ".join(names), no, False)
+            name = " ".join(names)
+            if len(name) > MAX_NAME:
+                raise FormatError(path, no, f"{tok} name {shown(name)}: at most {MAX_NAME} characters")
+            pending = (name, no, False)
             continue
         if word == "END":
             rest, i = line_rest(i)
@@ -243,6 +255,8 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
             parent = stack[-1][0] if stack else -1
             if parent >= 0 and nodes[parent]["end_site"]:
                 raise FormatError(path, decl, "an End Site cannot have children")
+            if len(nodes) == MAX_NODES:
+                raise FormatError(path, decl, f"more than {MAX_NODES:,} nodes (End Sites included) in the hierarchy")
             nodes.append(dict(name=name, parent=parent, offset=None, channels=(), column=column, line=decl,
                               end_site=end_site))
             stack.append((len(nodes) - 1, no))
@@ -407,6 +421,19 @@ def _read_rows(body: bytes, line0: int, n_channels: int, frames: tuple[int, int]
     return values
 
 
+def _check_magnitude(values: np.ndarray, skeleton: BVHSkeleton, body: bytes, line0: int) -> None:
+    """Refuse a row value beyond :data:`MAX_VALUE`, naming its line, row, joint and channel."""
+    big = np.abs(values) > MAX_VALUE
+    if not big.any():
+        return
+    row, column = (int(k) for k in np.argwhere(big)[0])
+    joint = next(j for j in skeleton.joints if j.column <= column < j.column + len(j.channels))
+    rows = (no for no, raw in enumerate(body.split(b"\n"), line0) if raw.strip())
+    line = next(no for k, no in enumerate(rows) if k == row)
+    raise FormatError(skeleton.path, line, f"{joint.channels[column - joint.column]} of {joint.name!r} in frame row "
+                                           f"{row + 1} is {values[row, column]:.6g}: beyond ±{MAX_VALUE:.0e}")
+
+
 def _rows_fast(body: bytes, n_channels: int) -> np.ndarray | None:
     """Every non-blank line holds ``n_channels`` finite numbers: all parsed at
     once (the AMC reader's compiled parser), or None."""
@@ -499,8 +526,7 @@ def _cut_rows(skeleton: BVHSkeleton, motion: BVHMotion, data: bytes, frame_time:
         return None
     if parsed.n_channels != skeleton.n_channels:
         return None
-    if b"\n" not in data:
-        data = data.replace(b"\r", b"\n")
+    data = _line_feeds(data)
     header = data[:_MOTION.search(data).start()]
     newline = b"\r\n" if b"\r\n" in header else b"\n"
     rows = [line.rstrip(b"\r") for line in body.split(b"\n") if line.strip()]

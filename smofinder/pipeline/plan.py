@@ -2,6 +2,8 @@
 holds now, which files there are, and which of them must be processed."""
 from __future__ import annotations
 
+import os
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,9 +132,18 @@ def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> 
             path = str(motion.resolve())
             if path in files or any(k.startswith(path + ":") for k in files):
                 continue
+            if not _utf8(path):
+                files[path] = File(path, error=f"{_escaped(path)}: the file name is not UTF-8 (the index stores "
+                                               "names as UTF-8): rename it to index it")
+                continue
             try:
                 for take in _takes(path, report):
-                    files[take] = File(take, take if take != path else str(finder(motion).resolve()))
+                    skeleton = take if take != path else _utf8(str(finder(motion).resolve()))
+                    if skeleton is None:
+                        files[path] = File(path, error=f"{path}: the name of its skeleton file is not UTF-8 (the "
+                                                       "index stores names as UTF-8): rename it to index the motion")
+                        break
+                    files[take] = File(take, skeleton)
             except FormatError as e:
                 files[path] = File(path, error=str(e))
     report.checked = len(files)
@@ -149,6 +160,20 @@ def _takes(path: str, report: BuildReport) -> list[str]:
     if not moving:
         raise FormatError(path, None, "no take of the file moves (nothing to index)")
     return [path] if len(moving) == 1 else [take_path(path, name) for name in moving]
+
+
+def _utf8(name: str) -> str | None:
+    """``name`` if it can be written as UTF-8 (a name of bytes that are not UTF-8 decodes to surrogates), else None."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return None
+    return name
+
+
+def _escaped(name: str) -> str:
+    """A file name with each byte that is not UTF-8 shown as ``\\xNN``."""
+    return os.fsencode(name).decode("utf-8", "backslashreplace")
 
 
 def plan(mode: str, files: list[File], state: State, fps: float,
