@@ -236,7 +236,21 @@ def positions(skeleton: AnySkeleton, motion: AnyMotion) -> np.ndarray:
     bone ends (ASF length units, :attr:`Skeleton.joint_names`); a BVH
     skeleton's every node (file units and axes, :attr:`BVHSkeleton.joint_names`);
     all finite, or :class:`FormatError` naming the motion file and its first bad frames."""
-    from smofinder.feature.kinds import require_finite  # (the features module imports this one)
     points = bvh_kinematics.positions(skeleton, motion) if is_bvh(skeleton) else asf_kinematics.positions(skeleton, motion)
     require_finite(points, motion, "positions")
     return points
+
+
+def require_finite(values: np.ndarray, motion: AnyMotion, what: str, rows: np.ndarray | None = None) -> None:
+    """:class:`FormatError` naming ``motion``'s file and its first bad frames
+    unless every row of ``values`` is finite; row ``i`` is row ``rows[i]``
+    of the motion (default: ``i``)."""
+    finite = np.isfinite(values).reshape(len(values), -1).all(axis=1)
+    if finite.all():
+        return
+    bad = np.flatnonzero(~finite)
+    at = bad if rows is None else np.asarray(rows)[bad]
+    frames = ", ".join(str(motion.first_frame + int(i)) for i in at[:5]) + (" …" if len(bad) > 5 else "")
+    raise FormatError(motion.path, None, f"{what} are not finite in {len(bad)} of {len(finite)} "
+                                         f"{'frame(s)' if rows is None else 'landmark(s)'} (frame {frames}): "
+                                         "are its numbers too large?")

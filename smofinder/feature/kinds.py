@@ -44,7 +44,7 @@ from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import forward, unit_directions
 from smofinder.kinematics.mapping import canonical_pose
-from smofinder.load import AnyMotion, AnySkeleton, is_bvh
+from smofinder.load import AnyMotion, AnySkeleton, is_bvh, require_finite
 
 
 
@@ -140,21 +140,6 @@ def _check_plane(skeleton: AnySkeleton, kind: str) -> None:
         # took the plane through CMU's hip points, or from the hip line and the spine (kinematics/mapping.py)
         if problem:
             raise SkeletonMismatch(f"{skeleton.path}: {problem}")
-
-
-def require_finite(values: np.ndarray, motion: AnyMotion, what: str, rows: np.ndarray | None = None) -> None:
-    """:class:`FormatError` naming ``motion``'s file and its first bad frames
-    unless every row of ``values`` is finite; row ``i`` is row ``rows[i]``
-    of the motion (default: ``i``)."""
-    finite = np.isfinite(values).reshape(len(values), -1).all(axis=1)
-    if finite.all():
-        return
-    bad = np.flatnonzero(~finite)
-    at = bad if rows is None else np.asarray(rows)[bad]
-    frames = ", ".join(str(motion.first_frame + int(i)) for i in at[:5]) + (" …" if len(bad) > 5 else "")
-    raise FormatError(motion.path, None, f"{what} are not finite in {len(bad)} of {len(finite)} "
-                                         f"{'frame(s)' if rows is None else 'landmark(s)'} (frame {frames}): "
-                                         "are its numbers too large?")
 
 
 def body_plane_problem(skeleton: Skeleton) -> str | None:
