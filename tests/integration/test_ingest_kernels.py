@@ -13,6 +13,8 @@ import pytest
 import smofinder
 from smofinder.formats import amc as amc_module
 from smofinder.formats.amc import _read_lines
+from smofinder.errors import SkeletonMismatch
+from smofinder.feature.angles import plane_angles
 from smofinder.kinematics.asf import forward
 
 features_module = importlib.import_module("smofinder.feature.kinds")
@@ -84,6 +86,7 @@ def test_every_number_as_float_parses_it(cmu, tmp_path, monkeypatch, seed):
     path.write_bytes(("\n".join(lines) + "\n").encode())
     first, slow, _ = _read_lines(path.read_bytes(), chans, str(path))
     _line_reader_only(monkeypatch)
+    monkeypatch.setattr(amc_module, "MAX_VALUE", float("inf"))  # the parser, not the reader's ±1e9 bound
     m = smofinder.read_amc(path, sk)
     assert m.first_frame == first == 1 and m.n_frames == 40
     for name in chans:
@@ -255,14 +258,16 @@ def test_parse_numbers_as_float(tmp_path):
                              np.empty(3)) == 1, bad
 
 
-def test_hips_on_the_root_give_nan_as_before(cmu):
-    """Hip joints of zero length leave no body plane: NaN angles (as the numpy
-    formulas give them), not an exception from the compiled pass."""
+def test_hips_on_the_root_are_refused_not_nan(cmu):
+    """Hip joints of zero length leave no body plane: the compiled pass gives NaN angles (as the
+    numpy formulas do), and features() refuses them in one line (issue 33), not an exception
+    from the compiled pass."""
     sk = smofinder.read_asf(cmu / "05" / "05.asf")
     m = smofinder.read_amc(cmu / "05" / "05_03.amc", sk).slice(0, 5)
     sk.bones = [type(b)(b.name, b.direction, 0.0 if b.name in ("lhipjoint", "rhipjoint") else b.length,
                         b.axis, b.axis_order, b.dof, b.line) for b in sk.bones]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        f = smofinder.features(sk, m)
-        assert np.isnan(f).all() and np.isnan(_reference_angles(sk, m)).all()
+        assert np.isnan(plane_angles(sk, m)[0]).all() and np.isnan(_reference_angles(sk, m)).all()
+        with pytest.raises(SkeletonMismatch, match="lhipjoint has zero length"):
+            smofinder.features(sk, m)
