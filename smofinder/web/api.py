@@ -339,11 +339,12 @@ class Uploads:
         self._lock = threading.Lock()
 
     def add(self, name: str, motion_text: str | bytes, asf_text: str | None = None, mapping_text: str | None = None,
-            mapping_name: str = "mapping.json") -> Source:
+            mapping_name: str = "mapping.json", fbx: bool = False) -> Source:
         """Store and read a clip: an AMC text with its ASF text, or (no
         ``asf_text``) a BVH text, or the bytes of a glTF or GLB file (GLB when
         they begin ``glTF``; a ``.gltf`` must embed its buffers as ``data:``
-        URIs: no file beside it is opened), read as :func:`smofinder.read_bvh`
+        URIs: no file beside it is opened) or of an FBX file (``fbx``: its
+        first take that moves), read as :func:`smofinder.read_bvh`
         reads a file by default (T-pose row, up axis and shipped mapping found),
         with the mapping file ``mapping_text`` (JSON, or TOML when
         ``mapping_name`` ends in ``.toml``) tried first when given.  Any failure
@@ -357,7 +358,7 @@ class Uploads:
         token = secrets.token_hex(8)
         folder = self.folder / token
         folder.mkdir()
-        clip = ("clip.glb" if motion_data[:4] == b"glTF" else "clip.gltf") if gltf else \
+        clip = "clip.fbx" if fbx else ("clip.glb" if motion_data[:4] == b"glTF" else "clip.gltf") if gltf else \
             "clip.bvh" if asf_text is None else "clip.amc"
         asf_path, motion_path = folder / "skeleton.asf", folder / clip
         mapping_path = folder / ("mapping.toml" if mapping_name.lower().endswith(".toml") else "mapping.json")
@@ -621,30 +622,32 @@ class App:
         bytes, base64); with a BVH or glTF file, ``mapping`` a mapping file's
         text and ``mapping_name`` its name.  ``warnings``: what may be wrong
         with a clip that was read."""
-        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "gltf", "mapping", "mapping_name"})
-        rig = [k for k in ("bvh", "gltf") if k in body]
+        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "gltf", "fbx", "mapping", "mapping_name"})
+        rig = [k for k in ("bvh", "gltf", "fbx") if k in body]
         if (len(rig) > 1 or "amc" in body or "asf" in body) if rig else not {"amc", "asf"} <= body.keys():
             raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf'), "
-                                "of a BVH file ('bvh'), or the bytes of a glTF or GLB file in base64 ('gltf')")
+                                "of a BVH file ('bvh'), or the bytes of a glTF or GLB file ('gltf') or of an FBX "
+                                "file ('fbx') in base64")
         if not rig and ("mapping" in body or "mapping_name" in body):
             raise ApiError(400, "a mapping file is for a BVH or glTF upload; an AMC file's skeleton is its ASF")
-        default = {"bvh": "upload.bvh", "gltf": "upload.glb"}[rig[0]] if rig else "upload.amc"
+        default = {"bvh": "upload.bvh", "gltf": "upload.glb", "fbx": "upload.fbx"}[rig[0]] if rig else "upload.amc"
         name = os.path.basename(require_str(body.get("name", default), "name", 200)) or default
         warnings = []
         if rig:
             mapping_name = os.path.basename(require_str(body.get("mapping_name", "mapping.json"), "mapping_name", 200))
             mapping = require_str(body["mapping"], "mapping", 1 << 20) if "mapping" in body else None
-            if rig[0] == "gltf":
-                encoded = require_str(body["gltf"], "gltf", 1 << 30)
+            if rig[0] in ("gltf", "fbx"):
+                encoded = require_str(body[rig[0]], rig[0], 1 << 30)
                 try:
                     motion: str | bytes = base64.b64decode(encoded, validate=True)
                 except (binascii.Error, ValueError):
-                    raise ApiError(400, "upload refused: 'gltf' is not base64 (the glTF or GLB file's bytes, "
-                                        "encoded)") from None
+                    raise ApiError(400, f"upload refused: {rig[0]!r} is not base64 (the "
+                                        f"{'glTF or GLB' if rig[0] == 'gltf' else 'FBX'} file's bytes, encoded)") from None
                 del encoded
             else:
                 motion = require_str(body["bvh"], "bvh", 1 << 30)
-            source = self.uploads.add(Path(name).stem, motion, None, mapping, mapping_name or "mapping.json")
+            source = self.uploads.add(Path(name).stem, motion, None, mapping, mapping_name or "mapping.json",
+                                      fbx=rig[0] == "fbx")
         else:
             source = self.uploads.add(Path(name).stem, require_str(body["amc"], "amc", 1 << 30),
                                       require_str(body["asf"], "asf", 1 << 30))

@@ -287,3 +287,29 @@ def test_a_loader_that_dies_is_the_files_error(rig_dir):
         fbx._isolated(crash, str(rig_dir / "files" / "quat_Robot.fbx"))
     with pytest.raises(FormatError, match="not a readable FBX file"):
         read_fbx_file(rig_dir / "labels.tsv")
+
+
+def test_an_fbx_upload_is_read_and_queried(rig_dir, tmp_path):
+    """The web app takes an FBX file as it takes a GLB: its first take that moves, queried against the index."""
+    import base64
+    import shutil
+
+    from smofinder.web import App
+    from tests.web_helpers import call, running
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    shutil.copy(rig_dir / "files" / "ad_mixamo_Standard_Walk.bvh", lib)
+    smofinder.build_index(lib, tmp_path / "idx", jobs=1)
+    app = App(tmp_path / "idx", lib)
+    fbx = rig_dir / "files" / "bl_ad_mixamo_Standard_Walk.fbx"
+    with running(app) as server:
+        status, _, up = call(server, "POST", "/api/uploads",
+                             {"name": fbx.name, "fbx": base64.b64encode(fbx.read_bytes()).decode()})
+        assert status == 201 and up["format"] == "fbx" and up["n_frames"] == 36, up
+        status, _, res = call(server, "POST", "/api/query", {"upload_id": up["id"], "start": 1, "end": 36, "k": 3})
+        assert status == 200 and res["results"][0]["motion"] == "ad_mixamo_Standard_Walk", res
+        status, _, res = call(server, "POST", "/api/uploads",
+                              {"name": "x.fbx", "fbx": base64.b64encode(b"no FBX at all").decode()})
+        assert status == 400 and "not a readable FBX file" in res["error"] and str(tmp_path) not in res["error"]
+    app.close()

@@ -428,7 +428,7 @@ async function listMotions() {
       name.textContent = m.name;
       const desc = document.createElement("span");
       desc.className = "desc";
-      desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : m.format === "gltf" ? "glTF, " : ""}${m.seconds.toFixed(1)} s)`;
+      desc.textContent = `${m.description || ""} (${m.format === "bvh" ? "BVH, " : m.format === "gltf" ? "glTF, " : m.format === "fbx" ? "FBX, " : ""}${m.seconds.toFixed(1)} s)`;
       text.append(name, desc);
       li.append(thumb, text);
       li.addEventListener("click", () => openSource("motion", m.id, true));
@@ -1184,6 +1184,11 @@ async function base64Of(file) {
 async function wrongFile(file, kind) {
   const head = new Uint8Array(await file.slice(0, 4096).arrayBuffer());
   const stem = file.name.replace(/\.[^.]*$/, "");
+  if (kind === "fbx") {
+    const text = new TextDecoder().decode(head);
+    if (text.startsWith("Kaydara FBX Binary") || /^\s*;/.test(text)) return "";
+    return `upload refused: ${stem}: not an FBX file (a binary FBX begins with "Kaydara FBX Binary", an ASCII one with ";")`;
+  }
   if (kind === "glb" || kind === "gltf") {
     const text = new TextDecoder().decode(head);
     if (text.startsWith("glTF") || /^\s*\{/.test(text.replace(/^\uFEFF/, ""))) return "";
@@ -1202,7 +1207,7 @@ function megabytes(n) { return `${(n / (1 << 20)).toFixed(n < 10 << 20 ? 2 : 1)}
 // The bytes an upload sends (its JSON body), without reading the files: text as is
 // (at least; a non-ASCII character takes more), a glTF or GLB in base64.
 function uploadBytes(file, kind, others) {
-  const motion = kind === "glb" || kind === "gltf" ? Math.ceil(file.size / 3) * 4 : file.size;
+  const motion = kind === "glb" || kind === "gltf" || kind === "fbx" ? Math.ceil(file.size / 3) * 4 : file.size;
   return others.reduce((n, f) => n + (f ? f.size : 0), motion);
 }
 
@@ -1246,19 +1251,20 @@ function uploadBusy(on) {
 async function upload() {
   const file = $("upload-motion").files[0], asf = $("upload-asf").files[0], mapping = $("upload-mapping").files[0];
   const lower = file ? file.name.toLowerCase() : "";
-  const kind = lower.endsWith(".bvh") ? "bvh" : lower.endsWith(".gltf") ? "gltf" : lower.endsWith(".glb") ? "glb" : "amc";
-  const isBvh = kind === "bvh", isGltf = kind === "gltf" || kind === "glb";
-  if (!file || (!isBvh && !isGltf && !asf)) {
-    setStatus("upload-status", "choose a BVH, glTF or GLB file, or an AMC file and its ASF skeleton", true);
+  const kind = lower.endsWith(".bvh") ? "bvh" : lower.endsWith(".gltf") ? "gltf" : lower.endsWith(".glb") ? "glb"
+             : lower.endsWith(".fbx") ? "fbx" : "amc";
+  const isBvh = kind === "bvh", isBinary = kind === "gltf" || kind === "glb" || kind === "fbx";  // sent in base64
+  if (!file || (!isBvh && !isBinary && !asf)) {
+    setStatus("upload-status", "choose a BVH, glTF, GLB or FBX file, or an AMC file and its ASF skeleton", true);
     return;
   }
   // Checked here before anything is sent: what the file is, and its size against the server's limit.
   const wrong = await wrongFile(file, kind);
   if (wrong) { setStatus("upload-status", wrong, true); return; }
-  const bytes = uploadBytes(file, kind, [isBvh || isGltf ? mapping : asf]);
+  const bytes = uploadBytes(file, kind, [isBvh || isBinary ? mapping : asf]);
   if (state.maxBody && bytes > state.maxBody) {
     setStatus("upload-status", `upload refused before sending: ${file.name} makes a request of ${megabytes(bytes)}` +
-              `${isGltf ? " (in base64)" : ""}; this server takes at most ${megabytes(state.maxBody)} in one request ` +
+              `${isBinary ? " (in base64)" : ""}; this server takes at most ${megabytes(state.maxBody)} in one request ` +
               `(whoever runs it can raise that with smofinder serve --max-upload-mb)`, true);
     return;
   }
@@ -1267,9 +1273,9 @@ async function upload() {
   setStatus("upload-status", "reading the file…");
   try {
     const fields = isBvh ? {name: file.name, bvh: await file.text()}
-                 : isGltf ? {name: file.name, gltf: await base64Of(file)}
+                 : isBinary ? {name: file.name, [kind === "fbx" ? "fbx" : "gltf"]: await base64Of(file)}
                  : {name: file.name, amc: await file.text(), asf: await asf.text(), asf_name: asf.name};
-    if ((isBvh || isGltf) && mapping) Object.assign(fields, {mapping: await mapping.text(), mapping_name: mapping.name});
+    if ((isBvh || isBinary) && mapping) Object.assign(fields, {mapping: await mapping.text(), mapping_name: mapping.name});
     if (uploadCancelled) throw Object.assign(new Error("upload cancelled"), {cancelled: true});
     const body = new Blob([JSON.stringify(fields)], {type: "application/json"});
     if (state.maxBody && body.size > state.maxBody) {
