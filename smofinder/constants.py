@@ -45,9 +45,10 @@ FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
 FEATURE_REVISION = 2
 """How features are computed beyond their kind's columns and weights: 2 takes a BVH, glTF or
-FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS) and ends a head
-at its ``HeadTop_End``; 1 (shards without the attribute) took the plane through the rig's own
-hip joints.  An index keeps its revision."""
+FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS), ends a head
+at its ``HeadTop_End`` and carries locomotion exported in place as its feet say
+(feature/positions.py, with_root_motion); 1 (shards without the attribute) did none of these.
+An index keeps its revision."""
 FEATURE_DELTAS = {"angles28up": 0.25, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
 #: What DTW adds for each horizontal or vertical step (:mod:`smofinder.query.dtw`), by feature, in
 #: the units of its weighted frame distance: a passage pays for the frames it holds while the

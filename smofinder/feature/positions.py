@@ -71,6 +71,34 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
+#: A take whose root moves less than this (leg lengths, horizontally, over all its frames) while
+#: a foot moves more than :data:`IN_PLACE_FEET` is locomotion exported in place (:func:`with_root_motion`).
+IN_PLACE_ROOT = 0.05
+IN_PLACE_FEET = 0.3
+
+
+def with_root_motion(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndarray:
+    """Points ``p`` ``(n_frames, 1 + n_bones, 3)`` (y up) of locomotion exported *in place* (the
+    root held still while the feet slide under it: game walk and run cycles) carried as the feet
+    say: each frame, the whole figure moves by as much as the lower ankle slid back since the
+    frame before, so that its speeds are a walker's.  Any other take (its root moving more than
+    :data:`IN_PLACE_ROOT` leg lengths over its frames, or its feet less than :data:`IN_PLACE_FEET`)
+    is returned as it is; and where the planted foot does not slide, nothing moves."""
+    leg = skeleton.leg_length
+    ankles = [1 + skeleton.bone_index[b] for b in ("ltibia", "rtibia")]
+    flat = p[:, :, [0, 2]]
+    if len(p) < 3 or np.ptp(flat[:, 0], axis=0).max() > IN_PLACE_ROOT * leg or max(
+            np.ptp(flat[:, a], axis=0).max() for a in ankles) < IN_PLACE_FEET * leg:
+        return p
+    low = np.where(p[:, ankles[0], 1] <= p[:, ankles[1], 1], ankles[0], ankles[1])  # the planted ankle
+    rows = np.arange(1, len(p))
+    slide = np.zeros((len(p), 2))
+    slide[1:] = flat[rows - 1, low[rows]] - flat[rows, low[rows]]  # how far it slid back since the frame before
+    out = p.copy()
+    out[:, :, [0, 2]] += np.cumsum(slide, axis=0)[:, None]
+    return out
+
+
 def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tuple[str, ...]) -> np.ndarray:
     """``(n_frames, 3 · (1 + len(bones)))``: the velocities of the root and of the ends of
     ``bones``, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =

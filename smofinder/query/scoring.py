@@ -218,12 +218,13 @@ class Scorer:
             cost, end = self._walks(table, part, start[sel], stop[sel], fwd, self.min_len, limit)
             ok = end >= 0
             part, cost, end = part[ok], cost[ok], end[ok]
-            length = np.ceil((end + 1) * a.step[part]).astype(np.int64)
+            low, high = start[sel][ok], stop[sel][ok]  # the frames the table holds rows for
+            length = np.ceil((end + 1) * a.step[part]).astype(np.int64)  # rounded up: may pass them by a step
             if fwd:
                 first = a.frame[part]
-                last = np.minimum(self.sh.motions["n_frames"][a.motion[part]], a.frame[part] + length)
+                last = np.minimum(high, a.frame[part] + length)
             else:  # the best start found backwards; the passage is scored forwards
-                first, last = np.maximum(0, a.frame[part] - length), a.frame[part]
+                first, last = np.maximum(low, a.frame[part] - length), a.frame[part]
                 cost, _ = self._walks(self.table, part, first, last, True, None, limit)
             out.append((part, first, last, cost))
         return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
