@@ -281,6 +281,9 @@ def test_a_loader_that_dies_is_the_files_error(rig_dir):
     from smofinder.formats import fbx
 
     def crash(path):
+        import faulthandler
+
+        faulthandler.disable()  # the child's crash is the point: no trace of it in the test's output
         os.kill(os.getpid(), signal.SIGSEGV)
 
     with pytest.raises(FormatError, match=r"quat_Robot\.fbx: the FBX loader \(ufbx\) failed on this file \(signal SIGSEGV\)"):
