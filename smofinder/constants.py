@@ -47,7 +47,7 @@ FEATURE_REVISION = 2
 """How features are computed beyond their kind's columns and weights: 2 takes a BVH, glTF or
 FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS), ends a head
 at its ``HeadTop_End`` and carries locomotion exported in place as its feet say
-(feature/positions.py, with_root_motion); 1 (shards without the attribute) did none of these.
+(feature/positions.py, heading_velocities); 1 (shards without the attribute) did none of these.
 An index keeps its revision."""
 FEATURE_DELTAS = {"angles28up": 0.25, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
 #: What DTW adds for each horizontal or vertical step (:mod:`smofinder.query.dtw`), by feature, in

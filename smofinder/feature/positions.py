@@ -71,32 +71,11 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
-#: A take whose root moves less than this (leg lengths, horizontally, over all its frames) while
-#: a foot moves more than :data:`IN_PLACE_FEET` is locomotion exported in place (:func:`with_root_motion`).
+#: Locomotion exported in place (:func:`heading_velocities`): where the root moves slower than
+#: this (leg lengths per second, horizontally) while the planted ankle slides faster than
+#: :data:`IN_PLACE_SLIDE`, the figure is carried at the speed the ankle slides back.
 IN_PLACE_ROOT = 0.05
-IN_PLACE_FEET = 0.3
-
-
-def with_root_motion(skeleton: Skeleton, p: np.ndarray, fps: float) -> np.ndarray:
-    """Points ``p`` ``(n_frames, 1 + n_bones, 3)`` (y up) of locomotion exported *in place* (the
-    root held still while the feet slide under it: game walk and run cycles) carried as the feet
-    say: each frame, the whole figure moves by as much as the lower ankle slid back since the
-    frame before, so that its speeds are a walker's.  Any other take (its root moving more than
-    :data:`IN_PLACE_ROOT` leg lengths over its frames, or its feet less than :data:`IN_PLACE_FEET`)
-    is returned as it is; and where the planted foot does not slide, nothing moves."""
-    leg = skeleton.leg_length
-    ankles = [1 + skeleton.bone_index[b] for b in ("ltibia", "rtibia")]
-    flat = p[:, :, [0, 2]]
-    if len(p) < 3 or np.ptp(flat[:, 0], axis=0).max() > IN_PLACE_ROOT * leg or max(
-            np.ptp(flat[:, a], axis=0).max() for a in ankles) < IN_PLACE_FEET * leg:
-        return p
-    low = np.where(p[:, ankles[0], 1] <= p[:, ankles[1], 1], ankles[0], ankles[1])  # the planted ankle
-    rows = np.arange(1, len(p))
-    slide = np.zeros((len(p), 2))
-    slide[1:] = flat[rows - 1, low[rows]] - flat[rows, low[rows]]  # how far it slid back since the frame before
-    out = p.copy()
-    out[:, :, [0, 2]] += np.cumsum(slide, axis=0)[:, None]
-    return out
+IN_PLACE_SLIDE = 0.2
 
 
 def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tuple[str, ...]) -> np.ndarray:
@@ -106,12 +85,21 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     ends), turned into frame ``t``'s heading frame, in leg lengths per second.
     (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
     horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
-    rows = [0] + [1 + skeleton.bone_index[b] for b in bones]
+    ankles = [1 + skeleton.bone_index[b] for b in ("ltibia", "rtibia")]
+    rows = [0] + [1 + skeleton.bone_index[b] for b in bones] + ankles
     lag = velocity_lag(fps)
     q = p[:, rows]
     n = len(q)
     padded = np.concatenate((np.repeat(q[:1], lag, axis=0), q, np.repeat(q[-1:], lag, axis=0)))
     v = (padded[2 * lag:] - padded[:n]) * (fps / (2 * lag) / skeleton.leg_length)
+    # locomotion exported in place (game walk and run cycles: the root held still, the feet sliding
+    # under it) is carried at the speed the planted (lower) ankle slides back, frame by frame from
+    # the same frames as the velocities, so that a clip reads as its whole take does
+    planted = np.where(p[:, ankles[0], 1] <= p[:, ankles[1], 1], -2, -1)
+    slide = v[np.arange(n), planted]
+    slide[:, 1] = 0.0
+    held = (np.hypot(v[:, 0, 0], v[:, 0, 2]) < IN_PLACE_ROOT) & (np.hypot(slide[:, 0], slide[:, 2]) > IN_PLACE_SLIDE)
+    v = v[:, :-2] - np.where(held[:, None, None], slide[:, None, :], 0.0)
     ax, az = (c[:, None] for c in heading_axis(skeleton, p))
     out = np.empty_like(v)
     out[..., 0] = v[..., 0] * ax + v[..., 2] * az
