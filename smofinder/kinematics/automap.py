@@ -301,25 +301,32 @@ def _spine(t: _Tree, v: int, c: int, u: int, neck: int) -> dict[str, int]:
     return out
 
 
-def _facing(t: _Tree, legs: list[dict[str, int]], up: np.ndarray) -> np.ndarray:
-    """The forward direction (unit, orthogonal to ``up``; 0 if the body does not say): where
-    the feet point (ankle to toe tip), and where the knees bend (the knee off the line from
-    hip to ankle, counted where it is off by over 2 % of the figure's size).
-    :class:`NotHumanoid` when the two disagree (a rig whose feet point backwards is no
-    humanoid to guess the sides of)."""
+def facing_cues(up: np.ndarray, legs: list[tuple], bend_min: float, cue_min: float) -> list[np.ndarray]:
+    """The forward directions (unit, orthogonal to the unit ``up``) a pair of legs gives, each
+    ``(hip, knee, ankle, toe)`` points (``toe`` ``None``: none): where the feet point (ankle to
+    toe), and where the knees bend (a knee off the line from its hip to its ankle, counted
+    where it is off by over ``bend_min``); a cue shorter than ``cue_min`` says nothing."""
     def flat(v: np.ndarray) -> np.ndarray:
         return v - (v @ up) * up
 
-    feet = flat(sum(t.p[leg["_end"]] - t.p[leg["foot"]] for leg in legs))
-    knees = np.zeros(3)
-    for leg in legs:
-        hip, knee, ankle = (t.p[leg[k]] for k in ("femur", "tibia", "foot"))
+    feet = sum((toe - ankle for _, _, ankle, toe in legs if toe is not None), np.zeros(3))
+    bend = np.zeros(3)
+    for hip, knee, ankle, _ in legs:
         line = ankle - hip
         off = knee - hip - line * ((knee - hip) @ line) / max(line @ line, 1e-12)
-        if np.linalg.norm(off) > 0.02 * t.scale:
-            knees += off
-    knees = flat(knees)
-    cues = [v / np.linalg.norm(v) for v in (feet, knees) if np.linalg.norm(v) > 1e-3 * t.scale]
+        if np.linalg.norm(off) > bend_min:
+            bend += off
+    cues = [flat(feet), flat(bend)]
+    return [v / np.linalg.norm(v) for v in cues if np.linalg.norm(v) > cue_min]
+
+
+def _facing(t: _Tree, legs: list[dict[str, int]], up: np.ndarray) -> np.ndarray:
+    """The forward direction (unit, orthogonal to ``up``; 0 if the body does not say), from
+    :func:`facing_cues` (knees off their line by over 2 % of the figure's size);
+    :class:`NotHumanoid` when the feet and the knees disagree (a rig whose feet point
+    backwards is no humanoid to guess the sides of)."""
+    cues = facing_cues(up, [tuple(t.p[leg[k]] for k in ("femur", "tibia", "foot", "_end")) for leg in legs],
+                       0.02 * t.scale, 1e-3 * t.scale)
     if len(cues) == 2 and cues[0] @ cues[1] < 0:
         raise NotHumanoid("cannot tell the left from the right: the feet point one way and the knees bend the other")
     return cues[0] if cues else np.zeros(3)

@@ -619,6 +619,18 @@ def _pose_rotation(skeleton: "BVHSkeleton", motion: "BVHMotion | None", k: int, 
     return forward_rows(skeleton, motion.values[rows[k - 1]])[0][0, node]
 
 
+def _legs(smap: SkeletonMap, pose: np.ndarray) -> tuple[dict, dict, dict, np.ndarray, float]:
+    """``(hips, knees, ankles, up, leg)`` of the figure in ``pose``: where each leg (``"l"``,
+    ``"r"``) starts, bends and ends, the unit direction from the ankles to the root, and the
+    left leg's length (thigh and shin)."""
+    hips = {s: pose[smap.start[BONES.index(s + "femur")]] for s in "lr"}
+    knees = {s: _at(smap, s + "femur", pose) for s in "lr"}
+    ankles = {s: _at(smap, s + "tibia", pose) for s in "lr"}
+    up = pose[smap.root] - (ankles["l"] + ankles["r"]) / 2
+    leg = float(np.linalg.norm(knees["l"] - hips["l"]) + np.linalg.norm(ankles["l"] - knees["l"]))
+    return hips, knees, ankles, up / max(np.linalg.norm(up), 1e-300), leg
+
+
 def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
     """:attr:`SkeletonMap.hips`: CMU's hip points (:data:`CMU_HIPS`, from CMU's root, which is placed
     where CMU's is from the middle of the rig's own hip joints: :func:`_file_pose`) on the figure standing
@@ -626,14 +638,10 @@ def _cmu_hips(smap: SkeletonMap, pose: np.ndarray, root_rotation: np.ndarray) ->
     the root's frame (``root_rotation``: the root joint's world rotation in ``pose``); ``None``
     where the rig's own hip joints lie within :data:`CMU_LIKE` of them."""
     root = pose[smap.root]
-    hips = {side: pose[smap.start[BONES.index(side + "femur")]] for side in "lr"}
-    knee, ankle = _at(smap, "lfemur", pose), _at(smap, "ltibia", pose)
-    up = root - (ankle + _at(smap, "rtibia", pose)) / 2
-    up /= np.linalg.norm(up)
+    hips, _, _, up, leg = _legs(smap, pose)
     left = hips["l"] - hips["r"]
     left -= (left @ up) * up
     left /= max(np.linalg.norm(left), 1e-12)
-    leg = float(np.linalg.norm(knee - hips["l"]) + np.linalg.norm(ankle - knee))
     frame = np.stack([left, up, np.cross(left, up)])  # rows: the figure's left, up and forward
     own = np.stack([_at(smap, b, pose) - root for b in HIP_ENDS]) @ frame.T / leg
     if np.abs(own - CMU_HIPS).max() <= CMU_LIKE:
@@ -653,32 +661,15 @@ def _with_hips(smap: SkeletonMap, p: np.ndarray, g_root: np.ndarray) -> np.ndarr
 def _mirrored(smap: SkeletonMap, standing: list[np.ndarray]) -> bool:
     """Whether the body says, in any of the ``standing`` poses, that ``smap``'s left leg is on
     the right, and in none of them that it is on the left: the left is up × forward, forward
-    where the feet point (ankle to toe) and the knees bend (a knee off the line from its hip
-    to its ankle by over 2 % of the leg's length); a pose where the two cues disagree, or are
-    both too small, says nothing."""
+    from :func:`~smofinder.kinematics.automap.facing_cues` (2 % of the leg's length); a pose
+    where the feet and the knees disagree, or neither says, says nothing."""
     said = set()
-    for pose in standing:
-        hips = {s: pose[smap.start[BONES.index(s + "femur")]] for s in "lr"}
-        knees = {s: _at(smap, s + "femur", pose) for s in "lr"}
-        ankles = {s: _at(smap, s + "tibia", pose) for s in "lr"}
-        up = pose[smap.root] - (ankles["l"] + ankles["r"]) / 2
-        if np.linalg.norm(up) == 0:
-            continue
-        up = up / np.linalg.norm(up)
-        length = float(np.linalg.norm(knees["l"] - hips["l"]) + np.linalg.norm(ankles["l"] - knees["l"])) or 1.0
-        cues = []
-        feet = sum((_at(smap, s + "foot", pose) - ankles[s] for s in "lr"
-                    if smap.kind[BONES.index(s + "foot")] == "bone"), np.zeros(3))
-        bend = np.zeros(3)
-        for s in "lr":
-            line = ankles[s] - hips[s]
-            off = knees[s] - hips[s] - line * ((knees[s] - hips[s]) @ line) / max(line @ line, 1e-12)
-            if np.linalg.norm(off) > 0.02 * length:
-                bend += off
-        for v in (feet, bend):
-            v = v - (v @ up) * up
-            if np.linalg.norm(v) > 0.02 * length:
-                cues.append(v / np.linalg.norm(v))
+    for pose in standing:  # standing: the ankles are below the root
+        hips, knees, ankles, up, length = _legs(smap, pose)
+        length = length or 1.0
+        toes = {s: _at(smap, s + "foot", pose) if smap.kind[BONES.index(s + "foot")] == "bone" else None for s in "lr"}
+        cues = automap.facing_cues(up, [(hips[s], knees[s], ankles[s], toes[s]) for s in "lr"],
+                                   0.02 * length, 0.02 * length)
         if not cues or (len(cues) == 2 and cues[0] @ cues[1] < 0):
             continue
         left = np.cross(up, cues[0])
