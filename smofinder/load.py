@@ -112,14 +112,19 @@ def _read_self_contained(path: str, fps: float | None = None) -> tuple[BVHSkelet
 def takes(path: str | Path, moving: bool = True) -> list[str]:
     """The takes of a motion file (glTF animations, FBX stacks) that move (``moving``; else all),
     in file order; ``[]`` for a format of one take a file (AMC, BVH)."""
+    return [name for name, moves in take_list(path) if moves or not moving]
+
+
+def take_list(path: str | Path) -> list[tuple[str, bool]]:
+    """``(name, moves)`` of every take of a motion file, in file order (``[]``: AMC, BVH)."""
     kind = motion_format(path)
-    if kind not in MULTI_TAKE:
-        return []
     if kind == "gltf":
         from smofinder.formats.gltf import gltf_takes
-        return gltf_takes(path, moving)
-    from smofinder.formats.fbx import fbx_takes
-    return fbx_takes(path, moving)
+        return gltf_takes(path)
+    if kind == "fbx":
+        from smofinder.formats.fbx import fbx_takes
+        return fbx_takes(path)
+    return []
 
 
 def _offsets_for_broken_positions(skeleton: BVHSkeleton, motion: BVHMotion) -> BVHMotion:
@@ -185,6 +190,9 @@ def motion_fps(path: str | Path, fps: float, bvh: BVHOptions | None = None) -> f
     if bvh is not None and bvh.fps is not None:
         return float(bvh.fps)
     try:
+        if kind == "fbx":
+            from smofinder.formats.fbx import fbx_rate
+            return fbx_rate(file_of(path))  # every take of the file has the file's rate
         return read_bvh_header(path)[1] if kind == "bvh" else _read_self_contained(str(path))[1].fps
     except Exception:  # FormatError, OSError, or a reader bug: the file's own error, when it is processed
         return float("nan")

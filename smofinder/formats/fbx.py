@@ -160,16 +160,20 @@ def _moves(scene: _Scene, stack: int, nodes: list[int]) -> bool:
     return bool(np.abs(p - p[:1]).max() > STILL * size)
 
 
-def fbx_takes(path: str | Path, moving: bool = True) -> list[str]:
-    """The names of the animation stacks of an FBX file that move (``moving``; else all),
-    in file order (module docstring)."""
-    return _isolated(_takes_of, str(path), moving)
+def fbx_takes(path: str | Path) -> list[tuple[str, bool]]:
+    """``(name, moves)`` of every animation stack of an FBX file, in file order (module docstring)."""
+    return _isolated(_takes_of, str(path))
 
 
-def _takes_of(path: str, moving: bool) -> list[str]:
+def fbx_rate(path: str | Path) -> float:
+    """The frame rate an FBX file's stacks are sampled at (module docstring), without sampling them."""
+    return _isolated(lambda p: _rate(_Scene(p), None), str(path))
+
+
+def _takes_of(path: str) -> list[tuple[str, bool]]:
     scene = _Scene(path)
     nodes = _skeleton_nodes(scene)
-    return [name for k, name in enumerate(scene.stack_names) if not moving or _moves(scene, k, nodes)]
+    return [(name, _moves(scene, k, nodes)) for k, name in enumerate(scene.stack_names)]
 
 
 def _isolated(fn, path: str, *args):

@@ -380,13 +380,11 @@ def _moves(gltf, path: str, anim) -> bool:
     return False
 
 
-def gltf_takes(path: str | Path, moving: bool = True) -> list[str]:
-    """The names of the animations of a glTF or GLB file that move (``moving``; else all),
-    in file order (module docstring)."""
+def gltf_takes(path: str | Path) -> list[tuple[str, bool]]:
+    """``(name, moves)`` of every animation of a glTF or GLB file, in file order (module docstring)."""
     path = str(path)
     gltf = _load(path)
-    return [name for name, a in zip(_take_names(gltf), gltf.animations or [])
-            if not moving or _moves(gltf, path, a)]
+    return [(name, _moves(gltf, path, a)) for name, a in zip(_take_names(gltf), gltf.animations or [])]
 
 
 def read_gltf_file(path: str | Path, fps: float | None = None,

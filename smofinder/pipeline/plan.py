@@ -18,7 +18,7 @@ from smofinder.index.manifest import FILENAME, Manifest, file_sha256, load_manif
 from smofinder.index.reader import check_entries
 from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
 from smofinder.index.shard import FeatureSpec
-from smofinder.load import motion_fps, takes
+from smofinder.load import motion_fps, take_list
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.recover import recover_manifest
 
@@ -155,8 +155,9 @@ def _takes(path: str, report: BuildReport) -> list[str]:
     each take that does not move goes to ``report.notes``."""
     if motion_format(path) not in MULTI_TAKE:
         return [path]
-    moving, listed = takes(path), takes(path, moving=False)
-    report.notes += [f"{path}: take {name!r} does not move: not indexed" for name in listed if name not in moving]
+    listed = take_list(path)
+    moving = [name for name, moves in listed if moves]
+    report.notes += [f"{path}: take {name!r} does not move: not indexed" for name, moves in listed if not moves]
     if not moving:
         raise FormatError(path, None, "no take of the file moves (nothing to index)")
     return [path] if len(moving) == 1 else [take_path(path, name) for name in moving]
