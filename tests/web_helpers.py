@@ -25,6 +25,29 @@ def chromium_path() -> str | None:
     return next((path for path in map(shutil.which, CHROMIUM_NAMES) if path), None)
 
 
+def chromium_or_skip() -> str:
+    """:func:`chromium_path`, or the test skipped saying there is none."""
+    import pytest
+
+    executable = chromium_path()
+    if executable is None:
+        pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
+                    "'make test' installs Debian's chromium when run as root")
+    return executable
+
+
+@contextmanager
+def serving(shards, library) -> Iterator[Server]:
+    """An :class:`App` of the index ``shards`` and the library folder ``library``, served
+    (:func:`running`) until the block ends, then closed."""
+    app = App(shards, library_root=library)
+    try:
+        with running(app) as server:
+            yield server
+    finally:
+        app.close()
+
+
 @contextmanager
 def running(app: App, **options) -> Iterator[Server]:
     """``app`` served on a free port of 127.0.0.1 until the block ends."""
@@ -55,3 +78,15 @@ def call(server: Server, method: str, path: str, body=None, headers: dict | None
     if response.getheader("Content-Type", "").startswith("application/json"):
         payload = json.loads(payload)
     return response.status, dict(response.getheaders()), payload
+
+
+def query_in_page(page, start: int, end: int, k: int = 10, row: str = "#results tbody tr") -> None:
+    """Mark frames ``start..end`` in a real browser's page, ask for ``k`` passages, and wait
+    for ``row`` and the result player."""
+    page.fill("#range-start", str(start))
+    page.fill("#range-end", str(end))
+    page.fill("#k", str(k))
+    page.click("#run-query")
+    page.wait_for_selector(row)
+    page.wait_for_selector("#result-view[data-motion][data-frame]")
+

@@ -30,7 +30,7 @@ from playwright.sync_api import expect, sync_playwright
 import smofinder
 from smofinder.web import App
 from tests import rigs
-from tests.web_helpers import CHROMIUM_FLAGS, CHROMIUM_NAMES, call, chromium_path, running
+from tests.web_helpers import CHROMIUM_FLAGS, call, chromium_or_skip, query_in_page, running, serving
 
 DEFAULT_CAMERA = "0.000 0.209 1.000"  # turn, elevation (render.py's 12°), zoom
 
@@ -38,10 +38,7 @@ DEFAULT_CAMERA = "0.000 0.209 1.000"  # turn, elevation (render.py's 12°), zoom
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
     """Headless chromium (a fresh profile); skips only when there is no chromium at all."""
-    executable = chromium_path()
-    if executable is None:
-        pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
-                    "'make test' installs Debian's chromium when run as root")
+    executable = chromium_or_skip()
     with sync_playwright() as pw:
         context = pw.chromium.launch_persistent_context(
             str(tmp_path_factory.mktemp("chromium-profile")), executable_path=executable, headless=True,
@@ -74,10 +71,8 @@ def _open(browser, app: App):
 
 @pytest.fixture(scope="module")
 def cmu_server(cmu, cmu_index):
-    app = App(cmu_index.directory, library_root=cmu)
-    with running(app) as server:
+    with serving(cmu_index.directory, cmu) as server:
         yield server
-    app.close()
 
 
 @pytest.fixture
@@ -108,12 +103,7 @@ def _open_motion(page, name: str, filter_text: str | None = None) -> None:
 
 
 def _query(page, start: int, end: int, k: int = 10) -> None:
-    page.fill("#range-start", str(start))
-    page.fill("#range-end", str(end))
-    page.fill("#k", str(k))
-    page.click("#run-query")
-    page.wait_for_selector("#results tbody tr")
-    page.wait_for_selector("#result-view[data-motion][data-frame]")
+    query_in_page(page, start, end, k, row="#results tbody tr")
 
 
 def _rows(page) -> list[dict]:

@@ -34,16 +34,13 @@ import pytest
 from playwright.sync_api import expect, sync_playwright
 
 from smofinder.web import App
-from tests.web_helpers import CHROMIUM_FLAGS, CHROMIUM_NAMES, chromium_path, running
+from tests.web_helpers import CHROMIUM_FLAGS, chromium_or_skip, query_in_page, running, serving
 
 
 @pytest.fixture(scope="module")
 def chromium():
     """A headless chromium for contexts of their own (viewport, pixel ratio, touch)."""
-    executable = chromium_path()
-    if executable is None:
-        pytest.skip(f"no chromium found (looked for {', '.join(CHROMIUM_NAMES)} on PATH and $SMOFINDER_CHROMIUM); "
-                    "'make test' installs Debian's chromium when run as root")
+    executable = chromium_or_skip()
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=executable, headless=True, args=CHROMIUM_FLAGS)
         yield browser
@@ -52,10 +49,8 @@ def chromium():
 
 @pytest.fixture(scope="module")
 def server(cmu, cmu_index):
-    app = App(cmu_index.directory, library_root=cmu)
-    with running(app) as server:
+    with serving(cmu_index.directory, cmu) as server:
         yield server
-    app.close()
 
 
 @contextmanager
@@ -82,12 +77,7 @@ def _open(page, name: str, filter_text: str, tap: bool = False) -> None:
 
 
 def _query(page, start: int, end: int, k: int = 10) -> None:
-    page.fill("#range-start", str(start))
-    page.fill("#range-end", str(end))
-    page.fill("#k", str(k))
-    page.click("#run-query")
-    page.wait_for_selector("#results tbody tr.selected")
-    page.wait_for_selector("#result-view[data-motion][data-frame]")
+    query_in_page(page, start, end, k, row="#results tbody tr.selected")
 
 
 def _hash(page) -> dict:
