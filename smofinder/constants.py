@@ -43,11 +43,13 @@ SAMPLE_STEP = 8
 #: better there on HDM05 and CMU alike; posH93rel shares its units.
 FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
-FEATURE_REVISION = 2
-"""How features are computed beyond their kind's columns and weights: 2 takes a BVH, glTF or
-FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS), ends a head
-at its ``HeadTop_End`` and carries locomotion exported in place as its feet say
-(feature/positions.py, heading_velocities); 1 (shards without the attribute) did none of these.
+FEATURE_REVISION = 3
+"""How features are computed beyond their kind's columns and weights: 3 carries locomotion
+exported in place wherever the lower ankle slides back under a root that lags it, and
+soft-limits ``angles28up``'s velocities (feature/positions.py, heading_velocities); 2 took a
+BVH, glTF or FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS),
+ended a head at its ``HeadTop_End`` and carried locomotion in place only under a root that
+stood still; 1 (shards without the attribute) did none of these.
 An index keeps its revision."""
 FEATURE_DELTAS = {"angles28up": 0.25, "angles28vel": 0.25, "angles28": 0.1, "posH93": 0.05, "posH93rel": 0.05}
 #: What DTW adds for each horizontal or vertical step (:mod:`smofinder.query.dtw`), by feature, in

@@ -38,7 +38,8 @@ import numpy as np
 from smofinder.constants import FEATURE_DELTAS, WARP_PENALTIES
 from smofinder.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
-from smofinder.feature.positions import heading_positions, heading_velocities, velocity_bones, velocity_lag
+from smofinder.feature.positions import (VELOCITY_KNEE, heading_positions, heading_velocities, velocity_bones,
+                                         velocity_lag)
 from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
@@ -84,7 +85,8 @@ def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fp
                   normal_sign: float = 1.0, spine: int = -1) -> np.ndarray:
     """``angles28vel`` / ``angles28up`` from the angles and the points ``(n_frames, 1 + n_bones, 3)``:
     the angles, the velocities, and for ``angles28up`` the posture columns."""
-    columns = [angles, heading_velocities(skeleton, points, fps, velocity_bones(kind))]
+    knee = VELOCITY_KNEE if kind == "angles28up" else None
+    columns = [angles, heading_velocities(skeleton, points, fps, velocity_bones(kind), knee)]
     if kind == "angles28up":
         columns.append(posture(skeleton, points, normal_sign, spine))
     return np.concatenate(columns, axis=1)

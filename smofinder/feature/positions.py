@@ -71,18 +71,28 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
-#: Locomotion exported in place (:func:`heading_velocities`): where the root moves slower than
-#: this (leg lengths per second, horizontally) while the planted ankle slides faster than
-#: :data:`IN_PLACE_SLIDE`, the figure is carried at the speed the ankle slides back.
-IN_PLACE_ROOT = 0.05
+#: Locomotion exported in place (:func:`heading_velocities`): where the lower ankle slides back
+#: (against the heading) faster than :data:`IN_PLACE_SLIDE` leg lengths per second while the
+#: root moves horizontally slower than :data:`IN_PLACE_RATIO` times that, the figure is carried
+#: at the speed the ankle slides back.  (A planted foot of real mocap hardly slides, and where
+#: it does the root moves on.)
 IN_PLACE_SLIDE = 0.2
+IN_PLACE_RATIO = 0.2
+#: ``angles28up``'s velocities are soft-limited at this speed (leg lengths per second):
+#: ``v · c / sqrt(c² + |v|²)`` for each point, so that the fast feet and hands of a
+#: cartwheel, a kick or a sprint, which differ most between rigs and performers, count like
+#: a brisk walk's while slow motions keep their speeds (chosen on rigs/, HDM05 and CMU:
+#: docs/method.md).
+VELOCITY_KNEE = 2.5
 
 
-def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tuple[str, ...]) -> np.ndarray:
+def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tuple[str, ...],
+                       knee: float | None = None) -> np.ndarray:
     """``(n_frames, 3 · (1 + len(bones)))``: the velocities of the root and of the ends of
     ``bones``, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the
-    ends), turned into frame ``t``'s heading frame, in leg lengths per second.
+    ends), turned into frame ``t``'s heading frame, in leg lengths per second; with ``knee``,
+    each point's velocity soft-limited there (:data:`VELOCITY_KNEE`).
     (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
     horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
     ankles = [1 + skeleton.bone_index[b] for b in ("ltibia", "rtibia")]
@@ -98,11 +108,15 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     planted = np.where(p[:, ankles[0], 1] <= p[:, ankles[1], 1], -2, -1)
     slide = v[np.arange(n), planted]
     slide[:, 1] = 0.0
-    held = (np.hypot(v[:, 0, 0], v[:, 0, 2]) < IN_PLACE_ROOT) & (np.hypot(slide[:, 0], slide[:, 2]) > IN_PLACE_SLIDE)
-    v = v[:, :-2] - np.where(held[:, None, None], slide[:, None, :], 0.0)
     ax, az = (c[:, None] for c in heading_axis(skeleton, p))
+    slide_h = np.hypot(slide[:, 0], slide[:, 2])
+    back = slide[:, 2] * ax[:, 0] - slide[:, 0] * az[:, 0] < 0  # its heading z (forward) component
+    held = back & (slide_h > IN_PLACE_SLIDE) & (np.hypot(v[:, 0, 0], v[:, 0, 2]) < IN_PLACE_RATIO * slide_h)
+    v = v[:, :-2] - np.where(held[:, None, None], slide[:, None, :], 0.0)
     out = np.empty_like(v)
     out[..., 0] = v[..., 0] * ax + v[..., 2] * az
     out[..., 1] = v[..., 1]
     out[..., 2] = v[..., 2] * ax - v[..., 0] * az
+    if knee is not None:
+        out /= np.sqrt(1.0 + np.einsum("npi,npi->np", out, out) / (knee * knee))[..., None]
     return out.reshape(n, -1)

@@ -37,9 +37,9 @@ def _topology(skeleton: Skeleton | BVHSkeleton) -> Skeleton:
 #: 1 − this): 0.1 / 1.1, chosen on HDM05 and CMU (docs/method.md).
 VELOCITY_SHARE = 0.1 / 1.1
 #: The shares of ``angles28up``'s weights: its angles (in their chain proportions), its
-#: velocities and its posture columns (each of those evenly), chosen on HDM05 and CMU
-#: with the query's warping penalty (docs/method.md).
-UP_SHARES = {"angles": 0.35, "velocities": 0.15, "posture": 0.50}
+#: velocities and its posture columns (each of those evenly), chosen on HDM05, CMU and
+#: rigs/ with the query's warping penalty and the velocities' knee (docs/method.md).
+UP_SHARES = {"angles": 0.30, "velocities": 0.25, "posture": 0.45}
 
 
 def feature_columns(skeleton: Skeleton | BVHSkeleton, kind: str = "angles28") -> tuple[str, ...]:

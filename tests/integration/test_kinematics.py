@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.feature.positions import UP_VELOCITY_BONES, VELOCITY_BONES, velocity_lag
+from smofinder.feature.positions import UP_VELOCITY_BONES, VELOCITY_BONES, VELOCITY_KNEE, velocity_lag
 from tests.oracles import naive
 
 TINY_ASF = """# a tiny skeleton with hand-checkable poses
@@ -138,7 +138,8 @@ def test_against_per_frame_loops(request, dataset, amc, asf):
     np.testing.assert_allclose(vel[:, 28:], naive.velocities(sk, m, VELOCITY_BONES, lag), atol=1e-9)
     up = smofinder.features(sk, m, "angles28up")  # the angles, other velocities, then the posture
     np.testing.assert_array_equal(up[:, :28], vel[:, :28])
-    np.testing.assert_allclose(up[:, 28:46], naive.velocities(sk, m, UP_VELOCITY_BONES, lag), atol=1e-9)
+    np.testing.assert_allclose(up[:, 28:46], naive.velocities(sk, m, UP_VELOCITY_BONES, lag, VELOCITY_KNEE),
+                               atol=1e-9)
     np.testing.assert_allclose(up[:, 46:], naive.posture(sk, m), atol=1e-9)
 
 

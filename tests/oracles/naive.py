@@ -113,12 +113,14 @@ def posture(skeleton, motion) -> np.ndarray:
     return out
 
 
-def velocities(skeleton, motion, bones, lag: int) -> np.ndarray:
+def velocities(skeleton, motion, bones, lag: int, knee: float | None = None) -> np.ndarray:
     """The velocity columns of ``angles28vel`` / ``angles28up``, frame by frame
     from :func:`pose`: the root and each bone end of ``bones``, ``(p[t + lag]
     − p[t − lag]) · fps / (2 lag)`` (frames clamped to the motion), in leg
     lengths per second, in frame ``t``'s heading frame (x the horizontal
-    direction from the right hip joint to the left, y up, z = x × y)."""
+    direction from the right hip joint to the left, y up, z = x × y); with
+    ``knee`` (``angles28up``), each point's ``v`` as ``v · knee / sqrt(knee² + |v|²)``.
+    (Mocap: no frame here is carried as locomotion exported in place.)"""
     n = motion.n_frames
     leg = skeleton.bone("lfemur").length + skeleton.bone("ltibia").length
     poses = [pose(skeleton, motion, t)[1] for t in range(n)]
@@ -130,7 +132,10 @@ def velocities(skeleton, motion, bones, lag: int) -> np.ndarray:
         ahead, behind = poses[min(n - 1, t + lag)], poses[max(0, t - lag)]
         for k, name in enumerate(("root", *bones)):
             v = (ahead[name] - behind[name]) * motion.fps / (2 * lag) / leg
-            out[t, 3 * k:3 * k + 3] = (x @ v, v[1], z @ v)
+            local = np.array([x @ v, v[1], z @ v])
+            if knee is not None:
+                local = local * knee / math.sqrt(knee * knee + float(local @ local))
+            out[t, 3 * k:3 * k + 3] = local
     return out
 
 

@@ -50,3 +50,34 @@ def test_in_place_walk_gets_the_walkers_speed_and_a_real_walk_is_left_alone(tmp_
     # a clip reads as its take: the velocities of frames 40..80 from those frames and the lag around them
     np.testing.assert_allclose(heading_velocities(sk, held[40 - lag:80 + lag], 30.0, bones)[lag:-lag],
                                v_held[40:80], atol=1e-12)
+
+
+def test_a_swaying_root_is_still_carried_and_a_foot_sliding_forward_is_not(tmp_path):
+    """Game cycles sway the root while the feet slide back: carried all the same.  The lower
+    ankle moving forward (a foot landing ahead) is never taken for in-place locomotion."""
+    sk = smofinder.read_asf(synth.write_asf(tmp_path / "s.asf"))
+    bones = ("ltibia", "rtibia", "head")
+    held = _walk(sk, in_place=True)
+    sway = held.copy()
+    sway[:, :, 0] += (0.02 * sk.leg_length * np.sin(np.arange(len(held)) / 30.0 * 2 * np.pi))[:, None]  # to 0.13 leg/s
+    lag = velocity_lag(30.0)
+    carried = heading_velocities(sk, sway, 30.0, bones)[lag:-lag]
+    assert float(np.mean(carried[:, 2])) == pytest.approx(1.2, rel=0.15)
+    backwards = held.copy()
+    backwards[:, :, 2] *= -1  # the same cycle mirrored front to back: the planted ankle slides forward
+    assert float(np.mean(heading_velocities(sk, backwards, 30.0, bones)[lag:-lag, 2])) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_fast_points_are_soft_limited_at_the_knee_in_their_own_direction(tmp_path):
+    sk = smofinder.read_asf(synth.write_asf(tmp_path / "s.asf"))
+    bones = ("ltibia", "rtibia", "head")
+    fast = _walk(sk, speed=6.0)
+    lag = velocity_lag(30.0)
+    plain = heading_velocities(sk, fast, 30.0, bones)[lag:-lag].reshape(-1, 4, 3)
+    knee = 2.5
+    limited = heading_velocities(sk, fast, 30.0, bones, knee)[lag:-lag].reshape(-1, 4, 3)
+    speed = np.linalg.norm(plain, axis=2)
+    np.testing.assert_allclose(np.linalg.norm(limited, axis=2), speed * knee / np.sqrt(knee ** 2 + speed ** 2))
+    np.testing.assert_allclose(limited * speed[..., None], plain * np.linalg.norm(limited, axis=2)[..., None],
+                               atol=1e-12)  # the same direction
+    assert np.linalg.norm(limited, axis=2).max() < knee

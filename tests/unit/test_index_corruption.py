@@ -28,7 +28,7 @@ from smofinder.index.shard import shard_layout
 from tests.snapshots import contents
 from tests.unit import synth
 
-SHARD_LANDMARKS = 80  # a few hundred landmarks: several shards
+SHARD_LANDMARKS = 50  # a few hundred landmarks: several shards
 OLD = "2000-01-01T00:00:00+00:00"  # a retirement time whose grace period is long over
 
 

@@ -179,11 +179,11 @@ def test_shard_attributes_describe_the_features(built):
             bones = [str(b) for b in f.attrs["feature_bones"]]
             assert bones == [b for b in synth.BONE_NAMES if b not in ("lhipjoint", "rhipjoint")]
             sk = smofinder.read_asf(next(iter(files.values()))[1])
-            # the angles' chain weights, 0.35 of the weight; the 18 velocity columns 0.15 and
-            # the three posture columns 0.5, each of those evenly
-            np.testing.assert_allclose(weights[:28], smofinder.chain_weights(sk) * 0.35)
-            np.testing.assert_allclose(weights[28:46], 0.15 / 18)
-            np.testing.assert_allclose(weights[46:], 0.5 / 3)
+            # the angles' chain weights, 0.3 of the weight; the 18 velocity columns 0.25 and
+            # the three posture columns 0.45, each of those evenly
+            np.testing.assert_allclose(weights[:28], smofinder.chain_weights(sk) * 0.3)
+            np.testing.assert_allclose(weights[28:46], 0.25 / 18)
+            np.testing.assert_allclose(weights[46:], 0.45 / 3)
 
 
 def test_a_bvh_clip_finds_itself(built):
