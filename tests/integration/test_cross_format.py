@@ -93,7 +93,7 @@ def mixed_index(bvh, cmu, tmp_path_factory):
     """One index of the 38 takes of bvh/cmu, each as AMC and as BVH."""
     files = [str(f) for b, amc, _ in _takes(bvh, cmu) for f in (b, amc)]
     shards = tmp_path_factory.mktemp("mixed")
-    report = smofinder.ingest(files, shards, jobs=2, shard_landmarks=3000)
+    report = smofinder.ingest(files, shards, jobs=2, shard_landmarks=2000)
     assert not report.failures, report.failures
     return smofinder.open_index(shards)
 
