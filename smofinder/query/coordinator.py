@@ -150,7 +150,7 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     own = locate(shards, source)
     anchors = []
     for i, (sh, f) in enumerate(zip(shards, found)):
-        a = find_anchors(sh, f, cut, single, settings, clip_fps)
+        a = find_anchors(sh, f, cut, single, settings, clip_fps, n)
         if exclude is not None and len(a.motion):
             a = a.take(~exclude(i, a.motion))
         if exclude_motion and own is not None and own.shard == i:
@@ -163,7 +163,7 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     second = settings.refine and any(sh.samples is not None for sh in shards)
     # with a second stage the first keeps k + 5, and the rule of the clip's own frames waits:
     # the passage nearest the clip may not be the first stage's cheapest on them
-    first = replace(settings, k=settings.shortlist) if second else settings
+    first = replace(settings, k=settings.rescored) if second else settings
     held = None if second else own
     if settings.dtw == "exact":
         scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
@@ -185,12 +185,12 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
         shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
     clock.lap("dtw")
     run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
-    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run), first.k
+    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run, own), first.k
     while True:
         matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
         if len(matches) == settings.k or done >= len(ranked):  # passages that became one: refine the next ones
             break
-        refined += refine(shards, ranked[done:done + first.k], clip_scaled, clip_fps, settings, run)
+        refined += refine(shards, ranked[done:done + first.k], clip_scaled, clip_fps, settings, run, own)
         done += first.k
     clock.lap("refine")
     return matches

@@ -234,28 +234,29 @@ def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, p
 
 
 @njit(cache=True, nogil=True)
-def _best_start(dist, block_min, col_floor, starts, width, stop, min_len, limit, penalty):
-    """The cheapest passage of :func:`open_end_passage` that starts at one of table
-    columns ``starts`` (tried in this order) and runs over the next columns,
-    at most ``width`` of them and none from ``stop`` on: ``(cost, i, end)`` with ``starts[i]`` its start
-    (the first in order of equal costs) or ``(inf, -1, -1)`` if none costs
-    less than ``limit``.  Each passage tried is abandoned early against the
-    cheapest so far."""
+def _each_start(dist, block_min, col_floor, starts, stops, width, min_len, limit, run, penalty, cost, end):
+    """Open-end DTW (:func:`open_end_passage`) of the passages starting at table
+    columns ``starts[i]`` over the next columns, at most ``width`` of them and
+    none from ``stops[i]`` on: ``cost[i]``, ``end[i]`` (``inf``, −1 where it cannot
+    cost less than its limit).  Start ``i``'s limit is ``limit[i]`` and, where
+    ``run[i] ≥ 0``, the cheapest so far of the starts before it of its run (the
+    consecutive starts of one ``run`` value), so that of a run only its
+    cheapest, the first of equal costs, is finite for sure."""
     n, u = dist.shape
     cols = np.arange(u)
     prev, cur, floor = np.empty(width), np.empty(width), np.zeros(n + 1)
-    best, best_i, best_end = limit, -1, -1
+    best = np.inf
     for i in range(starts.shape[0]):
+        if i == 0 or run[i] != run[i - 1]:
+            best = np.inf
         s = starts[i]
-        passage = cols[s:min(stop, s + width)]
-        if best < np.inf and passage.shape[0] > 0:
+        bound = min(limit[i], best) if run[i] >= 0 else limit[i]
+        passage = cols[s:min(stops[i], s + width)]
+        if bound < np.inf and passage.shape[0] > 0:
             row_floors(block_min, passage[0], passage[-1], floor)
-        cost, end = open_end_passage(dist, passage, min_len, floor, col_floor, best, prev, cur, penalty)
-        if cost < best:
-            best, best_i, best_end = cost, i, end
-    if best_i < 0:
-        return np.inf, -1, -1
-    return best, best_i, best_end
+        cost[i], end[i] = open_end_passage(dist, passage, min_len, floor, col_floor, bound, prev, cur, penalty)
+        if run[i] >= 0 and cost[i] < best:
+            best = cost[i]
 
 
 class DistanceTable:
@@ -309,11 +310,27 @@ class DistanceTable:
         of equal costs; ``(inf, -1, -1)`` if none costs less than ``limit``.
         The same costs as :meth:`open_end` of each, abandoning early against
         the cheapest so far."""
-        cost, i, end = _best_start(self.dist, self.block_min, self.col_floor,
-                                   np.ascontiguousarray(starts, dtype=np.int64), int(width),
-                                   self.dist.shape[1] if stop is None else int(stop), int(min_len), float(limit),
-                                   float(penalty))
-        return float(cost), int(i), int(end)
+        starts = np.ascontiguousarray(starts, dtype=np.int64)
+        cost, end = self.each_start(starts, np.full(len(starts), self.dist.shape[1] if stop is None else int(stop)),
+                                    width, min_len, np.full(len(starts), float(limit)), np.zeros(len(starts), np.int64),
+                                    penalty)
+        i = int(np.argmin(cost)) if len(cost) else -1
+        if i < 0 or not np.isfinite(cost[i]):
+            return np.inf, -1, -1
+        return float(cost[i]), i, int(end[i])
+
+    def each_start(self, starts: np.ndarray, stops: np.ndarray, width: int, min_len: int, limit: np.ndarray,
+                   run: np.ndarray, penalty: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Open-end DTW of the passages starting at columns ``starts[i]``, over the
+        next ``width`` columns at most and none from ``stops[i]`` on, each abandoned
+        against ``limit[i]`` and, where ``run[i] ≥ 0``, the cheapest before it in its
+        run of equal ``run`` values: ``(cost, end)`` (one compiled call: :func:`_each_start`)."""
+        cost, end = np.empty(len(starts)), np.empty(len(starts), np.int64)
+        _each_start(self.dist, self.block_min, self.col_floor, np.ascontiguousarray(starts, dtype=np.int64),
+                    np.ascontiguousarray(stops, dtype=np.int64), int(width), int(min_len),
+                    np.ascontiguousarray(limit, dtype=np.float64), np.ascontiguousarray(run, dtype=np.int64),
+                    float(penalty), cost, end)
+        return cost, end
 
 
 def dtw_fast(a: np.ndarray, b: np.ndarray, radius: int = 1, penalty: float = 0.0) -> float:

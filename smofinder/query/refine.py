@@ -26,6 +26,7 @@ import numpy as np
 
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable
+from smofinder.query.select import Passages, Source, greedy
 from smofinder.query.settings import QuerySettings
 
 PAD = 0.5  # starts tried: within this fraction of the clip (and at least MIN_PAD samples) of the first stage's, every other one
@@ -47,28 +48,32 @@ class Candidate:
 
 
 def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.ndarray, clip_fps: float,
-           settings: QuerySettings, pool_map) -> list[Candidate]:
-    """Every candidate of a shard with samples scored on them (the others as
-    they are): the same list, in the same order, with new boundaries and
-    costs: the best start at the clip's sampling phase that fits the first
-    stage's start, then the best of the other phases near it (which moves a
-    passage by a few frames and matters most where the distance is near 0).  ``clip_scaled``
-    ``(n, D)`` is every frame of the clip, scaled by ``sqrt(weights)``;
-    ``pool_map(fn, items)`` runs the shards' candidates."""
+           settings: QuerySettings, pool_map, source: Source | None = None) -> list[Candidate]:
+    """The candidates of shards with samples scored again on them (the others
+    as they are): around each, every start near the first stage's (within
+    :data:`PAD` of the clip) at the clip's sampling phase that fits it, each
+    start's best end (open-end DTW), and of all those passages of a shard
+    the best ``k`` + 5 by the rules of :func:`~smofinder.query.select.greedy`
+    (``settings.per_motion``, the clip's own frames ``source``), each then
+    moved to the best of the other phases near it where that costs less
+    (which moves a passage by a few frames and matters most where the
+    distance is near 0).  A window can hold several results: the first stage
+    keeps one passage of each place, the reference as many as do not overlap.
+    ``clip_scaled`` ``(n, D)`` is every frame of the clip, scaled by
+    ``sqrt(weights)``; ``pool_map(fn, items)`` runs the shards' candidates."""
     clip = ClipSamples(clip_scaled)
-    mine = [[i for i, c in enumerate(candidates) if c.shard == s] for s in sorted({c.shard for c in candidates})]
+    mine: dict[int, list[Candidate]] = {}
+    for c in candidates:
+        mine.setdefault(c.shard, []).append(c)
 
-    def one_shard(rows: list[int]) -> list[Alignment | None]:
-        shard = shards[candidates[rows[0]].shard]
+    def one_shard(cs: list[Candidate]) -> list[Candidate]:
+        shard = shards[cs[0].shard]
         if shard.samples is None:
-            return [None] * len(rows)
-        return _best_phases(_best_starts(shard, [candidates[i] for i in rows], clip, clip_fps, settings), clip, settings)
+            return cs
+        found = _best_starts(shard, cs, clip, clip_fps, settings, source)
+        return [a.candidate() for a in _best_phases(found, clip, settings)]
 
-    found: list[Alignment | None] = [None] * len(candidates)
-    for rows, aligned in zip(mine, pool_map(one_shard, mine)):
-        for i, a in zip(rows, aligned):
-            found[i] = a
-    return [c if a is None else a.candidate() for c, a in zip(candidates, found)]
+    return [c for out in pool_map(one_shard, list(mine.values())) for c in out]
 
 
 class ClipSamples:
@@ -174,51 +179,82 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
 
 
 def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
-                 settings: QuerySettings) -> list[Alignment | None]:
-    """For each candidate of one shard, open-end DTW of the clip, sampled at
-    the phase that fits the first stage's start, from every sample near that
-    start, the nearest first (its cost abandons the others early).  The
-    candidates of one sampling share a distance table: their motions'
-    samples side by side."""
-    plans = [_plan(c, shard, clip, clip_fps, settings) for c in candidates]
-    found: list[Alignment | None] = [None] * len(candidates)
-    groups: dict[tuple[float, int], list[int]] = {}
-    for i, p in enumerate(plans):
-        if p is not None:
-            groups.setdefault((p.h, p.phase), []).append(i)
-    values = shard.samples.values
-    for members in groups.values():
-        group = [plans[i] for i in members]
-        widths = [p.hi - p.lo for p in group]
-        base = np.concatenate(([0], np.cumsum(widths)))  # each candidate's first column in the table
+                 settings: QuerySettings, source: Source | None) -> list[Alignment]:
+    """Of one shard's candidates (all of one shard), open-end DTW of the clip,
+    sampled at the phase that fits each candidate's start, from every sample
+    near that start, and the best ``k`` + 5 of those passages (see
+    :func:`refine`).  Two compiled calls per sampling of the clip: first each
+    candidate's best start (the first stage's start first, then every other
+    one, each abandoned against the cheapest so far), whose ``k``-th best is
+    then the limit that every other start is abandoned against.  The
+    candidates of one sampling share a distance table: their motions' samples
+    side by side."""
+    plans = [p for p in (_plan(c, shard, clip, clip_fps, settings) for c in candidates) if p is not None]
+    groups: dict[tuple[float, int], list[_Plan]] = {}
+    for p in plans:
+        groups.setdefault((p.h, p.phase), []).append(p)
+    values, tables = shard.samples.values, []
+    for group in groups.values():
+        base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in group])))  # each candidate's first column
         table = DistanceTable.between(group[0].q, values, np.concatenate(
             [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
-        for i, p, col in zip(members, group, base[:-1].tolist()):
-            found[i] = _starts_of(p, table, col, settings.warp_penalty)
-    return found
+        # every start of every candidate; the first pass: the first stage's start, then every other one
+        js = [p.starts for p in group]
+        seeds = [int(np.argmin(np.abs(j - p.guess))) for j, p in zip(js, group)]
+        first = [np.concatenate(([sd], np.flatnonzero(((j - j[sd]) % 2 == 0) & (j != j[sd])))) for j, sd in zip(js, seeds)]
+        owner = np.concatenate([np.full(len(j), c) for c, j in enumerate(js)])
+        column = np.concatenate([j - p.lo + base[c] for c, (j, p) in enumerate(zip(js, group))])
+        stops = np.concatenate([np.full(len(j), base[c + 1]) for c, j in enumerate(js)])
+        offset = np.concatenate(([0], np.cumsum([len(j) for j in js])))
+        tables.append((group, table, owner, column, stops, offset, first))
+    lead = {id(p) for p in plans[:settings.shortlist]}  # the first stage's best: the first pass's
+    cost_of, end_of = {}, {}
+    for group, table, owner, column, stops, offset, first in tables:  # pass 1
+        order = np.concatenate([f + offset[c] for c, f in enumerate(first) if id(group[c]) in lead] + [offset[:0]])
+        cost_of[id(table)], end_of[id(table)] = np.full(len(owner), np.inf), np.full(len(owner), -1)
+        if len(order):
+            cost, end = table.each_start(column[order], stops[order], group[0].max_len, group[0].min_len,
+                                         np.full(len(order), np.inf), owner[order], settings.warp_penalty)
+            cost_of[id(table)][order], end_of[id(table)][order] = cost, end
+    limit = _kth(candidates[0].shard, tables, cost_of, end_of, settings, source)
+    for group, table, owner, column, stops, offset, first in tables:  # pass 2: the other starts, against the limit
+        rest = np.flatnonzero(~np.isfinite(cost_of[id(table)]))
+        if len(rest) and limit > 0:
+            cost, end = table.each_start(column[rest], stops[rest], group[0].max_len, group[0].min_len,
+                                         np.full(len(rest), limit), np.full(len(rest), -1), settings.warp_penalty)
+            cost_of[id(table)][rest], end_of[id(table)][rest] = cost, end
+    found = _passages(tables, cost_of, end_of)
+    chosen = greedy([found[0]], settings.shortlist, per_motion=settings.per_motion,
+                    source=_own(source, candidates[0].shard))
+    return [Alignment(p, cost, j, j + e, p.phase, p.last_clip)
+            for p, j, e, cost in (found[1][r] for _, r, cost in chosen)]
 
 
-def _starts_of(p: _Plan, table: DistanceTable, col: int, penalty: float) -> Alignment | None:
-    """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``
-    (``penalty``: DTW's per horizontal or vertical step)."""
-    stop = col + p.hi - p.lo
+def _passages(tables, cost_of, end_of) -> tuple[Passages, list[tuple]]:
+    """The finite passages of :func:`_best_starts`' tables, as :class:`Passages` (frames) and
+    as ``(plan, first sample, end, cost)`` each."""
+    rows = []
+    for group, table, owner, column, stops, offset, first in tables:
+        cost, end = cost_of[id(table)], end_of[id(table)]
+        for i in np.flatnonzero(np.isfinite(cost)):
+            p = group[owner[i]]
+            rows.append((p, int(p.starts[i - offset[owner[i]]]), int(end[i]), float(cost[i])))
+    frames = [Alignment(p, cost, j, j + e, p.phase, p.last_clip).candidate() for p, j, e, cost in rows]
+    return Passages(*(np.array([getattr(c, f) for c in frames], dtype=np.float64 if f == "cost" else np.int64)
+                      for f in ("motion", "start", "stop", "cost"))), rows
 
-    def from_starts(js: np.ndarray, limit: float) -> tuple[float, int, int] | None:
-        """The cheapest passage from starts ``js`` below ``limit``: (cost, start, last sample)."""
-        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop, penalty)
-        return None if i < 0 else (cost, int(js[i]), int(js[i]) + end)
 
-    # the first stage's start first (its cost abandons the others early), then every other
-    # start within pad, then the neighbours of the best of those
-    starts = p.starts
-    seed = int(starts[np.argmin(np.abs(starts - p.guess))])
-    best = from_starts(np.array([seed]), math.inf) or (math.inf, seed, seed - 1)
-    best = from_starts(starts[((starts - seed) % 2 == 0) & (starts != seed)], best[0]) or best
-    near = np.array([j for j in (best[1] - 1, best[1] + 1) if p.lo <= j <= int(starts[-1])], dtype=np.int64)
-    best = from_starts(near, best[0]) or best
-    if not np.isfinite(best[0]):
-        return None
-    return Alignment(p, *best, p.phase, p.last_clip)
+def _kth(shard: int, tables, cost_of, end_of, settings: QuerySettings, source: Source | None) -> float:
+    """The ``k`` + 5-th best cost of the first pass's passages by the rules of
+    :func:`greedy` (``inf`` if fewer): no start that cannot beat it is among the best."""
+    found, _ = _passages(tables, cost_of, end_of)
+    chosen = greedy([found], settings.shortlist, per_motion=settings.per_motion, source=_own(source, shard))
+    return chosen[-1][2] if len(chosen) == settings.shortlist else np.inf
+
+
+def _own(source: Source | None, shard: int) -> Source | None:
+    """The clip's own frames as :func:`greedy` looks for them in a list of shard ``shard``'s passages alone."""
+    return source._replace(shard=0) if source is not None and source.shard == shard else None
 
 
 def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: QuerySettings) -> list[Alignment | None]:

@@ -53,16 +53,44 @@ class Anchors:
 
 
 def find_anchors(sh: Shard, found, cut: tuple[int, int], single: bool, settings: QuerySettings,
-             clip_fps: float) -> Anchors:
-    """The start and end anchors of one shard (see 3.)."""
+                 clip_fps: float, n_clip: int | None = None) -> Anchors:
+    """The start and end anchors of one shard (see 3.); a landmark whose span
+    is longer than the clip's first (last) landmark's anchors a passage every
+    :data:`SPREAD` of the clip's length along it too (``n_clip``: the clip's
+    frames; ``None``: only the one passage of 3.)."""
     (s_rows, s_dist), (e_rows, e_dist) = found
     rate = sh.motions["fps"] / clip_fps  # frames of each motion per frame of the clip
     s_mot, e_mot = sh.motion[s_rows], sh.motion[e_rows]
-    first = sh.frame[s_rows] if single else _start(sh, s_rows, in_frames(cut[0], rate[s_mot]))
+    s_first = sh.frame[s_rows]
+    first = s_first if single else _start(sh, s_rows, in_frames(cut[0], rate[s_mot]))
+    last = _stop(sh, e_rows, in_frames(cut[1], rate[e_mot]))
+    if n_clip is not None:  # the other places of the clip in a long landmark, every SPREAD of its length
+        s_gap, e_gap = (np.maximum(1, np.rint(in_frames(n_clip, rate[m]) * SPREAD)).astype(np.int64)
+                        for m in (s_mot, e_mot))
+        if single:  # from the landmark's frame on, as long as the clip fits in its span
+            s_take, s_more = _spread(first, s_first + sh.span[s_rows] - in_frames(n_clip, rate[s_mot]), s_gap, 1)
+        else:  # back from the start of 3. to the landmark's frame
+            s_take, s_more = _spread(first, s_first, s_gap, -1)
+        e_take, e_more = _spread(last, sh.frame[e_rows] + sh.span[e_rows], e_gap, 1)  # on to the landmark's end
+        s_mot, s_dist, first = (np.concatenate((x, x[s_take])) for x in (s_mot, s_dist, first))
+        first[len(s_rows):] = s_more
+        e_mot, e_dist, last = (np.concatenate((x, x[e_take])) for x in (e_mot, e_dist, last))
+        last[len(e_rows):] = e_more
     motion = np.concatenate((s_mot, e_mot))
-    return Anchors(motion, np.concatenate((first, _stop(sh, e_rows, in_frames(cut[1], rate[e_mot])))),
-                    np.arange(len(motion)) < len(s_rows), np.concatenate((s_dist, e_dist)),
-                    settings.step * sh.motions["fps"][motion] / REFERENCE_FPS)
+    return Anchors(motion, np.concatenate((first, last)), np.arange(len(motion)) < len(s_mot),
+                   np.concatenate((s_dist, e_dist)), settings.step * sh.motions["fps"][motion] / REFERENCE_FPS)
+
+
+SPREAD = 0.25  #: the spacing of a long landmark's extra anchors, in clip lengths
+
+
+def _spread(base: np.ndarray, limit: np.ndarray, gap: np.ndarray, way: int) -> tuple[np.ndarray, np.ndarray]:
+    """The frames ``base + way · gap, base + way · 2 gap, …`` up to ``limit`` of each
+    anchor (``way`` ±1), ``base`` itself left out (it is an anchor already): ``(anchor, frame)`` of each."""
+    count = np.maximum(0, way * (limit - base)) // gap
+    which = np.repeat(np.arange(len(base)), count)
+    j = np.arange(1, int(count.sum()) + 1) - np.repeat(np.cumsum(count) - count, count)
+    return which, base[which] + way * j * gap[which]
 
 
 def in_frames(clip_frames: int, rate):

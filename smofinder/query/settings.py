@@ -6,6 +6,9 @@ from dataclasses import dataclass
 from smofinder.constants import DTW_KINDS
 
 
+RESCORED = 30  # first-stage passages the second stage scores again past the shortlist, per 10 results (bench/query_path.py)
+
+
 @dataclass(frozen=True)
 class QuerySettings:
     """Knobs of the query path (defaults in :data:`DEFAULTS`)."""
@@ -27,6 +30,12 @@ class QuerySettings:
     def shortlist(self) -> int:
         """Passages of the first stage that the second scores again: ``k`` + 5, and a fifth more for large ``k``."""
         return self.k + max(5, self.k // 5)
+
+    @property
+    def rescored(self) -> int:
+        """Passages of the first stage that the second scores again: the :attr:`shortlist`
+        first, and as many more against the cost of its last (``RESCORED`` per 10 results)."""
+        return self.shortlist + RESCORED * max(10, self.k) // 10
 
     @property
     def anchors(self) -> int:
