@@ -118,7 +118,7 @@ def run(quick: bool = False) -> None:
                           float(np.mean(f[:, 1] >= 0.9)), f"{np.percentile(f[:, 2], 50):.0f} / {np.percentile(f[:, 2], 90):.0f}",
                           f"{np.percentile(f[:, 3], 50):.0f} / {np.percentile(f[:, 3], 90):.0f}",
                           f"{np.median(f[:, 4]):.5f} / {f[:, 4].max():.5f}", stage_ms[refine]])
-    frames_bytes = sum(sh.samples.values.shape[0] * sh.samples.values.shape[1] * 2 for sh in index.shards
+    frames_bytes = sum(sh.samples.codes.nbytes for sh in index.shards
                        if sh.samples is not None)
     raw_bytes = sum(t.amc.stat().st_size for t in trials)
     self_match = table(["query path", "own motion first", "overlap ≥ 90 %", "start error p50 / p90 (frames)",

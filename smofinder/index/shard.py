@@ -279,14 +279,29 @@ class FramesIndex:
 
 @dataclass
 class Samples:
-    """A shard's ``/frames``: ``values`` ``(n_samples, D)`` float64, the
-    features scaled by ``sqrt(weights)``; per motion row ``start``, ``count``
-    and ``stride`` (frames between samples)."""
+    """A shard's ``/frames``, converted where and when they are read: ``codes``
+    ``(n_samples, D)`` uint16 as stored (on the file's memory map), per motion
+    row ``offset`` and ``scale`` ``(n_motions, D)`` that make them features
+    (scaled by ``sqrt(weights)`` for :attr:`Shard.samples`), ``start``,
+    ``count`` and ``stride`` (frames between samples)."""
 
-    values: np.ndarray
+    codes: np.ndarray
+    offset: np.ndarray
+    scale: np.ndarray
     start: np.ndarray
     count: np.ndarray
     stride: np.ndarray
+
+    def take(self, rows: np.ndarray) -> np.ndarray:
+        """The values ``(…, D)`` float64 of sample rows ``rows`` (any shape), converted from their codes."""
+        rows = np.asarray(rows, dtype=np.int64)
+        motion = np.searchsorted(self.start, rows, side="right") - 1  # (a motion without samples shares its start)
+        return self.offset[motion] + self.scale[motion] * self.codes[rows]
+
+    @property
+    def values(self) -> np.ndarray:
+        """Every sample's values ``(n_samples, D)`` float64 (all converted: for copying a shard, not for queries)."""
+        return self.take(np.arange(len(self.codes)))
 
 
 class Shard:
@@ -342,7 +357,8 @@ class Shard:
         when first asked for; ``None`` in a shard before format 3."""
         raw = self._read_frames()
         if raw is not None:
-            raw.values *= np.sqrt(self.spec.weights)
+            sqrt_w = np.sqrt(self.spec.weights)
+            raw.offset, raw.scale = raw.offset * sqrt_w, raw.scale * sqrt_w
         return raw
 
     def _read_frames(self) -> Samples | None:
@@ -353,8 +369,8 @@ class Shard:
         try:
             with self._file() as f:
                 codes = self._map.array(f["frames"], "values")
-            row_motion = np.repeat(np.arange(len(fi.count)), fi.count)  # the motion of each sample
-            return Samples(fi.offset[row_motion] + fi.scale[row_motion] * codes, fi.start, fi.count, fi.stride)
+            return Samples(codes, np.asarray(fi.offset, np.float64), np.asarray(fi.scale, np.float64),
+                           fi.start, fi.count, fi.stride)
         except (OSError, KeyError, ValueError) as e:
             raise ShardError(f"{self.path}: damaged shard, cannot read it ({e})") from None
 
@@ -395,7 +411,7 @@ class Shard:
             hi = lo + int(m["lm_count"][i])
             if samples is not None:
                 a = int(samples.start[i])
-                own = samples.values[a:a + int(samples.count[i])].astype(np.float32)
+                own = samples.take(np.arange(a, a + int(samples.count[i]))).astype(np.float32)
             out.append(MotionRecord(
                 name=m["name"][i], path=m["path"][i], skeleton=m["skeleton"][i], sha256=m["sha256"][i],
                 n_frames=int(m["n_frames"][i]), first_frame=int(m["first_frame"][i]), fps=float(m["fps"][i]),

@@ -193,11 +193,11 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
     groups: dict[tuple[float, int], list[_Plan]] = {}
     for p in plans:
         groups.setdefault((p.h, p.phase), []).append(p)
-    values, tables = shard.samples.values, []
+    samples, tables = shard.samples, []
     for group in groups.values():
         base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in group])))  # each candidate's first column
-        table = DistanceTable.between(group[0].q, values, np.concatenate(
-            [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
+        rows = np.concatenate([np.arange(p.first + p.lo, p.first + p.hi) for p in group])
+        table = DistanceTable.between(group[0].q, samples.take(rows), np.arange(len(rows)))
         # every start of every candidate; the first pass: the first stage's start, then every other one
         js = [p.starts for p in group]
         seeds = [int(np.argmin(np.abs(j - p.guess))) for j, p in zip(js, group)]
@@ -276,8 +276,8 @@ def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: Que
         count = np.array([a.plan.count for a in al])[:, None]
         ok = (js >= 0) & (js + head <= count)
         rows = np.array([a.plan.first for a in al])[:, None, None] + np.where(ok, js, 0)[:, :, None] + np.arange(head)
-        values = al[0].plan.samples.values
-        windows = values[np.minimum(rows, len(values) - 1)]  # (C, 3, head, D); those not ok are not used
+        samples = al[0].plan.samples
+        windows = samples.take(np.minimum(rows, len(samples.codes) - 1))  # (C, 3, head, D); those not ok are not used
         # fit[p, c, s]: the sum of the head's frame distances
         fit = np.sqrt(((heads[:, None, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
         fit = np.where(ok[None], fit, np.inf)
@@ -302,8 +302,8 @@ def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settin
     min_len, max_len = _lengths(len(q), settings)
     widths = [min(max_len, a.plan.count - j) for a, j in zip(al, js)]
     base = np.concatenate(([0], np.cumsum(widths)))
-    table = DistanceTable.between(q, al[0].plan.samples.values, np.concatenate(
-        [np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)]))
+    rows = np.concatenate([np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)])
+    table = DistanceTable.between(q, al[0].plan.samples.take(rows), np.arange(len(rows)))
     out = []
     for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
         if w >= min_len:
