@@ -126,7 +126,7 @@ def test_no_module_imports_another_modules_private_names():
 
 def test_the_layout_test_sees_every_kind_of_import(tmp_path):
     """The walker finds relative, absolute, submodule and function-level imports (it can fail)."""
-    assert ("smofinder.feature.distance", ["distance", "sq_distance"]) in [i[:2] for i in _imports("smofinder.index.mtree")]
+    assert ("smofinder.feature.distance", ["sq_distance"]) in [i[:2] for i in _imports("smofinder.index.mtree_search")]
     assert any(imp == "smofinder.web" for imp, _, _ in _imports("smofinder.cli"))  # inside serve_cmd
     assert any(imp == "smofinder.web.api" for imp, _, _ in _imports("smofinder.web"))  # from .api import …
     assert any(imp == "smofinder.kinematics.mapping" for imp, _, _ in _imports("smofinder.load"))  # from pkg import mod
