@@ -248,6 +248,24 @@ def range_search(q, radius, ordered, mean, basis, node_first, node_count, node_i
     return found_idx[:found].copy(), found_dist[:found].copy(), computed
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _offer(best_dist, best_idx, found, k, d, obj, t):
+    """Point ``obj`` at distance ``d`` offered to the best ``found`` of :func:`knn_search` (a
+    max-heap of at most ``k``, within ``t`` until full): ``(found, moved)``, ``moved`` when the
+    k-th distance may have changed (the heap is full and took the point, or just filled)."""
+    if found < k:
+        if d > t:
+            return found, False
+        best_dist[found], best_idx[found] = d, obj
+        _max_heap_up(best_dist, best_idx, found)
+        return found + 1, found + 1 == k
+    if _pair_less(d, obj, best_dist[0], best_idx[0]):
+        best_dist[0], best_idx[0] = d, obj
+        _max_heap_down(best_dist, best_idx, 0, k)
+        return found, True
+    return found, False
+
+
 @njit(cache=True, nogil=True)
 def knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, node_is_leaf,
                 node_entry, entry_object, entry_radius, entry_parent_dist, entry_child,
@@ -297,20 +315,8 @@ def knn_search(q, k, max_radius, ordered, mean, basis, node_first, node_count, n
                 computed += 1
                 if d_sq > t_sq:
                     continue
-                obj = entry_object[e]
-                d = math.sqrt(d_sq)
-                if found < k:
-                    if d > t:
-                        continue
-                    best_dist[found], best_idx[found] = d, obj
-                    _max_heap_up(best_dist, best_idx, found)
-                    found += 1
-                    if found < k:
-                        continue
-                elif _pair_less(d, obj, best_dist[0], best_idx[0]):
-                    best_dist[0], best_idx[0] = d, obj
-                    _max_heap_down(best_dist, best_idx, 0, k)
-                else:
+                found, moved = _offer(best_dist, best_idx, found, k, math.sqrt(d_sq), entry_object[e], t)
+                if not moved:
                     continue
                 t = best_dist[0]
                 t_sq = _sq_limit(t, tol)
