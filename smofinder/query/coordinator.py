@@ -72,7 +72,7 @@ from smofinder.query.refine import Candidate, refine
 from smofinder.query.select import Match, Passages, Source, greedy, select
 from smofinder.query.settings import DEFAULTS, QuerySettings
 
-__all__ = ["DEFAULTS", "Match", "QuerySettings", "run_query"]
+__all__ = ["DEFAULTS", "Match", "QuerySettings", "first_stage", "run_query", "second_stage"]
 
 
 def search(shards: list[Shard], q: np.ndarray, radius: float, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -131,9 +131,34 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     if len(shards) < 2:  # one shard's work split over threads costs more than it gains: 56 -> 47 ms on CMU
         pool = None
     clip_features = np.asarray(clip_features, dtype=np.float64)
-    n = len(clip_features)
-    if n == 0:
+    if len(clip_features) == 0:
         raise ValueError("the clip has no frames")
+    clip_scaled = clip_features * np.sqrt(weights)
+    second = settings.refine and any(sh.samples is not None for sh in shards)
+    own = locate(shards, source)
+    # with a second stage the first keeps more (QuerySettings.rescored), and the rule of the clip's
+    # own frames waits: the passage nearest the clip may not be the first stage's cheapest on them
+    anchors = first_stage(shards, clip_features, delta, weights, settings, settings.rescored if second else settings.k,
+                          clip_fps, pool, clock, exclude, own if exclude_motion else None,
+                          None if second or exclude_motion else own)
+    if exclude_motion:
+        own = None
+    if not second:
+        matches = select(shards, anchors, settings.k, settings.per_motion, own)
+        clock.lap("dtw")
+        return matches
+    return second_stage(shards, anchors, clip_scaled, clip_fps, settings, pool, clock, own)
+
+
+def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
+                settings: QuerySettings, keep: int, clip_fps: float, pool, clock: Clock, exclude=None,
+                left_out: Source | None = None, held: Source | None = None) -> list:
+    """Steps 1–4 for ``keep`` passages: the clip's landmarks, the shard
+    searches, the anchors of each shard (less those ``exclude`` drops and
+    those of motion ``left_out``), each scored (``held``: the clip's own
+    frames, for the rule that only one result overlaps them).  Returns each
+    shard's scored :class:`~smofinder.query.scoring.Anchors`."""
+    n = len(clip_features)
     sqrt_w = np.sqrt(weights)
     q_frames, q_spans = segment(clip_features, weights, delta)
     q_scaled = clip_features[q_frames] * sqrt_w
@@ -145,53 +170,49 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     near = pool_map(pool, lambda q: search(shards, q, radius, settings.anchors), points)
     if single:  # one landmark: start anchors only
         near.append([(rows[:0], dist[:0]) for rows, dist in near[0]])
-    found = list(zip(*near))
     clock.lap("search")
-    own = locate(shards, source)
     anchors = []
-    for i, (sh, f) in enumerate(zip(shards, found)):
+    for i, (sh, f) in enumerate(zip(shards, zip(*near))):
         a = find_anchors(sh, f, cut, single, settings, clip_fps, n)
         if exclude is not None and len(a.motion):
             a = a.take(~exclude(i, a.motion))
-        if exclude_motion and own is not None and own.shard == i:
-            a = a.take(a.motion != own.motion)
+        if left_out is not None and left_out.shard == i:
+            a = a.take(a.motion != left_out.motion)
         anchors.append(a)
-    if exclude_motion:
-        own = None
-    clip_scaled = clip_features * sqrt_w
-    query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
-    second = settings.refine and any(sh.samples is not None for sh in shards)
-    # with a second stage the first keeps k + 5, and the rule of the clip's own frames waits:
-    # the passage nearest the clip may not be the first stage's cheapest on them
-    first = replace(settings, k=settings.rescored) if second else settings
-    held = None if second else own
+    query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
     if settings.dtw == "exact":
         scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
                            list(enumerate(anchors)))
         clock.lap("candidates")
-        score_open_end(anchors, scorers, first, pool, held)
+        score_open_end(anchors, scorers, replace(settings, k=keep), pool, held)
     else:
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
             score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
-    if not second:
-        matches = select(shards, anchors, settings.k, settings.per_motion, own)
-        clock.lap("dtw")
-        return matches
+    return anchors
+
+
+def second_stage(shards: list[Shard], anchors: list, clip_scaled: np.ndarray, clip_fps: float,
+                 settings: QuerySettings, pool, clock: Clock, own: Source | None) -> list[Match]:
+    """Steps 5 and 6: the first stage's best passages (``anchors`` scored for
+    :attr:`QuerySettings.rescored`), and the clip's own frames ``own``, scored
+    again on the shards' frame samples, and the ``k`` best of those; more of
+    the first stage's are scored while passages that became one leave fewer than ``k``."""
+    rescored = settings.rescored
     ranked = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
-              for i, r, cost in greedy(anchors, 4 * first.k, per_motion=settings.per_motion)]
-    shortlist = ranked[:first.k]
+              for i, r, cost in greedy(anchors, 4 * rescored, per_motion=settings.per_motion)]
+    shortlist = ranked[:rescored]
     if own is not None:  # the clip's own frames, when it was cut from an indexed motion: its passage for sure
         shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
     clock.lap("dtw")
     run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
-    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run, own), first.k
+    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run, own), rescored
     while True:
         matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
         if len(matches) == settings.k or done >= len(ranked):  # passages that became one: refine the next ones
             break
-        refined += refine(shards, ranked[done:done + first.k], clip_scaled, clip_fps, settings, run, own)
-        done += first.k
+        refined += refine(shards, ranked[done:done + rescored], clip_scaled, clip_fps, settings, run, own)
+        done += rescored
     clock.lap("refine")
     return matches
 
