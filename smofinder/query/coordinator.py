@@ -136,9 +136,10 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     clip_scaled = clip_features * np.sqrt(weights)
     second = settings.refine and any(sh.samples is not None for sh in shards)
     own = locate(shards, source)
-    # with a second stage the first keeps more (QuerySettings.rescored), and the rule of the clip's
-    # own frames waits: the passage nearest the clip may not be the first stage's cheapest on them
-    anchors = first_stage(shards, clip_features, delta, weights, settings, settings.rescored if second else settings.k,
+    # with a second stage the first abandons against its k + 5-th best (QuerySettings.shortlist) and the
+    # second takes up to QuerySettings.rescored of what it scored; the rule of the clip's own frames
+    # waits: the passage nearest the clip may not be the first stage's cheapest on them
+    anchors = first_stage(shards, clip_features, delta, weights, settings, settings.shortlist if second else settings.k,
                           clip_fps, pool, clock, exclude, own if exclude_motion else None,
                           None if second or exclude_motion else own)
     if exclude_motion:

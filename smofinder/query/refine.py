@@ -183,73 +183,100 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
     """Of one shard's candidates (all of one shard), open-end DTW of the clip,
     sampled at the phase that fits each candidate's start, from every sample
     near that start, and the best ``k`` + 5 of those passages (see
-    :func:`refine`).  Two compiled calls per sampling of the clip: first each
-    candidate's best start (the first stage's start first, then every other
-    one, each abandoned against the cheapest so far), whose ``k``-th best is
-    then the limit that every other start is abandoned against.  The
-    candidates of one sampling share a distance table: their motions' samples
-    side by side."""
+    :func:`refine`).  Two compiled calls per sampling of the clip: first the
+    best start of each of the first :attr:`~QuerySettings.shortlist`
+    candidates (the first stage's start first, then every other one, each
+    abandoned against the cheapest so far), whose ``k`` + 5-th best is then
+    the limit that every other start is abandoned against.  The candidates of
+    one sampling share a distance table, their motions' samples side by side;
+    those of one motion share their starts."""
     plans = [p for p in (_plan(c, shard, clip, clip_fps, settings) for c in candidates) if p is not None]
-    groups: dict[tuple[float, int], list[_Plan]] = {}
-    for p in plans:
-        groups.setdefault((p.h, p.phase), []).append(p)
-    samples, tables = shard.samples, []
-    for group in groups.values():
-        base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in group])))  # each candidate's first column
-        rows = np.concatenate([np.arange(p.first + p.lo, p.first + p.hi) for p in group])
-        table = DistanceTable.between(group[0].q, samples.take(rows), np.arange(len(rows)))
-        # every start of every candidate; the first pass: the first stage's start, then every other one
-        js = [p.starts for p in group]
-        seeds = [int(np.argmin(np.abs(j - p.guess))) for j, p in zip(js, group)]
-        first = [np.concatenate(([sd], np.flatnonzero(((j - j[sd]) % 2 == 0) & (j != j[sd])))) for j, sd in zip(js, seeds)]
-        owner = np.concatenate([np.full(len(j), c) for c, j in enumerate(js)])
-        column = np.concatenate([j - p.lo + base[c] for c, (j, p) in enumerate(zip(js, group))])
-        stops = np.concatenate([np.full(len(j), base[c + 1]) for c, j in enumerate(js)])
-        offset = np.concatenate(([0], np.cumsum([len(j) for j in js])))
-        tables.append((group, table, owner, column, stops, offset, first))
     lead = {id(p) for p in plans[:settings.shortlist]}  # the first stage's best: the first pass's
-    cost_of, end_of = {}, {}
-    for group, table, owner, column, stops, offset, first in tables:  # pass 1
-        order = np.concatenate([f + offset[c] for c, f in enumerate(first) if id(group[c]) in lead] + [offset[:0]])
-        cost_of[id(table)], end_of[id(table)] = np.full(len(owner), np.inf), np.full(len(owner), -1)
-        if len(order):
-            cost, end = table.each_start(column[order], stops[order], group[0].max_len, group[0].min_len,
-                                         np.full(len(order), np.inf), owner[order], settings.warp_penalty)
-            cost_of[id(table)][order], end_of[id(table)][order] = cost, end
-    limit = _kth(candidates[0].shard, tables, cost_of, end_of, settings, source)
-    for group, table, owner, column, stops, offset, first in tables:  # pass 2: the other starts, against the limit
-        rest = np.flatnonzero(~np.isfinite(cost_of[id(table)]))
-        if len(rest) and limit > 0:
-            cost, end = table.each_start(column[rest], stops[rest], group[0].max_len, group[0].min_len,
-                                         np.full(len(rest), limit), np.full(len(rest), -1), settings.warp_penalty)
-            cost_of[id(table)][rest], end_of[id(table)][rest] = cost, end
-    found = _passages(tables, cost_of, end_of)
-    chosen = greedy([found[0]], settings.shortlist, per_motion=settings.per_motion,
-                    source=_own(source, candidates[0].shard))
-    return [Alignment(p, cost, j, j + e, p.phase, p.last_clip)
-            for p, j, e, cost in (found[1][r] for _, r, cost in chosen)]
+    merged: dict[tuple[float, int], dict[int, list[_Plan]]] = {}
+    for p in plans:
+        merged.setdefault((p.h, p.phase), {}).setdefault(p.of.motion, []).append(p)
+    groups = [_Group(shard.samples, [_merge(ps) for ps in by_motion.values()],
+                     [any(id(p) in lead for p in ps) for ps in by_motion.values()])
+              for by_motion in merged.values()]
+    if not groups:
+        return []
+    for g in groups:  # pass 1
+        g.score(g.first, np.inf, chain=True, penalty=settings.warp_penalty)
+    own = _own(source, candidates[0].shard)
+    passages = lambda: Passages(*(np.concatenate(x) for x in zip(*(g.passages() for g in groups))))  # noqa: E731
+    chosen = greedy([passages()], settings.shortlist, per_motion=settings.per_motion, source=own)
+    limit = chosen[-1][2] if len(chosen) == settings.shortlist else np.inf
+    for g in groups:  # pass 2: every other start of every plan, against the limit (_best_phases tries their neighbours)
+        g.score(g.others[~np.isfinite(g.cost[g.others])], limit, chain=False, penalty=settings.warp_penalty)
+    found = passages()
+    where = [(g, i) for g in groups for i in np.flatnonzero(np.isfinite(g.cost))]  # in the order of passages()
+    out = []
+    for _, r, cost in greedy([found], settings.shortlist, per_motion=settings.per_motion, source=own):
+        g, i = where[r]
+        p = g.plans[g.owner[i]]
+        out.append(Alignment(p, cost, int(g.js[i]), int(g.js[i] + g.end[i]), p.phase, p.last_clip))
+    return out
 
 
-def _passages(tables, cost_of, end_of) -> tuple[Passages, list[tuple]]:
-    """The finite passages of :func:`_best_starts`' tables, as :class:`Passages` (frames) and
-    as ``(plan, first sample, end, cost)`` each."""
-    rows = []
-    for group, table, owner, column, stops, offset, first in tables:
-        cost, end = cost_of[id(table)], end_of[id(table)]
-        for i in np.flatnonzero(np.isfinite(cost)):
-            p = group[owner[i]]
-            rows.append((p, int(p.starts[i - offset[owner[i]]]), int(end[i]), float(cost[i])))
-    frames = [Alignment(p, cost, j, j + e, p.phase, p.last_clip).candidate() for p, j, e, cost in rows]
-    return Passages(*(np.array([getattr(c, f) for c in frames], dtype=np.float64 if f == "cost" else np.int64)
-                      for f in ("motion", "start", "stop", "cost"))), rows
+def _merge(plans: list[_Plan]) -> _Plan:
+    """The plans of one motion and clip sampling as one: the first's, with the starts of all."""
+    starts = plans[0].starts if len(plans) == 1 else np.unique(np.concatenate([p.starts for p in plans]))
+    return replace(plans[0], starts=starts)
 
 
-def _kth(shard: int, tables, cost_of, end_of, settings: QuerySettings, source: Source | None) -> float:
-    """The ``k`` + 5-th best cost of the first pass's passages by the rules of
-    :func:`greedy` (``inf`` if fewer): no start that cannot beat it is among the best."""
-    found, _ = _passages(tables, cost_of, end_of)
-    chosen = greedy([found], settings.shortlist, per_motion=settings.per_motion, source=_own(source, shard))
-    return chosen[-1][2] if len(chosen) == settings.shortlist else np.inf
+class _Group:
+    """The plans of one clip sampling in :func:`_best_starts`: their table (the motions'
+    samples ``lo … hi − 1`` side by side) and, per start of each (``js``, ``owner``:
+    its plan), the table column it starts at, the column it must stop before, and
+    its ``cost`` and ``end`` once scored (``inf``, −1 before); ``first``: the starts of the
+    first pass (of the ``lead`` plans, the first stage's start, then every other one), ``others``:
+    those of the second (of every plan, every other start)."""
+
+    def __init__(self, samples, plans: list[_Plan], lead: list[bool]):
+        self.plans, p0 = plans, plans[0]
+        base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in plans])))  # each plan's first column
+        rows = np.concatenate([np.arange(p.first + p.lo, p.first + p.hi) for p in plans])
+        self.table = DistanceTable.between(p0.q, samples.take(rows), np.arange(len(rows)))
+        self.js = np.concatenate([p.starts for p in plans])
+        counts = np.array([len(p.starts) for p in plans])
+        self.owner = np.repeat(np.arange(len(plans)), counts)
+        lo = np.array([p.lo for p in plans])
+        self.column = self.js - lo[self.owner] + base[:-1][self.owner]
+        self.stops = base[1:][self.owner]
+        offset = np.cumsum(counts) - counts
+        tried = [_first_pass(p.starts, p.guess) + o for p, o in zip(plans, offset)]
+        self.first = np.concatenate([t for t, keep in zip(tried, lead) if keep] + [offset[:0]])
+        self.others = np.sort(np.concatenate(tried))
+        self.cost, self.end = np.full(len(self.js), np.inf), np.full(len(self.js), -1)
+        # what turns a plan's samples into frames (Alignment.candidate, vectorized)
+        self._frames = {f: np.array([getattr(p, f) for p in plans]) for f in ("stride", "rate", "phase", "last_clip",
+                                                                              "n_frames", "n_clip")}
+        self._motion = np.array([p.of.motion for p in plans], np.int64)
+
+    def score(self, which: np.ndarray, limit: float, chain: bool, penalty: float) -> None:
+        """Score the starts ``which`` (one compiled call), each against ``limit`` (``chain``:
+        and the cheapest before it of its plan's)."""
+        if not len(which) or not limit > 0:
+            return
+        p0 = self.plans[0]
+        run = self.owner[which] if chain else np.full(len(which), -1)
+        self.cost[which], self.end[which] = self.table.each_start(
+            self.column[which], self.stops[which], p0.max_len, p0.min_len, np.full(len(which), limit), run, penalty)
+
+    def passages(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The scored starts' passages in frames, as the fields of :class:`Passages` (:meth:`Alignment.candidate`)."""
+        i = np.flatnonzero(np.isfinite(self.cost))
+        o, f = self.owner[i], self._frames
+        start = np.maximum(0, np.rint(self.js[i] * f["stride"][o] - f["phase"][o] * f["rate"][o]).astype(np.int64))
+        stop = np.rint((self.js[i] + self.end[i]) * f["stride"][o]
+                       + (f["n_clip"][o] - 1 - f["last_clip"][o]) * f["rate"][o]).astype(np.int64) + 1
+        return self._motion[o], start, np.maximum(start + 1, np.minimum(stop, f["n_frames"][o])), self.cost[i]
+
+
+def _first_pass(starts: np.ndarray, guess: int) -> np.ndarray:
+    """The indices of ``starts`` a plan's first pass tries: the nearest to ``guess``, then every other one."""
+    seed = int(np.argmin(np.abs(starts - guess)))
+    return np.concatenate(([seed], np.flatnonzero(((starts - starts[seed]) % 2 == 0) & (starts != starts[seed]))))
 
 
 def _own(source: Source | None, shard: int) -> Source | None:
