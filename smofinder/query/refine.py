@@ -207,7 +207,8 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
     chosen = greedy([passages()], settings.shortlist, per_motion=settings.per_motion, source=own)
     limit = chosen[-1][2] if len(chosen) == settings.shortlist else np.inf
     for g in groups:  # pass 2: every other start of every plan, against the limit (_best_phases tries their neighbours)
-        g.score(g.others[~np.isfinite(g.cost[g.others])], limit, chain=False, penalty=settings.warp_penalty)
+        g.score(g.others[~np.isfinite(g.cost[g.others]) & ~g.near_best(g.others)], limit, chain=False,
+                penalty=settings.warp_penalty)
     found = passages()
     where = [(g, i) for g in groups for i in np.flatnonzero(np.isfinite(g.cost))]  # in the order of passages()
     out = []
@@ -262,6 +263,21 @@ class _Group:
         run = self.owner[which] if chain else np.full(len(which), -1)
         self.cost[which], self.end[which] = self.table.each_start(
             self.column[which], self.stops[which], p0.max_len, p0.min_len, np.full(len(which), limit), run, penalty)
+
+    def near_best(self, which: np.ndarray) -> np.ndarray:
+        """Whether each start ``which`` is within a quarter of its plan's best passage so far
+        (the first pass's) of that passage's start: its passage would overlap that cheaper one by
+        more than half, and not be a result of its own (but for passages of a quarter of the other's length)."""
+        done = np.flatnonzero(np.isfinite(self.cost))
+        if not len(done):
+            return np.zeros(len(which), bool)
+        best = done[np.lexsort((self.cost[done], self.owner[done]))]
+        best = best[np.concatenate(([True], np.diff(self.owner[best]) != 0))]  # each plan's cheapest
+        j_best = np.full(len(self.plans), -(10 ** 9))
+        reach = np.zeros(len(self.plans))
+        j_best[self.owner[best]], reach[self.owner[best]] = self.js[best], (self.end[best] + 1) / 4
+        o = self.owner[which]
+        return np.abs(self.js[which] - j_best[o]) <= reach[o]
 
     def passages(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The scored starts' passages in frames, as the fields of :class:`Passages` (:meth:`Alignment.candidate`)."""

@@ -208,7 +208,7 @@ class Scorer:
         lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
         hi = np.searchsorted(sh.order_key, sh.key(anchors.motion, np.maximum(start, stop - 1)), side="right") - 1
         rows = union_of_ranges(lo, hi)  # the landmark rows of the passages, table column by column
-        self.table = DistanceTable.between(query, sh.tree.entry_points, sh.tree.row_entry[rows], ranking=True)
+        self.table = DistanceTable.between(query, sh.tree.entry_points, sh.tree.row_entry[rows])
         self.first_row = int(rows[0]) if len(rows) else 0
         self.column = np.empty(int(rows[-1]) - self.first_row + 1 if len(rows) else 0, np.int64)
         self.column[rows - self.first_row] = np.arange(len(rows))  # landmark row - first_row -> column
