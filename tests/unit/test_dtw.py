@@ -164,3 +164,37 @@ def test_frame_distances_are_l2():
     rows = rng.integers(0, 50, size=30)
     want = np.linalg.norm(a[:, None, :] - b[rows][None, :, :], axis=2)
     np.testing.assert_allclose(frame_distances(a, b, rows), want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_each_start_is_the_oracle_s_open_end_passage_of_every_start(penalty):
+    """The second stage's kernel (DistanceTable.each_start, one compiled call for
+    many starts) equals the slow oracle's open-end DTW of each start's passage,
+    where that beats the start's limit (its own, and in a run the cheapest before
+    it in the run); where not, it is abandoned (inf, -1)."""
+    rng = np.random.default_rng(11)
+    frames, q = _walk(rng, 200), _walk(rng, 12)
+    table = DistanceTable(frame_distances(q, frames, np.arange(200)))
+    for trial in range(12):
+        n = int(rng.integers(5, 25))
+        starts = rng.integers(0, 180, n)
+        stops = np.minimum(200, starts + rng.integers(6, 40, n))
+        width, min_len = int(rng.integers(8, 30)), 6
+        run = np.sort(rng.integers(-1, 3, n)) if trial % 2 else np.full(n, -1)
+        want = [naive.dtw_open_end(q, frames[s:min(e, s + width)], min_len, penalty) for s, e in zip(starts, stops)]
+        finite = [c for c, _ in want if np.isfinite(c)]
+        limit = np.where(rng.random(n) < 0.5, np.inf, float(np.median(finite)) if finite else np.inf)
+        cost, end = table.each_start(starts, stops, width, min_len, limit, run, penalty)
+        best = np.inf
+        for i, (c, j) in enumerate(want):
+            if i == 0 or run[i] != run[i - 1]:
+                best = np.inf
+            bound = min(limit[i], best) if run[i] >= 0 else limit[i]
+            if abs(c - bound) <= 1e-9 * c:  # a tie with the limit: either way, by the last bit
+                pass
+            elif c < bound:
+                assert cost[i] == pytest.approx(c, rel=1e-9) and end[i] == j
+            else:
+                assert cost[i] == np.inf and end[i] == -1
+            if run[i] >= 0 and c < bound:  # (one abandoned against its own limit does not count)
+                best = c
