@@ -2,18 +2,20 @@
 
 Each benchmark prints its figures and appends them, with machine, date and
 commit, to ``bench/RESULTS.md``.  Names: ingest, dtw, search, cmu, hdm05,
-parse, scale, startup, cross_rig (default: all), fuzz (run only when named: ~40 minutes).  ``--quick`` runs smaller versions of each (for a smoke test).
+query (recall and CPU time of the query path, per data set), memory (a first query's RSS), parse, scale, startup, cross_rig (default: all), fuzz (run only when named: ~40 minutes).  ``--quick`` runs smaller versions of each (for a smoke test).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from . import cmu, cross_rig, dtw_kernels, fuzz, index_search, ingest, parse_speed, quality_hdm05, scale, startup
+from . import (cmu, cross_rig, dtw_kernels, fuzz, index_search, ingest, parse_speed, quality_hdm05, query_memory,
+               query_path, scale, startup)
 from .common import DATA
 
 BENCHMARKS = {"ingest": ingest.run, "dtw": dtw_kernels.run, "search": index_search.run,
-              "cmu": cmu.run, "hdm05": quality_hdm05.run, "parse": parse_speed.run,
+              "cmu": cmu.run, "hdm05": quality_hdm05.run, "query": query_path.run, "memory": query_memory.run,
+              "parse": parse_speed.run,
               "scale": scale.run, "startup": startup.run, "cross_rig": cross_rig.run, "fuzz": fuzz.run}
 
 

@@ -33,11 +33,16 @@
    ``dtw="banded"`` and ``dtw="fastdtw"`` instead score, from every anchor, the
    passage of the clip's own length, by exact DTW in a slanted Sakoe–Chiba
    band or by FastDTW (the paper's choice).
-5. The ``k`` + 5 best passages (:attr:`QuerySettings.shortlist`), and the
-   clip's own frames when it is cut from an indexed motion, are scored again
-   on the motions' stored frame samples (:mod:`smofinder.query.refine`: exact
-   boundaries and distances, not the landmarks' approximation; ``refine=False``
-   skips it, as do shards older than format 3).
+5. With a second stage the first abandons against its ``k`` + 5-th best
+   (:attr:`QuerySettings.shortlist`); its best passages, up to
+   :attr:`QuerySettings.rescored` of them, and the clip's own frames when it
+   is cut from an indexed motion, are scored again on the motions' stored
+   frame samples (:mod:`smofinder.query.refine`: every start near each,
+   exact boundaries and distances, not the landmarks' approximation; a place
+   may give several results; ``refine=False`` skips it, as do shards older
+   than format 3).  A landmark longer than the clip's first (last) one
+   anchors a passage every quarter of the clip along it too, so that a clip
+   that starts in a long held pose finds the passages inside the pose.
 6. The ``k`` best, no two of one motion overlapping by more than half of
    the shorter, at most ``per_motion`` of one motion, and none but the
    self-match on the clip's own frames (:mod:`smofinder.query.select`), are
