@@ -71,7 +71,7 @@ def run(quick: bool = False) -> None:
                      f"{m['first'] - m['opened']:.0f}", f"{m['peak'] - m['opened']:.0f}",
                      f"{m['second'] - m['first']:.0f}"])
     base.close()
-    body = (" ".join(__doc__.split("\n")[1:]).strip() + "\n\n" +
+    body = (" ".join(__doc__.split()) + "\n\n" +
             table(["library", "index MB", "open +MB", "first query +MB", "peak over opened +MB", "second query +MB"],
                   rows))
     append_results("Query memory", body, quick)
