@@ -221,8 +221,9 @@ def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, c
 
 def _merge(plans: list[_Plan]) -> _Plan:
     """The plans of one motion and clip sampling as one: the first's, with the starts of all."""
-    starts = plans[0].starts if len(plans) == 1 else np.unique(np.concatenate([p.starts for p in plans]))
-    return replace(plans[0], starts=starts)
+    if len(plans) == 1:
+        return plans[0]
+    return replace(plans[0], starts=np.unique(np.concatenate([p.starts for p in plans])))
 
 
 class _Group:
@@ -245,9 +246,12 @@ class _Group:
         self.column = self.js - lo[self.owner] + base[:-1][self.owner]
         self.stops = base[1:][self.owner]
         offset = np.cumsum(counts) - counts
-        tried = [_first_pass(p.starts, p.guess) + o for p, o in zip(plans, offset)]
-        self.first = np.concatenate([t for t, keep in zip(tried, lead) if keep] + [offset[:0]])
-        self.others = np.sort(np.concatenate(tried))
+        # each plan's start nearest the first stage's (the first of equal ones), and those of its parity
+        index = np.arange(len(self.js))
+        seed = np.lexsort((index, np.abs(self.js - np.array([p.guess for p in plans])[self.owner]), self.owner))[offset]
+        self.others = np.flatnonzero((self.js - self.js[seed][self.owner]) % 2 == 0)
+        mine = self.others[np.asarray(lead, bool)[self.owner[self.others]]]  # the lead plans': seed first in each
+        self.first = mine[np.lexsort((mine, mine != seed[self.owner[mine]], self.owner[mine]))]
         self.cost, self.end = np.full(len(self.js), np.inf), np.full(len(self.js), -1)
         # what turns a plan's samples into frames (Alignment.candidate, vectorized)
         self._frames = {f: np.array([getattr(p, f) for p in plans]) for f in ("stride", "rate", "phase", "last_clip",
@@ -287,12 +291,6 @@ class _Group:
         stop = np.rint((self.js[i] + self.end[i]) * f["stride"][o]
                        + (f["n_clip"][o] - 1 - f["last_clip"][o]) * f["rate"][o]).astype(np.int64) + 1
         return self._motion[o], start, np.maximum(start + 1, np.minimum(stop, f["n_frames"][o])), self.cost[i]
-
-
-def _first_pass(starts: np.ndarray, guess: int) -> np.ndarray:
-    """The indices of ``starts`` a plan's first pass tries: the nearest to ``guess``, then every other one."""
-    seed = int(np.argmin(np.abs(starts - guess)))
-    return np.concatenate(([seed], np.flatnonzero(((starts - starts[seed]) % 2 == 0) & (starts != starts[seed]))))
 
 
 def _own(source: Source | None, shard: int) -> Source | None:
