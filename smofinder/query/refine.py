@@ -26,6 +26,7 @@ import numpy as np
 
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable
+from smofinder.query.select import Passages, Source, greedy
 from smofinder.query.settings import QuerySettings
 
 PAD = 0.5  # starts tried: within this fraction of the clip (and at least MIN_PAD samples) of the first stage's, every other one
@@ -47,28 +48,32 @@ class Candidate:
 
 
 def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.ndarray, clip_fps: float,
-           settings: QuerySettings, pool_map) -> list[Candidate]:
-    """Every candidate of a shard with samples scored on them (the others as
-    they are): the same list, in the same order, with new boundaries and
-    costs: the best start at the clip's sampling phase that fits the first
-    stage's start, then the best of the other phases near it (which moves a
-    passage by a few frames and matters most where the distance is near 0).  ``clip_scaled``
-    ``(n, D)`` is every frame of the clip, scaled by ``sqrt(weights)``;
-    ``pool_map(fn, items)`` runs the shards' candidates."""
+           settings: QuerySettings, pool_map, source: Source | None = None) -> list[Candidate]:
+    """The candidates of shards with samples scored again on them (the others
+    as they are): around each, every start near the first stage's (within
+    :data:`PAD` of the clip) at the clip's sampling phase that fits it, each
+    start's best end (open-end DTW), and of all those passages of a shard
+    the best ``k`` + 5 by the rules of :func:`~smofinder.query.select.greedy`
+    (``settings.per_motion``, the clip's own frames ``source``), each then
+    moved to the best of the other phases near it where that costs less
+    (which moves a passage by a few frames and matters most where the
+    distance is near 0).  A window can hold several results: the first stage
+    keeps one passage of each place, the reference as many as do not overlap.
+    ``clip_scaled`` ``(n, D)`` is every frame of the clip, scaled by
+    ``sqrt(weights)``; ``pool_map(fn, items)`` runs the shards' candidates."""
     clip = ClipSamples(clip_scaled)
-    mine = [[i for i, c in enumerate(candidates) if c.shard == s] for s in sorted({c.shard for c in candidates})]
+    mine: dict[int, list[Candidate]] = {}
+    for c in candidates:
+        mine.setdefault(c.shard, []).append(c)
 
-    def one_shard(rows: list[int]) -> list[Alignment | None]:
-        shard = shards[candidates[rows[0]].shard]
+    def one_shard(cs: list[Candidate]) -> list[Candidate]:
+        shard = shards[cs[0].shard]
         if shard.samples is None:
-            return [None] * len(rows)
-        return _best_phases(_best_starts(shard, [candidates[i] for i in rows], clip, clip_fps, settings), clip, settings)
+            return cs
+        found = _best_starts(shard, cs, clip, clip_fps, settings, source)
+        return [a.candidate() for a in _best_phases(found, clip, settings)]
 
-    found: list[Alignment | None] = [None] * len(candidates)
-    for rows, aligned in zip(mine, pool_map(one_shard, mine)):
-        for i, a in zip(rows, aligned):
-            found[i] = a
-    return [c if a is None else a.candidate() for c, a in zip(candidates, found)]
+    return [c for out in pool_map(one_shard, list(mine.values())) for c in out]
 
 
 class ClipSamples:
@@ -174,51 +179,123 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
 
 
 def _best_starts(shard: Shard, candidates: list[Candidate], clip: ClipSamples, clip_fps: float,
-                 settings: QuerySettings) -> list[Alignment | None]:
-    """For each candidate of one shard, open-end DTW of the clip, sampled at
-    the phase that fits the first stage's start, from every sample near that
-    start, the nearest first (its cost abandons the others early).  The
-    candidates of one sampling share a distance table: their motions'
-    samples side by side."""
-    plans = [_plan(c, shard, clip, clip_fps, settings) for c in candidates]
-    found: list[Alignment | None] = [None] * len(candidates)
-    groups: dict[tuple[float, int], list[int]] = {}
-    for i, p in enumerate(plans):
-        if p is not None:
-            groups.setdefault((p.h, p.phase), []).append(i)
-    values = shard.samples.values
-    for members in groups.values():
-        group = [plans[i] for i in members]
-        widths = [p.hi - p.lo for p in group]
-        base = np.concatenate(([0], np.cumsum(widths)))  # each candidate's first column in the table
-        table = DistanceTable.between(group[0].q, values, np.concatenate(
-            [np.arange(p.first + p.lo, p.first + p.hi) for p in group]))
-        for i, p, col in zip(members, group, base[:-1].tolist()):
-            found[i] = _starts_of(p, table, col, settings.warp_penalty)
-    return found
+                 settings: QuerySettings, source: Source | None) -> list[Alignment]:
+    """Of one shard's candidates (all of one shard), open-end DTW of the clip,
+    sampled at the phase that fits each candidate's start, from every sample
+    near that start, and the best ``k`` + 5 of those passages (see
+    :func:`refine`).  Two compiled calls per sampling of the clip: first the
+    best start of each of the first :attr:`~QuerySettings.shortlist`
+    candidates (the first stage's start first, then every other one, each
+    abandoned against the cheapest so far), whose ``k`` + 5-th best is then
+    the limit that every other start is abandoned against.  The candidates of
+    one sampling share a distance table, their motions' samples side by side;
+    those of one motion share their starts."""
+    plans = [p for p in (_plan(c, shard, clip, clip_fps, settings) for c in candidates) if p is not None]
+    lead = {id(p) for p in plans[:settings.shortlist]}  # the first stage's best: the first pass's
+    merged: dict[tuple[float, int], dict[int, list[_Plan]]] = {}
+    for p in plans:
+        merged.setdefault((p.h, p.phase), {}).setdefault(p.of.motion, []).append(p)
+    groups = [_Group(shard.samples, [_merge(ps) for ps in by_motion.values()],
+                     [any(id(p) in lead for p in ps) for ps in by_motion.values()])
+              for by_motion in merged.values()]
+    if not groups:
+        return []
+    for g in groups:  # pass 1
+        g.score(g.first, np.inf, chain=True, penalty=settings.warp_penalty)
+    own = _own(source, candidates[0].shard)
+    passages = lambda: Passages(*(np.concatenate(x) for x in zip(*(g.passages() for g in groups))))  # noqa: E731
+    chosen = greedy([passages()], settings.shortlist, per_motion=settings.per_motion, source=own)
+    limit = chosen[-1][2] if len(chosen) == settings.shortlist else np.inf
+    for g in groups:  # pass 2: every other start of every plan, against the limit (_best_phases tries their neighbours)
+        g.score(g.others[~np.isfinite(g.cost[g.others]) & ~g.near_best(g.others)], limit, chain=False,
+                penalty=settings.warp_penalty)
+    found = passages()
+    where = [(g, i) for g in groups for i in np.flatnonzero(np.isfinite(g.cost))]  # in the order of passages()
+    out = []
+    for _, r, cost in greedy([found], settings.shortlist, per_motion=settings.per_motion, source=own):
+        g, i = where[r]
+        p = g.plans[g.owner[i]]
+        out.append(Alignment(p, cost, int(g.js[i]), int(g.js[i] + g.end[i]), p.phase, p.last_clip))
+    return out
 
 
-def _starts_of(p: _Plan, table: DistanceTable, col: int, penalty: float) -> Alignment | None:
-    """:func:`_best_starts` for one candidate whose sample ``lo`` is column ``col`` of ``table``
-    (``penalty``: DTW's per horizontal or vertical step)."""
-    stop = col + p.hi - p.lo
+def _merge(plans: list[_Plan]) -> _Plan:
+    """The plans of one motion and clip sampling as one: the first's, with the starts of all."""
+    if len(plans) == 1:
+        return plans[0]
+    return replace(plans[0], starts=np.unique(np.concatenate([p.starts for p in plans])))
 
-    def from_starts(js: np.ndarray, limit: float) -> tuple[float, int, int] | None:
-        """The cheapest passage from starts ``js`` below ``limit``: (cost, start, last sample)."""
-        cost, i, end = table.best_start(js - p.lo + col, p.max_len, p.min_len, limit, stop, penalty)
-        return None if i < 0 else (cost, int(js[i]), int(js[i]) + end)
 
-    # the first stage's start first (its cost abandons the others early), then every other
-    # start within pad, then the neighbours of the best of those
-    starts = p.starts
-    seed = int(starts[np.argmin(np.abs(starts - p.guess))])
-    best = from_starts(np.array([seed]), math.inf) or (math.inf, seed, seed - 1)
-    best = from_starts(starts[((starts - seed) % 2 == 0) & (starts != seed)], best[0]) or best
-    near = np.array([j for j in (best[1] - 1, best[1] + 1) if p.lo <= j <= int(starts[-1])], dtype=np.int64)
-    best = from_starts(near, best[0]) or best
-    if not np.isfinite(best[0]):
-        return None
-    return Alignment(p, *best, p.phase, p.last_clip)
+class _Group:
+    """The plans of one clip sampling in :func:`_best_starts`: their table (the motions'
+    samples ``lo … hi − 1`` side by side) and, per start of each (``js``, ``owner``:
+    its plan), the table column it starts at, the column it must stop before, and
+    its ``cost`` and ``end`` once scored (``inf``, −1 before); ``first``: the starts of the
+    first pass (of the ``lead`` plans, the first stage's start, then every other one), ``others``:
+    those of the second (of every plan, every other start)."""
+
+    def __init__(self, samples, plans: list[_Plan], lead: list[bool]):
+        self.plans, p0 = plans, plans[0]
+        base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in plans])))  # each plan's first column
+        rows = np.concatenate([np.arange(p.first + p.lo, p.first + p.hi) for p in plans])
+        self.table = DistanceTable.between(p0.q, samples.take(rows), np.arange(len(rows)))
+        self.js = np.concatenate([p.starts for p in plans])
+        counts = np.array([len(p.starts) for p in plans])
+        self.owner = np.repeat(np.arange(len(plans)), counts)
+        lo = np.array([p.lo for p in plans])
+        self.column = self.js - lo[self.owner] + base[:-1][self.owner]
+        self.stops = base[1:][self.owner]
+        offset = np.cumsum(counts) - counts
+        # each plan's start nearest the first stage's (the first of equal ones), and those of its parity
+        index = np.arange(len(self.js))
+        seed = np.lexsort((index, np.abs(self.js - np.array([p.guess for p in plans])[self.owner]), self.owner))[offset]
+        self.others = np.flatnonzero((self.js - self.js[seed][self.owner]) % 2 == 0)
+        mine = self.others[np.asarray(lead, bool)[self.owner[self.others]]]  # the lead plans': seed first in each
+        self.first = mine[np.lexsort((mine, mine != seed[self.owner[mine]], self.owner[mine]))]
+        self.cost, self.end = np.full(len(self.js), np.inf), np.full(len(self.js), -1)
+        # what turns a plan's samples into frames (Alignment.candidate, vectorized)
+        self._frames = {f: np.array([getattr(p, f) for p in plans]) for f in ("stride", "rate", "phase", "last_clip",
+                                                                              "n_frames", "n_clip")}
+        self._motion = np.array([p.of.motion for p in plans], np.int64)
+
+    def score(self, which: np.ndarray, limit: float, chain: bool, penalty: float) -> None:
+        """Score the starts ``which`` (one compiled call), each against ``limit`` (``chain``:
+        and the cheapest before it of its plan's)."""
+        if not len(which) or not limit > 0:
+            return
+        p0 = self.plans[0]
+        run = self.owner[which] if chain else np.full(len(which), -1)
+        self.cost[which], self.end[which] = self.table.each_start(
+            self.column[which], self.stops[which], p0.max_len, p0.min_len, np.full(len(which), limit), run, penalty)
+
+    def near_best(self, which: np.ndarray) -> np.ndarray:
+        """Whether each start ``which`` is within a quarter of its plan's best passage so far
+        (the first pass's) of that passage's start: its passage would overlap that cheaper one by
+        more than half, and not be a result of its own (but for passages of a quarter of the other's length)."""
+        done = np.flatnonzero(np.isfinite(self.cost))
+        if not len(done):
+            return np.zeros(len(which), bool)
+        best = done[np.lexsort((self.cost[done], self.owner[done]))]
+        best = best[np.concatenate(([True], np.diff(self.owner[best]) != 0))]  # each plan's cheapest
+        j_best = np.full(len(self.plans), -(10 ** 9))
+        reach = np.zeros(len(self.plans))
+        j_best[self.owner[best]], reach[self.owner[best]] = self.js[best], (self.end[best] + 1) / 4
+        o = self.owner[which]
+        return np.abs(self.js[which] - j_best[o]) <= reach[o]
+
+    def passages(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The scored starts' passages in frames, as the fields of :class:`Passages` (:meth:`Alignment.candidate`)."""
+        i = np.flatnonzero(np.isfinite(self.cost))
+        o, f = self.owner[i], self._frames
+        start = np.maximum(0, np.rint(self.js[i] * f["stride"][o] - f["phase"][o] * f["rate"][o]).astype(np.int64))
+        stop = np.rint((self.js[i] + self.end[i]) * f["stride"][o]
+                       + (f["n_clip"][o] - 1 - f["last_clip"][o]) * f["rate"][o]).astype(np.int64) + 1
+        return self._motion[o], start, np.maximum(start + 1, np.minimum(stop, f["n_frames"][o])), self.cost[i]
+
+
+def _own(source: Source | None, shard: int) -> Source | None:
+    """The clip's own frames as :func:`greedy` looks for them in a list of shard ``shard``'s passages alone."""
+    return source._replace(shard=0) if source is not None and source.shard == shard else None
 
 
 def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: QuerySettings) -> list[Alignment | None]:
@@ -240,8 +317,8 @@ def _best_phases(found: list[Alignment | None], clip: ClipSamples, settings: Que
         count = np.array([a.plan.count for a in al])[:, None]
         ok = (js >= 0) & (js + head <= count)
         rows = np.array([a.plan.first for a in al])[:, None, None] + np.where(ok, js, 0)[:, :, None] + np.arange(head)
-        values = al[0].plan.samples.values
-        windows = values[np.minimum(rows, len(values) - 1)]  # (C, 3, head, D); those not ok are not used
+        samples = al[0].plan.samples
+        windows = samples.take(np.minimum(rows, len(samples.codes) - 1))  # (C, 3, head, D); those not ok are not used
         # fit[p, c, s]: the sum of the head's frame distances
         fit = np.sqrt(((heads[:, None, None] - windows[None]) ** 2).sum(axis=-1)).sum(axis=-1)
         fit = np.where(ok[None], fit, np.inf)
@@ -266,8 +343,8 @@ def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settin
     min_len, max_len = _lengths(len(q), settings)
     widths = [min(max_len, a.plan.count - j) for a, j in zip(al, js)]
     base = np.concatenate(([0], np.cumsum(widths)))
-    table = DistanceTable.between(q, al[0].plan.samples.values, np.concatenate(
-        [np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)]))
+    rows = np.concatenate([np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)])
+    table = DistanceTable.between(q, al[0].plan.samples.take(rows), np.arange(len(rows)))
     out = []
     for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
         if w >= min_len:
