@@ -25,7 +25,7 @@ from collections import Counter
 import numpy as np
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
+from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.feature.kinds import default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search
 from smofinder.query.select import overlap_excess

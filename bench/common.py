@@ -16,7 +16,7 @@ import numpy as np
 from joblib import Parallel, delayed
 
 import smofinder
-from smofinder.load import load_skeleton
+from smofinder.motions.load import load_skeleton
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("SMOFINDER_DATA", ROOT / "data"))

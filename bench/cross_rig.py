@@ -20,7 +20,7 @@ import numpy as np
 
 import smofinder
 from smofinder.formats.library import relative_name, resolved, take_path
-from smofinder.load import takes
+from smofinder.motions.load import takes
 
 from .common import DATA, append_results, scratch, table
 

@@ -219,7 +219,7 @@ class Worker:
 
     def __init__(self, seed: int):
         warnings.simplefilter("ignore")
-        from smofinder import load
+        from smofinder.motions import load
         from smofinder.demo import unpack_demo_library
         from smofinder.formats.asf import read_asf
         from smofinder.kinematics.mapping import to_toml
@@ -329,7 +329,7 @@ class Worker:
         import numpy as np
 
         import smofinder
-        from smofinder import load
+        from smofinder.motions import load
         from smofinder.formats.amc import read_amc
         from smofinder.formats.asf import read_asf
         from smofinder.kinematics.mapping import load_mapping

@@ -26,7 +26,7 @@ import numpy as np
 import smofinder
 from smofinder.index.mtree import MTree
 
-from smofinder.constants import FEATURE_DELTAS
+from smofinder.core.constants import FEATURE_DELTAS
 from smofinder.query.settings import DEFAULTS
 
 from .common import DATA, append_results, scratch, table, warped_copy

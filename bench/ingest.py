@@ -53,7 +53,7 @@ def stages(repeats: int = 3) -> list[list]:
     """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process: the
     stages of :func:`~smofinder.pipeline.worker.process_motion`, each the best
     of ``repeats`` passes over the set."""
-    from smofinder.constants import DEFAULT_FEATURE, DEFAULT_FPS
+    from smofinder.core.constants import DEFAULT_FEATURE, DEFAULT_FPS
     from smofinder.feature.kinds import default_delta
     from smofinder.formats.library import SkeletonFinder
     from smofinder.pipeline.worker import process_motion
@@ -79,7 +79,7 @@ def stages(repeats: int = 3) -> list[list]:
 
 
 def run(quick: bool = False) -> None:
-    from smofinder.constants import DEFAULT_FEATURE
+    from smofinder.core.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
     from smofinder.feature.weights import feature_columns
     from smofinder.kinematics.mapping import CMU

@@ -20,7 +20,7 @@ from collections import defaultdict
 import numpy as np
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
+from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_KINDS
 from smofinder.query.dtw import dtw_batch
 from smofinder.feature.kinds import default_delta, default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search

@@ -18,7 +18,7 @@ import numpy as np
 
 import smofinder
 from smofinder.query.reference import FrameLibrary, reference_search
-from smofinder.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
+from smofinder.core.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
 from smofinder.feature.kinds import default_warp_penalty
 from smofinder.index.shard import MotionRecord
 from smofinder.pipeline.lifecycle import build_from_records

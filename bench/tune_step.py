@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 
 from .cmu import _clips, class_sizes, recall_at, seeded_clips

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from smofinder.constants import VERSION as __version__
+from smofinder.core.constants import VERSION as __version__
 
 _WHERE = {
     "read_amc": "smofinder.formats.amc", "Motion": "smofinder.formats.amc",
     "read_asf": "smofinder.formats.asf", "Bone": "smofinder.formats.asf", "Skeleton": "smofinder.formats.asf",
     "BVHMotion": "smofinder.formats.bvh", "BVHOptions": "smofinder.formats.bvh", "BVHSkeleton": "smofinder.formats.bvh",
-    "read_bvh": "smofinder.load", "positions": "smofinder.load",
-    "FormatError": "smofinder.errors", "SkeletonMismatch": "smofinder.errors",
+    "read_bvh": "smofinder.motions.load", "positions": "smofinder.motions.load",
+    "FormatError": "smofinder.core.errors", "SkeletonMismatch": "smofinder.core.errors",
     "global_rotations": "smofinder.kinematics.asf",
     "features": "smofinder.feature.kinds",
     "FEATURE_KINDS": "smofinder.feature.weights", "chain_weights": "smofinder.feature.weights",
@@ -30,7 +30,7 @@ _WHERE = {
     "build_index": "smofinder.pipeline.lifecycle", "ingest": "smofinder.pipeline.lifecycle",
     "reindex": "smofinder.pipeline.lifecycle", "verify_index": "smofinder.pipeline.lifecycle",
     "Match": "smofinder.query.select",
-    "export_passage": "smofinder.export",
+    "export_passage": "smofinder.motions.export",
 }
 
 __all__ = sorted(_WHERE)

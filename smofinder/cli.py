@@ -15,10 +15,10 @@ from pathlib import Path
 
 import click
 
-from smofinder.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_GRACE,
+from smofinder.core.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_GRACE,
                                  DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
                                  FEATURE_KINDS, TPOSE_CHOICES)
-from smofinder.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
+from smofinder.core.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
                               SettingsMismatch, ShardError, SkeletonMismatch, WriteError)
 from smofinder.query.settings import DEFAULTS
 
@@ -130,7 +130,7 @@ def _size(ctx, param, value: str) -> tuple[int, int]:
 
 
 #: Commands that run for long (they load numba's JIT, whose kernels run faster); the
-#: others start from the ahead-of-time kernels (smofinder/compiled.py).
+#: others start from the ahead-of-time kernels (smofinder/core/compiled.py).
 LONG_COMMANDS = ("serve", "index", "ingest", "reindex", "demo")
 
 
@@ -142,8 +142,8 @@ def main(ctx: click.Context) -> None:
 
     Build an index of a folder of ASF/AMC files with 'smofinder index', then
     ask it with 'smofinder query' (or 'smofinder-query')."""
-    from smofinder.compiled import prefer_ahead_of_time
-    from smofinder.errors import plain_warnings
+    from smofinder.core.compiled import prefer_ahead_of_time
+    from smofinder.core.errors import plain_warnings
 
     plain_warnings()
     if ctx.invoked_subcommand not in LONG_COMMANDS:
@@ -167,7 +167,7 @@ def _backend(name: str | None, scheduler: str | None, jobs: int, default: str):
     if scheduler and name not in (None, "dask") and \
             ctx.get_parameter_source("scheduler") == click.core.ParameterSource.ENVIRONMENT:
         scheduler = None  # a cluster named in the environment, not asked for by this command
-    from smofinder.pipeline.backend import Backend
+    from smofinder.core.backend import Backend
 
     backend = Backend(name or ("dask" if scheduler else default), jobs=jobs, scheduler=scheduler)
     ctx.call_on_close(backend.close)
@@ -496,8 +496,8 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
     or .fbx file, or a take FILE:TAKE).
 
     Example: smofinder-query --shards shards data/cmu/16/16_15.amc --frames 100:340"""
-    from smofinder.compiled import prefer_ahead_of_time
-    from smofinder.errors import plain_warnings
+    from smofinder.core.compiled import prefer_ahead_of_time
+    from smofinder.core.errors import plain_warnings
 
     plain_warnings()
     prefer_ahead_of_time()
@@ -560,7 +560,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
     """Draw frames of MOTION (an .amc, .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE) as a stick figure."""
     from smofinder.formats.bvh import BVHOptions
     from smofinder.formats.library import SkeletonFinder
-    from smofinder.load import read_motion
+    from smofinder.motions.load import read_motion
     from smofinder.render import clip_of, render
 
     skeleton, moves = read_motion(motion, asf or SkeletonFinder(None, None)(motion),
@@ -596,8 +596,8 @@ def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
     units; it plays in Blender), a BVH an ASF skeleton (its bones renamed to
     the CMU bones when a mapping fits, turned y-up) with its AMC.  Files are
     written atomically; an existing file is kept unless --force is given."""
-    from smofinder.errors import ExportError
-    from smofinder.export import export_passage
+    from smofinder.core.errors import ExportError
+    from smofinder.motions.export import export_passage
     from smofinder.formats.bvh import BVHOptions
 
     start, end = frames or (None, None)
@@ -622,7 +622,7 @@ def mapping_cmd(motion, mapping):
     shipped one that fits, else the automatic one.  Edit the output and give
     it back with --mapping to change which joints carry the canonical bones."""
     from smofinder.kinematics.mapping import to_toml
-    from smofinder.load import is_bvh, read_motion
+    from smofinder.motions.load import is_bvh, read_motion
 
     skeleton, _ = read_motion(motion, motion, bvh=_bvh_reading(None, None, mapping))
     if not is_bvh(skeleton):

@@ -33,13 +33,13 @@ from PIL import Image, ImageDraw, ImageFont
 
 from typing import TYPE_CHECKING
 
-from smofinder.constants import ALIGNMENTS
+from smofinder.core.constants import ALIGNMENTS
 
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHOptions
 from smofinder.kinematics import mapping
-from smofinder.load import AnyMotion, AnySkeleton, is_bvh, positions
-from smofinder.errors import RenderError
+from smofinder.motions.load import AnyMotion, AnySkeleton, is_bvh, positions
+from smofinder.core.errors import RenderError
 
 if TYPE_CHECKING:
     from smofinder.query.select import Match

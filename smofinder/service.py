@@ -11,19 +11,19 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.constants import REFERENCE_FPS
+from smofinder.core.constants import REFERENCE_FPS
 from smofinder.feature.kinds import context_frames, default_warp_penalty, features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import file_of, resolved
 from smofinder.index.reader import open_shards
-from smofinder.load import AnyMotion, AnySkeleton, read_clip, read_indexed
-from smofinder.pipeline.backend import Backend
+from smofinder.motions.load import AnyMotion, AnySkeleton, read_clip, read_indexed
+from smofinder.core.backend import Backend
 from smofinder.query.coordinator import DEFAULTS, Match, QuerySettings, run_query
 from smofinder.query.dtw import dtw_path
-from smofinder.errors import QueryError
+from smofinder.core.errors import QueryError
 
 if TYPE_CHECKING:
-    from smofinder.export import Exported
+    from smofinder.motions.export import Exported
 
 ALIGN_STEP = 4  #: :meth:`Index.alignment` samples both passages every 4th frame at 120 fps (30 Hz), for drawing
 
@@ -103,7 +103,7 @@ class Index:
     def read_clip(self, path: str | Path, asf: str | Path | None = None, fps: float | None = None,
                   bvh: BVHOptions | None = None) -> tuple[AnySkeleton, AnyMotion]:
         """Skeleton and motion of a clip's file, read as the index read it if it
-        is indexed (:func:`smofinder.load.read_clip`)."""
+        is indexed (:func:`smofinder.motions.load.read_clip`)."""
         if not Path(file_of(path)).is_file():
             raise QueryError(f"no such motion file: {path}")
         return read_clip(str(path), self.indexed(path), asf, fps, bvh)
@@ -207,7 +207,7 @@ class Index:
                force: bool = False) -> Exported:
         """Write frames ``start..end`` (file numbers; ``None``: the first, the
         last) of an indexed motion, read as it was indexed, to ``out``
-        (``.amc`` with ``OUT.asf`` beside it, or ``.bvh``: :mod:`smofinder.export`);
+        (``.amc`` with ``OUT.asf`` beside it, or ``.bvh``: :mod:`smofinder.motions.export`);
         :class:`QueryError` if there is no such motion or its file is gone or has changed since."""
         try:
             rec = self.motion(motion_id)
@@ -221,7 +221,7 @@ class Index:
                 asf_data = Path(rec["skeleton"]).read_bytes()
             except OSError as e:
                 raise QueryError(f"{rec['skeleton']}: cannot read the indexed skeleton ({e.strerror or e})") from None
-        from smofinder.export import export_motion  # its writers and converters are needed here only
+        from smofinder.motions.export import export_motion  # its writers and converters are needed here only
 
         return export_motion(skeleton, motion, start, end, out, force=force, data=data, asf_data=asf_data)
 

@@ -10,7 +10,7 @@ takes about a second (loading the cached kernels).
 
 ``python -m smofinder.warmup`` (what ``make`` runs) then compiles the same
 kernels, for the argument types the warm-up gave them, into one
-ahead-of-time module (:func:`smofinder.compiled.build`, about a minute), so
+ahead-of-time module (:func:`smofinder.core.compiled.build`, about a minute), so
 that a fresh process (``smofinder-query``) need not load numba at all; only
 when the sources changed since the last build, or with ``--force``.
 """
@@ -53,8 +53,8 @@ def warm() -> float:
     from smofinder.feature.kinds import features
     from smofinder.formats.bvh import read_bvh_file
     from smofinder.kinematics.bvh import positions as bvh_positions
-    from smofinder.load import read_motion
-    from smofinder.pipeline.backend import Backend
+    from smofinder.motions.load import read_motion
+    from smofinder.core.backend import Backend
     from smofinder.pipeline.lifecycle import build_index
     from smofinder.service import open_index
 
@@ -82,7 +82,7 @@ def warm() -> float:
 
 
 def main() -> int:
-    from smofinder.compiled import build, stale_reason, use_jit
+    from smofinder.core.compiled import build, stale_reason, use_jit
 
     use_jit()  # the warm-up fills numba's cache and shows the build every kernel's argument types
     seconds = warm()

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import chain as kinematic_chain, root_translation, unit_directions

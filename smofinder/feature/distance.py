@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 
 
 def distance(x: np.ndarray, y: np.ndarray, weights: np.ndarray | float) -> np.ndarray:

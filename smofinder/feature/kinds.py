@@ -35,8 +35,8 @@ import warnings
 
 import numpy as np
 
-from smofinder.constants import FEATURE_DELTAS, WARP_PENALTIES
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.core.constants import FEATURE_DELTAS, WARP_PENALTIES
+from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import heading_positions, heading_velocities, velocity_bones, velocity_lag
 from smofinder.feature.posture import POSTURE_BONES, posture
@@ -44,7 +44,7 @@ from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import forward, unit_directions
 from smofinder.kinematics.mapping import canonical_pose
-from smofinder.load import AnyMotion, AnySkeleton, is_bvh, require_finite
+from smofinder.motions.load import AnyMotion, AnySkeleton, is_bvh, require_finite
 
 
 
@@ -59,7 +59,7 @@ def default_delta(feature: str) -> float:
 
 def default_warp_penalty(feature: str) -> float:
     """What the query's DTW adds per horizontal or vertical step for ``feature``
-    unless told otherwise (:data:`~smofinder.constants.WARP_PENALTIES`)."""
+    unless told otherwise (:data:`~smofinder.core.constants.WARP_PENALTIES`)."""
     return WARP_PENALTIES[feature]
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.feature.distance import EXACT_TERMS, distance, sq_distance
 
 

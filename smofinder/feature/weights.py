@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from smofinder.constants import FEATURE_KINDS
+from smofinder.core.constants import FEATURE_KINDS
 from smofinder.feature.positions import velocity_bones
 from smofinder.feature.posture import POSTURE_COLUMNS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
 from smofinder.kinematics.mapping import CMU
-from smofinder.load import is_bvh
+from smofinder.motions.load import is_bvh
 
 
 

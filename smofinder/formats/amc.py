@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.compiled import njit
-from smofinder.constants import DEFAULT_FPS
+from smofinder.core.compiled import njit
+from smofinder.core.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.formats.textfile import (MAX_VALUE, POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, number_text,
                                         read_text_bytes, scan_number, shown, to_float, to_whole)
 

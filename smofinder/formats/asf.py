@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.constants import HIP_BONES
-from smofinder.errors import FormatError
+from smofinder.core.constants import HIP_BONES
+from smofinder.core.errors import FormatError
 from smofinder.formats.textfile import number_text, shown, to_float
 
 ROTATION_DOFS = ("rx", "ry", "rz")

@@ -24,7 +24,7 @@ header.
 
 What the format leaves open — a T-pose row added as row 1, the skeleton
 mapping onto the canonical bones, the up axis — is settled above this
-module, by :func:`smofinder.load.read_bvh` (with :mod:`smofinder.kinematics.bvh`
+module, by :func:`smofinder.motions.load.read_bvh` (with :mod:`smofinder.kinematics.bvh`
 and :mod:`smofinder.kinematics.mapping`); this module only parses.
 """
 from __future__ import annotations
@@ -38,8 +38,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.constants import CANONICAL_BONES, HIP_BONES
-from smofinder.errors import FormatError
+from smofinder.core.constants import CANONICAL_BONES, HIP_BONES
+from smofinder.core.errors import FormatError
 from smofinder.formats.textfile import (MAX_VALUE, is_whole, number_text, parse_numbers, read_text_bytes, shown,
                                         to_float, to_whole)
 
@@ -159,7 +159,7 @@ def read_bvh_file(path: str | Path, fps: float | None = None) -> tuple[BVHSkelet
     """The hierarchy and every frame row of a BVH file, as written (``fps``
     replaces the ``Frame Time`` header).  What the format leaves open (a
     T-pose row, the mapping, the up axis) is settled by
-    :func:`smofinder.load.read_bvh`, the reader most callers want."""
+    :func:`smofinder.motions.load.read_bvh`, the reader most callers want."""
     path = str(path)
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps}")

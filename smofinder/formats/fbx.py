@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
 from smofinder.formats.gltf import POSITION_CHANNELS, ROTATION_CHANNELS, zyx_degrees
 

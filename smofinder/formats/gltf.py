@@ -40,7 +40,7 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.formats.bvh import MAX_RATE, BVHMotion, BVHSkeleton, Joint
 
 GLTF_SUFFIXES = (".gltf", ".glb")

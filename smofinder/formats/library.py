@@ -27,7 +27,7 @@ from pathlib import Path
 
 import re
 
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 
 
 def _files(folder: Path, ext: str, recursive: bool) -> list[Path]:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.compiled import njit
-from smofinder.errors import FormatError
+from smofinder.core.compiled import njit
+from smofinder.core.errors import FormatError
 
 
 def read_text_bytes(path: str, kind: str, data: bytes | None = None) -> bytes:

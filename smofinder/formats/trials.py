@@ -11,7 +11,7 @@ import warnings
 from pathlib import Path
 from typing import Iterable
 
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 
 TRIALS_FILE = "trials.tsv"
 

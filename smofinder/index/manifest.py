@@ -44,9 +44,9 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from smofinder.constants import FEATURE_KINDS
-from smofinder.errors import DamagedManifest, ManifestError, WriteError, one_line, writing
-from smofinder.faults import crash_point
+from smofinder.core.constants import FEATURE_KINDS
+from smofinder.core.errors import DamagedManifest, ManifestError, WriteError, one_line, writing
+from smofinder.core.faults import crash_point
 
 FORMAT = "smofinder-manifest"
 FORMAT_VERSION = 2

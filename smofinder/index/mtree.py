@@ -147,7 +147,7 @@ from functools import cached_property
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.feature.distance import distance, sq_distance
 
 FORMAT_VERSION = 1

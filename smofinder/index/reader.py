@@ -21,7 +21,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from smofinder.errors import one_line
+from smofinder.core.errors import one_line
 from smofinder.index.manifest import Manifest, ShardEntry, read_manifest
 from smofinder.index.mtree import tables_finite
 from smofinder.index.shard import FeatureSpec, Shard, ShardError, map_shard

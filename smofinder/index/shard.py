@@ -42,7 +42,7 @@ Root attributes
     feature ``offset + scale · value`` with the motion's ``offset`` and
     ``scale`` float64 ``(n_motions, D)``; per motion ``start`` (first row in ``values``),
     ``count`` and ``stride`` int64 ``(n_motions,)``; ``stride`` is
-    :data:`~smofinder.constants.SAMPLE_STEP` frames at 120 Hz in the motion's
+    :data:`~smofinder.core.constants.SAMPLE_STEP` frames at 120 Hz in the motion's
     frames (at least 1).
 
 Opening a shard of version 4 computes nothing the build could store: it
@@ -73,11 +73,11 @@ from typing import Iterator, Sequence
 import h5py
 import numpy as np
 
-from smofinder.constants import FEATURE_REVISION, REFERENCE_FPS, SAMPLE_STEP, VERSION
-from smofinder.faults import crash_point
+from smofinder.core.constants import FEATURE_REVISION, REFERENCE_FPS, SAMPLE_STEP, VERSION
+from smofinder.core.faults import crash_point
 from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
-from smofinder.errors import ShardError, one_line, writing
+from smofinder.core.errors import ShardError, one_line, writing
 
 FORMAT = "smofinder-shard"
 FORMAT_VERSION = 4  # 2: /mtree holds the projection tables; 3: /frames; 4: /mtree/points; 1-3 are still read (docs/storage.md)

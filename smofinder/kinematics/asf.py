@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.rotations import axis_rotation_into, euler_rotations, mul_into

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.constants import CANONICAL_BONES
+from smofinder.core.constants import CANONICAL_BONES
 
 if TYPE_CHECKING:
     from smofinder.formats.bvh import BVHSkeleton

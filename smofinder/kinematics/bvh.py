@@ -15,7 +15,7 @@ once per call and one compiled loop (numba) runs over frames × nodes, as for
 ASF skeletons (:mod:`smofinder.kinematics.asf`).
 
 :func:`has_tpose_row` decides whether row 1 of a file is a T-pose added by
-the cgspeed conversions of the CMU database (see :func:`smofinder.load.read_bvh`).
+the cgspeed conversions of the CMU database (see :func:`smofinder.motions.load.read_bvh`).
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.kinematics.rotations import axis_rotation_into, mul_into
 
 if TYPE_CHECKING:

@@ -38,8 +38,8 @@ import re
 
 import numpy as np
 
-from smofinder.constants import CANONICAL_BONES
-from smofinder.errors import ExportError
+from smofinder.core.constants import CANONICAL_BONES
+from smofinder.core.errors import ExportError
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint

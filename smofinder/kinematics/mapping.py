@@ -87,11 +87,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.constants import CANONICAL_BONES
+from smofinder.core.constants import CANONICAL_BONES
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.kinematics import automap
 from smofinder.kinematics.bvh import forward, forward_rows, rest_pose, rest_positions
-from smofinder.errors import FormatError, MappingError
+from smofinder.core.errors import FormatError, MappingError
 
 if TYPE_CHECKING:
     from smofinder.formats.bvh import BVHMotion, BVHSkeleton

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 
 
 def axis_rotations(axis: str, angles: np.ndarray) -> np.ndarray:

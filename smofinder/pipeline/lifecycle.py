@@ -19,7 +19,7 @@ named) and :func:`reindex` (make the index match a folder) all run one path:
    files are gone, and replaces shards that are damaged; a shard listed
    twice or holding motions an earlier one holds is rewritten without the
    copies.
-4. **Process** the new and changed files in parallel (:mod:`smofinder.pipeline.backend`).
+4. **Process** the new and changed files in parallel (:mod:`smofinder.core.backend`).
    A bad file is listed as ``file:line: reason`` and never indexed in part;
    an old version of it leaves the index, as a fresh build would not have it.
 5. **Write**: the new motions, plus the surviving motions of every shard that
@@ -48,10 +48,10 @@ from pathlib import Path
 from typing import Iterable
 
 from smofinder.index.shard import FeatureSpec, MotionRecord
-from smofinder.pipeline.backend import Backend
+from smofinder.core.backend import Backend
 from smofinder.pipeline.lock import writer_lock
-from smofinder.constants import DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS
-from smofinder.errors import SettingsMismatch
+from smofinder.core.constants import DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS
+from smofinder.core.errors import SettingsMismatch
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.plan import State, find_files, plan, read_old, read_state, run_settings
 from smofinder.pipeline.publish import clean, leftovers, publish

@@ -22,7 +22,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
-from smofinder.errors import LockBusy, ManifestError, writing
+from smofinder.core.errors import LockBusy, ManifestError, writing
 
 LOCK_FILE = "writer.lock"
 POLL_SECONDS = 0.2

@@ -5,9 +5,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from smofinder.constants import DEFAULT_FPS, DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS
+from smofinder.core.constants import DEFAULT_FPS, DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS
 from smofinder.formats.bvh import BVHOptions
-from smofinder.pipeline.backend import Backend
+from smofinder.core.backend import Backend
 
 
 @dataclass

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.errors import DamagedManifest, FormatError, ManifestError, SettingsMismatch
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.errors import DamagedManifest, FormatError, ManifestError, SettingsMismatch
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import MULTI_TAKE, SkeletonFinder, file_of, find_motion_files, motion_format, take_path
@@ -18,7 +18,7 @@ from smofinder.index.manifest import FILENAME, Manifest, file_sha256, load_manif
 from smofinder.index.reader import check_entries
 from smofinder.index.shard import FORMAT_VERSION as SHARD_FORMAT_VERSION
 from smofinder.index.shard import FeatureSpec
-from smofinder.load import motion_fps, take_list
+from smofinder.motions.load import motion_fps, take_list
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.recover import recover_manifest
 
@@ -124,7 +124,7 @@ def read_state(shards_dir: Path, old: Manifest) -> State:
 
 def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> list[File]:
     """Every motion below ``roots`` (each take of a glTF or FBX file that has several:
-    :func:`~smofinder.load.takes`), paired with its skeleton, once each, sorted by path."""
+    :func:`~smofinder.motions.load.takes`), paired with its skeleton, once each, sorted by path."""
     files: dict[str, File] = {}
     for root in roots:
         finder = SkeletonFinder(root if Path(root).is_dir() else None, asf_dir)

@@ -6,7 +6,7 @@ import datetime as _dt
 import re
 from pathlib import Path
 
-from smofinder.faults import crash_point
+from smofinder.core.faults import crash_point
 from smofinder.index.manifest import Manifest, RetiredShard, fsync_dir, name_problem, write_manifest
 from smofinder.pipeline.options import BuildReport
 

@@ -31,8 +31,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from smofinder.constants import DEFAULT_FEATURE, FEATURE_KINDS
-from smofinder.errors import ShardError
+from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_KINDS
+from smofinder.core.errors import ShardError
 from smofinder.feature.kinds import default_delta
 from smofinder.index.manifest import FILENAME, Manifest, RetiredShard, ShardEntry, file_checksum, name_problem, outside
 from smofinder.index.reader import read_shard

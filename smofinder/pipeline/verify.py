@@ -33,7 +33,7 @@ def verify_index(shards_dir: str | Path) -> VerifyReport:
     (its arrays agree with each other, its M-tree is valid) and against the
     index (its feature, δ and motion ids; no file listed twice, no motion
     held by two shards).  A manifest that cannot be read, or that names a
-    file outside the folder, raises :class:`~smofinder.errors.ManifestError`."""
+    file outside the folder, raises :class:`~smofinder.core.errors.ManifestError`."""
     shards_dir = Path(shards_dir)
     manifest = read_manifest(shards_dir)
     problems: dict[str, str | None] = {}

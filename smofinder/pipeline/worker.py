@@ -16,16 +16,16 @@ from typing import Callable
 
 import numpy as np
 
-from smofinder.clock import Clock
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.core.clock import Clock
+from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.feature.kinds import checked_features
 from smofinder.feature.segment import segment
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import file_of, relative_name, resolved
 from smofinder.index.shard import FeatureSpec, MotionRecord, sample_stride
-from smofinder.load import AnySkeleton, read_motion, require_finite, stored_fields
-from smofinder.pipeline.backend import Backend
+from smofinder.motions.load import AnySkeleton, read_motion, require_finite, stored_fields
+from smofinder.core.backend import Backend
 from smofinder.pipeline.options import BuildReport
 
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.faults import crash_point
+from smofinder.core.faults import crash_point
 from smofinder.index.manifest import Manifest, RetiredShard, ShardEntry, file_checksum
 from smofinder.index.shard import FeatureSpec, MotionRecord, Shard, write_shard
-from smofinder.load import load_skeleton
+from smofinder.motions.load import load_skeleton
 from smofinder.pipeline.options import BuildReport, Options
 from smofinder.pipeline.plan import State
 from smofinder.pipeline.publish import now_iso

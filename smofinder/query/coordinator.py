@@ -24,7 +24,7 @@
    end anchor the same backwards: the best start; the passage found is then
    scored forwards).  Every horizontal and vertical step of the warping path
    costs ``warp_penalty`` more (:attr:`QuerySettings.warp_penalty`; the
-   feature's :data:`~smofinder.constants.WARP_PENALTIES` by default).  This is the exact reference's DTW (no band, lengths
+   feature's :data:`~smofinder.core.constants.WARP_PENALTIES` by default).  This is the exact reference's DTW (no band, lengths
    bounded by the stretch), run on landmarks and only from the anchors.
    Anchors are scored nearest first, in growing batches in a thread pool;
    once ``k`` results are known, a passage is abandoned as soon as row and
@@ -54,7 +54,7 @@ Motions at other frame rates than the clip's are matched in time, not in
 frames: lengths and spans of the clip count in each motion's frames (scaled
 by its ``fps`` over the clip's), and ``step`` counts frames at
 :data:`REFERENCE_FPS`, so every sequence is sampled at ``120 / step`` Hz
-(every ``step · fps / 120``-th frame of a motion at ``fps``; :data:`~smofinder.constants.REFERENCE_FPS`).
+(every ``step · fps / 120``-th frame of a motion at ``fps``; :data:`~smofinder.core.constants.REFERENCE_FPS`).
 """
 from __future__ import annotations
 
@@ -62,8 +62,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from smofinder.clock import Clock
-from smofinder.constants import REFERENCE_FPS
+from smofinder.core.clock import Clock
+from smofinder.core.constants import REFERENCE_FPS
 from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
 from smofinder.query.scoring import (Scorer, clip_samples, find_anchors, in_frames, pool_map, score_fixed,

@@ -8,7 +8,7 @@ the cost is a weighted mean of frame distances and passages of different
 lengths compare fairly.  Every horizontal and vertical step also adds a
 ``penalty`` (in the units of the frame distance; 0 is the plain pattern),
 so that a path pays for each frame it holds while the other sequence moves:
-the query path's is the feature's :data:`~smofinder.constants.WARP_PENALTIES`.
+the query path's is the feature's :data:`~smofinder.core.constants.WARP_PENALTIES`.
 
 * :func:`dtw_exact` — exact DTW in a slanted Sakoe–Chiba band (compiled with
   numba); ``band`` is the radius as a fraction of the longer sequence.
@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.feature.distance import distance_table, frame_distances
 
 

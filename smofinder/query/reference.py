@@ -66,7 +66,7 @@ def reference_search(library: FrameLibrary, clip: np.ndarray, weights: np.ndarra
     """The exact top ``k`` passages of ``library`` for a clip's features ``(n_frames, D)``
     (``warp_penalty``: DTW's per horizontal or vertical step, asked for so that no caller
     measures the query path against another cost by leaving it out; the query
-    path's is the feature's :data:`~smofinder.constants.WARP_PENALTIES`)."""
+    path's is the feature's :data:`~smofinder.core.constants.WARP_PENALTIES`)."""
     q = np.ascontiguousarray(clip[::library.step] * np.sqrt(weights))
     n = len(q)
     min_len = max(1, math.ceil(n / max_stretch))

@@ -8,7 +8,7 @@ ends on the frame the best alignment says, not on a landmark.
 Why: landmarks stand for up to δ of difference, so the first stage's costs
 carry that much error and its boundaries fall where landmarks are (the clip's
 own passage came back at distance ≈ 0.02, with its ends up to 64 frames off).
-The samples are every :data:`~smofinder.constants.SAMPLE_STEP` frames at
+The samples are every :data:`~smofinder.core.constants.SAMPLE_STEP` frames at
 120 Hz, quantized to 16 bits per column: a passage equal to the clip, at the
 clip's phase, costs below 1e-4.
 

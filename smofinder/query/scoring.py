@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smofinder.compiled import njit
-from smofinder.constants import REFERENCE_FPS
+from smofinder.core.compiled import njit
+from smofinder.core.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_fast, open_end_passage, row_floors
 from smofinder.query.select import Source, greedy

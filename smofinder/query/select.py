@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 
 
 @dataclass

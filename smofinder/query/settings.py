@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smofinder.constants import DTW_KINDS
+from smofinder.core.constants import DTW_KINDS
 
 
 @dataclass(frozen=True)

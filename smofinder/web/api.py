@@ -39,15 +39,15 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.errors import ExportError, FormatError, SkeletonMismatch
-from smofinder.export import passage_files
+from smofinder.core.errors import ExportError, FormatError, SkeletonMismatch
+from smofinder.motions.export import passage_files
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
 from smofinder.formats.gltf import GLTF_SUFFIXES, external_buffers
-from smofinder.load import AnyMotion, AnySkeleton, format_of, read_bvh
+from smofinder.motions.load import AnyMotion, AnySkeleton, format_of, read_bvh
 from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
-from smofinder.constants import DEFAULT_FPS, DTW_KINDS
+from smofinder.core.constants import DEFAULT_FPS, DTW_KINDS
 from smofinder.query.coordinator import DEFAULTS
 from smofinder.render import ELEVATION, Figure, figure, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
@@ -714,7 +714,7 @@ class App:
                fmt: str) -> Download:
         """Frames ``start..end`` (file numbers; default: all) of an indexed
         motion or an upload as a file of format ``fmt`` (:data:`EXPORT_FORMATS`;
-        ``asf``: the skeleton of the ``amc`` export), as :mod:`smofinder.export`
+        ``asf``: the skeleton of the ``amc`` export), as :mod:`smofinder.motions.export`
         writes it: an indexed motion's text copied as written when the format
         is its own (its file checked against the index: 410 if it changed),
         an upload's from its parsed values; the other format converted."""

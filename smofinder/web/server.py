@@ -66,7 +66,7 @@ from importlib import resources
 
 import numpy as np
 
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
 from .api import MAX_STEP, ApiError, App, Download, UrlText, require_int, shown
 

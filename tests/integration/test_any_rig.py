@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.errors import MappingError
+from smofinder.core.errors import MappingError
 from smofinder.formats.bvh import read_bvh_file
 from smofinder.formats.fbx import read_fbx_file
 from smofinder.formats.library import take_path
 from smofinder.kinematics import mapping
-from smofinder.load import takes
+from smofinder.motions.load import takes
 from tests import rigs
 
 #: The files of rigs/ that are no humanoid: refused, in one short line.
@@ -240,7 +240,7 @@ def test_a_take_that_does_not_move_is_noted_not_indexed(bvh, tmp_path):
 
 
 def test_gltf_1_is_refused_saying_so(tmp_path):
-    from smofinder.errors import FormatError
+    from smofinder.core.errors import FormatError
 
     (tmp_path / "old.gltf").write_text(json.dumps({"asset": {"version": "1.0"}, "nodes": {"a": {}}, "animations": {}}))
     (tmp_path / "old.glb").write_bytes(b"glTF" + (1).to_bytes(4, "little") + (20).to_bytes(4, "little") + bytes(8))
@@ -277,7 +277,7 @@ def test_a_loader_that_dies_is_the_files_error(rig_dir):
     import os
     import signal
 
-    from smofinder.errors import FormatError
+    from smofinder.core.errors import FormatError
     from smofinder.formats import fbx
 
     def crash(path):

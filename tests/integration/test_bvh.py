@@ -14,7 +14,7 @@ import pytest
 
 import smofinder
 from smofinder.kinematics import mapping
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.kinematics.mapping import MappingError
@@ -329,7 +329,7 @@ def test_header_only_reading(bvh):
     assert rate == 60.0 and len(sk.joints) == len(smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh")[0].joints)
 
 def test_indexed_frame_rate(bvh, tmp_path):
-    from smofinder.load import motion_fps
+    from smofinder.motions.load import motion_fps
 
     (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT A {\n")
     assert math.isnan(motion_fps(tmp_path / "bad.bvh", 120.0))  # processing the file then says why
@@ -346,7 +346,7 @@ def test_the_level_hips_normal_points_as_cmus(cmu):
     import glob
 
     from smofinder.kinematics.asf import forward
-    from smofinder.load import read_motion
+    from smofinder.motions.load import read_motion
 
     worst = 0.0
     for amc in sorted(glob.glob(str(cmu / "*" / "*.amc")))[::15]:

@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from smofinder.cli import main, query_main
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta
 
 

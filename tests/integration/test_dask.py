@@ -8,7 +8,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from smofinder.pipeline.backend import Backend
+from smofinder.core.backend import Backend
 from smofinder.cli import main
 from smofinder.index.shard import shared_shard
 from tests.snapshots import answers, contents, copy_trials

@@ -11,13 +11,13 @@ import pytest
 from click.testing import CliRunner
 
 from smofinder.cli import main
-from smofinder.constants import CANONICAL_BONES
-from smofinder.errors import ExportError
-from smofinder.export import export_passage
+from smofinder.core.constants import CANONICAL_BONES
+from smofinder.core.errors import ExportError
+from smofinder.motions.export import export_passage
 from smofinder.feature.kinds import features
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
-from smofinder.load import read_bvh, read_motion
+from smofinder.motions.load import read_bvh, read_motion
 
 TOL = 1e-6
 

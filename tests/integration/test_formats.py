@@ -9,7 +9,7 @@ import pytest
 
 import smofinder
 from smofinder.formats.amc import _read_lines
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 
 
 def _pairs(cmu: Path, hdm05: Path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_delta, default_warp_penalty
 from smofinder.service import QueryError
 from smofinder.formats.library import SkeletonFinder
@@ -202,7 +202,7 @@ def test_query_path_finds_what_the_exact_reference_finds(cmu, cmu_index):
     index is over 1/25 of the AMC; 47/60 before the penalty.)"""
     from joblib import Parallel, delayed
 
-    from smofinder.load import load_skeleton
+    from smofinder.motions.load import load_skeleton
     from smofinder.query.reference import FrameLibrary, reference_search
 
     def feats(amc):

@@ -13,7 +13,7 @@ import pytest
 import smofinder
 from smofinder.formats import amc as amc_module
 from smofinder.formats.amc import _read_lines
-from smofinder.errors import SkeletonMismatch
+from smofinder.core.errors import SkeletonMismatch
 from smofinder.feature.angles import plane_angles
 from smofinder.kinematics.asf import forward
 

@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner, Result
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.cli import EXIT_BUSY, main
 from smofinder.pipeline.worker import process_motion
 from smofinder.pipeline.lock import writer_lock

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smofinder import load
-from smofinder.errors import FormatError
+from smofinder.motions import load
+from smofinder.core.errors import FormatError
 from smofinder.formats import gltf as gltf_reader
 from smofinder.formats import bvh
 from smofinder.formats.gltf import read_gltf_file
@@ -401,7 +401,7 @@ def test_features_refuse_what_is_not_finite(tmp_path):
 def test_features_refuse_a_zero_length_hip(tmp_path):
     """A zero-length hip gave NaN in every value from ``features()``, with no warning."""
     import smofinder
-    from smofinder.errors import SkeletonMismatch
+    from smofinder.core.errors import SkeletonMismatch
     from smofinder.formats.amc import read_amc
     from smofinder.formats.asf import read_asf
     asf = synth.write_asf(tmp_path / "s.asf")
@@ -422,7 +422,7 @@ def test_a_clip_shorter_than_two_samples_is_refused_with_the_minimum(tmp_path, f
     at a Frame Time of 0.00001 (100 kHz) a take did not find itself: a clip must span two
     first-stage samples and two frames (8 frames at 120 Hz, 5,002 at 100 kHz)."""
     import smofinder
-    from smofinder.errors import QueryError
+    from smofinder.core.errors import QueryError
     from smofinder.service import min_clip_frames
     library = tmp_path / "lib"
     library.mkdir()

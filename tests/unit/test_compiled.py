@@ -1,4 +1,4 @@
-"""The ahead-of-time kernels (smofinder/compiled.py): the same answers as the JIT,
+"""The ahead-of-time kernels (smofinder/core/compiled.py): the same answers as the JIT,
 chosen only when built from the running sources, and the JIT for any call
 they were not built for."""
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import compiled
+from smofinder.core import compiled
 from smofinder.demo import unpack_demo_library
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -62,7 +62,7 @@ def test_the_key_of_a_value_is_the_key_of_numbas_type_for_it(value):
 QUERY = """
 import json, sys
 import smofinder
-from smofinder import compiled
+from smofinder.core import compiled
 compiled.prefer_ahead_of_time()
 with smofinder.open_index("{shards}") as index:
     matches = index.query("{clip}", 100, 340, k=5)
@@ -87,7 +87,7 @@ def test_a_call_the_build_did_not_see_goes_to_the_jit(built):
     out = json.loads(_run("""
 import json, sys
 import numpy as np
-from smofinder import compiled
+from smofinder.core import compiled
 compiled.prefer_ahead_of_time()
 from smofinder.feature.distance import frame_distances
 a, b = np.random.default_rng(1).random((2, 6, 4))
@@ -111,7 +111,7 @@ def test_a_module_built_from_other_sources_is_not_used(built, tmp_path):
     out = _run(f"""
 from pathlib import Path
 import sys
-from smofinder import compiled
+from smofinder.core import compiled
 compiled.prefer_ahead_of_time()
 compiled.TABLE = Path({str(stale)!r})
 print(compiled.stale_reason())
@@ -136,7 +136,7 @@ print("numba" in sys.modules)
     api = _run(f"""
 import sys
 import smofinder
-from smofinder import compiled
+from smofinder.core import compiled
 with smofinder.open_index({str(shards)!r}) as index:
     index.query({clip!r}, 120, 360, k=3)
 print(compiled._mode, "numba" in sys.modules)

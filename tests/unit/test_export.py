@@ -1,4 +1,4 @@
-"""Exports (smofinder/export.py): a passage of an AMC or BVH file written as an
+"""Exports (smofinder/motions/export.py): a passage of an AMC or BVH file written as an
 AMC file with its ASF, or as a BVH file, read back and found the same — the
 frames' text as written in the same format, features equal to 1e-6 across
 formats — atomically, never over the source, from the library, the CLI and
@@ -14,12 +14,12 @@ from click.testing import CliRunner
 
 import smofinder
 from smofinder.cli import main
-from smofinder.errors import ExportError, FormatError
-from smofinder.export import export_passage
+from smofinder.core.errors import ExportError, FormatError
+from smofinder.motions.export import export_passage
 from smofinder.feature.kinds import features
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import asf_text, read_asf
-from smofinder.load import positions, read_bvh, read_motion
+from smofinder.motions.load import positions, read_bvh, read_motion
 from tests.unit import synth
 
 TOL = 1e-6

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.export import export_passage
+from smofinder.motions.export import export_passage
 from smofinder.feature.kinds import features
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
-from smofinder.load import read_bvh, read_motion
+from smofinder.motions.load import read_bvh, read_motion
 from smofinder.web import App
 from tests.unit.test_export import TOL
 from tests.web_helpers import call, running

@@ -32,9 +32,9 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import load
+from smofinder.motions import load
 from smofinder.demo import unpack_demo_library
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf

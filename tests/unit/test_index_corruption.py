@@ -22,7 +22,7 @@ from click.testing import CliRunner, Result
 
 import smofinder
 from smofinder.cli import main, query_main
-from smofinder.errors import DamagedManifest, ManifestError, QueryError
+from smofinder.core.errors import DamagedManifest, ManifestError, QueryError
 from smofinder.index.manifest import FORMAT_VERSION as MANIFEST_VERSION, file_checksum
 from smofinder.index.shard import shard_layout
 from tests.snapshots import contents

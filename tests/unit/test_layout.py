@@ -12,11 +12,10 @@ PACKAGE = Path(__file__).resolve().parents[2] / "smofinder"
 
 #: The data flow, bottom first: a module may import its own layer and the ones below.
 LAYERS = [
-    {"smofinder.constants", "smofinder.errors", "smofinder.clock", "smofinder.faults", "smofinder.compiled"},
+    {"smofinder.core"},
     {"smofinder.formats"},
     {"smofinder.kinematics"},
-    {"smofinder.load"},
-    {"smofinder.export"},
+    {"smofinder.motions"},
     {"smofinder.feature"},
     {"smofinder.index"},
     {"smofinder.query"},
@@ -129,7 +128,7 @@ def test_the_layout_test_sees_every_kind_of_import(tmp_path):
     assert ("smofinder.feature.distance", ["distance", "sq_distance"]) in [i[:2] for i in _imports("smofinder.index.mtree")]
     assert any(imp == "smofinder.web" for imp, _, _ in _imports("smofinder.cli"))  # inside serve_cmd
     assert any(imp == "smofinder.web.api" for imp, _, _ in _imports("smofinder.web"))  # from .api import …
-    assert any(imp == "smofinder.kinematics.mapping" for imp, _, _ in _imports("smofinder.load"))  # from pkg import mod
+    assert any(imp == "smofinder.kinematics.mapping" for imp, _, _ in _imports("smofinder.motions.load"))  # from pkg import mod
     assert _layer("smofinder.formats.asf") < _layer("smofinder.kinematics.asf") < _layer("smofinder.cli")
 
 

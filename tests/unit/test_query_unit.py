@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.errors import QueryError
+from smofinder.core.errors import QueryError
 from tests.unit import synth
 
 SHARD_LANDMARKS = 120  # the library has about 500 landmarks: several shards

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import load
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.motions import load
+from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
 from smofinder.formats.bvh import read_bvh_header

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 import smofinder
 from smofinder.cli import main
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features, features
 from smofinder.formats.bvh import read_bvh_file
 from smofinder.kinematics import mapping

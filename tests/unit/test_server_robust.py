@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 import smofinder
-import smofinder.load
+import smofinder.motions.load
 from smofinder.demo import unpack_demo_library
 from smofinder.web import App
 from smofinder.web import api as web_api
@@ -275,7 +275,7 @@ def test_any_reader_error_is_a_400_without_server_paths(server, weblog, capfd, m
     def broken_reader(path, **options):
         raise OverflowError(f"cannot convert float infinity to integer (reading {path})")
 
-    monkeypatch.setattr(smofinder.load, "read_bvh", broken_reader)
+    monkeypatch.setattr(smofinder.motions.load, "read_bvh", broken_reader)
     monkeypatch.setattr(web_api, "read_bvh", broken_reader, raising=False)
     status, _, payload = exchange(server, post_json("/api/uploads", {"name": "mine.bvh", "bvh": "HIERARCHY\n"}))
     message = assert_one_line_error(status, payload)

@@ -119,7 +119,7 @@ def test_damaged_stored_tables_or_layout_are_refused(built, tmp_path, edit, says
     copy.write_bytes(path.read_bytes())
     with h5py.File(copy, "r+") as f:
         edit(f)
-    with pytest.raises(smofinder.errors.ShardError, match=f"damaged shard.*{says}"):
+    with pytest.raises(smofinder.core.errors.ShardError, match=f"damaged shard.*{says}"):
         Shard(copy)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.index.shard import FORMAT_VERSION, landmark_points
 from tests.unit import synth
 

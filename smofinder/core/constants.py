@@ -58,10 +58,10 @@ WARP_PENALTIES = {"angles28up": 0.2, "angles28vel": 0.15, "angles28": 0.15, "pos
 #: How the query path scores passages (:mod:`smofinder.query.dtw`).
 DTW_KINDS = ("exact", "banded", "fastdtw")
 
-#: What to do with row 1 of a BVH file (:func:`smofinder.load.read_bvh`).
+#: What to do with row 1 of a BVH file (:func:`smofinder.motions.load.read_bvh`).
 TPOSE_CHOICES = ("auto", "keep", "drop")
 
-#: Where parallel work runs (:mod:`smofinder.pipeline.backend`), and the environment variables that choose it.
+#: Where parallel work runs (:mod:`smofinder.core.backend`), and the environment variables that choose it.
 BACKENDS = ("loky", "threading", "dask")
 ENV_BACKEND = "SMOFINDER_BACKEND"
 ENV_SCHEDULER = "SMOFINDER_SCHEDULER"

@@ -31,14 +31,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from smofinder.errors import ExportError
+from smofinder.core.errors import ExportError
 from smofinder.formats.amc import amc_bytes
 from smofinder.formats.asf import asf_text
 from smofinder.formats.bvh import BVHOptions, bvh_bytes
 from smofinder.formats.textfile import write_atomic
 from smofinder.kinematics.convert import asf_to_bvh, bvh_to_asf
 from smofinder.formats.library import MULTI_TAKE, file_of
-from smofinder.load import AnyMotion, AnySkeleton, format_of, read_clip
+from smofinder.motions.load import AnyMotion, AnySkeleton, format_of, read_clip
 
 #: Output suffix -> the format written.
 SUFFIXES = {".amc": "amc", ".bvh": "bvh"}
@@ -159,7 +159,7 @@ def export_passage(source: str | Path, start: int | None, end: int | None, out: 
     ``source`` (AMC or BVH) to ``out``: ``OUT.amc`` and ``OUT.asf``, or
     ``OUT.bvh``, the format from the suffix (module docstring).  ``asf`` is
     an AMC's skeleton (default: the ``.asf`` beside it), ``fps`` and ``bvh``
-    how the source is read (:func:`smofinder.load.read_clip`); ``force``
+    how the source is read (:func:`smofinder.motions.load.read_clip`); ``force``
     replaces existing files (never the source's)."""
     source = Path(source)
     output_paths(out)  # a bad suffix is said before the source is read

@@ -17,8 +17,8 @@ from __future__ import annotations
 from concurrent.futures import Executor, ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
-from smofinder.constants import BACKENDS
-from smofinder.errors import BackendError
+from smofinder.core.constants import BACKENDS
+from smofinder.core.errors import BackendError
 
 if TYPE_CHECKING:
     from joblib import Parallel

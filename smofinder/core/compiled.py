@@ -40,7 +40,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-PACKAGE = Path(__file__).resolve().parent
+PACKAGE = Path(__file__).resolve().parents[1]  # the smofinder package
 MODULE = "_kernels"  #: the ahead-of-time module's name (``smofinder._kernels``)
 TABLE = PACKAGE / f"{MODULE}.json"  #: what the module holds and what it was built from
 

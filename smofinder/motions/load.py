@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smofinder.constants import DEFAULT_FPS, TPOSE_CHOICES
-from smofinder.errors import FormatError
+from smofinder.core.constants import DEFAULT_FPS, TPOSE_CHOICES
+from smofinder.core.errors import FormatError
 from smofinder.formats.amc import Motion, read_amc
 from smofinder.formats.asf import Skeleton, read_asf
 from smofinder.formats.bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
