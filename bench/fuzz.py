@@ -332,7 +332,7 @@ class Worker:
         from smofinder.motions import load
         from smofinder.formats.amc import read_amc
         from smofinder.formats.asf import read_asf
-        from smofinder.kinematics.mapping import load_mapping
+        from smofinder.kinematics.rigs import load_mapping
 
         if reader == "asf":
             sk = read_asf(main)

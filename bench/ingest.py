@@ -82,7 +82,7 @@ def run(quick: bool = False) -> None:
     from smofinder.core.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
     from smofinder.feature.weights import feature_columns
-    from smofinder.kinematics.mapping import CMU
+    from smofinder.kinematics.rigs import CMU
 
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache

@@ -37,7 +37,7 @@ from smofinder.core.constants import ALIGNMENTS
 
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHOptions
-from smofinder.kinematics import mapping
+from smofinder.kinematics import mapping, pose
 from smofinder.motions.load import AnyMotion, AnySkeleton, is_bvh, positions
 from smofinder.core.errors import RenderError
 
@@ -113,8 +113,8 @@ def figure(skeleton: AnySkeleton) -> Figure:
     hip = mapping.hip_nodes(skeleton)
     hips = tuple(int(kept[h]) for h in hip) if hip is not None else None
     return Figure(tuple(skeleton.joint_names[i] for i in nodes), nodes, edges, [sides[i] for i in nodes[1:]],
-                  hips if hips is not None and min(hips) >= 0 else None, mapping.up_rotation(skeleton.up),
-                  mapping.leg_length(skeleton))
+                  hips if hips is not None and min(hips) >= 0 else None, pose.up_rotation(skeleton.up),
+                  pose.leg_length(skeleton))
 
 
 @dataclass

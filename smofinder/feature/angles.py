@@ -3,7 +3,7 @@ the angle in radians ``[0, π]`` between the bone's world direction ``u_b``
 and the unit normal ``r`` of the plane through the root and the two hip
 joints: ``θ_b = arccos(r · u_b)``, ``r = (p_lhip − p_root) × (p_rhip − p_root) / |…|``
 (a BVH rig whose hips are level with its root: ``r = (p_lhip − p_rhip) × (p_root − p_spine) / |…|``,
-:func:`~smofinder.kinematics.mapping.body_normal`).
+:func:`~smofinder.kinematics.bodycheck.body_normal`).
 
 The formula is computed in two forms, kept equal by ``tests/test_ingest_kernels.py``
 and ``tests/test_kinematics.py`` (against ``tests/naive.py``):
@@ -23,7 +23,7 @@ from smofinder.core.compiled import njit
 from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import chain as kinematic_chain, root_translation, unit_directions
-from smofinder.kinematics.mapping import body_normal
+from smofinder.kinematics.bodycheck import body_normal
 
 
 def pose_angles(skeleton: Skeleton, u: np.ndarray, p: np.ndarray, normal_sign: float = 1.0,

@@ -43,7 +43,7 @@ from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import forward, unit_directions
-from smofinder.kinematics.mapping import canonical_pose
+from smofinder.kinematics.pose import canonical_pose
 from smofinder.motions.load import AnyMotion, AnySkeleton, is_bvh, require_finite
 
 

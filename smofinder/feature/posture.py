@@ -8,7 +8,7 @@ Three columns a frame, from the points ``p`` ``(n_frames, 1 + n_bones, 3)``
 * ``spine.up``: the angle in radians ``[0, π]`` between the up axis and the
   spine, from the root to the end of ``upperneck``;
 * ``normal.up``: the angle between the up axis and the body plane's normal,
-  the normal ``angles28`` measures its angles to (:func:`~smofinder.kinematics.mapping.body_normal`);
+  the normal ``angles28`` measures its angles to (:func:`~smofinder.kinematics.bodycheck.body_normal`);
 * ``root.height``: the root's height above the lower of the two toes' ends,
   in leg lengths (``length_lfemur + length_ltibia``).
 """
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from smofinder.formats.asf import Skeleton
-from smofinder.kinematics.mapping import body_normal
+from smofinder.kinematics.bodycheck import body_normal
 
 #: The bones the posture columns read (besides the hip joints and the root).
 POSTURE_BONES = ("upperneck", "ltoes", "rtoes")

@@ -17,7 +17,7 @@ from smofinder.feature.positions import velocity_bones
 from smofinder.feature.posture import POSTURE_COLUMNS
 from smofinder.formats.asf import Skeleton
 from smofinder.formats.bvh import BVHSkeleton
-from smofinder.kinematics.mapping import CMU
+from smofinder.kinematics.rigs import CMU
 from smofinder.motions.load import is_bvh
 
 

@@ -44,7 +44,7 @@ from smofinder.formats.textfile import (MAX_VALUE, is_whole, number_text, parse_
                                         to_float, to_whole)
 
 if TYPE_CHECKING:
-    from smofinder.kinematics.mapping import SkeletonMap
+    from smofinder.kinematics.rigs import SkeletonMap
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CHANNELS = {c.lower(): c for c in CHANNEL_NAMES}

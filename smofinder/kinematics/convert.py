@@ -44,7 +44,7 @@ from smofinder.formats.amc import Motion
 from smofinder.formats.asf import Bone, Skeleton
 from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
 from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics
-from smofinder.kinematics.mapping import up_rotation
+from smofinder.kinematics.pose import up_rotation
 
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
 JOINT_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")

@@ -43,7 +43,7 @@ from smofinder.formats.amc import Motion, read_amc
 from smofinder.formats.asf import Skeleton, read_asf
 from smofinder.formats.bvh import BVHMotion, BVHOptions, BVHSkeleton, read_bvh_file, read_bvh_header
 from smofinder.formats.library import MULTI_TAKE, SELF_CONTAINED, SkeletonFinder, file_of, motion_format, split_take
-from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping
+from smofinder.kinematics import asf as asf_kinematics, bvh as bvh_kinematics, mapping, pose, rigs
 
 AnySkeleton = Skeleton | BVHSkeleton
 AnyMotion = Motion | BVHMotion
@@ -69,8 +69,8 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
     path = str(path)
     if tpose not in TPOSE_CHOICES:
         raise ValueError(f"tpose must be one of {', '.join(TPOSE_CHOICES)}, got {tpose!r}")
-    up_axis = None if up == "auto" else mapping.parse_up(up)
-    chosen = mapping.load_mapping(mapping_file) if mapping_file is not None else None
+    up_axis = None if up == "auto" else pose.parse_up(up)
+    chosen = rigs.load_mapping(mapping_file) if mapping_file is not None else None
     kind = motion_format(path)
     skeleton, motion = _read_self_contained(path, fps)
     if tpose == "drop" or (tpose == "auto" and kind == "bvh" and bvh_kinematics.has_tpose_row(skeleton, motion)):
@@ -89,7 +89,7 @@ def read_bvh(path: str | Path, *, fps: float | None = None, tpose: str = "auto",
     if up_axis is not None:
         skeleton.up = up_axis
     elif skeleton.mapping is not None:
-        skeleton.up = mapping.detect_up(skeleton, motion)
+        skeleton.up = pose.detect_up(skeleton, motion)
     return skeleton, motion
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.kinematics import mapping
+from smofinder.kinematics import bodycheck, mapping, pose
 from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features
 from smofinder.feature.weights import feature_columns, feature_weights
@@ -35,7 +35,7 @@ UNMAPPED: set[str] = set()
 # Read by the automatic mapping, their hip joints level with the root: the body plane goes through
 # CMU's hip points placed on the figure (docs/rigs.md, "The body plane across rigs").
 LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
-# Takes of CMU's own skeleton: their hip joints are CMU's shape and keep their own (mapping.CMU_LIKE).
+# Takes of CMU's own skeleton: their hip joints are CMU's shape and keep their own (bodycheck.CMU_LIKE).
 CMU_SHAPED = ("cmu/", "other/przestr-asfnames/", "other/bvh11/")
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
@@ -250,7 +250,7 @@ def test_substitutes_are_said_once(bvh, monkeypatch):
 def test_missing_bones_follow_their_parent(bvh):
     """Daz files have no toes: each toe takes its foot's direction, at the foot's end."""
     sk, m = smofinder.read_bvh(bvh / "other/cgspeed-daz/09_01.bvh")
-    _, u, p, _ = mapping.canonical_pose(sk, m)
+    _, u, p, _ = pose.canonical_pose(sk, m)
     i, foot = mapping.BONES.index("ltoes"), mapping.BONES.index("lfoot")
     np.testing.assert_array_equal(u[:, i], u[:, foot])
     np.testing.assert_array_equal(p[:, 1 + i], p[:, 1 + foot])
@@ -355,8 +355,8 @@ def test_the_level_hips_normal_points_as_cmus(cmu):
         at = {b: p[:, 1 + sk.bone_index[b]] for b in ("lhipjoint", "rhipjoint")}
         back = sk.bone("lowerback")
         spine = p[:, 0] + np.einsum("nij,j->ni", g[:, 0], back.length * np.asarray(back.direction))
-        a = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
-        b = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
+        a = bodycheck.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
+        b = bodycheck.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
         cos = np.einsum("ni,ni->n", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
         worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
     assert 5 < worst < 25, worst

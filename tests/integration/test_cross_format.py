@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 import smofinder
-from smofinder.kinematics import mapping
+from smofinder.kinematics import mapping, pose
 from smofinder.cli import main
 from smofinder.kinematics.asf import forward
 from smofinder.feature.kinds import bone_directions
@@ -62,7 +62,7 @@ def test_every_take_agrees_with_its_amc(bvh, cmu):
         u = bone_directions(sk, g)
         bsk, bm = smofinder.read_bvh(b)
         assert bm.first_frame == 2 and bm.n_frames == motion.n_frames, b.name
-        _, bu, bp, sign = mapping.canonical_pose(bsk, bm)
+        _, bu, bp, sign = pose.canonical_pose(bsk, bm)
         assert bsk.mapping.name == "cgspeed-mb" and bsk.up == "+y" and sign == 1.0
         kinds = dict(zip(mapping.BONES, bsk.mapping.kind))
         assert {n for n, k in kinds.items() if k != "bone"} == set(SUBSTITUTED), b.name

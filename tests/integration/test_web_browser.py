@@ -424,7 +424,7 @@ def _upload_plays_and_queries(page, motion: Path, mapping: Path | None, status: 
 def _renamed_bvh(bvh: Path, tmp_path: Path) -> tuple[Path, Path]:
     """A CMU take whose joints are renamed j1..jN (a rig no shipped mapping fits),
     and the mapping file (JSON) that names its joints for the canonical bones."""
-    from smofinder.kinematics.mapping import BONES
+    from smofinder.kinematics.rigs import BONES
 
     source = bvh / "cmu" / "02" / "02_01.bvh"
     skeleton, _ = smofinder.read_bvh(source)

@@ -312,7 +312,7 @@ def _synth_bvh(tmp_path: Path, name: str = "walk.bvh", text: str | None = None) 
 ])
 def test_a_bomb_of_a_mapping_file_is_refused_before_parsing(tmp_path, suffix, text, words):
     """20,000-deep dotted keys took 11 s and 1.6 GB; deep arrays raised RecursionError."""
-    from smofinder.kinematics.mapping import load_mapping
+    from smofinder.kinematics.rigs import load_mapping
     path = tmp_path / f"map{suffix}"
     path.write_text(text)
     t0 = time.perf_counter()
@@ -323,7 +323,7 @@ def test_a_bomb_of_a_mapping_file_is_refused_before_parsing(tmp_path, suffix, te
 
 
 def test_an_ordinary_mapping_file_loads(tmp_path):
-    from smofinder.kinematics.mapping import load_mapping
+    from smofinder.kinematics.rigs import load_mapping
     shipped = Path(__file__).resolve().parents[1] / "data" / "iclone_cc_base.toml"
     assert load_mapping(shipped).joints["root"]
     path = tmp_path / "m.json"

@@ -15,7 +15,7 @@ from smofinder.cli import main
 from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features, features
 from smofinder.formats.bvh import read_bvh_file
-from smofinder.kinematics import mapping
+from smofinder.kinematics import bodycheck, mapping, pose
 from smofinder.kinematics.mapping import MappingError
 from tests import rigs
 
@@ -211,9 +211,9 @@ def test_hips_level_with_a_shipped_rig_point_backward(tmp_path):
     path = _write(tmp_path, "level.bvh", rigs.build_parts(parts, False))
     sk, m = smofinder.read_bvh(path)
     assert sk.mapping.name == "mixamo" and sk.mapping.hips is not None
-    _, u, p, sign = mapping.canonical_pose(sk, m)
+    _, u, p, sign = pose.canonical_pose(sk, m)
     col = {b: 1 + mapping.BONES.index(b) for b in ("lhipjoint", "rhipjoint")}
-    r = sign * mapping.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]])
+    r = sign * bodycheck.body_normal(p[:, 0], p[:, col["lhipjoint"]], p[:, col["rhipjoint"]])
     assert (r[:, 2] < 0).all()  # the built rigs face +z
     assert np.isfinite(features(sk, m, "angles28")).all()
 
