@@ -1,6 +1,6 @@
 """Command-line interface: a thin layer over the library API.
 
-``smofinder index | ingest | reindex | verify | query | stats | demo | render | mapping | serve`` and
+``smofinder index | ingest | reindex | verify | query | stats | demo | render | export | mapping | serve`` and
 ``smofinder-query`` (the same as ``smofinder query``).  Every command builds the library objects and calls
 them; bad input ends in a one-line ``Error: …`` and a non-zero exit status,
 never a traceback.  The options shared by several commands are defined once
@@ -19,13 +19,13 @@ from smofinder.core.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEF
                                  DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
                                  FEATURE_KINDS, TPOSE_CHOICES)
 from smofinder.core.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
-                              SettingsMismatch, ShardError, SkeletonMismatch, WriteError)
+                                   ServerError, SettingsMismatch, ShardError, SkeletonMismatch, WriteError)
 from smofinder.query.settings import DEFAULTS
 
 DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
 
 USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError, RenderError,
-               BackendError, SettingsMismatch, WriteError)
+               BackendError, SettingsMismatch, WriteError, ServerError)
 SHARDS_HELP = "Folder of the index (manifest.json and shard files)."
 UP_CHOICES = ("auto", "y", "z", "x", "-y", "-z", "-x")
 TPOSE_HELP = "BVH row 1: drop the T-pose that cgspeed conversions add (auto: when it is detected), keep it, or drop it."
@@ -413,55 +413,17 @@ def _open(shards: Path, backend=None):
     return index
 
 
-MATCH_FIELDS = ("rank", "motion", "path", "start", "end", "distance", "fps", "motion_id")  # Match.to_dict()
-
-
-def _query_server(server: str, motion: Path, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping,
-                  per_motion, others) -> list:
-    """The matches of ``POST /api/query-file`` on a running ``smofinder serve``, as :class:`Match`-like objects."""
-    import os
-    import urllib.error
-    import urllib.request
-    from types import SimpleNamespace
-
-    from smofinder.web.server import TOKEN_HEADER
-
-    body = {"path": str(motion.resolve()), "start": frames[0], "end": frames[1], "k": k, "epsilon": epsilon, "dtw": dtw,
-            "exclude_motion": others}
-    body.update({key: value for key, value in (("asf", str(asf.resolve()) if asf else None), ("fps", fps),
-                                               ("per_motion", per_motion),
-                                               ("tpose", tpose), ("up", up),
-                                               ("mapping", str(mapping.resolve()) if mapping else None)) if value is not None})
-    request = urllib.request.Request(server.rstrip("/") + "/api/query-file", data=json.dumps(body).encode(),
-                                     headers={"Content-Type": "application/json",
-                                              **({TOKEN_HEADER: token} if (token := os.environ.get("SMOFINDER_TOKEN")) else {})},
-                                     method="POST")
-    try:
-        with urllib.request.urlopen(request, timeout=600) as response:
-            results = json.loads(response.read())["results"]
-    except urllib.error.HTTPError as e:
-        try:
-            message = json.loads(e.read()).get("error", str(e))
-        except ValueError:
-            message = str(e)
-        raise click.ClickException(f"{server}: {message}") from None
-    except (urllib.error.URLError, OSError) as e:
-        reason = getattr(e, "reason", e)
-        raise click.ClickException(f"no SMoFinder server answers at {server} ({reason}); start one with "
-                                   f"'smofinder serve --shards DIR'") from None
-    rows = [{f: r["file"] if f == "path" else r[f] for f in MATCH_FIELDS} for r in results]  # no server path: its file's name
-    return [SimpleNamespace(**row, seconds=((row["start"] - 1) / row["fps"], row["end"] / row["fps"]),
-                            to_dict=lambda row=row: dict(row)) for row in rows]
-
-
 def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out=None, render_top=4, align="linear",
                backend=None, scheduler=None, fps=None, tpose=None, up=None, mapping=None, server=None,
                per_motion=None, others=False):
     if server:
         if render_out:
             raise click.UsageError("--render draws on this machine: leave out --server to use it")
-        _print_matches(_query_server(server, motion, asf, frames, k, epsilon, dtw, fps, tpose, up, mapping,
-                                     per_motion, others), as_json)
+        from smofinder.web.client import query_file
+
+        _print_matches(query_file(server, motion, frames[0], frames[1], k=k, epsilon=epsilon, dtw=dtw, asf=asf, fps=fps,
+                                  tpose=tpose, up=up, mapping=mapping, per_motion=per_motion, exclude_motion=others),
+                       as_json)
         return
     index = _open(shards, _backend(backend, scheduler, 2, "threading"))
     bvh = _bvh_reading(tpose, up, mapping)  # None: as indexed

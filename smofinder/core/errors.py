@@ -41,6 +41,10 @@ class QueryError(ValueError):
     """A query that cannot be answered as asked (bad range, wrong skeleton …)."""
 
 
+class ServerError(RuntimeError):
+    """A SMoFinder server (``smofinder serve``) that does not answer, or refuses a request (its message)."""
+
+
 class RenderError(ValueError):
     """A render that cannot be made as asked (frames out of range, unknown format, no ffmpeg …)."""
 

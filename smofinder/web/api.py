@@ -11,444 +11,39 @@ to build and the files of ``query-file``, which must lie inside the server's
 library root; no answer names a folder of the server's (:meth:`App.scrub`,
 :meth:`App.relative`).
 
-What the app keeps is bounded: at most :data:`MAX_UPLOADS` uploads holding
-at most :data:`MAX_UPLOAD_BYTES` of parsed motion data and joint positions
+What the app keeps is bounded (:mod:`smofinder.web.uploads`): at most ``MAX_UPLOADS`` uploads holding
+at most ``MAX_UPLOAD_BYTES`` of parsed motion data and joint positions
 (an upload alone at most half of it), the same for the indexed motions read
-(:data:`MAX_SOURCES`, :data:`MAX_SOURCE_BYTES`), and the joint positions of
-only the :data:`KEEP_POSITIONS` most recently used of each.
+(``MAX_SOURCES``, ``MAX_SOURCE_BYTES``), and the joint positions of
+only the ``KEEP_POSITIONS`` most recently used of each.
 """
 from __future__ import annotations
 
 import base64
 import binascii
-import csv
-import io
-import logging
 import os
-import re
-import reprlib
-import secrets
-import shutil
-import tempfile
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from smofinder.core.errors import ExportError, FormatError, SkeletonMismatch
 from smofinder.motions.export import passage_files
-from smofinder.formats.amc import read_amc
-from smofinder.formats.asf import read_asf
-from smofinder.formats.gltf import GLTF_SUFFIXES, external_buffers
-from smofinder.motions.load import AnyMotion, AnySkeleton, format_of, read_bvh
+from smofinder.formats.gltf import GLTF_SUFFIXES
 from smofinder.service import QueryError, open_index
 from smofinder.index.manifest import ManifestError
-from smofinder.core.constants import DEFAULT_FPS, DTW_KINDS
-from smofinder.query.coordinator import DEFAULTS
-from smofinder.render import ELEVATION, Figure, figure, ground_level, view_azimuth
+from smofinder.render import ELEVATION, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
 from smofinder.formats.trials import find_trials
-from .builder import MODES, IndexBuilder
+from smofinder.web.builder import MODES, IndexBuilder
+from smofinder.web.validation import ApiError, matches_words, only_fields, query_knobs, require_float, require_int, require_str, shown
+from smofinder.web.downloads import EXPORT_FORMATS, RESULT_FORMATS, Download, file_stem, results_csv
+from smofinder.web.uploads import MAX_SOURCE_BYTES, MAX_SOURCES, MAX_UPLOAD_WORK, Source, Uploads, gone, trim
 
-MAX_K = 100
-MAX_EPSILON = 10.0
-MAX_STEP = 120
-MAX_UPLOADS = 16
-MAX_UPLOAD_BYTES = 256 << 20  # parsed motions and joint positions of all uploads
-MAX_SOURCES = 32
-MAX_SOURCE_BYTES = 256 << 20  # the same of the indexed motions kept read
-KEEP_POSITIONS = 4  # of each: uploads, indexed motions
 POSITIONS_BUDGET = 1_000_000  # joint positions (frames × joints) of one positions answer
-MAX_UPLOAD_WORK = 4_000_000  # frames × joints of an upload's motion (what its positions and features cost)
 KEEP_POINTS = MAX_UPLOAD_WORK  # frames × joints of a motion whose joint positions are computed whole and kept
-POINTS_BLOCK = 1 << 20  # joint positions computed at once for a larger one
-MIN_FPS, MAX_FPS = 1.0, 100_000.0  # the frame rates an upload may have (a query samples the clip by time)
-UPLOAD_ID = re.compile(r"[0-9a-f]{16}")
-EXPORT_FORMATS = ("bvh", "amc", "asf")  # GET /api/export: an AMC export is its .amc and its .asf, one request each
-RESULT_FORMATS = ("json", "csv")  # POST /api/query
-CSV_FIELDS = ("rank", "motion", "motion_id", "start", "end", "start_seconds", "end_seconds", "distance", "fps",
-              "description", "file")
-FORMULA_START = ("=", "+", "-", "@", "\t", "\r")  # what makes a spreadsheet run a cell (OWASP's list)
-
-log = logging.getLogger("smofinder.web")
-_REPR = reprlib.Repr()
-_REPR.maxstring = _REPR.maxother = 80
-_REPR.maxlong = 40
-_REPR.maxlevel = 2
-
-
-def shown(value) -> str:
-    """``repr(value)``, short: a client's value as an error message quotes it."""
-    try:
-        return _REPR.repr(value)
-    except Exception:  # an int too long for repr, say
-        return f"<a {type(value).__name__}>"
-
-
-class UrlText(str):
-    """A parameter's text from a URL (where numbers come as text, unlike in JSON)."""
-
-
-class ApiError(Exception):
-    """A request the API refuses: ``status`` (4xx) and a one-line message."""
-
-    def __init__(self, status: int, message: str):
-        super().__init__(message)
-        self.status = status
-        self.message = message
-
-
-def require_int(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
-    """``value`` (a JSON number, or a URL parameter's text) as an int within ``lo..hi``."""
-    if isinstance(value, UrlText) and re.fullmatch(r"-?[0-9]{1,12}", value):
-        value = int(value)
-    if not isinstance(value, int) or isinstance(value, bool):
-        raise ApiError(400, f"{name} must be an integer, got {shown(value)}")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise ApiError(400, f"{name} must be {within(lo, hi)}, got {value}")
-    return value
-
-
-def within(lo, hi) -> str:
-    """``within 1..100``, ``at least 0``, ``at most 9``: a range as a message says it."""
-    if lo is not None and hi is not None:
-        return f"within {lo}..{hi}"
-    return f"at least {lo}" if lo is not None else f"at most {hi}"
-
-
-_WORD = re.compile(r"[a-z0-9]+")
-
-
-def word_stem(word: str) -> str:
-    """A word's plain form, so that "jumps", "jumping", "jumped" and "jump" match:
-    plural and -ing/-ed endings dropped, a doubled last consonant ("running") and
-    a final "e" ("dance", "dancing") too."""
-    w = word.lower()
-    if len(w) > 4 and w.endswith("ies"):
-        w = w[:-3] + "y"
-    elif len(w) > 3 and w.endswith("s") and not w.endswith("ss"):
-        w = w[:-1]
-    for ending in ("ing", "ed"):
-        if len(w) >= len(ending) + 3 and w.endswith(ending):
-            w = w[:-len(ending)]
-            if len(w) > 3 and w[-1] == w[-2] and w[-1] not in "aeiouls":
-                w = w[:-1]
-            break
-    if len(w) > 3 and w.endswith("e"):
-        w = w[:-1]
-    return w
-
-
-# Past forms that no ending rule reaches: "ran" finds "run", "running" and "runs".
-IRREGULAR = {"ran": "run", "threw": "throw", "thrown": "throw", "sat": "sit", "stood": "stand", "fell": "fall",
-             "fallen": "fall", "swam": "swim", "leapt": "leap", "went": "go", "rode": "ride", "spun": "spin",
-             "caught": "catch", "struck": "strike", "got": "get", "drank": "drink", "ate": "eat"}
-
-
-def matches_words(text: str, words: list[str]) -> bool:
-    """Whether every word of a filter is in ``text``: as the start of a word of it
-    (``49_0``, ``cart``; "ran" does not match "tourrant"), or in another form of a
-    word of it (``jumps`` finds "jump", "jumping" finds "jumps", "ran" finds "run")."""
-    text = text.lower()
-    stems = {word_stem(w) for w in _WORD.findall(text)}
-
-    def found(w: str) -> bool:
-        if re.search(r"(?<![a-z0-9])" + re.escape(w), text):
-            return True
-        return word_stem(w) in stems or word_stem(IRREGULAR.get(w, w)) in stems
-    return all(found(w) for w in words)
-
-
-def require_float(value, name: str, lo: float, hi: float) -> float:
-    """``value`` (a JSON number) as a finite float within ``lo..hi``."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
-        raise ApiError(400, f"{name} must be a number, got {shown(value)}")
-    if not lo <= value <= hi:
-        raise ApiError(400, f"{name} must be within {lo}..{hi}, got {value}")
-    return float(value)
-
-
-def require_str(value, name: str, max_len: int) -> str:
-    if not isinstance(value, str):
-        raise ApiError(400, f"{name} must be a string")
-    if len(value) > max_len:
-        raise ApiError(400, f"{name} is longer than {max_len} characters")
-    return value
-
-
-@dataclass(frozen=True)
-class Download:
-    """An answer that is a file to save, not JSON: the server sends ``body``
-    as an attachment named ``filename``."""
-
-    filename: str
-    body: bytes
-    content_type: str = "application/octet-stream"
-
-
-def file_stem(name: str) -> str:
-    """``name`` as a file name's stem: ASCII letters, digits, ``.``, ``_`` and ``-`` only."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._") or "motion"
-
-
-def csv_bytes(header, rows) -> bytes:
-    """A CSV file (UTF-8, CRLF) of a header row and ``rows``, every text cell that begins with
-    :data:`FORMULA_START` prefixed with ``'`` so that a spreadsheet shows it and never runs it
-    (the one writer of every CSV the app makes)."""
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator="\r\n")
-    for row in (header, *rows):
-        writer.writerow(["'" + v if isinstance(v, str) and v.startswith(FORMULA_START) else v for v in row])
-    return out.getvalue().encode("utf-8")
-
-
-def results_csv(answer: dict) -> bytes:
-    """The results of a query answer as CSV (:data:`CSV_FIELDS`, one row per result, a header row first)."""
-    rows = (dict(r, start_seconds=r["seconds"][0], end_seconds=r["seconds"][1]) for r in answer["results"])
-    return csv_bytes(CSV_FIELDS, ([row.get(f, "") for f in CSV_FIELDS] for row in rows))
-
-
-@dataclass
-class Source:
-    """A motion the API can play or query with: an indexed one or an upload."""
-
-    key: str
-    name: str
-    skeleton: AnySkeleton
-    motion: AnyMotion
-    description: str = ""
-
-    @property
-    def format(self) -> str:
-        return format_of(self.skeleton)
-
-    @property
-    def motion_id(self) -> int | None:
-        """The indexed motion's id; ``None`` for an upload."""
-        return int(self.key[1:]) if self.key.startswith("m") else None
-
-    @cached_property
-    def figure(self) -> Figure:
-        """What is drawn of the skeleton, and how it is turned y-up."""
-        return figure(self.skeleton)
-
-    @cached_property
-    def points(self) -> np.ndarray:
-        """World positions (y up, file units) of the figure's joints in every frame (computed once)."""
-        return self.figure.points(self.skeleton, self.motion)
-
-    @cached_property
-    def values_nbytes(self) -> int:
-        values = self.motion.values
-        return sum(v.nbytes for v in values.values()) if isinstance(values, dict) else values.nbytes
-
-    def rows_points(self, rows: np.ndarray) -> np.ndarray:
-        """The figure's points of array rows ``rows`` (ascending, evenly spaced), computed a
-        block of about :data:`POINTS_BLOCK` joint positions at a time (none kept)."""
-        step = int(rows[1] - rows[0]) if len(rows) > 1 else 1
-        per_block = max(1, POINTS_BLOCK // (len(self.skeleton.joint_names) * step))
-        blocks = []
-        for i in range(0, len(rows), per_block):
-            first, last = int(rows[i]), int(rows[min(i + per_block, len(rows)) - 1])
-            blocks.append(self.figure.points(self.skeleton, self.motion.slice(first, last + 1))[::step])
-        return np.concatenate(blocks)
-
-    def nbytes(self) -> int:
-        """Bytes of the motion's values and, once computed, of its joint positions."""
-        points = self.__dict__.get("points")
-        return self.values_nbytes + (points.nbytes if points is not None else 0)
-
-    def drop_points(self) -> None:
-        """Forget the joint positions (computed again when next asked for)."""
-        self.__dict__.pop("points", None)
-
-    @property
-    def last_frame(self) -> int:
-        return self.motion.first_frame + self.motion.n_frames - 1
-
-    def check_range(self, start: int, end: int) -> None:
-        if start > end:
-            raise ApiError(400, f"frame range {start}:{end} is reversed")
-        if start < self.motion.first_frame or end > self.last_frame:
-            raise ApiError(400, f"frame range {start}:{end} is outside {self.name}'s frames "
-                                f"{self.motion.first_frame}..{self.last_frame}")
-
-
-def trim(items: OrderedDict, max_count: int, max_bytes: int) -> list:
-    """Forget the joint positions of all but the :data:`KEEP_POSITIONS` last
-    sources of ``items`` (and of more, oldest first, while they hold more than
-    ``max_bytes``), then drop the first ones until at most ``max_count`` are
-    left holding at most ``max_bytes`` (the last one always stays); the
-    dropped keys."""
-    sources = list(items.values())
-    for source in sources[:-KEEP_POSITIONS]:
-        source.drop_points()
-    total = sum(source.nbytes() for source in sources)
-    for source in sources[:-1]:  # over budget: forget positions first, the oldest first
-        if total <= max_bytes:
-            break
-        total -= source.nbytes()
-        source.drop_points()
-        total += source.nbytes()
-    dropped = []
-    while len(items) > 1 and (len(items) > max_count or total > max_bytes):
-        key, old = items.popitem(last=False)
-        total -= old.nbytes()
-        dropped.append(key)
-    return dropped
-
-
-def gone(name: str) -> ApiError:
-    """The 410 of an indexed motion whose file is no longer what was indexed (no path in it)."""
-    return ApiError(410, f"{name}: its file has changed since it was indexed, or is gone; rebuild the index")
-
-
-def one_line_short(text: str, limit: int = 300) -> str:
-    """``text`` on one line, at most ``limit`` characters."""
-    text = " ".join(text.split())
-    return text if len(text) <= limit else text[:limit - 1] + "…"
-
-
-def _mb(n: int) -> str:
-    return f"{n / (1 << 20):.3g} MB"
-
-
-def _encoded(text: str, field: str) -> bytes:
-    try:
-        return text.encode("utf-8")
-    except UnicodeEncodeError as e:
-        raise ApiError(400, f"upload refused: '{field}' holds {shown(e.object[e.start:e.end])} at character "
-                            f"{e.start}, which is not text (a lone surrogate)") from None
-
-
-class Uploads:
-    """Uploaded clips (an AMC with its ASF, a BVH file, or a glTF or GLB file), read from a private
-    temporary folder; at most ``max_count`` (:data:`MAX_UPLOADS`) holding at
-    most ``max_bytes`` (:data:`MAX_UPLOAD_BYTES`) of motion data and joint
-    positions are kept (the least recently used is dropped first)."""
-
-    def __init__(self, max_count: int = MAX_UPLOADS, max_bytes: int = MAX_UPLOAD_BYTES):
-        self.folder = Path(tempfile.mkdtemp(prefix="smofinder-uploads-"))
-        self.max_count = max_count
-        self.max_bytes = max_bytes
-        self._items: OrderedDict[str, Source] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def add(self, name: str, motion_text: str | bytes, asf_text: str | None = None, mapping_text: str | None = None,
-            mapping_name: str = "mapping.json", fbx: bool = False) -> Source:
-        """Store and read a clip: an AMC text with its ASF text, or (no
-        ``asf_text``) a BVH text, or the bytes of a glTF or GLB file (GLB when
-        they begin ``glTF``; a ``.gltf`` must embed its buffers as ``data:``
-        URIs: no file beside it is opened) or of an FBX file (``fbx``: its
-        first take that moves), read as :func:`smofinder.read_bvh`
-        reads a file by default (T-pose row, up axis and shipped mapping found),
-        with the mapping file ``mapping_text`` (JSON, or TOML when
-        ``mapping_name`` ends in ``.toml``) tried first when given.  Any failure
-        to read it is a 400 (413: too large to keep) with a one-line message
-        naming no path of the server; so is a rig no mapping fits (its query
-        could not work)."""
-        gltf = isinstance(motion_text, bytes)
-        motion_data = motion_text if gltf else _encoded(motion_text, "bvh" if asf_text is None else "amc")
-        asf_data = None if asf_text is None else _encoded(asf_text, "asf")
-        mapping_data = None if mapping_text is None else _encoded(mapping_text, "mapping")
-        token = secrets.token_hex(8)
-        folder = self.folder / token
-        folder.mkdir()
-        clip = "clip.fbx" if fbx else ("clip.glb" if motion_data[:4] == b"glTF" else "clip.gltf") if gltf else \
-            "clip.bvh" if asf_text is None else "clip.amc"
-        asf_path, motion_path = folder / "skeleton.asf", folder / clip
-        mapping_path = folder / ("mapping.toml" if mapping_name.lower().endswith(".toml") else "mapping.json")
-        try:
-            motion_path.write_bytes(motion_data)
-            del motion_data
-            if asf_data is not None:
-                asf_path.write_bytes(asf_data)
-            if mapping_data is not None:
-                mapping_path.write_bytes(mapping_data)
-            skeleton, motion = self._read(name, motion_path, None if asf_data is None else asf_path,
-                                          None if mapping_data is None else (mapping_path, mapping_name))
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)
-        work = motion.n_frames * len(skeleton.joint_names)
-        if work > MAX_UPLOAD_WORK:
-            raise ApiError(413, f"upload refused: {name} has {motion.n_frames:,} frames of {len(skeleton.joint_names):,} "
-                                f"joints ({work:,} joint positions); an upload may have at most {MAX_UPLOAD_WORK:,}")
-        source = Source(token, name, skeleton, motion)
-        if source.values_nbytes > self.max_bytes // 2:
-            raise ApiError(413, f"upload refused: {name}'s motion data take {_mb(source.values_nbytes)}; "
-                                f"an upload may take at most {_mb(self.max_bytes // 2)}")
-        with self._lock:
-            self._items[token] = source
-            trim(self._items, self.max_count, self.max_bytes)
-        return source
-
-    def _read(self, name: str, motion_path: Path, asf_path: Path | None,
-              mapping: tuple[Path, str] | None = None) -> tuple[AnySkeleton, AnyMotion]:
-        """The clip's skeleton and motion (read directly: no reader's cache keeps them)."""
-        def clean(text: str) -> str:
-            for path, shown_as in ((asf_path, "ASF"), (mapping and mapping[0], mapping and mapping[1]),
-                                   (motion_path, name), (motion_path.parent, "upload"), (self.folder, "uploads")):
-                if path is not None:
-                    text = text.replace(str(path), shown_as)
-            return text
-
-        outside = []
-        try:
-            if motion_path.suffix in GLTF_SUFFIXES:
-                outside = external_buffers(motion_path)  # checked before any buffer is read
-        except FormatError as e:
-            raise ApiError(400, f"upload refused: {clean(str(e))}") from None
-        if outside:
-            raise ApiError(400, f"upload refused: {name}: its buffer {shown(outside[0])} is a file of its own, "
-                                "which an upload cannot bring: upload a .glb, or a .gltf with its buffers "
-                                "embedded (data: URIs)")
-        try:
-            if asf_path is None:
-                skeleton, motion = read_bvh(motion_path, mapping_file=None if mapping is None else mapping[0])
-            else:
-                skeleton = read_asf(asf_path)
-                motion = read_amc(motion_path, skeleton, fps=DEFAULT_FPS)
-        except (FormatError, SkeletonMismatch, ValueError) as e:
-            raise ApiError(400, f"upload refused: {clean(str(e))}") from None
-        except Exception as e:  # a reader's defect: still the client's file it cannot read
-            message = clean(f"{type(e).__name__}: {e}")
-            log.warning("upload %s refused by an unexpected reader error: %s", name, message)
-            raise ApiError(400, f"upload refused: {name}: the file cannot be read ({message})") from None
-        if motion.n_frames < 1:
-            raise ApiError(400, f"upload refused: {name}: the file has no frames")
-        if not MIN_FPS <= motion.fps <= MAX_FPS:  # NaN too
-            raise ApiError(400, f"upload refused: {name}: its frame rate, {motion.fps:g} Hz, is not within "
-                                f"{MIN_FPS:g}..{MAX_FPS:,.0f} Hz (check its Frame Time)")
-        if asf_path is None and skeleton.mapping is None:
-            root = skeleton.joints[0].name if skeleton.joints else "?"
-            given = f"the mapping file {mapping[1]} does not fit it either ({one_line_short(clean(skeleton.mapping_problem))})" \
-                if mapping else \
-                "upload a mapping file (JSON or TOML: canonical bone = joint name) with it"
-            raise ApiError(400, f"upload refused: {name}: no skeleton mapping fits its rig (root {root!r}, "
-                                f"{len(skeleton.joints)} nodes), so it cannot be queried; {given}")
-        return skeleton, motion
-
-    def get(self, token: str) -> Source:
-        if not isinstance(token, str) or not UPLOAD_ID.fullmatch(token):
-            raise ApiError(400, f"upload id must be 16 hex digits, got {shown(token)}")
-        with self._lock:
-            if token not in self._items:
-                raise ApiError(404, f"no upload {token} (the server keeps the {self.max_count} last used uploads, "
-                                    f"at most {_mb(self.max_bytes)} of them, until it stops)")
-            self._items.move_to_end(token)
-            return self._items[token]
-
-    def trim(self) -> None:
-        """Bound the kept uploads again (after joint positions were computed)."""
-        with self._lock:
-            trim(self._items, self.max_count, self.max_bytes)
-
-    def close(self) -> None:
-        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 class App:
@@ -622,7 +217,7 @@ class App:
         bytes, base64); with a BVH or glTF file, ``mapping`` a mapping file's
         text and ``mapping_name`` its name.  ``warnings``: what may be wrong
         with a clip that was read."""
-        _only(body, {"name", "amc", "asf", "asf_name", "bvh", "gltf", "fbx", "mapping", "mapping_name"})
+        only_fields(body, {"name", "amc", "asf", "asf_name", "bvh", "gltf", "fbx", "mapping", "mapping_name"})
         rig = [k for k in ("bvh", "gltf", "fbx") if k in body]
         if (len(rig) > 1 or "amc" in body or "asf" in body) if rig else not {"amc", "asf"} <= body.keys():
             raise ApiError(400, "an upload needs the texts of an AMC file ('amc') and its ASF skeleton ('asf'), "
@@ -676,7 +271,7 @@ class App:
     def query(self, body: dict) -> dict | Download:
         """The ``k`` passages of the index most like a clip (SPEC §7); with
         ``"format": "csv"`` the results as a CSV file (:func:`results_csv`)."""
-        _only(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw", "per_motion", "exclude_motion",
+        only_fields(body, {"motion_id", "upload_id", "start", "end", "k", "epsilon", "dtw", "per_motion", "exclude_motion",
                      "format"})
         fmt = body.get("format", "json")
         if fmt not in RESULT_FORMATS:
@@ -689,7 +284,7 @@ class App:
         return answer
 
     def _query(self, body: dict) -> dict:
-        k, epsilon, dtw, rules = _query_knobs(body)
+        k, epsilon, dtw, rules = query_knobs(body)
         t0 = time.perf_counter()
         with self._query_lock:  # one query at a time, on the index of the moment (a build's reload waits)
             index = self._index()
@@ -754,9 +349,9 @@ class App:
         The answer is :meth:`Index.query`'s matches, each file named by :meth:`relative`."""
         from smofinder.formats.bvh import BVHOptions
 
-        _only(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
+        only_fields(body, {"path", "start", "end", "k", "epsilon", "dtw", "asf", "fps", "tpose", "up", "mapping",
                      "per_motion", "exclude_motion"})
-        k, epsilon, dtw, rules = _query_knobs(body)
+        k, epsilon, dtw, rules = query_knobs(body)
         start, end = require_int(body.get("start"), "start"), require_int(body.get("end"), "end")
         fps = require_float(body["fps"], "fps", 1e-3, 1e5) if "fps" in body else None
         reading = {key: require_str(body[key], key, 10) for key in ("tpose", "up") if key in body}
@@ -799,13 +394,13 @@ class App:
 
     def align(self, body: dict) -> dict:
         """For every clip frame, the frame of a result passage DTW matches it with."""
-        _only(body, {"motion_id", "upload_id", "start", "end", "result"})
+        only_fields(body, {"motion_id", "upload_id", "start", "end", "result"})
         index = self._index()
         source, start, end, feats = self._clip(body, index)
         result = body.get("result")
         if not isinstance(result, dict):
             raise ApiError(400, "result must be an object with motion_id, start and end")
-        _only(result, {"motion_id", "start", "end"}, "result")
+        only_fields(result, {"motion_id", "start", "end"}, "result")
         motion_id = require_int(result.get("motion_id"), "result.motion_id", 0)
         target = self.indexed_source(motion_id)
         r_start = require_int(result.get("start"), "result.start")
@@ -847,7 +442,7 @@ class App:
 
     def build(self, body: dict) -> dict:
         """Start building or updating the index from a library folder, in the background."""
-        _only(body, {"folder", "mode"})
+        only_fields(body, {"folder", "mode"})
         if "folder" not in body:
             raise ApiError(400, "give the library folder to index ('folder', relative to the library root)")
         path = self.library_folder(body["folder"])
@@ -874,27 +469,6 @@ class App:
         return {"folders": libraries[:limit]}
 
 
-def _query_knobs(body: dict) -> tuple[int, float, str, dict]:
-    """``k``, ``epsilon``, ``dtw`` and the result rules of a query body, checked."""
-    k = require_int(body.get("k", DEFAULTS.k), "k", 1, MAX_K)
-    rules = _result_rules(body)
-    epsilon = require_float(body.get("epsilon", DEFAULTS.epsilon), "epsilon", 0.0, MAX_EPSILON)
-    dtw = body.get("dtw", DEFAULTS.dtw)
-    if dtw not in DTW_KINDS:
-        raise ApiError(400, f"dtw must be one of {', '.join(map(repr, DTW_KINDS))}, got {shown(dtw)}")
-    return k, epsilon, dtw, rules
-
-
-def _result_rules(body: dict) -> dict:
-    """``per_motion`` and ``exclude_motion`` of a query body, as :meth:`Index.query` takes them."""
-    per_motion = body.get("per_motion")
-    exclude = body.get("exclude_motion", False)
-    if not isinstance(exclude, bool):
-        raise ApiError(400, f"exclude_motion must be true or false, got {shown(exclude)}")
-    return {"per_motion": None if per_motion is None else require_int(per_motion, "per_motion", 1, MAX_K),
-            "exclude_motion": exclude}
-
-
 def built_from(motions: list[dict]) -> Path:
     """The folder holding every motion file of an index (its library), or the
     current folder for an empty index: the library root ``--library`` defaults to."""
@@ -905,7 +479,3 @@ def built_from(motions: list[dict]) -> Path:
         return Path.cwd().resolve()
 
 
-def _only(body: dict, allowed: set[str], what: str = "body") -> None:
-    unknown = sorted(set(body) - allowed)
-    if unknown:
-        raise ApiError(400, f"unknown field(s) in the {what}: {', '.join(unknown)} (allowed: {', '.join(sorted(allowed))})")

@@ -44,8 +44,6 @@ grace (a 408 otherwise), a refused body read for at most
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import gzip
 import hmac
 import http.cookies
@@ -62,128 +60,29 @@ import time
 import urllib.parse
 import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from importlib import resources
 
 import numpy as np
 
 from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.service import QueryError
-from .api import MAX_STEP, ApiError, App, Download, UrlText, require_int, shown
+from smofinder.web.api import App
+from smofinder.web.client import TOKEN_HEADER
+from smofinder.web.downloads import Download
+from smofinder.web.validation import ApiError, shown
+from smofinder.web.connections import BODY_CHUNK, MIN_BODY_RATE, AnswerWriter, BodyReader, host_name, load_static, one_line
+from smofinder.web.routes import GET_ROUTES, POST_ROUTES, Routes
 
 log = logging.getLogger("smofinder.web")
 
-CONTENT_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-                 ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml", ".png": "image/png"}
-PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; base-uri 'none'; form-action 'none'"
 LOCAL_NAMES = {"localhost", "127.0.0.1", "::1"}
-TOKEN_HEADER = "X-SMoFinder-Token"
 TOKEN_COOKIE = "smofinder_token_{port}"  # one per port: a browser sends a host's cookies to all its ports
 TOKEN = re.compile(r"[A-Za-z0-9._~-]{8,256}")
 SAME_SITE = {"same-origin", "none"}  # Sec-Fetch-Site of the server's own page, and of an address typed or bookmarked
 DEFAULT_MAX_BODY = 64 << 20
 DEFAULT_TIMEOUT = 10.0
 DEFAULT_MAX_CONNECTIONS = 64
-MIN_BODY_RATE = 1 << 20  # bytes/s a body must keep arriving at (and an answer be read at), after the timeout's grace
-BODY_CHUNK = 1 << 16  # a body is read in these, each with its deadline
 STREAM_BLOCK = 1 << 13  # numbers of a streamed answer made and written at a time
 DRAIN_SECONDS = 2.0  # how long a refused body is read and dropped (so that its client sees the answer)
-HOST = re.compile(r"(?:\[([0-9A-Fa-f:.]{2,45})\]|([A-Za-z0-9.-]{1,253}))(?::([0-9]{1,5}))?")
-CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\ud800-\udfff]")
-
-
-def load_static() -> dict[str, tuple[bytes, str]]:
-    """The files of ``smofinder/web/static``: name -> (bytes, content type)."""
-    folder = resources.files("smofinder.web") / "static"
-    out = {}
-    for entry in folder.iterdir():
-        ext = "." + entry.name.rsplit(".", 1)[-1] if "." in entry.name else ""
-        if entry.is_file() and ext in CONTENT_TYPES:
-            out[entry.name] = (entry.read_bytes(), CONTENT_TYPES[ext])
-    return out
-
-
-def one_line(text: str, limit: int = 2000) -> str:
-    """``text`` with control characters (newlines too) escaped, at most ``limit`` characters."""
-    text = CONTROL.sub(lambda m: m.group().encode("unicode_escape", "backslashreplace").decode("ascii"), str(text))
-    return text if len(text) <= limit else text[:limit - 1] + "…"
-
-
-def host_name(host: str) -> str | None:
-    """The name (``localhost``, ``127.0.0.1``, ``::1`` …) of a ``Host`` header's
-    ``host[:port]`` (an IPv6 address in brackets, the port ASCII digits), or
-    ``None`` if it is not one."""
-    match = HOST.fullmatch(host)
-    if not match or (match.group(3) is not None and int(match.group(3)) > 65535):
-        return None
-    if match.group(1) is not None:
-        try:
-            return ipaddress.IPv6Address(match.group(1)).compressed
-        except ValueError:
-            return None
-    return match.group(2).lower()
-
-
-class _Reader(io.RawIOBase):
-    """A connection's bytes, every read waiting at most until the handler's ``deadline``."""
-
-    def __init__(self, handler: "Handler"):
-        self.handler = handler
-
-    def readable(self) -> bool:
-        return True
-
-    def readinto(self, buffer) -> int:
-        left = self.handler.deadline - time.monotonic()
-        if left <= 0:
-            raise TimeoutError("timed out")
-        sock = self.handler.connection
-        sock.settimeout(min(left, self.handler.server.request_timeout))
-        n = sock.recv_into(buffer)
-        self.handler.last_read = time.monotonic()
-        return n
-
-
-class _Writer(io.BufferedIOBase):
-    """Writes that send everything (or fail), the whole answer by its deadline: the
-    server's timeout after it began, plus a second per MB sent (a client that reads
-    it slowly, a piece at a time, is dropped as one that stalls)."""
-
-    def __init__(self, handler: "Handler"):
-        self.handler = handler
-
-    def writable(self) -> bool:
-        return True
-
-    def write(self, data) -> int:
-        handler, sock = self.handler, self.handler.connection
-        with memoryview(data) as view:
-            handler.sent += view.nbytes
-            left = handler.answer_start + handler.server.request_timeout + handler.sent / MIN_BODY_RATE - time.monotonic()
-            if left <= 0:
-                raise TimeoutError("timed out")
-            sock.settimeout(left)
-            sock.sendall(view)
-            return view.nbytes
-
-
-def _malloc_trim():
-    """glibc's ``malloc_trim`` (``None`` elsewhere)."""
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError, TypeError):
-        return None
-
-
-_MALLOC_TRIM = _malloc_trim()
-LARGE_BODY = 1 << 20
-
-
-def give_back_memory() -> None:
-    """Hand the heap's free memory back to the system after a large body was
-    parsed and dropped; the allocator keeps it otherwise (20 uploads of a 9 MB
-    BVH text: 616 MB resident without this, 430 MB with it, 209 MB of them kept)."""
-    if _MALLOC_TRIM is not None:
-        _MALLOC_TRIM(0)
 
 
 def _is_loopback(host: str) -> bool:
@@ -322,30 +221,7 @@ class Server(ThreadingHTTPServer):
         return self.url + (f"?token={self.token}" if self.token else "")
 
 
-def _params(query: str, allowed: set[str]) -> dict[str, str]:
-    """Query-string parameters, each at most once, none unknown."""
-    pairs = urllib.parse.parse_qsl(query, keep_blank_values=True, strict_parsing=False)
-    out: dict[str, str] = {}
-    for key, value in pairs:
-        if key not in allowed:
-            raise ApiError(400, f"unknown parameter {shown(key)} (allowed: {', '.join(sorted(allowed)) or 'none'})")
-        if key in out:
-            raise ApiError(400, f"parameter {shown(key)} given twice")
-        out[key] = value
-    return out
-
-
-def _optional_int(params: dict, name: str, lo: int | None = None, hi: int | None = None) -> int | None:
-    return None if params.get(name, "") == "" else require_int(UrlText(params[name]), name, lo, hi)
-
-
-def _motion_id(text: str) -> int:
-    if not re.fullmatch(r"[0-9]{1,12}", text):
-        raise ApiError(400, f"a motion is addressed by its index motion id (an integer), not {shown(text)}")
-    return int(text)
-
-
-class Handler(BaseHTTPRequestHandler):
+class Handler(Routes, BaseHTTPRequestHandler):
     """Routes one request to the :class:`App` and writes its JSON answer."""
 
     server: Server
@@ -357,8 +233,8 @@ class Handler(BaseHTTPRequestHandler):
         self.connection = self.request
         self.deadline = self.last_read = self.answer_start = time.monotonic()
         self.sent = 0  # bytes of the answer written
-        self.rfile = io.BufferedReader(_Reader(self), 1 << 16)
-        self.wfile = _Writer(self)
+        self.rfile = io.BufferedReader(BodyReader(self), 1 << 16)
+        self.wfile = AnswerWriter(self)
 
     def finish(self) -> None:
         self.server.waiting(self, False)
@@ -372,7 +248,7 @@ class Handler(BaseHTTPRequestHandler):
         super().handle_one_request()
 
     def send_response(self, code: int, message: str | None = None) -> None:
-        """The status line, which starts the answer's write deadline (:class:`_Writer`)."""
+        """The status line, which starts the answer's write deadline (:class:`AnswerWriter`)."""
         self.answer_start, self.sent = time.monotonic(), 0
         super().send_response(code, message)
 
@@ -630,87 +506,6 @@ class Handler(BaseHTTPRequestHandler):
         self._error(405, f"{self.command} is not allowed here")
 
     do_PUT = do_DELETE = do_PATCH = do_OPTIONS = _refuse
-
-    # -- pages --------------------------------------------------------------
-    def page(self, query: str, name: str = "index.html") -> None:
-        if name not in self.server.static:
-            raise ApiError(404, f"no such file: /static/{name}")
-        body, content_type = self.server.static[name]
-        self._send(200, body, content_type, {"Content-Security-Policy": PAGE_POLICY, "Cache-Control": "no-cache"})
-
-    # -- API ----------------------------------------------------------------
-    def get_index(self, query: str) -> None:
-        _params(query, set())
-        self._json(200, {**self.server.app.index_status(), "max_body": self.server.max_body})
-
-    def get_folders(self, query: str) -> None:
-        _params(query, set())
-        self._json(200, self.server.app.folders())
-
-    def get_motions(self, query: str) -> None:
-        p = _params(query, {"q", "limit", "offset"})
-        self._json(200, self.server.app.list_motions(
-            q=p.get("q", "")[:200], limit=_optional_int(p, "limit", 1, 10000) or 200,
-            offset=_optional_int(p, "offset", 0) or 0))
-
-    def get_motion(self, query: str, motion_id: str) -> None:
-        _params(query, set())
-        self._json(200, self.server.app.motion_info(_motion_id(motion_id)))
-
-    def _positions(self, query: str, source) -> None:
-        p = _params(query, {"start", "end", "step"})
-        self._stream_json(self.server.app.positions(source, _optional_int(p, "start"), _optional_int(p, "end"),
-                                                    _optional_int(p, "step", 1, MAX_STEP)), "positions")
-
-    def get_motion_positions(self, query: str, motion_id: str) -> None:
-        self._positions(query, self.server.app.indexed_source(_motion_id(motion_id)))
-
-    def get_upload_positions(self, query: str, upload_id: str) -> None:
-        self._positions(query, self.server.app.uploads.get(upload_id))
-
-    def get_export(self, query: str) -> None:
-        p = _params(query, {"motion_id", "upload", "start", "end", "format"})
-        if "format" not in p:
-            raise ApiError(400, "give the format: bvh, amc or asf (the skeleton of the amc file)")
-        motion_id = _motion_id(p["motion_id"]) if "motion_id" in p else None
-        self._download(self.server.app.export(motion_id, p.get("upload"), _optional_int(p, "start"),
-                                              _optional_int(p, "end"), p["format"]))
-
-    def _post(self, query: str, action: str, status: int) -> None:
-        """A POST route: the JSON body to ``App.<action>``, its answer back with ``status``
-        (the body's bytes held in the server's reading budget until then)."""
-        _params(query, set())
-        length = self._content_length()
-        if not self.server.reserve(length):
-            self._drain(length)
-            raise ApiError(503, "the server is busy reading other requests' bodies; retry")
-        try:
-            answer = getattr(self.server.app, action)(self._read_body(length))
-        finally:
-            self.server.release(length)
-            if length >= LARGE_BODY:
-                give_back_memory()
-        if isinstance(answer, Download):
-            self._download(answer)
-        else:
-            self._json(status, answer)
-
-
-GET_ROUTES = [
-    (r"/", Handler.page),
-    (r"/static/([^/]+)", Handler.page),
-    (r"/api/index", Handler.get_index),
-    (r"/api/folders", Handler.get_folders),
-    (r"/api/motions", Handler.get_motions),
-    (r"/api/motions/([^/]+)", Handler.get_motion),
-    (r"/api/motions/([^/]+)/positions", Handler.get_motion_positions),
-    (r"/api/uploads/([^/]+)/positions", Handler.get_upload_positions),
-    (r"/api/export", Handler.get_export),
-]
-POST_ROUTES = [(pattern, lambda handler, query, action=action, status=status: handler._post(query, action, status))
-               for pattern, action, status in ((r"/api/uploads", "upload", 201), (r"/api/query", "query", 200),
-                                               (r"/api/align", "align", 200), (r"/api/index", "build", 202),
-                                               (r"/api/query-file", "query_file", 200))]
 
 
 def serve(app: App, host: str = "127.0.0.1", port: int = 8000, max_body: int = DEFAULT_MAX_BODY,

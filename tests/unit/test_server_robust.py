@@ -27,7 +27,7 @@ import smofinder
 import smofinder.motions.load
 from smofinder.demo import unpack_demo_library
 from smofinder.web import App
-from smofinder.web import api as web_api
+from smofinder.web import uploads as web_uploads
 from tests.web_helpers import running
 
 TIMEOUT = 1.5  # the servers' read timeout here (the default is 20 s)
@@ -276,7 +276,7 @@ def test_any_reader_error_is_a_400_without_server_paths(server, weblog, capfd, m
         raise OverflowError(f"cannot convert float infinity to integer (reading {path})")
 
     monkeypatch.setattr(smofinder.motions.load, "read_bvh", broken_reader)
-    monkeypatch.setattr(web_api, "read_bvh", broken_reader, raising=False)
+    monkeypatch.setattr(web_uploads, "read_bvh", broken_reader)
     status, _, payload = exchange(server, post_json("/api/uploads", {"name": "mine.bvh", "bvh": "HIERARCHY\n"}))
     message = assert_one_line_error(status, payload)
     assert status == 400 and message.startswith("upload refused: mine") and "OverflowError" in message
@@ -451,7 +451,7 @@ def test_uploads_hold_bounded_memory(fresh_app, texts):
             assert status == 200 and pos["n_frames"] == 481
             kept = list(fresh_app.uploads._items.values())
             assert sum(s.nbytes() for s in kept) <= fresh_app.uploads.max_bytes
-            assert sum("points" in s.__dict__ for s in kept) <= web_api.KEEP_POSITIONS
+            assert sum("points" in s.__dict__ for s in kept) <= web_uploads.KEEP_POSITIONS
         assert 1 < len(fresh_app.uploads._items) < 8 and list(fresh_app.uploads._items)[-1] == ids[-1]
         status, _, payload = exchange(server, get(f"/api/uploads/{ids[0]}/positions"))
         assert status == 404 and "at most 1 MB" in assert_one_line_error(status, payload)
@@ -535,7 +535,7 @@ def test_a_flood_with_slow_clients_gets_no_500_nor_a_traceback(app, texts, weblo
         t1 = time.monotonic()
         status, _, payload = exchange(server, get("/api/index"), timeout=5)
         assert status == 200 and payload["stats"]["motions"] == 12 and time.monotonic() - t1 < 2
-        assert len(app.uploads._items) <= web_api.MAX_UPLOADS
+        assert len(app.uploads._items) <= web_uploads.MAX_UPLOADS
         assert rss() - before < 200 << 20, (before >> 20, rss() >> 20)
         assert time.monotonic() - t0 < 60
     _no_traceback(weblog, capfd)

@@ -21,7 +21,7 @@ import pytest
 import smofinder
 from smofinder.demo import unpack_demo_library
 from smofinder.web import App
-from smofinder.web import api as web_api
+from smofinder.web import api as web_api, uploads as web_uploads
 from smofinder.web.server import DRAIN_SECONDS, Handler
 from tests.unit.test_server_robust import _connect, _parse, _read_answer, exchange, get, post, post_json, weblog  # noqa: F401
 from tests.web_helpers import call, running
@@ -203,7 +203,7 @@ def test_positions_answers_stay_within_their_budget_and_are_streamed(app, monkey
 
 
 def test_an_upload_is_bounded_by_its_frames_times_joints(app, texts, monkeypatch):
-    monkeypatch.setattr(web_api, "MAX_UPLOAD_WORK", 10_000)  # 49_06: 481 frames of 31 points
+    monkeypatch.setattr(web_uploads, "MAX_UPLOAD_WORK", 10_000)  # 49_06: 481 frames of 31 points
     with running(app) as server:
         before = len(app.uploads._items)
         status, _, payload = call(server, "POST", "/api/uploads", {"name": "big.amc", **texts})
@@ -220,7 +220,7 @@ def test_a_long_motion_s_positions_are_computed_for_the_frames_sent_only(app, mo
     with running(app) as server:
         kept = call(server, "GET", f"/api/motions/{mid}/positions?start=7&end=400&step=3")[2]
         monkeypatch.setattr(web_api, "KEEP_POINTS", 1000)
-        monkeypatch.setattr(web_api, "POINTS_BLOCK", 31 * 3 * 10)  # ten frames sent per block
+        monkeypatch.setattr(web_uploads, "POINTS_BLOCK", 31 * 3 * 10)  # ten frames sent per block
         source.drop_points()
         blocks = call(server, "GET", f"/api/motions/{mid}/positions?start=7&end=400&step=3")[2]
         assert "points" not in source.__dict__  # nothing computed whole, nothing kept

@@ -24,7 +24,7 @@ import smofinder
 from smofinder.demo import unpack_demo_library
 from smofinder.web import App, Server
 from smofinder.web import server as web_server
-from smofinder.web.api import csv_bytes
+from smofinder.web.downloads import csv_bytes
 from tests.web_helpers import call, running
 
 FORMULAS = ["=HYPERLINK(\"http://evil.example\",\"x\")", "+1+1", "-2+3", "@SUM(A1)", "\tx", "\rx"]
