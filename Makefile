@@ -2,12 +2,14 @@
 #   make demo                 index the built-in demo library and run a query
 #   make demo DATA=folder/    the same on your own folder of ASF/AMC files
 #   make test                 virtualenv, install, unpack the shared data, run the tests
-#   make test-fast            the unit and docs tests only: synthetic data, no shared data sets (about two minutes)
+#   make test-fast            the unit and docs tests only: synthetic data, no shared data sets, the slow ones aside (under a minute)
 #   make index DATA=data/cmu [SHARDS=shards/]
 #   make reindex DATA=data/cmu [SHARDS=shards/]   bring the index in line with the folder (what cron runs)
 #   make data                 unpack ../shared/data into data/ (instant the second time)
 #   make bench / bench-quick  the benchmarks (under 20 / 3 minutes); figures appended to bench/RESULTS.md
 #   make serve [SHARDS=shards/] [PORT=8000]   the web app on http://127.0.0.1:PORT/
+#   make aot                  the optional ahead-of-time kernels (the aot extra): short commands start without numba
+#   make bench-install        time make demo on a fresh clone against a plain venv with the same dependencies
 #   make debs                 install the Debian packages the tests use: chromium, ffmpeg (root, only when missing)
 
 PYTHON ?= python3
@@ -18,22 +20,34 @@ JOBS   ?= 2
 PORT   ?= 8000
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
+TEST_STAMP = $(VENV)/.installed-test
 
-.PHONY: all venv data demo test test-fast index reindex query stats bench bench-quick clean serve debs browser
+.PHONY: all venv aot data demo test test-fast index reindex query stats bench bench-quick bench-install clean serve debs browser
 
 all: test
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
 
+# The runtime dependencies only, then the kernels a first run needs, compiled on two cores
+# (smofinder/warmup.py); the test tools and the ahead-of-time kernels are separate targets.
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e .
 	$(BIN)/python -m compileall -q smofinder  # byte code, as a non-editable install has it
 	$(BIN)/python -m smofinder.warmup
 	touch $(STAMP)
 
 venv: $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(TEST_STAMP)
+
+# Optional: the kernels compiled ahead of time into smofinder/_kernels*.so (numba's pycc, which
+# needs setuptools: the aot extra), so that the short commands never load numba; about a minute.
+aot: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[aot]'
+	$(BIN)/python -m smofinder.warmup --aot
 
 data:
 	@if [ -x $(SHARED)/data/unpack.sh ]; then $(SHARED)/data/unpack.sh data; \
@@ -61,11 +75,13 @@ debs:
 
 browser: debs
 
-test: $(STAMP) data debs
+test: $(TEST_STAMP) data debs
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-test-fast: $(STAMP)
-	$(BIN)/python -m pytest tests/unit tests/docs $(PYTEST_ARGS)
+# The slow tests (marked slow: the ahead-of-time build, the fuzz cases) run in make test.
+test-fast: $(TEST_STAMP)
+	@start=$$(date +%s); $(BIN)/python -m pytest tests/unit tests/docs -m 'not slow' $(PYTEST_ARGS); rc=$$?; \
+	echo "make test-fast: $$(( $$(date +%s) - start )) s"; exit $$rc
 
 index: $(STAMP)
 	@test -n "$(DATA)" || { echo "usage: make index DATA=folder/ [SHARDS=shards/]"; exit 2; }
@@ -79,7 +95,7 @@ serve: $(STAMP)
 	$(BIN)/smofinder serve --shards $(SHARDS) --port $(PORT)
 
 BENCH_STAMP = $(VENV)/.installed-bench
-$(BENCH_STAMP): $(STAMP)
+$(BENCH_STAMP): $(TEST_STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
 	touch $(BENCH_STAMP)
 
@@ -88,6 +104,9 @@ bench: $(BENCH_STAMP) data
 
 bench-quick: $(BENCH_STAMP) data
 	$(BIN)/python -m bench.run --quick $(BENCH)
+
+bench-install:
+	python3 -m bench.install --python $(PYTHON)
 
 stats: $(STAMP)
 	$(BIN)/smofinder stats --shards $(SHARDS)

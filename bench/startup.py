@@ -9,8 +9,8 @@ landmarks, 250k with ``--quick``: ``bench.scale``'s), timed after the
 imports (``smofinder.service`` and numpy, h5py beneath it: the cold query's
 figure has them) and with them, with the resident memory of the process that
 has opened it beside the shards' bytes on disk.
-The numba cache is warm (``python -m smofinder.warmup`` runs first), as it is
-after ``make``.
+The numba cache is warm and the optional ahead-of-time kernels built
+(``python -m smofinder.warmup --aot`` runs first), as they are after ``make aot``.
 """
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def _served(bin_dir: Path, shards: Path, clip: list[str], runs: int) -> list[lis
 def run(quick: bool = False) -> None:
     runs = 3 if quick else 5
     bin_dir = Path(sys.executable).parent
-    subprocess.run([sys.executable, "-m", "smofinder.warmup"], capture_output=True, check=True)
+    subprocess.run([sys.executable, "-m", "smofinder.warmup", "--aot"], capture_output=True, check=True)
     cmu_shards = scratch("bench-startup-cmu-")
     smofinder.build_index(DATA / "cmu", cmu_shards, jobs=2)
     clip = [str(DATA / "cmu" / "16" / "16_15.amc"), "--frames", "100:340"]
@@ -127,7 +127,7 @@ def run(quick: bool = False) -> None:
     profile = table(["phase of a cold smofinder-query (in the process, after Python's own start)", "seconds (median)"],
                     [[name, f"{statistics.median(p[name] for p in phases):.3f}"] for name in phases[0]])
     profile += ("\n\nThe query ran the ahead-of-time kernels; numba was never loaded." if loaded == {False} else
-                "\n\nnumba was loaded by the query: the ahead-of-time kernels are missing or stale (python -m smofinder.warmup).")
+                "\n\nnumba was loaded by the query: the ahead-of-time kernels are missing or stale (make aot: python -m smofinder.warmup --aot).")
     rows += _served(bin_dir, cmu_shards, clip, runs)
     size = 250_000 if quick else 2_500_000
     grown = scratch("bench-startup-grown-")

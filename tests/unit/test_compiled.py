@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,9 +38,11 @@ def demo(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def built() -> None:
-    """The ahead-of-time module of these sources (built here if they changed since ``make``)."""
+    """The optional ahead-of-time module of these sources (built here, about a minute, if they
+    changed since ``make aot``); skipped without the ``aot`` extra (numba's pycc needs setuptools)."""
+    pytest.importorskip("setuptools", reason="the aot extra (setuptools) is not installed: no ahead-of-time build")
     if compiled.stale_reason() is not None:
-        subprocess.run([sys.executable, "-m", "smofinder.warmup"], check=True, capture_output=True, cwd=ROOT)
+        subprocess.run([sys.executable, "-m", "smofinder.warmup", "--aot"], check=True, capture_output=True, cwd=ROOT)
     assert compiled.stale_reason() is None
 
 
@@ -71,6 +74,7 @@ print(json.dumps({{"mode": compiled._mode, "numba": "numba" in sys.modules,
 """
 
 
+@pytest.mark.slow
 def test_a_query_gives_the_same_answer_ahead_of_time_as_with_the_jit(built, demo):
     library, shards = demo
     code = QUERY.format(shards=shards, clip=library / "49" / "49_06.amc")
@@ -83,6 +87,7 @@ def test_a_query_gives_the_same_answer_ahead_of_time_as_with_the_jit(built, demo
     assert [m[3] for m in aot["matches"]] == pytest.approx([m[3] for m in jit["matches"]], rel=1e-12, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_a_call_the_build_did_not_see_goes_to_the_jit(built):
     out = json.loads(_run("""
 import json, sys
@@ -103,6 +108,7 @@ print(json.dumps({"before": before, "after": [compiled._mode, "numba" in sys.mod
     assert out["seen"] < 1e-12 and out["unseen"] < 1e-5
 
 
+@pytest.mark.slow
 def test_a_module_built_from_other_sources_is_not_used(built, tmp_path):
     table = json.loads(compiled.TABLE.read_text())
     table["sources"] = "0" * 64
@@ -123,6 +129,7 @@ print(compiled._mode, "numba" in sys.modules)
     assert out.splitlines() == [f"{compiled.TABLE.name} was built from other sources", "jit True"]
 
 
+@pytest.mark.slow
 def test_the_query_command_starts_without_numba_and_the_api_keeps_the_jit(built, demo):
     library, shards = demo
     clip = str(library / "49" / "49_06.amc")
@@ -142,3 +149,35 @@ with smofinder.open_index({str(shards)!r}) as index:
 print(compiled._mode, "numba" in sys.modules)
 """)
     assert api.split() == ["jit", "True"]
+
+
+def test_without_the_ahead_of_time_module_the_query_command_runs_on_the_jit(demo, tmp_path):
+    """AOT is an optional fast path: with no module (no ``make aot``), a short command that asks for a
+    fast start falls back to numba's JIT, silently, with the same answers as the Python API's."""
+    library, shards = demo
+    clip = str(library / "49" / "49_06.amc")
+    out = _run(f"""
+import sys
+from pathlib import Path
+from smofinder.core import compiled
+compiled.TABLE = Path({str(tmp_path / "none" / "_kernels.json")!r})
+from smofinder.cli import query_main
+query_main(["--shards", {str(shards)!r}, {clip!r}, "--frames", "120:360", "-k", "3", "--json"], standalone_mode=False)
+print(compiled._mode, "numba" in sys.modules)
+""")
+    answer, mode = out.rsplit("\n", 2)[0], out.split("\n")[-2]
+    assert mode == "jit True"
+    api = _run(f"""
+import json
+import smofinder
+with smofinder.open_index({str(shards)!r}) as index:
+    print(json.dumps([m.to_dict() for m in index.query({clip!r}, 120, 360, k=3)], indent=2))
+""", "jit")
+    assert json.loads(answer) == json.loads(api)
+
+
+def test_the_ahead_of_time_build_is_an_optional_extra_and_numba_is_bounded():
+    """pycc needs setuptools, which Python 3.12+ venvs lack: the aot extra declares it; numba has an upper bound."""
+    text = (ROOT / "pyproject.toml").read_text()
+    assert re.search(r'^aot = \[.*"setuptools>=', text, re.M)
+    assert re.search(r'"numba>=[0-9.]+,<[0-9.]+"', text)
