@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     scratch = Path(tempfile.mkdtemp(prefix="smofinder-install-"))
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "NUMBA_CACHE_DIR")}
     try:
-        plain, _ = _timed(["sh", "-c", f'{args.python} -m venv plain && plain/bin/pip install --quiet '
-                           + " ".join(f"'{d}'" for d in runtime_dependencies())], scratch, env)
+        plain = _timed([args.python, "-m", "venv", "plain"], scratch, env)[0]
+        plain += _timed(["plain/bin/pip", "install", "--quiet", *runtime_dependencies()], scratch, env)[0]
         ref = subprocess.run(["git", "rev-parse", args.ref], cwd=ROOT, capture_output=True, text=True, check=True)
         subprocess.run(["git", "clone", "--quiet", "--no-hardlinks", "--no-checkout", str(ROOT), "clone"],
                        cwd=scratch, check=True)
