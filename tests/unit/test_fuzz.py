@@ -276,7 +276,7 @@ _FRAMES = re.compile(rb"(?i)frames\s*:?[ \t]*([0-9]+)")
 
 def _run_bvh(path: Path, data: bytes, src: dict) -> tuple[str, bytes]:
     sk, motion = load.read_bvh(path)
-    body = data.replace(b"\r\n", b"\n") if b"\n" in data else data.replace(b"\r", b"\n")
+    body = re.sub(rb"\r\n?", b"\n", data)  # lines end at LF, CRLF or a lone CR, mixed, as the reader takes them
     at = re.search(rb"(?im)^[ \t]*MOTION\b", body)
     frames = _FRAMES.search(body, at.end())
     if frames is None:
