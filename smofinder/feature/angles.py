@@ -94,6 +94,71 @@ def _direction_tables(skeleton: Skeleton) -> _DirectionTables:
     return cached
 
 
+@njit(cache=True, inline="always")
+def _parent_times_k(h, k, j, q):
+    """The frame of joint ``j`` before its own rotations, row by row (9 scalars): its ``K``
+    for the root (``q < 0``), else ``H_parent · K``."""
+    if q < 0:
+        return (k[j, 0, 0], k[j, 0, 1], k[j, 0, 2], k[j, 1, 0], k[j, 1, 1], k[j, 1, 2],
+                k[j, 2, 0], k[j, 2, 1], k[j, 2, 2])
+    p00, p01, p02, p10, p11, p12, p20, p21, p22 = (h[q, 0], h[q, 1], h[q, 2], h[q, 3], h[q, 4],
+                                                   h[q, 5], h[q, 6], h[q, 7], h[q, 8])
+    k00, k01, k02 = k[j, 0, 0], k[j, 0, 1], k[j, 0, 2]
+    k10, k11, k12 = k[j, 1, 0], k[j, 1, 1], k[j, 1, 2]
+    k20, k21, k22 = k[j, 2, 0], k[j, 2, 1], k[j, 2, 2]
+    return (p00 * k00 + p01 * k10 + p02 * k20, p00 * k01 + p01 * k11 + p02 * k21, p00 * k02 + p01 * k12 + p02 * k22,
+            p10 * k00 + p11 * k10 + p12 * k20, p10 * k01 + p11 * k11 + p12 * k21, p10 * k02 + p11 * k12 + p12 * k22,
+            p20 * k00 + p21 * k10 + p22 * k20, p20 * k01 + p21 * k11 + p22 * k21, p20 * k02 + p21 * k12 + p22 * k22)
+
+
+@njit(cache=True, inline="always")
+def _rotated(a, values, t, source, j, axes, scale):
+    """``a`` (9 scalars, row by row) times ``R_C · R_B · R_A`` of joint ``j`` in frame ``t``, the
+    last dof first: ``a · R_axis(angle)`` turns two of its columns."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    for d in range(2, -1, -1):
+        axis = axes[j, d]
+        if axis < 0:
+            continue
+        angle = values[t, source[j, d]] * scale
+        co, si = np.cos(angle), np.sin(angle)
+        if axis == 0:  # columns 1 and 2
+            a01, a02 = a01 * co + a02 * si, a02 * co - a01 * si
+            a11, a12 = a11 * co + a12 * si, a12 * co - a11 * si
+            a21, a22 = a21 * co + a22 * si, a22 * co - a21 * si
+        elif axis == 1:  # columns 2 and 0
+            a02, a00 = a02 * co + a00 * si, a00 * co - a02 * si
+            a12, a10 = a12 * co + a10 * si, a10 * co - a12 * si
+            a22, a20 = a22 * co + a20 * si, a20 * co - a22 * si
+        else:  # columns 0 and 1
+            a00, a01 = a00 * co + a01 * si, a01 * co - a00 * si
+            a10, a11 = a10 * co + a11 * si, a11 * co - a10 * si
+            a20, a21 = a20 * co + a21 * si, a21 * co - a20 * si
+    return a00, a01, a02, a10, a11, a12, a20, a21, a22
+
+
+@njit(cache=True, inline="always", error_model="numpy")  # 0/0 is NaN, as in _plane_dots
+def _unit_normal(h, offset, lhip, rhip):
+    """The unit normal of the plane through the root and the ends of ``lhip`` and ``rhip``
+    (``H_hip · offset_hip`` each, from the root)."""
+    w0, w1, w2 = offset[lhip, 0], offset[lhip, 1], offset[lhip, 2]
+    l0 = h[lhip, 0] * w0 + h[lhip, 1] * w1 + h[lhip, 2] * w2
+    l1 = h[lhip, 3] * w0 + h[lhip, 4] * w1 + h[lhip, 5] * w2
+    l2 = h[lhip, 6] * w0 + h[lhip, 7] * w1 + h[lhip, 8] * w2
+    w0, w1, w2 = offset[rhip, 0], offset[rhip, 1], offset[rhip, 2]
+    r0 = h[rhip, 0] * w0 + h[rhip, 1] * w1 + h[rhip, 2] * w2
+    r1 = h[rhip, 3] * w0 + h[rhip, 4] * w1 + h[rhip, 5] * w2
+    r2 = h[rhip, 6] * w0 + h[rhip, 7] * w1 + h[rhip, 8] * w2
+    n0 = l1 * r2 - l2 * r1
+    n1 = l2 * r0 - l0 * r2
+    n2 = l0 * r1 - l1 * r0
+    norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    n0 /= norm
+    n1 /= norm
+    n2 /= norm
+    return n0, n1, n2
+
+
 @njit(cache=True, nogil=True, error_model="numpy")  # 0/0 is NaN (as numpy gives), not an exception
 def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhip, rhip, columns, out,
                 root_p, points):
@@ -112,43 +177,8 @@ def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhi
     for t in range(values.shape[0]):
         for j in order:
             q = parent[j]
-            if q < 0:
-                a00, a01, a02 = k[j, 0, 0], k[j, 0, 1], k[j, 0, 2]
-                a10, a11, a12 = k[j, 1, 0], k[j, 1, 1], k[j, 1, 2]
-                a20, a21, a22 = k[j, 2, 0], k[j, 2, 1], k[j, 2, 2]
-            else:  # H_parent · K
-                p00, p01, p02, p10, p11, p12, p20, p21, p22 = (h[q, 0], h[q, 1], h[q, 2], h[q, 3], h[q, 4],
-                                                               h[q, 5], h[q, 6], h[q, 7], h[q, 8])
-                k00, k01, k02 = k[j, 0, 0], k[j, 0, 1], k[j, 0, 2]
-                k10, k11, k12 = k[j, 1, 0], k[j, 1, 1], k[j, 1, 2]
-                k20, k21, k22 = k[j, 2, 0], k[j, 2, 1], k[j, 2, 2]
-                a00 = p00 * k00 + p01 * k10 + p02 * k20
-                a01 = p00 * k01 + p01 * k11 + p02 * k21
-                a02 = p00 * k02 + p01 * k12 + p02 * k22
-                a10 = p10 * k00 + p11 * k10 + p12 * k20
-                a11 = p10 * k01 + p11 * k11 + p12 * k21
-                a12 = p10 * k02 + p11 * k12 + p12 * k22
-                a20 = p20 * k00 + p21 * k10 + p22 * k20
-                a21 = p20 * k01 + p21 * k11 + p22 * k21
-                a22 = p20 * k02 + p21 * k12 + p22 * k22
-            for d in range(2, -1, -1):  # H · R_C · R_B · R_A: the last dof first
-                axis = axes[j, d]
-                if axis < 0:
-                    continue
-                angle = values[t, source[j, d]] * scale
-                co, si = np.cos(angle), np.sin(angle)
-                if axis == 0:  # columns 1 and 2
-                    a01, a02 = a01 * co + a02 * si, a02 * co - a01 * si
-                    a11, a12 = a11 * co + a12 * si, a12 * co - a11 * si
-                    a21, a22 = a21 * co + a22 * si, a22 * co - a21 * si
-                elif axis == 1:  # columns 2 and 0
-                    a02, a00 = a02 * co + a00 * si, a00 * co - a02 * si
-                    a12, a10 = a12 * co + a10 * si, a10 * co - a12 * si
-                    a22, a20 = a22 * co + a20 * si, a20 * co - a22 * si
-                else:  # columns 0 and 1
-                    a00, a01 = a00 * co + a01 * si, a01 * co - a00 * si
-                    a10, a11 = a10 * co + a11 * si, a11 * co - a10 * si
-                    a20, a21 = a20 * co + a21 * si, a21 * co - a20 * si
+            a00, a01, a02, a10, a11, a12, a20, a21, a22 = _rotated(_parent_times_k(h, k, j, q), values, t, source, j,
+                                                                   axes, scale)
             h[j, 0], h[j, 1], h[j, 2], h[j, 3], h[j, 4], h[j, 5], h[j, 6], h[j, 7], h[j, 8] = (
                 a00, a01, a02, a10, a11, a12, a20, a21, a22)
             if want_points:
@@ -164,21 +194,7 @@ def _plane_dots(values, source, scale, order, parent, k, axes, unit, offset, lhi
             u[j, 0] = a00 * v0 + a01 * v1 + a02 * v2
             u[j, 1] = a10 * v0 + a11 * v1 + a12 * v2
             u[j, 2] = a20 * v0 + a21 * v1 + a22 * v2
-        w0, w1, w2 = offset[lhip, 0], offset[lhip, 1], offset[lhip, 2]
-        l0 = h[lhip, 0] * w0 + h[lhip, 1] * w1 + h[lhip, 2] * w2
-        l1 = h[lhip, 3] * w0 + h[lhip, 4] * w1 + h[lhip, 5] * w2
-        l2 = h[lhip, 6] * w0 + h[lhip, 7] * w1 + h[lhip, 8] * w2
-        w0, w1, w2 = offset[rhip, 0], offset[rhip, 1], offset[rhip, 2]
-        r0 = h[rhip, 0] * w0 + h[rhip, 1] * w1 + h[rhip, 2] * w2
-        r1 = h[rhip, 3] * w0 + h[rhip, 4] * w1 + h[rhip, 5] * w2
-        r2 = h[rhip, 6] * w0 + h[rhip, 7] * w1 + h[rhip, 8] * w2
-        n0 = l1 * r2 - l2 * r1
-        n1 = l2 * r0 - l0 * r2
-        n2 = l0 * r1 - l1 * r0
-        norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        n0 /= norm
-        n1 /= norm
-        n2 /= norm
+        n0, n1, n2 = _unit_normal(h, offset, lhip, rhip)
         for c in range(columns.shape[0]):
             j = columns[c]
             out[t, c] = u[j, 0] * n0 + u[j, 1] * n1 + u[j, 2] * n2

@@ -157,7 +157,31 @@ def read_asf(path: str | Path) -> Skeleton:
     # lines end at LF, CRLF or CR only (str.splitlines also ends them at \f, \x1c … \x85: not what an editor counts)
     lines = [(no, ln.decode("latin-1").split("#", 1)[0].split()) for no, ln in enumerate(data.splitlines(), 1)]
     lines = [(no, toks) for no, toks in lines if toks]
+    name, angle_unit, length_unit, root, raw_bones, hierarchy = _sections(path, lines)
+    scale = np.pi / 180.0 if angle_unit == "deg" else 1.0
+    bones = [_bone(path, raw, scale) for raw in raw_bones]
+    names = [b.name for b in bones]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise FormatError(path, bones[names.index(dup)].line, f"bone {dup!r} defined twice")
+    root_order, root_axis, root_position, root_orientation = _root(path, root, scale)
+    parent, children = _hierarchy(path, hierarchy, set(names) | {"root"})
+    skeleton = Skeleton(
+        path=path, name=name, angle_unit=angle_unit, length_unit=length_unit,
+        root_order=root_order, root_axis=root_axis, root_position=root_position,
+        root_orientation=root_orientation, bones=bones, parent=parent, children=children,
+    )
+    reached = set(skeleton.bones[i].name for i in skeleton.topological_order)
+    missing = [n for n in names if n not in reached]
+    if missing:
+        bone = skeleton.bone(missing[0])
+        raise FormatError(path, bone.line, f"bone {missing[0]!r} is not connected to the root in :hierarchy")
+    return skeleton
 
+
+def _sections(path: str, lines: list[tuple[int, list[str]]]) -> tuple:
+    """``(name, angle unit, length unit, :root lines by keyword, raw bone blocks, :hierarchy
+    lines)`` of an ASF file's non-empty lines (line number, tokens)."""
     angle_unit, length_unit, name = "deg", 1.0, Path(path).stem
     root: dict[str, tuple[int, list[str]]] = {}
     raw_bones: list[dict[str, tuple[int, list[str]]]] = []
@@ -214,48 +238,48 @@ def read_asf(path: str | Path) -> Skeleton:
         raise FormatError(path, current["begin"][0], "bone block has no 'end'")
     if not raw_bones:
         raise FormatError(path, None, "no :bonedata bones (is this an ASF file?)")
+    return name, angle_unit, length_unit, root, raw_bones, hierarchy
 
-    scale = np.pi / 180.0 if angle_unit == "deg" else 1.0
-    bones: list[Bone] = []
-    for raw in raw_bones:
-        begin = raw["begin"][0]
-        for key in ("name", "direction", "length", "axis"):
-            if key not in raw:
-                raise FormatError(path, begin, f"bone block has no {key!r}")
-        bname = raw["name"][1][0] if raw["name"][1] else None
-        if not bname:
-            raise FormatError(path, raw["name"][0], "bone without a name")
-        no, toks = raw["axis"]
-        axis = _floats(toks, 3, "axis", path, no) * scale
-        axis_order = _euler_order(toks[3:], path, no) if len(toks) > 3 else "XYZ"
-        dof: tuple[str, ...] = ()
-        if "dof" in raw:
-            no, toks = raw["dof"]
-            dof = tuple(t.lower() for t in toks)
-            bad = [d for d in dof if d not in ROTATION_DOFS + TRANSLATION_DOFS]
-            if bad:
-                raise FormatError(path, no, f"unknown dof {bad[0]!r} of bone {bname!r}")
-        direction = _floats(raw["direction"][1], 3, "direction", path, raw["direction"][0])
-        length = float(_floats(raw["length"][1], 1, "length", path, raw["length"][0])[0])
-        with np.errstate(over="ignore"):
-            overflows = not (np.isfinite(np.linalg.norm(direction)) and np.all(np.isfinite(length * direction)))
-        if overflows:
-            raise FormatError(path, raw["direction"][0], f"bone {bname!r}: direction × length is too large "
-                                                         "(the bone's vector overflows)")
-        bones.append(Bone(
-            name=bname,
-            direction=direction,
-            length=length,
-            axis=axis,
-            axis_order=axis_order,
-            dof=dof,
-            line=begin,
-        ))
-    names = [b.name for b in bones]
-    if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
-        raise FormatError(path, bones[names.index(dup)].line, f"bone {dup!r} defined twice")
 
+def _bone(path: str, raw: dict[str, tuple[int, list[str]]], scale: float) -> Bone:
+    """One ``begin``/``end`` block of ``:bonedata`` (keyword -> line, tokens) as a :class:`Bone`."""
+    begin = raw["begin"][0]
+    for key in ("name", "direction", "length", "axis"):
+        if key not in raw:
+            raise FormatError(path, begin, f"bone block has no {key!r}")
+    bname = raw["name"][1][0] if raw["name"][1] else None
+    if not bname:
+        raise FormatError(path, raw["name"][0], "bone without a name")
+    no, toks = raw["axis"]
+    axis = _floats(toks, 3, "axis", path, no) * scale
+    axis_order = _euler_order(toks[3:], path, no) if len(toks) > 3 else "XYZ"
+    dof: tuple[str, ...] = ()
+    if "dof" in raw:
+        no, toks = raw["dof"]
+        dof = tuple(t.lower() for t in toks)
+        bad = [d for d in dof if d not in ROTATION_DOFS + TRANSLATION_DOFS]
+        if bad:
+            raise FormatError(path, no, f"unknown dof {bad[0]!r} of bone {bname!r}")
+    direction = _floats(raw["direction"][1], 3, "direction", path, raw["direction"][0])
+    length = float(_floats(raw["length"][1], 1, "length", path, raw["length"][0])[0])
+    with np.errstate(over="ignore"):
+        overflows = not (np.isfinite(np.linalg.norm(direction)) and np.all(np.isfinite(length * direction)))
+    if overflows:
+        raise FormatError(path, raw["direction"][0], f"bone {bname!r}: direction × length is too large "
+                                                     "(the bone's vector overflows)")
+    return Bone(
+        name=bname,
+        direction=direction,
+        length=length,
+        axis=axis,
+        axis_order=axis_order,
+        dof=dof,
+        line=begin,
+    )
+
+
+def _root(path: str, root: dict[str, tuple[int, list[str]]], scale: float) -> tuple:
+    """``(order, axis, position, orientation)`` of the ``:root`` section (keyword -> line, tokens)."""
     if "order" in root:
         no, toks = root["order"]
         root_order = tuple(t.lower() for t in toks)
@@ -270,10 +294,13 @@ def read_asf(path: str | Path) -> Skeleton:
         _floats(root["orientation"][1], 3, "orientation", path, root["orientation"][0]) * scale
         if "orientation" in root else np.zeros(3)
     )
+    return root_order, root_axis, root_position, root_orientation
 
+
+def _hierarchy(path: str, hierarchy: list[tuple[int, list[str]]], known: set[str]) -> tuple[dict, dict]:
+    """``(parent, children)`` of the ``:hierarchy`` lines, every name one of ``known``."""
     parent: dict[str, str] = {}
     children: dict[str, list[str]] = {}
-    known = set(names) | {"root"}
     for no, toks in hierarchy:
         up = toks[0]
         if up not in known:
@@ -285,17 +312,7 @@ def read_asf(path: str | Path) -> Skeleton:
                 raise FormatError(path, no, f"bone {child!r} has two parents in :hierarchy")
             parent[child] = up
             children.setdefault(up, []).append(child)
-    skeleton = Skeleton(
-        path=path, name=name, angle_unit=angle_unit, length_unit=length_unit,
-        root_order=root_order, root_axis=root_axis, root_position=root_position,
-        root_orientation=root_orientation, bones=bones, parent=parent, children=children,
-    )
-    reached = set(skeleton.bones[i].name for i in skeleton.topological_order)
-    missing = [n for n in names if n not in reached]
-    if missing:
-        bone = skeleton.bone(missing[0])
-        raise FormatError(path, bone.line, f"bone {missing[0]!r} is not connected to the root in :hierarchy")
-    return skeleton
+    return parent, children
 
 
 def asf_text(skeleton: Skeleton) -> str:

@@ -208,96 +208,26 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
     if not tokens or tokens[0][0].upper() != "HIERARCHY":
         where = tokens[0][1] if tokens else None
         raise FormatError(path, where, "not a BVH file: it does not start with HIERARCHY")
-    nodes: list[dict] = []  # the fields of each Joint, filled in as the file goes
-    stack: list[tuple[int, int]] = []  # (node index, line of its '{')
-    pending: tuple[str, int, bool] | None = None  # a declared node waiting for its '{'
-    column, i = 0, 1
-    offset_line: dict[int, int] = {}
-
-    def line_rest(start: int) -> tuple[list[str], int]:
-        """The tokens after ``start`` on the same line, and the index after them."""
-        no, j = tokens[start][1], start + 1
-        while j < len(tokens) and tokens[j][1] == no and tokens[j][0] not in "{}":
-            j += 1
-        return [t for t, _ in tokens[start + 1:j]], j
-
+    h = _Hierarchy(tokens, path)
+    i = 1
     while i < len(tokens):
         tok, no = tokens[i]
         word = tok.upper()
-        if pending is not None and tok != "{":
-            raise FormatError(path, no, f"expected '{{' after {pending[0]!r} (line {pending[1]}), found {tok!r}")
-        if word in ("ROOT", "JOINT"):
-            names, i = line_rest(i)
-            if not names:
-                raise FormatError(path, no, f"{tok} without a name")
-            if word == "ROOT" and (stack or nodes):
-                raise FormatError(path, no, "a second ROOT (only one skeleton per file is supported)"
-                                  if not stack else "ROOT inside a joint")
-            if word == "JOINT" and not stack:
-                raise FormatError(path, no, "JOINT outside the ROOT's braces")
-            name = " ".join(names)
-            if len(name) > MAX_NAME:
-                raise FormatError(path, no, f"{tok} name {shown(name)}: at most {MAX_NAME} characters")
-            pending = (name, no, False)
-            continue
-        if word == "END":
-            rest, i = line_rest(i)
-            if [t.upper() for t in rest] != ["SITE"]:
-                raise FormatError(path, no, f"expected 'End Site', found {' '.join([tok] + rest)!r}")
-            if not stack:
-                raise FormatError(path, no, "End Site outside the ROOT's braces")
-            pending = (f"{nodes[stack[-1][0]]['name']}:end", no, True)
-            continue
-        if tok == "{":
-            if pending is None:
-                raise FormatError(path, no, "'{' without a ROOT, JOINT or End Site before it")
-            name, decl, end_site = pending
-            parent = stack[-1][0] if stack else -1
-            if parent >= 0 and nodes[parent]["end_site"]:
-                raise FormatError(path, decl, "an End Site cannot have children")
-            if len(nodes) == MAX_NODES:
-                raise FormatError(path, decl, f"more than {MAX_NODES:,} nodes (End Sites included) in the hierarchy")
-            nodes.append(dict(name=name, parent=parent, offset=None, channels=(), column=column, line=decl,
-                              end_site=end_site))
-            stack.append((len(nodes) - 1, no))
-            pending = None
+        if h.pending is not None and tok != "{":
+            raise FormatError(path, no, f"expected '{{' after {h.pending[0]!r} (line {h.pending[1]}), found {tok!r}")
+        if word in ("ROOT", "JOINT", "END"):
+            i = h.declare(i, tok, word, no)
+        elif tok == "{":
+            h.open(no)
             i += 1
-            continue
-        if tok == "}":
-            if not stack:
-                raise FormatError(path, no, "unbalanced braces: '}' closes nothing")
-            node = nodes[stack[-1][0]]
-            if node["offset"] is None:
-                what = "End Site" if node["end_site"] else f"joint {node['name']!r}"
-                raise FormatError(path, node["line"], f"{what} has no OFFSET")
-            stack.pop()
+        elif tok == "}":
+            h.close(no)
             i += 1
-            continue
-        if not stack:
-            raise FormatError(path, no, f"unexpected {tok!r} outside the ROOT's braces")
-        idx = stack[-1][0]
-        node = nodes[idx]
-        if word == "OFFSET":
-            values, i = line_rest(i)
-            if node["offset"] is not None:
-                raise FormatError(path, no, f"second OFFSET in {node['name']!r}")
-            node["offset"] = _numbers(values, 3, "OFFSET", path, no)
-            offset_line[idx] = no
-            continue
-        if word == "CHANNELS":
-            values, i = line_rest(i)
-            if node["end_site"]:
-                raise FormatError(path, no, "an End Site has no CHANNELS")
-            if node["channels"]:
-                raise FormatError(path, no, f"second CHANNELS line in {node['name']!r}")
-            if idx + 1 < len(nodes):
-                raise FormatError(path, no, f"CHANNELS of {node['name']!r} after its child joints")
-            node["channels"], node["column"] = _channels(values, path, no), column
-            column += len(node["channels"])
-            continue
-        raise FormatError(path, no, f"unexpected {tok!r} in the hierarchy")
-    if pending is not None:
-        raise FormatError(path, pending[1], f"{pending[0]!r} has no '{{ … }}' block")
+        else:
+            i = h.field(i, tok, word, no)
+    nodes, stack = h.nodes, h.stack
+    if h.pending is not None:
+        raise FormatError(path, h.pending[1], f"{h.pending[0]!r} has no '{{ … }}' block")
     if stack:
         raise FormatError(path, stack[-1][1], f"unbalanced braces: the '{{' of {nodes[stack[-1][0]]['name']!r} is never closed"
                           + (" before MOTION" if motion_found else ""))
@@ -310,8 +240,107 @@ def _read_hierarchy(lines: list[str], path: str, motion_found: bool) -> tuple[li
         if node["name"] in seen:
             raise FormatError(path, node["line"], f"joint name {node['name']!r} used twice")
         seen.add(node["name"])
-    _check_reach(nodes, offset_line, path)
-    return [Joint(**node) for node in nodes], column
+    _check_reach(nodes, h.offset_line, path)
+    return [Joint(**node) for node in nodes], h.column
+
+
+class _Hierarchy:
+    """The state of :func:`_read_hierarchy` as it goes through the tokens ``(text, line)``: the
+    fields of each node so far, the open blocks, a declared node waiting for its ``{``."""
+
+    def __init__(self, tokens: list[tuple[str, int]], path: str):
+        self.tokens, self.path = tokens, path
+        self.nodes: list[dict] = []  # the fields of each Joint, filled in as the file goes
+        self.stack: list[tuple[int, int]] = []  # (node index, line of its '{')
+        self.pending: tuple[str, int, bool] | None = None  # a declared node waiting for its '{'
+        self.column = 0
+        self.offset_line: dict[int, int] = {}
+
+    def line_rest(self, start: int) -> tuple[list[str], int]:
+        """The tokens after ``start`` on the same line, and the index after them."""
+        tokens = self.tokens
+        no, j = tokens[start][1], start + 1
+        while j < len(tokens) and tokens[j][1] == no and tokens[j][0] not in "{}":
+            j += 1
+        return [t for t, _ in tokens[start + 1:j]], j
+
+    def declare(self, i: int, tok: str, word: str, no: int) -> int:
+        """``ROOT name``, ``JOINT name`` or ``End Site`` at token ``i``; the index after it."""
+        path, stack, nodes = self.path, self.stack, self.nodes
+        if word == "END":
+            rest, i = self.line_rest(i)
+            if [t.upper() for t in rest] != ["SITE"]:
+                raise FormatError(path, no, f"expected 'End Site', found {' '.join([tok] + rest)!r}")
+            if not stack:
+                raise FormatError(path, no, "End Site outside the ROOT's braces")
+            self.pending = (f"{nodes[stack[-1][0]]['name']}:end", no, True)
+            return i
+        names, i = self.line_rest(i)
+        if not names:
+            raise FormatError(path, no, f"{tok} without a name")
+        if word == "ROOT" and (stack or nodes):
+            raise FormatError(path, no, "a second ROOT (only one skeleton per file is supported)"
+                              if not stack else "ROOT inside a joint")
+        if word == "JOINT" and not stack:
+            raise FormatError(path, no, "JOINT outside the ROOT's braces")
+        name = " ".join(names)
+        if len(name) > MAX_NAME:
+            raise FormatError(path, no, f"{tok} name {shown(name)}: at most {MAX_NAME} characters")
+        self.pending = (name, no, False)
+        return i
+
+    def open(self, no: int) -> None:
+        """A ``{``: the block of the node declared before it."""
+        path, nodes = self.path, self.nodes
+        if self.pending is None:
+            raise FormatError(path, no, "'{' without a ROOT, JOINT or End Site before it")
+        name, decl, end_site = self.pending
+        parent = self.stack[-1][0] if self.stack else -1
+        if parent >= 0 and nodes[parent]["end_site"]:
+            raise FormatError(path, decl, "an End Site cannot have children")
+        if len(nodes) == MAX_NODES:
+            raise FormatError(path, decl, f"more than {MAX_NODES:,} nodes (End Sites included) in the hierarchy")
+        nodes.append(dict(name=name, parent=parent, offset=None, channels=(), column=self.column, line=decl,
+                          end_site=end_site))
+        self.stack.append((len(nodes) - 1, no))
+        self.pending = None
+
+    def close(self, no: int) -> None:
+        """A ``}``: the end of the innermost open block."""
+        if not self.stack:
+            raise FormatError(self.path, no, "unbalanced braces: '}' closes nothing")
+        node = self.nodes[self.stack[-1][0]]
+        if node["offset"] is None:
+            what = "End Site" if node["end_site"] else f"joint {node['name']!r}"
+            raise FormatError(self.path, node["line"], f"{what} has no OFFSET")
+        self.stack.pop()
+
+    def field(self, i: int, tok: str, word: str, no: int) -> int:
+        """``OFFSET`` or ``CHANNELS`` of the innermost open node at token ``i``; the index after it."""
+        path = self.path
+        if not self.stack:
+            raise FormatError(path, no, f"unexpected {tok!r} outside the ROOT's braces")
+        idx = self.stack[-1][0]
+        node = self.nodes[idx]
+        if word == "OFFSET":
+            values, i = self.line_rest(i)
+            if node["offset"] is not None:
+                raise FormatError(path, no, f"second OFFSET in {node['name']!r}")
+            node["offset"] = _numbers(values, 3, "OFFSET", path, no)
+            self.offset_line[idx] = no
+            return i
+        if word == "CHANNELS":
+            values, i = self.line_rest(i)
+            if node["end_site"]:
+                raise FormatError(path, no, "an End Site has no CHANNELS")
+            if node["channels"]:
+                raise FormatError(path, no, f"second CHANNELS line in {node['name']!r}")
+            if idx + 1 < len(self.nodes):
+                raise FormatError(path, no, f"CHANNELS of {node['name']!r} after its child joints")
+            node["channels"], node["column"] = _channels(values, path, no), self.column
+            self.column += len(node["channels"])
+            return i
+        raise FormatError(path, no, f"unexpected {tok!r} in the hierarchy")
 
 
 def _check_reach(nodes: list[dict], offset_line: dict[int, int], path: str) -> None:

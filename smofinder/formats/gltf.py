@@ -399,6 +399,25 @@ def read_gltf_file(path: str | Path, fps: float | None = None,
     nodes = gltf.nodes or []
     if not gltf.animations:
         raise FormatError(path, None, "no animation in the file")
+    anim, take_name = _animation(gltf, path, take)
+    order, index, parent = _skeleton_nodes(gltf, path, anim)
+    channels = _node_channels(gltf, path, anim, index, take_name)
+    rate, times = _times(path, channels, fps)
+    joints, columns, rest, column = _sampled_nodes(path, nodes, order, index, parent, channels, rate, times)
+    seen: set[str] = set()
+    for j in joints:
+        if j.name in seen:
+            raise FormatError(path, None, f"node name {j.name!r} used twice in the skeleton")
+        seen.add(j.name)
+    values = np.concatenate(columns, axis=1)
+    if not np.all(np.isfinite(values)):
+        raise FormatError(path, None, "non-finite values in the animation")
+    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest))
+    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+
+
+def _animation(gltf, path: str, take: str | None) -> tuple:
+    """The animation ``take`` names (default: the first that moves) and its name."""
     take_names = _take_names(gltf)
     if take is None:
         anim = next((a for a in gltf.animations if _moves(gltf, path, a)), gltf.animations[0])
@@ -406,6 +425,14 @@ def read_gltf_file(path: str | Path, fps: float | None = None,
         anim = gltf.animations[take_names.index(take)]
     else:
         raise FormatError(path, None, f"no animation {take!r} (the file has {', '.join(map(repr, take_names))})")
+    return anim, take_names[gltf.animations.index(anim)]
+
+
+def _skeleton_nodes(gltf, path: str, anim) -> tuple[list[int], dict[int, int], dict[int, int]]:
+    """``(order, index, parent)``: the skeleton's nodes (the skin's joints, or the animated
+    nodes, the nodes above them and the plain nodes below), depth first from the top node
+    above the most of them; node -> position in ``order``; node -> its parent node."""
+    nodes = gltf.nodes or []
     parent = {c: i for i, n in enumerate(nodes) for c in (n.children or [])}
     if gltf.skins:
         wanted = set(gltf.skins[0].joints or [])
@@ -433,7 +460,13 @@ def read_gltf_file(path: str | Path, fps: float | None = None,
         order.append(i)
         stack.extend(reversed([c for c in (nodes[i].children or []) if c in keep]))
     index = {n: k for k, n in enumerate(order)}
+    return order, index, parent
 
+
+def _node_channels(gltf, path: str, anim, index: dict[int, int], take_name: str) -> dict:
+    """``(node, "translation" | "rotation" | "scale") -> (keys, values, interpolation)`` of the
+    animation's channels that move nodes of the skeleton (an animated scale refused)."""
+    nodes = gltf.nodes or []
     channels: dict[tuple[int, str], tuple[np.ndarray, np.ndarray, str]] = {}
     for ch in anim.channels:
         node, what = ch.target.node, ch.target.path
@@ -444,17 +477,27 @@ def read_gltf_file(path: str | Path, fps: float | None = None,
         values = _accessor(gltf, path, sampler.output)
         channels[node, what] = (keys, values, sampler.interpolation or "LINEAR")
     if not any(what != "scale" for _, what in channels):
-        raise FormatError(path, None, f"animation {take_names[gltf.animations.index(anim)]!r} moves no node of the skeleton")
+        raise FormatError(path, None, f"animation {take_name!r} moves no node of the skeleton")
     for (node, what), (_, values, how) in channels.items():
         if what == "scale" and not np.allclose(values[1::3] if how == "CUBICSPLINE" else values, 1.0, atol=1e-6):
             raise FormatError(path, None, f"node {_name(nodes, node)!r} has an animated scale (not supported)")
+    return channels
+
+
+def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndarray]:
+    """The frame rate (``fps``, or the keys' own) and the times the animation is sampled at."""
     keys = np.concatenate([k for k, _, _ in channels.values()])
     start, end = float(keys.min()), float(keys.max())
     steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
     steps = steps[steps > 1e-9]
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
     times = start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
+    return rate, times
 
+
+def _sampled_nodes(path: str, nodes: list, order: list[int], index: dict[int, int], parent: dict[int, int],
+                   channels: dict, rate: float, times: np.ndarray) -> tuple[list, list, list, int]:
+    """``(joints, value columns, rest values, columns in all)`` of the skeleton's nodes, sampled at ``times``."""
     joints, columns, rest, scale = [], [], [], {}
     column = 0
     for k, i in enumerate(order):
@@ -482,16 +525,7 @@ def read_gltf_file(path: str | Path, fps: float | None = None,
         columns.append(np.concatenate(([pos] if moved else []) + [zyx_degrees(_quat_matrix(rot))], axis=1))
         rest.append(np.concatenate(([t * factor] if moved else []) + [zyx_degrees(_quat_matrix(r[None]))[0]]))
         column += len(names)
-    seen: set[str] = set()
-    for j in joints:
-        if j.name in seen:
-            raise FormatError(path, None, f"node name {j.name!r} used twice in the skeleton")
-        seen.add(j.name)
-    values = np.concatenate(columns, axis=1)
-    if not np.all(np.isfinite(values)):
-        raise FormatError(path, None, "non-finite values in the animation")
-    skeleton = BVHSkeleton(path, joints, column, rest=np.concatenate(rest))
-    return skeleton, BVHMotion(path, values, rate, 1.0 / rate)
+    return joints, columns, rest, column
 
 
 def _below(top: int, node: int, parent: dict[int, int]) -> bool:

@@ -123,6 +123,42 @@ def bvh_to_asf(skeleton: BVHSkeleton, motion: BVHMotion) -> tuple[Skeleton, Moti
         kids.setdefault(joint.parent, []).append(i)
     root = kids[-1][0]
 
+    bones = _bone_plan(joints, kids, offsets, root)
+    _rename_canonical(skeleton, bones, root)
+
+    rows = {}
+    n = motion.n_frames
+    root_values = np.empty((n, 6))
+    root_values[:, :3] = p[:, root] @ turn.T
+    root_values[:, 3:] = np.degrees(zyx_angles(turn @ g[:, root]))[:, ::-1]
+    rows["root"] = root_values
+    for bone in bones:
+        q = bone["carries"]
+        if q >= 0:
+            rows[bone["name"]] = np.degrees(zyx_angles(_local(g, joints[q].parent, q)))[:, ::-1]
+    asf_bones = []
+    for bone in bones:
+        v = np.asarray(bone["vector"], dtype=np.float64)
+        length = float(np.linalg.norm(v))
+        direction = v / length if length > 0 else np.zeros(3)
+        asf_bones.append(Bone(bone["name"], direction, length, np.zeros(3), "XYZ",
+                              ("rx", "ry", "rz") if bone["carries"] >= 0 else ()))
+    parent = {b["name"]: b["parent"] for b in bones}
+    children: dict[str, list[str]] = {}
+    for b in bones:
+        children.setdefault(b["parent"], []).append(b["name"])
+    asf = Skeleton(path=skeleton.path, name=_bone_name(joints[root].name), angle_unit="deg", length_unit=1.0,
+                   root_order=("tx", "ty", "tz", "rx", "ry", "rz"), root_axis="XYZ", root_position=np.zeros(3),
+                   root_orientation=np.zeros(3), bones=asf_bones, parent=parent, children=children)
+    values = {"root": rows["root"], **{b.name: rows[b.name] for b in asf_bones if b.dof}}
+    return asf, Motion(motion.path, values, "deg", 1, motion.fps)
+
+
+def _bone_plan(joints: list, kids: dict[int, list[int]], offsets: dict[int, np.ndarray], root: int) -> list[dict]:
+    """The ASF bones of a BVH rig, parents first: one per joint and distinct child offset (the
+    first keeps the joint's name), the root's only for children away from it; each a dict of
+    ``name``, ``carries`` (the BVH node whose rotation it carries, -1: none), ``vector``,
+    ``parent`` (an ASF bone name) and ``ends`` (the BVH children it ends at)."""
     # ASF bones: (name, BVH node whose rotation it carries or -1, vector, ASF parent name, the BVH children it ends at)
     bones: list[dict] = []
     ends_at: dict[int, str] = {root: "root"}  # BVH joint -> the ASF bone (or root) that ends where it starts
@@ -173,34 +209,7 @@ def bvh_to_asf(skeleton: BVHSkeleton, motion: BVHMotion) -> tuple[Skeleton, Moti
                 visit(child)
 
     visit(root)
-    _rename_canonical(skeleton, bones, root)
-
-    rows = {}
-    n = motion.n_frames
-    root_values = np.empty((n, 6))
-    root_values[:, :3] = p[:, root] @ turn.T
-    root_values[:, 3:] = np.degrees(zyx_angles(turn @ g[:, root]))[:, ::-1]
-    rows["root"] = root_values
-    for bone in bones:
-        q = bone["carries"]
-        if q >= 0:
-            rows[bone["name"]] = np.degrees(zyx_angles(_local(g, joints[q].parent, q)))[:, ::-1]
-    asf_bones = []
-    for bone in bones:
-        v = np.asarray(bone["vector"], dtype=np.float64)
-        length = float(np.linalg.norm(v))
-        direction = v / length if length > 0 else np.zeros(3)
-        asf_bones.append(Bone(bone["name"], direction, length, np.zeros(3), "XYZ",
-                              ("rx", "ry", "rz") if bone["carries"] >= 0 else ()))
-    parent = {b["name"]: b["parent"] for b in bones}
-    children: dict[str, list[str]] = {}
-    for b in bones:
-        children.setdefault(b["parent"], []).append(b["name"])
-    asf = Skeleton(path=skeleton.path, name=_bone_name(joints[root].name), angle_unit="deg", length_unit=1.0,
-                   root_order=("tx", "ty", "tz", "rx", "ry", "rz"), root_axis="XYZ", root_position=np.zeros(3),
-                   root_orientation=np.zeros(3), bones=asf_bones, parent=parent, children=children)
-    values = {"root": rows["root"], **{b.name: rows[b.name] for b in asf_bones if b.dof}}
-    return asf, Motion(motion.path, values, "deg", 1, motion.fps)
+    return bones
 
 
 def _fixed_offsets(skeleton: BVHSkeleton, motion: BVHMotion) -> dict[int, np.ndarray]:

@@ -185,6 +185,17 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
                                f"{skeleton.joints[e].name!r}, which is not below {skeleton.joints[start[b]].name!r}", (b,))
         end[b] = e
 
+    vectors, kind, substitute = _rest_vectors(skeleton, start, end)
+    smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
+                       tuple(kind), substitute, describe(skeleton.path, mapping.name, vectors), 1.0)
+    body = rest_pose(skeleton)  # the figure at rest, rest rotations applied
+    smap = replace(smap, explicit_ends=tuple(explicit), spine=_spine_point(skeleton, smap, body))
+    return replace(smap, normal_sign=normal_sign_of(smap, body))
+
+
+def _rest_vectors(skeleton: "BVHSkeleton", start: dict[str, int], end: dict[str, int]) -> tuple:
+    """``(vectors (30, 3), kinds, substitute directions (30, 3))`` of the canonical bones at rest,
+    from their ``start`` and ``end`` nodes; :class:`MappingError` for hips or a leg of zero length."""
     rest = rest_positions(skeleton)
     eps = 1e-6 * max(1e-12, float(np.ptp(rest, axis=0).max()))
     vectors = np.zeros((len(BONES), 3))
@@ -209,11 +220,7 @@ def resolve(skeleton: "BVHSkeleton", mapping: Mapping) -> SkeletonMap:
             p = BONES.index(PARENT[b])
             d = vectors[p] if kind[p] == "bone" else substitute[p]
             substitute[i] = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else 0.0
-    smap = SkeletonMap(mapping.name, root, tuple(start[b] for b in BONES), tuple(end[b] for b in BONES),
-                       tuple(kind), substitute, describe(skeleton.path, mapping.name, vectors), 1.0)
-    body = rest_pose(skeleton)  # the figure at rest, rest rotations applied
-    smap = replace(smap, explicit_ends=tuple(explicit), spine=_spine_point(skeleton, smap, body))
-    return replace(smap, normal_sign=normal_sign_of(smap, body))
+    return vectors, kind, substitute
 
 
 def _spine_point(skeleton: "BVHSkeleton", smap: SkeletonMap, rest: np.ndarray) -> int:
