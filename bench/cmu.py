@@ -79,8 +79,8 @@ def run(quick: bool = False) -> None:
     feats = all_features(trials, kind)
     w = weights(trials[0], kind)
     shards = scratch("bench-cmu-")
-    report = smofinder.build_index(DATA / "cmu", shards, jobs=2)
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.build(DATA / "cmu", shards, jobs=2)
+    report = index.report
     by_name = {t.name: i for i, t in enumerate(trials)}
     library = FrameLibrary.from_features([t.name for t in trials], feats, w)
 
@@ -131,7 +131,7 @@ def run(quick: bool = False) -> None:
     cold = []
     for i, a, b in clips[:10]:
         with Timer() as t:
-            fresh = smofinder.open_index(shards, jobs=2)
+            fresh = smofinder.Index.open(shards, jobs=2)
             fresh.query_features(feats[i][a:b], k=10)
         fresh.close()
         cold.append(t.seconds)
@@ -163,8 +163,7 @@ def run(quick: bool = False) -> None:
             index_q = index
         else:
             shards_q = scratch("bench-cmu-")
-            smofinder.build_index(DATA / "cmu", shards_q, jobs=2, feature=kind_q)
-            index_q = smofinder.open_index(shards_q)
+            index_q = smofinder.Index.build(DATA / "cmu", shards_q, jobs=2, feature=kind_q)
         for i, a, b in _clips(trials, feats, 20 if quick else 60, (2, 4), seed=2, labelled=True):
             label = trials[i].label
             clip = feats_q[i][a:b]

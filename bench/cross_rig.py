@@ -77,8 +77,8 @@ def run(quick: bool = False) -> None:
             asf.symlink_to(DATA / "cmu" / r["name"].split("_")[0] / asf.name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        report = smofinder.build_index(lib, folder / "idx", jobs=2)
-        index = smofinder.open_index(folder / "idx")
+        index = smofinder.Index.build(lib, folder / "idx", jobs=2)
+        report = index.report
         info = {r["key"]: r for r in rig_rows + cmu_rows}  # by path: a file and its GLB twin share a name
         indexed = {m["path"] for m in index.motions()}
         per_class, ceilings = defaultdict(list), defaultdict(list)

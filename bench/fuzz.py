@@ -344,7 +344,7 @@ class Worker:
             sk, motion = load.read_bvh(folder / "take.bvh", mapping_file=main)
         else:
             sk, motion = load.read_bvh(main)
-        f = smofinder.features(sk, motion)
+        f = smofinder.features(sk, motion, "angles28")
         if not np.isfinite(f).all():
             raise _NotFinite()
         return "accepted"

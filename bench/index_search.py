@@ -38,8 +38,7 @@ NEAREST = DEFAULTS.n_candidates
 def landmarks() -> tuple[list[np.ndarray], np.ndarray]:
     """Scaled landmarks of each CMU motion (train) and of the held-out ones (queries)."""
     shards = scratch("bench-search-")
-    smofinder.build_index(DATA / "cmu", shards, jobs=2)
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.build(DATA / "cmu", shards, jobs=2)
     per_motion = []
     for sh in index.shards:
         for m in range(sh.n_motions):

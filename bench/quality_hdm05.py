@@ -66,8 +66,7 @@ def evaluate(rank_fn, clips, queries, cross_actor: bool) -> dict:
 def query_path(clips, feats, kind: str, delta: float, **settings):
     """rank_fn of the default query path over an index of all clips."""
     tmp = scratch("bench-hdm05-")
-    smofinder.build_index(DATA / "hdm05", tmp, feature=kind, delta=delta, jobs=2)
-    index = smofinder.open_index(tmp)
+    index = smofinder.Index.build(DATA / "hdm05", tmp, feature=kind, delta=delta, jobs=2)
     by_name = {c.name: i for i, c in enumerate(clips)}
     shard_names = [[by_name[n] for n in sh.motions["name"]] for sh in index.shards]
 

@@ -51,15 +51,14 @@ def run(quick: bool = False) -> None:
     size = 250_000 if quick else 2_500_000
     trials = cmu()
     base = scratch("bench-scale-base-")
-    smofinder.build_index(DATA / "cmu", base, jobs=2)
-    real = smofinder.open_index(base)
+    real = smofinder.Index.build(DATA / "cmu", base, jobs=2)
     records = _grown_records(real, size)
     shards = scratch("bench-scale-")
     t0 = time.perf_counter()
     build_from_records(records, shards, real.shards[0].spec, shard_landmarks=SHARD)
     build = time.perf_counter() - t0
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.open(shards)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     kind = real.feature
     feats = all_features(trials, kind)

@@ -50,7 +50,7 @@ import json, sys, time
 t0 = time.perf_counter()
 import smofinder, smofinder.service  # numpy, h5py and the modules that read an index
 t1 = time.perf_counter()
-index = smofinder.open_index(sys.argv[1])
+index = smofinder.Index.open(sys.argv[1])
 t2 = time.perf_counter()
 rss = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmRSS:")) / 1024
 print(json.dumps({"seconds": t2 - t1, "with imports": t2 - t0, "rss_mb": rss, "bytes": index.stats()["bytes"],
@@ -110,7 +110,7 @@ def run(quick: bool = False) -> None:
     bin_dir = Path(sys.executable).parent
     subprocess.run([sys.executable, "-m", "smofinder.warmup", "--aot"], capture_output=True, check=True)
     cmu_shards = scratch("bench-startup-cmu-")
-    smofinder.build_index(DATA / "cmu", cmu_shards, jobs=2)
+    smofinder.Index.build(DATA / "cmu", cmu_shards, jobs=2).close()
     clip = [str(DATA / "cmu" / "16" / "16_15.amc"), "--frames", "100:340"]
     rows = [
         ["smofinder --help", f"{_wall([str(bin_dir / 'smofinder'), '--help'], runs):.3f}", f"{bin_dir / 'smofinder'} --help"],
@@ -131,7 +131,7 @@ def run(quick: bool = False) -> None:
     rows += _served(bin_dir, cmu_shards, clip, runs)
     size = 250_000 if quick else 2_500_000
     grown = scratch("bench-startup-grown-")
-    with smofinder.open_index(cmu_shards) as real:
+    with smofinder.Index.open(cmu_shards) as real:
         build_from_records(_grown_records(real, size), grown, real.shards[0].spec, shard_landmarks=SHARD)
     memory = []
     for name, shards in (("CMU", cmu_shards), (f"grown, {size:,} landmarks", grown)):

@@ -24,8 +24,7 @@ def main(kind: str, delta: float, configs: list[str]) -> None:
     trials = cmu()
     feats, w = all_features(trials, kind), weights(trials[0], kind)
     shards = scratch("bench-tune-")
-    smofinder.build_index(DATA / "cmu", shards, jobs=2, feature=kind, delta=delta)
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.build(DATA / "cmu", shards, jobs=2, feature=kind, delta=delta)
     by_name = {t.name: i for i, t in enumerate(trials)}
     clips, exacts, labelled = seeded_clips(trials, feats, w, kind, 30, 40)
     sizes = class_sizes(trials)

@@ -45,8 +45,7 @@ def cmu_rows(steps: list[int]) -> None:
     trials = cmu()
     feats, w = all_features(trials, DEFAULT_FEATURE), weights(trials[0], DEFAULT_FEATURE)
     shards = scratch("bench-step-")
-    smofinder.build_index(DATA / "cmu", shards, jobs=2)
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.build(DATA / "cmu", shards, jobs=2)
     by_name = {t.name: i for i, t in enumerate(trials)}
     ids = {m["name"]: m["id"] for m in index.motions()}
     clips, exacts, labelled = seeded_clips(trials, feats, w, DEFAULT_FEATURE, 50, 60)
@@ -93,8 +92,7 @@ def cost_rows(steps: list[int]) -> None:
     trials = cmu()
     feats = all_features(trials, DEFAULT_FEATURE)
     shards = scratch("bench-step-")
-    smofinder.build_index(DATA / "cmu", shards, jobs=2)
-    index = smofinder.open_index(shards)
+    index = smofinder.Index.build(DATA / "cmu", shards, jobs=2)
     clips = _clips(trials, feats, 50, (1, 4), seed=1, labelled=False) + _clips(trials, feats, 60, (2, 4), seed=2, labelled=True)
     diffs = []
     for i, a, b in clips:

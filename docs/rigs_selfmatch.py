@@ -76,10 +76,9 @@ def measure(data: Path, real: bool = False) -> str:
         warnings.simplefilter("ignore")
         lib = Path(tmp) / "lib"
         files = build_library(data, lib, real)
-        report = smofinder.build_index(lib, Path(tmp) / "shards", jobs=1)
-        if report.failures:
-            raise RuntimeError(f"files not indexed: {report.failures}")
-        index = smofinder.open_index(Path(tmp) / "shards")
+        index = smofinder.Index.build(lib, Path(tmp) / "shards", jobs=1)
+        if index.report.failures:
+            raise RuntimeError(f"files not indexed: {index.report.failures}")
         feature = index.stats().get("feature", "")
         rows = [f"| file | what | driven by | rank of itself | distance | start error | end error | "
                 f"best other result (distance) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]

@@ -8,6 +8,10 @@ command line's ``--help`` is instant.  The data flow, one subpackage a step:
 :mod:`smofinder.index` (shards, M-tree) → :mod:`smofinder.query` →
 :mod:`smofinder.pipeline` (ingest, lifecycle) → :mod:`smofinder.service`
 (:class:`Index`) → :mod:`smofinder.cli` and :mod:`smofinder.web`.
+
+The API is :class:`Index` (``Index.build``, ``Index.open``, ``ingest``, ``reindex``,
+``verify``, ``query``, ``export``: docs/python-api.md); ``build_index``, ``ingest``,
+``reindex``, ``verify_index`` and ``open_index`` are its older names, kept working.
 """
 from __future__ import annotations
 
@@ -26,9 +30,11 @@ _WHERE = {
     "FEATURE_KINDS": "smofinder.feature.weights", "chain_weights": "smofinder.feature.weights",
     "feature_columns": "smofinder.feature.weights", "feature_weights": "smofinder.feature.weights",
     "distance": "smofinder.feature.distance", "segment": "smofinder.feature.segment",
-    "Index": "smofinder.service", "open_index": "smofinder.service",
-    "build_index": "smofinder.pipeline.lifecycle", "ingest": "smofinder.pipeline.lifecycle",
-    "reindex": "smofinder.pipeline.lifecycle", "verify_index": "smofinder.pipeline.lifecycle",
+    "Index": "smofinder.service",
+    # the older names of Index.open, Index.build, Index.ingest, Index.reindex and Index.verify
+    "open_index": "smofinder.service", "build_index": "smofinder.pipeline.lifecycle",
+    "ingest": "smofinder.pipeline.lifecycle", "reindex": "smofinder.pipeline.lifecycle",
+    "verify_index": "smofinder.pipeline.lifecycle",
     "Match": "smofinder.query.select",
     "export_passage": "smofinder.motions.export",
 }

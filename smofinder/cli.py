@@ -404,10 +404,10 @@ def _print_matches(matches: list, as_json: bool) -> None:
 
 
 def _open(shards: Path, backend=None):
-    """``open_index``, with a warning on stderr for each shard left out as damaged."""
-    from smofinder.service import open_index
+    """:meth:`Index.open`, with a warning on stderr for each shard left out as damaged."""
+    from smofinder.service import Index
 
-    index = open_index(shards, backend=backend)
+    index = Index.open(shards, backend=backend)
     for problem in index.damaged:
         click.echo(f"warning: {problem}; its motions are left out (see 'smofinder verify')", err=True)
     return index

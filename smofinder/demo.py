@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from smofinder.service import open_index
-from smofinder.pipeline.lifecycle import BuildReport, build_index
+from smofinder.service import Index
+from smofinder.pipeline.options import BuildReport
 from smofinder.formats.library import find_motion_files
 from smofinder.query.select import Match
 
@@ -54,8 +54,8 @@ def run_demo(data_dir: str | Path | None, shards: str | Path, jobs: int = 2, k: 
         if not files:
             raise FileNotFoundError(f"no .amc or .bvh files below {library}")
         clip, start, end = files[0], 1, None
-    report = build_index(library, shards, jobs=jobs)
-    index = open_index(shards)
+    index = Index.build(library, shards, jobs=jobs)
+    report = index.report
     if end is None:
         motions = index.motions()
         if not motions:

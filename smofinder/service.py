@@ -1,6 +1,10 @@
-"""The one API that the command line, the web app and the benchmarks call:
-:func:`open_index` returns an :class:`Index`, whose :meth:`Index.query`
-answers clip queries (:mod:`smofinder.query.coordinator`).
+"""The one API that the command line, the web app and the benchmarks call: an
+:class:`Index`, made by :meth:`Index.build` or opened by :meth:`Index.open`, kept
+in step with its library by :meth:`Index.ingest` and :meth:`Index.reindex`,
+checked by :meth:`Index.verify`, answering :meth:`Index.query` (the clip queries
+of :mod:`smofinder.query.coordinator`) and writing passages with
+:meth:`Index.export`.  Every option is a keyword argument of its method
+(docs/python-api.md).
 """
 from __future__ import annotations
 
@@ -11,19 +15,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from smofinder.core.constants import REFERENCE_FPS
+from smofinder.core.constants import DEFAULT_FPS, DEFAULT_GRACE, DEFAULT_SHARD_LANDMARKS, REFERENCE_FPS
 from smofinder.feature.kinds import context_frames, default_warp_penalty, features
 from smofinder.formats.bvh import BVHOptions
 from smofinder.formats.library import file_of, resolved
 from smofinder.index.reader import open_shards
 from smofinder.motions.load import AnyMotion, AnySkeleton, read_clip, read_indexed
 from smofinder.core.backend import Backend
+from smofinder.pipeline.options import BuildReport, Options
 from smofinder.query.coordinator import DEFAULTS, Match, QuerySettings, run_query
 from smofinder.query.dtw import dtw_path
 from smofinder.core.errors import QueryError
 
 if TYPE_CHECKING:
     from smofinder.motions.export import Exported
+    from smofinder.pipeline.verify import VerifyReport
 
 ALIGN_STEP = 4  #: :meth:`Index.alignment` samples both passages every 4th frame at 120 fps (30 Hz), for drawing
 
@@ -31,21 +37,97 @@ ALIGN_STEP = 4  #: :meth:`Index.alignment` samples both passages every 4th frame
 class Index:
     """An opened index: every live shard opened (memory-mapped, checked: :mod:`smofinder.index.shard`).
 
-    Open with :func:`open_index`; query with :meth:`query` (an AMC file and
-    a frame range) or :meth:`query_features` (feature vectors).  A shard that
-    is missing or damaged is left out and named in ``damaged`` (one message
-    each); the others answer.  ``backend`` runs the query's fan-out (default:
-    ``jobs`` threads)."""
+    Make one with :meth:`build` or open one with :meth:`open`; query with
+    :meth:`query` (a motion file and a frame range) or :meth:`query_features`
+    (feature vectors).  A shard that is missing or damaged is left out and
+    named in ``damaged`` (one message each); the others answer.  ``backend``
+    runs the query's fan-out (default: ``jobs`` threads).  ``report`` is what
+    the last :meth:`build`, :meth:`ingest` or :meth:`reindex` of this object
+    did (``None`` before any)."""
 
     def __init__(self, directory: str | Path, jobs: int = 2, backend: Backend | None = None):
         self.directory = Path(directory)
-        self.manifest, self.shards, self.damaged = open_shards(self.directory)
         self.jobs = jobs
-        specs = [s.spec for s in self.shards]
-        self.spec = specs[0] if specs else None
+        self.report: BuildReport | None = None
+        self._read_shards()
         # Threads by default, not joblib: the compiled DTW and M-tree kernels release
         # the GIL, and joblib's threading backend costs about 10 ms a call (measured).
         self._pool = (backend or Backend("threading", jobs=jobs)).executor()
+
+    def _read_shards(self) -> None:
+        """(Re)read the manifest and open its live shards."""
+        self.manifest, self.shards, self.damaged = open_shards(self.directory)
+        specs = [s.spec for s in self.shards]
+        self.spec = specs[0] if specs else None
+        self.__dict__.pop("_motions_by_id", None)
+
+    @classmethod
+    def open(cls, directory: str | Path = "shards", *, jobs: int = 2, backend: Backend | None = None) -> "Index":
+        """The index in ``directory`` (:class:`~smofinder.core.errors.ManifestError` if there is none);
+        ``jobs`` threads (or ``backend``) run a query's fan-out."""
+        return cls(directory, jobs=jobs, backend=backend)
+
+    @classmethod
+    def build(cls, data_dir: str | Path, directory: str | Path = "shards", *, delta: float | None = None,
+              feature: str | None = None, fps: float = DEFAULT_FPS, asf_dir: str | Path | None = None,
+              shard_landmarks: int = DEFAULT_SHARD_LANDMARKS, capacity: int = 32, jobs: int = 1,
+              backend: Backend | None = None, wait: float | None = None, on_wait=None, grace: float = DEFAULT_GRACE,
+              progress=None, bvh: BVHOptions | None = None, query_jobs: int = 2) -> "Index":
+        """Index every motion file below ``data_dir`` into ``directory``, replacing what it held, and
+        open it (``report``: what the build did; bad files are skipped and listed in its ``failures``).
+        ``delta``, ``feature``: of the new index (default: ``angles28up`` and its δ); ``jobs``
+        processes (or ``backend``) do the files; the other keywords are those of :meth:`ingest`;
+        ``query_jobs`` threads run the opened index's queries."""
+        from smofinder.pipeline import lifecycle  # the writers: not loaded by a process that only queries
+
+        report = lifecycle.build_index(data_dir, directory, **vars(Options(
+            delta=delta, feature=feature, fps=fps, asf_dir=asf_dir, shard_landmarks=shard_landmarks,
+            capacity=capacity, jobs=jobs, backend=backend, wait=wait, on_wait=on_wait, grace=grace,
+            progress=progress, bvh=bvh or BVHOptions())))
+        index = cls(directory, jobs=query_jobs)
+        index.report = report
+        return index
+
+    def ingest(self, paths, *, fps: float = DEFAULT_FPS, asf_dir: str | Path | None = None,
+               shard_landmarks: int = DEFAULT_SHARD_LANDMARKS, capacity: int = 32, jobs: int = 1,
+               backend: Backend | None = None, wait: float | None = None, on_wait=None, grace: float = DEFAULT_GRACE,
+               progress=None, bvh: BVHOptions | None = None) -> BuildReport:
+        """Add the motion files ``paths`` (files or folders) to this index: new files go into new
+        shards, a file indexed with the same content is skipped, a changed one replaces its old
+        version; then this object reads the new generation.  ``fps``: the frame rate of AMC files;
+        ``asf_dir``: a folder of skeletons; ``shard_landmarks``, ``capacity``: shard size and M-tree
+        node capacity; ``jobs`` processes (or ``backend``) do the files; ``wait``: seconds to wait
+        for another writer (``None``: as long as it takes), ``on_wait(message)`` told when waiting
+        starts; ``grace``: seconds a retired shard file is kept; ``progress(done, total)``;
+        ``bvh``: how BVH files are read (docs/lifecycle.md)."""
+        return self._write("ingest", list(paths), Options(
+            fps=fps, asf_dir=asf_dir, shard_landmarks=shard_landmarks, capacity=capacity, jobs=jobs,
+            backend=backend, wait=wait, on_wait=on_wait, grace=grace, progress=progress, bvh=bvh or BVHOptions()))
+
+    def reindex(self, data_dir: str | Path, *, fps: float = DEFAULT_FPS, asf_dir: str | Path | None = None,
+                shard_landmarks: int = DEFAULT_SHARD_LANDMARKS, capacity: int = 32, jobs: int = 1,
+                backend: Backend | None = None, wait: float | None = None, on_wait=None,
+                grace: float = DEFAULT_GRACE, progress=None, bvh: BVHOptions | None = None) -> BuildReport:
+        """Make this index match ``data_dir``: ingest new and changed files, drop deleted ones, replace
+        damaged shards and compact small ones (a run with nothing to do writes nothing); then this
+        object reads the new generation.  Keywords: as :meth:`ingest`."""
+        return self._write("reindex", data_dir, Options(
+            fps=fps, asf_dir=asf_dir, shard_landmarks=shard_landmarks, capacity=capacity, jobs=jobs,
+            backend=backend, wait=wait, on_wait=on_wait, grace=grace, progress=progress, bvh=bvh or BVHOptions()))
+
+    def _write(self, run: str, what, options: Options) -> BuildReport:
+        from smofinder.pipeline import lifecycle
+
+        self.report = getattr(lifecycle, run)(what, self.directory, **vars(options))
+        self._read_shards()
+        return self.report
+
+    def verify(self) -> VerifyReport:
+        """Check every live shard of this index's folder against the manifest, in itself and
+        against the index (:func:`~smofinder.pipeline.verify.verify_index`)."""
+        from smofinder.pipeline.verify import verify_index
+
+        return verify_index(self.directory)
 
     def close(self) -> None:
         """Stop the query thread pool (the shards' memory maps go with the object)."""
@@ -143,22 +225,33 @@ class Index:
     def query(self, path: str | Path, start: int, end: int, k: int = DEFAULTS.k, asf: str | Path | None = None,
               epsilon: float | None = None, dtw: str = DEFAULTS.dtw, *, fps: float | None = None,
               bvh: BVHOptions | None = None, per_motion: int | None = None, exclude_motion: bool = False,
-              **settings) -> list[Match]:
-        """The ``k`` passages most like frames ``start..end`` of ``path``, an AMC
-        or BVH file (see :mod:`smofinder.query.coordinator`; ``fps``, ``bvh``:
-        :meth:`read_clip`).  At most ``per_motion`` passages of one motion;
-        when ``path`` is indexed, no result but the self-match overlaps the
-        clip's frames, and ``exclude_motion`` leaves its motion out."""
+              n_candidates: int = DEFAULTS.n_candidates, max_stretch: float = DEFAULTS.max_stretch,
+              step: int = DEFAULTS.step, band: float = DEFAULTS.band, fastdtw_radius: int = DEFAULTS.fastdtw_radius,
+              refine: bool = DEFAULTS.refine, warp_penalty: float | None = None) -> list[Match]:
+        """The ``k`` passages most like frames ``start..end`` of ``path``, a motion
+        file (``asf``: an AMC file's skeleton; ``fps``, ``bvh``: :meth:`read_clip`).
+        At most ``per_motion`` passages of one motion; when ``path`` is indexed, no
+        result but the self-match overlaps the clip's frames, and ``exclude_motion``
+        leaves its motion out.  ``epsilon`` (default 0.4), ``dtw``, ``n_candidates``,
+        ``max_stretch``, ``step``, ``band``, ``fastdtw_radius``, ``refine`` and
+        ``warp_penalty`` (``None``: the feature's) are the query's knobs
+        (:class:`~smofinder.query.settings.QuerySettings`, docs/method.md)."""
         feats, rate = self._clip(path, start, end, asf, fps, bvh)
         own = self.indexed(path)
         source = (int(own["id"]), start, end) if own is not None else None
         return self.query_features(feats, k=k, epsilon=epsilon, dtw=dtw, clip_fps=rate, source=source,
-                                   per_motion=per_motion, exclude_motion=exclude_motion, **settings)
+                                   per_motion=per_motion, exclude_motion=exclude_motion, n_candidates=n_candidates,
+                                   max_stretch=max_stretch, step=step, band=band, fastdtw_radius=fastdtw_radius,
+                                   refine=refine, warp_penalty=warp_penalty)
 
     def query_features(self, clip_features: np.ndarray, k: int = DEFAULTS.k, epsilon: float | None = None,
                        dtw: str = DEFAULTS.dtw, exclude=None, timings: dict | None = None,
                        clip_fps: float = REFERENCE_FPS, source: tuple[int, int, int] | None = None,
-                       exclude_motion: bool = False, **settings) -> list[Match]:
+                       exclude_motion: bool = False, *, per_motion: int | None = None,
+                       n_candidates: int = DEFAULTS.n_candidates, max_stretch: float = DEFAULTS.max_stretch,
+                       step: int = DEFAULTS.step, band: float = DEFAULTS.band,
+                       fastdtw_radius: int = DEFAULTS.fastdtw_radius, refine: bool = DEFAULTS.refine,
+                       warp_penalty: float | None = None) -> list[Match]:
         """As :meth:`query`, for a clip given as feature vectors ``(n_frames, D)``
         at ``clip_fps``; ``source`` ``(motion_id, start, end)`` is where it was
         cut from, if from an indexed motion (``exclude``, ``timings``, ``source``:
@@ -168,10 +261,10 @@ class Index:
                 more = f" (and {len(self.damaged) - 1} more)" if len(self.damaged) > 1 else ""
                 raise QueryError(f"no shard of the index could be read: {self.damaged[0]}{more}")
             return []  # an empty index
-        if settings.get("warp_penalty") is None:  # the feature's
-            settings["warp_penalty"] = default_warp_penalty(self.feature)
-        s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
-                          jobs=self.jobs, **settings)
+        s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw, jobs=self.jobs,
+                          per_motion=per_motion, n_candidates=n_candidates, max_stretch=max_stretch, step=step,
+                          band=band, fastdtw_radius=fastdtw_radius, refine=refine,
+                          warp_penalty=default_warp_penalty(self.feature) if warp_penalty is None else warp_penalty)
         check_clip(np.asarray(clip_features), clip_fps, s.step)
         return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
                          pool=self._pool, timings=timings, clip_fps=clip_fps, source=source,
@@ -264,5 +357,5 @@ def check_clip(clip_features: np.ndarray, clip_fps: float, step: int) -> None:
 
 
 def open_index(directory: str | Path = "shards", jobs: int = 2, backend: Backend | None = None) -> Index:
-    """Open the index in ``directory`` (raises :class:`ManifestError` if there is none)."""
-    return Index(directory, jobs=jobs, backend=backend)
+    """:meth:`Index.open` (an older name)."""
+    return Index.open(directory, jobs=jobs, backend=backend)

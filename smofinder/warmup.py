@@ -71,13 +71,12 @@ def _first_run(tmp: Path, every_query: bool) -> None:
     """Indexing and an exact query (``make demo``'s kernels); with ``every_query``,
     the banded DTW and the alignment too."""
     from smofinder.core.backend import Backend
-    from smofinder.pipeline.lifecycle import build_index
-    from smofinder.service import open_index
+    from smofinder.service import Index
 
     lib = _demo_trials(tmp)
     with Backend("threading", jobs=1) as backend:  # in this process: its kernels are the ones cached
-        build_index(lib.parent, tmp / "shards", backend=backend)
-    with open_index(tmp / "shards", jobs=1) as index:
+        Index.build(lib.parent, tmp / "shards", backend=backend).close()
+    with Index.open(tmp / "shards", jobs=1) as index:
         for dtw in ("exact", "banded") if every_query else ("exact",):
             matches = index.query(lib / "49_06.amc", 120, 360, k=3, dtw=dtw)
         if every_query:

@@ -35,7 +35,7 @@ import warnings
 
 import numpy as np
 
-from smofinder.core.constants import FEATURE_DELTAS, WARP_PENALTIES
+from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_DELTAS, WARP_PENALTIES
 from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import heading_positions, heading_velocities, velocity_bones, velocity_lag
@@ -90,8 +90,9 @@ def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fp
     return np.concatenate(columns, axis=1)
 
 
-def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
-    """Feature vectors of every frame: ``(n_frames, n_columns)`` float64,
+def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = DEFAULT_FEATURE) -> np.ndarray:
+    """Feature vectors of every frame in feature ``kind`` (default: the one every new index uses,
+    ``angles28up``): ``(n_frames, n_columns)`` float64,
     columns as :func:`~smofinder.feature.weights.feature_columns`; all finite, or
     :class:`FormatError` naming the motion file and its first bad frames (:func:`require_finite`)."""
     feats = _features(skeleton, motion, kind)

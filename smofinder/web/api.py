@@ -32,7 +32,7 @@ import numpy as np
 from smofinder.core.errors import ExportError, FormatError, SkeletonMismatch
 from smofinder.motions.export import passage_files
 from smofinder.formats.gltf import GLTF_SUFFIXES
-from smofinder.service import QueryError, open_index
+from smofinder.service import Index, QueryError
 from smofinder.index.manifest import ManifestError
 from smofinder.render import ELEVATION, ground_level, view_azimuth
 from smofinder.index.shard import ShardError
@@ -69,7 +69,7 @@ class App:
     def reload(self) -> None:
         """(Re)open the index in ``shards`` and reread the trials tables."""
         try:
-            index = open_index(self.shards, jobs=self.jobs)
+            index = Index.open(self.shards, jobs=self.jobs)
         except (ManifestError, ShardError, FileNotFoundError):
             index = None
         motions = index.motions() if index else []

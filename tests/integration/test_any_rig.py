@@ -173,7 +173,7 @@ def test_the_dog_is_refused_in_one_short_line(rig_dir):
     short = sk.mapping_problem.removeprefix(str(rig_dir / "files" / "pan_Dog_example.bvh"))
     assert "not a humanoid" in short and len(short) < 200 and "\n" not in short
     with pytest.raises(MappingError):
-        smofinder.features(sk, m)
+        smofinder.features(sk, m, "angles28")
     assert "no shipped mapping fits" in sk.mapping_detail  # the whole story, for smofinder mapping
 
 

@@ -196,10 +196,10 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
         if name in UNMAPPED:
             assert sk.mapping is None
             with pytest.raises(MappingError, match="no skeleton mapping") as info:
-                smofinder.features(sk, m)
+                smofinder.features(sk, m, "angles28")
             assert "no joint for" in info.value.detail and "--mapping" in info.value.detail
         else:
-            f = smofinder.features(sk, m)
+            f = smofinder.features(sk, m, "angles28")
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
             assert sk.mapping.spine == -1, name
             if name in LEVEL_HIPS:
@@ -289,7 +289,7 @@ def test_mapping_file_errors(bvh, tmp_path):
                                         "Frame Time: 0.1\n0 0 0 0 0 0\n")  # a rig nothing else maps either
     sk, m = smofinder.read_bvh(tmp_path / "chain.bvh", mapping_file=tmp_path / "few.toml")
     with pytest.raises(MappingError, match="neither a shipped mapping, the automatic one .* nor the mapping file") as info:
-        smofinder.features(sk, m)
+        smofinder.features(sk, m, "angles28")
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing
 
 

@@ -62,7 +62,7 @@ def test_a_lying_passage_is_read_with_its_up_axis_given(hdm05, tmp_path):
     export_passage(amc, start, end, tmp_path / "lie.bvh", asf)
     clip = mo.slice(start - 1, end)
     bsk, bmo = read_bvh(tmp_path / "lie.bvh", tpose="keep")
-    assert np.abs(features(bsk, bmo) - features(sk, clip)).max() < TOL
+    assert np.abs(features(bsk, bmo, "angles28") - features(sk, clip, "angles28")).max() < TOL
     bsk, bmo = read_bvh(tmp_path / "lie.bvh", tpose="keep", up="y")
     assert np.abs(features(bsk, bmo, "posH93") - features(sk, clip, "posH93")).max() < TOL
 
@@ -74,19 +74,19 @@ def test_bvh_exports_read_back_the_same(bvh, tmp_path, take):
     sk, mo = read_bvh(path)
     start, end = mo.first_frame + 5, mo.first_frame + mo.n_frames - 6
     clip = mo.slice(5, mo.n_frames - 5)
-    reference = features(sk, clip)
+    reference = features(sk, clip, "angles28")
     export_passage(path, start, end, tmp_path / "same.bvh")
     up = sk.up.lstrip("+")
     same_sk, same = read_bvh(tmp_path / "same.bvh", tpose="keep", up=up)
     assert np.array_equal(same.values, clip.values) and same.fps == mo.fps
-    assert np.abs(features(same_sk, same) - reference).max() == 0
+    assert np.abs(features(same_sk, same, "angles28") - reference).max() == 0
     export_passage(path, start, end, tmp_path / "other.amc")
     asf = read_asf(tmp_path / "other.asf")
     amc = read_amc(tmp_path / "other.amc", asf, fps=mo.fps)
     assert asf.feature_bones == sk.feature_bones  # the CMU bones, in CMU order
     kept = [i for i, b in enumerate(sk.feature_bones) if sk.mapping.kind[CANONICAL_BONES.index(b)] == "bone"]
     assert len(kept) >= 20
-    assert np.abs(features(asf, amc) - reference)[:, kept].max() < TOL
+    assert np.abs(features(asf, amc, "angles28") - reference)[:, kept].max() < TOL
 
 
 def test_a_bvh_without_an_asf_form_is_refused_in_one_line(bvh, tmp_path):

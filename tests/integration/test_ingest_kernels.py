@@ -167,23 +167,23 @@ def test_bone_angle_pass_equals_forward_kinematics(cmu, hdm05):
         edited = smofinder.Motion(str(amc), dict(fast.values), fast.angle_unit, fast.first_frame)
         edited.values["root"] = fast.values["root"] + np.array([100.0, 0, -50, 0, 30, 0])
         for m in (fast, by_line, fast.slice(17, 260), edited):
-            f = smofinder.features(sk, m)
+            f = smofinder.features(sk, m, "angles28")
             assert f.shape == (m.n_frames, 28)
             np.testing.assert_allclose(f, _reference_angles(sk, m), rtol=0, atol=1e-11)
-        np.testing.assert_array_equal(smofinder.features(sk, by_line), smofinder.features(sk, fast))
+        np.testing.assert_array_equal(smofinder.features(sk, by_line, "angles28"), smofinder.features(sk, fast, "angles28"))
 
 
 def test_bone_angle_tables_follow_replaced_bones(cmu):
     """The per-skeleton tables are cached, and computed again when the bones are replaced."""
     sk = smofinder.read_asf(cmu / "05" / "05.asf")
     m = smofinder.read_amc(cmu / "05" / "05_03.amc", sk).slice(0, 50)
-    before = smofinder.features(sk, m)
+    before = smofinder.features(sk, m, "angles28")
     assert angles_module._direction_tables(sk) is angles_module._direction_tables(sk)
     i = sk.bone_index["lhumerus"]
     b = sk.bones[i]
     sk.bones = list(sk.bones)
     sk.bones[i] = type(b)(b.name, -b.direction, b.length, b.axis, b.axis_order, b.dof, b.line)
-    after = smofinder.features(sk, m)
+    after = smofinder.features(sk, m, "angles28")
     np.testing.assert_allclose(after, _reference_angles(sk, m), atol=1e-11)
     col = sk.feature_bones.index("lhumerus")
     np.testing.assert_allclose(after[:, col], np.pi - before[:, col], atol=1e-9)
@@ -198,7 +198,7 @@ def test_degenerate_bone_warns_every_time(cmu):
     sk.bones[i] = type(b)(b.name, b.direction, 0.0, b.axis, b.axis_order, b.dof, b.line)
     for _ in range(2):
         with pytest.warns(UserWarning, match="lhand"):
-            f = smofinder.features(sk, m)
+            f = smofinder.features(sk, m, "angles28")
         assert np.all(f[:, sk.feature_bones.index("lhand")] == np.pi / 2)
 
 
@@ -270,4 +270,4 @@ def test_hips_on_the_root_are_refused_not_nan(cmu):
         warnings.simplefilter("ignore")
         assert np.isnan(plane_angles(sk, m)[0]).all() and np.isnan(_reference_angles(sk, m)).all()
         with pytest.raises(SkeletonMismatch, match="lhipjoint has zero length"):
-            smofinder.features(sk, m)
+            smofinder.features(sk, m, "angles28")

@@ -87,7 +87,7 @@ def test_hand_checked_poses(tmp_path):
     # rest pose: root at 0, hips at (±a, -a, 0), knee 2 below the left hip, ankle 2 behind (-z)
     np.testing.assert_allclose(p[0], [[0, 0, 0], [a, -a, 0], [-a, -a, 0], [a, -a - 2, 0], [a, -a - 2, -2]], atol=1e-12)
     # r = normalize((lhip - root) x (rhip - root)) = (0, 0, -1)
-    theta = smofinder.features(sk, m)
+    theta = smofinder.features(sk, m, "angles28")
     assert theta[0] == pytest.approx([math.pi / 2, 0.0])             # femur ⟂ r, tibia along r
     assert theta[1] == pytest.approx([0.0, math.pi / 2])             # Rx(90)·(0,-1,0) = (0,0,-1) = r
     assert theta[2] == pytest.approx([math.pi / 4, math.pi / 4])
@@ -131,10 +131,10 @@ def test_against_per_frame_loops(request, dataset, amc, asf):
     sk = smofinder.read_asf(root / f"{asf}.asf")
     m = smofinder.read_amc(root / f"{amc}.amc", sk).slice(0, 40)
     np.testing.assert_allclose(smofinder.positions(sk, m), naive.positions(sk, m), atol=1e-9)
-    np.testing.assert_allclose(smofinder.features(sk, m), naive.angles28(sk, m), atol=1e-9)
+    np.testing.assert_allclose(smofinder.features(sk, m, "angles28"), naive.angles28(sk, m), atol=1e-9)
     lag = velocity_lag(m.fps)
     vel = smofinder.features(sk, m, "angles28vel")  # the angles, then the velocities
-    np.testing.assert_array_equal(vel[:, :28], smofinder.features(sk, m))
+    np.testing.assert_array_equal(vel[:, :28], smofinder.features(sk, m, "angles28"))
     np.testing.assert_allclose(vel[:, 28:], naive.velocities(sk, m, VELOCITY_BONES, lag), atol=1e-9)
     up = smofinder.features(sk, m, "angles28up")  # the angles, other velocities, then the posture
     np.testing.assert_array_equal(up[:, :28], vel[:, :28])
@@ -174,11 +174,11 @@ def test_features_invariant_to_place_and_heading(cmu):
 def test_angles_in_range_and_scale_free(cmu):
     sk = smofinder.read_asf(cmu / "05" / "05.asf")
     m = smofinder.read_amc(cmu / "05" / "05_03.amc", sk)
-    f = smofinder.features(sk, m)
+    f = smofinder.features(sk, m, "angles28")
     assert f.shape == (m.n_frames, 28) and f.min() >= 0 and f.max() <= math.pi
     big = smofinder.read_asf(cmu / "05" / "05.asf")
     big.bones = [type(b)(b.name, b.direction, b.length * 3, b.axis, b.axis_order, b.dof, b.line) for b in big.bones]
-    np.testing.assert_allclose(smofinder.features(big, m), f, atol=1e-9)
+    np.testing.assert_allclose(smofinder.features(big, m, "angles28"), f, atol=1e-9)
 
 
 def test_zero_length_bone_gets_half_pi(tmp_path):
@@ -188,7 +188,7 @@ def test_zero_length_bone_gets_half_pi(tmp_path):
     (tmp_path / "z.amc").write_text("1\nroot 0 0 0 0 0 0\nlfemur 10 0 0\nltibia 30\n")
     m = smofinder.read_amc(tmp_path / "z.amc", sk)
     with pytest.warns(UserWarning, match="ltibia"):
-        f = smofinder.features(sk, m)
+        f = smofinder.features(sk, m, "angles28")
     assert f[0, 1] == pytest.approx(math.pi / 2)
 
 

@@ -348,7 +348,7 @@ def test_a_zero_leg_length_is_a_mapping_error(tmp_path):
     sk, motion = load.read_bvh(_synth_bvh(tmp_path, text="\n".join(lines)), mapping_file=tmp_path / "m.toml")
     assert sk.mapping is None and "lfemur and ltibia have zero length (the leg length" in sk.mapping_problem
     with pytest.raises(ValueError, match="leg length"):
-        smofinder.features(sk, motion)
+        smofinder.features(sk, motion, "angles28")
 
 
 def test_a_mapping_file_that_does_not_fit_is_said(tmp_path):
@@ -413,7 +413,7 @@ def test_features_refuse_a_zero_length_hip(tmp_path):
     sk = read_asf(asf)
     motion = read_amc(synth.write_amc(tmp_path / "s.amc", "walk", 10, 1), sk)
     with pytest.raises(SkeletonMismatch, match=r"s.asf: lhipjoint has zero length: the body plane is undefined"):
-        smofinder.features(sk, motion)
+        smofinder.features(sk, motion, "angles28")
 
 
 @pytest.mark.parametrize("frame_time", ["0.00001", "0.0083333"])

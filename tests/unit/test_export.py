@@ -48,7 +48,7 @@ def test_amc_to_amc_copies_the_frames_and_the_skeleton(files, tmp_path):
     clip = mo.slice(49, 120)
     for name, values in clip.values.items():
         assert np.array_equal(cut_mo.values[name], values)
-    assert np.abs(features(cut_sk, cut_mo) - features(sk, clip)).max() == 0
+    assert np.abs(features(cut_sk, cut_mo, "angles28") - features(sk, clip, "angles28")).max() == 0
 
 
 def test_amc_to_bvh_has_the_same_features_and_joint_places(files, tmp_path):
@@ -88,7 +88,7 @@ def test_bvh_to_bvh_copies_the_hierarchy_and_rows(files, tmp_path):
     assert text.split("Frame Time: 0.0083333\n")[1].splitlines() == rows.splitlines()[2:][9:60]
     cut_sk, cut_mo = read_bvh(tmp_path / "cut.bvh", tpose="keep")
     assert np.array_equal(cut_mo.values, mo.values[8:59])
-    assert np.abs(features(cut_sk, cut_mo) - features(sk, mo.slice(8, 59))).max() == 0
+    assert np.abs(features(cut_sk, cut_mo, "angles28") - features(sk, mo.slice(8, 59), "angles28")).max() == 0
 
 
 def test_bvh_to_amc_has_the_same_features_on_canonical_bones(files, tmp_path):
@@ -102,7 +102,7 @@ def test_bvh_to_amc_has_the_same_features_on_canonical_bones(files, tmp_path):
     assert amc.n_frames == 150 and amc.first_frame == 1
     kept = [i for i, b in enumerate(sk.feature_bones) if sk.mapping.kind[synth.BONE_NAMES.index(b)] == "bone"]
     assert len(kept) == 28
-    diff = np.abs(features(asf, amc) - features(sk, mo))
+    diff = np.abs(features(asf, amc, "angles28") - features(sk, mo, "angles28"))
     assert diff[:, kept].max() < TOL
 
 
@@ -117,7 +117,7 @@ def test_amc_to_bvh_to_amc_is_the_same_skeleton_and_motion(files, tmp_path):
         assert np.allclose(a.length * a.direction, b.length * b.direction, atol=1e-9), a.name
     motion = read_amc(tmp_path / "b.amc", back)
     assert np.abs(positions(back, motion) - positions(sk, mo)).max() < 1e-9
-    assert np.abs(features(back, motion) - features(sk, mo)).max() < TOL
+    assert np.abs(features(back, motion, "angles28") - features(sk, mo, "angles28")).max() < TOL
 
 
 def test_asf_text_reads_back_as_the_same_skeleton(files):

@@ -47,7 +47,7 @@ def test_web_export_of_an_indexed_motion(served, files, tmp_path):
     (tmp_path / "web.bvh").write_bytes(body)
     sk, mo = read_motion(amc, asf)
     bsk, bmo = read_bvh(tmp_path / "web.bvh", tpose="keep")
-    assert np.abs(features(bsk, bmo) - features(sk, mo.slice(49, 120))).max() < TOL
+    assert np.abs(features(bsk, bmo, "angles28") - features(sk, mo.slice(49, 120), "angles28")).max() < TOL
     status, _, body = call(server, "GET", f"/api/export?motion_id={ids['bvh']}&format=bvh")  # the whole motion
     assert status == 200 and b"Frames: 150\n" in body  # rows 2..151, the T-pose row dropped as indexed
 
@@ -67,9 +67,9 @@ def test_web_export_of_an_upload(served, files, tmp_path):
     umo = read_amc(tmp_path / "u.amc", usk)
     for name, values in clip.values.items():
         assert np.array_equal(umo.values[name], values)  # the same numbers, written from the parsed values
-    assert np.abs(features(usk, umo) - features(sk, clip)).max() < TOL
+    assert np.abs(features(usk, umo, "angles28") - features(sk, clip, "angles28")).max() < TOL
     bsk, bmo = read_bvh(tmp_path / "u.bvh", tpose="keep")
-    assert np.abs(features(bsk, bmo) - features(sk, clip)).max() < TOL
+    assert np.abs(features(bsk, bmo, "angles28") - features(sk, clip, "angles28")).max() < TOL
 
 
 @pytest.mark.parametrize("query,status,fragment", [

@@ -241,7 +241,7 @@ def _check_refusal(e: Exception, files: dict[Path, bytes]) -> str:
 def _features_ok(sk, motion, files: dict[Path, bytes]) -> str:
     """``"accepted"`` if the features are finite; else the worker's check must refuse them."""
     try:
-        f = smofinder.features(sk, motion)
+        f = smofinder.features(sk, motion, "angles28")
     except Exception as e:
         return "features " + _check_refusal(e, files)
     if np.isfinite(f).all():

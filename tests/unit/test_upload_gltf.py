@@ -48,7 +48,7 @@ def test_a_gltf_upload_is_read_queried_and_played(served, files, tmp_path, suffi
         warnings.simplefilter("ignore")
         sk, m = smofinder.read_bvh(path)
         assert sk.mapping is not None
-        want = features(sk, m)
+        want = features(sk, m, "angles28")
     status, _, res = call(server, "POST", "/api/query", {"upload_id": up["id"], "start": 20, "end": 90, "k": 3})
     assert status == 200 and res["results"], res
     status, _, pos = call(server, "GET", f"/api/uploads/{up['id']}/positions?start=1&end=151")
