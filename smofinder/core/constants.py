@@ -31,8 +31,8 @@ HIP_BONES = ("lhipjoint", "rhipjoint")
 # --- names and defaults the command line offers before anything heavy is imported ---------------
 
 #: Frames at REFERENCE_FPS between two of a motion's frame samples that a shard
-#: stores for the query's second stage (:mod:`smofinder.query.refine`): the
-#: query's default sampling ``step``.
+#: stores for the query's second stage (:mod:`smofinder.query.refine`); not the
+#: query's first-stage step (``QuerySettings.step``, 6), which samples the clip.
 SAMPLE_STEP = 8
 
 #: Feature kinds (:mod:`smofinder.feature`); the default of a new index; its δ by feature
@@ -45,7 +45,7 @@ FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
 FEATURE_REVISION = 2
 """How features are computed beyond their kind's columns and weights: 2 takes a BVH, glTF or
-FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS), ends a head
+FBX rig's body plane through CMU's hip points (kinematics/bodycheck.py, CMU_HIPS), ends a head
 at its ``HeadTop_End`` and carries locomotion exported in place as its feet say
 (feature/positions.py, heading_velocities); 1 (shards without the attribute) did none of these.
 An index keeps its revision."""

@@ -46,12 +46,14 @@ def test_clip_finds_its_own_motion_first(cmu, cmu_index, trial, start, end):
 
 
 def test_results_do_not_overlap_by_more_than_half(cmu, cmu_index):
-    matches = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=20)
-    for i, a in enumerate(matches):
-        for b in matches[i + 1:]:
-            if a.motion == b.motion:
-                overlap = min(a.end, b.end) - max(a.start, b.start) + 1
-                assert overlap <= min(a.n_frames, b.n_frames) / 2
+    """No two results of one motion share more than half of the shorter's frames; the query
+    must give such pairs to compare (it passed with none: it asserted nothing then)."""
+    matches = cmu_index.query(cmu / "16/16_15.amc", 100, 340, k=40)
+    pairs = [(a, b) for i, a in enumerate(matches) for b in matches[i + 1:] if a.motion == b.motion]
+    assert len(pairs) >= 3, f"only {len(pairs)} pairs of results of one motion: the rule is not exercised"
+    for a, b in pairs:
+        overlap = min(a.end, b.end) - max(a.start, b.start) + 1
+        assert overlap <= min(a.n_frames, b.n_frames) / 2, (a, b)
 
 
 def test_walking_ranks_walks_above_jumps(cmu, cmu_index):
