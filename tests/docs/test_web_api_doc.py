@@ -83,3 +83,11 @@ def test_a_real_server_answers_every_documented_route(tmp_path):
                 assert status != 405 and NOT_ROUTED not in message, (method, doc_path, status, message)
     finally:
         app.close()
+
+
+def test_the_servers_route_table_names_every_route():
+    """The route table of smofinder/web/server.py's docstring lists every dispatched route, and no other."""
+    table = re.findall(r"^(GET|POST)\s+``([^`?]+)", web_server.__doc__, re.M)
+    listed = {(method, re.sub(r"[A-Z][A-Z_]*", "X", path)) for method, path in table}
+    routed = {(method, re.sub(r"\(\[\^/\]\+\)", "X", pattern)) for method, pattern in _routes()}
+    assert listed == routed, f"not in the table: {sorted(routed - listed)}; not routed: {sorted(listed - routed)}"
