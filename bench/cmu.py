@@ -99,8 +99,38 @@ def run(quick: bool = False) -> None:
             exact = reference_search(library, clip, w, k=10, warp_penalty=default_warp_penalty(kind))
         ref_times.append(t.seconds)
         recalls.append(recall_at(exact, approx, by_name))
-    # --- self-match: the clip's own passage, with and without the second stage ------------
     ids = {m["name"]: m["id"] for m in index.motions()}
+    self_match = _self_match(index, trials, feats, clips, ids)
+    speed = _speed(shards, feats, clips, warm, ref_times)
+    quality, precision, seen, names = _labelled(index, trials, feats, library, kind, ids, by_name, quick)
+    phase_ms = 1000 * np.median(np.array(phases), axis=0)
+    warm_ms, ref_ms = 1000 * np.array(warm), 1000 * np.array(ref_times)
+    stats = index.stats()
+    body = (f"Index: {stats['motions']} motions, {stats['landmarks']} landmarks, feature {kind}, δ {stats['delta']}; "
+            f"{len(clips)} clips of 1–4 s (seed 1).\n\n"
+            f"Recall@10 of the query path against the exact reference: **{np.mean(recalls):.3f}** "
+            f"(min {np.min(recalls):.2f}).\n\n{speed}\n\n"
+            f"Warm query phases (median ms): landmark search {phase_ms[0]:.1f}, candidates {phase_ms[1]:.1f}, "
+            f"DTW and selection {phase_ms[2]:.1f}, second stage {phase_ms[3]:.1f}. Exact reference / query path (p50): "
+            f"**{np.median(ref_ms) / np.median(warm_ms):.0f}×**.\n\n"
+            f"Labelled clips (2–4 s, seed 2, {len(precision[(names[0], False)])} clips; "
+            f"{len(precision[(names[0], True)])} with a class-mate of another subject): precision over the "
+            f"distinct other trials returned (the first min(10, class-mates)); cross-subject: other subjects' "
+            f"trials only:\n\n{quality}\n\n"
+            f"Index build: {report.seconds:.1f} s.\n\n"
+            f"Self-match ({len(clips)} clips of 1–4 s, seed 1, each a clip of its indexed motion):\n\n{self_match}\n\n"
+            f"What the user sees: P@5 of the labelled clips' result lists as returned (other motions of the "
+            f"clip's class among the first five):\n\n"
+            + table(["result list", "P@5"], [[k, float(np.mean(v))] for k, v in seen.items()]))
+    append_results("CMU: quality, approximation, speed", body, quick)
+    index.close()
+
+
+
+
+def _self_match(index, trials, feats, clips, ids) -> str:
+    """The table of the clips' own passages, with and without the second stage, and what the second stage costs."""
+    # self-match: the clip's own passage, with and without the second stage ------------
     self_rows, stage_ms = [], {}
     for refine in (True, False):
         found, times = [], []
@@ -127,7 +157,11 @@ def run(quick: bool = False) -> None:
                    f"({stage_ms[True] / stage_ms[False]:.2f}× the first stage alone) and "
                    f"{frames_bytes / 1e6:.2f} MB of frame samples in the shards; the index is "
                    f"{index.stats()['bytes'] / 1e6:.2f} MB, 1/{raw_bytes / index.stats()['bytes']:.0f} of the raw AMC.")
+    return self_match
 
+
+def _speed(shards, feats, clips, warm, ref_times) -> str:
+    """The warm, cold (open + query) and exact reference times' table."""
     cold = []
     for i, a, b in clips[:10]:
         with Timer() as t:
@@ -136,13 +170,17 @@ def run(quick: bool = False) -> None:
         fresh.close()
         cold.append(t.seconds)
     warm_ms, cold_ms, ref_ms = (1000 * np.array(x) for x in (warm, cold, ref_times))
-    phase_ms = 1000 * np.median(np.array(phases), axis=0)
     speed = table(["path", "p50 ms", "p95 ms"], [
         ["query path, warm", float(np.median(warm_ms)), float(np.percentile(warm_ms, 95))],
         ["query path, cold (open + query)", float(np.median(cold_ms)), float(np.percentile(cold_ms, 95))],
         ["exact reference", float(np.median(ref_ms)), float(np.percentile(ref_ms, 95))],
     ])
+    return speed
 
+
+def _labelled(index, trials, feats, library, kind, ids, by_name, quick) -> tuple[str, dict, dict, list]:
+    """The table of the labelled clips' precision for every feature (query path and exact reference,
+    all subjects and others only), the precisions, P@5 of the result lists as returned, the methods' names."""
     # --- labelled quality, both features --------------------------------------------------
     sizes = class_sizes(trials)
     precision: dict[str, list[float]] = {}
@@ -181,25 +219,7 @@ def run(quick: bool = False) -> None:
     quality = table(["method", "precision", "cross-subject precision"],
                     [[name, float(np.mean(precision[(name, False)])), float(np.mean(precision[(name, True)]))]
                      for name in names])
-    stats = index.stats()
-    body = (f"Index: {stats['motions']} motions, {stats['landmarks']} landmarks, feature {kind}, δ {stats['delta']}; "
-            f"{len(clips)} clips of 1–4 s (seed 1).\n\n"
-            f"Recall@10 of the query path against the exact reference: **{np.mean(recalls):.3f}** "
-            f"(min {np.min(recalls):.2f}).\n\n{speed}\n\n"
-            f"Warm query phases (median ms): landmark search {phase_ms[0]:.1f}, candidates {phase_ms[1]:.1f}, "
-            f"DTW and selection {phase_ms[2]:.1f}, second stage {phase_ms[3]:.1f}. Exact reference / query path (p50): "
-            f"**{np.median(ref_ms) / np.median(warm_ms):.0f}×**.\n\n"
-            f"Labelled clips (2–4 s, seed 2, {len(precision[(names[0], False)])} clips; "
-            f"{len(precision[(names[0], True)])} with a class-mate of another subject): precision over the "
-            f"distinct other trials returned (the first min(10, class-mates)); cross-subject: other subjects' "
-            f"trials only:\n\n{quality}\n\n"
-            f"Index build: {report.seconds:.1f} s.\n\n"
-            f"Self-match ({len(clips)} clips of 1–4 s, seed 1, each a clip of its indexed motion):\n\n{self_match}\n\n"
-            f"What the user sees: P@5 of the labelled clips' result lists as returned (other motions of the "
-            f"clip's class among the first five):\n\n"
-            + table(["result list", "P@5"], [[k, float(np.mean(v))] for k, v in seen.items()]))
-    append_results("CMU: quality, approximation, speed", body, quick)
-    index.close()
+    return quality, precision, seen, names
 
 
 if __name__ == "__main__":
