@@ -261,6 +261,7 @@ def test_twenty_thousand_nodes_are_refused(tmp_path):
     assert bvh.MAX_NODES == 10_000
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("children", [400, 4000])
 def test_a_joint_with_thousands_of_children_is_mapped_in_seconds(tmp_path, children):
     """The automatic mapping tried every pair of a joint's branches: a joint with 400 leg-like
@@ -476,6 +477,7 @@ def built(tmp_path):
     return library, tmp_path / "shards"
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("command", ["index", "ingest", "reindex"])
 def test_a_full_disk_is_one_line_and_the_index_stays(built, command):
     """``ulimit -f`` mid-shard: ingest and reindex died by SIGSEGV after ~28 h5py tracebacks,
@@ -496,6 +498,7 @@ def test_a_full_disk_is_one_line_and_the_index_stays(built, command):
     assert verify.returncode == 0, verify.stdout + verify.stderr
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_no_room_even_for_the_writer_lock_is_one_line(built):
     library, shards = built
     (shards / "writer.lock").unlink()
@@ -504,6 +507,7 @@ def test_no_room_even_for_the_writer_lock_is_one_line(built):
     assert out.stderr.strip() == f"Error: no space left on {shards} while writing writer.lock (File too large)"
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("command", ["index", "reindex"])
 def test_a_file_name_that_is_not_utf8_is_skipped(built, command):
     """A motion file whose name is not UTF-8 made index and reindex fail as a whole

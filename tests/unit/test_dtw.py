@@ -87,6 +87,7 @@ def _passages(rng, frames: int, count: int, longest: int):
     return rows, np.concatenate(([0], np.cumsum(lengths)))
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("penalty", PENALTIES)
 def test_open_end_equals_the_best_of_every_end(penalty):
     rng = np.random.default_rng(5)

@@ -325,6 +325,7 @@ def run_case(reader: str, number: int, src: dict, folder: Path) -> str:
     return outcome
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("reader", list(READERS))
 def test_fuzz(reader, sources, tmp_path):
     cases = range(CASES)

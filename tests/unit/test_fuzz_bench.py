@@ -13,6 +13,7 @@ from bench import fuzz
 CASES = 60
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.fuzz
 def test_the_fuzz_bench_finds_nothing():
     results = fuzz.run_cases(list(fuzz.READERS), CASES, seed=fuzz.SEED, jobs=2)
@@ -23,6 +24,7 @@ def test_the_fuzz_bench_finds_nothing():
     assert all(s["accepted"] > 0 and s["refused"] > 0 for s in summary.values()), summary
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_the_audit_hook_sees_a_file_opened_outside(tmp_path):
     """The hook the bench counts "opened outside" with: a glTF reader that followed
     a buffer URI out of the folder would be seen."""

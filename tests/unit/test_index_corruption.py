@@ -550,6 +550,7 @@ def test_an_inconsistent_shard_with_a_matching_checksum_is_damaged_and_rebuilt(w
     assert_restored(work)
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_verify_and_reindex_share_one_check(work):
     """Whatever verify finds damaged, reindex rebuilds (the M-tree case of the issue)."""
     file = edit_shard(work, 0, _mtree)

@@ -108,6 +108,7 @@ def assert_same_knn(answer, points, q, k, max_radius=np.inf) -> None:
 
 # ---------------------------------------------------------------------- against brute force
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("capacity", CAPACITIES)
 @pytest.mark.parametrize("name", sorted(DATASETS))
 def test_range_query_matches_brute_force(name, capacity):
@@ -135,6 +136,7 @@ def test_knn_query_matches_brute_force(name, capacity):
         assert_same_knn(t.knn_query(q, 5, max_radius=0.0), points, q, 5, 0.0)
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_compiled_queries_equal_brute_force_on_float32_walk():
     """Motion-like float32 features, float64 queries off the indexed rows: the compiled
     searches return exactly the brute-force indices and, since they sum squares in numpy's

@@ -97,6 +97,7 @@ class Slow:
                 sock.close()
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_normal_queries_are_all_answered_beside_200_slowloris_and_32_slow_bodies(app):
     """(issue 33) 200 slowloris clients used to leave 3 of 118 normal queries answered, 32 slow
     bodies 0 of 297."""

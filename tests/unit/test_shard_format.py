@@ -145,6 +145,7 @@ def test_older_shards_answer_and_reindex_upgrades_them(built, tmp_path, version)
     assert not smofinder.reindex(lib, old, jobs=1, shard_landmarks=60).changed  # nothing left to do
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_an_index_of_more_shards_than_the_open_files_limit_opens(built, tmp_path):
     """Every opened shard's memory map holds a file descriptor: opening raises a low limit."""
     _, shards, _ = built
