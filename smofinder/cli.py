@@ -4,7 +4,7 @@
 ``smofinder-query`` (the same as ``smofinder query``).  Every command builds the library objects and calls
 them; bad input ends in a one-line ``Error: …`` and a non-zero exit status,
 never a traceback.  The options shared by several commands are defined once
-(``_shards_option``, ``_jobs_option``, ``_bvh_options`` …); the library is
+(in :mod:`smofinder.cli_options`: ``shards_option``, ``jobs_option``, ``bvh_options`` …); the library is
 imported inside each command, so ``--help`` imports nothing heavy.
 """
 from __future__ import annotations
@@ -15,118 +15,14 @@ from pathlib import Path
 
 import click
 
+from smofinder.cli_options import (EXIT_BUSY, MotionPath, apply_options, bvh_options, bvh_reading, fail_cleanly,
+                                   frame_range, image_size, jobs_option, shards_option)
 from smofinder.core.constants import (ALIGNMENTS, BACKENDS, DEFAULT_FEATURE, DEFAULT_FPS, DEFAULT_GRACE,
-                                 DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
-                                 FEATURE_KINDS, TPOSE_CHOICES)
-from smofinder.core.errors import (BackendError, FormatError, LockBusy, ManifestError, QueryError, RenderError,
-                                   ServerError, SettingsMismatch, ShardError, SkeletonMismatch, WriteError)
+                                      DEFAULT_SHARD_LANDMARKS, DTW_KINDS, ENV_BACKEND, ENV_SCHEDULER, FEATURE_DELTAS,
+                                      FEATURE_KINDS)
 from smofinder.query.settings import DEFAULTS
 
 DELTA_DEFAULTS = ', '.join(f"{d} for {f}" for f, d in FEATURE_DELTAS.items())
-
-USER_ERRORS = (FormatError, SkeletonMismatch, QueryError, ManifestError, ShardError, FileNotFoundError, RenderError,
-               BackendError, SettingsMismatch, WriteError, ServerError)
-SHARDS_HELP = "Folder of the index (manifest.json and shard files)."
-UP_CHOICES = ("auto", "y", "z", "x", "-y", "-z", "-x")
-TPOSE_HELP = "BVH row 1: drop the T-pose that cgspeed conversions add (auto: when it is detected), keep it, or drop it."
-UP_HELP = "Up axis of BVH files (auto: from the motion, feet to neck); Z-up files are turned Y-up for the features."
-MAPPING_HELP = "Skeleton mapping (JSON or TOML: canonical bone = joint name) for BVH skeletons no shipped mapping fits."
-EXIT_BUSY = 75  # EX_TEMPFAIL: another writer holds the lock and --no-wait was given
-
-
-class MotionPath(click.Path):
-    """A motion file, or a take of one (``FILE:TAKE``, docs/rigs.md): the file must exist."""
-
-    name = "motion"
-
-    def __init__(self):
-        super().__init__(exists=True, dir_okay=False, path_type=Path)
-
-    def convert(self, value, param, ctx):
-        from smofinder.formats.library import split_take
-
-        file, take = split_take(value)
-        checked = super().convert(file, param, ctx)
-        return checked if take is None else Path(f"{checked}:{take}")
-
-
-def _shards_option(default: str = "shards"):
-    return click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default=default,
-                        show_default=True, help=SHARDS_HELP)
-
-
-def _jobs_option(help: str = "Worker processes."):
-    return click.option("--jobs", "-j", type=click.IntRange(min=1), default=2, show_default=True, help=help)
-
-
-def _bvh_options(as_indexed: bool) -> list:
-    """``--tpose``, ``--up`` and ``--mapping``: how BVH files are read (``as_indexed``:
-    no defaults, a clip's file is read as it was indexed unless told otherwise)."""
-    note = "  [default: as indexed, else auto]" if as_indexed else ""
-    default = {} if as_indexed else {"default": "auto", "show_default": True}
-    return [
-        click.option("--tpose", type=click.Choice(TPOSE_CHOICES), help=TPOSE_HELP + note, **default),
-        click.option("--up", type=click.Choice(UP_CHOICES), help=UP_HELP + note, **default),
-        click.option("--mapping", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-                     help=MAPPING_HELP + ("  [default: as indexed]" if as_indexed else "")),
-    ]
-
-
-def _apply(options: list):
-    """A decorator applying ``options`` in the order listed (as --help shows them)."""
-    def decorate(fn):
-        for option in reversed(options):
-            fn = option(fn)
-        return fn
-    return decorate
-
-
-def _bvh_reading(tpose: str | None, up: str | None, mapping: Path | None):
-    """The :class:`~smofinder.formats.bvh.BVHOptions` of the ``_bvh_options`` given (``None``: none given)."""
-    from smofinder.formats.bvh import BVHOptions
-
-    if (tpose, up, mapping) == (None, None, None):
-        return None
-    return BVHOptions(None, tpose or "auto", up or "auto", str(mapping) if mapping else None)
-
-
-class _Busy(click.ClickException):
-    exit_code = EXIT_BUSY
-
-
-def _fail_cleanly(fn):
-    """Turn the library's input errors into click errors (message, exit status 1)."""
-    import functools
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except LockBusy as e:
-            raise _Busy(str(e)) from None
-        except USER_ERRORS as e:
-            raise click.ClickException(str(e)) from None
-    return wrapper
-
-
-def _frames(ctx, param, value: str) -> tuple[int, int]:
-    try:
-        start, end = (int(v) for v in value.split(":"))
-    except ValueError:
-        raise click.BadParameter(f"{value!r} is not START:END (two frame numbers, e.g. 100:340)") from None
-    if start > end:
-        raise click.BadParameter(f"{value}: START is after END")
-    return start, end
-
-
-def _size(ctx, param, value: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in value.lower().split("x"))
-    except ValueError:
-        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT (e.g. 320x320)") from None
-    if not (64 <= w <= 4096 and 64 <= h <= 4096):
-        raise click.BadParameter(f"{value}: width and height must be within 64..4096 pixels")
-    return w, h
 
 
 #: Commands that run for long (they load numba's JIT, whose kernels run faster); the
@@ -177,8 +73,8 @@ def _backend(name: str | None, scheduler: str | None, jobs: int, default: str):
 def _writer_options(fn):
     """The options of every command that writes an index."""
     options = [
-        _shards_option(),
-        _jobs_option(),
+        shards_option(),
+        jobs_option(),
         _backend_options("loky"),
         click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=DEFAULT_FPS, show_default=True,
                      help="Frame rate of the AMC files (not stored in them)."),
@@ -186,7 +82,7 @@ def _writer_options(fn):
                      help="Folder of skeletons for AMC files with no .asf beside them."),
         click.option("--bvh-fps", type=click.FloatRange(min=0, min_open=True),
                      help="Frame rate of the BVH files, replacing their Frame Time header (default: the header)."),
-        *_bvh_options(as_indexed=False),
+        *bvh_options(as_indexed=False),
         click.option("--shard-landmarks", type=click.IntRange(min=1), default=DEFAULT_SHARD_LANDMARKS, show_default=True,
                      help="Landmarks per shard at most."),
         click.option("--wait/--no-wait", default=True, show_default=True,
@@ -195,7 +91,7 @@ def _writer_options(fn):
                      help="Seconds a shard file that left the index is kept for readers still opening it."),
         click.option("--quiet", "-q", is_flag=True, help="No progress bar (there is none when stderr is not a terminal)."),
     ]
-    return _apply(options)(fn)
+    return apply_options(options)(fn)
 
 
 def _write_index(verb: str, *args, jobs, backend, scheduler, wait, quiet, label, bvh_fps, tpose, up, mapping,
@@ -259,7 +155,7 @@ def _changes(verb: str, report, shards: Path) -> str:
                    f"[default: {DELTA_DEFAULTS}].")
 @click.option("--feature", type=click.Choice(FEATURE_KINDS), default=DEFAULT_FEATURE, show_default=True, help="Per-frame feature.")
 @_writer_options
-@_fail_cleanly
+@fail_cleanly
 def index_cmd(data_dir, shards, delta, feature, quiet, **options):
     """Index every .amc, .bvh, .gltf, .glb and .fbx file below DATA_DIR (every take of a glTF or FBX file).
 
@@ -287,14 +183,14 @@ _NEW_INDEX_OPTIONS = [
 ]
 
 
-_new_index_options = _apply(_NEW_INDEX_OPTIONS)
+_new_index_options = apply_options(_NEW_INDEX_OPTIONS)
 
 
 @main.command("ingest")
 @click.argument("paths", nargs=-1, required=True, type=click.Path(exists=True, path_type=Path))
 @_new_index_options
 @_writer_options
-@_fail_cleanly
+@fail_cleanly
 def ingest_cmd(paths, shards, **options):
     """Add the motion files PATHS (.amc, .bvh, .gltf, .glb, .fbx; files, or folders of them) to the index.
 
@@ -312,7 +208,7 @@ def ingest_cmd(paths, shards, **options):
 @click.argument("data_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @_new_index_options
 @_writer_options
-@_fail_cleanly
+@fail_cleanly
 def reindex_cmd(data_dir, shards, **options):
     """Make the index match DATA_DIR (made for cron).
 
@@ -329,8 +225,8 @@ def reindex_cmd(data_dir, shards, **options):
 
 
 @main.command("verify")
-@_shards_option()
-@_fail_cleanly
+@shards_option()
+@fail_cleanly
 def verify_cmd(shards):
     """Check every shard of the index against its manifest entry: checksum, and the arrays against each other.
 
@@ -353,15 +249,15 @@ def verify_cmd(shards):
 
 def _query_options(fn):
     options = [
-        _shards_option(),
+        shards_option(),
         click.argument("motion", type=MotionPath()),
         click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
                      help="Skeleton of MOTION (default: the one it was indexed with, or the .asf beside it)."),
-        click.option("--frames", "frames", required=True, callback=_frames, metavar="START:END",
+        click.option("--frames", "frames", required=True, callback=frame_range, metavar="START:END",
                      help="Clip of MOTION: the file's own frame numbers (a BVH file's rows), 1-based, inclusive."),
         click.option("--fps", type=click.FloatRange(min=0, min_open=True),
                      help="Frame rate of MOTION (default: as indexed; else 120 for AMC, the Frame Time header for BVH)."),
-        *_bvh_options(as_indexed=True),
+        *bvh_options(as_indexed=True),
         click.option("-k", type=click.IntRange(min=1), default=DEFAULTS.k, show_default=True, help="Number of passages to return."),
         click.option("--epsilon", type=click.FloatRange(min=0), default=DEFAULTS.epsilon, show_default=True,
                      help="How far (beyond δ) a landmark may be from the clip's first/last landmark to anchor a passage."),
@@ -386,7 +282,7 @@ def _query_options(fn):
                           "server's; MOTION must be an indexed motion or a file in the server's --library; results name "
                           "their files relative to the library; a server that asks for a token gets $SMOFINDER_TOKEN)."),
     ]
-    return _apply(options)(fn)
+    return apply_options(options)(fn)
 
 
 def _print_matches(matches: list, as_json: bool) -> None:
@@ -426,7 +322,7 @@ def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
                        as_json)
         return
     index = _open(shards, _backend(backend, scheduler, 2, "threading"))
-    bvh = _bvh_reading(tpose, up, mapping)  # None: as indexed
+    bvh = bvh_reading(tpose, up, mapping)  # None: as indexed
     matches = index.query(motion, frames[0], frames[1], k=k, asf=asf, epsilon=epsilon, dtw=dtw, fps=fps, bvh=bvh,
                           per_motion=per_motion, exclude_motion=others)
     _print_matches(matches, as_json)
@@ -441,7 +337,7 @@ def _run_query(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
 
 @main.command("query")
 @_query_options
-@_fail_cleanly
+@fail_cleanly
 def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
               **clip):
     """Find the passages of the index that move like frames START:END of MOTION (an .amc, .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE)."""
@@ -451,7 +347,7 @@ def query_cmd(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out,
 
 @click.command("smofinder-query", context_settings={"help_option_names": ["-h", "--help"]})
 @_query_options
-@_fail_cleanly
+@fail_cleanly
 def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out, render_top, align, backend, scheduler,
                **clip):
     """Find the passages of the index that move like frames START:END of MOTION (an .amc, .bvh, .gltf, .glb
@@ -468,9 +364,9 @@ def query_main(shards, motion, asf, frames, k, epsilon, dtw, as_json, render_out
 
 
 @main.command("stats")
-@_shards_option()
+@shards_option()
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as a JSON object.")
-@_fail_cleanly
+@fail_cleanly
 def stats_cmd(shards, as_json):
     """Counts and sizes of an index."""
     stats = _open(shards).stats()
@@ -485,9 +381,9 @@ def stats_cmd(shards, as_json):
 
 @main.command("demo")
 @click.argument("data_dir", required=False, type=click.Path(exists=True, file_okay=False, path_type=Path))
-@_shards_option("shards/demo")
-@_jobs_option()
-@_fail_cleanly
+@shards_option("shards/demo")
+@jobs_option()
+@fail_cleanly
 def demo_cmd(data_dir, shards, jobs):
     """Index a small library and run one query on it.
 
@@ -507,17 +403,17 @@ def demo_cmd(data_dir, shards, jobs):
 
 @main.command("render")
 @click.argument("motion", type=MotionPath())
-@click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
+@click.option("--frames", "frames", callback=lambda c, p, v: frame_range(c, p, v) if v else None, metavar="START:END",
               help="Frames to draw: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--asf", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Skeleton of an AMC MOTION (default: the .asf beside it).")
-@_apply(_bvh_options(as_indexed=False))
+@apply_options(bvh_options(as_indexed=False))
 @click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file: .gif, .mp4 (needs ffmpeg) or .png (a contact sheet of --poses poses).")
-@click.option("--size", default="320x320", show_default=True, callback=_size, metavar="WxH", help="Size of the picture in pixels.")
+@click.option("--size", default="320x320", show_default=True, callback=image_size, metavar="WxH", help="Size of the picture in pixels.")
 @click.option("--fps", type=click.FloatRange(min=1, max=100), default=25, show_default=True, help="Frame rate of the animation.")
 @click.option("--poses", type=click.IntRange(min=1, max=50), default=6, show_default=True, help="Poses on a contact sheet.")
-@_fail_cleanly
+@fail_cleanly
 def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses):
     """Draw frames of MOTION (an .amc, .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE) as a stick figure."""
     from smofinder.formats.bvh import BVHOptions
@@ -535,7 +431,7 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
 
 @main.command("export")
 @click.argument("source", type=MotionPath())
-@click.option("--frames", "frames", callback=lambda c, p, v: _frames(c, p, v) if v else None, metavar="START:END",
+@click.option("--frames", "frames", callback=lambda c, p, v: frame_range(c, p, v) if v else None, metavar="START:END",
               help="Frames to export: the file's own numbers (a BVH file's rows), 1-based, inclusive (default: all).")
 @click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Output file: OUT.amc (its skeleton is written beside it as OUT.asf) or OUT.bvh; the suffix picks the format.")
@@ -543,9 +439,9 @@ def render_cmd(motion, frames, asf, tpose, up, mapping, output, size, fps, poses
               help="Skeleton of an AMC SOURCE (default: the .asf beside it).")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate of SOURCE: an AMC's (default 120; a BVH export's Frame Time), or a BVH's, replacing its Frame Time.")
-@_apply(_bvh_options(as_indexed=False))
+@apply_options(bvh_options(as_indexed=False))
 @click.option("--force", is_flag=True, help="Replace OUT (and OUT.asf) if they exist; the source's own files are never replaced.")
-@_fail_cleanly
+@fail_cleanly
 def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
     """Write frames START:END of SOURCE (an .amc, .bvh, .gltf, .glb or .fbx file, or a take) as a motion file of their own.
 
@@ -575,8 +471,8 @@ def export_cmd(source, frames, output, asf, fps, tpose, up, mapping, force):
 
 @main.command("mapping")
 @click.argument("motion", type=MotionPath())
-@_apply(_bvh_options(as_indexed=False)[2:])
-@_fail_cleanly
+@apply_options(bvh_options(as_indexed=False)[2:])
+@fail_cleanly
 def mapping_cmd(motion, mapping):
     """Print the skeleton mapping of MOTION (a .bvh, .gltf, .glb or .fbx file, or a take FILE:TAKE) as TOML.
 
@@ -586,7 +482,7 @@ def mapping_cmd(motion, mapping):
     from smofinder.kinematics.mapping import to_toml
     from smofinder.motions.load import is_bvh, read_motion
 
-    skeleton, _ = read_motion(motion, motion, bvh=_bvh_reading(None, None, mapping))
+    skeleton, _ = read_motion(motion, motion, bvh=bvh_reading(None, None, mapping))
     if not is_bvh(skeleton):
         raise click.ClickException(f"{motion}: not a BVH, glTF or FBX file (an AMC file's skeleton is its ASF file)")
     if skeleton.mapping is None:
@@ -595,7 +491,7 @@ def mapping_cmd(motion, mapping):
 
 
 @main.command("serve")
-@_shards_option()
+@shards_option()
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (keep it local unless you mean to share).")
 @click.option("--port", type=click.IntRange(min=0, max=65535), default=8000, show_default=True, help="Port (0: any free one).")
 @click.option("--library", type=click.Path(exists=True, file_okay=False, path_type=Path),
@@ -605,7 +501,7 @@ def mapping_cmd(motion, mapping):
 @click.option("--trials", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Table of trial descriptions (columns trial, description); default: every trials.tsv "
                    "beside the indexed motions or up to three folders above them.")
-@_jobs_option("Worker processes of a build.")
+@jobs_option("Worker processes of a build.")
 @click.option("--max-upload-mb", type=click.FloatRange(min=0.01), default=64, show_default=True, help="Largest request body (uploads).")
 @click.option("--allow-host", "allow_hosts", multiple=True, metavar="NAME",
               help="Also answer requests whose Host is NAME (the name or address clients use to reach this machine; "
@@ -614,7 +510,7 @@ def mapping_cmd(motion, mapping):
               help="Require this token (8-256 letters, digits or . _ ~ -) of every request: the page is opened "
                    "at URL/?token=TOKEN (a cookie keeps it), scripts send the X-SMoFinder-Token header. "
                    "Default with a --host other than loopback: a random one, printed at start.")
-@_fail_cleanly
+@fail_cleanly
 def serve_cmd(shards, host, port, library, trials, jobs, max_upload_mb, allow_hosts, token):
     """Serve the web app: browse, play and query the index in a browser."""
     import logging

@@ -23,7 +23,7 @@ LAYERS = [
     {"smofinder.service"},
     {"smofinder.render", "smofinder.demo", "smofinder.warmup"},
     {"smofinder.web"},
-    {"smofinder.cli"},
+    {"smofinder.cli", "smofinder.cli_options"},
 ]
 
 
