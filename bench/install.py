@@ -67,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         demo, lines = _timed(make, scratch / "clone", env)
         again, _ = _timed(make, scratch / "clone", env)
     finally:
-        if not args.keep:
+        if args.keep:
+            print(f"kept: {scratch}")
+        else:
             shutil.rmtree(scratch, ignore_errors=True)
     limit = 2.5 * plain + 30
     version = subprocess.run([args.python, "-V"], capture_output=True, text=True).stdout.strip()
