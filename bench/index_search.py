@@ -71,10 +71,31 @@ def _per_query(fn, queries) -> float:
     return (time.perf_counter() - t0) / len(queries) * 1000
 
 
-def run(quick: bool = False) -> None:
+def _indexes(x: np.ndarray):
+    """The M-tree, cKDTree, FAISS flat and hnswlib indexes of ``x``, and the seconds each build took."""
     import faiss
     import hnswlib
     from scipy.spatial import cKDTree
+
+    t0 = time.perf_counter()
+    tree = MTree.build(x, capacity=32)
+    build = {"M-tree": time.perf_counter() - t0}
+    t0 = time.perf_counter()
+    kd = cKDTree(x)
+    build["cKDTree"] = time.perf_counter() - t0
+    flat = faiss.IndexFlatL2(x.shape[1])
+    flat.add(x)
+    t0 = time.perf_counter()
+    hnsw = hnswlib.Index(space="l2", dim=x.shape[1])
+    hnsw.init_index(max_elements=len(x), M=16, ef_construction=100)
+    hnsw.add_items(x, num_threads=2)
+    hnsw.set_ef(64)
+    build["hnswlib"] = time.perf_counter() - t0
+    return tree, kd, flat, hnsw, build
+
+
+def run(quick: bool = False) -> None:
+    import faiss
 
     faiss.omp_set_num_threads(1)
     train, all_queries = landmarks()
@@ -83,20 +104,7 @@ def run(quick: bool = False) -> None:
     for size in sizes:
         x = grow(train, size)
         queries = all_queries[:: max(1, len(all_queries) // (50 if size > 1e6 else 200))].astype(np.float64)
-        t0 = time.perf_counter()
-        tree = MTree.build(x, capacity=32)
-        build = {"M-tree": time.perf_counter() - t0}
-        t0 = time.perf_counter()
-        kd = cKDTree(x)
-        build["cKDTree"] = time.perf_counter() - t0
-        flat = faiss.IndexFlatL2(x.shape[1])
-        flat.add(x)
-        t0 = time.perf_counter()
-        hnsw = hnswlib.Index(space="l2", dim=x.shape[1])
-        hnsw.init_index(max_elements=len(x), M=16, ef_construction=100)
-        hnsw.add_items(x, num_threads=2)
-        hnsw.set_ef(64)
-        build["hnswlib"] = time.perf_counter() - t0
+        tree, kd, flat, hnsw, build = _indexes(x)
 
         def brute_knn(q):
             d = ((x - q.astype(np.float32)) ** 2).sum(1)

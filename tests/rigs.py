@@ -161,26 +161,7 @@ def rig_parts(rig: str) -> tuple[list[Part], bool]:
                      p + "HeadTop_End" if rig == "mixamo" else "",
                      arm_kw={"fingers": ("middle", "index", "thumb") if rig == "mixamo" else ()}), False
     if rig == "biped":
-        b = "Bip01 "
-        n = _names({"femur": b + "{s} Thigh", "tibia": b + "{s} Calf", "foot": b + "{s} Foot", "toes": b + "{s} Toe0",
-                    "toes_end": b + "{s} Toe0Nub", "clavicle": b + "{s} Clavicle", "humerus": b + "{s} UpperArm",
-                    "radius": b + "{s} Forearm", "wrist": b + "{s} Hand",
-                    **{f"{f}{k}": b + "{s} Finger" + {"thumb": "0", "index": "1", "middle": "2"}[f] + ("" if k == 1 else str(k - 1))
-                       for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "L", "R")
-        top = [Part("Bip01", "", (0.0, 0.0, 0.0))]
-        parts = _body(n, b + "Pelvis", [b + "Spine", b + "Spine1", b + "Spine2"], [], b + "Neck", "", above=top,
-                      leg_base=b + "Spine", leg_kw={"hip_offset": (9.0, -14.0, 0.0)})
-        # the biped's head hangs from its neck, with the clavicles: rename the head joint chain
-        out = []
-        for q in parts:
-            if q.name == b + "Neck":
-                out += [Part(b + "Neck", q.parent, (0.0, 14.0, 0.0), "Neck"), Part(b + "Head", b + "Neck", (0.0, 10.0, 0.0), "Head"),
-                        Part(b + "HeadNub", b + "Head", (0.0, 18.0, 0.0))]
-            elif q.parent == b + "Spine2" and "Clavicle" in q.name:
-                out.append(Part(q.name, b + "Neck", (q.offset[0], -4.0, 0.0), q.drive))
-            else:
-                out.append(q)
-        return out, False
+        return _biped(), False
     if rig == "makehuman":
         n = _names({"hipjoint": "pelvis.{s}", "femur": "upperleg01.{s}", "femur2": "upperleg02.{s}", "tibia": "lowerleg01.{s}",
                     "tibia2": "lowerleg02.{s}", "foot": "foot.{s}", "clavicle": "clavicle.{s}", "humerus": "upperarm01.{s}",
@@ -200,22 +181,7 @@ def rig_parts(rig: str) -> tuple[list[Part], bool]:
                    "Left", "Right")
         return _body(n, "Hips", ["Spine1", "Spine2", "Spine3", "Spine4"], ["Neck"], "Head", "Head_End"), False
     if rig == "unreal":
-        n = _names({"femur": "thigh_{s}", "tibia": "calf_{s}", "foot": "foot_{s}", "toes": "ball_{s}",
-                    "clavicle": "clavicle_{s}", "humerus": "upperarm_{s}", "radius": "lowerarm_{s}", "wrist": "hand_{s}",
-                    **{f"{f}{k}": f"{f}_0{k}_{{s}}" for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "l", "r")
-        parts = _body(n, "pelvis", ["spine_01", "spine_02", "spine_03"], ["neck_01"], "head",
-                      above=[Part("root", "", (0.0, 0.0, 0.0))])
-        extra = []
-        for s, x in (("l", 1), ("r", -1)):  # twist bones beside the chain, IK bones below the root
-            extra += [Part(f"thigh_twist_01_{s}", f"thigh_{s}", (0.0, -20.0, 0.0)),
-                      Part(f"calf_twist_01_{s}", f"calf_{s}", (0.0, -20.0, 0.0)),
-                      Part(f"upperarm_twist_01_{s}", f"upperarm_{s}", (x * 14.0, 0.0, 0.0)),
-                      Part(f"lowerarm_twist_01_{s}", f"lowerarm_{s}", (x * 12.0, 0.0, 0.0))]
-        extra += [Part("ik_foot_root", "root", (0.0, 0.0, 0.0)), Part("ik_foot_l", "ik_foot_root", (9.0, 8.0, 0.0)),
-                  Part("ik_foot_r", "ik_foot_root", (-9.0, 8.0, 0.0)), Part("ik_hand_root", "root", (0.0, 0.0, 0.0)),
-                  Part("ik_hand_gun", "ik_hand_root", (-70.0, 140.0, 0.0)), Part("ik_hand_r", "ik_hand_gun", (0.0, 0.0, 0.0)),
-                  Part("ik_hand_l", "ik_hand_gun", (140.0, 0.0, 0.0))]
-        return parts + extra, True
+        return _unreal(), True
     if rig == "rigify":
         d = "DEF-"
         n = _names({"femur": d + "thigh.{s}", "femur2": d + "thigh.{s}.001", "tibia": d + "shin.{s}",
@@ -236,6 +202,50 @@ def rig_parts(rig: str) -> tuple[list[Part], bool]:
     if rig == "cc-base":
         return _cc_base(), False
     raise KeyError(rig)
+
+
+def _biped() -> list[Part]:
+    """The 3ds Max biped rig (``Bip01 L Thigh``): its head hangs from its neck, with the clavicles."""
+    b = "Bip01 "
+    n = _names({"femur": b + "{s} Thigh", "tibia": b + "{s} Calf", "foot": b + "{s} Foot", "toes": b + "{s} Toe0",
+                "toes_end": b + "{s} Toe0Nub", "clavicle": b + "{s} Clavicle", "humerus": b + "{s} UpperArm",
+                "radius": b + "{s} Forearm", "wrist": b + "{s} Hand",
+                **{f"{f}{k}": b + "{s} Finger" + {"thumb": "0", "index": "1", "middle": "2"}[f] + ("" if k == 1 else str(k - 1))
+                   for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "L", "R")
+    top = [Part("Bip01", "", (0.0, 0.0, 0.0))]
+    parts = _body(n, b + "Pelvis", [b + "Spine", b + "Spine1", b + "Spine2"], [], b + "Neck", "", above=top,
+                  leg_base=b + "Spine", leg_kw={"hip_offset": (9.0, -14.0, 0.0)})
+    # the biped's head hangs from its neck, with the clavicles: rename the head joint chain
+    out = []
+    for q in parts:
+        if q.name == b + "Neck":
+            out += [Part(b + "Neck", q.parent, (0.0, 14.0, 0.0), "Neck"), Part(b + "Head", b + "Neck", (0.0, 10.0, 0.0), "Head"),
+                    Part(b + "HeadNub", b + "Head", (0.0, 18.0, 0.0))]
+        elif q.parent == b + "Spine2" and "Clavicle" in q.name:
+            out.append(Part(q.name, b + "Neck", (q.offset[0], -4.0, 0.0), q.drive))
+        else:
+            out.append(q)
+    return out
+
+
+def _unreal() -> list[Part]:
+    """The Unreal mannequin rig: twist bones beside the chain, IK bones below ``root``."""
+    n = _names({"femur": "thigh_{s}", "tibia": "calf_{s}", "foot": "foot_{s}", "toes": "ball_{s}",
+                "clavicle": "clavicle_{s}", "humerus": "upperarm_{s}", "radius": "lowerarm_{s}", "wrist": "hand_{s}",
+                **{f"{f}{k}": f"{f}_0{k}_{{s}}" for f in ("middle", "index", "thumb") for k in (1, 2, 3)}}, "l", "r")
+    parts = _body(n, "pelvis", ["spine_01", "spine_02", "spine_03"], ["neck_01"], "head",
+                  above=[Part("root", "", (0.0, 0.0, 0.0))])
+    extra = []
+    for s, x in (("l", 1), ("r", -1)):  # twist bones beside the chain, IK bones below the root
+        extra += [Part(f"thigh_twist_01_{s}", f"thigh_{s}", (0.0, -20.0, 0.0)),
+                  Part(f"calf_twist_01_{s}", f"calf_{s}", (0.0, -20.0, 0.0)),
+                  Part(f"upperarm_twist_01_{s}", f"upperarm_{s}", (x * 14.0, 0.0, 0.0)),
+                  Part(f"lowerarm_twist_01_{s}", f"lowerarm_{s}", (x * 12.0, 0.0, 0.0))]
+    extra += [Part("ik_foot_root", "root", (0.0, 0.0, 0.0)), Part("ik_foot_l", "ik_foot_root", (9.0, 8.0, 0.0)),
+              Part("ik_foot_r", "ik_foot_root", (-9.0, 8.0, 0.0)), Part("ik_hand_root", "root", (0.0, 0.0, 0.0)),
+              Part("ik_hand_gun", "ik_hand_root", (-70.0, 140.0, 0.0)), Part("ik_hand_r", "ik_hand_gun", (0.0, 0.0, 0.0)),
+              Part("ik_hand_l", "ik_hand_gun", (140.0, 0.0, 0.0))]
+    return parts + extra
 
 
 def _cc_base() -> list[Part]:
