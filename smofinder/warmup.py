@@ -12,7 +12,7 @@ kernels).
 ``python -m smofinder.warmup`` (what ``make`` runs) compiles only what a
 first run needs, on two cores: the ``first-run`` part (indexing, an exact
 query: what ``make demo`` does) in this process while a child process
-compiles the ``formats`` part (other features, BVH files); the banded DTW
+compiles the ``formats`` part (other features, BVH files) at a lower priority; the banded DTW
 and the alignment (the web app's) compile at their first use, or in
 ``serve``'s warm-up.  ``--part NAME`` runs one part.  ``--aot`` then also
 runs every part here and compiles the same kernels, for the argument types
@@ -24,6 +24,7 @@ with ``--force``.
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -125,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     if "--aot" in args:
         seconds = warm()
     else:  # the first run's kernels here, the formats' in a child on the other core
-        child = subprocess.Popen([sys.executable, "-m", "smofinder.warmup", "--part", "formats"])
+        child = subprocess.Popen([sys.executable, "-m", "smofinder.warmup", "--part", "formats"],
+                                 preexec_fn=_lower_priority if hasattr(os, "nice") else None)
         seconds = warm(("first-run",))
         if child.wait():
             print("warning: smofinder: the formats' warm-up failed; those kernels compile at first use",
@@ -134,6 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     if "--aot" in args:
         _build_aot(force="--force" in args)
     return 0
+
+
+def _lower_priority() -> None:
+    """The formats' child yields the processor to the first run's compilation (on a busy machine too)."""
+    os.nice(10)
 
 
 def _build_aot(force: bool) -> None:
