@@ -78,9 +78,10 @@ browser: debs
 test: $(TEST_STAMP) data debs
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-# The slow tests (marked slow: the ahead-of-time build, the fuzz cases) run in make test.
+# The slow tests (marked slow: the ahead-of-time build, the fuzz cases …) run in make test; test-fast runs
+# the others in JOBS processes (pytest-xdist, a test module to a process: its fixtures built once).
 test-fast: $(TEST_STAMP)
-	@start=$$(date +%s); $(BIN)/python -m pytest tests/unit tests/docs -m 'not slow' $(PYTEST_ARGS); rc=$$?; \
+	@start=$$(date +%s); $(BIN)/python -m pytest tests/unit tests/docs -m 'not slow' -n $(JOBS) --dist loadfile $(PYTEST_ARGS); rc=$$?; \
 	echo "make test-fast: $$(( $$(date +%s) - start )) s"; exit $$rc
 
 index: $(STAMP)
