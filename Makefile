@@ -2,7 +2,7 @@
 #   make demo                 index the built-in demo library and run a query
 #   make demo DATA=folder/    the same on your own folder of ASF/AMC files
 #   make test                 virtualenv, install, unpack the shared data, run the tests
-#   make test-fast            the unit and docs tests only: synthetic data, no shared data sets, the slow ones aside (under a minute)
+#   make test-fast            the unit and docs tests only: synthetic data, no shared data sets, the slow ones aside (a minute of CPU, in 2 processes)
 #   make index DATA=data/cmu [SHARDS=shards/]
 #   make reindex DATA=data/cmu [SHARDS=shards/]   bring the index in line with the folder (what cron runs)
 #   make data                 unpack ../shared/data into data/ (instant the second time)
