@@ -32,7 +32,7 @@ def run(quick: bool = False) -> None:
     from dtaidistance import dtw_ndim
 
     sk = smofinder.read_asf(DATA / "cmu" / "14" / "14.asf")
-    f = smofinder.features(sk, smofinder.read_amc(DATA / "cmu" / "14" / "14_02.amc", sk))
+    f = smofinder.features(sk, smofinder.read_amc(DATA / "cmu" / "14" / "14_02.amc", sk), "angles28")
     f = f * np.sqrt(smofinder.chain_weights(sk))
     rows = []
     for n in (120, 480) if quick else (120, 480, 1920):

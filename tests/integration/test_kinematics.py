@@ -195,7 +195,7 @@ def test_zero_length_bone_gets_half_pi(tmp_path):
 @pytest.mark.parametrize("delta", [0.05, 0.1, 0.3])
 def test_segment_against_naive(cmu, delta):
     sk = smofinder.read_asf(cmu / "02" / "02.asf")
-    f = smofinder.features(sk, smofinder.read_amc(cmu / "02" / "02_01.amc", sk))
+    f = smofinder.features(sk, smofinder.read_amc(cmu / "02" / "02_01.amc", sk), "angles28")
     w = smofinder.chain_weights(sk)
     frames, spans = smofinder.segment(f, w, delta)
     ref_frames, ref_spans = naive.segment(f, w, delta)
