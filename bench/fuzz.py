@@ -219,7 +219,7 @@ class Worker:
 
     def __init__(self, seed: int):
         warnings.simplefilter("ignore")
-        from smofinder import load
+        from smofinder.motions import load
         from smofinder.demo import unpack_demo_library
         from smofinder.formats.asf import read_asf
         from smofinder.kinematics.mapping import to_toml
@@ -329,10 +329,10 @@ class Worker:
         import numpy as np
 
         import smofinder
-        from smofinder import load
+        from smofinder.motions import load
         from smofinder.formats.amc import read_amc
         from smofinder.formats.asf import read_asf
-        from smofinder.kinematics.mapping import load_mapping
+        from smofinder.kinematics.rigs import load_mapping
 
         if reader == "asf":
             sk = read_asf(main)
@@ -344,7 +344,7 @@ class Worker:
             sk, motion = load.read_bvh(folder / "take.bvh", mapping_file=main)
         else:
             sk, motion = load.read_bvh(main)
-        f = smofinder.features(sk, motion)
+        f = smofinder.features(sk, motion, "angles28")
         if not np.isfinite(f).all():
             raise _NotFinite()
         return "accepted"

@@ -53,7 +53,7 @@ def stages(repeats: int = 3) -> list[list]:
     """Rows ``[stage, CPU seconds, MB/s of AMC]`` for one warm process: the
     stages of :func:`~smofinder.pipeline.worker.process_motion`, each the best
     of ``repeats`` passes over the set."""
-    from smofinder.constants import DEFAULT_FEATURE, DEFAULT_FPS
+    from smofinder.core.constants import DEFAULT_FEATURE, DEFAULT_FPS
     from smofinder.feature.kinds import default_delta
     from smofinder.formats.library import SkeletonFinder
     from smofinder.pipeline.worker import process_motion
@@ -79,10 +79,10 @@ def stages(repeats: int = 3) -> list[list]:
 
 
 def run(quick: bool = False) -> None:
-    from smofinder.constants import DEFAULT_FEATURE
+    from smofinder.core.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
     from smofinder.feature.weights import feature_columns
-    from smofinder.kinematics.mapping import CMU
+    from smofinder.kinematics.rigs import CMU
 
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache

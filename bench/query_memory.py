@@ -78,7 +78,7 @@ def run(quick: bool = False) -> None:
 
 
 def _clip_motion():
-    from smofinder.load import load_skeleton
+    from smofinder.motions.load import load_skeleton
     asf = DATA / "cmu" / "02" / "02.asf"
     sk = load_skeleton(asf)
     return sk, smofinder.read_amc(DATA / "cmu" / "02" / "02_01.amc", sk)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import smofinder
-from smofinder.constants import DEFAULT_FEATURE
+from smofinder.core.constants import DEFAULT_FEATURE
 from smofinder.feature.kinds import default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search
 

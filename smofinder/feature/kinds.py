@@ -35,8 +35,8 @@ import warnings
 
 import numpy as np
 
-from smofinder.constants import FEATURE_DELTAS, WARP_PENALTIES
-from smofinder.errors import FormatError, SkeletonMismatch
+from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_DELTAS, WARP_PENALTIES
+from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
 from smofinder.feature.positions import (VELOCITY_KNEE, heading_positions, heading_velocities, velocity_bones,
                                          velocity_lag)
@@ -44,8 +44,8 @@ from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
 from smofinder.kinematics.asf import forward, unit_directions
-from smofinder.kinematics.mapping import canonical_pose
-from smofinder.load import AnyMotion, AnySkeleton, is_bvh, require_finite
+from smofinder.kinematics.pose import canonical_pose
+from smofinder.motions.load import AnyMotion, AnySkeleton, is_bvh, require_finite
 
 
 
@@ -60,7 +60,7 @@ def default_delta(feature: str) -> float:
 
 def default_warp_penalty(feature: str) -> float:
     """What the query's DTW adds per horizontal or vertical step for ``feature``
-    unless told otherwise (:data:`~smofinder.constants.WARP_PENALTIES`)."""
+    unless told otherwise (:data:`~smofinder.core.constants.WARP_PENALTIES`)."""
     return WARP_PENALTIES[feature]
 
 
@@ -92,8 +92,9 @@ def _after_angles(skeleton: Skeleton, angles: np.ndarray, points: np.ndarray, fp
     return np.concatenate(columns, axis=1)
 
 
-def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = "angles28") -> np.ndarray:
-    """Feature vectors of every frame: ``(n_frames, n_columns)`` float64,
+def features(skeleton: AnySkeleton, motion: AnyMotion, kind: str = DEFAULT_FEATURE) -> np.ndarray:
+    """Feature vectors of every frame in feature ``kind`` (default: the one every new index uses,
+    ``angles28up``): ``(n_frames, n_columns)`` float64,
     columns as :func:`~smofinder.feature.weights.feature_columns`; all finite, or
     :class:`FormatError` naming the motion file and its first bad frames (:func:`require_finite`)."""
     feats = _features(skeleton, motion, kind)

@@ -7,7 +7,7 @@ from collections import deque
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.feature.distance import distance
 from smofinder.index.mtree_storage import FORMAT_VERSION, N_AXES
 

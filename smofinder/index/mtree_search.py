@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from smofinder.compiled import njit
+from smofinder.core.compiled import njit
 from smofinder.feature.distance import sq_distance
 
 # The entry bound first sums this many axes and stops if that already prunes.

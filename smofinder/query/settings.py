@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from smofinder.constants import DTW_KINDS
+from smofinder.core.constants import DTW_KINDS
 
 
 RESCORED = 30  # first-stage passages the second stage scores again past the shortlist, per 10 results (bench/query_path.py)

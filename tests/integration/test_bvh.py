@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder.kinematics import mapping
-from smofinder.errors import FormatError
+from smofinder.kinematics import bodycheck, mapping, pose
+from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features
 from smofinder.feature.weights import feature_columns, feature_weights
 from smofinder.kinematics.mapping import MappingError
@@ -35,7 +35,7 @@ UNMAPPED: set[str] = set()
 # Read by the automatic mapping, their hip joints level with the root: the body plane goes through
 # CMU's hip points placed on the figure (docs/rigs.md, "The body plane across rigs").
 LEVEL_HIPS = {"other/pymo/AV_8Walk_Meredith_HVHA_Rep1.bvh", "other/bvhio/example.bvh"}
-# Takes of CMU's own skeleton: their hip joints are CMU's shape and keep their own (mapping.CMU_LIKE).
+# Takes of CMU's own skeleton: their hip joints are CMU's shape and keep their own (bodycheck.CMU_LIKE).
 CMU_SHAPED = ("cmu/", "other/przestr-asfnames/", "other/bvh11/")
 MAPPING_FILE = "tests/data/iclone_cc_base.toml"
 
@@ -196,10 +196,10 @@ def test_every_shared_file_reads_or_is_refused_with_its_reason(bvh):
         if name in UNMAPPED:
             assert sk.mapping is None
             with pytest.raises(MappingError, match="no skeleton mapping") as info:
-                smofinder.features(sk, m)
+                smofinder.features(sk, m, "angles28")
             assert "no joint for" in info.value.detail and "--mapping" in info.value.detail
         else:
-            f = smofinder.features(sk, m)
+            f = smofinder.features(sk, m, "angles28")
             assert f.shape == (m.n_frames, 28) and np.isfinite(f).all(), name
             assert sk.mapping.spine == -1, name
             if name in LEVEL_HIPS:
@@ -250,7 +250,7 @@ def test_substitutes_are_said_once(bvh, monkeypatch):
 def test_missing_bones_follow_their_parent(bvh):
     """Daz files have no toes: each toe takes its foot's direction, at the foot's end."""
     sk, m = smofinder.read_bvh(bvh / "other/cgspeed-daz/09_01.bvh")
-    _, u, p, _ = mapping.canonical_pose(sk, m)
+    _, u, p, _ = pose.canonical_pose(sk, m)
     i, foot = mapping.BONES.index("ltoes"), mapping.BONES.index("lfoot")
     np.testing.assert_array_equal(u[:, i], u[:, foot])
     np.testing.assert_array_equal(p[:, 1 + i], p[:, 1 + foot])
@@ -289,7 +289,7 @@ def test_mapping_file_errors(bvh, tmp_path):
                                         "Frame Time: 0.1\n0 0 0 0 0 0\n")  # a rig nothing else maps either
     sk, m = smofinder.read_bvh(tmp_path / "chain.bvh", mapping_file=tmp_path / "few.toml")
     with pytest.raises(MappingError, match="neither a shipped mapping, the automatic one .* nor the mapping file") as info:
-        smofinder.features(sk, m)
+        smofinder.features(sk, m, "angles28")
     assert "lhipjoint" in str(info.value) and "lfemur" not in info.value.missing
 
 
@@ -329,7 +329,7 @@ def test_header_only_reading(bvh):
     assert rate == 60.0 and len(sk.joints) == len(smofinder.read_bvh(bvh / "other/iclone-cmu/002_01.bvh")[0].joints)
 
 def test_indexed_frame_rate(bvh, tmp_path):
-    from smofinder.load import motion_fps
+    from smofinder.motions.load import motion_fps
 
     (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT A {\n")
     assert math.isnan(motion_fps(tmp_path / "bad.bvh", 120.0))  # processing the file then says why
@@ -346,7 +346,7 @@ def test_the_level_hips_normal_points_as_cmus(cmu):
     import glob
 
     from smofinder.kinematics.asf import forward
-    from smofinder.load import read_motion
+    from smofinder.motions.load import read_motion
 
     worst = 0.0
     for amc in sorted(glob.glob(str(cmu / "*" / "*.amc")))[::15]:
@@ -355,8 +355,8 @@ def test_the_level_hips_normal_points_as_cmus(cmu):
         at = {b: p[:, 1 + sk.bone_index[b]] for b in ("lhipjoint", "rhipjoint")}
         back = sk.bone("lowerback")
         spine = p[:, 0] + np.einsum("nij,j->ni", g[:, 0], back.length * np.asarray(back.direction))
-        a = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
-        b = mapping.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
+        a = bodycheck.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"])
+        b = bodycheck.body_normal(p[:, 0], at["lhipjoint"], at["rhipjoint"], spine)
         cos = np.einsum("ni,ni->n", a, b) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
         worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
     assert 5 < worst < 25, worst

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from smofinder import load
-from smofinder.errors import FormatError
+from smofinder.motions import load
+from smofinder.core.errors import FormatError
 from smofinder.formats import gltf as gltf_reader
 from smofinder.formats import bvh
 from smofinder.formats.gltf import read_gltf_file
@@ -261,6 +261,7 @@ def test_twenty_thousand_nodes_are_refused(tmp_path):
     assert bvh.MAX_NODES == 10_000
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("children", [400, 4000])
 def test_a_joint_with_thousands_of_children_is_mapped_in_seconds(tmp_path, children):
     """The automatic mapping tried every pair of a joint's branches: a joint with 400 leg-like
@@ -312,7 +313,7 @@ def _synth_bvh(tmp_path: Path, name: str = "walk.bvh", text: str | None = None) 
 ])
 def test_a_bomb_of_a_mapping_file_is_refused_before_parsing(tmp_path, suffix, text, words):
     """20,000-deep dotted keys took 11 s and 1.6 GB; deep arrays raised RecursionError."""
-    from smofinder.kinematics.mapping import load_mapping
+    from smofinder.kinematics.rigs import load_mapping
     path = tmp_path / f"map{suffix}"
     path.write_text(text)
     t0 = time.perf_counter()
@@ -323,7 +324,7 @@ def test_a_bomb_of_a_mapping_file_is_refused_before_parsing(tmp_path, suffix, te
 
 
 def test_an_ordinary_mapping_file_loads(tmp_path):
-    from smofinder.kinematics.mapping import load_mapping
+    from smofinder.kinematics.rigs import load_mapping
     shipped = Path(__file__).resolve().parents[1] / "data" / "iclone_cc_base.toml"
     assert load_mapping(shipped).joints["root"]
     path = tmp_path / "m.json"
@@ -348,7 +349,7 @@ def test_a_zero_leg_length_is_a_mapping_error(tmp_path):
     sk, motion = load.read_bvh(_synth_bvh(tmp_path, text="\n".join(lines)), mapping_file=tmp_path / "m.toml")
     assert sk.mapping is None and "lfemur and ltibia have zero length (the leg length" in sk.mapping_problem
     with pytest.raises(ValueError, match="leg length"):
-        smofinder.features(sk, motion)
+        smofinder.features(sk, motion, "angles28")
 
 
 def test_a_mapping_file_that_does_not_fit_is_said(tmp_path):
@@ -401,7 +402,7 @@ def test_features_refuse_what_is_not_finite(tmp_path):
 def test_features_refuse_a_zero_length_hip(tmp_path):
     """A zero-length hip gave NaN in every value from ``features()``, with no warning."""
     import smofinder
-    from smofinder.errors import SkeletonMismatch
+    from smofinder.core.errors import SkeletonMismatch
     from smofinder.formats.amc import read_amc
     from smofinder.formats.asf import read_asf
     asf = synth.write_asf(tmp_path / "s.asf")
@@ -413,7 +414,7 @@ def test_features_refuse_a_zero_length_hip(tmp_path):
     sk = read_asf(asf)
     motion = read_amc(synth.write_amc(tmp_path / "s.amc", "walk", 10, 1), sk)
     with pytest.raises(SkeletonMismatch, match=r"s.asf: lhipjoint has zero length: the body plane is undefined"):
-        smofinder.features(sk, motion)
+        smofinder.features(sk, motion, "angles28")
 
 
 @pytest.mark.parametrize("frame_time", ["0.00001", "0.0083333"])
@@ -422,7 +423,7 @@ def test_a_clip_shorter_than_two_samples_is_refused_with_the_minimum(tmp_path, f
     at a Frame Time of 0.00001 (100 kHz) a take did not find itself: a clip must span two
     first-stage samples and two frames (8 frames at 120 Hz, 5,002 at 100 kHz)."""
     import smofinder
-    from smofinder.errors import QueryError
+    from smofinder.core.errors import QueryError
     from smofinder.service import min_clip_frames
     library = tmp_path / "lib"
     library.mkdir()
@@ -476,6 +477,7 @@ def built(tmp_path):
     return library, tmp_path / "shards"
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("command", ["index", "ingest", "reindex"])
 def test_a_full_disk_is_one_line_and_the_index_stays(built, command):
     """``ulimit -f`` mid-shard: ingest and reindex died by SIGSEGV after ~28 h5py tracebacks,
@@ -496,6 +498,7 @@ def test_a_full_disk_is_one_line_and_the_index_stays(built, command):
     assert verify.returncode == 0, verify.stdout + verify.stderr
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_no_room_even_for_the_writer_lock_is_one_line(built):
     library, shards = built
     (shards / "writer.lock").unlink()
@@ -504,6 +507,7 @@ def test_no_room_even_for_the_writer_lock_is_one_line(built):
     assert out.stderr.strip() == f"Error: no space left on {shards} while writing writer.lock (File too large)"
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("command", ["index", "reindex"])
 def test_a_file_name_that_is_not_utf8_is_skipped(built, command):
     """A motion file whose name is not UTF-8 made index and reindex fail as a whole

@@ -32,9 +32,9 @@ import numpy as np
 import pytest
 
 import smofinder
-from smofinder import load
+from smofinder.motions import load
 from smofinder.demo import unpack_demo_library
-from smofinder.errors import FormatError
+from smofinder.core.errors import FormatError
 from smofinder.feature.kinds import checked_features
 from smofinder.formats.amc import read_amc
 from smofinder.formats.asf import read_asf
@@ -241,7 +241,7 @@ def _check_refusal(e: Exception, files: dict[Path, bytes]) -> str:
 def _features_ok(sk, motion, files: dict[Path, bytes]) -> str:
     """``"accepted"`` if the features are finite; else the worker's check must refuse them."""
     try:
-        f = smofinder.features(sk, motion)
+        f = smofinder.features(sk, motion, "angles28")
     except Exception as e:
         return "features " + _check_refusal(e, files)
     if np.isfinite(f).all():
@@ -276,7 +276,7 @@ _FRAMES = re.compile(rb"(?i)frames\s*:?[ \t]*([0-9]+)")
 
 def _run_bvh(path: Path, data: bytes, src: dict) -> tuple[str, bytes]:
     sk, motion = load.read_bvh(path)
-    body = data.replace(b"\r\n", b"\n") if b"\n" in data else data.replace(b"\r", b"\n")
+    body = re.sub(rb"\r\n?", b"\n", data)  # lines end at LF, CRLF or a lone CR, mixed, as the reader takes them
     at = re.search(rb"(?im)^[ \t]*MOTION\b", body)
     frames = _FRAMES.search(body, at.end())
     if frames is None:
@@ -325,6 +325,7 @@ def run_case(reader: str, number: int, src: dict, folder: Path) -> str:
     return outcome
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 @pytest.mark.parametrize("reader", list(READERS))
 def test_fuzz(reader, sources, tmp_path):
     cases = range(CASES)

@@ -119,7 +119,7 @@ def test_damaged_stored_tables_or_layout_are_refused(built, tmp_path, edit, says
     copy.write_bytes(path.read_bytes())
     with h5py.File(copy, "r+") as f:
         edit(f)
-    with pytest.raises(smofinder.errors.ShardError, match=f"damaged shard.*{says}"):
+    with pytest.raises(smofinder.core.errors.ShardError, match=f"damaged shard.*{says}"):
         Shard(copy)
 
 
@@ -145,6 +145,7 @@ def test_older_shards_answer_and_reindex_upgrades_them(built, tmp_path, version)
     assert not smofinder.reindex(lib, old, jobs=1, shard_landmarks=60).changed  # nothing left to do
 
 
+@pytest.mark.slow  # make test (not test-fast): seconds of work
 def test_an_index_of_more_shards_than_the_open_files_limit_opens(built, tmp_path):
     """Every opened shard's memory map holds a file descriptor: opening raises a low limit."""
     _, shards, _ = built

@@ -31,8 +31,8 @@ HIP_BONES = ("lhipjoint", "rhipjoint")
 # --- names and defaults the command line offers before anything heavy is imported ---------------
 
 #: Frames at REFERENCE_FPS between two of a motion's frame samples that a shard
-#: stores for the query's second stage (:mod:`smofinder.query.refine`): the
-#: query's default sampling ``step``.
+#: stores for the query's second stage (:mod:`smofinder.query.refine`); not the
+#: query's first-stage step (``QuerySettings.step``, 6), which samples the clip.
 SAMPLE_STEP = 8
 
 #: Feature kinds (:mod:`smofinder.feature`); the default of a new index; its δ by feature
@@ -47,7 +47,7 @@ FEATURE_REVISION = 3
 """How features are computed beyond their kind's columns and weights: 3 carries locomotion
 exported in place wherever the lower ankle slides back under a root that lags it, and
 soft-limits ``angles28up``'s velocities (feature/positions.py, heading_velocities); 2 took a
-BVH, glTF or FBX rig's body plane through CMU's hip points (kinematics/mapping.py, CMU_HIPS),
+BVH, glTF or FBX rig's body plane through CMU's hip points (kinematics/bodycheck.py, CMU_HIPS),
 ended a head at its ``HeadTop_End`` and carried locomotion in place only under a root that
 stood still; 1 (shards without the attribute) did none of these.
 An index keeps its revision."""
@@ -60,10 +60,10 @@ WARP_PENALTIES = {"angles28up": 0.2, "angles28vel": 0.15, "angles28": 0.15, "pos
 #: How the query path scores passages (:mod:`smofinder.query.dtw`).
 DTW_KINDS = ("exact", "banded", "fastdtw")
 
-#: What to do with row 1 of a BVH file (:func:`smofinder.load.read_bvh`).
+#: What to do with row 1 of a BVH file (:func:`smofinder.motions.load.read_bvh`).
 TPOSE_CHOICES = ("auto", "keep", "drop")
 
-#: Where parallel work runs (:mod:`smofinder.pipeline.backend`), and the environment variables that choose it.
+#: Where parallel work runs (:mod:`smofinder.core.backend`), and the environment variables that choose it.
 BACKENDS = ("loky", "threading", "dask")
 ENV_BACKEND = "SMOFINDER_BACKEND"
 ENV_SCHEDULER = "SMOFINDER_SCHEDULER"
