@@ -1,19 +1,30 @@
-"""Ingest speed and index size on the CMU set (issue 10, items 6–7).
+"""Ingest speed and index size on the CMU set (issue 10, items 6–7; issue 30, item 4).
 
 Ingest: ``smofinder index`` end to end (parse, kinematics, features,
-segmentation, shard write) with 1 and 2 workers, each in a fresh process;
-MB/s of AMC and frames/s; peak resident memory of the coordinating process
-and of the largest worker (``ru_maxrss`` of the process and its children).
+segmentation, shard write) with 1 and 2 workers, each build in a fresh
+process, on the CMU set replicated ``--copies`` times (hard links or copies of
+its files under other names: real files through the normal ingest, so
+that the start of the workers is paid once against enough work).  The
+builds alternate 1, 2, 1, 2 …, and each pair's ratio is of the same minute
+(a shared machine's load moves): MB/s of AMC (wall), the CPU seconds of the
+build and its workers, MB per CPU second (what a worker does with a core to
+itself), the 1-minute load before each build, and the peak resident memory
+of the coordinating process and of the largest worker.
 Then where one worker's time goes: the per-file stages of
 :func:`smofinder.pipeline.worker.process_motion` in one warm process (CPU seconds,
 each stage's best of three passes over the set), and the one-time start of
 a fresh process (importing SMoFinder, the first compiled call).
 Size: frames / landmarks at each δ; shard bytes (with their M-trees) against
 raw AMC bytes and against all-frame float32 features.
+
+``python -m bench.ingest [--quick] [--copies N] [--pairs N]``.
 """
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -21,21 +32,63 @@ from pathlib import Path
 from .common import DATA, append_results, scratch, table
 
 _CHILD = r"""
-import json, resource, sys, smofinder
+import json, os, resource, sys, time, smofinder
+load = os.getloadavg()[0]
 report = smofinder.build_index(sys.argv[1], sys.argv[2], jobs=int(sys.argv[3]), delta=float(sys.argv[4]),
                                feature=sys.argv[5])
-own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+if int(sys.argv[3]) > 1:  # its workers' CPU time counts once they are reaped
+    from joblib.externals.loky import get_reusable_executor
+    get_reusable_executor().shutdown(wait=True)
+own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
 print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks": report.landmarks,
-                  "bytes": report.bytes, "motions": report.motions, "rss_mb": own / 1024, "child_rss_mb": kids / 1024}))
+                  "bytes": report.bytes, "motions": report.motions, "rss_mb": own.ru_maxrss / 1024,
+                  "child_rss_mb": kids.ru_maxrss / 1024, "load": load,
+                  "cpu": own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime}))
 """
 
 
-def build(jobs: int, delta: float, feature: str) -> dict:
+def replicate(copies: int) -> Path:
+    """The CMU set ``copies`` times under one folder (``copy-0/`` … each a full
+    set, its files hard-linked where the file system allows, else copied)."""
+    if copies == 1:
+        return DATA / "cmu"
+    root = scratch("bench-ingest-data-")
+    for c in range(copies):
+        for src in (DATA / "cmu").rglob("*"):
+            if src.suffix.lower() not in (".amc", ".asf"):
+                continue
+            dst = root / f"copy-{c}" / src.relative_to(DATA / "cmu")
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copy2(src, dst)
+    return root
+
+
+def build(jobs: int, delta: float, feature: str, data: Path | None = None) -> dict:
     shards = scratch("bench-ingest-")
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(DATA / "cmu"), shards, str(jobs), str(delta), feature],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(data or DATA / "cmu"), shards, str(jobs), str(delta),
+                          feature], capture_output=True, text=True, check=True)
+    shutil.rmtree(shards, ignore_errors=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def pairs(data: Path, n: int, feature: str, delta: float) -> tuple[list[list], list[float], float]:
+    """``n`` interleaved builds with 1 and 2 workers: table rows, each pair's
+    ratio (seconds with 1 / with 2), and the MB of AMC."""
+    raw = sum(p.stat().st_size for p in data.rglob("*.amc"))
+    rows, ratios = [], []
+    for i in range(n):
+        one, two = build(1, delta, feature, data), build(2, delta, feature, data)
+        ratios.append(one["seconds"] / two["seconds"])
+        for jobs, r in ((1, one), (2, two)):
+            rows.append([i + 1, jobs, f"{r['load']:.2f}", f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}",
+                         f"{raw / 1e6 / r['seconds'] / jobs:.1f}", f"{r['cpu']:.2f}", f"{raw / 1e6 / r['cpu']:.1f}",
+                         f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}",
+                         f"{ratios[-1]:.2f}x" if jobs == 2 else ""])
+        print(rows[-2], rows[-1], flush=True)
+    return rows, ratios, raw / 1e6
 
 
 _START = r"""
@@ -78,22 +131,24 @@ def stages(repeats: int = 3) -> list[list]:
     return rows
 
 
-def run(quick: bool = False) -> None:
+def run(quick: bool = False, copies: int | None = None, n_pairs: int | None = None) -> None:
     from smofinder.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
     from smofinder.feature.weights import feature_columns
     from smofinder.kinematics.mapping import CMU
 
+    copies = copies or (1 if quick else 4)
+    n_pairs = n_pairs or (1 if quick else 3)
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
-    rows = []
-    for feature in dict.fromkeys((DEFAULT_FEATURE, "angles28")):  # the default beside the paper's feature
-        for jobs in (1, 2):
-            r = build(jobs, default_delta(feature), feature)
-            rows.append([feature, default_delta(feature), jobs, f"{r['seconds']:.2f}", f"{raw / 1e6 / r['seconds']:.1f}",
-                         f"{r['frames'] / r['seconds']:,.0f}", f"{r['rss_mb']:.0f}", f"{r['child_rss_mb']:.0f}"])
-    ingest = table(["feature", "δ", "workers", "seconds", "MB/s of AMC", "frames/s", "peak RSS MB (main)",
-                    "peak RSS MB (largest worker)"], rows)
+    data = replicate(copies)
+    rows, ratios, mb = pairs(data, n_pairs, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE))
+    ingest = (f"{DEFAULT_FEATURE}, the CMU set × {copies} ({mb:.0f} MB of AMC), builds alternating 1 and 2 workers "
+              f"(`python -m bench.ingest --copies {copies} --pairs {n_pairs}`); 2 workers against 1 in the same pair: "
+              f"**{statistics.median(ratios):.2f}x** median ({', '.join(f'{r:.2f}' for r in ratios)}).\n\n" +
+              table(["pair", "workers", "load (1 min) before", "seconds", "MB/s of AMC", "MB/s per worker",
+                     "CPU s (all processes)", "MB per CPU s", "peak RSS MB (main)", "peak RSS MB (largest worker)",
+                     "2 vs 1"], rows))
     ingest += "\n\nPer-file stages in one warm process, and the start of a fresh one:\n\n" + \
         table(["stage", "seconds", "MB/s of AMC"], stages(1 if quick else 3))
     sizes = []
@@ -110,5 +165,9 @@ def run(quick: bool = False) -> None:
     append_results("Ingest and size, CMU", body, quick)
 
 
+def _arg(name: str) -> int | None:
+    return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else None
+
+
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    run(quick="--quick" in sys.argv, copies=_arg("--copies"), n_pairs=_arg("--pairs"))

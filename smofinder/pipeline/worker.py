@@ -5,14 +5,16 @@ computes its features, segments them into landmarks and returns the
 :class:`~smofinder.index.shard.MotionRecord` a shard stores;
 :func:`process_safely` is the form the parallel workers run, which never
 raises for bad input; :func:`process_files` fans the files of a run out to
-them (step 4 of :mod:`smofinder.pipeline.lifecycle`).
+them, this process among them (step 4 of :mod:`smofinder.pipeline.lifecycle`).
 """
 from __future__ import annotations
 
 import hashlib
+import os
 import time
+from collections import deque
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -79,17 +81,24 @@ def process_safely(path: str, skeleton: str | None, feature: str, delta: float, 
 
 def process_files(todo: list, feature: str, delta: float, fps: float, backend: Backend,
              progress: Callable[[int, int], None] | None, report: BuildReport, bvh: BVHOptions) -> list[MotionRecord]:
-    """Parse and segment ``todo`` in parallel, sorted by path; bad files go to ``report.failures``."""
+    """Parse and segment ``todo`` in parallel, sorted by path; bad files go to ``report.failures``.
+
+    On ``loky`` with ``jobs`` ≥ 2 this process is one of the workers
+    (:func:`alongside`): it starts on the files at once, while ``jobs − 1``
+    helper processes start, and has its numba kernels loaded already for the
+    write that follows; other backends run every file through ``joblib``."""
     records = []
-    if len(todo) > 1:
+    args = lambda f: (f.path, f.skeleton, feature, delta, fps, bvh)  # noqa: E731
+    if len(todo) < 2 or (backend.name == "loky" and backend.jobs < 2):  # starting workers would cost more
+        results = ((f, process_safely(*args(f))) for f in todo)
+    elif backend.name == "loky":
+        results = alongside(todo, args, backend.jobs - 1)
+    else:
         from joblib import delayed
 
-        results = backend.parallel(return_as="generator")(
-            delayed(process_safely)(f.path, f.skeleton, feature, delta, fps, bvh) for f in todo)
-    else:  # starting workers would take longer than the file
-        results = (process_safely(f.path, f.skeleton, feature, delta, fps, bvh) for f in todo)
-    for done, (record, error) in enumerate(results, 1):
-        f = todo[done - 1]
+        order = largest_first(todo)
+        results = zip(order, backend.parallel(return_as="generator")(delayed(process_safely)(*args(f)) for f in order))
+    for done, (f, (record, error)) in enumerate(results, 1):
         if error:
             report.failures.append(error)
         else:
@@ -98,3 +107,48 @@ def process_files(todo: list, feature: str, delta: float, fps: float, backend: B
         if progress:
             progress(done, len(todo))
     return sorted(records, key=lambda r: r.path)
+
+
+def largest_first(todo: list) -> list:
+    """``todo`` by file size, largest first, so that no long file is left for
+    the end while the other workers wait (a take counts its file's size)."""
+    def size(f) -> int:
+        try:
+            return os.stat(file_of(f.path)).st_size
+        except OSError:
+            return 0
+    return sorted(todo, key=size, reverse=True)
+
+
+def alongside(todo: list, args: Callable, helpers: int, ahead: int = 2) -> Iterator[tuple]:
+    """``(file, process_safely(*args(file)))`` for every file of ``todo``, as
+    they finish: ``helpers`` loky processes (joblib's reusable executor, so a
+    long-lived caller starts them once) take the largest files first, at
+    most ``ahead`` each queued, and this process takes the smallest in
+    between, so that it returns soon to queue more.
+
+    Why (``bench/ingest.py``): a fresh worker process costs 0.8 s of CPU
+    before its first file (starting Python, importing SMoFinder, loading
+    numba's cached kernels) and 1.5–2.7 s of wall time on a loaded machine,
+    while the parent of a joblib run only waits; two joblib workers indexed
+    CMU slower than this process alone."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from joblib.externals.loky import get_reusable_executor
+
+    pending = deque(largest_first(todo))
+    executor = get_reusable_executor(max_workers=helpers)
+    running: dict = {}
+    while pending or running:
+        while pending and len(running) < ahead * helpers:
+            f = pending.popleft()
+            running[executor.submit(process_safely, *args(f))] = f
+        if pending:
+            f = pending.pop()
+            yield f, process_safely(*args(f))
+            finished = [x for x in running if x.done()]
+        else:
+            finished = wait(running, return_when=FIRST_COMPLETED).done
+        for x in finished:
+            yield running.pop(x), x.result()
+
