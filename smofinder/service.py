@@ -35,7 +35,8 @@ class Index:
     a frame range) or :meth:`query_features` (feature vectors).  A shard that
     is missing or damaged is left out and named in ``damaged`` (one message
     each); the others answer.  ``backend`` runs the query's fan-out (default:
-    ``jobs`` threads)."""
+    ``jobs`` threads; on Dask the shards resident on its workers:
+    :mod:`smofinder.pipeline.resident`)."""
 
     def __init__(self, directory: str | Path, jobs: int = 2, backend: Backend | None = None):
         self.directory = Path(directory)
@@ -45,13 +46,17 @@ class Index:
         self.spec = specs[0] if specs else None
         # Threads by default, not joblib: the compiled DTW and M-tree kernels release
         # the GIL, and joblib's threading backend costs about 10 ms a call (measured).
-        self._pool = (backend or Backend("threading", jobs=jobs)).executor()
+        backend = backend or Backend("threading", jobs=jobs)
+        self._resident = backend.resident(self.shards) if self.shards else None  # Dask: shards kept on its workers
+        self._pool = None if self._resident is not None else backend.executor()
 
     def close(self) -> None:
         """Stop the query thread pool (the shards' memory maps go with the object)."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        if self._resident is not None:
+            self._resident.close()
 
     def __enter__(self) -> "Index":
         return self
@@ -173,7 +178,8 @@ class Index:
         s = QuerySettings(k=k, epsilon=DEFAULTS.epsilon if epsilon is None else epsilon, dtw=dtw,
                           jobs=self.jobs, **settings)
         check_clip(np.asarray(clip_features), clip_fps, s.step)
-        return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
+        run = run_query if self._resident is None else self._resident.run_query  # the same path, on the workers
+        return run(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
                          pool=self._pool, timings=timings, clip_fps=clip_fps, source=source,
                          exclude_motion=exclude_motion)
 

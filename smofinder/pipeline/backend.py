@@ -4,10 +4,11 @@ a ``dask.distributed`` cluster).
 
 The same code runs on every backend: parsing and segmenting motions when
 indexing (a ``joblib.Parallel``, :meth:`Backend.parallel`), and the query's
-fan-out over shards (a ``concurrent.futures.Executor``, :meth:`Backend.executor`:
-for Dask the client's own, as joblib costs about 10 ms a call) (a :class:`~smofinder.index.shard.Shard`
-travels to a worker process as a reference to its file, which the worker
-reads once from storage every worker can see).  ``dask`` connects to the
+fan-out over shards (a ``concurrent.futures.Executor``, :meth:`Backend.executor`,
+threads or loky processes; on Dask the shards are resident instead,
+:meth:`Backend.resident`: each worker opens its share of them once, from
+storage every worker can see, and a query ships only the clip,
+:mod:`smofinder.pipeline.resident`).  ``dask`` connects to the
 scheduler at ``scheduler`` (``tcp://host:8786``) or, without one, starts a
 local cluster of ``jobs`` worker processes for the backend's lifetime.
 ``dask[distributed]`` is the optional extra ``smofinder[dask]``.
@@ -78,6 +79,16 @@ class Backend:
 
             return ProcessPoolExecutor(max_workers=self.jobs)
         return ThreadPoolExecutor(max_workers=self.jobs)
+
+    def resident(self, shards: list):
+        """The opened ``shards`` resident on the Dask cluster's workers
+        (:class:`~smofinder.pipeline.resident.ResidentShards`), for the query
+        path; ``None`` on the other backends, whose queries run here."""
+        if self.name != "dask":
+            return None
+        from smofinder.pipeline.resident import ResidentShards
+
+        return ResidentShards(self.client, shards)
 
     def close(self) -> None:
         if self._client is not None:

@@ -63,3 +63,33 @@ def test_query_fan_out_on_a_cluster_equals_threads(cmu, cmu_index, cluster):
     on_cluster = CliRunner().invoke(main, [*args, "--scheduler", address])
     assert on_cluster.exit_code == 0, on_cluster.output
     assert json.loads(on_cluster.stdout) == json.loads(CliRunner().invoke(main, args).stdout)
+
+
+def test_resident_shards_equal_local_and_survive_a_lost_worker(cmu, tmp_path):
+    """Issue 30, item 6: 8 shards resident on a real LocalCluster of 2 worker
+    processes answer as the local path does; after one worker's process is
+    killed, its shards are opened on a live worker and the next query answers
+    the same."""
+    import os
+    import signal
+
+    import smofinder
+
+    shards = tmp_path / "shards"
+    report = smofinder.build_index(cmu / "09", shards, jobs=1, shard_landmarks=48)
+    assert report.written == 8, report
+    queries = clips(cmu)[:2] + [(cmu / "09" / "09_03.amc", 1, 128)]  # the last: an indexed motion's own frames
+    local = answers(shards, queries)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c, \
+            distributed.Client(c) as client, Backend("dask", scheduler=c.scheduler_address) as backend, \
+            smofinder.open_index(shards, backend=backend) as index:
+        resident = index._resident
+        assert sorted(resident.placed) == list(range(8)) and len(set(resident.placed.values())) == 2
+        ask = lambda: [[(m.path, m.start, m.end, m.distance) for m in index.query(a, s, e, k=10)]  # noqa: E731
+                       for a, s, e in queries]
+        assert ask() == local
+        victim = sorted(set(resident.placed.values()))[0]
+        os.kill(client.run(os.getpid)[victim], signal.SIGKILL)
+        assert ask() == local
+        assert resident.recoveries == 1 and victim not in resident.placed.values()
+        assert sorted(resident.placed) == list(range(8))

@@ -1,0 +1,349 @@
+"""Resident shards on a Dask cluster: every worker opens the shards it is
+given once and keeps them, and a query ships only the clip (its landmarks'
+points, its sampled frames) and gets candidates back.
+
+The shards are *assigned*: :class:`ResidentShards` gives each live worker
+of the client's cluster an equal share (by count, in the manifest's order)
+and starts one :class:`ShardHost` actor on it, which opens its shards
+(:func:`~smofinder.index.shard.shared_shard`: memory-mapped, checked, once
+per process).  A query (:meth:`ResidentShards.run_query`, what
+:meth:`smofinder.Index.query_features` calls on the ``dask`` backend) is the
+query path of :mod:`smofinder.query.coordinator`, step by step, with each
+step's per-shard work on the hosts and the steps that join the shards on
+the coordinator, so that the answer is the local path's:
+
+1. **search**: each host finds, in each of its shards, the landmarks nearest
+   to the clip's first and last landmark within ``ε + δ``; the coordinator
+   keeps the ``n_candidates`` nearest over all shards (as
+   :func:`~smofinder.query.coordinator.search` does shard after shard).
+2. **anchors**: each host makes its shards' anchors and their distance tables
+   (:class:`~smofinder.query.scoring.Scorer`, kept by the host for the query)
+   and returns the anchors (a few arrays).
+3. **scoring**: :func:`~smofinder.query.scoring.score_open_end` runs on the
+   coordinator; a batch's anchors go to the hosts of their shards, which
+   score them with the query's k-th cost so far and return passages and costs.
+4. **refine**: the shortlist's passages go to the hosts of their shards,
+   which score them again on the shards' frame samples.
+
+A query costs the hosts' round trips (one per step, one per scoring batch)
+and the clip's samples; no shard and no distance table travels.  When a
+host's worker is lost (its process killed, its machine gone), the query
+that meets it fails inside, the shards of every lost worker are opened on
+the live workers (fewest shards first), and the query runs again from the
+start; only when no worker is left does the error reach the caller.
+Figures: ``bench/scale.py --dask`` and ``docs/scale.md``.
+"""
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+from smofinder.constants import REFERENCE_FPS
+from smofinder.feature.segment import segment
+from smofinder.index.shard import Shard, shared_shard
+from smofinder.query.coordinator import locate, run_query
+from smofinder.query.refine import Candidate
+from smofinder.query.scoring import (Anchors, Scorer, clip_samples, find_anchors, in_frames, score_fixed,
+                                     score_open_end)
+from smofinder.query.select import Match, Passages, greedy, select
+from smofinder.query.settings import QuerySettings
+
+CALL_TIMEOUT = 300  #: seconds a host's answer may take before its worker counts as lost
+KEPT_QUERIES = 8  #: a host keeps the scorers of this many queries at most (a query that failed never says it is done)
+
+
+class ShardHost:
+    """The actor on one worker: its shards (by their position in the
+    coordinator's list) and the per-query state of the queries running."""
+
+    def __init__(self):
+        self.shards: dict[int, Shard] = {}
+        self.queries: OrderedDict[str, dict] = OrderedDict()
+
+    def open(self, entries: dict[int, tuple[str, str | None]]) -> dict[int, float]:
+        """Open the shards ``{position: (path, checksum)}``; the seconds each took."""
+        took = {}
+        for i, (path, checksum) in entries.items():
+            t0 = time.perf_counter()
+            self.shards[i] = shared_shard(path, checksum)
+            took[i] = time.perf_counter() - t0
+        return took
+
+    def held(self) -> list[int]:
+        return sorted(self.shards)
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def search(self, points: list[np.ndarray], radius: float, n: int) -> dict[int, list[tuple[np.ndarray, np.ndarray]]]:
+        """Step 1: each shard's ``n`` nearest landmarks to each point within ``radius``, as ``(rows, distances)``."""
+        return {i: [sh.tree.knn_query(q, n, max_radius=radius) for q in points] for i, sh in self.shards.items()}
+
+    def anchors(self, qid: str, found: dict, cut: tuple[int, int], single: bool, settings: QuerySettings,
+                clip_fps: float, query: np.ndarray, n_clip: int, own: tuple[int, int] | None) -> dict[int, tuple]:
+        """Step 2: each shard's anchors (without the motion ``own`` ``(shard, row)``),
+        and for exact DTW their scorers, kept for :meth:`score`; for the other
+        DTWs the anchors scored already.  Returns the anchors' arrays."""
+        state, out = {}, {}
+        for i, f in found.items():
+            sh = self.shards[i]
+            a = find_anchors(sh, f, cut, single, settings, clip_fps)
+            if own is not None and own[0] == i:
+                a = a.take(a.motion != own[1])
+            if settings.dtw == "exact":
+                state[i] = Scorer(sh, a, query, settings) if len(a.motion) else None
+            else:
+                score_fixed(sh, a, query, settings, None, in_frames(n_clip, sh.motions["fps"][a.motion] / clip_fps))
+            out[i] = (a.motion, a.frame, a.forward, a.dist, a.step, a.start, a.stop, a.cost)
+        self.queries[qid] = state
+        while len(self.queries) > KEPT_QUERIES:
+            self.queries.popitem(last=False)
+        return out
+
+    def score(self, qid: str, shard: int, js: np.ndarray, limit: float) -> tuple:
+        """Step 3: :meth:`Scorer.score` of the query's scorer of ``shard``."""
+        return self.queries[qid][shard].score(js, limit)
+
+    def refine(self, candidates: list[Candidate], clip_scaled: np.ndarray, clip_fps: float,
+               settings: QuerySettings) -> list[Candidate]:
+        """Step 4: :func:`~smofinder.query.refine.refine` of candidates of this host's shards."""
+        from smofinder.query.refine import refine
+
+        return refine(self.shards, candidates, clip_scaled, clip_fps, settings, lambda fn, xs: [fn(x) for x in xs])
+
+    def done(self, qid: str) -> None:
+        self.queries.pop(qid, None)
+
+
+class _Remote:
+    """The coordinator's stand-in for one shard's scorer: scores on its host."""
+
+    def __init__(self, host, qid: str, shard: int):
+        self.host, self.qid, self.shard = host, qid, shard
+
+    def score(self, js: np.ndarray, limit: float) -> tuple:
+        return self.host.score(self.qid, self.shard, js, limit).result(timeout=CALL_TIMEOUT)
+
+
+class ResidentShards:
+    """The shards of an opened index (``shards``: the coordinator's own,
+    which answer the steps that join shards: the motion tables, the
+    selection), resident on the workers of ``client`` (a
+    ``distributed.Client``).  ``placed[i]`` is the worker address holding
+    shard ``i``; ``open_seconds[i]`` how long its host took to open it."""
+
+    def __init__(self, client, shards: list[Shard], threads: int = 8):
+        self.client, self.shards = client, shards
+        self.hosts: dict[str, object] = {}
+        self._futures: dict[str, object] = {}
+        self.placed: dict[int, str] = {}
+        self.open_seconds: dict[int, float] = {}
+        self.recoveries = 0
+        self._pool = ThreadPoolExecutor(max_workers=threads)  # the hosts' calls of a step, at once
+        self._place(list(range(len(shards))))
+
+    def close(self) -> None:
+        self._pool.shutdown()
+        self.hosts.clear()
+        for future in self._futures.values():
+            future.release()
+        self._futures.clear()
+
+    # -- placement ---------------------------------------------------------------------------------------
+    def _live(self) -> list[str]:
+        return sorted(self.client.scheduler_info()["workers"])
+
+    def _place(self, ids: list[int], lost: tuple[str, ...] = ()) -> None:
+        """Open shards ``ids`` on the live workers (not those ``lost``), each on the one holding fewest."""
+        workers = [w for w in self._live() if w not in lost]
+        if not workers:
+            raise RuntimeError("no Dask worker is left to hold the index's shards")
+        load = {w: sum(1 for a in self.placed.values() if a == w) for w in workers}
+        give: dict[str, dict[int, tuple]] = {}
+        for i in ids:
+            w = min(workers, key=lambda w: (load[w], w))
+            load[w] += 1
+            give.setdefault(w, {})[i] = (str(self.shards[i].path), self.shards[i].checksum)
+        for w in give:
+            if w not in self.hosts:
+                future = self.client.submit(ShardHost, actor=True, workers=[w], allow_other_workers=False,
+                                            key=f"smofinder-shard-host-{uuid.uuid4().hex[:8]}")
+                host = future.result(timeout=CALL_TIMEOUT)
+                # A lost worker's calls fail at once (OSError), rather than wait for the scheduler to make the
+                # actor again on the worker it is bound to, which never comes back; the actor lives while
+                # its future does.
+                host._future = None
+                self.hosts[w], self._futures[w] = host, future
+        calls = {w: self.hosts[w].open(entries) for w, entries in give.items()}
+        for w, call in calls.items():
+            self.open_seconds.update(call.result(timeout=CALL_TIMEOUT))
+            self.placed.update({i: w for i in give[w]})
+
+    def _recover(self) -> bool:
+        """Move the shards of lost workers to live ones; whether any moved."""
+        lost = []
+        for w, host in list(self.hosts.items()):
+            try:
+                host.held().result(timeout=10)
+            except Exception:  # its worker is gone (or stuck): its shards go elsewhere
+                lost.append(w)
+        if not lost:
+            return False
+        for w in lost:
+            del self.hosts[w]
+            self._futures.pop(w).release()
+        orphans = [i for i, w in self.placed.items() if w in lost]
+        for i in orphans:
+            del self.placed[i]
+        deadline = time.monotonic() + 30
+        while not set(self._live()) - set(lost) and time.monotonic() < deadline:  # a nanny restarting its worker
+            time.sleep(0.2)
+        self._place(orphans, tuple(lost))
+        self.recoveries += 1
+        return True
+
+    def _each(self, call) -> dict[str, object]:
+        """``call(host, shard positions)`` on every host at once; the results by address."""
+        mine: dict[str, list[int]] = {}
+        for i, w in sorted(self.placed.items()):
+            mine.setdefault(w, []).append(i)
+        futures = {w: call(self.hosts[w], ids) for w, ids in mine.items()}
+        return {w: f.result(timeout=CALL_TIMEOUT) for w, f in futures.items()}
+
+    # -- the query ---------------------------------------------------------------------------------------
+    def run_query(self, shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
+                  settings: QuerySettings, exclude=None, pool=None, timings: dict | None = None,
+                  clip_fps: float = REFERENCE_FPS, source: tuple[int, int, int] | None = None,
+                  exclude_motion: bool = False) -> list[Match]:
+        """:func:`~smofinder.query.coordinator.run_query` (same arguments and
+        answer) on the resident shards; ``exclude`` (a callable on the
+        coordinator) runs the local path instead."""
+        if exclude is not None or shards is not self.shards:
+            return run_query(shards, clip_features, delta, weights, settings, exclude=exclude, pool=None,
+                             timings=timings, clip_fps=clip_fps, source=source, exclude_motion=exclude_motion)
+        for attempt in range(3):
+            try:
+                return self._query(clip_features, delta, weights, settings, timings, clip_fps, source, exclude_motion)
+            except Exception:
+                if attempt == 2 or not self._recover():
+                    raise
+        raise AssertionError("unreachable")
+
+    def _query(self, clip_features, delta, weights, settings, timings, clip_fps, source, exclude_motion) -> list[Match]:
+        from smofinder.clock import Clock
+
+        if settings.warp_penalty is None:
+            raise ValueError("run_query needs settings.warp_penalty")
+        clock = Clock(timings)
+        shards, qid = self.shards, uuid.uuid4().hex
+        clip_features = np.asarray(clip_features, dtype=np.float64)
+        n = len(clip_features)
+        if n == 0:
+            raise ValueError("the clip has no frames")
+        sqrt_w = np.sqrt(weights)
+        q_frames, q_spans = segment(clip_features, weights, delta)
+        q_scaled = clip_features[q_frames] * sqrt_w
+        single = len(q_frames) == 1
+        cut = (int(q_spans[0]), int(q_spans[-1]))
+        radius = settings.epsilon + delta
+        points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+        # 1. search: every shard's nearest, then the n nearest over all shards (coordinator.search's rule)
+        near: dict[int, list] = {}
+        for got in self._each(lambda h, ids: h.search(points, radius, settings.anchors)).values():
+            near.update(got)
+        found = _nearest_over_shards([near[i] for i in range(len(shards))], settings.anchors)
+        if single:
+            found = [[f[0], (f[0][0][:0], f[0][1][:0])] for f in found]
+        clock.lap("search")
+        own = locate(shards, source)
+        clip_scaled = clip_features * sqrt_w
+        query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
+        dropped = (own.shard, own.motion) if exclude_motion and own is not None else None
+        if exclude_motion:
+            own = None
+        # 2. anchors (and their scorers, kept on the hosts)
+        arrays: dict[int, tuple] = {}
+        for got in self._each(lambda h, ids: h.anchors(qid, {i: found[i] for i in ids}, cut, single, settings,
+                                                       clip_fps, query, n, dropped)).values():
+            arrays.update(got)
+        anchors = []
+        for i in range(len(shards)):
+            motion, frame, forward, dist, step, start, stop, cost = arrays[i]
+            a = Anchors(motion, frame, forward, dist, step)
+            a.start, a.stop, a.cost = start, stop, cost
+            anchors.append(a)
+        second = settings.refine and any(sh.samples is not None for sh in shards)
+        first = replace(settings, k=settings.shortlist) if second else settings
+        try:
+            if settings.dtw == "exact":
+                clock.lap("candidates")
+                # 3. scoring: batches on the coordinator, each anchor scored on its shard's host
+                scorers = [_Remote(self.hosts[self.placed[i]], qid, i) if len(a.motion) else None
+                           for i, a in enumerate(anchors)]
+                score_open_end(anchors, scorers, first, self._pool, None if second else own)
+            else:
+                clock.lap("candidates")
+        finally:
+            for host in self.hosts.values():
+                host.done(qid)
+        if not second:
+            matches = select(shards, anchors, settings.k, settings.per_motion, own)
+            clock.lap("dtw")
+            return matches
+        ranked = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
+                  for i, r, cost in greedy(anchors, 4 * first.k, per_motion=settings.per_motion)]
+        shortlist = ranked[:first.k]
+        if own is not None:
+            shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
+        clock.lap("dtw")
+        # 4. refine on the hosts; then select, refining more while passages became one (as run_query)
+        refined, done = self._refine(shortlist, clip_scaled, clip_fps, settings), first.k
+        while True:
+            matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k,
+                             settings.per_motion, own)
+            if len(matches) == settings.k or done >= len(ranked):
+                break
+            refined += self._refine(ranked[done:done + first.k], clip_scaled, clip_fps, settings)
+            done += first.k
+        clock.lap("refine")
+        return matches
+
+    def _refine(self, candidates: list[Candidate], clip_scaled, clip_fps, settings) -> list[Candidate]:
+        """The candidates refined on their shards' hosts, in their order."""
+        where: dict[str, list[int]] = {}
+        for j, c in enumerate(candidates):
+            where.setdefault(self.placed[c.shard], []).append(j)
+        calls = {w: self.hosts[w].refine([candidates[j] for j in js], clip_scaled, clip_fps, settings)
+                 for w, js in where.items()}
+        out = list(candidates)
+        for w, call in calls.items():
+            for j, c in zip(where[w], call.result(timeout=CALL_TIMEOUT)):
+                out[j] = c
+        return out
+
+
+def _nearest_over_shards(near: list[list[tuple[np.ndarray, np.ndarray]]], n: int) -> list[list[tuple]]:
+    """Of every shard's ``(rows, distances)`` per point (each shard's ``n``
+    nearest within the radius), those among the ``n`` nearest over all shards
+    (ties kept): what :func:`~smofinder.query.coordinator.search` keeps."""
+    out = [[] for _ in near]
+    for p in range(len(near[0]) if near else 0):
+        dist = np.concatenate([shard[p][1] for shard in near])
+        bound = np.inf if len(dist) < n else float(np.partition(dist, n - 1)[n - 1])
+        for i, shard in enumerate(near):
+            rows, d = shard[p]
+            out[i].append((rows[d <= bound], d[d <= bound]))
+    return out
+
+
+def _passages(candidates: list[Candidate], shard: int) -> Passages:
+    """The candidates of one shard, for :func:`~smofinder.query.select.select`."""
+    mine = [c for c in candidates if c.shard == shard]
+    return Passages(np.array([c.motion for c in mine], np.int64), np.array([c.start for c in mine], np.int64),
+                    np.array([c.stop for c in mine], np.int64), np.array([c.cost for c in mine], np.float64))
