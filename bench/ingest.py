@@ -36,9 +36,9 @@ import json, os, resource, sys, time, smofinder
 load = os.getloadavg()[0]
 report = smofinder.build_index(sys.argv[1], sys.argv[2], jobs=int(sys.argv[3]), delta=float(sys.argv[4]),
                                feature=sys.argv[5])
-if int(sys.argv[3]) > 1:  # its workers' CPU time counts once they are reaped
-    from joblib.externals.loky import get_reusable_executor
-    get_reusable_executor().shutdown(wait=True)
+from joblib.externals.loky import reusable_executor
+if reusable_executor._executor is not None:  # the helpers' CPU time counts once they are reaped
+    reusable_executor._executor.shutdown(wait=True)
 own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
 print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks": report.landmarks,
                   "bytes": report.bytes, "motions": report.motions, "rss_mb": own.ru_maxrss / 1024,

@@ -134,10 +134,10 @@ def alongside(todo: list, args: Callable, helpers: int, ahead: int = 2) -> Itera
     CMU slower than this process alone."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
-    from joblib.externals.loky import get_reusable_executor
+    from joblib.executor import get_memmapping_executor  # joblib's own reusable executor: loky's would replace it
 
     pending = deque(largest_first(todo))
-    executor = get_reusable_executor(max_workers=helpers)
+    executor = get_memmapping_executor(helpers)
     running: dict = {}
     while pending or running:
         while pending and len(running) < ahead * helpers:
