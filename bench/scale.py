@@ -1,101 +1,163 @@
-"""Scale (issue 10, item 9): query latency and memory on an index of 2.5M landmarks.
+"""Scale (issue 10, item 9; issue 30, item 5): an AMASS-sized library on one machine.
 
-The index is grown as in ``bench.index_search`` (time-warped copies of the
-CMU motions' landmark sequences, per-landmark noise and a per-copy style
-offset), written as real shards of the default size (250k landmarks) with their M-trees and a
-manifest, and opened with :func:`smofinder.open_index`.  Queries are the 50
-CMU clips of ``bench.cmu`` (1–4 s, seed 1), as features.  The exact
-reference is not run on the grown library (it has no frames, only
-landmarks): its time is *extrapolated* from its measured cost per motion
-sample on the real CMU set, times the grown library's frame count / 4.
+``python -m bench.scale --x N``: the CMU set's motions replicated ``N``
+times as real AMC files (each copy time-warped by a random factor in
+[0.7, 1.4], by repeating or dropping frames, with a per-copy offset of
+σ = 1° and per-frame noise of σ = 0.1° on every rotation channel; written with
+4 decimals, next to a link to its skeleton), indexed by the normal ingest
+(``smofinder.build_index``, 2 workers, default shards), opened with
+:func:`smofinder.open_index` and queried with the 50 CMU clips of ``bench.cmu``
+(1–4 s, seed 1) as features.  Reported: ingest seconds and MB/s with the
+load, index bytes, query p50 / p95 (warm), the resident memory of this
+process, and recall@10 against the exact reference
+(:mod:`smofinder.query.reference`, every 4th frame of every grown motion,
+computed from the same values the files were written from) on the first
+``--recall`` clips.  ``--x 64`` is about 12M frames and 9.4 GB of AMC.
 """
 from __future__ import annotations
 
+import os
 import resource
+import sys
 import time
+import zlib
+from pathlib import Path
 
 import numpy as np
+from joblib import Parallel, delayed
 
 import smofinder
-from smofinder.query.reference import FrameLibrary, reference_search
-from smofinder.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
+from smofinder.constants import DEFAULT_FEATURE, DEFAULT_FPS
 from smofinder.feature.kinds import default_warp_penalty
-from smofinder.index.shard import MotionRecord
-from smofinder.pipeline.lifecycle import build_from_records
+from smofinder.query.reference import FrameLibrary, reference_search
 
-from .cmu import _clips
-from .common import DATA, Timer, all_features, append_results, cmu, scratch, warped_copy, weights
-
-SHARD = DEFAULT_SHARD_LANDMARKS  # the default: the grown index is what a user would build
+from .cmu import _clips, _overlap
+from .common import DATA, Timer, all_features, append_results, cmu, scratch, weights
 
 
-def _grown_records(index, size: int, seed: int = 1) -> list[MotionRecord]:
-    """Motions of grown landmarks (unscaled features), about ``size`` landmarks in all."""
-    rng = np.random.default_rng(seed)
-    motions = [(sh.features[a:a + n].astype(np.float64), sh.span[a:a + n])
-               for sh in index.shards for a, n in zip(sh.motions["lm_start"], sh.motions["lm_count"])]
-    spread = np.concatenate([m for m, _ in motions]).std(axis=0)
-    records, total = [], 0
-    while total < size:
-        feats, spans = motions[rng.integers(len(motions))]
-        warped, t, factor = warped_copy(rng, feats, spread)
-        span = np.maximum(1, np.rint(spans[np.rint(t).astype(int)] * factor)).astype(np.int64)
-        frames = np.concatenate(([0], np.cumsum(span)[:-1]))
-        records.append(MotionRecord(f"grown_{len(records)}", f"/grown/{len(records):07d}.amc", "", "", int(span.sum()), 1,
-                                    DEFAULT_FPS, warped.astype(np.float32), frames, span))
-        total += len(warped)
-    return records
+def _rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
 
 
-def run(quick: bool = False) -> None:
-    size = 250_000 if quick else 2_500_000
+def _grow_trial(amc: Path, asf: Path, out: Path, copies: range, kind: str, seed: int) -> list[tuple[str, np.ndarray]]:
+    """Write the copies of one trial (``out/copy-C/SUBJECT/TRIAL.amc``, its ASF
+    linked beside it); return each copy's path and its features every 4th frame (float32)."""
+    from smofinder.formats.amc import read_amc
+    from smofinder.load import load_skeleton
+
+    sk = load_skeleton(asf)
+    motion = read_amc(amc, sk)
+    names = list(motion.values)
+    rotation = np.concatenate([[not (b == "root" and c.startswith("t")) for c in ch]
+                               for b, ch in sk.joint_channels if b in motion.values])
+    table = np.concatenate([motion.values[b] for b in names], axis=1)
+    widths = [motion.values[b].shape[1] for b in names]
+    line = "\n".join(f"{b}" + " %.4f" * w for b, w in zip(names, widths))
+    out_list = []
+    for c in copies:
+        rng = np.random.default_rng((seed, c, zlib.crc32(amc.name.encode())))
+        factor = rng.uniform(0.7, 1.4)
+        src = np.rint(np.linspace(0, motion.n_frames - 1, max(2, int(motion.n_frames * factor)))).astype(np.int64)
+        values = table[src].copy()
+        values[:, rotation] += rng.normal(0, 1.0, rotation.sum()) + rng.normal(0, 0.1, (len(src), rotation.sum()))
+        values = np.round(values, 4)
+        path = out / f"copy-{c}" / amc.parent.name / amc.name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        link = path.parent / asf.name
+        if not link.exists():
+            try:
+                os.link(asf, link)
+            except FileExistsError:
+                pass
+            except OSError:
+                link.write_bytes(asf.read_bytes())
+        text = [":FULLY-SPECIFIED", f":{'DEGREES' if motion.angle_unit == 'deg' else 'RADIANS'}"]
+        text += [f"{j + 1}\n{line % tuple(row)}" for j, row in enumerate(values)]
+        path.write_text("\n".join(text) + "\n")
+        grown = type(motion)(str(path), {b: v for b, v in zip(names, np.split(values, np.cumsum(widths)[:-1], axis=1))},
+                             motion.angle_unit, 1, DEFAULT_FPS)
+        out_list.append((str(path.resolve()), smofinder.features(sk, grown, kind)[::4].astype(np.float32)))
+    return out_list
+
+
+def grow(x: int, kind: str, jobs: int = 2, seed: int = 1) -> tuple[Path, list[tuple[str, np.ndarray]]]:
+    """The grown library's folder and every grown motion's (path, features every 4th frame)."""
+    root = scratch("bench-scale-lib-")
     trials = cmu()
-    base = scratch("bench-scale-base-")
-    smofinder.build_index(DATA / "cmu", base, jobs=2)
-    real = smofinder.open_index(base)
-    records = _grown_records(real, size)
+    done = Parallel(n_jobs=jobs)(delayed(_grow_trial)(t.amc, t.asf, root, range(x), kind, seed) for t in trials)
+    return root, [m for ms in done for m in ms]
+
+
+def run(quick: bool = False, x: int | None = None, n_recall: int | None = None) -> None:
+    x = x or (1 if quick else 4)
+    n_recall = n_recall if n_recall is not None else (2 if quick else 5)
+    kind = DEFAULT_FEATURE
+    trials = cmu()
+    with Timer() as t_grow:
+        lib, grown = grow(x, kind)
+    amc_bytes = sum(p.stat().st_size for p in lib.rglob("*.amc"))
     shards = scratch("bench-scale-")
-    t0 = time.perf_counter()
-    build_from_records(records, shards, real.shards[0].spec, shard_landmarks=SHARD)
-    build = time.perf_counter() - t0
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    index = smofinder.open_index(shards)
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    kind = real.feature
+    load = os.getloadavg()[0]
+    report = smofinder.build_index(lib, shards, jobs=2)
+    assert not report.failures, report.failures[:3]
+    rss0 = _rss_mb()
+    with Timer() as t_open:
+        index = smofinder.open_index(shards)
+    rss1 = _rss_mb()
+    stats = index.stats()
     feats = all_features(trials, kind)
     clips = _clips(trials, feats, 12 if quick else 50, (1, 4), seed=1, labelled=False)
     index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]])
-    times, phases = [], []
+    times, approx = [], []
     for i, a, b in clips:
-        timings: dict = {}
         with Timer() as t:
-            index.query_features(feats[i][a:b], k=10, timings=timings)
+            approx.append(index.query_features(feats[i][a:b], k=10))
         times.append(t.seconds)
-        phases.append([timings.get(p, 0.0) for p in ("search", "candidates", "dtw")])
-    # the exact reference's cost per motion sample, measured on the real set
-    w = weights(trials[0], kind)
-    library = FrameLibrary.from_features([t.name for t in trials], feats, w)
-    with Timer() as t:
-        for i, a, b in clips[:10]:
-            reference_search(library, feats[i][a:b], w, k=10, warp_penalty=default_warp_penalty(kind))
-    per_sample = t.seconds / 10 / len(library.samples)
-    grown_samples = sum(r.n_frames for r in records) / 4
+    rss2 = _rss_mb()
     ms = 1000 * np.array(times)
-    stats = index.stats()
-    ref_ms = 1000 * per_sample * grown_samples
-    body = (__doc__.split("\n\n", 1)[1].strip() + "\n\n"
-            f"Grown index: {stats['landmarks']:,} landmarks in {stats['shards']} shards ({stats['bytes'] / 1e6:.0f} MB), "
-            f"written in {build:.0f} s; peak RSS {rss0:.0f} MB before opening, {rss1:.0f} MB after.\n\n"
-            f"Query path, warm: p50 **{np.median(ms):.1f} ms**, p95 {np.percentile(ms, 95):.1f} ms; phases (median ms): "
-            f"search {1000 * np.median([p[0] for p in phases]):.1f}, candidates {1000 * np.median([p[1] for p in phases]):.1f}, "
-            f"DTW {1000 * np.median([p[2] for p in phases]):.1f}.\n\n"
-            f"Exact reference, extrapolated: {per_sample * 1e6:.2f} µs per motion sample (measured on CMU) × "
-            f"{grown_samples:,.0f} samples = {ref_ms / 1000:.0f} s per query, **{ref_ms / np.median(ms):.0f}×** the query path's p50.")
-    append_results(f"Scale: {stats['landmarks']:,} landmarks", body, quick)
+    # recall@10 against the exact reference on the grown motions (the values the files were written from)
+    w = weights(trials[0], kind)
+    sqrt_w = np.sqrt(w).astype(np.float32)
+    paths = [p for p, _ in grown]
+    samples = np.concatenate([f * sqrt_w for _, f in grown]).astype(np.float64)
+    offsets = np.concatenate(([0], np.cumsum([len(f) for _, f in grown])))
+    library = FrameLibrary([Path(p).stem for p in paths], samples, offsets, 4)
+    by_path = {p: i for i, p in enumerate(paths)}
+    recalls, ref_s = [], []
+    for (i, a, b), found in list(zip(clips, approx))[:n_recall]:
+        with Timer() as t:
+            exact = reference_search(library, feats[i][a:b], w, k=10, warp_penalty=default_warp_penalty(kind))
+        ref_s.append(t.seconds)
+        hit = [m for m in exact if any(by_path.get(f.path) == m.motion and _overlap((f.start - 1, f.end), (m.start, m.stop))
+                                       for f in found)]
+        recalls.append(len(hit) / max(1, len(exact)))
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    body = (f"`python -m bench.scale --x {x}`: the CMU set × {x} as time-warped, noisy AMC copies through the "
+            f"normal ingest (the module's docstring says how).\n\n"
+            f"| figure | value |\n|---|---|\n"
+            f"| grown library | {stats['motions']:,} motions, {stats['frames']:,} frames, {amc_bytes / 1e9:.2f} GB of AMC "
+            f"(written in {t_grow.seconds:.0f} s) |\n"
+            f"| ingest, 2 workers (`smofinder.build_index`) | {report.seconds:.0f} s, {amc_bytes / 1e6 / report.seconds:.1f} MB/s, "
+            f"{stats['frames'] / report.seconds:,.0f} frames/s; load (1 min) {load:.2f} before |\n"
+            f"| index | {stats['landmarks']:,} landmarks in {stats['shards']} shards, {stats['bytes'] / 1e6:.0f} MB "
+            f"(1/{amc_bytes / stats['bytes']:.0f} of the AMC) |\n"
+            f"| open (`open_index`) | {t_open.seconds:.2f} s; RSS {rss0:.0f} MB before, {rss1:.0f} MB after |\n"
+            f"| query path, warm, {len(clips)} clips (k = 10) | p50 **{np.median(ms):.1f} ms**, p95 {np.percentile(ms, 95):.1f} ms; "
+            f"RSS {rss2:.0f} MB after |\n"
+            f"| recall@10 against the exact reference, {len(recalls)} clips | {np.mean(recalls):.3f} "
+            f"({', '.join(f'{r:.1f}' for r in recalls)}); the reference {np.median(ref_s):.1f} s a clip |\n"
+            f"| peak RSS of the benchmark (the reference's samples included) | {peak:.0f} MB |\n\n"
+            f"Load (1 min) at the end: {os.getloadavg()[0]:.2f}.")
+    append_results(f"Scale: CMU × {x}, {stats['frames']:,} frames", body, quick)
     index.close()
-    real.close()
+
+
+def _arg(name: str) -> int | None:
+    return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else None
 
 
 if __name__ == "__main__":
-    import sys
-    run(quick="--quick" in sys.argv)
+    run(quick="--quick" in sys.argv, x=_arg("--x"), n_recall=_arg("--recall"))
