@@ -13,6 +13,9 @@ process, and recall@10 against the exact reference
 (:mod:`smofinder.query.reference`, every 4th frame of every grown motion,
 computed from the same values the files were written from) on the first
 ``--recall`` clips.  ``--x 64`` is about 12M frames and 9.4 GB of AMC.
+
+``python -m bench.scale --dask [--shards 8]``: the per-query cost of resident
+Dask shards against the local path (:func:`resident`).
 """
 from __future__ import annotations
 
@@ -32,7 +35,7 @@ from smofinder.feature.kinds import default_warp_penalty
 from smofinder.query.reference import FrameLibrary, reference_search
 
 from .cmu import _clips, _overlap
-from .common import DATA, Timer, all_features, append_results, cmu, scratch, weights
+from .common import DATA, Timer, all_features, append_results, cmu, scratch, table, weights
 
 
 def _rss_mb() -> float:
@@ -155,9 +158,76 @@ def run(quick: bool = False, x: int | None = None, n_recall: int | None = None) 
     index.close()
 
 
+def resident(quick: bool = False, n_shards: int = 8) -> None:
+    """``python -m bench.scale --dask``: the query's cost on resident Dask
+    shards (:mod:`smofinder.pipeline.resident`) against the local path, on the
+    CMU set in ``n_shards`` shards and a LocalCluster of 2 worker processes:
+    the clips of ``bench.cmu`` queried in turn on the local path (2 threads),
+    on the resident shards and on the Dask executor of before (every step a
+    task, the scorers pickled to and fro); per-shard bytes and open time."""
+    import distributed
+
+    from smofinder.index.shard import Shard
+    from smofinder.pipeline.backend import Backend
+
+    trials = cmu()
+    kind = DEFAULT_FEATURE
+    landmarks = smofinder.build_index(DATA / "cmu", scratch("bench-resident-probe-"), jobs=2).landmarks
+    shards = scratch("bench-resident-")
+    smofinder.build_index(DATA / "cmu", shards, jobs=2, shard_landmarks=int(np.ceil(landmarks / n_shards * 1.05)))
+    feats = all_features(trials, kind)
+    clips = _clips(trials, feats, 10 if quick else 30, (1, 4), seed=1, labelled=False)
+    load = os.getloadavg()[0]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c, \
+            distributed.Client(c), Backend("dask", scheduler=c.scheduler_address) as backend:
+        local = smofinder.open_index(shards)
+        with Timer() as t_open:
+            remote = smofinder.open_index(shards, backend=backend)
+        old = smofinder.open_index(shards)
+        old._pool.shutdown()
+        old._pool = backend.executor()  # the fan-out of before: pool_map's steps as Dask tasks
+        ways = {"local (2 threads)": local, "resident Dask shards": remote, "Dask executor (before)": old}
+        for index in ways.values():  # warm: kernels, caches, the workers' first shards
+            index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]], k=10)
+        times = {w: [] for w in ways}
+        equal = 0
+        for i, a, b in clips:
+            got = {}
+            for w, index in ways.items():
+                with Timer() as t:
+                    got[w] = [(m.path, m.start, m.end, m.distance) for m in index.query_features(feats[i][a:b], k=10)]
+                times[w].append(1000 * t.seconds)
+            equal += got["resident Dask shards"] == got["local (2 threads)"]
+        entries = remote.manifest.shards
+        opened = remote._resident.open_seconds
+        local_open = []
+        for e in entries:
+            with Timer() as t:
+                Shard(shards / e.file, e.checksum)
+            local_open.append(t.seconds)
+        for index in ways.values():
+            index.close()
+    base = np.array(times["local (2 threads)"])
+    rows = [[w, f"{np.median(v):.1f}", f"{np.percentile(v, 95):.1f}", f"{np.median(np.array(v) - base):+.1f}"]
+            for w, v in times.items()]
+    body = (f"{' '.join(resident.__doc__.split(chr(10) + chr(10))[0].split())}\n\n"
+            f"CMU in {len(entries)} shards ({landmarks:,} landmarks; per shard {np.median([e.bytes for e in entries]) / 1e6:.2f} MB, "
+            f"{int(np.median([e.landmarks for e in entries])):,} landmarks, median); {len(clips)} clips of 1–4 s, k = 10, "
+            f"the three ways in turn; load (1 min) {load:.2f} before, {os.getloadavg()[0]:.2f} after. "
+            f"Resident answers equal to the local path's: **{equal} / {len(clips)}**.\n\n"
+            + table(["path", "p50 ms", "p95 ms", "per query against local, median ms"], rows)
+            + f"\n\nOpening: the resident index {t_open.seconds:.2f} s (the coordinator's own open and the hosts'); "
+            f"a shard on its host {1000 * np.median(list(opened.values())):.1f} ms median "
+            f"(max {1000 * max(opened.values()):.1f}), here {1000 * np.median(local_open):.1f} ms.")
+    append_results(f"Resident Dask shards: CMU in {len(entries)} shards", body, quick)
+
+
 def _arg(name: str) -> int | None:
     return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else None
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv, x=_arg("--x"), n_recall=_arg("--recall"))
+    if "--dask" in sys.argv:
+        resident(quick="--quick" in sys.argv, n_shards=_arg("--shards") or 8)
+    else:
+        run(quick="--quick" in sys.argv, x=_arg("--x"), n_recall=_arg("--recall"))

@@ -286,7 +286,8 @@ class ResidentShards:
                 # 3. scoring: batches on the coordinator, each anchor scored on its shard's host
                 scorers = [_Remote(self.hosts[self.placed[i]], qid, i) if len(a.motion) else None
                            for i, a in enumerate(anchors)]
-                score_open_end(anchors, scorers, first, self._pool, None if second else own)
+                # one call per shard and batch (jobs=1: no split of a shard's batch, which answers the same)
+                score_open_end(anchors, scorers, replace(first, jobs=1), self._pool, None if second else own)
             else:
                 clock.lap("candidates")
         finally:
