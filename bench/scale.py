@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 import resource
 import sys
-import time
 import zlib
 from pathlib import Path
 

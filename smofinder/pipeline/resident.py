@@ -20,8 +20,9 @@ the coordinator, so that the answer is the local path's:
    (:class:`~smofinder.query.scoring.Scorer`, kept by the host for the query)
    and returns the anchors (a few arrays).
 3. **scoring**: :func:`~smofinder.query.scoring.score_open_end` runs on the
-   coordinator; a batch's anchors go to the hosts of their shards, which
-   score them with the query's k-th cost so far and return passages and costs.
+   coordinator; a batch's anchors go to the hosts of their shards (one call
+   a host), which score them with the query's k-th cost so far and return
+   passages and costs.
 4. **refine**: the shortlist's passages go to the hosts of their shards,
    which score them again on the shards' frame samples.
 
@@ -39,7 +40,6 @@ import os
 import time
 import uuid
 from collections import OrderedDict
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -110,6 +110,10 @@ class ShardHost:
         """Step 3: :meth:`Scorer.score` of the query's scorer of ``shard``."""
         return self.queries[qid][shard].score(js, limit)
 
+    def score_many(self, qid: str, jobs: list[tuple[int, np.ndarray, float]]) -> list[tuple]:
+        """:meth:`score` of every ``(shard, js, limit)`` of a batch."""
+        return [self.score(qid, shard, js, limit) for shard, js, limit in jobs]
+
     def refine(self, candidates: list[Candidate], clip_scaled: np.ndarray, clip_fps: float,
                settings: QuerySettings) -> list[Candidate]:
         """Step 4: :func:`~smofinder.query.refine.refine` of candidates of this host's shards."""
@@ -122,13 +126,47 @@ class ShardHost:
 
 
 class _Remote:
-    """The coordinator's stand-in for one shard's scorer: scores on its host."""
+    """The coordinator's stand-in for one shard's scorer: scores on its host,
+    at once, or, inside :class:`_Batches`' ``map``, with the batch's other
+    shards of that host in one call."""
 
-    def __init__(self, host, qid: str, shard: int):
-        self.host, self.qid, self.shard = host, qid, shard
+    def __init__(self, host, qid: str, shard: int, batches: "_Batches"):
+        self.host, self.qid, self.shard, self.batches = host, qid, shard, batches
 
-    def score(self, js: np.ndarray, limit: float) -> tuple:
+    def score(self, js: np.ndarray, limit: float):
+        if self.batches.asked is not None:
+            self.batches.asked.append((self, js, limit))
+            return len(self.batches.asked) - 1  # a ticket: map returns the answer in its place
         return self.host.score(self.qid, self.shard, js, limit).result(timeout=CALL_TIMEOUT)
+
+
+class _Batches:
+    """The ``pool`` :func:`~smofinder.query.scoring.score_open_end` is given:
+    its ``map(fn, jobs)`` collects the batch's scorer calls, sends each host
+    its shards' in one call (the hosts at once) and returns the answers in
+    order, so a batch costs one round trip per host, not one per shard."""
+
+    def __init__(self):
+        self.asked: list | None = None
+
+    def map(self, fn, items):
+        self.asked = []
+        try:
+            tickets = [fn(x) for x in items]
+            asked = self.asked
+        finally:
+            self.asked = None
+        by_host: dict[int, list[int]] = {}
+        for t, (remote, _, _) in enumerate(asked):
+            by_host.setdefault(id(remote.host), []).append(t)
+        calls = {h: asked[ts[0]][0].host.score_many(asked[ts[0]][0].qid, [(asked[t][0].shard, asked[t][1], asked[t][2])
+                                                                          for t in ts])
+                 for h, ts in by_host.items()}
+        answers: list = [None] * len(asked)
+        for h, call in calls.items():
+            for t, answer in zip(by_host[h], call.result(timeout=CALL_TIMEOUT)):
+                answers[t] = answer
+        return [answers[t] for t in tickets]
 
 
 class ResidentShards:
@@ -138,18 +176,16 @@ class ResidentShards:
     ``distributed.Client``).  ``placed[i]`` is the worker address holding
     shard ``i``; ``open_seconds[i]`` how long its host took to open it."""
 
-    def __init__(self, client, shards: list[Shard], threads: int = 8):
+    def __init__(self, client, shards: list[Shard]):
         self.client, self.shards = client, shards
         self.hosts: dict[str, object] = {}
         self._futures: dict[str, object] = {}
         self.placed: dict[int, str] = {}
         self.open_seconds: dict[int, float] = {}
         self.recoveries = 0
-        self._pool = ThreadPoolExecutor(max_workers=threads)  # the hosts' calls of a step, at once
         self._place(list(range(len(shards))))
 
     def close(self) -> None:
-        self._pool.shutdown()
         self.hosts.clear()
         for future in self._futures.values():
             future.release()
@@ -284,10 +320,11 @@ class ResidentShards:
             if settings.dtw == "exact":
                 clock.lap("candidates")
                 # 3. scoring: batches on the coordinator, each anchor scored on its shard's host
-                scorers = [_Remote(self.hosts[self.placed[i]], qid, i) if len(a.motion) else None
+                batches = _Batches()
+                scorers = [_Remote(self.hosts[self.placed[i]], qid, i, batches) if len(a.motion) else None
                            for i, a in enumerate(anchors)]
-                # one call per shard and batch (jobs=1: no split of a shard's batch, which answers the same)
-                score_open_end(anchors, scorers, replace(first, jobs=1), self._pool, None if second else own)
+                # jobs=1: a shard's part of a batch is not split (which answers the same); one call a host
+                score_open_end(anchors, scorers, replace(first, jobs=1), batches, None if second else own)
             else:
                 clock.lap("candidates")
         finally:
