@@ -17,7 +17,7 @@ a fresh process (importing SMoFinder, the first compiled call).
 Size: frames / landmarks at each δ; shard bytes (with their M-trees) against
 raw AMC bytes and against all-frame float32 features.
 
-``python -m bench.ingest [--quick] [--copies N] [--pairs N]``.
+``python -m bench.ingest [--quick] [--copies N] [--pairs N] [--pairs-only]``.
 """
 from __future__ import annotations
 
@@ -131,6 +131,20 @@ def stages(repeats: int = 3) -> list[list]:
     return rows
 
 
+def pairs_section(copies: int, n_pairs: int) -> str:
+    """The builds alternating 1 and 2 workers on the CMU set × ``copies``, as a results section's text."""
+    from smofinder.constants import DEFAULT_FEATURE
+    from smofinder.feature.kinds import default_delta
+
+    rows, ratios, mb = pairs(replicate(copies), n_pairs, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE))
+    return (f"{DEFAULT_FEATURE}, the CMU set × {copies} ({mb:.0f} MB of AMC), builds alternating 1 and 2 workers "
+            f"(`python -m bench.ingest --copies {copies} --pairs {n_pairs}`); 2 workers against 1 in the same pair: "
+            f"**{statistics.median(ratios):.2f}x** median ({', '.join(f'{r:.2f}' for r in ratios)}).\n\n" +
+            table(["pair", "workers", "load (1 min) before", "seconds", "MB/s of AMC", "MB/s per worker",
+                   "CPU s (all processes)", "MB per CPU s", "peak RSS MB (main)", "peak RSS MB (largest worker)",
+                   "2 vs 1"], rows))
+
+
 def run(quick: bool = False, copies: int | None = None, n_pairs: int | None = None) -> None:
     from smofinder.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
@@ -141,14 +155,7 @@ def run(quick: bool = False, copies: int | None = None, n_pairs: int | None = No
     n_pairs = n_pairs or (1 if quick else 3)
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
-    data = replicate(copies)
-    rows, ratios, mb = pairs(data, n_pairs, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE))
-    ingest = (f"{DEFAULT_FEATURE}, the CMU set × {copies} ({mb:.0f} MB of AMC), builds alternating 1 and 2 workers "
-              f"(`python -m bench.ingest --copies {copies} --pairs {n_pairs}`); 2 workers against 1 in the same pair: "
-              f"**{statistics.median(ratios):.2f}x** median ({', '.join(f'{r:.2f}' for r in ratios)}).\n\n" +
-              table(["pair", "workers", "load (1 min) before", "seconds", "MB/s of AMC", "MB/s per worker",
-                     "CPU s (all processes)", "MB per CPU s", "peak RSS MB (main)", "peak RSS MB (largest worker)",
-                     "2 vs 1"], rows))
+    ingest = pairs_section(copies, n_pairs)
     ingest += "\n\nPer-file stages in one warm process, and the start of a fresh one:\n\n" + \
         table(["stage", "seconds", "MB/s of AMC"], stages(1 if quick else 3))
     sizes = []
@@ -170,4 +177,9 @@ def _arg(name: str) -> int | None:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv, copies=_arg("--copies"), n_pairs=_arg("--pairs"))
+    if "--pairs-only" in sys.argv:  # the alternating builds alone
+        build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
+        append_results("Ingest, 1 and 2 workers alternating", pairs_section(_arg("--copies") or 4, _arg("--pairs") or 3),
+                       False)
+    else:
+        run(quick="--quick" in sys.argv, copies=_arg("--copies"), n_pairs=_arg("--pairs"))
