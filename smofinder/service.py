@@ -41,7 +41,8 @@ class Index:
     :meth:`query` (a motion file and a frame range) or :meth:`query_features`
     (feature vectors).  A shard that is missing or damaged is left out and
     named in ``damaged`` (one message each); the others answer.  ``backend``
-    runs the query's fan-out (default: ``jobs`` threads).  ``report`` is what
+    runs the query's fan-out (default: ``jobs`` threads; on Dask the shards resident on its
+    workers: :mod:`smofinder.pipeline.resident`).  ``report`` is what
     the last :meth:`build`, :meth:`ingest` or :meth:`reindex` of this object
     did (``None`` before any)."""
 
@@ -52,7 +53,13 @@ class Index:
         self._read_shards()
         # Threads by default, not joblib: the compiled DTW and M-tree kernels release
         # the GIL, and joblib's threading backend costs about 10 ms a call (measured).
-        self._pool = (backend or Backend("threading", jobs=jobs)).executor()
+        backend = backend or Backend("threading", jobs=jobs)
+        self._resident = None
+        if backend.name == "dask" and self.shards:  # the shards kept open on its workers
+            from smofinder.pipeline.resident import ResidentShards
+
+            self._resident = ResidentShards(backend.client, self.shards)
+        self._pool = None if self._resident is not None else backend.executor()
 
     def _read_shards(self) -> None:
         """(Re)read the manifest and open its live shards."""
@@ -134,6 +141,8 @@ class Index:
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        if self._resident is not None:
+            self._resident.close()
 
     def __enter__(self) -> "Index":
         return self
@@ -266,7 +275,8 @@ class Index:
                           band=band, fastdtw_radius=fastdtw_radius, refine=refine,
                           warp_penalty=default_warp_penalty(self.feature) if warp_penalty is None else warp_penalty)
         check_clip(np.asarray(clip_features), clip_fps, s.step)
-        return run_query(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
+        run = run_query if self._resident is None else self._resident.run_query  # the same path, on the workers
+        return run(self.shards, clip_features, self.delta, self.spec.weights, s, exclude=exclude,
                          pool=self._pool, timings=timings, clip_fps=clip_fps, source=source,
                          exclude_motion=exclude_motion)
 

@@ -4,10 +4,11 @@ a ``dask.distributed`` cluster).
 
 The same code runs on every backend: parsing and segmenting motions when
 indexing (a ``joblib.Parallel``, :meth:`Backend.parallel`), and the query's
-fan-out over shards (a ``concurrent.futures.Executor``, :meth:`Backend.executor`:
-for Dask the client's own, as joblib costs about 10 ms a call) (a :class:`~smofinder.index.shard.Shard`
-travels to a worker process as a reference to its file, which the worker
-reads once from storage every worker can see).  ``dask`` connects to the
+fan-out over shards (a ``concurrent.futures.Executor``, :meth:`Backend.executor`,
+threads or loky processes; on Dask the shards are resident instead
+(:class:`smofinder.Index` starts :mod:`smofinder.pipeline.resident`'s
+hosts on the backend's :attr:`Backend.client`: each worker opens its share of
+them once, from storage every worker can see, and a query ships only the clip).  ``dask`` connects to the
 scheduler at ``scheduler`` (``tcp://host:8786``) or, without one, starts a
 local cluster of ``jobs`` worker processes for the backend's lifetime.
 ``dask[distributed]`` is the optional extra ``smofinder[dask]``.

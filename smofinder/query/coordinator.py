@@ -199,11 +199,16 @@ def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, we
 
 
 def second_stage(shards: list[Shard], anchors: list, clip_scaled: np.ndarray, clip_fps: float,
-                 settings: QuerySettings, pool, clock: Clock, own: Source | None) -> list[Match]:
+                 settings: QuerySettings, pool, clock: Clock, own: Source | None, refiner=None) -> list[Match]:
     """Steps 5 and 6: the first stage's best passages (``anchors`` scored for
     :attr:`QuerySettings.rescored`), and the clip's own frames ``own``, scored
     again on the shards' frame samples, and the ``k`` best of those; more of
-    the first stage's are scored while passages that became one leave fewer than ``k``."""
+    the first stage's are scored while passages that became one leave fewer than ``k``.
+    ``refiner(candidates)`` does the scoring (default: :func:`~smofinder.query.refine.refine`
+    here; resident shards on Dask: on their workers)."""
+    if refiner is None:
+        run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
+        refiner = lambda cs: refine(shards, cs, clip_scaled, clip_fps, settings, run, own)  # noqa: E731
     rescored = settings.rescored
     ranked = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
               for i, r, cost in greedy(anchors, 4 * rescored, per_motion=settings.per_motion)]
@@ -211,13 +216,12 @@ def second_stage(shards: list[Shard], anchors: list, clip_scaled: np.ndarray, cl
     if own is not None:  # the clip's own frames, when it was cut from an indexed motion: its passage for sure
         shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
     clock.lap("dtw")
-    run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
-    refined, done = refine(shards, shortlist, clip_scaled, clip_fps, settings, run, own), rescored
+    refined, done = refiner(shortlist), rescored
     while True:
         matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
         if len(matches) == settings.k or done >= len(ranked):  # passages that became one: refine the next ones
             break
-        refined += refine(shards, ranked[done:done + rescored], clip_scaled, clip_fps, settings, run, own)
+        refined += refiner(ranked[done:done + rescored])
         done += rescored
     clock.lap("refine")
     return matches
