@@ -46,9 +46,8 @@ from dataclasses import replace
 import numpy as np
 
 from smofinder.core.constants import REFERENCE_FPS
-from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard, shared_shard
-from smofinder.query.coordinator import locate, run_query, second_stage
+from smofinder.query.coordinator import clip_landmarks, locate, run_query, second_stage
 from smofinder.query.refine import Candidate
 from smofinder.query.scoring import (Anchors, Scorer, clip_samples, find_anchors, in_frames, score_fixed,
                                      score_open_end)
@@ -285,12 +284,7 @@ class ResidentShards:
         if n == 0:
             raise ValueError("the clip has no frames")
         sqrt_w = np.sqrt(weights)
-        q_frames, q_spans = segment(clip_features, weights, delta)
-        q_scaled = clip_features[q_frames] * sqrt_w
-        single = len(q_frames) == 1
-        cut = (int(q_spans[0]), int(q_spans[-1]))
-        radius = settings.epsilon + delta
-        points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+        points, cut, single, radius = clip_landmarks(clip_features, delta, weights, settings)
         # 1. search: every shard's nearest, then the n nearest over all shards (coordinator.search's rule)
         near: dict[int, list] = {}
         for got in self._each(lambda h, ids: h.search(points, radius, settings.anchors)).values():

@@ -156,6 +156,18 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     return second_stage(shards, anchors, clip_scaled, clip_fps, settings, pool, clock, own)
 
 
+def clip_landmarks(clip_features: np.ndarray, delta: float, weights: np.ndarray,
+                   settings: QuerySettings) -> tuple[list[np.ndarray], tuple[int, int], bool, float]:
+    """Step 1's query points: the clip's first and last landmark scaled by
+    ``sqrt(weights)`` (one if the clip is one landmark), how much of their spans a
+    passage may cover (``cut``, see 3.), whether it is one landmark, and the search radius ``ε + δ``."""
+    q_frames, q_spans = segment(clip_features, weights, delta)
+    q_scaled = clip_features[q_frames] * np.sqrt(weights)
+    single = len(q_frames) == 1
+    points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+    return points, (int(q_spans[0]), int(q_spans[-1])), single, settings.epsilon + delta
+
+
 def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
                 settings: QuerySettings, keep: int, clip_fps: float, pool, clock: Clock, exclude=None,
                 left_out: Source | None = None, held: Source | None = None) -> list:
@@ -166,13 +178,7 @@ def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, we
     shard's scored :class:`~smofinder.query.scoring.Anchors`."""
     n = len(clip_features)
     sqrt_w = np.sqrt(weights)
-    q_frames, q_spans = segment(clip_features, weights, delta)
-    q_scaled = clip_features[q_frames] * sqrt_w
-    single = len(q_frames) == 1
-    # How much of the first and last landmark's span a passage may cover (see 3.)
-    cut = (int(q_spans[0]), int(q_spans[-1]))
-    radius = settings.epsilon + delta
-    points = [q_scaled[0]] if single else [q_scaled[0], q_scaled[-1]]
+    points, cut, single, radius = clip_landmarks(clip_features, delta, weights, settings)
     near = pool_map(pool, lambda q: search(shards, q, radius, settings.anchors), points)
     if single:  # one landmark: start anchors only
         near.append([(rows[:0], dist[:0]) for rows, dist in near[0]])
