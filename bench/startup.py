@@ -21,11 +21,35 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 import smofinder
+from smofinder.core.constants import DEFAULT_FPS, DEFAULT_SHARD_LANDMARKS
+from smofinder.index.shard import MotionRecord
 from smofinder.pipeline.lifecycle import build_from_records
 
-from .common import DATA, append_results, scratch, table
-from .scale import SHARD, _grown_records
+from .common import DATA, append_results, scratch, table, warped_copy
+
+SHARD = DEFAULT_SHARD_LANDMARKS  # the default: the grown index is what a user would build
+
+
+def _grown_records(index, size: int, seed: int = 1) -> list[MotionRecord]:
+    """Motions of grown landmarks (unscaled features), about ``size`` landmarks in all: the indexed
+    motions' landmarks time-warped and with noise (:func:`bench.common.warped_copy`)."""
+    rng = np.random.default_rng(seed)
+    motions = [(sh.features[a:a + n].astype(np.float64), sh.span[a:a + n])
+               for sh in index.shards for a, n in zip(sh.motions["lm_start"], sh.motions["lm_count"])]
+    spread = np.concatenate([m for m, _ in motions]).std(axis=0)
+    records, total = [], 0
+    while total < size:
+        feats, spans = motions[rng.integers(len(motions))]
+        warped, t, factor = warped_copy(rng, feats, spread)
+        span = np.maximum(1, np.rint(spans[np.rint(t).astype(int)] * factor)).astype(np.int64)
+        frames = np.concatenate(([0], np.cumsum(span)[:-1]))
+        records.append(MotionRecord(f"grown_{len(records)}", f"/grown/{len(records):07d}.amc", "", "", int(span.sum()), 1,
+                                    DEFAULT_FPS, warped.astype(np.float32), frames, span))
+        total += len(warped)
+    return records
 
 _PHASES = r"""
 import contextlib, io, json, sys, time
