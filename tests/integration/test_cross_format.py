@@ -115,8 +115,8 @@ def test_a_clip_finds_its_twin_in_the_other_format(mixed_index, bvh, cmu):
     (covering at least 80 % of the passage found in its own file, one row
     later in the BVH), and the reverse; queried from the BVH and from the AMC, each
     of the same clip's three best results is of a trial that the other query
-    finds within 0.01 of its own third distance (the twins' frames differ by
-    about that much, so near ties may swap places)."""
+    finds too, at most 0.01 farther (the twins' frames differ by about that
+    much, so near ties may swap places; a motion may hold several results)."""
     takes = [(b, amc) for b, amc, _ in _takes(bvh, cmu) if mixed_index.indexed(amc)["n_frames"] >= CLIP + 80]
     assert len(takes) >= 20
     first = 41  # AMC frame 41 is BVH row 42
@@ -134,7 +134,7 @@ def test_a_clip_finds_its_twin_in_the_other_format(mixed_index, bvh, cmu):
             for m in other:
                 nearest.setdefault(m.motion, m.distance)
             for m in one[:3]:
-                assert nearest.get(m.motion, np.inf) <= other[2].distance + 0.01, (b.name, from_bvh, from_amc)
+                assert nearest.get(m.motion, np.inf) <= m.distance + 0.01, (b.name, from_bvh, from_amc)
 
 
 @pytest.fixture(scope="module")
