@@ -41,6 +41,7 @@ venv: $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/python -m smofinder.warmup --part queries  # the rest of the query kernels (banded DTW, alignment), as serve's
 	touch $(TEST_STAMP)
 
 # Optional: the kernels compiled ahead of time into smofinder/_kernels*.so (numba's pycc, which
