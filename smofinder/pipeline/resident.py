@@ -47,11 +47,11 @@ import numpy as np
 
 from smofinder.core.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard, shared_shard
-from smofinder.query.coordinator import clip_landmarks, locate, run_query, second_stage
+from smofinder.query.coordinator import clip_landmarks, run_query
 from smofinder.query.refine import Candidate
 from smofinder.query.scoring import (Anchors, Scorer, clip_samples, find_anchors, in_frames, score_fixed,
                                      score_open_end)
-from smofinder.query.select import Match, select
+from smofinder.query.select import Match
 from smofinder.query.settings import QuerySettings
 
 CALL_TIMEOUT = 300  #: seconds a host's answer may take before its worker counts as lost
@@ -259,31 +259,26 @@ class ResidentShards:
                   clip_fps: float = REFERENCE_FPS, source: tuple[int, int, int] | None = None,
                   exclude_motion: bool = False) -> list[Match]:
         """:func:`~smofinder.query.coordinator.run_query` (same arguments and
-        answer) on the resident shards; ``exclude`` (a callable on the
-        coordinator) runs the local path instead."""
-        if exclude is not None or shards is not self.shards:
-            return run_query(shards, clip_features, delta, weights, settings, exclude=exclude, pool=None,
-                             timings=timings, clip_fps=clip_fps, source=source, exclude_motion=exclude_motion)
+        answer) with its first stage and its second stage's scoring on the
+        resident shards; ``exclude`` (a callable on the coordinator) runs the
+        local path instead."""
+        remote = exclude is None and shards is self.shards
         for attempt in range(3):
             try:
-                return self._query(clip_features, delta, weights, settings, timings, clip_fps, source, exclude_motion)
+                return run_query(shards, clip_features, delta, weights, settings, exclude=exclude, pool=None,
+                                 timings=timings, clip_fps=clip_fps, source=source, exclude_motion=exclude_motion,
+                                 first=self._first_stage if remote else None, refiner=self._refine if remote else None)
             except Exception:
-                if attempt == 2 or not self._recover():
+                if not remote or attempt == 2 or not self._recover():
                     raise
         raise AssertionError("unreachable")
 
-    def _query(self, clip_features, delta, weights, settings, timings, clip_fps, source, exclude_motion) -> list[Match]:
-        from smofinder.core.clock import Clock
-
-        if settings.warp_penalty is None:
-            raise ValueError("run_query needs settings.warp_penalty")
-        clock = Clock(timings)
-        shards, qid = self.shards, uuid.uuid4().hex
-        clip_features = np.asarray(clip_features, dtype=np.float64)
+    def _first_stage(self, shards, clip_features, delta, weights, settings, keep, clip_fps, pool, clock,
+                     exclude=None, left_out=None, held=None) -> list[Anchors]:
+        """:func:`~smofinder.query.coordinator.first_stage` (same arguments and answer; ``pool``
+        and ``exclude`` unused), each step's per-shard work on the hosts."""
+        qid = uuid.uuid4().hex
         n = len(clip_features)
-        if n == 0:
-            raise ValueError("the clip has no frames")
-        sqrt_w = np.sqrt(weights)
         points, cut, single, radius = clip_landmarks(clip_features, delta, weights, settings)
         # 1. search: every shard's nearest, then the n nearest over all shards (coordinator.search's rule)
         near: dict[int, list] = {}
@@ -293,45 +288,32 @@ class ResidentShards:
         if single:
             found = [[f[0], (f[0][0][:0], f[0][1][:0])] for f in found]
         clock.lap("search")
-        own = locate(shards, source)
-        clip_scaled = clip_features * sqrt_w
-        query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
-        dropped = (own.shard, own.motion) if exclude_motion and own is not None else None
-        if exclude_motion:
-            own = None
-        # 2. anchors (and their scorers, kept on the hosts)
-        arrays: dict[int, tuple] = {}
-        for got in self._each(lambda h, ids: h.anchors(qid, {i: found[i] for i in ids}, cut, single, settings,
-                                                       clip_fps, query, n, dropped)).values():
-            arrays.update(got)
-        anchors = []
-        for i in range(len(shards)):
-            motion, frame, forward, dist, step, start, stop, cost = arrays[i]
-            a = Anchors(motion, frame, forward, dist, step)
-            a.start, a.stop, a.cost = start, stop, cost
-            anchors.append(a)
-        second = settings.refine and any(sh.samples is not None for sh in shards)
-        first = replace(settings, k=settings.shortlist) if second else settings
+        query = clip_samples(clip_features * np.sqrt(weights), settings.step * clip_fps / REFERENCE_FPS)
+        dropped = (left_out.shard, left_out.motion) if left_out is not None else None
         try:
+            # 2. anchors (and their scorers, kept on the hosts)
+            arrays: dict[int, tuple] = {}
+            for got in self._each(lambda h, ids: h.anchors(qid, {i: found[i] for i in ids}, cut, single, settings,
+                                                           clip_fps, query, n, dropped)).values():
+                arrays.update(got)
+            anchors = []
+            for i in range(len(shards)):
+                motion, frame, forward, dist, step, start, stop, cost = arrays[i]
+                a = Anchors(motion, frame, forward, dist, step)
+                a.start, a.stop, a.cost = start, stop, cost
+                anchors.append(a)
+            clock.lap("candidates")
             if settings.dtw == "exact":
-                clock.lap("candidates")
                 # 3. scoring: batches on the coordinator, each anchor scored on its shard's host
                 batches = _Batches()
                 scorers = [_Remote(self.hosts[self.placed[i]], qid, i, batches) if len(a.motion) else None
                            for i, a in enumerate(anchors)]
                 # jobs=1: a shard's part of a batch is not split (which answers the same); one call a host
-                score_open_end(anchors, scorers, replace(first, jobs=1), batches, None if second else own)
-            else:
-                clock.lap("candidates")
+                score_open_end(anchors, scorers, replace(settings, k=keep, jobs=1), batches, held)
         finally:
             for host in self.hosts.values():
                 host.done(qid)
-        if not second:
-            matches = select(shards, anchors, settings.k, settings.per_motion, own)
-            clock.lap("dtw")
-            return matches
-        return second_stage(shards, anchors, clip_scaled, clip_fps, settings, None, clock, own,
-                            lambda cs: self._refine(cs, clip_scaled, clip_fps, settings, own))
+        return anchors
 
     def _refine(self, candidates: list[Candidate], clip_scaled, clip_fps, settings, own) -> list[Candidate]:
         """The candidates refined on their shards' hosts, in the order :func:`~smofinder.query.refine.refine`

@@ -114,7 +114,8 @@ def locate(shards: list[Shard], source: tuple[int, int, int] | None) -> Source |
 def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weights: np.ndarray,
               settings: QuerySettings, exclude=None, pool=None,
               timings: dict | None = None, clip_fps: float = REFERENCE_FPS,
-              source: tuple[int, int, int] | None = None, exclude_motion: bool = False) -> list[Match]:
+              source: tuple[int, int, int] | None = None, exclude_motion: bool = False,
+              first=None, refiner=None) -> list[Match]:
     """The query path over ``shards`` for a clip's features ``(n_frames, D)``
     at ``clip_fps`` frames per second.
 
@@ -129,7 +130,11 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     several shards; ``timings``, if
     given, receives the seconds spent in ``search`` (clip landmarks and the
     M-trees), ``candidates`` (anchors and distance tables) and ``dtw``
-    (scoring and selection)."""
+    (scoring and selection).
+
+    ``first`` (default :func:`first_stage`, same arguments) and ``refiner``
+    (:func:`second_stage`'s) run the stages elsewhere: on the resident shards
+    of a Dask cluster (:mod:`smofinder.pipeline.resident`)."""
     if settings.warp_penalty is None:
         raise ValueError("run_query needs settings.warp_penalty (the feature's: smofinder.feature.kinds.default_warp_penalty)")
     clock = Clock(timings)
@@ -144,16 +149,16 @@ def run_query(shards: list[Shard], clip_features: np.ndarray, delta: float, weig
     # with a second stage the first abandons against its k + 5-th best (QuerySettings.shortlist) and the
     # second takes up to QuerySettings.rescored of what it scored; the rule of the clip's own frames
     # waits: the passage nearest the clip may not be the first stage's cheapest on them
-    anchors = first_stage(shards, clip_features, delta, weights, settings, settings.shortlist if second else settings.k,
-                          clip_fps, pool, clock, exclude, own if exclude_motion else None,
-                          None if second or exclude_motion else own)
+    anchors = (first or first_stage)(shards, clip_features, delta, weights, settings,
+                                     settings.shortlist if second else settings.k, clip_fps, pool, clock, exclude,
+                                     own if exclude_motion else None, None if second or exclude_motion else own)
     if exclude_motion:
         own = None
     if not second:
         matches = select(shards, anchors, settings.k, settings.per_motion, own)
         clock.lap("dtw")
         return matches
-    return second_stage(shards, anchors, clip_scaled, clip_fps, settings, pool, clock, own)
+    return second_stage(shards, anchors, clip_scaled, clip_fps, settings, pool, clock, own, refiner)
 
 
 def clip_landmarks(clip_features: np.ndarray, delta: float, weights: np.ndarray,
@@ -210,11 +215,11 @@ def second_stage(shards: list[Shard], anchors: list, clip_scaled: np.ndarray, cl
     :attr:`QuerySettings.rescored`), and the clip's own frames ``own``, scored
     again on the shards' frame samples, and the ``k`` best of those; more of
     the first stage's are scored while passages that became one leave fewer than ``k``.
-    ``refiner(candidates)`` does the scoring (default: :func:`~smofinder.query.refine.refine`
-    here; resident shards on Dask: on their workers)."""
+    ``refiner(candidates, clip_scaled, clip_fps, settings, own)`` does the scoring (default:
+    :func:`~smofinder.query.refine.refine` here; resident shards on Dask: on their workers)."""
     if refiner is None:
         run = lambda fn, xs: pool_map(pool, fn, xs)  # noqa: E731
-        refiner = lambda cs: refine(shards, cs, clip_scaled, clip_fps, settings, run, own)  # noqa: E731
+        refiner = lambda cs, *rest: refine(shards, cs, *rest[:3], run, rest[3])  # noqa: E731
     rescored = settings.rescored
     ranked = [Candidate(i, int(anchors[i].motion[r]), int(anchors[i].start[r]), int(anchors[i].stop[r]), cost)
               for i, r, cost in greedy(anchors, 4 * rescored, per_motion=settings.per_motion)]
@@ -222,12 +227,12 @@ def second_stage(shards: list[Shard], anchors: list, clip_scaled: np.ndarray, cl
     if own is not None:  # the clip's own frames, when it was cut from an indexed motion: its passage for sure
         shortlist.append(Candidate(own.shard, own.motion, own.start, own.stop, np.inf))
     clock.lap("dtw")
-    refined, done = refiner(shortlist), rescored
+    refined, done = refiner(shortlist, clip_scaled, clip_fps, settings, own), rescored
     while True:
         matches = select(shards, [_passages(refined, i) for i in range(len(shards))], settings.k, settings.per_motion, own)
         if len(matches) == settings.k or done >= len(ranked):  # passages that became one: refine the next ones
             break
-        refined += refiner(ranked[done:done + rescored])
+        refined += refiner(ranked[done:done + rescored], clip_scaled, clip_fps, settings, own)
         done += rescored
     clock.lap("refine")
     return matches
