@@ -50,23 +50,26 @@ class Index:
         self.directory = Path(directory)
         self.jobs = jobs
         self.report: BuildReport | None = None
-        self._read_shards()
         # Threads by default, not joblib: the compiled DTW and M-tree kernels release
         # the GIL, and joblib's threading backend costs about 10 ms a call (measured).
-        backend = backend or Backend("threading", jobs=jobs)
+        self._backend = backend or Backend("threading", jobs=jobs)
         self._resident = None
-        if backend.name == "dask" and self.shards:  # the shards kept open on its workers
-            from smofinder.pipeline.resident import ResidentShards
-
-            self._resident = ResidentShards(backend.client, self.shards)
-        self._pool = None if self._resident is not None else backend.executor()
+        self._pool = None if self._backend.name == "dask" else self._backend.executor()
+        self._read_shards()
 
     def _read_shards(self) -> None:
-        """(Re)read the manifest and open its live shards."""
+        """(Re)read the manifest and open its live shards (on Dask: kept open on its workers)."""
         self.manifest, self.shards, self.damaged = open_shards(self.directory)
         specs = [s.spec for s in self.shards]
         self.spec = specs[0] if specs else None
         self.__dict__.pop("_motions_by_id", None)
+        if self._resident is not None:
+            self._resident.close()
+            self._resident = None
+        if self._backend.name == "dask" and self.shards:
+            from smofinder.pipeline.resident import ResidentShards
+
+            self._resident = ResidentShards(self._backend.client, self.shards)
 
     @classmethod
     def open(cls, directory: str | Path = "shards", *, jobs: int = 2, backend: Backend | None = None) -> "Index":

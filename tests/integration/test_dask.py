@@ -96,3 +96,7 @@ def test_resident_shards_equal_local_and_survive_a_lost_worker(cmu, tmp_path):
         assert ask() == local
         assert resident.recoveries == 1 and victim not in resident.placed.values()
         assert sorted(resident.placed) == list(range(8))
+        # motions ingested through the opened index: its new shard is resident too, and it answers as the local path
+        index.ingest([str(cmu / "10")])
+        assert sorted(index._resident.placed) == list(range(len(index.shards))) and len(index.shards) > 8
+        assert ask() == answers(shards, queries)
