@@ -277,10 +277,9 @@ def _sample(path: str, fps: float | None, take: str | None):
     if not scene.stacks:
         raise FormatError(path, None, "no animation stack in the file")
     if take is None:
-        moving = [k for k in range(len(scene.stacks)) if _moves(scene, k, nodes)]
-        if not moving:
+        stack = next((k for k in range(len(scene.stacks)) if _moves(scene, k, nodes)), None)  # the first only
+        if stack is None:
             raise FormatError(path, None, f"no animation stack moves the skeleton ({', '.join(scene.stack_names)})")
-        stack = moving[0]
     elif take in scene.stack_names:
         stack = scene.stack_names.index(take)
     else:
