@@ -141,7 +141,7 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
             cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": qbox["x"] + dx, "y": cy}]})
         cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
         assert page.get_attribute("#query-view", "data-camera") != camera
-        page.wait_for_timeout(500)  # (a tap at once after a swipe is taken as a double tap)
+        page.wait_for_timeout(1000)  # (a tap soon after a swipe is taken as a double tap: 500 ms was too soon under load)
 
         # Nothing covers the Find button: a tap at its middle reaches it and the query runs.
         page.locator("#run-query").scroll_into_view_if_needed()
