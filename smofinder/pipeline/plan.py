@@ -126,12 +126,14 @@ def find_files(roots: list, asf_dir: str | Path | None, report: BuildReport) -> 
     """Every motion below ``roots`` (each take of a glTF or FBX file that has several:
     :func:`~smofinder.motions.load.takes`), paired with its skeleton, once each, sorted by path."""
     files: dict[str, File] = {}
+    seen: set[str] = set()  # the files found, whether one motion or several takes
     for root in roots:
         finder = SkeletonFinder(root if Path(root).is_dir() else None, asf_dir)
         for motion in find_motion_files(root):
             path = str(motion.resolve())
-            if path in files or any(k.startswith(path + ":") for k in files):
+            if path in seen:
                 continue
+            seen.add(path)
             if not _utf8(path):
                 files[path] = File(path, error=f"{_escaped(path)}: the file name is not UTF-8 (the index stores "
                                                "names as UTF-8): rename it to index it")
