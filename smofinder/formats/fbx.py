@@ -14,7 +14,11 @@ moves* is a take (:func:`fbx_takes`); a stack whose bones stay put (the
 static ``Take 001`` some exporters write beside the real one) is none.
 
 Each stack is sampled like a BVH file, at the file's frame rate (or ``fps``)
-from the stack's start to its end, in the file's own units and axes, and
+from the stack's start to its end, in the file's own units and axes (the
+rate the motion reports is rounded to a whole number within 0.01 %, as BVH
+Frame Times are, but the frames are the file's own: Blender writes 120.0048
+Hz for a 120 Hz scene, whose keys 1,308 frames at 120 Hz miss by 0.04 of a
+frame, enough to put a kick's head 1.2e-3 of the figure's height off), and
 read into the BVH reader's shapes (:class:`~smofinder.formats.bvh.BVHSkeleton`,
 :class:`~smofinder.formats.bvh.BVHMotion`), so that the BVH kinematics,
 mappings and up-axis rules apply unchanged.  Each node's world matrix is
@@ -285,7 +289,8 @@ def _sample(path: str, fps: float | None, take: str | None):
     else:
         raise FormatError(path, None, f"no animation stack {take!r} (the file has {', '.join(map(repr, scene.stack_names))})")
     rate = _rate(scene, fps)
-    times = _times(scene, stack, rate)
+    own = scene.fps if fps is None and np.isfinite(scene.fps) and scene.fps > 0 else rate
+    times = _times(scene, stack, own)  # the file's frames: its own rate, not the rounded one (module docstring)
     names = [scene.nodes[n].name or f"node{n}" for n in nodes]
     return names, {n: scene.parent[n] for n in nodes}, rate, scene.world(stack, times, nodes), \
         scene.world(None, np.zeros(1), nodes)

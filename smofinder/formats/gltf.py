@@ -20,7 +20,11 @@ rotation, animated or at rest, as Euler angles in degrees) and
 top node always).  The animation is sampled in time like a BVH file: at
 ``fps`` (default: the rate of its keyframes, 1 / the median step, rounded
 to a whole number as BVH Frame Times are) from its first keyframe to its
-last.  A sample time that falls on a keyframe to within the keyframe
+last; where every frame has one keyframe time, within a quarter of a frame
+of its own, the keyframes' times themselves (Blender writes 119.996 Hz for
+a 120 Hz scene: 1,308 frames at 120 Hz fall 0.04 frames off its keys, and
+interpolating there put a kick's head 1.3e-3 of the figure's height off
+its BVH source).  A sample time that falls on a keyframe to within the keyframe
 times' float32 rounding (or a thousandth of a sample step) takes that
 keyframe's value as it is: ``k / 120`` s has no float32 form, and
 interpolating from the keyframe before would blend in up to 1e-5 of the
@@ -492,6 +496,10 @@ def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndar
     steps = steps[steps > 1e-9]
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
     times = start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
+    if fps is None and len(times) > 1:
+        keys = np.unique(keys)
+        if len(keys) == len(times) and np.all(np.abs(keys - times) <= 0.25 / rate):
+            return rate, keys  # one key a frame, the keys' own times (a rate off the rounded one does not drift)
     return rate, times
 
 

@@ -7,6 +7,7 @@ import csv
 import json
 import re
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ import pytest
 import smofinder
 from smofinder.core.errors import MappingError
 from smofinder.formats.bvh import read_bvh_file
+
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 from smofinder.formats.fbx import read_fbx_file
 from smofinder.formats.library import take_path
 from smofinder.kinematics import mapping
@@ -73,26 +76,47 @@ def _fit(a, b):
     return s, r, cb - s * ca @ r.T
 
 
-@pytest.mark.parametrize("suffix, bound", [(".glb", 2e-3), (".fbx", 2e-2)])
+def _twin_error(source, twin, suffix, frames=None):
+    """The largest distance of a joint of ``twin`` from the same joint of the BVH ``source``
+    over every frame (of the first ``frames`` of the source, if given), relative to the
+    figure's height, after the first frame's best similarity (whose scale must be the BVH's
+    units x 100 for FBX, x 1 for GLB)."""
+    sk0, m0 = smofinder.read_bvh(source, joint_positions="keep")
+    sk1, m1 = smofinder.read_bvh(twin)
+    common = [n for n in sk0.joint_names if n in sk1.joint_names and not n.endswith(":end")]
+    p0 = smofinder.positions(sk0, m0)[:frames, [sk0.joint_names.index(n) for n in common]]
+    p1 = smofinder.positions(sk1, m1)[:, [sk1.joint_names.index(n) for n in common]]
+    assert abs(len(p0) - len(p1)) <= 1, twin.name
+    n = min(len(p0), len(p1))
+    s, r, t = _fit(p0[0], p1[0])
+    assert s == pytest.approx(100.0 if suffix == ".fbx" else 1.0, rel=1e-4), twin.name
+    return np.abs(s * p0[:n] @ r.T + t - p1[:n]).max() / np.ptp(p1[0], axis=0).max()
+
+
+@pytest.mark.parametrize("suffix, bound", [(".glb", 3e-5), (".fbx", 2e-2)])
 def test_blender_twins_follow_their_bvh_source(rig_dir, suffix, bound):
     """The bl_* conversions: their joints are the BVH's in the same frames, the BVH's units x 100
-    (FBX) or x 1 (GLB) and turned by a rotation only.  Not to rounding: Blender's exporters
-    thin out the baked keys (what the files hold, as ufbx and Blender read them back), so the
-    bound is the files' own difference (docs/rigs.md)."""
+    (FBX) or x 1 (GLB) and turned by a rotation only.  The GLBs to 2.6e-5 of the height: what
+    Blender's own pose of the imported BVH is off (a finger of the Mixamo jump; the others
+    within 7e-6, bench/blender_twins.py).  The FBX files not to rounding: Blender's exporter
+    thinned out their baked keys (its default simplification), so the bound is the files' own
+    difference (docs/rigs.md)."""
     twins = sorted((rig_dir / "files").glob(f"bl_*{suffix}"))
     assert twins
     for twin in twins:
-        sk0, m0 = smofinder.read_bvh(_twin_source(rig_dir, twin), joint_positions="keep")
-        sk1, m1 = smofinder.read_bvh(twin)
-        common = [n for n in sk0.joint_names if n in sk1.joint_names and not n.endswith(":end")]
-        p0 = smofinder.positions(sk0, m0)[:, [sk0.joint_names.index(n) for n in common]]
-        p1 = smofinder.positions(sk1, m1)[:, [sk1.joint_names.index(n) for n in common]]
-        assert abs(len(p0) - len(p1)) <= 1, twin.name
-        n = min(len(p0), len(p1))
-        s, r, t = _fit(p0[0], p1[0])
-        assert s == pytest.approx(100.0 if suffix == ".fbx" else 1.0, rel=1e-4), twin.name
-        height = np.ptp(p1[0], axis=0).max()
-        assert np.abs(s * p0[:n] @ r.T + t - p1[:n]).max() <= bound * height, twin.name
+        assert _twin_error(_twin_source(rig_dir, twin), twin, suffix) <= bound, twin.name
+
+
+def test_an_fbx_with_every_key_follows_its_bvh_source_to_rounding(rig_dir):
+    """Blender's FBX of 400 frames of a 120 Hz BVH take with every baked key kept
+    (``bake_anim_simplify_factor=0``; ``tests/data``, made with bench/blender_twins.py's
+    options): the file's rate is 120.0048 Hz, and its frames are read at that rate, not
+    the rounded 120 Hz the motion reports (which fell 0.013 of a frame off the keys by the
+    last frame: 2.7e-4 of the height), so its joints are the BVH's to 1e-5 of the height."""
+    twin = DATA_DIR / "blender_frontkick001_400_every_key.fbx"
+    sk, m = smofinder.read_bvh(twin)
+    assert m.fps == 120.0 and m.n_frames == 400
+    assert _twin_error(rig_dir / "files" / "ad_asf_frontkick001.bvh", twin, ".fbx", frames=400) <= 1e-5
 
 
 def _labels(rig_dir):
