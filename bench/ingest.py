@@ -9,7 +9,9 @@ builds alternate 1, 2, 1, 2 …, and each pair's ratio is of the same minute
 (a shared machine's load moves): MB/s of AMC (wall), the CPU seconds of the
 build and its workers, MB per CPU second (what a worker does with a core to
 itself), the 1-minute load before each build, and the peak resident memory
-of the coordinating process and of the largest worker.
+of the coordinating process and of the largest worker; beside them, what the
+machine gives 2 processes against 1 for the files' work alone
+(:func:`machine_ratio`), the bound of any 2-worker build here.
 Then where one worker's time goes: the per-file stages of
 :func:`smofinder.pipeline.worker.process_motion` in one warm process (CPU seconds,
 each stage's best of three passes over the set), and the one-time start of
@@ -91,6 +93,48 @@ def pairs(data: Path, n: int, feature: str, delta: float) -> tuple[list[list], l
     return rows, ratios, raw / 1e6
 
 
+_CEILING = r"""
+import json, sys, time, warnings
+warnings.simplefilter("ignore")
+from multiprocessing import get_context
+from smofinder.feature.kinds import default_delta
+from smofinder.pipeline.options import BuildReport
+from smofinder.pipeline.plan import find_files
+from smofinder.pipeline.worker import process_safely
+
+def work(files, barrier, out):
+    for f in files[:3]:  # warm: kernels loaded, caches filled
+        process_safely(*f)
+    barrier.wait()
+    t0 = time.perf_counter()
+    for f in files:
+        process_safely(*f)
+    out.put(time.perf_counter() - t0)
+
+delta = default_delta(sys.argv[2])
+files = [(f.path, f.skeleton, sys.argv[2], delta, 120.0, None) for f in find_files([sys.argv[1]], None, BuildReport())]
+ctx, seconds = get_context("fork"), {}
+for n in (1, 2):
+    barrier, out = ctx.Barrier(n), ctx.Queue()
+    procs = [ctx.Process(target=work, args=(files[i::n], barrier, out)) for i in range(n)]
+    for p in procs:
+        p.start()
+    seconds[n] = max(out.get() for _ in procs)
+    for p in procs:
+        p.join()
+print(json.dumps(seconds))
+"""
+
+
+def machine_ratio(data: Path, feature: str) -> float:
+    """What 2 processes give against 1 on this machine for the same files' own work (parse to
+    landmarks), with nothing else: forked, warm, the files dealt out in turn, no pool, no write."""
+    out = subprocess.run([sys.executable, "-c", _CEILING, str(data), feature], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)})
+    seconds = json.loads(out.stdout.strip().splitlines()[-1])
+    return seconds["1"] / seconds["2"]
+
+
 _START = r"""
 import time
 t0 = time.perf_counter()
@@ -136,10 +180,15 @@ def pairs_section(copies: int, n_pairs: int) -> str:
     from smofinder.core.constants import DEFAULT_FEATURE
     from smofinder.feature.kinds import default_delta
 
-    rows, ratios, mb = pairs(replicate(copies), n_pairs, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE))
+    data = replicate(copies)
+    rows, ratios, mb = pairs(data, n_pairs, DEFAULT_FEATURE, default_delta(DEFAULT_FEATURE))
+    machine = [machine_ratio(data, DEFAULT_FEATURE) for _ in range(n_pairs)]
     return (f"{DEFAULT_FEATURE}, the CMU set × {copies} ({mb:.0f} MB of AMC), builds alternating 1 and 2 workers "
             f"(`python -m bench.ingest --copies {copies} --pairs {n_pairs}`); 2 workers against 1 in the same pair: "
-            f"**{statistics.median(ratios):.2f}x** median ({', '.join(f'{r:.2f}' for r in ratios)}).\n\n" +
+            f"**{statistics.median(ratios):.2f}x** median ({', '.join(f'{r:.2f}' for r in ratios)}). What this "
+            f"machine gives 2 processes against 1 for the same files' own work alone (forked, warm, no pool, no "
+            f"write; {n_pairs} runs after the builds): {statistics.median(machine):.2f}x median "
+            f"({', '.join(f'{r:.2f}' for r in machine)}).\n\n" +
             table(["pair", "workers", "load (1 min) before", "seconds", "MB/s of AMC", "MB/s per worker",
                    "CPU s (all processes)", "MB per CPU s", "peak RSS MB (main)", "peak RSS MB (largest worker)",
                    "2 vs 1"], rows))

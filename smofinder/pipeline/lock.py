@@ -26,6 +26,19 @@ from smofinder.core.errors import LockBusy, ManifestError, writing
 
 LOCK_FILE = "writer.lock"
 POLL_SECONDS = 0.2
+_held: set[int] = set()  # the lock descriptors this process holds open
+
+
+def close_in_child() -> None:
+    """In a process forked from a writer (its ingest helpers): close the lock's
+    descriptors it inherited, so that the lock goes when the writer does, and
+    nothing but the writer can keep it (closing a copy never releases it)."""
+    for fd in list(_held):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _held.clear()
 
 
 def _holder(fd: int) -> str:
@@ -51,6 +64,7 @@ def writer_lock(directory: str | Path, command: str, wait: float | None = None,
         raise ManifestError(f"{directory / LOCK_FILE}: cannot open the writer lock ({e.strerror or e}"
                             f"{'; it is a symbolic link, not a file of the index folder' if e.errno == errno.ELOOP else ''})"
                             ) from None
+    _held.add(fd)
     try:
         deadline = None if wait is None else time.monotonic() + wait
         told = False
@@ -78,4 +92,5 @@ def writer_lock(directory: str | Path, command: str, wait: float | None = None,
             os.ftruncate(fd, 0)
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
+        _held.discard(fd)
         os.close(fd)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 import time
 from collections import deque
 from pathlib import Path
@@ -122,10 +123,9 @@ def largest_first(todo: list) -> list:
 
 def alongside(todo: list, args: Callable, helpers: int, ahead: int = 2) -> Iterator[tuple]:
     """``(file, process_safely(*args(file)))`` for every file of ``todo``, as
-    they finish: ``helpers`` loky processes (joblib's reusable executor, so a
-    long-lived caller starts them once) take the largest files first, at
-    most ``ahead`` each queued, and this process takes the smallest in
-    between, so that it returns soon to queue more.
+    they finish: ``helpers`` processes (:func:`_helpers`) take the largest
+    files first, at most ``ahead`` each queued, and this process takes the
+    smallest in between, so that it returns soon to queue more.
 
     Why (``bench/ingest.py``): a fresh worker process costs 0.8 s of CPU
     before its first file (starting Python, importing SMoFinder, loading
@@ -134,21 +134,69 @@ def alongside(todo: list, args: Callable, helpers: int, ahead: int = 2) -> Itera
     CMU slower than this process alone."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
+    pending = deque(largest_first(todo))
+    if pending:  # the smallest file first, here: its kernels are loaded before any helper forks
+        f = pending.pop()
+        yield f, process_safely(*args(f))
+    executor, own = _helpers(helpers)
+    running: dict = {}
+    try:
+        while pending or running:
+            while pending and len(running) < ahead * helpers:
+                f = pending.popleft()
+                running[executor.submit(process_safely, *args(f))] = f
+            if pending:
+                f = pending.pop()
+                yield f, process_safely(*args(f))
+                finished = [x for x in running if x.done()]
+            else:
+                finished = wait(running, return_when=FIRST_COMPLETED).done
+            for x in finished:
+                yield running.pop(x), x.result()
+    finally:
+        if own:
+            executor.shutdown(wait=True, cancel_futures=True)
+
+
+def _helpers(n: int):
+    """``(executor, whether to shut it down after)``: ``n`` processes forked
+    from this one, which has imported SMoFinder and loaded the kernels already
+    (a helper's first file 1.07 s into a run before, when it started Python
+    and loaded them itself), or, where forking is unsafe (a thread besides this
+    one: the web app's, a caller's) or impossible, joblib's reusable loky
+    executor, which a long-lived caller starts once."""
+    import threading
+
+    if threading.active_count() == 1 and sys.platform.startswith("linux"):
+        return forked_helpers(n), True
     from joblib.executor import get_memmapping_executor  # joblib's own reusable executor: loky's would replace it
 
-    pending = deque(largest_first(todo))
-    executor = get_memmapping_executor(helpers)
-    running: dict = {}
-    while pending or running:
-        while pending and len(running) < ahead * helpers:
-            f = pending.popleft()
-            running[executor.submit(process_safely, *args(f))] = f
-        if pending:
-            f = pending.pop()
-            yield f, process_safely(*args(f))
-            finished = [x for x in running if x.done()]
-        else:
-            finished = wait(running, return_when=FIRST_COMPLETED).done
-        for x in finished:
-            yield running.pop(x), x.result()
+    return get_memmapping_executor(n), False
+
+
+def forked_helpers(n: int):
+    """A pool of ``n`` processes forked from this one (Linux), each started by :func:`_forked`."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"), initializer=_forked,
+                               initargs=(os.getpid(),))
+
+
+def _forked(writer: int) -> None:
+    """A forked helper's start: it dies with this process (``kill -9`` of the
+    writer included: Linux's parent-death signal) and closes the writer lock it
+    inherited, so that the lock is the writer's alone (:mod:`~smofinder.pipeline.lock`)."""
+    import ctypes
+    import signal
+
+    from smofinder.pipeline.lock import close_in_child
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != writer:  # the writer died before the signal was set
+        os._exit(1)
+    close_in_child()
 

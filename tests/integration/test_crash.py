@@ -112,3 +112,40 @@ def test_kill_from_outside_while_writing(cmu, states, tmp_path):
     state = "after" if smofinder.open_index(shards).manifest.generation > 1 else "before"
     _check(shards, cmu, expect[state])
     _recover(shards, lib, cmu, expect["after"])
+
+
+def _children(pid: int) -> set[int]:
+    try:
+        return {int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()}
+    except OSError:
+        return set()
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads a process's children from Linux's /proc")
+def test_kill_of_a_two_worker_writer_takes_its_helpers_and_its_lock(cmu, tmp_path):
+    """kill -9 of an ingest with 2 jobs while its forked helper parses: the helper dies
+    with it (it held a copy of the writer lock's descriptor, which would have kept the
+    lock), the lock is free at once, and the next run indexes the library."""
+    from smofinder.pipeline.lock import writer_lock
+
+    lib, shards = tmp_path / "lib", tmp_path / "shards"
+    for subject in ("16", "09", "10", "64"):
+        copy_trials(cmu, lib, subject)
+    proc = Run("index", lib, "--shards", shards, "--jobs", "2")
+    deadline = time.monotonic() + 60
+    while not _children(proc.proc.pid):
+        assert proc.poll() is None and time.monotonic() < deadline, "no helper was started"
+        time.sleep(0.005)
+    helpers = _children(proc.proc.pid)
+    proc.kill()
+    assert proc.wait(60).returncode == -signal.SIGKILL
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{h}").exists() and "zombie" not in Path(f"/proc/{h}/status").read_text()
+              for h in helpers):
+        assert time.monotonic() < deadline, "a helper outlived its writer"
+        time.sleep(0.01)
+    with writer_lock(shards, "test", wait=0):  # LockBusy if anything still held it
+        pass
+    result = cli("index", lib, "--shards", shards)
+    assert result.exit_code == 0, result.output
+    assert smofinder.open_index(shards).stats()["motions"] == len(list(lib.rglob("*.amc")))
