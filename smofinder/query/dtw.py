@@ -129,16 +129,16 @@ def _floors(dist):
     """Each column's minimum of a distance table ``(n, U)``, and each row's
     minimum per block of :data:`BLOCK` columns."""
     n, u = dist.shape
-    col_min = np.empty(u)
+    col_min = np.full(u, np.inf)
     block_min = np.full((n, (u + BLOCK - 1) // BLOCK), np.inf)
-    for j in range(u):
-        blk, m = j // BLOCK, np.inf
-        for i in range(n):
-            d = dist[i, j]
-            m = min(m, d)
-            if d < block_min[i, blk]:
-                block_min[i, blk] = d
-        col_min[j] = m
+    for i in range(n):  # along the rows, as the table lies in memory
+        for start in range(0, u, BLOCK):
+            m = np.inf
+            for j in range(start, min(start + BLOCK, u)):
+                d = dist[i, j]
+                m = min(m, d)
+                col_min[j] = min(col_min[j], d)
+            block_min[i, start // BLOCK] = m
     return col_min, block_min
 
 
