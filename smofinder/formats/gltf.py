@@ -20,8 +20,8 @@ rotation, animated or at rest, as Euler angles in degrees) and
 top node always).  The animation is sampled in time like a BVH file: at
 ``fps`` (default: the rate of its keyframes, 1 / the median step, rounded
 to a whole number as BVH Frame Times are) from its first keyframe to its
-last; where every frame has one keyframe time, within a quarter of a frame
-of its own, the keyframes' times themselves (Blender writes 119.996 Hz for
+last; where the keyframes are evenly spaced (to a hundredth of a step, or
+float32 rounding), they are the frames, at their own times (Blender writes 119.996 Hz for
 a 120 Hz scene: 1,308 frames at 120 Hz fall 0.04 frames off its keys, and
 interpolating there put a kick's head 1.3e-3 of the figure's height off
 its BVH source).  A sample time that falls on a keyframe to within the keyframe
@@ -492,15 +492,29 @@ def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndar
     """The frame rate (``fps``, or the keys' own) and the times the animation is sampled at."""
     keys = np.concatenate([k for k, _, _ in channels.values()])
     start, end = float(keys.min()), float(keys.max())
+    own = _evenly_spaced(np.unique(keys)) if fps is None else None
+    if own is not None:  # the keys are the frames; the rate from their whole span, float32 steps being coarse
+        rate = _rate(np.array([(end - start) / (len(own) - 1)]))
+        _frame_count(path, end - start, rate, len(own))  # the same limits
+        return rate, own
     steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
     steps = steps[steps > 1e-9]
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
-    times = start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
-    if fps is None and len(times) > 1:
-        keys = np.unique(keys)
-        if len(keys) == len(times) and np.all(np.abs(keys - times) <= 0.25 / rate):
-            return rate, keys  # one key a frame, the keys' own times (a rate off the rounded one does not drift)
-    return rate, times
+    return rate, start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
+
+
+def _evenly_spaced(keys: np.ndarray) -> np.ndarray | None:
+    """``keys`` (sorted, distinct) if they are evenly spaced, each within a hundredth of
+    a step of its place (or four float32 steps of its time), else ``None``: then they
+    are the frames themselves, so that a rate a little off the rounded one never
+    drifts off them, however long the take."""
+    if len(keys) < 2:
+        return None
+    step = (keys[-1] - keys[0]) / (len(keys) - 1)
+    tolerance = np.maximum(0.01 * step, 4.0 * np.spacing(np.abs(keys).astype(np.float32)).astype(np.float64))
+    if not step > 0 or np.any(np.abs(keys - (keys[0] + np.arange(len(keys)) * step)) > tolerance):
+        return None
+    return keys
 
 
 def _sampled_nodes(path: str, nodes: list, order: list[int], index: dict[int, int], parent: dict[int, int],

@@ -543,3 +543,31 @@ def test_an_extreme_amc_root_translation_is_refused_naming_the_channel(tmp_path)
     channel = sk.joint_channels[0][1][1]
     with pytest.raises(FormatError, match=rf"s.amc: root {channel} in frame 3 is 1e\+154: beyond ±1e\+09"):
         read_amc(path, sk)
+
+
+@pytest.mark.parametrize("rate, n", [(119.996, 20_000), (120.0048, 20_000), (30.0, 40)])
+def test_evenly_spaced_keys_are_the_frames_however_long_the_take(tmp_path, rate, n):
+    """Keys one a frame at a rate a little off a whole one (Blender writes 1/119.996 s apart
+    for 120 Hz) are the frames themselves: the motion reports the rounded rate, but
+    frame k is key k, not an interpolation at k / 120 s (3.3 frames off the keys by the
+    end of this take at 120 Hz); the frame count is the keys'."""
+    times = np.arange(n) / rate
+    doc, blob = gltf_doc(times)
+    sk, motion = read_gltf_file(write_glb(tmp_path, doc, blob))
+    assert motion.fps == round(rate) and motion.n_frames == n
+    angles = np.linspace(0, 1, n)  # gltf_doc's rotation about x of the top node, key by key
+    got = np.radians(motion.values[:, [sk.joints[0].channels.index(c) for c in ("Xrotation",)]][:, 0])
+    assert np.abs(got - angles.astype(np.float32)).max() < 1e-5
+
+
+def test_unevenly_spaced_keys_are_sampled_at_the_rate(tmp_path):
+    """Keys of which some lie a tenth of a frame off an even spacing are not the frames:
+    the take is sampled at the rate of its keys (1 / the median step), every 1/30 s."""
+    times = np.arange(40) / 30.0
+    times[5:35:5] += 0.1 / 30
+    doc, blob = gltf_doc(times)
+    sk, motion = read_gltf_file(write_glb(tmp_path, doc, blob))
+    assert motion.fps == 30.0 and motion.n_frames == 40
+    angles = np.interp(np.arange(40) / 30.0, times, np.linspace(0, 1, 40))
+    got = np.radians(motion.values[:, sk.joints[0].channels.index("Xrotation")])
+    assert np.abs(got - angles).max() < 1e-5
