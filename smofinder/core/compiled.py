@@ -19,6 +19,10 @@ is kept beside it), for another numpy or Python, or has no
 entry for the call's argument types (dtype, dimensions, layout, writability
 of each array; type of each scalar).
 
+The JIT's on-disk cache is a folder of its own for each state of the
+package's sources (:func:`_cache_folder`), so no kernel ever runs code
+cached from other sources.
+
 ``SMOFINDER_COMPILED=jit`` (or ``aot``) forces one way for every process;
 ``auto`` (the default) is as above.  Both ways compile the same functions,
 so they give the same answers; a distance may differ in its last bit, because
@@ -128,8 +132,9 @@ def _numba_key(t) -> tuple | str | None:
     return None
 
 
+@functools.lru_cache(maxsize=1)
 def sources_digest() -> str:
-    """SHA-256 over every ``.py`` file of the package (names and bytes)."""
+    """SHA-256 over every ``.py`` file of the package (names and bytes), once a process."""
     h = hashlib.sha256()
     for path in sorted(PACKAGE.rglob("*.py")):
         h.update(str(path.relative_to(PACKAGE)).encode() + b"\0" + path.read_bytes() + b"\0")
@@ -196,6 +201,7 @@ def use_jit() -> None:
     global _mode
     with _lock:
         _mode = "jit"
+        _cache_folder()
         for k in _kernels:
             k.dispatcher  # noqa: B018 — made before any is compiled, so callers see dispatchers
         # kernels call kernels through their modules' globals: numba must find dispatchers there
@@ -204,6 +210,24 @@ def use_jit() -> None:
                 for attr, value in list(vars(module).items()):
                     if isinstance(value, Kernel):
                         setattr(module, attr, value.dispatcher)
+
+
+def _cache_folder() -> None:
+    """Point numba's on-disk cache at ``smofinder/__pycache__/numba-DIGEST``, a folder of
+    these very sources (:func:`sources_digest`), and remove the folders of other sources,
+    unless ``NUMBA_CACHE_DIR`` says where.  Numba keys a cached kernel by its own file
+    alone, while a kernel compiles in the kernels it calls from other files: after
+    ``query/dtw.py`` changed, the cached ``query/scoring.py`` kernels still ran the old
+    DTW recurrence beside new ones (their costs 7e-16 apart, which a test caught)."""
+    from numba.core import config
+
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    folder = PACKAGE / "__pycache__" / f"numba-{sources_digest()[:16]}"
+    config.CACHE_DIR = str(folder)
+    for old in folder.parent.glob("numba-*"):
+        if old != folder:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def build(output_dir: Path = PACKAGE) -> int:
