@@ -20,6 +20,7 @@ import subprocess
 import sys
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -64,16 +65,26 @@ def _joints(path: Path, keep: bool = False) -> tuple[list[str], np.ndarray]:
     return list(sk.joint_names), smofinder.positions(sk, m)
 
 
-def twin_error(source: Path, twin: Path) -> float:
-    """The largest distance of a joint of ``twin`` from the same joint of ``source``, over
-    every frame, relative to the figure's height (the first frame's best similarity applied)."""
+class TwinFit(NamedTuple):
+    """How a twin lies on its source (:func:`twin_fit`)."""
+
+    error: float  #: the largest distance of a joint from its place, over every frame, relative to the height
+    scale: float  #: of the first frame's best similarity: the twin's units over the source's
+    frames: int  #: the source's frames compared (all, or the first ``frames`` asked for)
+    twin_frames: int
+
+
+def twin_fit(source: Path, twin: Path, frames: int | None = None) -> TwinFit:
+    """How far the joints of ``twin`` lie from the same joints of the BVH ``source`` (of its
+    first ``frames`` frames, if given), the first frame's best similarity applied to every frame."""
     n0, p0 = _joints(source, keep=True)
     n1, p1 = _joints(twin)
     common = [n for n in n0 if n in n1 and not n.endswith(":end")]
-    a, b = p0[:, [n0.index(n) for n in common]], p1[:, [n1.index(n) for n in common]]
+    a, b = p0[:frames, [n0.index(n) for n in common]], p1[:, [n1.index(n) for n in common]]
     n = min(len(a), len(b))
     s, r, t = _fit(a[0], b[0])
-    return float(np.abs(s * a[:n] @ r.T + t - b[:n]).max() / np.ptp(b[0], axis=0).max())
+    error = float(np.abs(s * a[:n] @ r.T + t - b[:n]).max() / np.ptp(b[0], axis=0).max())
+    return TwinFit(error, float(s), len(a), len(b))
 
 
 def pose_error(source: Path, pose_file: Path) -> float:
@@ -103,8 +114,8 @@ def run(blender: str) -> None:
             subprocess.run([blender, str(script), str(source), str(out), stem], check=True, capture_output=True)
             shipped = sorted(p for p in files.glob(f"{stem}*.fbx") if re.fullmatch(rf"{stem}(_leafbones|_zup)?", p.stem))
             rows.append([source.name, pose_error(source, out / f"{stem}.pose.json"),
-                         twin_error(source, out / f"{stem}.glb"), twin_error(source, out / f"{stem}.fbx"),
-                         twin_error(source, glb), max(twin_error(source, p) for p in shipped)])
+                         twin_fit(source, out / f"{stem}.glb").error, twin_fit(source, out / f"{stem}.fbx").error,
+                         twin_fit(source, glb).error, max(twin_fit(source, p).error for p in shipped)])
     worst = [max(r[i] for r in rows) for i in range(1, 6)]
     rows.append(["all (largest)", *worst])
     body = ("`python -m bench.blender_twins --blender PYTHON` (Blender "

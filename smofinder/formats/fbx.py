@@ -146,12 +146,20 @@ def _times(scene: _Scene, stack: int, fps: float) -> np.ndarray:
     return start + np.arange(n) / fps
 
 
-def _rate(scene: _Scene, fps: float | None) -> float:
+def _own_rate(scene: _Scene, fps: float | None) -> float:
+    """The rate the frames are sampled at: ``fps``, or the file's own (30 Hz if it has none)."""
     if fps is not None:
         if not (np.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be a positive number, got {fps}")
         return float(fps)
-    rate = scene.fps if np.isfinite(scene.fps) and scene.fps > 0 else 30.0
+    return scene.fps if np.isfinite(scene.fps) and scene.fps > 0 else 30.0
+
+
+def _rate(scene: _Scene, fps: float | None) -> float:
+    """The rate the motion reports: :func:`_own_rate`, the file's rounded to a whole number within 0.01 %."""
+    rate = _own_rate(scene, fps)
+    if fps is not None:
+        return rate
     whole = round(rate)
     return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
 
@@ -289,8 +297,7 @@ def _sample(path: str, fps: float | None, take: str | None):
     else:
         raise FormatError(path, None, f"no animation stack {take!r} (the file has {', '.join(map(repr, scene.stack_names))})")
     rate = _rate(scene, fps)
-    own = scene.fps if fps is None and np.isfinite(scene.fps) and scene.fps > 0 else rate
-    times = _times(scene, stack, own)  # the file's frames: its own rate, not the rounded one (module docstring)
+    times = _times(scene, stack, _own_rate(scene, fps))  # the file's frames, not the rounded rate's (module docstring)
     names = [scene.nodes[n].name or f"node{n}" for n in nodes]
     return names, {n: scene.parent[n] for n in nodes}, rate, scene.world(stack, times, nodes), \
         scene.world(None, np.zeros(1), nodes)

@@ -491,8 +491,9 @@ def _node_channels(gltf, path: str, anim, index: dict[int, int], take_name: str)
 def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndarray]:
     """The frame rate (``fps``, or the keys' own) and the times the animation is sampled at."""
     keys = np.concatenate([k for k, _, _ in channels.values()])
-    start, end = float(keys.min()), float(keys.max())
-    own = _evenly_spaced(np.unique(keys)) if fps is None else None
+    distinct = np.unique(keys)
+    start, end = float(distinct[0]), float(distinct[-1])
+    own = _evenly_spaced(distinct) if fps is None else None
     if own is not None:  # the keys are the frames; the rate from their whole span, float32 steps being coarse
         rate = _rate(np.array([(end - start) / (len(own) - 1)]))
         _frame_count(path, end - start, rate, len(own))  # the same limits
@@ -500,7 +501,7 @@ def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndar
     steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
     steps = steps[steps > 1e-9]
     rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
-    return rate, start + np.arange(_frame_count(path, end - start, rate, len(np.unique(keys)))) / rate
+    return rate, start + np.arange(_frame_count(path, end - start, rate, len(distinct))) / rate
 
 
 def _evenly_spaced(keys: np.ndarray) -> np.ndarray | None:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from bench.blender_twins import twin_fit
 from smofinder.core.errors import MappingError
 from smofinder.formats.bvh import read_bvh_file
 
@@ -67,30 +68,15 @@ def _twin_source(rig_dir, twin):
     return rig_dir / "files" / (re.sub(r"_(leafbones|zup)$", "", twin.stem[3:]) + ".bvh")
 
 
-def _fit(a, b):
-    """Scale, rotation and shift that best take points ``a`` onto ``b`` (Kabsch)."""
-    ca, cb = a.mean(0), b.mean(0)
-    s = np.sqrt(((b - cb) ** 2).sum() / ((a - ca) ** 2).sum())
-    u, _, vt = np.linalg.svd((b - cb).T @ (a - ca))
-    r = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
-    return s, r, cb - s * ca @ r.T
-
-
 def _twin_error(source, twin, suffix, frames=None):
     """The largest distance of a joint of ``twin`` from the same joint of the BVH ``source``
     over every frame (of the first ``frames`` of the source, if given), relative to the
     figure's height, after the first frame's best similarity (whose scale must be the BVH's
-    units x 100 for FBX, x 1 for GLB)."""
-    sk0, m0 = smofinder.read_bvh(source, joint_positions="keep")
-    sk1, m1 = smofinder.read_bvh(twin)
-    common = [n for n in sk0.joint_names if n in sk1.joint_names and not n.endswith(":end")]
-    p0 = smofinder.positions(sk0, m0)[:frames, [sk0.joint_names.index(n) for n in common]]
-    p1 = smofinder.positions(sk1, m1)[:, [sk1.joint_names.index(n) for n in common]]
-    assert abs(len(p0) - len(p1)) <= 1, twin.name
-    n = min(len(p0), len(p1))
-    s, r, t = _fit(p0[0], p1[0])
-    assert s == pytest.approx(100.0 if suffix == ".fbx" else 1.0, rel=1e-4), twin.name
-    return np.abs(s * p0[:n] @ r.T + t - p1[:n]).max() / np.ptp(p1[0], axis=0).max()
+    units x 100 for FBX, x 1 for GLB): :func:`bench.blender_twins.twin_fit`."""
+    fit = twin_fit(source, twin, frames)
+    assert abs(fit.frames - fit.twin_frames) <= 1, twin.name
+    assert fit.scale == pytest.approx(100.0 if suffix == ".fbx" else 1.0, rel=1e-4), twin.name
+    return fit.error
 
 
 @pytest.mark.parametrize("suffix, bound", [(".glb", 3e-5), (".fbx", 2e-2)])
@@ -110,7 +96,7 @@ def test_blender_twins_follow_their_bvh_source(rig_dir, suffix, bound):
 def test_an_fbx_with_every_key_follows_its_bvh_source_to_rounding(rig_dir):
     """Blender's FBX of 400 frames of a 120 Hz BVH take with every baked key kept
     (``bake_anim_simplify_factor=0``; ``tests/data``, made with bench/blender_twins.py's
-    options): the file's rate is 120.0048 Hz, and its frames are read at that rate, not
+    FBX options, the scene cut to its first 400 frames and ``bake_anim_use_all_actions=False``): the file's rate is 120.0048 Hz, and its frames are read at that rate, not
     the rounded 120 Hz the motion reports (which fell 0.013 of a frame off the keys by the
     last frame: 2.7e-4 of the height), so its joints are the BVH's to 1e-5 of the height."""
     twin = DATA_DIR / "blender_frontkick001_400_every_key.fbx"
