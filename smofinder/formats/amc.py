@@ -10,7 +10,8 @@ ASF ``dof`` line (the root: its ``order`` line).
 * a fast path for the usual file whose frames all list the same bones in the
   same order: one compiled pass over the bytes checks every frame's layout
   and bone names against the first frame's and parses the numbers straight
-  into one table (:func:`smofinder.formats.textfile.scan_number`, exact as ``float()``);
+  into one table (:func:`smofinder.formats.textfile.plain_decimal` 8 bytes at a time for the usual
+  token, :func:`~smofinder.formats.textfile.scan_number` for the others; exact as ``float()``);
 * a line-by-line path for everything else (bones in a different order from
   frame to frame) and for finding the exact file line of any problem.
 
@@ -29,7 +30,7 @@ from smofinder.core.constants import DEFAULT_FPS
 from smofinder.formats.asf import Skeleton
 from smofinder.core.errors import FormatError
 from smofinder.formats.textfile import (MAX_VALUE, POW10, TOKEN_HARD, TOKEN_OK, hard_number, is_whole, number_text,
-                                        read_text_bytes, scan_number, shown, to_float, to_whole)
+                                        plain_decimal, read_text_bytes, scan_number, shown, to_float, to_whole)
 
 _FRAME_LINE = re.compile(rb"^[ \t]*\d+[ \t]*\r?$", re.M)
 
@@ -82,8 +83,9 @@ def read_amc(path: str | Path, skeleton: Skeleton, fps: float = DEFAULT_FPS, dat
         unit = _header_unit([ln.decode("latin-1") for ln in header.splitlines()], path)
         values = _read_fast(data, m, chans)
         if values is not None:
-            first, values = values
-            _check_magnitude(values, chans, first, path)
+            first, values, largest = values
+            if largest > MAX_VALUE:
+                _check_magnitude(values, chans, first, path)
             return Motion(path, values, unit or skeleton.angle_unit, first, fps)
     first, values, unit = _read_lines(data, chans, path)
     _check_magnitude(values, chans, first, path)
@@ -117,16 +119,19 @@ def _header_unit(lines: list[str], path: str, offset: int = 0) -> str | None:
     return unit
 
 
-def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ...]]) -> tuple[int, dict[str, np.ndarray]] | None:
+def _read_fast(data: bytes, first_line: re.Match,
+               chans: dict[str, tuple[str, ...]]) -> tuple[int, dict[str, np.ndarray], float] | None:
     """Parse the frames from ``first_line`` (the first frame-number line) on
-    if they all repeat the first frame's layout, or return None.
+    if they all repeat the first frame's layout, or return None:
+    ``(first frame number, values, the largest magnitude of a value)``.
 
     One compiled pass over the bytes (:func:`_frames_kernel`) checks every
     token against the first frame's layout and parses the numbers straight
     into a ``(frames, values)`` table; tokens outside the parser's exact
     range are then parsed by ``float()``."""
     at = first_line.start()
-    layout = _first_frame_layout(data[at:at + 65536], chans)
+    second = _FRAME_LINE.search(data, first_line.end())
+    layout = _first_frame_layout(data[at:second.start() if second else len(data)], chans)
     if layout is None:
         return None
     first_frame = to_whole(first_line.group().strip())
@@ -146,8 +151,8 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
     hard_start = np.empty(64, dtype=np.int64)
     while True:
         hard_end, hard_index = np.empty_like(hard_start), np.empty_like(hard_start)
-        status, n, n_hard = _frames_kernel(c, name_bytes, name_start, name_len, counts, float(first_frame),
-                                           table, hard_start, hard_end, hard_index, POW10)
+        status, n, n_hard, largest = _frames_kernel(c, name_bytes, name_start, name_len, counts, float(first_frame),
+                                                    table, hard_start, hard_end, hard_index, POW10)
         if status != _HARD_FULL:
             break
         hard_start = np.empty(len(c) // 2 + 1, dtype=np.int64)  # room for every token
@@ -158,6 +163,7 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
         for k in range(n_hard):
             flat[hard_index[k]] = hard_number(data[at + hard_start[k]:at + hard_end[k]])
         finite = np.all(np.isfinite(flat[hard_index[:n_hard]]))
+        largest = max(largest, float(np.abs(flat[hard_index[:n_hard]]).max()))
         del flat  # no view of the table may outlive its resize below
         if not finite:
             return None
@@ -167,7 +173,7 @@ def _read_fast(data: bytes, first_line: re.Match, chans: dict[str, tuple[str, ..
     for name, k in layout:
         values[name] = table[:, col:col + k]
         col += k
-    return first_frame, values
+    return first_frame, values, largest
 
 
 _OK, _MISMATCH, _HARD_FULL = 0, 1, 2
@@ -195,58 +201,60 @@ def _frames_kernel(buf, name_bytes, name_start, name_len, counts, first_frame, t
     number (``first_frame`` + frame index), then per bone of the layout its
     name and ``counts`` numbers, into row ``frame`` of ``table``.  Numbers
     beyond the exact parser go to ``hard_*`` (start, end, flat index into
-    ``table``).  Returns ``(status, n_frames, n_hard)``: ``_MISMATCH`` for
-    any token that does not fit, ``_HARD_FULL`` if ``hard_*`` ran out of room."""
+    ``table``).  Returns ``(status, n_frames, n_hard, the largest |value|
+    parsed)``: ``_MISMATCH`` for any token that does not fit, ``_HARD_FULL``
+    if ``hard_*`` ran out of room."""
     n = buf.shape[0]
     n_values = table.shape[1]
-    frame, n_hard, pos = 0, 0, 0
+    frame, n_hard, pos, largest = 0, 0, 0, 0.0
     while True:
         pos = _skip_space(buf, pos)
         if pos == n:
-            return _OK, frame, n_hard
+            return _OK, frame, n_hard, largest
         if frame == table.shape[0] or _is_name(buf[pos]):
-            return _MISMATCH, frame, n_hard
+            return _MISMATCH, frame, n_hard, largest
         status, value, pos = scan_number(buf, pos, pow10)
         if status != TOKEN_OK or value != first_frame + frame:
-            return _MISMATCH, frame, n_hard
+            return _MISMATCH, frame, n_hard, largest
         col = 0
         for b in range(counts.shape[0]):
             pos = _skip_space(buf, pos)
             length, at = name_len[b], name_start[b]
             if pos + length > n or (pos + length < n and buf[pos + length] > 32):
-                return _MISMATCH, frame, n_hard
+                return _MISMATCH, frame, n_hard, largest
             for k in range(length):
                 if buf[pos + k] != name_bytes[at + k]:
-                    return _MISMATCH, frame, n_hard
+                    return _MISMATCH, frame, n_hard, largest
             pos += length
             for _ in range(counts[b]):
                 pos = _skip_space(buf, pos)
                 if pos == n or _is_name(buf[pos]):
-                    return _MISMATCH, frame, n_hard
+                    return _MISMATCH, frame, n_hard, largest
                 start = pos
-                status, value, pos = scan_number(buf, pos, pow10)
+                status, value, pos = plain_decimal(buf, pos, pow10)  # the usual token, 8 bytes at a time
+                if status != TOKEN_OK:
+                    status, value, pos = scan_number(buf, start, pow10)
                 if status == TOKEN_OK:
                     table[frame, col] = value
+                    largest = max(largest, abs(value))
                 elif status == TOKEN_HARD:
                     if n_hard == hard_start.shape[0]:
-                        return _HARD_FULL, frame, n_hard
+                        return _HARD_FULL, frame, n_hard, largest
                     hard_start[n_hard], hard_end[n_hard], hard_index[n_hard] = start, pos, frame * n_values + col
                     n_hard += 1
                 else:
-                    return _MISMATCH, frame, n_hard
+                    return _MISMATCH, frame, n_hard, largest
                 col += 1
         frame += 1
 
 
 def _first_frame_layout(body: bytes, chans: dict[str, tuple[str, ...]]) -> list[tuple[str, int]] | None:
-    """``[(bone, n_values), …]`` of the first frame, if it is complete and valid."""
+    """``[(bone, n_values), …]`` of the first frame (``body``: its lines, from its number's), if it is complete and valid."""
     layout: list[tuple[str, int]] = []
-    for line in body[:65536].splitlines()[1:]:
+    for line in body.splitlines()[1:]:
         toks = line.split()
         if not toks:
             continue
-        if len(toks) == 1 and is_whole(toks[0]):
-            break
         name = toks[0].decode("latin-1")
         if name not in chans or len(toks) - 1 != len(chans[name]) or any(b == name for b, _ in layout):
             return None

@@ -180,7 +180,9 @@ TOKEN_OK, TOKEN_HARD, TOKEN_BAD = 0, 1, 2
 def _parse_kernel(buf, starts, ends, out, hard, pow10):
     n_hard = 0
     for i in range(starts.shape[0]):
-        status, value, end = scan_number(buf, starts[i], pow10)
+        status, value, end = plain_decimal(buf, starts[i], pow10)  # the usual token, 8 bytes at a time
+        if status != TOKEN_OK:
+            status, value, end = scan_number(buf, starts[i], pow10)
         if status == TOKEN_BAD or end != ends[i]:
             return i, n_hard
         if status == TOKEN_HARD:
@@ -212,6 +214,76 @@ def _digit_run(buf, pos, mantissa, digits, exp10, fraction):
         seen = True
         pos += 1
     return pos, mantissa, digits, exp10, seen
+
+
+_ZEROS, _HIGH_BITS = np.uint64(0x3030303030303030), np.uint64(0x8080808080808080)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _eight(buf, pos):
+    """Bytes ``pos … pos + 7`` as one little-endian 64-bit word (the first byte lowest)."""
+    return (np.uint64(buf[pos]) | np.uint64(buf[pos + 1]) << np.uint64(8) | np.uint64(buf[pos + 2]) << np.uint64(16)
+            | np.uint64(buf[pos + 3]) << np.uint64(24) | np.uint64(buf[pos + 4]) << np.uint64(32)
+            | np.uint64(buf[pos + 5]) << np.uint64(40) | np.uint64(buf[pos + 6]) << np.uint64(48)
+            | np.uint64(buf[pos + 7]) << np.uint64(56))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _digit_count(word):
+    """How many ASCII digits begin ``word`` (its low bytes), up to 8: a byte ``b``
+    is a digit when ``b − '0'`` neither wraps below 0 nor reaches 10 (``+ 0x76``
+    carries it into bit 7), tested in all 8 bytes at once."""
+    t = word - _ZEROS  # a borrow only reaches the bytes after the first non-digit
+    other = (t | (t + np.uint64(0x7676767676767676))) & _HIGH_BITS
+    if other == 0:
+        return 8
+    first = (other & (np.uint64(0) - other)) >> np.uint64(7)  # 1 in the first non-digit byte: 2^(8 i)
+    return np.int64((first * np.uint64(0x0001020304050607)) >> np.uint64(56))  # byte 7 of the product holds i
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _digits_value(word, count):
+    """The value of the ``count`` (1 to 7) ASCII digits that begin ``word``."""
+    t = (word - _ZEROS) << np.uint64(8 * (8 - count))  # the digits to the top, as if led by zeros
+    t = (t * np.uint64(10) + (t >> np.uint64(8))) & np.uint64(0x00FF00FF00FF00FF)  # pairs of digits
+    t = (t * np.uint64(100) + (t >> np.uint64(16))) & np.uint64(0x0000FFFF0000FFFF)  # fours
+    t = (t * np.uint64(10000) + (t >> np.uint64(32))) & np.uint64(0xFFFFFFFF)  # all of them
+    return np.int64(t)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def plain_decimal(buf, pos, pow10):
+    """:func:`scan_number` of a ``[+-]digits[.digits]`` token of up to 7
+    digits before the point and 7 after (an exact integer over an exact power
+    of ten), 8 bytes at a time; any other token, or one within 17 bytes of the
+    end of ``buf``, gives :data:`TOKEN_BAD` here, for :func:`scan_number` to read in full."""
+    if pos + 17 > buf.shape[0]:  # room for the two words read
+        return TOKEN_BAD, 0.0, pos
+    negative = buf[pos] == 45  # '-'
+    if buf[pos] == 45 or buf[pos] == 43:  # '-' or '+'
+        pos += 1
+    word = _eight(buf, pos)
+    whole = _digit_count(word)
+    if whole == 8:
+        return TOKEN_BAD, 0.0, pos
+    mantissa = _digits_value(word, whole) if whole else 0
+    pos += whole
+    fraction = 0
+    if buf[pos] == 46:  # '.'
+        pos += 1
+        word = _eight(buf, pos)
+        fraction = _digit_count(word)
+        if fraction == 8:
+            return TOKEN_BAD, 0.0, pos
+        if fraction:
+            mantissa = mantissa * np.int64(pow10[fraction]) + _digits_value(word, fraction)
+        pos += fraction
+    if whole + fraction == 0 or buf[pos] > 32:
+        return TOKEN_BAD, 0.0, pos
+    value = float(mantissa)
+    if fraction:
+        value /= pow10[fraction]
+    return TOKEN_OK, -value if negative else value, pos
 
 
 @njit(cache=True, nogil=True, inline="always")

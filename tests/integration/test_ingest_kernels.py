@@ -258,6 +258,34 @@ def test_parse_numbers_as_float(tmp_path):
                              np.empty(3)) == 1, bad
 
 
+def test_plain_decimals_eight_bytes_at_a_time_are_float():
+    """The AMC reader's short path (:func:`plain_decimal`) reads every
+    ``[+-]digits[.digits]`` token of up to 7 digits either side of the point
+    as ``float()`` does, -0.0 included, and leaves every other token (longer
+    runs, exponents, a lone sign or point, one too near the end of the bytes) to
+    :func:`scan_number`."""
+    import re
+
+    from smofinder.formats.textfile import POW10, TOKEN_OK, plain_decimal
+
+    rng = random.Random(11)
+    plain = re.compile(r"[+-]?(\d{0,7})(\.(\d{0,7}))?")
+    toks = [_random_token(rng) for _ in range(3000)] + ["9999999.9999999", "12345678", "1.12345678", "-", ".",
+                                                          "+.", "-0.", "0000000.0000000", "7", "-.1234567"]
+    taken = 0
+    for tok in toks:
+        for tail in (" " * 20, "\n", ""):  # room for both words, or too near the end
+            buf = np.frombuffer((tok + tail).encode(), dtype=np.uint8)
+            status, value, end = plain_decimal(buf, 0, POW10)
+            m = plain.fullmatch(tok)
+            expect = m is not None and (m.group(1) or m.group(3)) and len(buf) >= 17
+            assert (status == TOKEN_OK) == bool(expect), (tok, tail)
+            if status == TOKEN_OK:
+                assert end == len(tok) and np.float64(value).tobytes() == np.float64(float(tok)).tobytes(), tok
+                taken += 1
+    assert taken > 1000
+
+
 def test_hips_on_the_root_are_refused_not_nan(cmu):
     """Hip joints of zero length leave no body plane: the compiled pass gives NaN angles (as the
     numpy formulas do), and features() refuses them in one line (issue 33), not an exception

@@ -527,8 +527,10 @@ def test_a_file_name_that_is_not_utf8_is_skipped(built, command):
         assert sorted(m["name"] for m in index.motions()) == ["run", "squat", "walk", "wave"]
 
 
-def test_an_extreme_amc_root_translation_is_refused_naming_the_channel(tmp_path):
-    """The same for AMC: a root translation of 1e154 in frame 3 gave NaN features."""
+@pytest.mark.parametrize("value, shown", [("1e154", r"1e\+154"), ("-3000000000.5", r"-3e\+09")])
+def test_an_extreme_amc_root_translation_is_refused_naming_the_channel(tmp_path, value, shown):
+    """The same for AMC: a root translation of 1e154 in frame 3 gave NaN features (a plain
+    decimal beyond the bound is read by the parser's other path, and refused all the same)."""
     from smofinder.formats.amc import read_amc
     from smofinder.formats.asf import read_asf
     sk = read_asf(synth.write_asf(tmp_path / "s.asf"))
@@ -537,11 +539,11 @@ def test_an_extreme_amc_root_translation_is_refused_naming_the_channel(tmp_path)
     at = lines.index("3") + 1
     assert lines[at].startswith("root ")
     words = lines[at].split()
-    words[2] = "1e154"  # the root's second channel
+    words[2] = value  # the root's second channel
     lines[at] = " ".join(words)
     path.write_text("\n".join(lines))
     channel = sk.joint_channels[0][1][1]
-    with pytest.raises(FormatError, match=rf"s.amc: root {channel} in frame 3 is 1e\+154: beyond ±1e\+09"):
+    with pytest.raises(FormatError, match=rf"s.amc: root {channel} in frame 3 is {shown}: beyond ±1e\+09"):
         read_amc(path, sk)
 
 
