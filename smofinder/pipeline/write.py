@@ -79,8 +79,9 @@ def common_spec(records: list[MotionRecord], reference: FeatureSpec | None, feat
     first record's.  Records whose skeleton gives other feature columns are
     refused: removed from ``records`` and listed in ``report.failures``."""
     specs = {}
-    for r in records:
-        specs.setdefault(r.skeleton, feature_spec(load_skeleton(r.skeleton), feature, delta))
+    for r in records:  # one spec a skeleton file (not setdefault: that makes the spec of every record)
+        if r.skeleton not in specs:
+            specs[r.skeleton] = feature_spec(load_skeleton(r.skeleton), feature, delta)
     if reference is None:
         if not records:
             return FeatureSpec(feature, float(delta), (), (), np.zeros(0))
