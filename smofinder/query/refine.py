@@ -29,7 +29,8 @@ from smofinder.query.dtw import DistanceTable
 from smofinder.query.select import Passages, Source, greedy
 from smofinder.query.settings import QuerySettings
 
-PAD = 0.5  # starts tried: within this fraction of the clip (and at least MIN_PAD samples) of the first stage's, every other one
+PAD = 2.0  # starts tried: within this many clip lengths (and at least MIN_PAD samples) of the first stage's, every other one
+# (0.5 before: recall@10 0.898 -> 0.920 on bench/query_path.py's clips, 0.926 -> 0.942 on 50 others; docs/method.md)
 MIN_PAD = 4
 HEAD = 8  # clip samples that choose the sampling phase
 
@@ -51,7 +52,7 @@ def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.nda
            settings: QuerySettings, pool_map, source: Source | None = None) -> list[Candidate]:
     """The candidates of shards with samples scored again on them (the others
     as they are): around each, every start near the first stage's (within
-    :data:`PAD` of the clip) at the clip's sampling phase that fits it, each
+    :data:`PAD` clip lengths) at the clip's sampling phase that fits it, each
     start's best end (open-end DTW), and of all those passages of a shard
     the best ``k`` + 5 by the rules of :func:`~smofinder.query.select.greedy`
     (``settings.per_motion``, the clip's own frames ``source``), each then
