@@ -197,7 +197,12 @@ def _line_feeds(data: bytes) -> bytes:
 
 def _rate(frame_time: float) -> float:
     """The frame rate of a ``Frame Time`` (checked by :func:`_read_motion_header`: at most :data:`MAX_RATE`)."""
-    rate = 1.0 / frame_time
+    return whole_rate(1.0 / frame_time)
+
+
+def whole_rate(rate: float) -> float:
+    """The frame rate a reader reports for ``rate`` (Hz): the whole number within 0.01 % of it if
+    there is one (``Frame Time 0.008333`` is 120 Hz), else ``rate``; the glTF and FBX readers say the same."""
     whole = round(rate)
     return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
 

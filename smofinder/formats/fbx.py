@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from smofinder.core.errors import FormatError
-from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint
+from smofinder.formats.bvh import BVHMotion, BVHSkeleton, Joint, whole_rate
 from smofinder.formats.gltf import POSITION_CHANNELS, ROTATION_CHANNELS, zyx_degrees
 
 FBX_SUFFIXES = (".fbx",)
@@ -155,15 +155,6 @@ def _own_rate(scene: _Scene, fps: float | None) -> float:
     return scene.fps if np.isfinite(scene.fps) and scene.fps > 0 else 30.0
 
 
-def _rate(scene: _Scene, fps: float | None) -> float:
-    """The rate the motion reports: :func:`_own_rate`, the file's rounded to a whole number within 0.01 %."""
-    rate = _own_rate(scene, fps)
-    if fps is not None:
-        return rate
-    whole = round(rate)
-    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate
-
-
 def _moves(scene: _Scene, stack: int, nodes: list[int]) -> bool:
     s = scene.stacks[stack]
     times = np.linspace(float(s.time_begin), float(s.time_end), 9)
@@ -179,7 +170,7 @@ def fbx_takes(path: str | Path) -> list[tuple[str, bool]]:
 
 def fbx_rate(path: str | Path) -> float:
     """The frame rate an FBX file's stacks are sampled at (module docstring), without sampling them."""
-    return _isolated(lambda p: _rate(_Scene(p), None), str(path))
+    return _isolated(lambda p: whole_rate(_own_rate(_Scene(p), None)), str(path))
 
 
 def _takes_of(path: str) -> list[tuple[str, bool]]:
@@ -296,8 +287,9 @@ def _sample(path: str, fps: float | None, take: str | None):
         stack = scene.stack_names.index(take)
     else:
         raise FormatError(path, None, f"no animation stack {take!r} (the file has {', '.join(map(repr, scene.stack_names))})")
-    rate = _rate(scene, fps)
-    times = _times(scene, stack, _own_rate(scene, fps))  # the file's frames, not the rounded rate's (module docstring)
+    own = _own_rate(scene, fps)
+    rate = own if fps is not None else whole_rate(own)  # the rate reported; the frames are the file's (module docstring)
+    times = _times(scene, stack, own)
     names = [scene.nodes[n].name or f"node{n}" for n in nodes]
     return names, {n: scene.parent[n] for n in nodes}, rate, scene.world(stack, times, nodes), \
         scene.world(None, np.zeros(1), nodes)

@@ -45,7 +45,7 @@ from urllib.parse import unquote
 import numpy as np
 
 from smofinder.core.errors import FormatError
-from smofinder.formats.bvh import MAX_RATE, BVHMotion, BVHSkeleton, Joint
+from smofinder.formats.bvh import MAX_RATE, BVHMotion, BVHSkeleton, Joint, whole_rate
 
 GLTF_SUFFIXES = (".gltf", ".glb")
 ROTATION_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
@@ -364,12 +364,6 @@ def _snap(times: np.ndarray, keys: np.ndarray, step: float) -> np.ndarray:
     return np.where(np.abs(nearest - times) <= tolerance, nearest, times)
 
 
-def _rate(steps: np.ndarray) -> float:
-    rate = 1.0 / float(np.median(steps))
-    whole = round(rate)
-    return float(whole) if whole > 0 and abs(rate - whole) <= 1e-4 * whole else rate  # 0.01 %, as BVH's
-
-
 def _take_names(gltf) -> list[str]:
     return [a.name or f"animation{i}" for i, a in enumerate(gltf.animations or [])]
 
@@ -493,29 +487,26 @@ def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndar
     keys = np.concatenate([k for k, _, _ in channels.values()])
     distinct = np.unique(keys)
     start, end = float(distinct[0]), float(distinct[-1])
-    own = _evenly_spaced(distinct) if fps is None else None
-    if own is not None:  # the keys are the frames; the rate from their whole span, float32 steps being coarse
-        rate = _rate(np.array([(end - start) / (len(own) - 1)]))
-        _frame_count(path, end - start, rate, len(own))  # the same limits
-        return rate, own
+    if fps is None and _evenly_spaced(distinct):  # the keys are the frames; the rate from their whole span,
+        rate = whole_rate((len(distinct) - 1) / (end - start))  # float32 steps being coarse
+        _frame_count(path, end - start, rate, len(distinct))  # the same limits
+        return rate, distinct
     steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
     steps = steps[steps > 1e-9]
-    rate = float(fps) if fps is not None else (_rate(steps) if len(steps) else 30.0)
+    rate = float(fps) if fps is not None else (whole_rate(1.0 / float(np.median(steps))) if len(steps) else 30.0)
     return rate, start + np.arange(_frame_count(path, end - start, rate, len(distinct))) / rate
 
 
-def _evenly_spaced(keys: np.ndarray) -> np.ndarray | None:
-    """``keys`` (sorted, distinct) if they are evenly spaced, each within a hundredth of
-    a step of its place (or four float32 steps of its time), else ``None``: then they
-    are the frames themselves, so that a rate a little off the rounded one never
-    drifts off them, however long the take."""
+def _evenly_spaced(keys: np.ndarray) -> bool:
+    """Whether ``keys`` (sorted, distinct) are evenly spaced, each within a hundredth of a
+    step of its place (or four float32 steps of its time): then they are the frames
+    themselves, so that a rate a little off the rounded one never drifts off them,
+    however long the take."""
     if len(keys) < 2:
-        return None
+        return False
     step = (keys[-1] - keys[0]) / (len(keys) - 1)
     tolerance = np.maximum(0.01 * step, 4.0 * np.spacing(np.abs(keys).astype(np.float32)).astype(np.float64))
-    if not step > 0 or np.any(np.abs(keys - (keys[0] + np.arange(len(keys)) * step)) > tolerance):
-        return None
-    return keys
+    return bool(step > 0 and np.all(np.abs(keys - (keys[0] + np.arange(len(keys)) * step)) <= tolerance))
 
 
 def _sampled_nodes(path: str, nodes: list, order: list[int], index: dict[int, int], parent: dict[int, int],

@@ -256,7 +256,10 @@ def plain_decimal(buf, pos, pow10):
     """:func:`scan_number` of a ``[+-]digits[.digits]`` token of up to 7
     digits before the point and 7 after (an exact integer over an exact power
     of ten), 8 bytes at a time; any other token, or one within 17 bytes of the
-    end of ``buf``, gives :data:`TOKEN_BAD` here, for :func:`scan_number` to read in full."""
+    end of ``buf``, gives :data:`TOKEN_BAD` here, for :func:`scan_number` to read in full.
+    A kernel calls the two itself, one after the other: inside :func:`scan_number`, or in a
+    wrapper of the two, the kernel compiled to code slower for every token (the CMU set's
+    numbers parsed in 0.84–1.10 s against 0.59–0.77 s, interleaved runs)."""
     if pos + 17 > buf.shape[0]:  # room for the two words read
         return TOKEN_BAD, 0.0, pos
     negative = buf[pos] == 45  # '-'
