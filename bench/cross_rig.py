@@ -25,6 +25,7 @@ from smofinder.formats.library import relative_name, resolved, take_path
 from smofinder.feature.kinds import default_warp_penalty
 from smofinder.motions.load import read_indexed, takes
 from smofinder.query.reference import FrameLibrary, reference_search
+from smofinder.query.scoring import clip_samples
 
 from .common import DATA, append_results, scratch, table
 
@@ -138,7 +139,7 @@ class _Exact:
                                                   self.weights, step=1)
 
     def _sampled(self, f: np.ndarray, fps: float) -> np.ndarray:
-        return f[np.minimum(np.rint(np.arange(0, len(f) - 0.5, fps / self.RATE)).astype(np.int64), len(f) - 1)]
+        return clip_samples(f, fps / self.RATE)  # as the query path samples a clip
 
     def best_motions(self, key: str, start: int, length: int, allowed: list[int], n: int) -> list[int]:
         """The ``n`` motions of ``allowed`` whose best passage for frames ``start … start + length − 1``
