@@ -16,13 +16,13 @@ import smofinder
 from bench.blender_twins import twin_fit
 from smofinder.core.errors import MappingError
 from smofinder.formats.bvh import read_bvh_file
-
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 from smofinder.formats.fbx import read_fbx_file
 from smofinder.formats.library import take_path
 from smofinder.kinematics import mapping
 from smofinder.motions.load import takes
 from tests import rigs
+
+EVERY_KEY_FBX = Path(__file__).parents[1] / "data" / "blender_frontkick001_400_every_key.fbx"
 
 #: The files of rigs/ that are no humanoid: refused, in one short line.
 NOT_HUMANOID = {"pan_Dog_example.bvh": "dog mocap with biped joint names", "quat_Dog.fbx": "quadruped",
@@ -99,7 +99,7 @@ def test_an_fbx_with_every_key_follows_its_bvh_source_to_rounding(rig_dir):
     FBX options, the scene cut to its first 400 frames and ``bake_anim_use_all_actions=False``): the file's rate is 120.0048 Hz, and its frames are read at that rate, not
     the rounded 120 Hz the motion reports (which fell 0.013 of a frame off the keys by the
     last frame: 2.7e-4 of the height), so its joints are the BVH's to 1e-5 of the height."""
-    twin = DATA_DIR / "blender_frontkick001_400_every_key.fbx"
+    twin = EVERY_KEY_FBX
     sk, m = smofinder.read_bvh(twin)
     assert m.fps == 120.0 and m.n_frames == 400
     assert _twin_error(rig_dir / "files" / "ad_asf_frontkick001.bvh", twin, ".fbx", frames=400) <= 1e-5
