@@ -71,13 +71,45 @@ def sq_distance(x, y, w):
 EXACT_TERMS = 128
 
 
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _column(a: np.ndarray, y: np.ndarray, out: np.ndarray, j: int) -> None:
+    """``out[:, j]``: the L2 distances of every row of ``a`` ``(n, D)`` to ``y``
+    ``(D,)`` float64, four rows of ``a`` summed against it at a time (1.4–2x the
+    speed of one at a time on the query path's tables)."""
+    n, d = a.shape
+    i = 0
+    while i + 4 <= n:
+        s0 = s1 = s2 = s3 = 0.0
+        for k in range(d):
+            x = y[k]
+            e0 = a[i, k] - x
+            e1 = a[i + 1, k] - x
+            e2 = a[i + 2, k] - x
+            e3 = a[i + 3, k] - x
+            s0 += e0 * e0
+            s1 += e1 * e1
+            s2 += e2 * e2
+            s3 += e3 * e3
+        out[i, j] = math.sqrt(s0)
+        out[i + 1, j] = math.sqrt(s1)
+        out[i + 2, j] = math.sqrt(s2)
+        out[i + 3, j] = math.sqrt(s3)
+        i += 4
+    while i < n:
+        s = 0.0
+        for k in range(d):
+            e = a[i, k] - y[k]
+            s += e * e
+        out[i, j] = math.sqrt(s)
+        i += 1
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """L2 distances of every row of ``a`` ``(n, D)`` to every ``b[rows]``:
     ``(n, len(rows))`` (the fast contract: each ``b`` row is read once, into
-    float64, and four rows of ``a`` are summed against it at a time: 1.4–2x
-    the speed of one at a time on the query path's tables; the sums are
-    vectorized, so they may differ from a left-to-right sum in the last bit)."""
+    float64, and summed against the rows of ``a`` by :func:`_column`; the sums
+    are vectorized, so they may differ from a left-to-right sum in the last bit)."""
     n, d = a.shape
     out = np.empty((n, rows.shape[0]))
     y = np.empty(d)
@@ -85,31 +117,25 @@ def frame_distances(a: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarra
         r = rows[j]
         for k in range(d):
             y[k] = b[r, k]
-        i = 0
-        while i + 4 <= n:
-            s0 = s1 = s2 = s3 = 0.0
-            for k in range(d):
-                x = y[k]
-                e0 = a[i, k] - x
-                e1 = a[i + 1, k] - x
-                e2 = a[i + 2, k] - x
-                e3 = a[i + 3, k] - x
-                s0 += e0 * e0
-                s1 += e1 * e1
-                s2 += e2 * e2
-                s3 += e3 * e3
-            out[i, j] = math.sqrt(s0)
-            out[i + 1, j] = math.sqrt(s1)
-            out[i + 2, j] = math.sqrt(s2)
-            out[i + 3, j] = math.sqrt(s3)
-            i += 4
-        while i < n:
-            s = 0.0
-            for k in range(d):
-                e = a[i, k] - y[k]
-                s += e * e
-            out[i, j] = math.sqrt(s)
-            i += 1
+        _column(a, y, out, j)
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def code_distances(a: np.ndarray, codes: np.ndarray, offset: np.ndarray, scale: np.ndarray, owner: np.ndarray,
+                   rows: np.ndarray) -> np.ndarray:
+    """:func:`frame_distances` of ``a`` ``(n, D)`` to values stored as codes: the
+    value of row ``rows[j]`` is ``offset[owner[j]] + scale[owner[j]] · codes[rows[j]]``
+    (:meth:`smofinder.index.shard.Samples.take`'s conversion, made here one row
+    at a time instead of into a whole array first): ``(n, len(rows))``."""
+    n, d = a.shape
+    out = np.empty((n, rows.shape[0]))
+    y = np.empty(d)
+    for j in range(rows.shape[0]):
+        r, o = rows[j], owner[j]
+        for k in range(d):
+            y[k] = offset[o, k] + scale[o, k] * np.float64(codes[r, k])
+        _column(a, y, out, j)
     return out
 
 

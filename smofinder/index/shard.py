@@ -75,6 +75,7 @@ import numpy as np
 
 from smofinder.core.constants import FEATURE_REVISION, REFERENCE_FPS, SAMPLE_STEP, VERSION
 from smofinder.core.faults import crash_point
+from smofinder.feature.distance import code_distances
 from smofinder.index.manifest import checksum_algorithm, checksum_of, file_checksum
 from smofinder.index.mtree import MTree
 from smofinder.core.errors import ShardError, one_line, writing
@@ -297,6 +298,15 @@ class Samples:
         rows = np.asarray(rows, dtype=np.int64)
         motion = np.searchsorted(self.start, rows, side="right") - 1  # (a motion without samples shares its start)
         return self.offset[motion] + self.scale[motion] * self.codes[rows]
+
+    def distances(self, a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The L2 distances ``(n, len(rows))`` of every row of ``a`` ``(n, D)`` to
+        sample rows ``rows``: ``frame_distances(a, take(rows))``, converting one row
+        at a time (:func:`~smofinder.feature.distance.code_distances`)."""
+        rows = np.ascontiguousarray(rows, dtype=np.int64)
+        motion = np.searchsorted(self.start, rows, side="right") - 1
+        return code_distances(np.ascontiguousarray(a, dtype=np.float64), self.codes, self.offset, self.scale,
+                              motion, rows)
 
     @property
     def values(self) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Resident shards on a Dask cluster: every worker opens the shards it is
 given once and keeps them, and a query ships only the clip (its landmarks'
-points, its sampled frames) and gets candidates back.
+points, its frames) and gets candidates back.
 
 The shards are *assigned*: :class:`ResidentShards` gives each live worker
 of the client's cluster an equal share (by count, in the manifest's order)
@@ -17,7 +17,7 @@ the coordinator, so that the answer is the local path's:
    keeps the ``n_candidates`` nearest over all shards (as
    :func:`~smofinder.query.coordinator.search` does shard after shard).
 2. **anchors**: each host makes its shards' anchors and their distance tables
-   (:class:`~smofinder.query.scoring.Scorer`, kept by the host for the query)
+   (:func:`~smofinder.query.scoring.scorer`, kept by the host for the query)
    and returns the anchors (a few arrays).
 3. **scoring**: :func:`~smofinder.query.scoring.score_open_end` runs on the
    coordinator; a batch's anchors go to the hosts of their shards (one call
@@ -49,8 +49,8 @@ from smofinder.core.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard, shared_shard
 from smofinder.query.coordinator import clip_landmarks, run_query
 from smofinder.query.refine import Candidate
-from smofinder.query.scoring import (Anchors, Scorer, clip_samples, find_anchors, in_frames, score_fixed,
-                                     score_open_end)
+from smofinder.query.scoring import (Anchors, clip_samples, find_anchors, in_frames, score_fixed, score_open_end,
+                                     scorer)
 from smofinder.query.select import Match
 from smofinder.query.settings import QuerySettings
 
@@ -86,7 +86,7 @@ class ShardHost:
         return {i: [sh.tree.knn_query(q, n, max_radius=radius) for q in points] for i, sh in self.shards.items()}
 
     def anchors(self, qid: str, found: dict, cut: tuple[int, int], single: bool, settings: QuerySettings,
-                clip_fps: float, query: np.ndarray, n_clip: int, own: tuple[int, int] | None) -> dict[int, tuple]:
+                clip_fps: float, clip_scaled: np.ndarray, n_clip: int, own: tuple[int, int] | None) -> dict[int, tuple]:
         """Step 2: each shard's anchors (without the motion ``own`` ``(shard, row)``),
         and for exact DTW their scorers, kept for :meth:`score`; for the other
         DTWs the anchors scored already.  Returns the anchors' arrays."""
@@ -97,8 +97,9 @@ class ShardHost:
             if own is not None and own[0] == i:
                 a = a.take(a.motion != own[1])
             if settings.dtw == "exact":
-                state[i] = Scorer(sh, a, query, settings) if len(a.motion) else None
+                state[i] = scorer(sh, a, clip_scaled, clip_fps, settings) if len(a.motion) else None
             else:
+                query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
                 score_fixed(sh, a, query, settings, None, in_frames(n_clip, sh.motions["fps"][a.motion] / clip_fps))
             out[i] = (a.motion, a.frame, a.forward, a.dist, a.step, a.start, a.stop, a.cost)
         self.queries[qid] = state
@@ -107,7 +108,7 @@ class ShardHost:
         return out
 
     def score(self, qid: str, shard: int, js: np.ndarray, limit: float) -> tuple:
-        """Step 3: :meth:`Scorer.score` of the query's scorer of ``shard``."""
+        """Step 3: the ``score`` of the query's scorer of ``shard``."""
         return self.queries[qid][shard].score(js, limit)
 
     def score_many(self, qid: str, jobs: list[tuple[int, np.ndarray, float]]) -> list[tuple]:
@@ -288,13 +289,13 @@ class ResidentShards:
         if single:
             found = [[f[0], (f[0][0][:0], f[0][1][:0])] for f in found]
         clock.lap("search")
-        query = clip_samples(clip_features * np.sqrt(weights), settings.step * clip_fps / REFERENCE_FPS)
+        clip_scaled = clip_features * np.sqrt(weights)
         dropped = (left_out.shard, left_out.motion) if left_out is not None else None
         try:
             # 2. anchors (and their scorers, kept on the hosts)
             arrays: dict[int, tuple] = {}
             for got in self._each(lambda h, ids: h.anchors(qid, {i: found[i] for i in ids}, cut, single, settings,
-                                                           clip_fps, query, n, dropped)).values():
+                                                           clip_fps, clip_scaled, n, dropped)).values():
                 arrays.update(got)
             anchors = []
             for i in range(len(shards)):

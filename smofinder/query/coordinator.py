@@ -16,8 +16,10 @@
    than the clip's last landmark lasts (it stops at ``e + min(span_e,
    span_qm)``).  A one-landmark clip (a held pose) has start anchors only, at
    the landmarks' own frames.
-4. Scoring (``dtw="exact"``, the default): the clip's frames against the
-   passage's landmarks expanded by their spans, both every ``step`` frames,
+4. Scoring (``dtw="exact"``, the default): the clip against the motion's
+   stored frame samples (every :data:`~smofinder.query.scoring.EVERY`-th: 7.5
+   Hz; a shard without samples, older than format 3: against the passage's
+   landmarks expanded by their spans, both every ``step`` frames),
    by exact DTW **open at the far end**: from a start anchor, the passage may
    end anywhere that keeps its length within ``max_stretch`` of the clip's;
    the end with the smallest normalized cost is the anchor's passage (for an
@@ -25,7 +27,7 @@
    scored forwards).  Every horizontal and vertical step of the warping path
    costs ``warp_penalty`` more (:attr:`QuerySettings.warp_penalty`; the
    feature's :data:`~smofinder.core.constants.WARP_PENALTIES` by default).  This is the exact reference's DTW (no band, lengths
-   bounded by the stretch), run on landmarks and only from the anchors.
+   bounded by the stretch), run only from the anchors.
    Anchors are scored nearest first, in growing batches in a thread pool;
    once ``k`` results are known, a passage is abandoned as soon as row and
    column lower bounds show it cannot beat the ``k``-th (which changes no
@@ -36,9 +38,9 @@
 5. With a second stage the first abandons against its ``k`` + 5-th best
    (:attr:`QuerySettings.shortlist`); its best passages, up to
    :attr:`QuerySettings.rescored` of them, and the clip's own frames when it
-   is cut from an indexed motion, are scored again on the motions' stored
-   frame samples (:mod:`smofinder.query.refine`: every start near each,
-   exact boundaries and distances, not the landmarks' approximation; a place
+   is cut from an indexed motion, are scored again on every stored frame
+   sample, at every phase of the clip's sampling (:mod:`smofinder.query.refine`:
+   every start near each, exact boundaries and distances; a place
    may give several results; ``refine=False`` skips it, as do shards older
    than format 3).  A landmark longer than the clip's first (last) one
    anchors a passage every quarter of the clip along it too, so that a clip
@@ -71,8 +73,8 @@ from smofinder.core.clock import Clock
 from smofinder.core.constants import REFERENCE_FPS
 from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
-from smofinder.query.scoring import (Scorer, clip_samples, find_anchors, in_frames, pool_map, score_fixed,
-                                     score_open_end)
+from smofinder.query.scoring import (clip_samples, find_anchors, in_frames, pool_map, score_fixed, score_open_end,
+                                     scorer)
 from smofinder.query.refine import Candidate, refine
 from smofinder.query.select import Match, Passages, Source, greedy, select
 from smofinder.query.settings import DEFAULTS, QuerySettings
@@ -196,13 +198,14 @@ def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, we
         if left_out is not None and left_out.shard == i:
             a = a.take(a.motion != left_out.motion)
         anchors.append(a)
-    query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
     if settings.dtw == "exact":
-        scorers = pool_map(pool, lambda ia: Scorer(shards[ia[0]], ia[1], query, settings) if len(ia[1].motion) else None,
-                           list(enumerate(anchors)))
+        clip_scaled = clip_features * sqrt_w
+        scorers = pool_map(pool, lambda ia: scorer(shards[ia[0]], ia[1], clip_scaled, clip_fps, settings)
+                           if len(ia[1].motion) else None, list(enumerate(anchors)))
         clock.lap("candidates")
         score_open_end(anchors, scorers, replace(settings, k=keep), pool, held)
     else:
+        query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
             score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))

@@ -232,10 +232,11 @@ def _open_end_batch(dist, block_min, cols, offsets, min_len, col_floor, limit, p
 
 
 @njit(cache=True, nogil=True)
-def _each_start(dist, block_min, col_floor, starts, stops, width, min_len, limit, run, penalty, cost, end):
+def _each_start(dist, block_min, col_floor, starts, stops, width, min_len, limit, run, penalty, backward, cost, end):
     """Open-end DTW (:func:`open_end_passage`) of the passages starting at table
     columns ``starts[i]`` over the next columns, at most ``width`` of them and
-    none from ``stops[i]`` on: ``cost[i]``, ``end[i]`` (``inf``, −1 where it cannot
+    none from ``stops[i]`` on (``backward``: over the columns before, down to
+    ``stops[i]``): ``cost[i]``, ``end[i]`` (``inf``, −1 where it cannot
     cost less than its limit).  Start ``i``'s limit is ``limit[i]`` and, where
     ``run[i] ≥ 0``, the cheapest so far of the starts before it of its run (the
     consecutive starts of one ``run`` value), so that of a run only its
@@ -249,9 +250,14 @@ def _each_start(dist, block_min, col_floor, starts, stops, width, min_len, limit
             best = np.inf
         s = starts[i]
         bound = min(limit[i], best) if run[i] >= 0 else limit[i]
-        passage = cols[s:min(stops[i], s + width)]
+        if backward:
+            lo = max(stops[i], s - width + 1)
+            passage = cols[lo:s + 1][::-1]
+        else:
+            lo = s
+            passage = cols[s:min(stops[i], s + width)]
         if bound < np.inf and passage.shape[0] > 0:
-            row_floors(block_min, passage[0], passage[-1], floor)
+            row_floors(block_min, lo, lo + passage.shape[0] - 1, floor)
         cost[i], end[i] = open_end_passage(dist, passage, min_len, floor, col_floor, bound, prev, cur, penalty)
         if run[i] >= 0 and cost[i] < best:
             best = cost[i]
@@ -318,16 +324,17 @@ class DistanceTable:
         return float(cost[i]), i, int(end[i])
 
     def each_start(self, starts: np.ndarray, stops: np.ndarray, width: int, min_len: int, limit: np.ndarray,
-                   run: np.ndarray, penalty: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                   run: np.ndarray, penalty: float = 0.0, backward: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Open-end DTW of the passages starting at columns ``starts[i]``, over the
-        next ``width`` columns at most and none from ``stops[i]`` on, each abandoned
+        next ``width`` columns at most and none from ``stops[i]`` on (``backward``:
+        over column ``starts[i]`` and those before it, down to ``stops[i]``), each abandoned
         against ``limit[i]`` and, where ``run[i] ≥ 0``, the cheapest before it in its
         run of equal ``run`` values: ``(cost, end)`` (one compiled call: :func:`_each_start`)."""
         cost, end = np.empty(len(starts)), np.empty(len(starts), np.int64)
         _each_start(self.dist, self.block_min, self.col_floor, np.ascontiguousarray(starts, dtype=np.int64),
                     np.ascontiguousarray(stops, dtype=np.int64), int(width), int(min_len),
                     np.ascontiguousarray(limit, dtype=np.float64), np.ascontiguousarray(run, dtype=np.int64),
-                    float(penalty), cost, end)
+                    float(penalty), bool(backward), cost, end)
         return cost, end
 
 

@@ -1,14 +1,14 @@
-"""The query's second stage: each shortlisted passage scored again on the
-motion's stored frame samples (a shard's ``/frames``, format 3) instead of
-its landmarks, as the exact reference scores it (``smofinder.query.reference``):
-open-end DTW from every start near the first stage's, then the clip's
-sampling phase tried against the best start, so that a passage starts and
-ends on the frame the best alignment says, not on a landmark.
+"""The query's second stage: each shortlisted passage scored again on every
+one of the motion's stored frame samples (a shard's ``/frames``, format 3;
+the first stage reads every other one), as the exact reference scores it
+(``smofinder.query.reference``): open-end DTW from every start near the
+first stage's, then the clip's sampling phase tried against the best start,
+so that a passage starts and ends on the frame the best alignment says.
 
-Why: landmarks stand for up to δ of difference, so the first stage's costs
-carry that much error and its boundaries fall where landmarks are (the clip's
-own passage came back at distance ≈ 0.02, with its ends up to 64 frames off).
-The samples are every :data:`~smofinder.core.constants.SAMPLE_STEP` frames at
+Why: the first stage's passages start at a sample, every 16 frames at 120 Hz,
+with the clip sampled from its first frame; the clip's own passage must come
+back on its own frames at distance ≈ 0.  The samples are every
+:data:`~smofinder.core.constants.SAMPLE_STEP` frames at
 120 Hz, quantized to 16 bits per column: a passage equal to the clip, at the
 clip's phase, costs below 1e-4.
 
@@ -26,11 +26,13 @@ import numpy as np
 
 from smofinder.index.shard import Shard
 from smofinder.query.dtw import DistanceTable
+from smofinder.query.scoring import ClipSamples, lengths
 from smofinder.query.select import Passages, Source, greedy
 from smofinder.query.settings import QuerySettings
 
-PAD = 2.0  # starts tried: within this many clip lengths (and at least MIN_PAD samples) of the first stage's, every other one
-# (0.5 before: recall@10 0.898 -> 0.920 on bench/query_path.py's clips, 0.926 -> 0.942 on 50 others; docs/method.md)
+PAD = 0.5  # starts tried: within this many clip lengths (and at least MIN_PAD samples) of the first stage's, every other one
+# (with the first stage on the frame samples, 2.0 gave recall@10 0.966 on bench/query_path.py's clips and 0.964 on
+# 50 others, 0.5 gave 0.966 and 0.960 in 0.7 ms less: docs/method.md)
 MIN_PAD = 4
 HEAD = 8  # clip samples that choose the sampling phase
 
@@ -75,30 +77,6 @@ def refine(shards: list[Shard], candidates: list[Candidate], clip_scaled: np.nda
         return [a.candidate() for a in _best_phases(found, clip, settings)]
 
     return [c for out in pool_map(one_shard, list(mine.values())) for c in out]
-
-
-class ClipSamples:
-    """The clip's frames ``(n, D)`` sampled every ``h`` frames from frame
-    ``phase``, each sampling made once per query (candidates share them)."""
-
-    def __init__(self, frames: np.ndarray):
-        self.frames = frames
-        self._made: dict[tuple[float, int], tuple[np.ndarray, int]] = {}
-
-    def __call__(self, h: float, phase: int) -> tuple[np.ndarray, int]:
-        """``(samples, last frame sampled)``."""
-        key = (h, phase)
-        if key not in self._made:
-            n = len(self.frames)
-            rows = np.minimum(np.rint(np.arange(phase, n - 0.5, h)).astype(np.int64), n - 1)
-            self._made[key] = (np.ascontiguousarray(self.frames[rows]), int(rows[-1]))
-        return self._made[key]
-
-
-def _lengths(m: int, settings: QuerySettings) -> tuple[int, int]:
-    """Shortest and longest passage, in samples, for ``m`` clip samples."""
-    min_len = max(1, math.ceil(m / settings.max_stretch))
-    return min_len, max(min_len, math.floor(m * settings.max_stretch))
 
 
 @dataclass
@@ -170,7 +148,7 @@ def _plan(c: Candidate, shard: Shard, clip: ClipSamples, clip_fps: float, settin
     guess = math.ceil(c.start / stride)
     phase = int(round((guess * stride - c.start) / rate)) % max(1, min(math.ceil(h - 1e-9), len(clip.frames)))
     q, last_clip = clip(h, phase)
-    min_len, max_len = _lengths(len(q), settings)
+    min_len, max_len = lengths(len(q), settings)
     pad = MIN_PAD + math.ceil(PAD * len(q))
     starts = np.arange(max(0, guess - pad), min(count - min_len, guess + pad) + 1)
     if not len(starts):
@@ -239,7 +217,7 @@ class _Group:
         self.plans, p0 = plans, plans[0]
         base = np.concatenate(([0], np.cumsum([p.hi - p.lo for p in plans])))  # each plan's first column
         rows = np.concatenate([np.arange(p.first + p.lo, p.first + p.hi) for p in plans])
-        self.table = DistanceTable.between(p0.q, samples.take(rows), np.arange(len(rows)))
+        self.table = DistanceTable(samples.distances(p0.q, rows))
         self.js = np.concatenate([p.starts for p in plans])
         counts = np.array([len(p.starts) for p in plans])
         self.owner = np.repeat(np.arange(len(plans)), counts)
@@ -341,11 +319,11 @@ def _moved(al: list[Alignment], clip: ClipSamples, p: int, js: list[int], settin
     """Each alignment ``al[c]`` (of one shard and clip sampling) with the clip
     sampled at phase ``p`` from the motion's sample ``js[c]``, where that costs less."""
     q, last_clip = clip(al[0].plan.h, p)
-    min_len, max_len = _lengths(len(q), settings)
+    min_len, max_len = lengths(len(q), settings)
     widths = [min(max_len, a.plan.count - j) for a, j in zip(al, js)]
     base = np.concatenate(([0], np.cumsum(widths)))
     rows = np.concatenate([np.arange(a.plan.first + j, a.plan.first + j + w) for a, j, w in zip(al, js, widths)])
-    table = DistanceTable.between(q, al[0].plan.samples.take(rows), np.arange(len(rows)))
+    table = DistanceTable(al[0].plan.samples.distances(q, rows))
     out = []
     for a, j, w, col in zip(al, js, widths, base[:-1].tolist()):
         if w >= min_len:

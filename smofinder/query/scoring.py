@@ -1,7 +1,9 @@
 """Scoring the anchors of the query path (steps 3 and 4 of
-:mod:`smofinder.query.coordinator`): the anchors of each shard, the landmark
-rows of a passage's samples, and open-end DTW of the clip against every
-anchor's passages, nearest anchors first, in batches of doubling size.
+:mod:`smofinder.query.coordinator`): the anchors of each shard, and open-end
+DTW of the clip against every anchor's passage, nearest anchors first, in
+batches of doubling size: on the motions' stored frame samples
+(:class:`SampleScorer`), or on the landmark rows standing for a passage's
+frames in a shard without samples (:class:`Scorer`).
 """
 from __future__ import annotations
 
@@ -113,6 +115,30 @@ def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
     return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
 
 
+class ClipSamples:
+    """The clip's frames ``(n, D)`` sampled every ``h`` frames from frame
+    ``phase``, each sampling made once per query (passages share them)."""
+
+    def __init__(self, frames: np.ndarray):
+        self.frames = frames
+        self._made: dict[tuple[float, int], tuple[np.ndarray, int]] = {}
+
+    def __call__(self, h: float, phase: int) -> tuple[np.ndarray, int]:
+        """``(samples, last frame sampled)``."""
+        key = (h, phase)
+        if key not in self._made:
+            n = len(self.frames)
+            rows = np.minimum(np.rint(np.arange(phase, n - 0.5, h)).astype(np.int64), n - 1)
+            self._made[key] = (np.ascontiguousarray(self.frames[rows]), int(rows[-1]))
+        return self._made[key]
+
+
+def lengths(m: int, settings: QuerySettings) -> tuple[int, int]:
+    """Shortest and longest passage, in samples, for ``m`` clip samples (within ``max_stretch``)."""
+    min_len = max(1, math.ceil(m / settings.max_stretch))
+    return min_len, max(min_len, math.floor(m * settings.max_stretch))
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _walk_one(frame, motion, r, origin, forward, step, count, out):
     """``out[t]``, ``t < count``: the landmark row standing for the passage's
@@ -192,17 +218,25 @@ def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_
         cost[p], end[p] = open_end_passage(dist, cols[:c], min_len[p], floor, col_floor, limit, prev, cur, penalty)
 
 
+def scorer(sh: Shard, anchors: Anchors, clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings):
+    """The first stage's scorer of one shard's anchors: on the motions' stored
+    frame samples (:class:`SampleScorer`) where the shard has them (format 3),
+    on its landmarks (:class:`Scorer`) where it does not.  ``clip_scaled``: every
+    frame of the clip ``(n, D)``, scaled by ``sqrt(weights)``."""
+    if sh.samples is not None:
+        return SampleScorer(sh, anchors, clip_scaled, clip_fps, settings)
+    return Scorer(sh, anchors, clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS), settings)
+
+
 class Scorer:
-    """Open-end DTW of the clip against one shard's anchors (see 4.): one
-    distance table for every landmark the anchors can reach, shared by all
-    batches."""
+    """Open-end DTW of the clip against one shard's anchors (see 4.) on its
+    landmarks (a shard without frame samples): one distance table for every
+    landmark the anchors can reach, shared by all batches."""
 
     def __init__(self, sh: Shard, anchors: Anchors, query: np.ndarray, settings: QuerySettings):
         self.sh, self.a, self.query = sh, anchors, query
         self.penalty = float(settings.warp_penalty)
-        n = len(query)
-        self.min_len = max(1, math.ceil(n / settings.max_stretch))
-        self.max_len = max(self.min_len, math.floor(n * settings.max_stretch))
+        self.min_len, self.max_len = lengths(len(query), settings)
         self.reach = anchors.reach(sh, np.floor(self.max_len * anchors.step).astype(np.int64))
         start, stop = self.reach
         lo = np.searchsorted(sh.order_key, sh.key(anchors.motion, start), side="right") - 1
@@ -255,6 +289,87 @@ class Scorer:
                 first, last = np.maximum(low, a.frame[part] - length), a.frame[part]
                 cost, _ = self._walks(self.table, part, first, last, True, None, limit)
             out.append((part, first, last, cost))
+        return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
+
+
+EVERY = 2  #: the first stage scores every EVERY-th stored frame sample (7.5 Hz; docs/method.md has 1, 2 and 3)
+
+
+class SampleScorer:
+    """Open-end DTW of the clip against one shard's anchors (see 4.) on the
+    motions' stored frame samples, every :data:`EVERY`-th of them, the clip
+    sampled at the same spacing in time: the costs of the passages' own
+    frames (to the samples' 16 bits), not of the landmarks standing for them,
+    which are up to δ off.  A start anchor's passage starts at the sample
+    nearest its frame, an end anchor's ends at the sample nearest its last
+    frame.  One distance table per spacing of the clip (motions of other
+    frame rates have others) over every sample the anchors can reach, shared
+    by all batches."""
+
+    def __init__(self, sh: Shard, anchors: Anchors, clip_scaled: np.ndarray, clip_fps: float,
+                 settings: QuerySettings):
+        self.sh, self.a, self.penalty = sh, anchors, float(settings.warp_penalty)
+        s, m = sh.samples, anchors.motion
+        count = (s.count + EVERY - 1) // EVERY  # samples scored of each motion, numbered ...
+        first = np.cumsum(count) - count  # ... motion after motion, from first[motion]
+        self.stride = s.stride[m] * EVERY  # motion frames a sample
+        spacing = np.round(self.stride * clip_fps / sh.motions["fps"][m], 9)  # clip frames a sample
+        kinds, self.kind = np.unique(spacing, return_inverse=True)
+        self.kind = self.kind.reshape(-1)
+        # the anchor's own sample: a start anchor's first, an end anchor's last
+        own = np.rint(np.where(anchors.forward, anchors.frame, anchors.frame - 1) / self.stride).astype(np.int64)
+        self.j = np.clip(own, 0, np.maximum(count[m] - 1, 0))
+        self.column, self.edge = np.zeros(len(m), np.int64), np.zeros(len(m), np.int64)
+        clip = ClipSamples(clip_scaled)
+        self.tables, self.reversed, self.bounds = [], [], []
+        for k, h in enumerate(kinds):
+            mine = np.flatnonzero(self.kind == k)
+            q, _ = clip(float(h), 0)
+            min_len, max_len = lengths(len(q), settings)
+            fwd, j, base = anchors.forward[mine], self.j[mine], first[m[mine]]
+            lo = np.where(fwd, j, np.maximum(0, j - max_len + 1)) + base  # the samples the passages may cover
+            hi = np.where(fwd, np.minimum(count[m[mine]] - 1, j + max_len - 1), j) + base
+            rows = union_of_ranges(lo, hi)
+            at = np.empty(int(rows[-1]) - int(rows[0]) + 1, np.int64)  # sample number - rows[0] -> table column
+            at[rows - rows[0]] = np.arange(len(rows))
+            self.column[mine] = at[j + base - rows[0]]
+            self.edge[mine] = np.where(fwd, at[hi - rows[0]] + 1, at[lo - rows[0]])  # a start's stop, an end's floor
+            motion = np.searchsorted(first, rows, side="right") - 1
+            table = DistanceTable(s.distances(q, s.start[motion] + EVERY * (rows - first[motion])))
+            self.tables.append(table)
+            self.reversed.append(table.reversed() if not fwd.all() else None)
+            self.bounds.append((min_len, max_len))
+
+    def score(self, js: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`Scorer.score`: ``(js, start, stop, cost)`` of the best passage
+        of each anchor ``js`` that may beat ``limit``."""
+        a, out = self.a, []
+        for k in np.unique(self.kind[js]):
+            table, (min_len, max_len) = self.tables[k], self.bounds[k]
+            for fwd in (True, False):
+                part = js[(self.kind[js] == k) & (a.forward[js] == fwd)]
+                if not len(part):
+                    continue
+                col, edge, bound = self.column[part], self.edge[part], np.full(len(part), float(limit))
+                no_run = np.full(len(part), -1)
+                if fwd:
+                    cost, end = table.each_start(col, edge, max_len, min_len, bound, no_run, self.penalty)
+                    ok = end >= 0
+                    part, cost, first, last = part[ok], cost[ok], self.j[part][ok], (self.j[part] + end)[ok]
+                else:  # the best start found backwards; the passage is scored forwards
+                    _, end = self.reversed[k].each_start(col, edge, max_len, min_len, bound, no_run, self.penalty,
+                                                         backward=True)
+                    ok = end >= 0
+                    part, col, end = part[ok], col[ok], end[ok]
+                    width = end + 1
+                    cols = np.repeat(col - end, width) + np.arange(width.sum()) - np.repeat(np.cumsum(width) - width, width)
+                    cost, _ = table.open_end(cols, np.concatenate(([0], np.cumsum(width))), width, limit, self.penalty)
+                    ok = np.isfinite(cost)
+                    part, cost, first, last = part[ok], cost[ok], (self.j[part] - end)[ok], self.j[part][ok]
+                stride = self.stride[part]
+                start = first * stride
+                stop = np.minimum(self.sh.motions["n_frames"][a.motion[part]], (last + 1) * stride)
+                out.append((part, start, np.maximum(start + 1, stop), cost))
         return tuple(np.concatenate(col) for col in zip(*out)) if out else (js[:0], js[:0], js[:0], np.zeros(0))
 
 

@@ -289,3 +289,53 @@ def test_scoring_by_walks_equals_passage_rows_and_open_end(cmu, cmu_index):
         assert set(got) == set(want) and len(got) > 10
         for j in got:
             assert got[j] == (int(want[j][0]), int(want[j][1]), float(want[j][2]))
+
+
+def test_scoring_on_samples_is_plain_dtw_of_the_converted_samples(cmu_index):
+    """The first stage on frame samples (``SampleScorer.score``): each anchor's
+    passage is the oracle's open-end DTW (tests/oracles/naive.py) of the clip,
+    sampled at the samples' spacing, against every EVERY-th converted sample of its
+    motion from the sample nearest the anchor (an end anchor: backwards, the
+    reversed clip against the samples before it, then the passage found scored
+    forwards with both ends fixed); with a limit, those that cannot beat it are left out."""
+    from dataclasses import replace
+
+    from smofinder.query.scoring import EVERY, Anchors, SampleScorer
+    from smofinder.query.settings import DEFAULTS
+    from tests.oracles import naive
+
+    sh, penalty = cmu_index.shards[0], default_warp_penalty(DEFAULT_FEATURE)
+    s = sh.samples
+    rng = np.random.default_rng(4)
+    rows = rng.integers(0, sh.n_landmarks, 16)
+    forward = np.arange(16) < 10
+    anchors = Anchors(sh.motion[rows], sh.frame[rows] + (~forward) * sh.span[rows], forward, np.zeros(16), np.ones(16))
+    clip = np.repeat(sh.scaled[rng.integers(0, sh.n_landmarks, 40)].astype(np.float64), 6, axis=0)  # 240 frames
+    scorer = SampleScorer(sh, anchors, clip, 120.0, replace(DEFAULTS, warp_penalty=penalty))
+    want = {}
+    for i in range(16):
+        m = int(anchors.motion[i])
+        stride, fps, n_frames = int(s.stride[m]) * EVERY, float(sh.motions["fps"][m]), int(sh.motions["n_frames"][m])
+        values = s.take(np.arange(s.start[m], s.start[m] + s.count[m]))[::EVERY]
+        h = stride * 120.0 / fps
+        q = clip[np.minimum(np.rint(np.arange(0, len(clip) - 0.5, h)).astype(int), len(clip) - 1)]
+        min_len, max_len = int(np.ceil(len(q) / 2)), int(np.floor(len(q) * 2))
+        if forward[i]:
+            j = min(int(np.rint(anchors.frame[i] / stride)), len(values) - 1)
+            c, e = naive.dtw_open_end(q, values[j:j + max_len], min_len, penalty)
+            first, last = j, j + e
+        else:
+            j = min(int(np.rint((anchors.frame[i] - 1) / stride)), len(values) - 1)
+            c, e = naive.dtw_open_end(q[::-1], values[max(0, j - max_len + 1):j + 1][::-1], min_len, penalty)
+            first, last = j - e, j
+            c = naive.dtw(q, values[first:j + 1], penalty) if e >= 0 else np.inf
+        if np.isfinite(c):
+            want[i] = (first * stride, min(n_frames, (last + 1) * stride), c)
+    assert len(want) >= 12
+    limit = float(np.median([w[2] for w in want.values()]))
+    for bound in (np.inf, limit):
+        part, start, stop, cost = scorer.score(np.arange(16), bound)
+        got = {int(j): (int(a), int(b), float(c)) for j, a, b, c in zip(part, start, stop, cost)}
+        assert set(got) == {i for i, w in want.items() if w[2] < bound}
+        for i, (a, b, c) in got.items():
+            assert (a, b) == want[i][:2] and c == pytest.approx(want[i][2], rel=1e-9)

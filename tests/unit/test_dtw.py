@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smofinder.feature.distance import distance_table
+from smofinder.feature.distance import code_distances, distance_table
 from smofinder.query.dtw import DistanceTable, dtw_batch, dtw_exact, dtw_fast, frame_distances
 from tests.oracles import naive
 
@@ -165,6 +165,41 @@ def test_frame_distances_are_l2():
     rows = rng.integers(0, 50, size=30)
     want = np.linalg.norm(a[:, None, :] - b[rows][None, :, :], axis=2)
     np.testing.assert_allclose(frame_distances(a, b, rows), want, rtol=1e-12)
+
+
+def test_code_distances_are_the_l2_of_the_converted_codes():
+    """code_distances converts each stored row as it goes (offset + scale · code of the
+    row's owner): the same distances as frame_distances of the rows converted first."""
+    rng = np.random.default_rng(5)
+    codes = rng.integers(0, 2 ** 16, size=(60, 49)).astype(np.uint16)
+    offset, scale = rng.normal(size=(3, 49)), rng.random((3, 49)) * 1e-4
+    owner = rng.integers(0, 3, size=40)
+    rows = rng.integers(0, 60, size=40)
+    a = rng.normal(size=(11, 49))
+    values = offset[owner] + scale[owner] * codes[rows]
+    want = np.linalg.norm(a[:, None, :] - values[None, :, :], axis=2)
+    np.testing.assert_allclose(code_distances(a, codes, offset, scale, owner, rows), want, rtol=1e-12)
+
+
+@pytest.mark.parametrize("penalty", PENALTIES)
+def test_each_start_backward_is_the_oracle_s_open_end_passage_of_the_reversed_columns(penalty):
+    """each_start(backward=True) on the query's reversed table: open-end DTW of the
+    reversed query against the columns from each start back, down to its stop."""
+    rng = np.random.default_rng(12)
+    frames, q = _walk(rng, 120), _walk(rng, 10)
+    table = DistanceTable(frame_distances(q, frames, np.arange(120))).reversed()
+    starts = rng.integers(0, 120, 20)
+    stops = np.maximum(0, starts - rng.integers(0, 40, 20))
+    width, min_len = 25, 5
+    cost, end = table.each_start(starts, stops, width, min_len, np.full(20, np.inf), np.full(20, -1), penalty,
+                                 backward=True)
+    for i, (s, e) in enumerate(zip(starts, stops)):
+        c, j = naive.dtw_open_end(q[::-1], frames[max(e, s - width + 1):s + 1][::-1], min_len, penalty)
+        if np.isfinite(c):
+            assert cost[i] == pytest.approx(c, rel=1e-9) and end[i] == j
+        else:
+            assert cost[i] == np.inf and end[i] == -1
+    assert np.isfinite(cost).sum() > 10
 
 
 @pytest.mark.parametrize("penalty", PENALTIES)

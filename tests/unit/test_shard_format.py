@@ -41,10 +41,13 @@ def _answers(shards, clips):
         return [[(m.path, m.start, m.end, m.distance) for m in index.query(p, a, b, k=5)] for p, a, b in clips]
 
 
-def _answers_first_stage(shards, clips):
-    with smofinder.open_index(shards) as index:
-        return [[(m.path, m.start, m.end, m.distance) for m in index.query(p, a, b, k=5, refine=False)]
-                for p, a, b in clips]
+def _answers_on_landmarks(shards, clips):
+    """The answers of the first stage alone as a shard without frame samples
+    gives them: scored on the landmarks."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Shard, "samples", property(lambda self: None))
+        with smofinder.open_index(shards) as index:
+            return [[(m.path, m.start, m.end, m.distance) for m in index.query(p, a, b, k=5)] for p, a, b in clips]
 
 
 def _buffer(array: np.ndarray):
@@ -126,7 +129,7 @@ def test_damaged_stored_tables_or_layout_are_refused(built, tmp_path, edit, says
 @pytest.mark.parametrize("version", [1, 2, 3])
 def test_older_shards_answer_and_reindex_upgrades_them(built, tmp_path, version):
     lib, shards, clips = built
-    before, first_stage = _answers(shards, clips), _answers_first_stage(shards, clips)
+    before, on_landmarks = _answers(shards, clips), _answers_on_landmarks(shards, clips)
     old = tmp_path / "old"
     old.mkdir()
     for p in shards.iterdir():
@@ -134,7 +137,7 @@ def test_older_shards_answer_and_reindex_upgrades_them(built, tmp_path, version)
     _downgrade(old, version)
     assert {Shard(p).format_version for p in old.glob("shard-*.h5")} == {version}
     assert all((Shard(p).samples is None) == (version < 3) for p in old.glob("shard-*.h5"))
-    assert _answers(old, clips) == (first_stage if version < 3 else before)
+    assert _answers(old, clips) == (on_landmarks if version < 3 else before)
     report = smofinder.reindex(lib, old, jobs=1, shard_landmarks=60)
     assert report.upgraded == report.retired >= 2 and report.added == report.removed == 0
     assert report.replaced == report.motions  # read again from the files: the samples come from there
