@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import pickle
 import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,48 @@ def summary(rows) -> list[list]:
     return out
 
 
+@contextmanager
+def first_stage_on_landmarks():
+    """The query path as it was before 2026-12-25, for the comparison below: the
+    first stage scored on the landmarks (what a shard without frame samples
+    still does), with the second stage's starts within twice the clip's
+    length that was chosen for it (``refine.PAD`` 2.0)."""
+    from smofinder.core.constants import REFERENCE_FPS
+    from smofinder.query import coordinator, refine
+    from smofinder.query.scoring import Scorer, clip_samples
+
+    def on_landmarks(sh, anchors, clip_scaled, clip_fps, settings):
+        return Scorer(sh, anchors, clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS), settings)
+
+    saved = coordinator.scorer, refine.PAD
+    coordinator.scorer, refine.PAD = on_landmarks, 2.0
+    try:
+        yield
+    finally:
+        coordinator.scorer, refine.PAD = saved
+
+
+def interleaved(index, feats, cs, trials) -> tuple[list[float], list[float]]:
+    """Warm CPU ms of each clip with the first stage on the samples and on the
+    landmarks, the two in turn ``REPEAT + 1`` times a clip (the best of each)."""
+    mine, theirs = [], []
+    for name, i, a, b in cs:
+        kw = {}
+        if name.startswith("held"):
+            kw["exclude"] = lambda shard, motions, sh=index.shards, n=trials[i].name: np.array(
+                [str(x) == n for x in sh[shard].motions["name"][motions]], bool)
+        best = [np.inf, np.inf]
+        for _ in range(REPEAT + 1):
+            for way in (0, 1):
+                with first_stage_on_landmarks() if way else nullcontext():
+                    t0 = time.process_time()
+                    index.query_features(feats[i][a:b], k=10, **kw)
+                    best[way] = min(best[way], time.process_time() - t0)
+        mine.append(1000 * best[0])
+        theirs.append(1000 * best[1])
+    return mine, theirs
+
+
 def run(quick: bool = False) -> None:
     trials, feats, w, index = library()
     cs = clips(trials, feats, *((6, 6, 3) if quick else (20, 20, 10)))
@@ -109,10 +152,21 @@ def run(quick: bool = False) -> None:
     index.query_features(feats[cs[0][1]][cs[0][2]:cs[0][3]])  # warm-up (compiles, first read of the samples)
     first = time.process_time() - t0
     rows = measure(index, trials, feats, cs, exacts)
+    with first_stage_on_landmarks():
+        before = measure(index, trials, feats, cs, exacts)
+    mine, theirs = interleaved(index, feats, cs, trials)
+    recall = [f"{r[2]:.3f}" for r in summary(rows)]
+    recall_before = [f"{r[2]:.3f}" for r in summary(before)]
     body = (__doc__.split("\n\n", 1)[1].strip() + "\n\n"
             f"Index: {index.stats()['motions']} motions, {index.stats()['landmarks']} landmarks; first query "
             f"{first:.1f} s CPU (compiling).\n\n"
-            + table(["clips", "n", "recall@10", "warm CPU ms p50", "own passage found"], summary(rows)))
+            + table(["clips", "n", "recall@10", "warm CPU ms p50", "own passage found"], summary(rows))
+            + "\n\nThe first stage on the frame samples against the same on the landmarks "
+              "(:func:`first_stage_on_landmarks`, as before 2026-12-25), the two in turn on each clip "
+              f"in this process: warm CPU p50 **{np.median(mine):.2f} ms** against {np.median(theirs):.2f} ms "
+              f"({np.median(mine) / np.median(theirs):.2f}x; per clip, median "
+              f"{np.median(np.array(mine) / np.array(theirs)):.2f}x); recall@10 (CMU, HDM05, held-out, all) "
+              f"{', '.join(recall)} against {', '.join(recall_before)}.")
     append_results("Query path: recall and speed, CMU + HDM05", body, quick)
     index.close()
 

@@ -14,12 +14,15 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _checks() -> list[tuple[str, str, object]]:
     from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_DELTAS, SAMPLE_STEP, WARP_PENALTIES
+    from smofinder.query import scoring
     from smofinder.query.settings import DEFAULTS
     from smofinder.service import min_clip_frames
     from smofinder.web import uploads, validation
 
     return [
         ("docs/storage.md", r"sampled every\s+`stride` frames.*?every (\d+) frames at 120 Hz \(`SAMPLE_STEP`\)", SAMPLE_STEP),
+        ("docs/storage.md", r"frames between two samples: (\d+) at 120 Hz", SAMPLE_STEP),
+        ("docs/storage.md", r"frames between two samples: \d+ at 120 Hz, `max\(1, round\((\d+) ·", SAMPLE_STEP),
         ("smofinder/core/constants.py", r"first-stage step \(``QuerySettings.step``, (\d+)\)", DEFAULTS.step),
         ("docs/python-api.md", r"(\d+) at 120 Hz with the default step \d+", min_clip_frames(120.0, DEFAULTS.step)),
         ("docs/python-api.md", r"\d+ at 120 Hz with the default step (\d+)", DEFAULTS.step),
@@ -30,6 +33,8 @@ def _checks() -> list[tuple[str, str, object]]:
         ("docs/benchmarks.md", r"ε = ([\d.]+), \d+\s+anchors", DEFAULTS.epsilon),
         ("docs/benchmarks.md", r"ε = [\d.]+, (\d+)\s+anchors per end", DEFAULTS.n_candidates),
         ("docs/benchmarks.md", r"exact open-end DTW every (\d+)th frame", DEFAULTS.step),
+        ("docs/benchmarks.md", r"on every (\d+)nd\s+frame sample", scoring.EVERY),
+        ("docs/method.md", r"anchor's passage on every (\d+)nd of them", scoring.EVERY),
         ("docs/method.md", r"at step (\d+) \(52", DEFAULTS.step),
         ("docs/web-api.md", r'"k": (\d+) \(1–\d+\)', DEFAULTS.k),
         ("docs/web-api.md", r'"k": \d+ \(1–(\d+)\)', validation.MAX_K),
