@@ -12,7 +12,9 @@ load, index bytes, query p50 / p95 (warm), the resident memory of this
 process, and recall@10 against the exact reference
 (:mod:`smofinder.query.reference`, every 4th frame of every grown motion,
 computed from the same values the files were written from) on the first
-``--recall`` clips.  ``--x 64`` is about 12M frames and 9.4 GB of AMC.
+``--recall`` clips; and the same with the first stage on the landmarks, as
+before 2026-12-25 (:func:`bench.query_path.first_stage_on_landmarks`), each
+clip queried both ways in turn.  ``--x 64`` is about 12M frames and 9.4 GB of AMC.
 
 ``python -m bench.scale --dask [--shards 8]``: the per-query cost of resident
 Dask shards against the local path (:func:`resident`).
@@ -22,6 +24,7 @@ from __future__ import annotations
 import os
 import resource
 import sys
+import time
 import zlib
 from pathlib import Path
 
@@ -35,6 +38,7 @@ from smofinder.query.reference import FrameLibrary, reference_search
 
 from .cmu import _clips, _overlap
 from .common import DATA, Timer, all_features, append_results, cmu, scratch, table, weights
+from .query_path import first_stage_on_landmarks
 
 
 def _rss_mb() -> float:
@@ -113,11 +117,19 @@ def run(quick: bool = False, x: int | None = None, n_recall: int | None = None) 
     feats = all_features(trials, kind)
     clips = _clips(trials, feats, 12 if quick else 50, (1, 4), seed=1, labelled=False)
     index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]])
-    times, approx = [], []
+    with first_stage_on_landmarks():
+        index.query_features(feats[clips[0][0]][clips[0][1]:clips[0][2]])
+    times, approx, before, cpu = [], [], [], ([], [])  # before: the first stage on the landmarks, in turn with it
     for i, a, b in clips:
+        c0 = time.process_time()
         with Timer() as t:
             approx.append(index.query_features(feats[i][a:b], k=10))
+        cpu[0].append(time.process_time() - c0)
         times.append(t.seconds)
+        with first_stage_on_landmarks():
+            c0 = time.process_time()
+            before.append(index.query_features(feats[i][a:b], k=10))
+            cpu[1].append(time.process_time() - c0)
     rss2 = _rss_mb()
     ms = 1000 * np.array(times)
     # recall@10 against the exact reference on the grown motions (the values the files were written from)
@@ -128,14 +140,15 @@ def run(quick: bool = False, x: int | None = None, n_recall: int | None = None) 
     offsets = np.concatenate(([0], np.cumsum([len(f) for _, f in grown])))
     library = FrameLibrary([Path(p).stem for p in paths], samples, offsets, 4)
     by_path = {p: i for i, p in enumerate(paths)}
-    recalls, ref_s = [], []
-    for (i, a, b), found in list(zip(clips, approx))[:n_recall]:
+    recalls, recalls_before, ref_s = [], [], []
+    for (i, a, b), found, found_before in list(zip(clips, approx, before))[:n_recall]:
         with Timer() as t:
             exact = reference_search(library, feats[i][a:b], w, k=10, warp_penalty=default_warp_penalty(kind))
         ref_s.append(t.seconds)
-        hit = [m for m in exact if any(by_path.get(f.path) == m.motion and _overlap((f.start - 1, f.end), (m.start, m.stop))
-                                       for f in found)]
-        recalls.append(len(hit) / max(1, len(exact)))
+        for out, got in ((recalls, found), (recalls_before, found_before)):
+            hit = [m for m in exact if any(by_path.get(f.path) == m.motion and _overlap((f.start - 1, f.end), (m.start, m.stop))
+                                           for f in got)]
+            out.append(len(hit) / max(1, len(exact)))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     body = (f"`python -m bench.scale --x {x}`: the CMU set × {x} as time-warped, noisy AMC copies through the "
             f"normal ingest (the module's docstring says how).\n\n"
@@ -151,6 +164,10 @@ def run(quick: bool = False, x: int | None = None, n_recall: int | None = None) 
             f"RSS {rss2:.0f} MB after |\n"
             f"| recall@10 against the exact reference, {len(recalls)} clips | {np.mean(recalls):.3f} "
             f"({', '.join(f'{r:.1f}' for r in recalls)}); the reference {np.median(ref_s):.1f} s a clip |\n"
+            f"| the first stage on the landmarks instead (`bench.query_path.first_stage_on_landmarks`, in turn with "
+            f"the above on each clip) | recall@10 {np.mean(recalls_before):.3f} "
+            f"({', '.join(f'{r:.1f}' for r in recalls_before)}); CPU p50 {1000 * np.median(cpu[1]):.1f} ms against "
+            f"{1000 * np.median(cpu[0]):.1f} ms ({np.median(cpu[0]) / np.median(cpu[1]):.2f}x) |\n"
             f"| peak RSS of the benchmark (the reference's samples included) | {peak:.0f} MB |\n\n"
             f"Load (1 min) at the end: {os.getloadavg()[0]:.2f}.")
     append_results(f"Scale: CMU × {x}, {stats['frames']:,} frames", body, quick)
