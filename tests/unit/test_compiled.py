@@ -94,12 +94,14 @@ import json, sys
 import numpy as np
 from smofinder.core import compiled
 compiled.prefer_ahead_of_time()
-from smofinder.feature.distance import frame_distances
-a, b = np.random.default_rng(1).random((2, 6, 4))
-rows = np.arange(6)
-seen = frame_distances(a, b, rows)  # the warm-up's types: ahead of time
+from smofinder.feature.distance import code_distances
+rng = np.random.default_rng(1)
+a, codes = rng.random((6, 4)), rng.integers(0, 2 ** 16, (6, 4)).astype(np.uint16)
+offset, scale, owner, rows = rng.random((2, 4)), rng.random((2, 4)) * 1e-4, np.array([0, 1, 1, 0, 1, 0]), np.arange(6)
+seen = code_distances(a, codes, offset, scale, owner, rows)  # the types every query gives it: ahead of time
 before = [compiled._mode, "numba" in sys.modules]
-unseen = frame_distances(a.astype(np.float32), b.astype(np.float32), rows)  # float32: never built
+unseen = code_distances(a.astype(np.float32), codes, offset, scale, owner, rows)  # float32: never built
+b = offset[owner] + scale[owner] * codes[rows]
 ref = np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1))
 print(json.dumps({"before": before, "after": [compiled._mode, "numba" in sys.modules],
                   "seen": float(abs(seen - ref).max()), "unseen": float(abs(unseen - ref).max())}))
