@@ -220,7 +220,7 @@ def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_
 
 def scorer(sh: Shard, anchors: Anchors, clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings):
     """The first stage's scorer of one shard's anchors: on the motions' stored
-    frame samples (:class:`SampleScorer`) where the shard has them (format 3),
+    frame samples (:class:`SampleScorer`) where the shard has them (format 3 on),
     on its landmarks (:class:`Scorer`) where it does not.  ``clip_scaled``: every
     frame of the clip ``(n, D)``, scaled by ``sqrt(weights)``."""
     if sh.samples is not None:
