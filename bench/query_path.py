@@ -18,6 +18,7 @@ from __future__ import annotations
 import pickle
 import time
 from contextlib import contextmanager, nullcontext
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -108,15 +109,11 @@ def first_stage_on_landmarks():
     first stage scored on the landmarks (what a shard without frame samples
     still does), with the second stage's starts within twice the clip's
     length that was chosen for it (``refine.PAD`` 2.0)."""
-    from smofinder.core.constants import REFERENCE_FPS
     from smofinder.query import coordinator, refine
-    from smofinder.query.scoring import Scorer, clip_samples
-
-    def on_landmarks(sh, anchors, clip_scaled, clip_fps, settings):
-        return Scorer(sh, anchors, clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS), settings)
+    from smofinder.query.scoring import scorer
 
     saved = coordinator.scorer, refine.PAD
-    coordinator.scorer, refine.PAD = on_landmarks, 2.0
+    coordinator.scorer, refine.PAD = partial(scorer, on_samples=False), 2.0
     try:
         yield
     finally:

@@ -293,18 +293,23 @@ class Samples:
     count: np.ndarray
     stride: np.ndarray
 
+    def motion_of(self, rows: np.ndarray) -> np.ndarray:
+        """The motion row of each sample row ``rows`` (a motion without samples shares its start)."""
+        return np.searchsorted(self.start, rows, side="right") - 1
+
     def take(self, rows: np.ndarray) -> np.ndarray:
         """The values ``(…, D)`` float64 of sample rows ``rows`` (any shape), converted from their codes."""
         rows = np.asarray(rows, dtype=np.int64)
-        motion = np.searchsorted(self.start, rows, side="right") - 1  # (a motion without samples shares its start)
+        motion = self.motion_of(rows)
         return self.offset[motion] + self.scale[motion] * self.codes[rows]
 
-    def distances(self, a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    def distances(self, a: np.ndarray, rows: np.ndarray, motion: np.ndarray | None = None) -> np.ndarray:
         """The L2 distances ``(n, len(rows))`` of every row of ``a`` ``(n, D)`` to
-        sample rows ``rows``: ``frame_distances(a, take(rows))``, converting one row
-        at a time (:func:`~smofinder.feature.distance.code_distances`)."""
+        sample rows ``rows`` (of motion rows ``motion``, when the caller knows them):
+        ``frame_distances(a, take(rows))``, converting one row at a time
+        (:func:`~smofinder.feature.distance.code_distances`)."""
         rows = np.ascontiguousarray(rows, dtype=np.int64)
-        motion = np.searchsorted(self.start, rows, side="right") - 1
+        motion = self.motion_of(rows) if motion is None else np.ascontiguousarray(motion, dtype=np.int64)
         return code_distances(np.ascontiguousarray(a, dtype=np.float64), self.codes, self.offset, self.scale,
                               motion, rows)
 

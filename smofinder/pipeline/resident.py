@@ -49,8 +49,7 @@ from smofinder.core.constants import REFERENCE_FPS
 from smofinder.index.shard import Shard, shared_shard
 from smofinder.query.coordinator import clip_landmarks, run_query
 from smofinder.query.refine import Candidate
-from smofinder.query.scoring import (Anchors, clip_samples, find_anchors, in_frames, score_fixed, score_open_end,
-                                     scorer)
+from smofinder.query.scoring import Anchors, find_anchors, score_fixed, score_open_end, scorer
 from smofinder.query.select import Match
 from smofinder.query.settings import QuerySettings
 
@@ -99,8 +98,7 @@ class ShardHost:
             if settings.dtw == "exact":
                 state[i] = scorer(sh, a, clip_scaled, clip_fps, settings) if len(a.motion) else None
             else:
-                query = clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
-                score_fixed(sh, a, query, settings, None, in_frames(n_clip, sh.motions["fps"][a.motion] / clip_fps))
+                score_fixed(sh, a, clip_scaled, clip_fps, settings, None)
             out[i] = (a.motion, a.frame, a.forward, a.dist, a.step, a.start, a.stop, a.cost)
         self.queries[qid] = state
         while len(self.queries) > KEPT_QUERIES:

@@ -73,8 +73,7 @@ from smofinder.core.clock import Clock
 from smofinder.core.constants import REFERENCE_FPS
 from smofinder.feature.segment import segment
 from smofinder.index.shard import Shard
-from smofinder.query.scoring import (clip_samples, find_anchors, in_frames, pool_map, score_fixed, score_open_end,
-                                     scorer)
+from smofinder.query.scoring import find_anchors, pool_map, score_fixed, score_open_end, scorer
 from smofinder.query.refine import Candidate, refine
 from smofinder.query.select import Match, Passages, Source, greedy, select
 from smofinder.query.settings import DEFAULTS, QuerySettings
@@ -198,17 +197,16 @@ def first_stage(shards: list[Shard], clip_features: np.ndarray, delta: float, we
         if left_out is not None and left_out.shard == i:
             a = a.take(a.motion != left_out.motion)
         anchors.append(a)
+    clip_scaled = clip_features * sqrt_w
     if settings.dtw == "exact":
-        clip_scaled = clip_features * sqrt_w
         scorers = pool_map(pool, lambda ia: scorer(shards[ia[0]], ia[1], clip_scaled, clip_fps, settings)
                            if len(ia[1].motion) else None, list(enumerate(anchors)))
         clock.lap("candidates")
         score_open_end(anchors, scorers, replace(settings, k=keep), pool, held)
     else:
-        query = clip_samples(clip_features * sqrt_w, settings.step * clip_fps / REFERENCE_FPS)
         clock.lap("candidates")
         for sh, a in zip(shards, anchors):
-            score_fixed(sh, a, query, settings, pool, in_frames(n, sh.motions["fps"][a.motion] / clip_fps))
+            score_fixed(sh, a, clip_scaled, clip_fps, settings, pool)
     return anchors
 
 

@@ -115,6 +115,12 @@ def clip_samples(clip_scaled: np.ndarray, step: float) -> np.ndarray:
     return clip_scaled[np.arange(0, len(clip_scaled), step).astype(np.int64)]
 
 
+def landmark_query(clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings) -> np.ndarray:
+    """The clip's frames that passages on landmarks are scored against: every
+    ``settings.step`` frames at :data:`REFERENCE_FPS` (:class:`Scorer`, :func:`score_fixed`)."""
+    return clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS)
+
+
 class ClipSamples:
     """The clip's frames ``(n, D)`` sampled every ``h`` frames from frame
     ``phase``, each sampling made once per query (passages share them)."""
@@ -218,14 +224,16 @@ def _score_walks(dist, block_min, col_floor, column, row0, frame, motion, first_
         cost[p], end[p] = open_end_passage(dist, cols[:c], min_len[p], floor, col_floor, limit, prev, cur, penalty)
 
 
-def scorer(sh: Shard, anchors: Anchors, clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings):
+def scorer(sh: Shard, anchors: Anchors, clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings,
+           on_samples: bool = True):
     """The first stage's scorer of one shard's anchors: on the motions' stored
     frame samples (:class:`SampleScorer`) where the shard has them (format 3 on),
-    on its landmarks (:class:`Scorer`) where it does not.  ``clip_scaled``: every
+    on its landmarks (:class:`Scorer`) where it does not, or where ``on_samples``
+    is false (``bench/query_path.py`` compares the two).  ``clip_scaled``: every
     frame of the clip ``(n, D)``, scaled by ``sqrt(weights)``."""
-    if sh.samples is not None:
+    if on_samples and sh.samples is not None:
         return SampleScorer(sh, anchors, clip_scaled, clip_fps, settings)
-    return Scorer(sh, anchors, clip_samples(clip_scaled, settings.step * clip_fps / REFERENCE_FPS), settings)
+    return Scorer(sh, anchors, landmark_query(clip_scaled, clip_fps, settings), settings)
 
 
 class Scorer:
@@ -315,7 +323,6 @@ class SampleScorer:
         self.stride = s.stride[m] * EVERY  # motion frames a sample
         spacing = np.round(self.stride * clip_fps / sh.motions["fps"][m], 9)  # clip frames a sample
         kinds, self.kind = np.unique(spacing, return_inverse=True)
-        self.kind = self.kind.reshape(-1)
         # the anchor's own sample: a start anchor's first, an end anchor's last
         own = np.rint(np.where(anchors.forward, anchors.frame, anchors.frame - 1) / self.stride).astype(np.int64)
         self.j = np.clip(own, 0, np.maximum(count[m] - 1, 0))
@@ -335,7 +342,7 @@ class SampleScorer:
             self.column[mine] = at[j + base - rows[0]]
             self.edge[mine] = np.where(fwd, at[hi - rows[0]] + 1, at[lo - rows[0]])  # a start's stop, an end's floor
             motion = np.searchsorted(first, rows, side="right") - 1
-            table = DistanceTable(s.distances(q, s.start[motion] + EVERY * (rows - first[motion])))
+            table = DistanceTable(s.distances(q, s.start[motion] + EVERY * (rows - first[motion]), motion))
             self.tables.append(table)
             self.reversed.append(table.reversed() if not fwd.all() else None)
             self.bounds.append((min_len, max_len))
@@ -412,11 +419,14 @@ def score_open_end(anchors: list[Anchors], scorers: list, settings: QuerySetting
                 limit = chosen[-1][2]
 
 
-def score_fixed(sh: Shard, a: Anchors, query: np.ndarray, settings: QuerySettings, pool, length: np.ndarray) -> None:
-    """``banded`` / ``fastdtw``: the passage of the clip's length from each anchor."""
+def score_fixed(sh: Shard, a: Anchors, clip_scaled: np.ndarray, clip_fps: float, settings: QuerySettings,
+                pool) -> None:
+    """``banded`` / ``fastdtw``: the passage of the clip's length from each anchor, on
+    the landmarks (``clip_scaled``: every frame of the clip, scaled by ``sqrt(weights)``)."""
     if not len(a.motion):
         return
-    a.start, a.stop = a.reach(sh, length)
+    query = landmark_query(clip_scaled, clip_fps, settings)
+    a.start, a.stop = a.reach(sh, in_frames(len(clip_scaled), sh.motions["fps"][a.motion] / clip_fps))
     rows, offsets = passage_rows(sh, a.motion, a.start, a.stop, a.step)
     if settings.dtw == "fastdtw":
         points = sh.tree.entry_points[sh.tree.row_entry[rows]]
