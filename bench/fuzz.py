@@ -7,14 +7,19 @@ Readers: ``bvh`` (tests/unit/synth.py takes, with and without a T-pose row),
 ``asf`` and ``amc`` (the packaged demo library: an ASF, 60 frames of an AMC),
 ``gltf`` (a synthetic take written by tests/oracles/gltf_writer.py as
 ``.gltf`` with an embedded buffer, ``.gltf`` with a ``.bin`` beside it, and
-``.glb``) and ``mapping`` (the take's mapping as TOML and JSON, read and
+``.glb``), ``fbx`` (:data:`FBX_SOURCE`, a real Blender FBX export, read with its
+rig's mapping) and ``mapping`` (the take's mapping as TOML and JSON, read and
 applied to the take).  A case mutates its source with the byte- and
 line-level mutations of tests/unit/test_fuzz.py and, as often, mutations
 that know the format: for BVH, duplicated, deepened or renamed joints, many
 children, odd ``Frames:`` and ``Frame Time:`` values; for glTF, any value of
 the JSON replaced by an index out of range, a node's own or its ancestor's
 index, a huge count, a zero scale, a far keyframe or a URI leaving the
-folder, the GLB's binary chunk flipped; for mappings, deep arrays, dotted-key
+folder, the GLB's binary chunk flipped; for FBX (its node tree read and
+written again by tests/oracles/fbx_tree.py), any scalar property an odd
+value, key times and values odd, cut short, emptied or reversed, names
+emptied, repeated or long, nodes dropped or repeated, connections to a
+missing object or to its own; for mappings, deep arrays, dotted-key
 bombs, wrong types, unknown bones.
 
 A case's outcome: *accepted* (read, features finite), *refused* (a
@@ -48,11 +53,17 @@ from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-READERS = ("bvh", "asf", "amc", "gltf", "mapping")
+READERS = ("bvh", "asf", "amc", "gltf", "fbx", "mapping")
 CASE_SECONDS = 10.0
 KILL_SECONDS = 30.0
 CASE_BYTES = 2 * 2**30
 SEED = 4243
+#: The FBX cases' source: a real Blender export, 400 frames of a kick, and its rig's mapping (the
+#: automatic mapping of the whole take, ``smofinder mapping`` of rigs/files/bl_ad_asf_frontkick001.fbx:
+#: this rig's rest pose holds world positions, so the mapping is found in frames spread over a take, and
+#: these 400 frames alone are refused as not upright).
+FBX_SOURCE = ROOT / "tests" / "data" / "blender_frontkick001_400_every_key.fbx"
+FBX_MAPPING = ROOT / "tests" / "data" / "blender_frontkick001.toml"
 
 
 # ------------------------------------------------------------------------------------------------ mutations
@@ -200,6 +211,71 @@ def _toml(table: dict) -> str:
     return "\n".join(plain) + "\n" + "\n".join(sections)
 
 
+_ODD_NUMBERS = (0.0, -1.0, 1e-300, 1e300, -1e300, float("nan"), float("inf"), -float("inf"), 2.0 ** 31 - 1, -2.0 ** 31)
+
+
+def _fbx_structure(rng: random.Random, tree) -> None:
+    """One mutation of an FBX node tree (:mod:`tests.oracles.fbx_tree`, in place) that knows the format:
+    a scalar property an odd value (a unit scale, a frame rate, a rest rotation, an object id), an array
+    (key times, key values, attribute flags) odd values, cut short, emptied or reversed, a name or string
+    emptied, repeated or made long, a node dropped or repeated, a connection to a missing or its own object."""
+    import numpy as np
+
+    places = [(parent, node) for parent in tree.walk() for node in parent.children]
+    kind = rng.randrange(6)
+    if kind < 2:
+        props = [(n, i) for _, n in places for i, (code, _) in enumerate(n.props)
+                 if (code in b"fdli" if kind else code in b"YCIFDL")]
+        if not props:
+            return
+        node, i = rng.choice(props)
+        code, value = node.props[i]
+        if kind == 0:
+            odd = rng.choice(_ODD_NUMBERS)
+            if code in b"YIL":
+                bits = {b"Y": 15, b"I": 31, b"L": 63}[code]
+                odd = int(max(-2 ** bits, min(2 ** bits - 1, odd))) if np.isfinite(odd) else rng.choice((0, -1, 2 ** bits - 1))
+            elif code == b"C":
+                odd = bool(odd)
+            node.props[i] = (code, odd)
+            return
+        how = rng.randrange(4)
+        if how == 0 and len(value):
+            value = value.copy()
+            odd = rng.choice(_ODD_NUMBERS)
+            at = rng.randrange(len(value))
+            if value.dtype.kind != "f":  # an integer array: the odd value within its type's range
+                limits = np.iinfo(value.dtype) if value.dtype.kind == "i" else None
+                odd = (int(max(limits.min, min(limits.max, odd))) if limits and np.isfinite(odd) else -1) if limits else bool(odd)
+            value[at] = odd
+        elif how == 1:
+            value = value[:rng.randrange(len(value) + 1)]
+        elif how == 2:
+            value = value[::-1].copy()
+        else:
+            value = value[:0]
+        node.props[i] = (code, value)
+    elif kind == 2:
+        strings = [(n, i) for _, n in places for i, (code, _) in enumerate(n.props) if code == b"S"]
+        if strings:
+            node, i = rng.choice(strings)
+            other = rng.choice(strings)
+            node.props[i] = (b"S", rng.choice((b"", other[0].props[other[1]][1], b"x" * 10_000, b"\x00\x01Model",
+                                               bytes(rng.randrange(256) for _ in range(8)))))
+    elif kind == 3:
+        parent, node = rng.choice(places)
+        if rng.random() < 0.5:
+            parent.children.remove(node)
+        else:
+            parent.children.insert(parent.children.index(node), node)
+    else:
+        links = [n for _, n in places if n.name == b"C" and len(n.props) >= 3]
+        if links:
+            link = rng.choice(links)
+            ids = [v for _, v in link.props[1:3]]
+            link.props[rng.choice((1, 2))] = (b"L", rng.choice((0, -1, ids[0], ids[1], 2 ** 62)))
+
+
 def glb_bytes(doc: dict, blob: bytes) -> bytes:
     text = json.dumps(doc).encode()
     text += b" " * (-len(text) % 4)
@@ -247,6 +323,9 @@ class Worker:
         self.gltf = json.loads((src / "take.gltf").read_text())
         uri = self.gltf["buffers"][0]["uri"]
         self.blob = base64.b64decode(uri.split(",", 1)[1])
+        from tests.oracles import fbx_tree
+        self.fbx_tree = fbx_tree
+        self.fbx, self.fbx_mapping = FBX_SOURCE.read_bytes(), FBX_MAPPING.read_bytes()
         for reader in READERS:  # every reader and lazy import once, the sources unchanged, before the audit hook
             folder = self.base / f"warm-up-{reader}"
             folder.mkdir()
@@ -273,9 +352,10 @@ class Worker:
     def source(self, reader: str, folder: Path) -> Path:
         """The files of ``reader``'s source as they are, written to ``folder``; the file to read first."""
         main = folder / {"bvh": "case.bvh", "asf": "case.asf", "amc": "case.amc", "gltf": "case.glb",
-                         "mapping": "case.toml"}[reader]
-        main.write_bytes({"bvh": self.bvhs[0].encode(), "asf": self.asf, "amc": self.amc,
+                         "fbx": "case.fbx", "mapping": "case.toml"}[reader]
+        main.write_bytes({"bvh": self.bvhs[0].encode(), "asf": self.asf, "amc": self.amc, "fbx": self.fbx,
                           "gltf": glb_bytes(_without_uri(self.gltf), self.blob), "mapping": _toml(self.mapping).encode()}[reader])
+        (folder / "fbx.toml").write_bytes(self.fbx_mapping)
         (folder / "good.amc").write_bytes(self.amc)
         (folder / "take.bvh").write_bytes(self.take)
         return main
@@ -312,6 +392,16 @@ class Worker:
             if not structured:
                 data = self.fuzz.mutate(rng, data)[0]
             main = folder / ("case.glb" if form == "glb" else "case.gltf")
+        elif reader == "fbx":
+            if structured:
+                tree = self.fbx_tree.read(self.fbx)
+                for _ in range(rng.choice((1, 1, 2, 3))):
+                    _fbx_structure(rng, tree)
+                data = self.fbx_tree.write(tree)
+            else:
+                data = self.fuzz.mutate(rng, self.fbx)[0]
+            main = folder / "case.fbx"
+            out[folder / "fbx.toml"] = self.fbx_mapping
         else:
             toml = rng.random() < 0.5
             table = json.loads(json.dumps(self.mapping))
@@ -342,6 +432,8 @@ class Worker:
         elif reader == "mapping":
             load_mapping(main)
             sk, motion = load.read_bvh(folder / "take.bvh", mapping_file=main)
+        elif reader == "fbx":  # the source's mapping given: the automatic one needs the whole take (FBX_MAPPING)
+            sk, motion = load.read_bvh(main, mapping_file=folder / "fbx.toml")
         else:
             sk, motion = load.read_bvh(main)
         f = smofinder.features(sk, motion, "angles28")

@@ -242,6 +242,10 @@ def read_fbx_file(path: str | Path, fps: float | None = None,
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps}")
     names, parents, rate, world, rest = _isolated(_sample, path, fps, take)
+    for what, matrices in (("the rest pose", rest), (f"stack {take or 'the first that moves'!r}", world)):
+        if not np.all(np.isfinite(matrices)):  # before any decomposition: an SVD of them would fail
+            bad = names[int(np.flatnonzero(~np.isfinite(matrices).all(axis=(0, 2, 3)))[0])]
+            raise FormatError(path, None, f"non-finite transforms in {what} (node {bad!r} first)")
     index = {n: k for k, n in enumerate(parents)}
     parent = np.array([index.get(q, -1) for q in parents.values()])
     aligned = _rotations(np.swapaxes(rest[0, :, :3], -1, -2))  # each node's world rotation at rest

@@ -326,3 +326,25 @@ def test_an_fbx_upload_is_read_and_queried(rig_dir, tmp_path):
                               {"name": "x.fbx", "fbx": base64.b64encode(b"no FBX at all").decode()})
         assert status == 400 and "not a readable FBX file" in res["error"] and str(tmp_path) not in res["error"]
     app.close()
+
+
+@pytest.mark.parametrize("where", ["rest", "frames"])
+def test_non_finite_transforms_are_the_files_error(tmp_path, where):
+    """A NaN in a node's rest rotation, or in one key of its animation (found by bench/fuzz.py:
+    before, numpy's SVD failed on the matrices with no file named)."""
+    from smofinder.core.errors import FormatError
+    from tests.oracles import fbx_tree
+
+    tree = fbx_tree.read(EVERY_KEY_FBX.read_bytes())
+    if where == "rest":
+        model = next(n for n in tree.walk() if n.name == b"Model" and n.props[1][1].startswith(b"lfemur\0"))
+        properties = next(c for c in model.children if c.name == b"Properties70")
+        rotation = next(p for p in properties.children if p.props[0][1] == b"Lcl Rotation")
+        rotation.props[4] = (b"D", float("nan"))
+    else:
+        curve = next(n for n in tree.walk() if n.name == b"KeyValueFloat")
+        curve.props[0][1][7] = np.nan
+    path = tmp_path / "nan.fbx"
+    path.write_bytes(fbx_tree.write(tree))
+    with pytest.raises(FormatError, match=r"nan\.fbx: non-finite transforms in (the rest pose|stack) .*\(node '\w+' first\)"):
+        read_fbx_file(path)

@@ -1,5 +1,5 @@
 """A few hundred cases of the seeded fuzz bench (bench/fuzz.py: structure-aware
-mutations of BVH, ASF, AMC, glTF/GLB and mapping TOML/JSON, each case in a
+mutations of BVH, ASF, AMC, glTF/GLB, FBX and mapping TOML/JSON, each case in a
 worker process with a time and memory limit and an audit hook on ``open``):
 every case reads or is refused by a ValueError naming its file, none hangs,
 none opens a file outside its folder.  ``python -m bench.fuzz`` runs 10,000
@@ -42,3 +42,20 @@ def test_the_audit_hook_sees_a_file_opened_outside(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, env=env, cwd=root,
                          timeout=300)
     assert out.stdout.strip() == "['/etc/hostname']", out.stderr[-2000:]
+
+
+@pytest.mark.slow  # make test (not test-fast): two FBX reads
+def test_the_fbx_cases_start_from_the_file_itself(tmp_path):
+    """The node tree the FBX cases mutate (tests/oracles/fbx_tree.py), written back
+    unmutated, is the same take: the same joints and every frame's values."""
+    import numpy as np
+
+    from smofinder.motions.load import read_bvh
+    from tests.oracles import fbx_tree
+
+    again = tmp_path / "again.fbx"
+    again.write_bytes(fbx_tree.write(fbx_tree.read(fuzz.FBX_SOURCE.read_bytes())))
+    (sk, m), (sk2, m2) = (read_bvh(p, mapping_file=fuzz.FBX_MAPPING) for p in (fuzz.FBX_SOURCE, again))
+    assert [j.name for j in sk.joints] == [j.name for j in sk2.joints]
+    assert m.n_frames == m2.n_frames == 400
+    assert np.array_equal(m.values, m2.values)
