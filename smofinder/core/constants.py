@@ -43,8 +43,10 @@ SAMPLE_STEP = 8
 #: better there on HDM05 and CMU alike; posH93rel shares its units.
 FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
-FEATURE_REVISION = 3
-"""How features are computed beyond their kind's columns and weights: 3 carries locomotion
+FEATURE_REVISION = 4
+"""How features are computed beyond their kind's columns and weights: 4 starts both legs'
+thighs and ankles of an automatically mapped rig at the same joint (kinematics/automap.py:
+read in a frame with one thigh swung out, that leg's thigh started at its knee); 3 carries locomotion
 exported in place wherever the lower ankle slides back under a root that lags it, and
 soft-limits ``angles28up``'s velocities (feature/positions.py, heading_velocities); 2 took a
 BVH, glTF or FBX rig's body plane through CMU's hip points (kinematics/bodycheck.py, CMU_HIPS),

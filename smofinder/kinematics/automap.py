@@ -13,8 +13,10 @@ which the figure stands upright):
   as low as its hind legs, and its head is level with its hips: refused);
 * along a leg: the thigh starts at the first joint from which the chain goes
   down steeply, the ankle is the first joint below a fifth of the hip's
-  height, the knee the joint halfway along the chain between them, the toes
-  the joint after the ankle;
+  height, each at the first place either leg shows it (the legs are a pair,
+  joint for joint: a thigh swung out in a stride or a kick does not go down
+  steeply, a raised foot is not low), the knee the joint halfway along the
+  chain between them, the toes the joint after the ankle;
 * along an arm: the wrist is the first joint with two or more finger chains
   (a twist bone lying on its parent's bone, or starting at its joint and
   lying along the bone, is no finger), the elbow the joint
@@ -179,22 +181,53 @@ def _descendant(t: _Tree, node: int, of: int) -> bool:
     return False
 
 
-def _leg(t: _Tree, v: int, child: int, up: np.ndarray) -> dict[str, int]:
+def _leg_marks(t: _Tree, child: int, up: np.ndarray) -> tuple[list[int], int | None]:
+    """``(chain, hip)``: the leg chain from ``child`` and where along it, in this pose, the
+    thigh starts (module docstring; ``None``: no part of it goes down steeply)."""
     chain = t.chain(child)
-    foot = t.p[chain[-1]]
-    h = (t.p[chain] - foot) @ up
+    h = (t.p[chain] - t.p[chain[-1]]) @ up
     hip = next((k for k in range(len(chain) - 1)
                 if (d := t.p[chain[k + 1]] - t.p[chain[k]]) @ -up >= STEEP * max(np.linalg.norm(d), 1e-12)
                 and np.linalg.norm(d) > 0.2 * h[k]), None)
-    if hip is None:
-        raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
+    return chain, hip
+
+
+def _ankle(t: _Tree, chain: list[int], hip: int, up: np.ndarray) -> int:
+    """Where along a leg ``chain`` whose thigh starts at ``hip`` the ankle is (module docstring)."""
+    h = (t.p[chain] - t.p[chain[-1]]) @ up
     ankle = next((k for k in range(hip + 2, len(chain)) if h[k] < ANKLE * h[hip]), None)
     if ankle is None or t.end[chain[ankle]]:
         last = max(k for k in range(len(chain)) if not t.end[chain[k]])
         # a leg of thigh and shin only (its foot an IK bone elsewhere): the ankle is where the shin ends
         ankle = last if last >= hip + 2 or len(chain) <= hip + 2 or t.joints[chain[-1]].end_site else len(chain) - 1
-    if ankle < hip + 2:
-        raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
+    return ankle
+
+
+def _legs(t: _Tree, v: int, legs: tuple[int, int], up: np.ndarray) -> list[dict[str, int]]:
+    """Both legs (:func:`_leg`).  The two chains are a pair, joint for joint, so the thigh starts
+    and the ankle is at the same place along both: the first place either leg shows it (a
+    thigh swung forward in a stride or a kick does not go down steeply, and a raised foot is
+    not low: read alone, that leg's thigh would start at its knee)."""
+    marks = [_leg_marks(t, x, up) for x in legs]
+    if len(marks[0][0]) == len(marks[1][0]) and any(hip is not None for _, hip in marks):
+        hip = min(hip for _, hip in marks if hip is not None)
+        marks = [(chain, hip) for chain, _ in marks]
+    out = []
+    for chain, hip in marks:
+        if hip is None:
+            raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
+        out.append((chain, hip, _ankle(t, chain, hip, up)))
+    if len(out[0][0]) == len(out[1][0]):
+        ankle = min(a for _, _, a in out)
+        out = [(chain, hip, ankle) for chain, hip, _ in out]
+    for chain, hip, ankle in out:
+        if ankle < hip + 2:
+            raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
+    return [_leg(t, v, *m) for m in out]
+
+
+def _leg(t: _Tree, v: int, chain: list[int], hip: int, ankle: int) -> dict[str, int]:
+    """The canonical joints of one leg: thigh, knee, ankle, hip joint, toes and the chain's end."""
     half = t.arc(chain, hip, ankle) / 2
     knee = min(range(hip + 1, ankle), key=lambda k: abs(t.arc(chain, hip, k) - half))
     out = {"femur": chain[hip], "tibia": chain[knee], "foot": chain[ankle],
@@ -381,7 +414,7 @@ def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arm
     lowest = min((t.p[t.chain(x)[-1]] - t.p[r]) @ up for x in arms)
     if lowest < -0.8 * height:
         raise NotHumanoid("not a humanoid: the arms reach as low as the feet (a quadruped?)")
-    leg = [_leg(t, v, x, up) for x in legs]
+    leg = _legs(t, v, legs, up)
     forward = _facing(t, leg, up)
     left = np.cross(up, forward)
     first, second = _order(t, (leg[0]["femur"], leg[1]["femur"]), left, "leg")

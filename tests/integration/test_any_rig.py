@@ -348,3 +348,22 @@ def test_non_finite_transforms_are_the_files_error(tmp_path, where):
     path.write_bytes(fbx_tree.write(tree))
     with pytest.raises(FormatError, match=r"nan\.fbx: non-finite transforms in (the rest pose|stack) .*\(node '\w+' first\)"):
         read_fbx_file(path)
+
+
+def test_a_blender_twin_is_mapped_as_its_bvh_source(rig_dir):
+    """Each `bl_*` FBX and GLB conversion of rigs/ and the BVH it came from: the same joints
+    carry the body's bones (the hands' and fingers' aside: without leaf bones an FBX has no
+    End Sites, and the longest finger chain can be another).  The front kick's FBX, read in a
+    frame with its left thigh swung forward, once mapped its left thigh to the shin."""
+    body = [b for b in mapping.BONES if not b.endswith(("hand", "fingers", "thumb"))]
+
+    def starts(path):
+        sk, _ = smofinder.read_bvh(path)
+        assert sk.mapping is not None, sk.mapping_problem
+        return {b: sk.joints[sk.mapping.start[mapping.BONES.index(b)]].name for b in body}
+
+    twins = sorted((rig_dir / "files").glob("bl_*"))
+    assert len(twins) >= 16
+    for twin in twins:
+        source = re.sub(r"^bl_(.*?)(_leafbones|_zup)?\.(fbx|glb)$", r"\1.bvh", twin.name)
+        assert starts(twin) == starts(rig_dir / "files" / source), twin.name

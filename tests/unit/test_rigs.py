@@ -254,3 +254,37 @@ def test_cli_mapping_prints_the_ends_too(tmp_path):
     shipped = smofinder.read_bvh(path)[0].mapping
     mine = smofinder.read_bvh(path, mapping_file=tmp_path / "mine.toml")[0].mapping
     assert mine.name.endswith("mine.toml") and (mine.start, mine.end) == (shipped.start, shipped.end)
+
+
+@pytest.mark.parametrize("swing", [60.0, -60.0])
+def test_a_thigh_swung_out_of_the_vertical_still_starts_at_the_hip(tmp_path, swing):
+    """The automatic mapping read in a pose where one thigh is far from vertical (a
+    stride, a kick: the frame a rig with no upright rest pose is read in): both legs'
+    thighs start at their hips.  Read alone, the swung leg's thigh started at its knee
+    (a Bandai-Namco take and the FBX twin of rigs/' front kick mapped so)."""
+    from smofinder.kinematics import automap
+    from smofinder.kinematics.bvh import rest_pose
+    from tests.unit import synth
+
+    path = tmp_path / "rig.bvh"
+    path.write_text(synth.bvh_text("walk", 3, 0, tpose=True))
+    sk, _ = read_bvh_file(path)
+    p = rest_pose(sk)
+    hip = p[[j.name for j in sk.joints].index("LeftUpLeg")]
+    below = [k for k, j in enumerate(sk.joints) if _below(sk, k, "LeftUpLeg")]
+    a = np.radians(swing)
+    turn = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # about the hips' line
+    p[below] = (p[below] - hip) @ turn.T + hip
+    joints, _ = automap.auto_joints(sk, [p])
+    assert [joints[b] for b in ("lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot")] == \
+        ["LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
+
+
+def _below(sk, k: int, name: str) -> bool:
+    """Whether joint ``k`` lies strictly below the joint ``name`` in the hierarchy."""
+    k = sk.joints[k].parent
+    while k >= 0:
+        if sk.joints[k].name == name:
+            return True
+        k = sk.joints[k].parent
+    return False
