@@ -44,9 +44,11 @@ SAMPLE_STEP = 8
 FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
 FEATURE_REVISION = 4
-"""How features are computed beyond their kind's columns and weights: 4 starts both legs'
-thighs and ankles of an automatically mapped rig at the same joint (kinematics/automap.py:
-read in a frame with one thigh swung out, that leg's thigh started at its knee); 3 carries locomotion
+"""How features are computed beyond their kind's columns and weights: 4 reads an automatically
+mapped rig more alike in every pose (kinematics/automap.py): both legs' thighs and ankles at the
+same joint (read in a frame with one thigh swung out, that leg's thigh started at its knee), the
+arms' sides from the hips' line, and a rig with no upright rest pose in the frames that agree;
+3 carries locomotion
 exported in place wherever the lower ankle slides back under a root that lags it, and
 soft-limits ``angles28up``'s velocities (feature/positions.py, heading_velocities); 2 took a
 BVH, glTF or FBX rig's body plane through CMU's hip points (kinematics/bodycheck.py, CMU_HIPS),

@@ -1,8 +1,8 @@
 """The automatic mapping: which joints of a humanoid rig carry the canonical
 CMU bones, found from the hierarchy's shape when no shipped mapping names them.
 
-Topology first, then one pose (the rest pose, else a frame of the motion in
-which the figure stands upright):
+Topology first, then one pose (the rest pose; else each frame looked at in
+which the figure stands upright, the reading most of them give):
 
 * the **root** is the joint where two similar chains (the legs: as many
   joints, lengths within 25 %, at least 3 joints each) and a third branch
@@ -28,7 +28,8 @@ which the figure stands upright):
   thorax; the neck chain lowerneck, upperneck and head;
 * left and right from the facing direction (the feet point forward; left
   is up × forward), the names (``Left``, ``L``, ``_l``, ``.L`` …) deciding
-  only when the pose cannot.
+  only when the pose cannot; the arms' sides from the legs' (the left arm is
+  the one on the left hip's side).
 
 Joints named like ends (``HeadTop_End``, ``Bip01_HeadNub``, ``…Tip``) count as
 End Sites.  A toe base with a chain per toe ends at the middle toe; a
@@ -384,18 +385,25 @@ def auto_joints(skeleton: "BVHSkeleton", poses: list[np.ndarray]) -> tuple[dict[
     joint it ends at where the default end rule would not find it (a toe base
     with several toes: the middle one): the body found in the first of
     ``poses`` (the rest pose, then frames; each ``(n_nodes, 3)``), read in the
-    first pose in which the figure stands; :class:`NotHumanoid` else."""
+    first pose if the figure stands in it, else in each of the others in
+    which it stands, the reading most of them give; :class:`NotHumanoid` else."""
     trees = [_Tree(skeleton, pose) for pose in poses]
     problem = None
     for body in _find_bodies(trees[0]):
-        for t in trees:
+        found: list[tuple[tuple, tuple]] = []
+        for k, t in enumerate(trees):
             try:
                 joints, ends = _assign(t, *body)
             except NotHumanoid as e:
                 problem = problem or e
                 continue
+            found.append((tuple(joints.items()), tuple(ends.items())))
+            if k == 0:
+                break  # the first pose (the rest pose) reads the rig as it is, whatever the take
+        if found:  # else the frames vote: one frame of a stride in flight or a turn can mislead
+            joints, ends = max(found, key=found.count)  # the most frequent, the earliest of a tie
             name = lambda j: skeleton.joints[j].name  # noqa: E731
-            return {b: name(j) for b, j in joints.items()}, {b: name(j) for b, j in ends.items()}
+            return {b: name(j) for b, j in joints}, {b: name(j) for b, j in ends}
     raise problem
 
 
@@ -426,7 +434,12 @@ def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arm
     leg_length = float(np.linalg.norm(t.p[leg[0]["femur"]] - t.p[leg[0]["tibia"]])
                        + np.linalg.norm(t.p[leg[0]["tibia"]] - t.p[leg[0]["foot"]]))
     arm = [_arm(t, u, x, leg_length) for x in arms]
-    first, second = _order(t, (arm[0]["humerus"], arm[1]["humerus"]), left, "arm")
+    # the arms' sides from the hips' line (the legs' sides are known now), which a torso turned in a
+    # stride or a throw keeps far better than the facing of a single frame does
+    hips = t.p[out["lfemur"]] - t.p[out["rfemur"]]
+    hips -= (hips @ up) * up
+    side = hips / np.linalg.norm(hips) if np.linalg.norm(hips) > 1e-3 * t.scale else left
+    first, second = _order(t, (arm[0]["humerus"], arm[1]["humerus"]), side, "arm")
     for side, k in (("l", first), ("r", second)):
         out.update({side + name: j for name, j in arm[k].items() if not name.startswith("_")})
     out.update(spine)

@@ -367,3 +367,57 @@ def test_a_blender_twin_is_mapped_as_its_bvh_source(rig_dir):
     for twin in twins:
         source = re.sub(r"^bl_(.*?)(_leafbones|_zup)?\.(fbx|glb)$", r"\1.bvh", twin.name)
         assert starts(twin) == starts(rig_dir / "files" / source), twin.name
+
+
+@pytest.mark.parametrize("rig", ["mixamo", "biped", "rokoko"])
+def test_a_rig_with_no_upright_rest_pose_is_read_in_the_frames_that_agree(rig, bvh, tmp_path):
+    """A glTF take of a rig no shipped mapping names, whose rest pose is no figure (its thighs
+    at rest point up; the animation turns every joint, so the take is the same), is mapped in
+    its frames: the reading most of them give, as the upright rest pose of its BVH gives it,
+    though the first frame looked at is one that misleads alone (both feet off the ground in
+    a run: the ankle read at the toes)."""
+    import json
+
+    from smofinder.kinematics import automap
+    from smofinder.kinematics.bodycheck import poses
+    from smofinder.formats.gltf import read_gltf_file
+    from smofinder.kinematics.bvh import rest_pose
+    from tests.oracles.gltf_writer import write_gltf
+
+    text = rigs.build(rig, bvh / "cmu" / "09" / "09_01.bvh", frames=400, step=3)
+    names = re.findall(r"(?m)^\s*(?:ROOT|JOINT)\s+(.+?)\s*$", text)
+    for k, name in sorted(enumerate(names), key=lambda kn: -len(kn[1])):  # names no shipped mapping knows
+        text = re.sub(rf"(?m)^(\s*(?:ROOT|JOINT)\s+){re.escape(name)}\s*$", rf"\g<1>joint{k}", text)
+    (tmp_path / "run.bvh").write_text(text)
+    sk, m = read_bvh_file(tmp_path / "run.bvh")
+    upright, _ = automap.auto_joints(sk, poses(sk)[:1])
+
+    def no_rest(take, path):
+        """``take`` as a glTF file whose thighs at rest point up."""
+        doc = json.loads(write_gltf(sk, take, path).read_text())
+        for node in doc["nodes"]:
+            if node["name"] in (upright["lfemur"], upright["rfemur"]):
+                node["rotation"] = [1.0, 0.0, 0.0, 0.0]  # half a turn about x
+        path.write_text(json.dumps(doc))
+        return path
+
+    sk2, m2 = read_gltf_file(no_rest(m, tmp_path / "whole.gltf"), None, None)
+    rest = rest_pose(sk2)
+    with pytest.raises(automap.NotHumanoid):
+        automap.auto_joints(sk2, [rest])
+    body = [b for b in upright if b in mapping.BONES and not b.endswith(("hand", "fingers", "thumb"))]  # glTF: no End Sites
+    frames = poses(sk2, m2, frames=m2.n_frames)[1:]
+    readings = [_reading(automap, sk2, [rest, p]) for p in frames]
+    misleading = [k for k, r in enumerate(readings) if r is not None and any(r[b] != upright[b] for b in body)]
+    assert misleading, "no frame of the run misleads alone: the test tests nothing"
+    sk3, _ = smofinder.read_bvh(no_rest(m.slice(misleading[0], m.n_frames), tmp_path / "run.gltf"))
+    assert sk3.mapping is not None, sk3.mapping_problem
+    assert {b: sk3.joints[sk3.mapping.start[mapping.BONES.index(b)]].name for b in body} == {b: upright[b] for b in body}
+
+
+def _reading(automap, sk, pose_list):
+    """The automatic mapping's joints in ``pose_list``, ``None`` where it reads no humanoid."""
+    try:
+        return automap.auto_joints(sk, pose_list)[0]
+    except automap.NotHumanoid:
+        return None

@@ -288,3 +288,38 @@ def _below(sk, k: int, name: str) -> bool:
             return True
         k = sk.joints[k].parent
     return False
+
+
+def test_the_arms_take_their_sides_from_the_hips_not_the_facing_of_one_frame(tmp_path):
+    """A frame whose feet point sideways (the facing they give is a quarter turn off) and
+    whose shoulders turn against the pelvis, as in a sprint: the arms' sides follow the hips'
+    line, so the left arm is on the left leg's side.  By the frame's facing, the arms came out
+    mirrored against the legs (a Bandai-Namco sprint's arms were mapped so)."""
+    from smofinder.kinematics import automap
+    from smofinder.kinematics.bvh import rest_pose
+    from tests.unit import synth
+
+    path = tmp_path / "rig.bvh"
+    path.write_text(synth.bvh_text("walk", 3, 0, tpose=True))
+    sk, _ = read_bvh_file(path)
+    names = [j.name for j in sk.joints]
+    p = rest_pose(sk)
+
+    def turn(points, centre, degrees):
+        a = np.radians(degrees)
+        r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])  # about the vertical
+        return (points - centre) @ r.T + centre
+
+    everything = np.arange(len(names))
+    p = turn(p, p[0], 20.0)  # the pelvis turned one way …
+    upper = [k for k in everything if _below(sk, k, "Spine")]
+    p[upper] = turn(p[upper], p[names.index("Spine")], -40.0)  # … the shoulders the other
+    for side in ("Left", "Right"):  # the feet turned to point along +x
+        ankle = p[names.index(f"{side}Foot")]
+        toes = [k for k in everything if _below(sk, k, f"{side}Foot")]
+        ahead = p[toes] - ankle
+        length = np.linalg.norm(ahead, axis=1, keepdims=True)
+        p[toes] = ankle + length * np.array([1.0, -0.2, 0.0]) / np.linalg.norm([1.0, -0.2, 0.0])
+    joints, _ = automap.auto_joints(sk, [p])
+    legs = joints["lfemur"].startswith("Left")
+    assert joints["lhumerus"].startswith("Left") == legs, joints
