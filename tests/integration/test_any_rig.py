@@ -369,50 +369,79 @@ def test_a_blender_twin_is_mapped_as_its_bvh_source(rig_dir):
         assert starts(twin) == starts(rig_dir / "files" / source), twin.name
 
 
-@pytest.mark.parametrize("rig", ["mixamo", "biped", "rokoko"])
-def test_a_rig_with_no_upright_rest_pose_is_read_in_the_frames_that_agree(rig, bvh, tmp_path):
-    """A glTF take of a rig no shipped mapping names, whose rest pose is no figure (its thighs
-    at rest point up; the animation turns every joint, so the take is the same), is mapped in
-    its frames: the reading most of them give, as the upright rest pose of its BVH gives it,
-    though the first frame looked at is one that misleads alone (both feet off the ground in
-    a run: the ankle read at the toes)."""
-    import json
-
+def _nameless(rig: str, take: Path, folder: Path):
+    """``rig`` driven by ``take`` with every joint renamed ``joint<k>`` (no shipped mapping,
+    no L/R in a name: the body alone decides): its skeleton, motion and upright reading."""
     from smofinder.kinematics import automap
     from smofinder.kinematics.bodycheck import poses
-    from smofinder.formats.gltf import read_gltf_file
-    from smofinder.kinematics.bvh import rest_pose
+
+    text = rigs.build(rig, take, frames=400, step=3)
+    names = re.findall(r"(?m)^\s*(?:ROOT|JOINT)\s+(.+?)\s*$", text)
+    for k, name in sorted(enumerate(names), key=lambda kn: -len(kn[1])):
+        text = re.sub(rf"(?m)^(\s*(?:ROOT|JOINT)\s+){re.escape(name)}\s*$", rf"\g<1>joint{k}", text)
+    (folder / "take.bvh").write_text(text)
+    sk, m = read_bvh_file(folder / "take.bvh")
+    return sk, m, automap.auto_joints(sk, poses(sk)[:1])[0]
+
+
+def _without_rest(sk, take, upright: dict, path: Path) -> Path:
+    """``take`` as a glTF file whose rest pose is no figure: its thighs at rest turned half a
+    turn about x, to point up (the animation turns every joint, so the take is the same)."""
+    import json
+
     from tests.oracles.gltf_writer import write_gltf
 
-    text = rigs.build(rig, bvh / "cmu" / "09" / "09_01.bvh", frames=400, step=3)
-    names = re.findall(r"(?m)^\s*(?:ROOT|JOINT)\s+(.+?)\s*$", text)
-    for k, name in sorted(enumerate(names), key=lambda kn: -len(kn[1])):  # names no shipped mapping knows
-        text = re.sub(rf"(?m)^(\s*(?:ROOT|JOINT)\s+){re.escape(name)}\s*$", rf"\g<1>joint{k}", text)
-    (tmp_path / "run.bvh").write_text(text)
-    sk, m = read_bvh_file(tmp_path / "run.bvh")
-    upright, _ = automap.auto_joints(sk, poses(sk)[:1])
+    doc = json.loads(write_gltf(sk, take, path).read_text())
+    for node in doc["nodes"]:
+        if node["name"] in (upright["lfemur"], upright["rfemur"]):
+            node["rotation"] = [1.0, 0.0, 0.0, 0.0]
+    path.write_text(json.dumps(doc))
+    return path
 
-    def no_rest(take, path):
-        """``take`` as a glTF file whose thighs at rest point up."""
-        doc = json.loads(write_gltf(sk, take, path).read_text())
-        for node in doc["nodes"]:
-            if node["name"] in (upright["lfemur"], upright["rfemur"]):
-                node["rotation"] = [1.0, 0.0, 0.0, 0.0]  # half a turn about x
-        path.write_text(json.dumps(doc))
-        return path
 
-    sk2, m2 = read_gltf_file(no_rest(m, tmp_path / "whole.gltf"), None, None)
+def _body(upright: dict) -> list[str]:
+    """The bones compared: all but the hands' (a glTF file has no End Sites, and its longest finger can be another)."""
+    return [b for b in upright if b in mapping.BONES and not b.endswith(("hand", "fingers", "thumb"))]
+
+
+def _starts(sk, bones: list[str]) -> dict:
+    assert sk.mapping is not None, sk.mapping_problem
+    return {b: sk.joints[sk.mapping.start[mapping.BONES.index(b)]].name for b in bones}
+
+
+@pytest.mark.parametrize("rig", ["mixamo", "biped", "rokoko"])
+def test_a_rig_with_no_upright_rest_pose_is_read_in_the_frames_that_agree(rig, bvh, tmp_path):
+    """A rig with no upright rest pose is mapped in its frames: the reading most of them give,
+    as its upright rest pose gives it, though the first frame looked at misleads alone (both
+    feet off the ground in a run: the ankles read at the toes)."""
+    from smofinder.formats.gltf import read_gltf_file
+    from smofinder.kinematics import automap
+    from smofinder.kinematics.bodycheck import poses
+    from smofinder.kinematics.bvh import rest_pose
+
+    sk, m, upright = _nameless(rig, bvh / "cmu" / "09" / "09_01.bvh", tmp_path)
+    sk2, m2 = read_gltf_file(_without_rest(sk, m, upright, tmp_path / "whole.gltf"))
     rest = rest_pose(sk2)
     with pytest.raises(automap.NotHumanoid):
         automap.auto_joints(sk2, [rest])
-    body = [b for b in upright if b in mapping.BONES and not b.endswith(("hand", "fingers", "thumb"))]  # glTF: no End Sites
-    frames = poses(sk2, m2, frames=m2.n_frames)[1:]
-    readings = [_reading(automap, sk2, [rest, p]) for p in frames]
+    body = _body(upright)
+    readings = [_reading(automap, sk2, [rest, p]) for p in poses(sk2, m2, frames=m2.n_frames)[1:]]
     misleading = [k for k, r in enumerate(readings) if r is not None and any(r[b] != upright[b] for b in body)]
     assert misleading, "no frame of the run misleads alone: the test tests nothing"
-    sk3, _ = smofinder.read_bvh(no_rest(m.slice(misleading[0], m.n_frames), tmp_path / "run.gltf"))
-    assert sk3.mapping is not None, sk3.mapping_problem
-    assert {b: sk3.joints[sk3.mapping.start[mapping.BONES.index(b)]].name for b in body} == {b: upright[b] for b in body}
+    sk3, _ = smofinder.read_bvh(_without_rest(sk, m.slice(misleading[0], m.n_frames), upright, tmp_path / "run.gltf"))
+    assert _starts(sk3, body) == {b: upright[b] for b in body}
+
+
+@pytest.mark.slow  # make test (not test-fast): 16 takes
+@pytest.mark.parametrize("rig", [r for r in rigs.RIGS if r != "makehuman"])  # makehuman: no L/R without its names
+@pytest.mark.parametrize("take", ["09/09_06", "05/05_10"])
+def test_every_rig_without_names_or_rest_pose_is_mapped_as_its_upright_rest_pose_maps_it(rig, take, bvh, tmp_path):
+    """Each shipped rig, its names stripped and its rest pose made no figure, driven by a run
+    and by a dance: mapped in its frames exactly as its upright rest pose maps it (a mapping
+    from frames could start a thigh at the knee, read the ankles at the toes, or mirror the arms)."""
+    sk, m, upright = _nameless(rig, bvh / "cmu" / f"{take}.bvh", tmp_path)
+    sk2, _ = smofinder.read_bvh(_without_rest(sk, m, upright, tmp_path / "take.gltf"))
+    assert _starts(sk2, _body(upright)) == {b: upright[b] for b in _body(upright)}
 
 
 def _reading(automap, sk, pose_list):
