@@ -450,3 +450,24 @@ def _reading(automap, sk, pose_list):
         return automap.auto_joints(sk, pose_list)[0]
     except automap.NotHumanoid:
         return None
+
+
+def test_a_blender_fbx_lists_its_first_frame_as_its_nodes(rig_dir):
+    """docs/rigs.md, *Reading real takes*: Blender writes its scene's current pose as an FBX
+    file's nodes, and with no bind pose that is all the file keeps of a rest pose; its FBX of
+    a BVH take lists the take's first frame (its BVH's rest pose is another), and what is judged
+    in the rest pose is judged there."""
+    from smofinder.kinematics.bvh import forward, rest_pose
+
+    for name in ("bl_mh_walk1.fbx", "bl_ad_fair1006_running.fbx"):
+        sk, m = read_fbx_file(rig_dir / "files" / name)
+        first = forward(sk, m.slice(0, 1))[1][0]
+        height = float(np.ptp(first, axis=0).max())
+        assert np.abs(rest_pose(sk) - first).max() < 1e-6 * height, name
+    sk, m = read_bvh_file(rig_dir / "files" / "mh_walk1.bvh")
+    first = forward(sk, m.slice(0, 1))[1][0]
+    assert np.abs(rest_pose(sk) - first).max() > 0.01 * float(np.ptp(first, axis=0).max())
+    # so the MakeHuman walk keeps its own hip points in BVH and takes CMU's in FBX (a known difference)
+    bvh_hips = smofinder.read_bvh(rig_dir / "files" / "mh_walk1.bvh")[0].mapping.hips
+    fbx_hips = smofinder.read_bvh(rig_dir / "files" / "bl_mh_walk1.fbx")[0].mapping.hips
+    assert bvh_hips is None and fbx_hips is not None
