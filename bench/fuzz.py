@@ -244,9 +244,11 @@ def _fbx_structure(rng: random.Random, tree) -> None:
             value = value.copy()
             odd = rng.choice(_ODD_NUMBERS)
             at = rng.randrange(len(value))
-            if value.dtype.kind != "f":  # an integer array: the odd value within its type's range
-                limits = np.iinfo(value.dtype) if value.dtype.kind == "i" else None
-                odd = (int(max(limits.min, min(limits.max, odd))) if limits and np.isfinite(odd) else -1) if limits else bool(odd)
+            if value.dtype.kind == "i":  # an integer array: the odd value within its type's range
+                info = np.iinfo(value.dtype)
+                odd = int(max(info.min, min(info.max, odd))) if np.isfinite(odd) else -1
+            elif value.dtype.kind == "b":
+                odd = bool(odd)
             value[at] = odd
         elif how == 1:
             value = value[:rng.randrange(len(value) + 1)]

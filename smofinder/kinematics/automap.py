@@ -182,20 +182,17 @@ def _descendant(t: _Tree, node: int, of: int) -> bool:
     return False
 
 
-def _leg_marks(t: _Tree, child: int, up: np.ndarray) -> tuple[list[int], int | None]:
-    """``(chain, hip)``: the leg chain from ``child`` and where along it, in this pose, the
-    thigh starts (module docstring; ``None``: no part of it goes down steeply)."""
-    chain = t.chain(child)
-    h = (t.p[chain] - t.p[chain[-1]]) @ up
-    hip = next((k for k in range(len(chain) - 1)
-                if (d := t.p[chain[k + 1]] - t.p[chain[k]]) @ -up >= STEEP * max(np.linalg.norm(d), 1e-12)
-                and np.linalg.norm(d) > 0.2 * h[k]), None)
-    return chain, hip
+def _thigh(t: _Tree, chain: list[int], h: np.ndarray, up: np.ndarray) -> int | None:
+    """Where along a leg ``chain`` (its points ``h`` above its end) the thigh starts in this pose:
+    the first joint from which it goes down steeply (``None``: no part of it does)."""
+    return next((k for k in range(len(chain) - 1)
+                 if (d := t.p[chain[k + 1]] - t.p[chain[k]]) @ -up >= STEEP * max(np.linalg.norm(d), 1e-12)
+                 and np.linalg.norm(d) > 0.2 * h[k]), None)
 
 
-def _ankle(t: _Tree, chain: list[int], hip: int, up: np.ndarray) -> int:
-    """Where along a leg ``chain`` whose thigh starts at ``hip`` the ankle is (module docstring)."""
-    h = (t.p[chain] - t.p[chain[-1]]) @ up
+def _ankle(t: _Tree, chain: list[int], h: np.ndarray, hip: int) -> int:
+    """Where along a leg ``chain`` (its points ``h`` above its end) whose thigh starts at ``hip``
+    the ankle is: the first joint below a fifth of the hip's height."""
     ankle = next((k for k in range(hip + 2, len(chain)) if h[k] < ANKLE * h[hip]), None)
     if ankle is None or t.end[chain[ankle]]:
         last = max(k for k in range(len(chain)) if not t.end[chain[k]])
@@ -205,26 +202,24 @@ def _ankle(t: _Tree, chain: list[int], hip: int, up: np.ndarray) -> int:
 
 
 def _legs(t: _Tree, v: int, legs: tuple[int, int], up: np.ndarray) -> list[dict[str, int]]:
-    """Both legs (:func:`_leg`).  The two chains are a pair, joint for joint, so the thigh starts
-    and the ankle is at the same place along both: the first place either leg shows it (a
-    thigh swung forward in a stride or a kick does not go down steeply, and a raised foot is
-    not low: read alone, that leg's thigh would start at its knee)."""
-    marks = [_leg_marks(t, x, up) for x in legs]
-    if len(marks[0][0]) == len(marks[1][0]) and any(hip is not None for _, hip in marks):
-        hip = min(hip for _, hip in marks if hip is not None)
-        marks = [(chain, hip) for chain, _ in marks]
-    out = []
-    for chain, hip in marks:
-        if hip is None:
-            raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
-        out.append((chain, hip, _ankle(t, chain, hip, up)))
-    if len(out[0][0]) == len(out[1][0]):
-        ankle = min(a for _, _, a in out)
-        out = [(chain, hip, ankle) for chain, hip, _ in out]
-    for chain, hip, ankle in out:
-        if ankle < hip + 2:
-            raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
-    return [_leg(t, v, *m) for m in out]
+    """Both legs (:func:`_leg`).  Two chains of as many joints are a pair, joint for joint, so
+    the thigh starts and the ankle is at the same place along both: the first place either leg
+    shows it (a thigh swung forward in a stride or a kick does not go down steeply, and a
+    raised foot is not low: read alone, that leg's thigh would start at its knee)."""
+    chains = [t.chain(x) for x in legs]
+    heights = [(t.p[c] - t.p[c[-1]]) @ up for c in chains]
+    paired = len(chains[0]) == len(chains[1])
+    hips = [_thigh(t, c, h, up) for c, h in zip(chains, heights)]
+    if paired and any(k is not None for k in hips):
+        hips = [min(k for k in hips if k is not None)] * 2
+    if None in hips:
+        raise NotHumanoid("not a humanoid in this pose: no leg goes down from the hips")
+    ankles = [_ankle(t, c, h, k) for c, h, k in zip(chains, heights, hips)]
+    if paired:
+        ankles = [min(ankles)] * 2
+    if any(a < k + 2 for k, a in zip(hips, ankles)):
+        raise NotHumanoid("not a humanoid: a leg chain has fewer than 3 joints")
+    return [_leg(t, v, c, k, a) for c, k, a in zip(chains, hips, ankles)]
 
 
 def _leg(t: _Tree, v: int, chain: list[int], hip: int, ankle: int) -> dict[str, int]:
@@ -438,8 +433,8 @@ def _assign(t: _Tree, r: int, v: int, legs: tuple[int, int], c: int, u: int, arm
     # stride or a throw keeps far better than the facing of a single frame does
     hips = t.p[out["lfemur"]] - t.p[out["rfemur"]]
     hips -= (hips @ up) * up
-    side = hips / np.linalg.norm(hips) if np.linalg.norm(hips) > 1e-3 * t.scale else left
-    first, second = _order(t, (arm[0]["humerus"], arm[1]["humerus"]), side, "arm")
+    lateral = hips / np.linalg.norm(hips) if np.linalg.norm(hips) > 1e-3 * t.scale else left
+    first, second = _order(t, (arm[0]["humerus"], arm[1]["humerus"]), lateral, "arm")
     for side, k in (("l", first), ("r", second)):
         out.update({side + name: j for name, j in arm[k].items() if not name.startswith("_")})
     out.update(spine)

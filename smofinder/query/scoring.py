@@ -369,8 +369,8 @@ class SampleScorer:
                     ok = end >= 0
                     part, col, end = part[ok], col[ok], end[ok]
                     width = end + 1
-                    cols = np.repeat(col - end, width) + np.arange(width.sum()) - np.repeat(np.cumsum(width) - width, width)
-                    cost, _ = table.open_end(cols, np.concatenate(([0], np.cumsum(width))), width, limit, self.penalty)
+                    cost, _ = table.open_end(ranges(col - end, width), np.concatenate(([0], np.cumsum(width))), width,
+                                             limit, self.penalty)
                     ok = np.isfinite(cost)
                     part, cost, first, last = part[ok], cost[ok], (self.j[part] - end)[ok], self.j[part][ok]
                 stride = self.stride[part]
@@ -389,8 +389,12 @@ def union_of_ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     new = np.concatenate(([True], lo[1:] > hi[:-1] + 1))  # a range that starts a new run
     starts = lo[new]
     stops = np.concatenate((hi[np.flatnonzero(new)[1:] - 1], [hi[-1]])) + 1
-    counts = stops - starts
-    return np.repeat(starts - np.concatenate(([0], np.cumsum(counts)[:-1])), counts) + np.arange(counts.sum())
+    return ranges(starts, stops - starts)
+
+
+def ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``starts[i] … starts[i] + counts[i] − 1``, range after range, as one int64 array."""
+    return np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(counts.sum())
 
 
 def score_open_end(anchors: list[Anchors], scorers: list, settings: QuerySettings, pool,

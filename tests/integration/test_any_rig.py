@@ -355,18 +355,13 @@ def test_a_blender_twin_is_mapped_as_its_bvh_source(rig_dir):
     carry the body's bones (the hands' and fingers' aside: without leaf bones an FBX has no
     End Sites, and the longest finger chain can be another).  The front kick's FBX, read in a
     frame with its left thigh swung forward, once mapped its left thigh to the shin."""
-    body = [b for b in mapping.BONES if not b.endswith(("hand", "fingers", "thumb"))]
-
-    def starts(path):
-        sk, _ = smofinder.read_bvh(path)
-        assert sk.mapping is not None, sk.mapping_problem
-        return {b: sk.joints[sk.mapping.start[mapping.BONES.index(b)]].name for b in body}
-
+    body = _body(mapping.BONES)
     twins = sorted((rig_dir / "files").glob("bl_*"))
     assert len(twins) >= 16
     for twin in twins:
         source = re.sub(r"^bl_(.*?)(_leafbones|_zup)?\.(fbx|glb)$", r"\1.bvh", twin.name)
-        assert starts(twin) == starts(rig_dir / "files" / source), twin.name
+        assert _starts(smofinder.read_bvh(twin)[0], body) == \
+            _starts(smofinder.read_bvh(rig_dir / "files" / source)[0], body), twin.name
 
 
 def _nameless(rig: str, take: Path, folder: Path):
@@ -399,9 +394,10 @@ def _without_rest(sk, take, upright: dict, path: Path) -> Path:
     return path
 
 
-def _body(upright: dict) -> list[str]:
-    """The bones compared: all but the hands' (a glTF file has no End Sites, and its longest finger can be another)."""
-    return [b for b in upright if b in mapping.BONES and not b.endswith(("hand", "fingers", "thumb"))]
+def _body(bones) -> list[str]:
+    """The canonical bones of ``bones`` compared: all but the hands' (a glTF file, or an FBX file
+    without leaf bones, has no End Sites, and its longest finger chain can be another)."""
+    return [b for b in bones if b in mapping.BONES and not b.endswith(("hand", "fingers", "thumb"))]
 
 
 def _starts(sk, bones: list[str]) -> dict:
