@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import re
+import shutil
 import warnings
 from pathlib import Path
 
@@ -467,3 +468,22 @@ def test_a_blender_fbx_lists_its_first_frame_as_its_nodes(rig_dir):
     bvh_hips = smofinder.read_bvh(rig_dir / "files" / "mh_walk1.bvh")[0].mapping.hips
     fbx_hips = smofinder.read_bvh(rig_dir / "files" / "bl_mh_walk1.fbx")[0].mapping.hips
     assert bvh_hips is None and fbx_hips is not None
+
+
+def test_a_gltf_keyed_twice_a_second_is_read_at_30_hz_and_an_index_keeps_its_rate(rig_dir, tmp_path):
+    """docs/rigs.md, *glTF 2.0 and GLB*: the VRM test's animation keys its pose twice a second;
+    it is read at 30 Hz, each key a frame as it is, while a motion indexed at another rate (an
+    index made before, at the keys' 2 Hz) is read back at the rate its index holds."""
+    from smofinder.motions.load import read_indexed
+
+    path = rig_dir / "files" / "gl_test_vrma.glb"
+    m = smofinder.read_bvh(path)[1]
+    keyed = smofinder.read_bvh(path, fps=2.0)[1]
+    assert (m.fps, keyed.fps, keyed.n_frames) == (30.0, 2.0, 7) and m.n_frames == 15 * (keyed.n_frames - 1) + 1
+    assert np.array_equal(m.values[::15], keyed.values)
+    (tmp_path / "lib").mkdir()
+    shutil.copy(path, tmp_path / "lib" / path.name)
+    index = smofinder.Index.build(tmp_path / "lib", tmp_path / "idx", bvh=smofinder.BVHOptions(fps=2.0))
+    row, = index.motions()
+    assert (row["fps"], row["n_frames"]) == (2.0, 7)
+    assert np.array_equal(read_indexed(row)[1].values, keyed.values)

@@ -99,7 +99,8 @@ def test_the_generated_gltf_reads(tmp_path):
     doc, blob = gltf_doc()
     for path in (write_gltf(tmp_path, doc), write_glb(tmp_path, doc, blob)):
         sk, motion = read_gltf_file(path)
-        assert [j.name for j in sk.joints] == ["hips", "spine", "head"] and motion.n_frames == 3
+        assert [j.name for j in sk.joints] == ["hips", "spine", "head"]
+        assert motion.n_frames == 31  # its 3 keys, 2 a second, sampled at 30 Hz (sparse keys)
 
 
 @pytest.mark.parametrize("where", ["parent", "absolute", "escaped", "symlink"])
@@ -123,7 +124,7 @@ def test_a_buffer_beside_the_file_is_read(tmp_path):
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "take data.bin").write_bytes(blob)
     doc["buffers"][0]["uri"] = "sub/take%20data.bin"
-    assert read_gltf_file(write_gltf(tmp_path, doc))[1].n_frames == 3
+    assert read_gltf_file(write_gltf(tmp_path, doc))[1].n_frames == 31
 
 
 def test_an_image_outside_the_folder_is_refused(tmp_path):
@@ -560,6 +561,35 @@ def test_evenly_spaced_keys_are_the_frames_however_long_the_take(tmp_path, rate,
     angles = np.linspace(0, 1, n)  # gltf_doc's rotation about x of the top node, key by key
     got = np.radians(motion.values[:, [sk.joints[0].channels.index(c) for c in ("Xrotation",)]][:, 0])
     assert np.abs(got - angles.astype(np.float32)).max() < 1e-5
+
+
+@pytest.mark.parametrize("rate, sampled", [(2.0, 30.0), (7.0, 35.0), (0.5, 30.0), (15.0, 30.0), (24.0, 24.0)])
+def test_sparse_keys_are_sampled_at_30_hz_or_more_with_the_keys_among_the_frames(tmp_path, rate, sampled):
+    """Keys fewer than 20 a second (a hand-keyed or reduced animation) are sampled at the
+    least whole multiple of their rate that reaches 30 Hz: every key is a frame as it is,
+    and the frames between are the interpolation a player shows; 24 Hz keys are the frames."""
+    n = 9
+    times = np.arange(n) / rate
+    doc, blob = gltf_doc(times)
+    sk, motion = read_gltf_file(write_glb(tmp_path, doc, blob))
+    m = round(sampled / rate)
+    assert motion.fps == sampled and motion.n_frames == m * (n - 1) + 1
+    got = np.radians(motion.values[:, sk.joints[0].channels.index("Xrotation")])
+    keys = np.linspace(0, 1, n)  # gltf_doc's rotation about x of the top node, key by key
+    assert np.abs(got[::m] - keys.astype(np.float32)).max() < 1e-6
+    assert np.abs(got - np.interp(np.arange(len(got)) / sampled, times, keys)).max() < 1e-5
+
+
+def test_sparse_uneven_keys_are_sampled_at_30_hz_or_more(tmp_path):
+    """Sparse keys not evenly spaced: sampled from the first on at the least whole multiple of
+    their rate (1 / the median step) that reaches 30 Hz, interpolated between them."""
+    times = np.array([0.0, 0.4, 0.5, 1.3, 2.0])
+    doc, blob = gltf_doc(times)
+    sk, motion = read_gltf_file(write_glb(tmp_path, doc, blob))
+    keyed = 1 / 0.55  # the median of the steps 0.4, 0.1, 0.8, 0.7
+    assert motion.fps == pytest.approx(keyed * 17) and motion.n_frames == int(2.0 * keyed * 17 + 1e-3) + 1
+    got = np.radians(motion.values[:, sk.joints[0].channels.index("Xrotation")])
+    assert np.abs(got - np.interp(np.arange(len(got)) / motion.fps, times, np.linspace(0, 1, 5))).max() < 1e-5
 
 
 def test_unevenly_spaced_keys_are_sampled_at_the_rate(tmp_path):
