@@ -43,8 +43,11 @@ SAMPLE_STEP = 8
 #: better there on HDM05 and CMU alike; posH93rel shares its units.
 FEATURE_KINDS = ("angles28up", "angles28vel", "angles28", "posH93", "posH93rel")
 DEFAULT_FEATURE = "angles28up"
-FEATURE_REVISION = 4
-"""How features are computed beyond their kind's columns and weights: 4 reads an automatically
+FEATURE_REVISION = 5
+"""How features are computed beyond their kind's columns and weights: 5 carries locomotion held
+in place at the mean slide of the planted ankle over the frames around (a game's run cycle,
+whose feet are both off the ground at times, at its runner's steady speed; feature/positions.py,
+IN_PLACE_WINDOW), where 4 carried it frame by frame; 4 reads an automatically
 mapped rig more alike in every pose (kinematics/automap.py): both legs' thighs and ankles at the
 same joint (read in a frame with one thigh swung out, that leg's thigh started at its knee), the
 arms' sides from the hips' line, and a rig with no upright rest pose in the frames that agree;

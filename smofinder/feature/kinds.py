@@ -38,8 +38,8 @@ import numpy as np
 from smofinder.core.constants import DEFAULT_FEATURE, FEATURE_DELTAS, WARP_PENALTIES
 from smofinder.core.errors import FormatError, SkeletonMismatch
 from smofinder.feature.angles import plane_angles, pose_angles
-from smofinder.feature.positions import (VELOCITY_KNEE, heading_positions, heading_velocities, velocity_bones,
-                                         velocity_lag)
+from smofinder.feature.positions import (VELOCITY_KNEE, heading_positions, heading_velocities, in_place_window,
+                                         velocity_bones, velocity_lag)
 from smofinder.feature.posture import POSTURE_BONES, posture
 from smofinder.feature.weights import check_kind
 from smofinder.formats.asf import Skeleton
@@ -66,8 +66,9 @@ def default_warp_penalty(feature: str) -> float:
 
 def context_frames(feature: str, fps: float) -> int:
     """Frames either side of a frame that its feature reads (velocities span
-    some): a clip's features are computed with that much of its motion around it."""
-    return velocity_lag(fps) if feature in WITH_VELOCITIES else 0
+    some, and the in-place carry averages over more): a clip's features are computed
+    with that much of its motion around it."""
+    return velocity_lag(fps) + in_place_window(fps) if feature in WITH_VELOCITIES else 0
 
 
 def _require(skeleton: Skeleton, bones: tuple[str, ...], kind: str) -> None:

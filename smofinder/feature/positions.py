@@ -71,13 +71,25 @@ def velocity_lag(fps: float) -> int:
     return max(1, round(VELOCITY_LAG * fps))
 
 
-#: Locomotion exported in place (:func:`heading_velocities`): where the lower ankle slides back
-#: (against the heading) faster than :data:`IN_PLACE_SLIDE` leg lengths per second while the
-#: root moves horizontally slower than :data:`IN_PLACE_RATIO` times that, the figure is carried
-#: at the speed the ankle slides back.  (A planted foot of real mocap hardly slides, and where
-#: it does the root moves on.)
+#: Locomotion exported in place (:func:`heading_velocities`): a frame is *held* where the lower
+#: ankle slides back (against the heading) faster than :data:`IN_PLACE_SLIDE` leg lengths per
+#: second while the root moves horizontally slower than :data:`IN_PLACE_RATIO` times that.  The
+#: figure is carried wherever at least :data:`IN_PLACE_SHARE` of the frames within
+#: :data:`IN_PLACE_WINDOW` seconds either side are held and the root moves slower than
+#: :data:`IN_PLACE_RATIO` times their mean slide: at that mean, so that a game's run cycle, whose
+#: planted foot slides back at 0 to 7 leg lengths per second and whose lower ankle is no planted
+#: foot a third of the time, is carried at its runner's steady speed.  (A planted foot of real
+#: mocap hardly slides, and where it does the root moves on.)
 IN_PLACE_SLIDE = 0.2
 IN_PLACE_RATIO = 0.2
+IN_PLACE_WINDOW = 0.25
+IN_PLACE_SHARE = 0.25
+
+
+def in_place_window(fps: float) -> int:
+    """Frames either side of a frame over which its in-place carry is averaged:
+    :data:`IN_PLACE_WINDOW` at ``fps``."""
+    return round(IN_PLACE_WINDOW * fps)
 #: ``angles28up``'s velocities are soft-limited at this speed (leg lengths per second):
 #: ``v · c / sqrt(c² + |v|²)`` for each point, so that the fast feet and hands of a
 #: cartwheel, a kick or a sprint, which differ most between rigs and performers, count like
@@ -91,7 +103,9 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     """``(n_frames, 3 · (1 + len(bones)))``: the velocities of the root and of the ends of
     ``bones``, ``(p[t + L] − p[t − L]) · fps / 2L`` (``L`` =
     :func:`velocity_lag`, the first and last frame repeated beyond the
-    ends), turned into frame ``t``'s heading frame, in leg lengths per second; with ``knee``,
+    ends; locomotion held in place carried at its walker's speed, from the frames within
+    :func:`in_place_window` around: :data:`IN_PLACE_SLIDE`), turned into frame ``t``'s
+    heading frame, in leg lengths per second; with ``knee``,
     each point's velocity soft-limited there (:data:`VELOCITY_KNEE`).
     (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
     horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
@@ -111,8 +125,9 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     ax, az = (c[:, None] for c in heading_axis(skeleton, p))
     slide_h = np.hypot(slide[:, 0], slide[:, 2])
     back = slide[:, 2] * ax[:, 0] - slide[:, 0] * az[:, 0] < 0  # its heading z (forward) component
-    held = back & (slide_h > IN_PLACE_SLIDE) & (np.hypot(v[:, 0, 0], v[:, 0, 2]) < IN_PLACE_RATIO * slide_h)
-    v = v[:, :-2] - np.where(held[:, None, None], slide[:, None, :], 0.0)
+    root_h = np.hypot(v[:, 0, 0], v[:, 0, 2])
+    held = back & (slide_h > IN_PLACE_SLIDE) & (root_h < IN_PLACE_RATIO * slide_h)
+    v = v[:, :-2] - _carry(slide, held, root_h, in_place_window(fps))[:, None, :]
     out = np.empty_like(v)
     out[..., 0] = v[..., 0] * ax + v[..., 2] * az
     out[..., 1] = v[..., 1]
@@ -120,3 +135,21 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     if knee is not None:
         out /= np.sqrt(1.0 + np.einsum("npi,npi->np", out, out) / (knee * knee))[..., None]
     return out.reshape(n, -1)
+
+
+def _carry(slide: np.ndarray, held: np.ndarray, root_h: np.ndarray, w: int) -> np.ndarray:
+    """``(n_frames, 3)``: the velocity each frame is carried at (0 where it is not): the mean
+    ``slide`` of the ``held`` frames within ``w`` frames of it, where they are at least
+    :data:`IN_PLACE_SHARE` of those frames and the root's horizontal speed ``root_h`` is under
+    :data:`IN_PLACE_RATIO` times that mean's (the window cut at the take's ends)."""
+    n = len(held)
+    if not held.any():
+        return np.zeros((n, 3))
+    sums = np.concatenate((np.zeros((1, 3)), np.cumsum(np.where(held[:, None], slide, 0.0), axis=0)))
+    counts = np.concatenate(([0], np.cumsum(held)))
+    t = np.arange(n)
+    lo, hi = np.maximum(t - w, 0), np.minimum(t + w + 1, n)
+    k = counts[hi] - counts[lo]
+    mean = (sums[hi] - sums[lo]) / np.maximum(k, 1)[:, None]
+    carried = (k > 0) & (k >= IN_PLACE_SHARE * (hi - lo)) & (root_h < IN_PLACE_RATIO * np.hypot(mean[:, 0], mean[:, 2]))
+    return np.where(carried[:, None], mean, 0.0)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import smofinder
+from smofinder.feature.kinds import context_frames
 from smofinder.feature.positions import heading_velocities, velocity_lag
 from tests.unit import synth
 
@@ -47,9 +48,48 @@ def test_in_place_walk_gets_the_walkers_speed_and_a_real_walk_is_left_alone(tmp_
     still = held.copy()
     still[:, 1:] = held[:1, 1:]  # feet that do not move: nothing to carry
     assert np.abs(heading_velocities(sk, still, 30.0, bones)).max() == 0
-    # a clip reads as its take: the velocities of frames 40..80 from those frames and the lag around them
-    np.testing.assert_allclose(heading_velocities(sk, held[40 - lag:80 + lag], 30.0, bones)[lag:-lag],
+    # a clip reads as its take: the velocities of frames 40..80 from those frames and the context around them
+    around = context_frames("angles28up", 30.0)
+    assert around > lag
+    np.testing.assert_allclose(heading_velocities(sk, held[40 - around:80 + around], 30.0, bones)[around:-around],
                                v_held[40:80], atol=1e-12)
+
+
+def _run_in_place(skeleton, n=150, fps=30.0, speed=3.0):
+    """Points of a crude run held in place, as game run cycles are: each foot 0.2 s on the
+    floor, sliding back under the root at ``speed`` leg lengths per second, then 0.4 s in the
+    air coming forward again, the feet half a cycle apart, so that for 0.1 s after each
+    push-off both are in the air and the lower ankle is the one that left the floor, rising
+    and coming forward: no foot slides back then."""
+    leg, cycle, stance = skeleton.leg_length, 0.6, 0.2
+    p = np.zeros((n, 1 + len(skeleton.bone_names), 3))
+    p[:, 0, 1] = leg
+    t = np.arange(n) / fps
+    for side, b in enumerate(("ltibia", "rtibia")):
+        phase = (t / cycle + side / 2) % 1.0 * cycle  # seconds into this foot's cycle
+        on = phase < stance
+        stride = speed * leg * stance
+        z = np.where(on, stride / 2 - speed * leg * phase, -stride / 2 + stride * (phase - stance) / (cycle - stance))
+        y = np.where(on, 0.0, 0.3 * leg * np.sin(np.pi * (phase - stance) / (cycle - stance)))
+        p[:, 1 + skeleton.bone_index[b]] = np.stack([np.full(n, 0.1 * leg * (1 - 2 * side)), y, z], axis=1)
+    return p
+
+
+def test_a_run_in_place_is_carried_through_its_flight_at_its_runners_speed(tmp_path):
+    """docs/rigs.md: a game's run cycle has frames where no foot slides back (both in the air);
+    it is carried through them at the mean speed its planted feet slide around them (the
+    frame-by-frame rule of revision 4 read those frames as standing: a stop-go runner)."""
+    sk = smofinder.read_asf(synth.write_asf(tmp_path / "s.asf"))
+    run = _run_in_place(sk)
+    around = context_frames("angles28up", 30.0)
+    forward = heading_velocities(sk, run, 30.0, ("ltibia", "rtibia", "head"))[around:-around, 2]
+    # steady, and under the runner's speed by the frames where a foot lands or leaves the floor,
+    # which slide for part of the span of their velocity
+    assert forward.min() > 0.75 * 3.0 and forward.max() < 3.0 and np.ptp(forward) < 0.1 * 3.0
+    real = run.copy()
+    real[:, :, 2] += 3.0 * sk.leg_length * np.arange(len(run))[:, None] / 30.0  # the same run, moving on
+    np.testing.assert_allclose(heading_velocities(sk, real, 30.0, ("ltibia", "rtibia", "head"))[around:-around, 2],
+                               3.0, atol=1e-9)
 
 
 def test_a_swaying_root_is_still_carried_and_a_foot_sliding_forward_is_not(tmp_path):
