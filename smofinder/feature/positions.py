@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from smofinder.core.compiled import njit
 from smofinder.formats.asf import Skeleton
 
 
@@ -110,31 +111,24 @@ def heading_velocities(skeleton: Skeleton, p: np.ndarray, fps: float, bones: tup
     (:func:`heading_frame` written out: its x axis ``a`` (:func:`heading_axis`) is
     horizontal, so ``Hᵀ v`` is ``(a·v, v_y, a_x v_z − a_z v_x)``.)"""
     ankles = [1 + skeleton.bone_index[b] for b in ("ltibia", "rtibia")]
-    rows = [0] + [1 + skeleton.bone_index[b] for b in bones] + ankles
-    lag = velocity_lag(fps)
-    q = p[:, rows]
-    n = len(q)
-    padded = np.concatenate((np.repeat(q[:1], lag, axis=0), q, np.repeat(q[-1:], lag, axis=0)))
-    v = (padded[2 * lag:] - padded[:n]) * (fps / (2 * lag) / skeleton.leg_length)
+    rows = np.array([0] + [1 + skeleton.bone_index[b] for b in bones], dtype=np.int64)
+    lag, n = velocity_lag(fps), len(p)
+    scale = fps / (2 * lag) / skeleton.leg_length
+    t = np.arange(n)
+    before, after = np.maximum(t - lag, 0), np.minimum(t + lag, n - 1)  # the ends' frames repeated beyond
     # locomotion exported in place (game walk and run cycles: the root held still, the feet sliding
-    # under it) is carried at the speed the planted (lower) ankle slides back, frame by frame from
-    # the same frames as the velocities, so that a clip reads as its whole take does
-    planted = np.where(p[:, ankles[0], 1] <= p[:, ankles[1], 1], -2, -1)
-    slide = v[np.arange(n), planted]
-    slide[:, 1] = 0.0
-    ax, az = (c[:, None] for c in heading_axis(skeleton, p))
+    # under it) is carried at the speed the planted (lower) ankle slides back, from the frames
+    # around (_carry), so that a clip reads as its whole take does
+    slide, root_h = np.empty((n, 3)), np.empty(n)
+    _lower_ankle_slides(p, ankles[0], ankles[1], before, after, scale, slide, root_h)
+    ax, az = heading_axis(skeleton, p)
     slide_h = np.hypot(slide[:, 0], slide[:, 2])
-    back = slide[:, 2] * ax[:, 0] - slide[:, 0] * az[:, 0] < 0  # its heading z (forward) component
-    root_h = np.hypot(v[:, 0, 0], v[:, 0, 2])
+    back = slide[:, 2] * ax - slide[:, 0] * az < 0  # its heading z (forward) component
     held = back & (slide_h > IN_PLACE_SLIDE) & (root_h < IN_PLACE_RATIO * slide_h)
-    v = v[:, :-2] - _carry(slide, held, root_h, in_place_window(fps))[:, None, :]
-    out = np.empty_like(v)
-    out[..., 0] = v[..., 0] * ax + v[..., 2] * az
-    out[..., 1] = v[..., 1]
-    out[..., 2] = v[..., 2] * ax - v[..., 0] * az
-    if knee is not None:
-        out /= np.sqrt(1.0 + np.einsum("npi,npi->np", out, out) / (knee * knee))[..., None]
-    return out.reshape(n, -1)
+    out = np.empty((n, 3 * len(rows)))
+    _heading_velocities(p, rows, before, after, scale, ax, az, _carry(slide, held, root_h, in_place_window(fps)),
+                        0.0 if knee is None else float(knee), out)
+    return out
 
 
 def _carry(slide: np.ndarray, held: np.ndarray, root_h: np.ndarray, w: int) -> np.ndarray:
@@ -153,3 +147,34 @@ def _carry(slide: np.ndarray, held: np.ndarray, root_h: np.ndarray, w: int) -> n
     mean = (sums[hi] - sums[lo]) / np.maximum(k, 1)[:, None]
     carried = (k > 0) & (k >= IN_PLACE_SHARE * (hi - lo)) & (root_h < IN_PLACE_RATIO * np.hypot(mean[:, 0], mean[:, 2]))
     return np.where(carried[:, None], mean, 0.0)
+
+
+@njit(cache=True, nogil=True)
+def _lower_ankle_slides(p, left, right, before, after, scale, slide, root_h):
+    """Into ``slide[t]``: the horizontal velocity of the lower of the ankles ``p[:, left]`` and
+    ``p[:, right]`` in frame ``t`` (``(p[after[t]] − p[before[t]]) · scale``, y up, y set to 0);
+    into ``root_h[t]``: the root's (``p[:, 0]``) horizontal speed."""
+    for t in range(p.shape[0]):
+        a, b = before[t], after[t]
+        r = left if p[t, left, 1] <= p[t, right, 1] else right
+        slide[t, 0], slide[t, 1], slide[t, 2] = (p[b, r, 0] - p[a, r, 0]) * scale, 0.0, (p[b, r, 2] - p[a, r, 2]) * scale
+        root_h[t] = np.hypot((p[b, 0, 0] - p[a, 0, 0]) * scale, (p[b, 0, 2] - p[a, 0, 2]) * scale)
+
+
+@njit(cache=True, nogil=True)
+def _heading_velocities(p, rows, before, after, scale, ax, az, carry, knee, out):
+    """Into ``out[t, 3i:3i + 3]``: ``(p[after[t], rows[i]] − p[before[t], rows[i]]) · scale −
+    carry[t]`` turned into frame ``t``'s heading frame (its x axis ``(ax[t], 0, az[t])``),
+    soft-limited at ``knee`` where ``knee`` > 0."""
+    for t in range(p.shape[0]):
+        a, b, cx, cy, cz = before[t], after[t], carry[t, 0], carry[t, 1], carry[t, 2]
+        for i in range(rows.shape[0]):
+            r = rows[i]
+            vx = (p[b, r, 0] - p[a, r, 0]) * scale - cx
+            vy = (p[b, r, 1] - p[a, r, 1]) * scale - cy
+            vz = (p[b, r, 2] - p[a, r, 2]) * scale - cz
+            hx, hz = vx * ax[t] + vz * az[t], vz * ax[t] - vx * az[t]
+            if knee > 0.0:
+                s = np.sqrt(1.0 + (hx * hx + vy * vy + hz * hz) / (knee * knee))
+                hx, vy, hz = hx / s, vy / s, hz / s
+            out[t, 3 * i], out[t, 3 * i + 1], out[t, 3 * i + 2] = hx, vy, hz
