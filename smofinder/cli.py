@@ -81,7 +81,9 @@ def _writer_options(fn):
         click.option("--asf-dir", type=click.Path(exists=True, file_okay=False, path_type=Path),
                      help="Folder of skeletons for AMC files with no .asf beside them."),
         click.option("--bvh-fps", type=click.FloatRange(min=0, min_open=True),
-                     help="Frame rate of the BVH files, replacing their Frame Time header (default: the header)."),
+                     help="Frame rate of the BVH files, replacing their Frame Time header, and the rate glTF and FBX "
+                          "takes are sampled at (default: the header; a glTF's keyframe rate, 30 Hz or more for "
+                          "sparse keys; an FBX file's own)."),
         *bvh_options(as_indexed=False),
         click.option("--shard-landmarks", type=click.IntRange(min=1), default=DEFAULT_SHARD_LANDMARKS, show_default=True,
                      help="Landmarks per shard at most."),
