@@ -91,6 +91,8 @@ def in_place_window(fps: float) -> int:
     """Frames either side of a frame over which its in-place carry is averaged:
     :data:`IN_PLACE_WINDOW` at ``fps``."""
     return round(IN_PLACE_WINDOW * fps)
+
+
 #: ``angles28up``'s velocities are soft-limited at this speed (leg lengths per second):
 #: ``v · c / sqrt(c² + |v|²)`` for each point, so that the fast feet and hands of a
 #: cartwheel, a kick or a sprint, which differ most between rigs and performers, count like

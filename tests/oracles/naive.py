@@ -2,7 +2,8 @@
 
 Plain scans and per-frame, per-bone loops written from SPEC §2–5 and the
 DTW definition, no code shared with the package: brute-force range and kNN
-search, forward kinematics, the angles28 feature, chain sizes, the weighted
+search, forward kinematics, the angles28 feature, the velocities (with the
+in-place carry of docs/rigs.md), chain sizes, the weighted
 distance, greedy segmentation and O(nm) DTW.
 """
 from __future__ import annotations
@@ -133,6 +134,55 @@ def velocities(skeleton, motion, bones, lag: int, knee: float | None = None) -> 
         for k, name in enumerate(("root", *bones)):
             v = (ahead[name] - behind[name]) * motion.fps / (2 * lag) / leg
             local = np.array([x @ v, v[1], z @ v])
+            if knee is not None:
+                local = local * knee / math.sqrt(knee * knee + float(local @ local))
+            out[t, 3 * k:3 * k + 3] = local
+    return out
+
+
+def point_velocities(points: np.ndarray, fps: float, leg: float, rows: list[int], hips: tuple[int, int],
+                     ankles: tuple[int, int], lag: int, window: int, knee: float | None = None) -> np.ndarray:
+    """The velocity columns of ``angles28up`` from world points ``(n, m, 3)`` (y up), frame by
+    frame, with locomotion held in place carried (docs/rigs.md): ``rows`` the points whose
+    velocities are wanted (the root first), ``hips`` the left and right hip joints' rows,
+    ``ankles`` the left and right ankles' rows.  A frame is held where the lower ankle (the left
+    on a tie) slides back against the heading faster than 0.2 leg lengths per second and the
+    root moves horizontally slower than a fifth of that; a frame is carried, at the mean slide
+    of the held frames within ``window`` frames of it, where they are at least a quarter of
+    those frames and its root moves slower than a fifth of that mean's speed."""
+    n = len(points)
+
+    def vel(t, r):
+        return (points[min(n - 1, t + lag), r] - points[max(0, t - lag), r]) * fps / (2 * lag) / leg
+
+    def axis(t):
+        h = points[t, hips[0]] - points[t, hips[1]]
+        norm = math.hypot(h[0], h[2])
+        return (1.0, 0.0) if norm < 1e-6 else (h[0] / norm, h[2] / norm)
+
+    slide, held, root_h = [], [], []
+    for t in range(n):
+        lower = ankles[0] if points[t, ankles[0], 1] <= points[t, ankles[1], 1] else ankles[1]
+        s = vel(t, lower)
+        s[1] = 0.0
+        ax, az = axis(t)
+        speed, root = math.hypot(s[0], s[2]), vel(t, rows[0])
+        slide.append(s)
+        root_h.append(math.hypot(root[0], root[2]))
+        held.append(s[2] * ax - s[0] * az < 0 and speed > 0.2 and root_h[t] < 0.2 * speed)
+    out = np.zeros((n, 3 * len(rows)))
+    for t in range(n):
+        around = range(max(0, t - window), min(n, t + window + 1))
+        mine = [slide[u] for u in around if held[u]]
+        carry = np.zeros(3)
+        if mine and len(mine) >= 0.25 * len(around):
+            mean = np.mean(mine, axis=0)
+            if root_h[t] < 0.2 * math.hypot(mean[0], mean[2]):
+                carry = mean
+        ax, az = axis(t)
+        for k, r in enumerate(rows):
+            v = vel(t, r) - carry
+            local = np.array([v[0] * ax + v[2] * az, v[1], v[2] * ax - v[0] * az])
             if knee is not None:
                 local = local * knee / math.sqrt(knee * knee + float(local @ local))
             out[t, 3 * k:3 * k + 3] = local

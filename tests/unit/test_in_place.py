@@ -6,7 +6,8 @@ import pytest
 
 import smofinder
 from smofinder.feature.kinds import context_frames
-from smofinder.feature.positions import heading_velocities, velocity_lag
+from smofinder.feature.positions import heading_velocities, in_place_window, velocity_lag
+from tests.oracles import naive
 from tests.unit import synth
 
 
@@ -121,3 +122,40 @@ def test_fast_points_are_soft_limited_at_the_knee_in_their_own_direction(tmp_pat
     np.testing.assert_allclose(limited * speed[..., None], plain * np.linalg.norm(limited, axis=2)[..., None],
                                atol=1e-12)  # the same direction
     assert np.linalg.norm(limited, axis=2).max() < knee
+
+
+def _naive(sk, points, fps, bones, knee=None):
+    rows = [0] + [1 + sk.bone_index[b] for b in bones]
+    return naive.point_velocities(points, fps, sk.leg_length, rows,
+                                  tuple(1 + sk.bone_index[b] for b in ("lhipjoint", "rhipjoint")),
+                                  tuple(1 + sk.bone_index[b] for b in ("ltibia", "rtibia")),
+                                  velocity_lag(fps), in_place_window(fps), knee)
+
+
+def test_the_compiled_velocities_equal_the_frame_by_frame_reference(tmp_path, cmu):
+    """The velocities and the in-place carry against plain per-frame loops
+    (tests/oracles/naive.py): the synthetic walk and run held in place, and a real CMU walk
+    with its root's horizontal travel taken out of every point, which is carried back to
+    its walking speed where its planted foot slides."""
+    from smofinder.feature.angles import plane_angles
+
+    sk = smofinder.read_asf(synth.write_asf(tmp_path / "s.asf"))
+    bones = ("ltibia", "rtibia", "head")
+    for points in (_walk(sk, in_place=True), _run_in_place(sk), _walk(sk)):
+        np.testing.assert_allclose(heading_velocities(sk, points, 30.0, bones, 2.5), _naive(sk, points, 30.0, bones, 2.5),
+                                   atol=1e-12)
+    real = smofinder.read_asf(cmu / "16" / "16.asf")
+    m = smofinder.read_amc(cmu / "16" / "16_15.amc", real)
+    p = plane_angles(real, m, with_points=True)[2]
+    held = p.copy()
+    held[:, :, [0, 2]] -= p[:, :1, [0, 2]]
+    bones = ("ltibia", "rtibia", "lradius", "rradius", "head")
+    for points in (p, held):
+        np.testing.assert_allclose(heading_velocities(real, points, m.fps, bones, 2.5),
+                                   _naive(real, points, m.fps, bones, 2.5), atol=1e-12)
+    walking = np.median(heading_velocities(real, p, m.fps, bones)[:, 2])
+    carried = heading_velocities(real, held, m.fps, bones)[:, 2]
+    # 1.27 leg lengths per second walking; held in place, 1.14 (the frames where a foot lands or
+    # leaves the floor slide for part of their velocity's span), and nowhere near standing
+    assert walking > 1.0 and np.median(carried) == pytest.approx(walking, rel=0.15)
+    assert np.percentile(carried, 5) > 0.75 * walking
