@@ -20,7 +20,7 @@ rotation, animated or at rest, as Euler angles in degrees) and
 top node always).  The animation is sampled in time like a BVH file: at
 ``fps`` (default: the rate of its keyframes, 1 / the median step, rounded
 to a whole number as BVH Frame Times are; keys sparser than 20 Hz at the
-least whole multiple of their rate that reaches 30 Hz, :func:`sampling_rate`)
+least whole multiple of their rate that reaches 30 Hz, :func:`frames_per_key`)
 from its first keyframe to its last; where the keyframes are evenly spaced (to a hundredth of a step, or
 float32 rounding), they are the frames, at their own times (Blender writes 119.996 Hz for
 a 120 Hz scene: 1,308 frames at 120 Hz fall 0.04 frames off its keys, and
@@ -63,7 +63,7 @@ MAX_FRAMES = 1_000_000
 FRAMES_PER_KEYFRAME = 100
 FREE_FRAMES = 10_000
 #: Keys fewer than this many a second (Hz) are sparse (hand-keyed or reduced, which a player
-#: interpolates): sampled at :data:`SPARSE_RATE` Hz or more (:func:`sampling_rate`; why: docs/rigs.md).
+#: interpolates): sampled at :data:`SPARSE_RATE` Hz or more (:func:`frames_per_key`; why: docs/rigs.md).
 SPARSE_KEYS = 20.0
 SPARSE_RATE = 30.0
 
@@ -488,38 +488,41 @@ def _node_channels(gltf, path: str, anim, index: dict[int, int], take_name: str)
 
 
 def _times(path: str, channels: dict, fps: float | None) -> tuple[float, np.ndarray]:
-    """The frame rate (``fps``, or the keys' own, :func:`sampling_rate` of it) and the times the
+    """The frame rate (``fps``, or the keys' own rate times its :func:`frames_per_key`) and the times the
     animation is sampled at."""
     keys = np.concatenate([k for k, _, _ in channels.values()])
     distinct = np.unique(keys)
     start, end = float(distinct[0]), float(distinct[-1])
     if fps is None and _evenly_spaced(distinct):  # the keys are frames; the rate from their whole span,
         keyed = whole_rate((len(distinct) - 1) / (end - start))  # float32 steps being coarse
-        rate = sampling_rate(keyed)
-        _frame_count(path, end - start, rate, len(distinct))  # the same limits
-        return rate, _between(distinct, round(rate / keyed))
-    steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
-    steps = steps[steps > 1e-9]
-    rate = float(fps) if fps is not None else sampling_rate(whole_rate(1.0 / float(np.median(steps))) if len(steps)
-                                                            else 30.0)
+        per_key = frames_per_key(keyed)
+        _frame_count(path, end - start, keyed * per_key, len(distinct))  # the same limits
+        return keyed * per_key, _between(distinct, per_key)
+    if fps is not None:
+        rate = float(fps)
+    else:
+        steps = np.concatenate([np.diff(np.unique(k)) for k, _, _ in channels.values()])
+        steps = steps[steps > 1e-9]
+        keyed = whole_rate(1.0 / float(np.median(steps))) if len(steps) else 30.0
+        rate = keyed * frames_per_key(keyed)
     return rate, start + np.arange(_frame_count(path, end - start, rate, len(distinct))) / rate
 
 
-def sampling_rate(keyed: float) -> float:
-    """The rate (Hz) an animation keyed at ``keyed`` Hz is sampled at: that rate, or, for keys
-    sparser than :data:`SPARSE_KEYS`, the least whole multiple of it that reaches
-    :data:`SPARSE_RATE` (at most :data:`FRAMES_PER_KEYFRAME` frames a step), so that its keys
-    stay frames and the motion between them is read as a player interpolates it."""
+def frames_per_key(keyed: float) -> int:
+    """Frames sampled per key step of an animation keyed at ``keyed`` Hz: 1, or, for keys
+    sparser than :data:`SPARSE_KEYS`, the fewest that reach :data:`SPARSE_RATE` (at most
+    :data:`FRAMES_PER_KEYFRAME`), so that its keys stay frames and the motion between them
+    is read as a player interpolates it."""
     if keyed >= SPARSE_KEYS:
-        return keyed
-    return float(keyed) * min(int(np.ceil(SPARSE_RATE / keyed - 1e-9)), FRAMES_PER_KEYFRAME)
+        return 1
+    return min(int(np.ceil(SPARSE_RATE / keyed - 1e-9)), FRAMES_PER_KEYFRAME)
 
 
-def _between(keys: np.ndarray, m: int) -> np.ndarray:
-    """``keys`` (sorted) with each step between two cut into ``m`` equal ones."""
-    if m <= 1:
+def _between(keys: np.ndarray, per_key: int) -> np.ndarray:
+    """``keys`` (sorted) with each step between two cut into ``per_key`` equal ones."""
+    if per_key == 1:
         return keys
-    inner = keys[:-1, None] + np.diff(keys)[:, None] * (np.arange(m) / m)
+    inner = keys[:-1, None] + np.diff(keys)[:, None] * (np.arange(per_key) / per_key)
     return np.concatenate((inner.ravel(), keys[-1:]))
 
 
