@@ -115,36 +115,28 @@ def posture(skeleton, motion) -> np.ndarray:
 
 
 def velocities(skeleton, motion, bones, lag: int, knee: float | None = None) -> np.ndarray:
-    """The velocity columns of ``angles28vel`` / ``angles28up``, frame by frame
-    from :func:`pose`: the root and each bone end of ``bones``, ``(p[t + lag]
-    − p[t − lag]) · fps / (2 lag)`` (frames clamped to the motion), in leg
-    lengths per second, in frame ``t``'s heading frame (x the horizontal
-    direction from the right hip joint to the left, y up, z = x × y); with
-    ``knee`` (``angles28up``), each point's ``v`` as ``v · knee / sqrt(knee² + |v|²)``.
-    (Mocap: no frame here is carried as locomotion exported in place.)"""
-    n = motion.n_frames
+    """The velocity columns of ``angles28vel`` / ``angles28up`` of an ASF motion, frame by frame
+    from :func:`pose`: :func:`point_velocities` of the root and each bone end of ``bones``,
+    in leg lengths (``lfemur`` + ``ltibia``) per second, in frame ``t``'s heading frame; with
+    ``knee`` (``angles28up``), soft-limited.  (Mocap: hardly a frame is carried as locomotion
+    exported in place.)"""
+    names = ["root", *bones, "lhipjoint", "rhipjoint", "ltibia", "rtibia"]
+    points = np.array([[p[name] for name in names] for p in (pose(skeleton, motion, t)[1]
+                                                             for t in range(motion.n_frames))])
     leg = skeleton.bone("lfemur").length + skeleton.bone("ltibia").length
-    poses = [pose(skeleton, motion, t)[1] for t in range(n)]
-    out = np.zeros((n, 3 * (1 + len(bones))))
-    for t in range(n):
-        hips = poses[t]["lhipjoint"] - poses[t]["rhipjoint"]
-        x = np.array([hips[0], 0.0, hips[2]]) / math.hypot(hips[0], hips[2])
-        z = np.cross(x, [0.0, 1.0, 0.0])
-        ahead, behind = poses[min(n - 1, t + lag)], poses[max(0, t - lag)]
-        for k, name in enumerate(("root", *bones)):
-            v = (ahead[name] - behind[name]) * motion.fps / (2 * lag) / leg
-            local = np.array([x @ v, v[1], z @ v])
-            if knee is not None:
-                local = local * knee / math.sqrt(knee * knee + float(local @ local))
-            out[t, 3 * k:3 * k + 3] = local
-    return out
+    k = 1 + len(bones)
+    return point_velocities(points, motion.fps, leg, list(range(k)), (k, k + 1), (k + 2, k + 3), lag,
+                            round(0.25 * motion.fps), knee)
 
 
 def point_velocities(points: np.ndarray, fps: float, leg: float, rows: list[int], hips: tuple[int, int],
                      ankles: tuple[int, int], lag: int, window: int, knee: float | None = None) -> np.ndarray:
-    """The velocity columns of ``angles28up`` from world points ``(n, m, 3)`` (y up), frame by
-    frame, with locomotion held in place carried (docs/rigs.md): ``rows`` the points whose
-    velocities are wanted (the root first), ``hips`` the left and right hip joints' rows,
+    """The velocity columns of ``angles28vel`` / ``angles28up`` from world points ``(n, m, 3)``
+    (y up), frame by frame: ``(p[t + lag] − p[t − lag]) · fps / (2 lag) / leg`` (frames clamped
+    to the motion) in frame ``t``'s heading frame (x the horizontal direction from the right
+    hip joint to the left, y up, z = x × y), each point's ``v`` as ``v · knee / sqrt(knee² +
+    |v|²)`` with ``knee``, and locomotion held in place carried (docs/rigs.md): ``rows`` the
+    points whose velocities are wanted (the root first), ``hips`` the left and right hip joints' rows,
     ``ankles`` the left and right ankles' rows.  A frame is held where the lower ankle (the left
     on a tie) slides back against the heading faster than 0.2 leg lengths per second and the
     root moves horizontally slower than a fifth of that; a frame is carried, at the mean slide

@@ -18,6 +18,7 @@ from smofinder.formats.bvh import read_bvh_file
 from smofinder.kinematics import bodycheck, mapping, pose
 from smofinder.kinematics.mapping import MappingError
 from tests import rigs
+from tests.oracles import naive
 
 
 @pytest.fixture(autouse=True)
@@ -270,24 +271,18 @@ def test_a_thigh_swung_out_of_the_vertical_still_starts_at_the_hip(tmp_path, swi
     path.write_text(synth.bvh_text("walk", 3, 0, tpose=True))
     sk, _ = read_bvh_file(path)
     p = rest_pose(sk)
-    hip = p[[j.name for j in sk.joints].index("LeftUpLeg")]
-    below = [k for k, j in enumerate(sk.joints) if _below(sk, k, "LeftUpLeg")]
-    a = np.radians(swing)
-    turn = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])  # about the hips' line
-    p[below] = (p[below] - hip) @ turn.T + hip
+    below = _below(sk, "LeftUpLeg")
+    hip = p[below[0]]
+    p[below] = (p[below] - hip) @ naive.rot("X", np.radians(swing)).T + hip  # about the hips' line
     joints, _ = automap.auto_joints(sk, [p])
     assert [joints[b] for b in ("lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot")] == \
         ["LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot"]
 
 
-def _below(sk, k: int, name: str) -> bool:
-    """Whether joint ``k`` lies strictly below the joint ``name`` in the hierarchy."""
-    k = sk.joints[k].parent
-    while k >= 0:
-        if sk.joints[k].name == name:
-            return True
-        k = sk.joints[k].parent
-    return False
+def _below(sk, name: str) -> list[int]:
+    """The joint ``name`` and every joint below it in the hierarchy, ``name`` first."""
+    top = [j.name for j in sk.joints].index(name)
+    return [k for k in range(len(sk.joints)) if mapping._descendant(sk, k, top)]
 
 
 def test_the_arms_take_their_sides_from_the_hips_not_the_facing_of_one_frame(tmp_path):
@@ -305,18 +300,15 @@ def test_the_arms_take_their_sides_from_the_hips_not_the_facing_of_one_frame(tmp
     names = [j.name for j in sk.joints]
     p = rest_pose(sk)
 
-    def turn(points, centre, degrees):
-        a = np.radians(degrees)
-        r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])  # about the vertical
-        return (points - centre) @ r.T + centre
+    def turn(points, centre, degrees):  # about the vertical
+        return (points - centre) @ naive.rot("Y", np.radians(degrees)).T + centre
 
-    everything = np.arange(len(names))
     p = turn(p, p[0], 20.0)  # the pelvis turned one way …
-    upper = [k for k in everything if _below(sk, k, "Spine")]
+    upper = _below(sk, "Spine")
     p[upper] = turn(p[upper], p[names.index("Spine")], -40.0)  # … the shoulders the other
     for side in ("Left", "Right"):  # the feet turned to point along +x
         ankle = p[names.index(f"{side}Foot")]
-        toes = [k for k in everything if _below(sk, k, f"{side}Foot")]
+        toes = _below(sk, f"{side}Foot")[1:]
         ahead = p[toes] - ankle
         length = np.linalg.norm(ahead, axis=1, keepdims=True)
         p[toes] = ankle + length * np.array([1.0, -0.2, 0.0]) / np.linalg.norm([1.0, -0.2, 0.0])
