@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import math
 import os
 import random
 import re
@@ -214,6 +215,11 @@ def _toml(table: dict) -> str:
 _ODD_NUMBERS = (0.0, -1.0, 1e-300, 1e300, -1e300, float("nan"), float("inf"), -float("inf"), 2.0 ** 31 - 1, -2.0 ** 31)
 
 
+def _whole(value: float, lo: int, hi: int) -> int | None:
+    """``value`` clamped to ``lo … hi`` as an integer; ``None`` for a NaN or an infinity."""
+    return int(max(lo, min(hi, value))) if math.isfinite(value) else None
+
+
 def _fbx_structure(rng: random.Random, tree) -> None:
     """One mutation of an FBX node tree (:mod:`tests.oracles.fbx_tree`, in place) that knows the format:
     a scalar property an odd value (a unit scale, a frame rate, a rest rotation, an object id), an array
@@ -234,7 +240,9 @@ def _fbx_structure(rng: random.Random, tree) -> None:
             odd = rng.choice(_ODD_NUMBERS)
             if code in b"YIL":
                 bits = {b"Y": 15, b"I": 31, b"L": 63}[code]
-                odd = int(max(-2 ** bits, min(2 ** bits - 1, odd))) if np.isfinite(odd) else rng.choice((0, -1, 2 ** bits - 1))
+                odd = _whole(odd, -2 ** bits, 2 ** bits - 1)
+                if odd is None:
+                    odd = rng.choice((0, -1, 2 ** bits - 1))
             elif code == b"C":
                 odd = bool(odd)
             node.props[i] = (code, odd)
@@ -246,7 +254,8 @@ def _fbx_structure(rng: random.Random, tree) -> None:
             at = rng.randrange(len(value))
             if value.dtype.kind == "i":  # an integer array: the odd value within its type's range
                 info = np.iinfo(value.dtype)
-                odd = int(max(info.min, min(info.max, odd))) if np.isfinite(odd) else -1
+                odd = _whole(odd, info.min, info.max)
+                odd = -1 if odd is None else odd
             elif value.dtype.kind == "b":
                 odd = bool(odd)
             value[at] = odd
