@@ -131,18 +131,6 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
         start, end = int(page.input_value("#range-start")), int(page.input_value("#range-end"))
         assert abs(start - 120) <= 3 and abs(end - 360) <= 3
-        # A sideways swipe on a figure turns its camera.
-        camera = page.get_attribute("#query-view", "data-camera")
-        page.locator("#query-view").scroll_into_view_if_needed()
-        qbox = page.locator("#query-view").bounding_box()
-        cy = qbox["y"] + qbox["height"] / 2
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": qbox["x"] + 100, "y": cy}]})
-        for dx in (120, 140, 160, 200):
-            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": qbox["x"] + dx, "y": cy}]})
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
-        assert page.get_attribute("#query-view", "data-camera") != camera
-        page.wait_for_timeout(1000)  # (a tap soon after a swipe is taken as a double tap: 500 ms was too soon under load)
-
         # Nothing covers the Find button: a tap at its middle reaches it and the query runs.
         page.locator("#run-query").scroll_into_view_if_needed()
         hit = page.evaluate("""() => { const r = document.getElementById('run-query').getBoundingClientRect();
@@ -153,6 +141,18 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         assert page.evaluate("document.documentElement.scrollWidth") <= 390
         box = page.locator("#results-box").bounding_box()
         assert box["x"] >= 0 and box["x"] + box["width"] <= 390
+        # A sideways swipe on a figure turns its camera. (After the tap on Find: a tap while the
+        # browser still flings the swipe stops the fling and is no click, by the platform's design.)
+        camera = page.get_attribute("#query-view", "data-camera")
+        page.locator("#query-view").scroll_into_view_if_needed()
+        qbox = page.locator("#query-view").bounding_box()
+        cy = qbox["y"] + qbox["height"] / 2
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": qbox["x"] + 100, "y": cy}]})
+        for dx in (120, 140, 160, 200):
+            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": qbox["x"] + dx, "y": cy}]})
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        assert page.get_attribute("#query-view", "data-camera") != camera
+
         assert page.errors == []
 
 
@@ -303,6 +303,34 @@ def test_links_hold_the_whole_state_and_copy_link(chromium, server):
         expect(page.locator("#own-motion")).to_be_checked()
         page.wait_for_selector("#results tbody tr[data-motion='49_06']")
         page.wait_for_selector("#result-view[data-motion='49_07']")
+        assert page.errors == []
+
+
+SLOW_QUERIES = """const fetched = window.fetch;
+window.fetch = (url, options) => window.slowQueries && String(url).includes('/api/query')
+  ? new Promise((ready) => setTimeout(ready, 1500)).then(() => fetched(url, options)) : fetched(url, options);"""
+
+
+def test_a_setting_changed_while_its_query_runs_stays_out_of_the_entry_it_leaves(chromium, server):
+    """The own-motion switch unticked, a frame stepped while the new query is answered: the
+    frame's address write lands on the entry of the results still shown, and must not say
+    own=0 there, or Back shows those results without the clip's own motion."""
+    with _page(chromium, server.url, SLOW_QUERIES, viewport={"width": 1400, "height": 950}) as page:
+        _open(page, "49_06", "cartwheel")
+        _query(page, 120, 360)
+        page.keyboard.press("ArrowRight")  # paused, a frame on
+        page.wait_for_function("() => location.hash.includes('frame=')")
+        shown = {k: v for k, v in _hash(page).items() if k != "frame"}
+        page.evaluate("window.slowQueries = true")
+        page.uncheck("#own-motion")
+        page.keyboard.press("ArrowRight")  # while the query is answered: the frame written 300 ms on
+        page.wait_for_timeout(800)
+        assert "own=0" not in page.evaluate("location.hash")
+        page.wait_for_function("() => !document.getElementById('run-query').disabled && location.hash.includes('own=0')")
+        page.go_back()
+        expect(page.locator("#own-motion")).to_be_checked()
+        page.wait_for_selector("#results tbody tr[data-motion='49_06']")
+        assert {k: v for k, v in _hash(page).items() if k != "frame"} == shown
         assert page.errors == []
 
 

@@ -341,9 +341,12 @@ function urlParams() {
   if (!state.source) return p;
   p.set(state.source.kind === "motion" ? "motion" : "upload", state.source.id);
   if (state.range) { p.set("start", state.range[0]); p.set("end", state.range[1]); }
-  p.set("k", $("k").value);
-  p.set("eps", $("epsilon").value);
-  if (!$("own-motion").checked) p.set("own", "0");
+  // The settings of the results shown, not of the fields: a setting changed while
+  // its query runs (or before it is asked) must not be written into their entry.
+  const asked = state.query && state.results.length ? state.query.settings : settings();
+  p.set("k", asked.k);
+  p.set("eps", asked.eps);
+  if (!asked.own) p.set("own", "0");
   if (state.result && state.results.length) {
     p.set("result", state.result.match.rank);
     const shift = state.result.window[0] - state.result.match.start;
@@ -352,6 +355,8 @@ function urlParams() {
   if (!state.playing) p.set("frame", Math.round(state.time));
   return p;
 }
+
+function settings() { return {k: $("k").value, eps: $("epsilon").value, own: $("own-motion").checked}; }
 
 function writeUrl(push) {
   if (restoring) return;
@@ -844,10 +849,11 @@ async function runQuery(rank) {
     setStatus("query-status", err.message, true);
     return;
   }
+  const asking = settings();
   const body = {start: state.range[0], end: state.range[1], k, epsilon};
   body[sourceField()] = state.source.id;
   // without its own motion, the server's k results are all of other motions (not fewer than k)
-  if (!$("own-motion").checked && state.source.kind === "motion") body.exclude_motion = true;
+  if (!asking.own && state.source.kind === "motion") body.exclude_motion = true;
   setStatus("query-status", "searching…");
   $("wait").textContent = "";
   $("spinner").hidden = false;
@@ -856,7 +862,7 @@ async function runQuery(rank) {
     const res = await api("/api/query", body);
     resultStrips.clear();
     state.results = res.results;
-    state.query = {...res.query, elapsed: res.elapsed, source: {kind: state.source.kind, id: state.source.id}};
+    state.query = {...res.query, elapsed: res.elapsed, settings: asking, source: {kind: state.source.kind, id: state.source.id}};
     state.queryKey = queryKey();
     state.expanded.clear();
     state.result = null;
@@ -1141,7 +1147,7 @@ function exportCsv() {
 }
 
 function exportJson() {
-  const {source, ...query} = state.query;  // eslint-disable-line no-unused-vars
+  const {source, settings, ...query} = state.query;  // eslint-disable-line no-unused-vars
   download(exportName("json"), JSON.stringify({query, results: exportRows()}, null, 2) + "\n", "application/json");
 }
 
