@@ -49,6 +49,12 @@ print(json.dumps({"seconds": report.seconds, "frames": report.frames, "landmarks
 """
 
 
+# The CMU set × 8 (1.2 GB of AMC, ~12 s with one worker): a build's fixed cost (a fresh
+# process, numba's kernels loaded, the files listed: ~1.3 s) is a tenth of it, not the
+# fifth it is at × 4, so that MB/s measures the per-file work.
+COPIES = 8
+
+
 def replicate(copies: int) -> Path:
     """The CMU set ``copies`` times under one folder (``copy-0/`` … each a full
     set, its files hard-linked where the file system allows, else copied)."""
@@ -200,7 +206,7 @@ def run(quick: bool = False, copies: int | None = None, n_pairs: int | None = No
     from smofinder.feature.weights import feature_columns
     from smofinder.kinematics.rigs import CMU
 
-    copies = copies or (1 if quick else 4)
+    copies = copies or (1 if quick else COPIES)
     n_pairs = n_pairs or (1 if quick else 3)
     raw = sum(p.stat().st_size for p in (DATA / "cmu").rglob("*.amc"))
     build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
@@ -228,7 +234,7 @@ def _arg(name: str) -> int | None:
 if __name__ == "__main__":
     if "--pairs-only" in sys.argv:  # the alternating builds alone
         build(2, 0.1, "angles28")  # warm the numba cache and the OS file cache
-        append_results("Ingest, 1 and 2 workers alternating", pairs_section(_arg("--copies") or 4, _arg("--pairs") or 3),
+        append_results("Ingest, 1 and 2 workers alternating", pairs_section(_arg("--copies") or COPIES, _arg("--pairs") or 3),
                        False)
     else:
         run(quick="--quick" in sys.argv, copies=_arg("--copies"), n_pairs=_arg("--pairs"))
