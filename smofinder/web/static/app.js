@@ -1147,7 +1147,7 @@ function exportCsv() {
 }
 
 function exportJson() {
-  const {source, settings, ...query} = state.query;  // eslint-disable-line no-unused-vars
+  const {source, settings: asked, ...query} = state.query;  // eslint-disable-line no-unused-vars
   download(exportName("json"), JSON.stringify({query, results: exportRows()}, null, 2) + "\n", "application/json");
 }
 
