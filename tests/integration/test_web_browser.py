@@ -398,6 +398,9 @@ def test_result_list_by_motion_own_motion_switch_and_exports(page, tmp_path):
         page.click("#export-json")
     data = json.loads(Path(got.value.path()).read_text())
     assert data["query"]["start"] == 100 and data["query"]["end"] == 340 and len(data["results"]) == 20
+    # the query as the server answered it (docs/web-api.md), none of the page's own state
+    assert set(data["query"]) <= {"name", "start", "end", "k", "epsilon", "dtw", "per_motion", "exclude_motion",
+                                  "elapsed"}, data["query"]
     assert [r["rank"] for r in data["results"]] == [int(r["rank"]) for r in table]
     assert all("path" not in r for r in data["results"])  # no file of the server's
     # a name or description a spreadsheet would run as a formula is written with a ' first
