@@ -131,18 +131,8 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
         start, end = int(page.input_value("#range-start")), int(page.input_value("#range-end"))
         assert abs(start - 120) <= 3 and abs(end - 360) <= 3
-        # Nothing covers the Find button: a tap at its middle reaches it and the query runs.
-        page.locator("#run-query").scroll_into_view_if_needed()
-        hit = page.evaluate("""() => { const r = document.getElementById('run-query').getBoundingClientRect();
-            return document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2).id; }""")
-        assert hit == "run-query"
-        page.tap("#run-query")
-        page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
-        assert page.evaluate("document.documentElement.scrollWidth") <= 390
-        box = page.locator("#results-box").bounding_box()
-        assert box["x"] >= 0 and box["x"] + box["width"] <= 390
-        # A sideways swipe on a figure turns its camera. (After the tap on Find: a tap while the
-        # browser still flings the swipe stops the fling and is no click, by the platform's design.)
+        # A sideways swipe on a figure turns its camera, and a tap on Find right after it is a
+        # click (when the browser flung the swipe, the tap only stopped the fling: 2 of 3 runs).
         camera = page.get_attribute("#query-view", "data-camera")
         page.locator("#query-view").scroll_into_view_if_needed()
         qbox = page.locator("#query-view").bounding_box()
@@ -153,6 +143,25 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
         assert page.get_attribute("#query-view", "data-camera") != camera
 
+        # Nothing covers the Find button: a tap at its middle reaches it and the query runs.
+        page.locator("#run-query").scroll_into_view_if_needed()
+        hit = page.evaluate("""() => { const r = document.getElementById('run-query').getBoundingClientRect();
+            return document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2).id; }""")
+        assert hit == "run-query"
+        page.tap("#run-query")
+        page.wait_for_selector("#result-view[data-motion='49_07'][data-frame]")
+        assert page.evaluate("document.documentElement.scrollWidth") <= 390
+        box = page.locator("#results-box").bounding_box()
+        assert box["x"] >= 0 and box["x"] + box["width"] <= 390
+        # An upward swipe on a figure still scrolls the page (only sideways swipes are the figure's).
+        page.locator("#query-view").scroll_into_view_if_needed()
+        qbox, before = page.locator("#query-view").bounding_box(), page.evaluate("scrollY")
+        cx = qbox["x"] + qbox["width"] / 2
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": cx, "y": qbox["y"] + 250}]})
+        for dy in (230, 200, 160, 120, 80):
+            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": cx, "y": qbox["y"] + dy}]})
+        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        page.wait_for_function(f"() => scrollY > {before}")
         assert page.errors == []
 
 

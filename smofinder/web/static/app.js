@@ -115,6 +115,15 @@ class Viewer {
       drag = {x: e.clientX, y: e.clientY};
       this.redraw();
     });
+    // A finger's sideways swipe is the figure's alone: the browser neither pans nor flings
+    // it (a fling still running would swallow the next tap, on Find say, as its stop).
+    let touch = null;
+    canvas.addEventListener("touchstart", (e) => { touch = {x: e.touches[0].clientX, y: e.touches[0].clientY}; }, {passive: true});
+    canvas.addEventListener("touchend", () => { touch = null; }, {passive: true});
+    canvas.addEventListener("touchmove", (e) => {
+      const t = e.touches[0];
+      if (touch && e.cancelable && Math.abs(t.clientX - touch.x) > Math.abs(t.clientY - touch.y)) e.preventDefault();
+    }, {passive: false});
     canvas.addEventListener("wheel", (e) => {
       e.preventDefault();
       this.zoom = Math.max(0.3, Math.min(5, this.zoom * Math.exp(-e.deltaY * 0.001)));
