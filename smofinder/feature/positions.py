@@ -147,7 +147,7 @@ def _carry(slide: np.ndarray, held: np.ndarray, root_h: np.ndarray, w: int) -> n
     lo, hi = np.maximum(t - w, 0), np.minimum(t + w + 1, n)
     k = counts[hi] - counts[lo]
     mean = (sums[hi] - sums[lo]) / np.maximum(k, 1)[:, None]
-    carried = (k > 0) & (k >= IN_PLACE_SHARE * (hi - lo)) & (root_h < IN_PLACE_RATIO * np.hypot(mean[:, 0], mean[:, 2]))
+    carried = (k >= IN_PLACE_SHARE * (hi - lo)) & (root_h < IN_PLACE_RATIO * np.hypot(mean[:, 0], mean[:, 2]))
     return np.where(carried[:, None], mean, 0.0)
 
 
