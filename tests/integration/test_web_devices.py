@@ -88,6 +88,14 @@ SIZES = """() => [...document.querySelectorAll('canvas')].filter((c) => c.client
   id: c.id || c.className, width: c.width, height: c.height, cssWidth: c.clientWidth, cssHeight: c.clientHeight}))"""
 
 
+def _swipe(cdp, points: list[tuple[float, float]]) -> None:
+    """One finger down at the first of ``points`` (CSS px), moved through the others, lifted."""
+    kinds = ["touchStart"] + ["touchMove"] * (len(points) - 1)
+    for kind, (x, y) in zip(kinds, points):
+        cdp.send("Input.dispatchTouchEvent", {"type": kind, "touchPoints": [{"x": x, "y": y}]})
+    cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+
+
 def _assert_sharp(page, ratio: float) -> list[dict]:
     """Every canvas on show has a backing store of its CSS size times ``ratio``."""
     canvases = page.evaluate(SIZES)
@@ -125,10 +133,7 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         x = lambda frame: box["x"] + (frame - 1) / 480 * box["width"]  # noqa: E731
         y = box["y"] + box["height"] / 2
         cdp = page.context.new_cdp_session(page)
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": x(120), "y": y}]})
-        for frame in (160, 220, 280, 340, 360):
-            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": x(frame), "y": y}]})
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        _swipe(cdp, [(x(frame), y) for frame in (120, 160, 220, 280, 340, 360)])
         start, end = int(page.input_value("#range-start")), int(page.input_value("#range-end"))
         assert abs(start - 120) <= 3 and abs(end - 360) <= 3
         # A sideways swipe on a figure turns its camera, and a tap on Find right after it is a
@@ -137,10 +142,7 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         page.locator("#query-view").scroll_into_view_if_needed()
         qbox = page.locator("#query-view").bounding_box()
         cy = qbox["y"] + qbox["height"] / 2
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": qbox["x"] + 100, "y": cy}]})
-        for dx in (120, 140, 160, 200):
-            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": qbox["x"] + dx, "y": cy}]})
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        _swipe(cdp, [(qbox["x"] + dx, cy) for dx in (100, 120, 140, 160, 200)])
         assert page.get_attribute("#query-view", "data-camera") != camera
 
         # Nothing covers the Find button: a tap at its middle reaches it and the query runs.
@@ -157,10 +159,7 @@ def test_a_phone_stacks_the_panels_and_a_finger_marks_the_clip(chromium, server)
         page.locator("#query-view").scroll_into_view_if_needed()
         qbox, before = page.locator("#query-view").bounding_box(), page.evaluate("scrollY")
         cx = qbox["x"] + qbox["width"] / 2
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchStart", "touchPoints": [{"x": cx, "y": qbox["y"] + 250}]})
-        for dy in (230, 200, 160, 120, 80):
-            cdp.send("Input.dispatchTouchEvent", {"type": "touchMove", "touchPoints": [{"x": cx, "y": qbox["y"] + dy}]})
-        cdp.send("Input.dispatchTouchEvent", {"type": "touchEnd", "touchPoints": []})
+        _swipe(cdp, [(cx, qbox["y"] + dy) for dy in (250, 230, 200, 160, 120, 80)])
         page.wait_for_function(f"() => scrollY > {before}")
         assert page.errors == []
 

@@ -117,12 +117,11 @@ class Viewer {
     });
     // A finger's sideways swipe is the figure's alone: the browser neither pans nor flings
     // it (a fling still running would swallow the next tap, on Find say, as its stop).
-    let touch = null;
-    canvas.addEventListener("touchstart", (e) => { touch = {x: e.touches[0].clientX, y: e.touches[0].clientY}; }, {passive: true});
-    canvas.addEventListener("touchend", () => { touch = null; }, {passive: true});
+    let touch = null;  // where the touch began
+    canvas.addEventListener("touchstart", (e) => { touch = e.touches[0]; }, {passive: true});
     canvas.addEventListener("touchmove", (e) => {
       const t = e.touches[0];
-      if (touch && e.cancelable && Math.abs(t.clientX - touch.x) > Math.abs(t.clientY - touch.y)) e.preventDefault();
+      if (e.cancelable && Math.abs(t.clientX - touch.clientX) > Math.abs(t.clientY - touch.clientY)) e.preventDefault();
     }, {passive: false});
     canvas.addEventListener("wheel", (e) => {
       e.preventDefault();
@@ -823,10 +822,10 @@ function numberField(id, name, lo, hi, whole) {
   return v;
 }
 
-function queryKey() {
+// What a query asks, as one string: ``asked`` the settings (by default the fields').
+function queryKey(asked = settings()) {
   if (!state.source || !state.range) return null;
-  return [state.source.kind, state.source.id, state.range[0], state.range[1], $("k").value, $("epsilon").value,
-          $("own-motion").checked].join("/");
+  return [state.source.kind, state.source.id, state.range[0], state.range[1], asked.k, asked.eps, asked.own].join("/");
 }
 
 function clearResults() {
@@ -872,7 +871,7 @@ async function runQuery(rank) {
     resultStrips.clear();
     state.results = res.results;
     state.query = {...res.query, elapsed: res.elapsed, settings: asking, source: {kind: state.source.kind, id: state.source.id}};
-    state.queryKey = queryKey();
+    state.queryKey = queryKey(asking);
     state.expanded.clear();
     state.result = null;
     renderResults();
